@@ -1,0 +1,10 @@
+//! falcon-companion: a companion-computer daemon that learns a multirotor's dynamics in
+//! flight over MAVLink, after "Dreaming Falcon" (Vytla et al.).
+//!
+//! The pure core ([`dynamics`], the controllers and vehicle model in [`sim`]) takes values
+//! and returns values; I/O lives at the edges ([`app`], and the link once it exists).
+
+pub mod app;
+pub mod bench;
+pub mod dynamics;
+pub mod sim;

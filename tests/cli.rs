@@ -1,0 +1,96 @@
+//! The command line as users and scripts see it: the README's main job, JSON output,
+//! exit codes.
+
+use std::process::{Command, Output};
+
+fn falcon(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .args(args)
+        .env("FALCON_LOG", "warn")
+        .output()
+        .expect("the binary runs")
+}
+
+fn stdout(output: &Output) -> String {
+    String::from_utf8(output.stdout.clone()).expect("stdout is UTF-8")
+}
+
+#[test]
+fn with_no_arguments_flies_the_built_in_sitl_and_reports_every_phase() {
+    let output = falcon(&[]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let text = stdout(&output);
+    let first = text.lines().next().unwrap();
+    assert!(first.contains("built-in SITL"), "first line: {first}");
+    for phase in ["takeoff", "hover", "forward", "land"] {
+        assert!(
+            text.lines().any(|l| l.starts_with(phase)),
+            "no {phase} row in:\n{text}"
+        );
+    }
+    assert!(text.contains("landed: yes"), "{text}");
+}
+
+#[test]
+fn run_json_prints_one_object_with_the_tracking_errors() {
+    let output = falcon(&["run", "--json", "--seed", "3"]);
+    assert!(output.status.success());
+    let json: serde_json::Value =
+        serde_json::from_str(stdout(&output).trim()).expect("one JSON object on stdout");
+    let phases = json["flight"]["phases"].as_array().unwrap();
+    assert_eq!(phases.len(), 5);
+    assert!(
+        phases
+            .iter()
+            .all(|p| p["position_rms_m"].as_f64().unwrap() < 0.5)
+    );
+    assert_eq!(json["flight"]["landed"], true);
+}
+
+#[test]
+fn same_seed_gives_the_same_flight_and_another_seed_does_not() {
+    let flight = |seed: &str| {
+        let json: serde_json::Value =
+            serde_json::from_str(stdout(&falcon(&["run", "--json", "--seed", seed])).trim())
+                .unwrap();
+        json["flight"]["phases"].clone()
+    };
+    assert_eq!(flight("11"), flight("11"));
+    assert_ne!(flight("11"), flight("12"));
+}
+
+#[test]
+fn an_address_this_build_cannot_fly_is_bad_usage() {
+    let output = falcon(&["--connect", "udp:127.0.0.1:14540"]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("udp:127.0.0.1:14540") && stderr.contains("--connect"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn bench_sim_json_reports_the_figure_beside_its_baseline() {
+    let output = falcon(&["bench", "sim", "--json", "--seconds", "2", "--runs", "1"]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+    assert!(json["realtime_factor"].as_f64().unwrap() > 0.0);
+    assert!(json["steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(json["baseline"]["realtime_factor"].as_f64().unwrap() > 0.0);
+    assert_eq!(json["target_realtime_factor"], 2000.0);
+}
+
+#[test]
+fn bench_refuses_a_nonsense_duration() {
+    let output = falcon(&["bench", "sim", "--seconds=0"]);
+    assert_eq!(output.status.code(), Some(2));
+}
