@@ -7,4 +7,5 @@
 pub mod app;
 pub mod bench;
 pub mod dynamics;
+pub mod link;
 pub mod sim;

@@ -1,0 +1,254 @@
+//! MAVLink framing: messages to bytes, and bytes (from any transport, in any chunking) back
+//! to messages, counting everything that did not decode instead of swallowing it.
+
+use mavlink::dialects::common::MavMessage;
+use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
+
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+const V1_HEADER: usize = 6;
+const V2_HEADER: usize = 10;
+const CHECKSUM: usize = 2;
+const SIGNATURE: usize = 13;
+const IFLAG_SIGNED: u8 = 0x01;
+
+/// A decoded frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub version: MavlinkVersion,
+    pub header: MavHeader,
+    pub message: MavMessage,
+    /// The frame's bytes as they arrived (for the tlog and for relays).
+    pub raw: Vec<u8>,
+}
+
+/// Counts of what did not decode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct DecodeStats {
+    pub frames: u64,
+    /// Bytes skipped while looking for a start-of-frame marker.
+    pub garbage_bytes: u64,
+    pub bad_crc: u64,
+    /// Frames whose message id is not in the dialect.
+    pub unknown_message: u64,
+    /// Frames that passed the CRC but whose payload did not parse.
+    pub malformed: u64,
+}
+
+/// Incremental decoder: push bytes as they come, pull frames.
+#[derive(Debug, Default)]
+pub struct Decoder {
+    buffer: Vec<u8>,
+    stats: DecodeStats,
+}
+
+/// Outcome of looking at the head of the buffer.
+enum Head {
+    NeedMore,
+    Skip(usize),
+    Frame(Box<Frame>, usize),
+}
+
+impl Decoder {
+    pub fn push(&mut self, bytes: &[u8]) {
+        self.buffer.extend_from_slice(bytes);
+    }
+
+    pub fn stats(&self) -> DecodeStats {
+        self.stats
+    }
+
+    /// The next whole frame in the buffer, if any.
+    pub fn next_frame(&mut self) -> Option<Frame> {
+        loop {
+            match self.head() {
+                Head::NeedMore => return None,
+                Head::Skip(n) => {
+                    self.buffer.drain(..n);
+                }
+                Head::Frame(frame, n) => {
+                    self.buffer.drain(..n);
+                    self.stats.frames += 1;
+                    return Some(*frame);
+                }
+            }
+        }
+    }
+
+    /// Drops the buffered partial frame (a datagram boundary ends any frame).
+    pub fn clear_partial(&mut self) {
+        self.stats.garbage_bytes += self.buffer.len() as u64;
+        self.buffer.clear();
+    }
+
+    fn head(&mut self) -> Head {
+        if self.buffer.is_empty() {
+            return Head::NeedMore;
+        }
+        let Some(start) = self.buffer.iter().position(|&b| b == STX_V1 || b == STX_V2) else {
+            self.stats.garbage_bytes += self.buffer.len() as u64;
+            return Head::Skip(self.buffer.len());
+        };
+        if start > 0 {
+            self.stats.garbage_bytes += start as u64;
+            return Head::Skip(start);
+        }
+        let b = &self.buffer;
+        let (version, header_len) = if b[0] == STX_V2 {
+            (MavlinkVersion::V2, V2_HEADER)
+        } else {
+            (MavlinkVersion::V1, V1_HEADER)
+        };
+        if b.len() < header_len {
+            return Head::NeedMore;
+        }
+        let payload_len = usize::from(b[1]);
+        let signed = version == MavlinkVersion::V2 && b[2] & IFLAG_SIGNED != 0;
+        let total = header_len + payload_len + CHECKSUM + if signed { SIGNATURE } else { 0 };
+        if b.len() < total {
+            return Head::NeedMore;
+        }
+        let (header, id) = match version {
+            MavlinkVersion::V2 => (
+                MavHeader {
+                    sequence: b[4],
+                    system_id: u32::from(b[5]),
+                    component_id: b[6],
+                },
+                u32::from_le_bytes([b[7], b[8], b[9], 0]),
+            ),
+            MavlinkVersion::V1 => (
+                MavHeader {
+                    sequence: b[2],
+                    system_id: u32::from(b[3]),
+                    component_id: b[4],
+                },
+                u32::from(b[5]),
+            ),
+        };
+        if MavMessage::default_message_from_id(id).is_none() {
+            // Without the dialect's CRC_EXTRA the frame cannot be checked: it may be a real
+            // message we do not know, or noise that looked like a header. Skip only the
+            // marker so a real frame hiding inside is still found.
+            self.stats.unknown_message += 1;
+            return Head::Skip(1);
+        }
+        let crc_end = header_len + payload_len;
+        let expected = mavlink::calculate_crc(&b[1..crc_end], MavMessage::extra_crc(id));
+        let received = u16::from_le_bytes([b[crc_end], b[crc_end + 1]]);
+        if expected != received {
+            self.stats.bad_crc += 1;
+            return Head::Skip(1);
+        }
+        match MavMessage::parse(version, id, &b[header_len..crc_end]) {
+            Ok(message) => Head::Frame(
+                Box::new(Frame {
+                    version,
+                    header,
+                    message,
+                    raw: b[..total].to_vec(),
+                }),
+                total,
+            ),
+            Err(_) => {
+                self.stats.malformed += 1;
+                Head::Skip(total)
+            }
+        }
+    }
+}
+
+/// Serialises `message` from `header` as a MAVLink 1 or 2 frame.
+pub fn encode(version: MavlinkVersion, header: MavHeader, message: &MavMessage) -> Vec<u8> {
+    match version {
+        MavlinkVersion::V2 => {
+            let mut raw = MAVLinkV2MessageRaw::new();
+            raw.serialize_message(header, message);
+            raw.raw_bytes().to_vec()
+        }
+        MavlinkVersion::V1 => {
+            let mut raw = MAVLinkV1MessageRaw::new();
+            raw.serialize_message(header, message);
+            raw.raw_bytes().to_vec()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{HEARTBEAT_DATA, PARAM_REQUEST_LIST_DATA};
+
+    fn header(sequence: u8) -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence,
+        }
+    }
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0x0304_0000,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn frames_survive_any_chunking_in_both_versions() {
+        let mut bytes = encode(MavlinkVersion::V2, header(1), &heartbeat());
+        bytes.extend(encode(MavlinkVersion::V1, header(2), &heartbeat()));
+        bytes.extend(encode(
+            MavlinkVersion::V2,
+            header(3),
+            &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+            }),
+        ));
+        let mut decoder = Decoder::default();
+        let mut frames = Vec::new();
+        for chunk in bytes.chunks(5) {
+            decoder.push(chunk);
+            while let Some(frame) = decoder.next_frame() {
+                frames.push(frame);
+            }
+        }
+        assert_eq!(frames.len(), 3);
+        assert_eq!(frames[0].message, heartbeat());
+        assert_eq!(frames[1].version, MavlinkVersion::V1);
+        assert_eq!(frames[2].header.sequence, 3);
+        assert_eq!(decoder.stats().frames, 3);
+    }
+
+    #[test]
+    fn garbage_and_corrupt_frames_are_counted_and_skipped() {
+        let good = encode(MavlinkVersion::V2, header(7), &heartbeat());
+        let mut corrupt = good.clone();
+        corrupt[12] ^= 0xFF;
+        let mut bytes = vec![0x00, 0x42, 0x13];
+        bytes.extend(&corrupt);
+        bytes.extend(&good);
+        let mut decoder = Decoder::default();
+        decoder.push(&bytes);
+        let frame = decoder
+            .next_frame()
+            .expect("the good frame after the corrupt one");
+        assert_eq!(frame.header.sequence, 7);
+        assert!(decoder.next_frame().is_none());
+        let stats = decoder.stats();
+        assert_eq!(stats.bad_crc, 1);
+        assert!(stats.garbage_bytes >= 3);
+    }
+
+    #[test]
+    fn unknown_message_ids_are_counted() {
+        let mut bytes = encode(MavlinkVersion::V2, header(1), &heartbeat());
+        bytes[7] = 0xAA; // message id 0x??_??AA: not in the common dialect
+        bytes[8] = 0xBB;
+        let mut decoder = Decoder::default();
+        decoder.push(&bytes);
+        assert!(decoder.next_frame().is_none());
+        assert_eq!(decoder.stats().unknown_message, 1);
+    }
+}

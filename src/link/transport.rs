@@ -1,0 +1,439 @@
+//! Byte transports: UDP (in/out), TCP (in/out), serial, and an in-process channel pair.
+//! Each one is a pair of bounded channels served by tasks that own the socket, so the
+//! owner of a `Transport` never blocks on I/O.
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream, UdpSocket};
+use tokio::sync::mpsc;
+
+use super::Address;
+
+/// Chunks buffered each way before the sender has to wait (or drop, for `try_send`).
+pub const CHANNEL_CAPACITY: usize = 1024;
+const READ_BUFFER: usize = 4096;
+
+/// Bytes that arrived.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Chunk {
+    pub bytes: Vec<u8>,
+    /// A datagram holds whole frames: a partial frame left at its end is garbage.
+    pub datagram: bool,
+}
+
+/// Why a transport could not be opened or stopped working.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("cannot bind {address}: {source} (is another program using the port?)")]
+    Bind {
+        address: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot connect to {address}: {source} (is the autopilot or SITL running there?)")]
+    Connect {
+        address: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error(
+        "cannot open serial port {path} at {baud} baud: {source} (is it plugged in, and is this user in group dialout?)"
+    )]
+    Serial {
+        path: String,
+        baud: u32,
+        source: serialport::Error,
+    },
+    #[error("the address `sim` is the in-process SITL, not a transport")]
+    InProcessOnly,
+}
+
+/// One end of a byte link.
+#[derive(Debug)]
+pub struct Transport {
+    incoming: mpsc::Receiver<Chunk>,
+    outgoing: mpsc::Sender<Vec<u8>>,
+    local: Option<SocketAddr>,
+}
+
+impl Transport {
+    /// Opens `address`. Listening transports (`udpin`, `tcpin`) are bound when this returns;
+    /// [`Transport::local_addr`] says which port a `:0` address got.
+    ///
+    /// # Errors
+    /// [`TransportError`] saying what could not be bound, connected or opened.
+    pub async fn open(address: &Address) -> Result<Self, TransportError> {
+        let (in_tx, incoming) = mpsc::channel(CHANNEL_CAPACITY);
+        let (outgoing, out_rx) = mpsc::channel(CHANNEL_CAPACITY);
+        let local = match address {
+            Address::UdpIn(bind) => {
+                let socket =
+                    UdpSocket::bind(bind)
+                        .await
+                        .map_err(|source| TransportError::Bind {
+                            address: *bind,
+                            source,
+                        })?;
+                let local = socket.local_addr().ok();
+                spawn_udp(socket, None, in_tx, out_rx);
+                local
+            }
+            Address::UdpOut(remote) => {
+                let any: SocketAddr = if remote.is_ipv4() {
+                    ([0, 0, 0, 0], 0).into()
+                } else {
+                    (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+                };
+                let socket = UdpSocket::bind(any)
+                    .await
+                    .map_err(|source| TransportError::Bind {
+                        address: any,
+                        source,
+                    })?;
+                let local = socket.local_addr().ok();
+                spawn_udp(socket, Some(*remote), in_tx, out_rx);
+                local
+            }
+            Address::TcpIn(bind) => {
+                let listener =
+                    TcpListener::bind(bind)
+                        .await
+                        .map_err(|source| TransportError::Bind {
+                            address: *bind,
+                            source,
+                        })?;
+                let local = listener.local_addr().ok();
+                tokio::spawn(serve_tcp_clients(listener, in_tx, out_rx));
+                local
+            }
+            Address::TcpOut(remote) => {
+                let stream =
+                    TcpStream::connect(remote)
+                        .await
+                        .map_err(|source| TransportError::Connect {
+                            address: *remote,
+                            source,
+                        })?;
+                let local = stream.local_addr().ok();
+                tokio::spawn(serve_tcp_stream(stream, in_tx, out_rx));
+                local
+            }
+            Address::Serial { path, baud } => {
+                let port = serialport::new(path, *baud)
+                    .timeout(Duration::from_millis(100))
+                    .open()
+                    .map_err(|source| TransportError::Serial {
+                        path: path.clone(),
+                        baud: *baud,
+                        source,
+                    })?;
+                spawn_serial(port, in_tx, out_rx);
+                None
+            }
+            Address::Sim => return Err(TransportError::InProcessOnly),
+        };
+        Ok(Self {
+            incoming,
+            outgoing,
+            local,
+        })
+    }
+
+    /// Two ends joined back to back, for the in-process SITL.
+    pub fn in_process_pair() -> (Self, Self) {
+        let (a_tx, a_rx) = mpsc::channel::<Vec<u8>>(CHANNEL_CAPACITY);
+        let (b_tx, b_rx) = mpsc::channel::<Vec<u8>>(CHANNEL_CAPACITY);
+        let end = |outgoing, mut from_peer: mpsc::Receiver<Vec<u8>>| {
+            let (tx, incoming) = mpsc::channel(CHANNEL_CAPACITY);
+            tokio::spawn(async move {
+                while let Some(bytes) = from_peer.recv().await {
+                    if tx
+                        .send(Chunk {
+                            bytes,
+                            datagram: true,
+                        })
+                        .await
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+            });
+            Self {
+                incoming,
+                outgoing,
+                local: None,
+            }
+        };
+        (end(a_tx, b_rx), end(b_tx, a_rx))
+    }
+
+    /// The bound local address of a socket transport.
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.local
+    }
+
+    /// The next chunk of bytes; `None` once the transport has closed.
+    pub async fn recv(&mut self) -> Option<Chunk> {
+        self.incoming.recv().await
+    }
+
+    /// A chunk that has already arrived, without waiting.
+    pub fn try_recv(&mut self) -> Option<Chunk> {
+        self.incoming.try_recv().ok()
+    }
+
+    /// Queues bytes for sending without waiting; returns false if they were dropped (the
+    /// transport is closed or its queue is full).
+    pub fn try_send(&self, bytes: Vec<u8>) -> bool {
+        self.outgoing.try_send(bytes).is_ok()
+    }
+}
+
+/// UDP: with a fixed `remote`, talk to it; without, answer everyone who has sent to us.
+fn spawn_udp(
+    socket: UdpSocket,
+    remote: Option<SocketAddr>,
+    in_tx: mpsc::Sender<Chunk>,
+    mut out_rx: mpsc::Receiver<Vec<u8>>,
+) {
+    let socket = Arc::new(socket);
+    let peers = Arc::new(Mutex::new(remote.into_iter().collect::<Vec<SocketAddr>>()));
+    let (reader, reader_peers) = (socket.clone(), peers.clone());
+    tokio::spawn(async move {
+        let mut buffer = vec![0u8; 65_536];
+        loop {
+            match reader.recv_from(&mut buffer).await {
+                Ok((n, from)) => {
+                    if remote.is_none() {
+                        let mut known = reader_peers.lock().expect("peer list lock");
+                        if !known.contains(&from) {
+                            tracing::info!(peer = %from, "udp peer joined");
+                            known.push(from);
+                        }
+                    }
+                    if in_tx
+                        .send(Chunk {
+                            bytes: buffer[..n].to_vec(),
+                            datagram: true,
+                        })
+                        .await
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+                // An ICMP "port unreachable" from a peer that went away: keep serving.
+                Err(error) if error.kind() == std::io::ErrorKind::ConnectionRefused => continue,
+                Err(error) => {
+                    tracing::error!(%error, "udp receive failed");
+                    break;
+                }
+            }
+        }
+    });
+    tokio::spawn(async move {
+        while let Some(bytes) = out_rx.recv().await {
+            let targets = peers.lock().expect("peer list lock").clone();
+            for peer in targets {
+                if let Err(error) = socket.send_to(&bytes, peer).await {
+                    tracing::debug!(%peer, %error, "udp send failed");
+                }
+            }
+        }
+    });
+}
+
+/// TCP server: one client at a time; a new client replaces the old one. Bytes sent while
+/// no client is connected, or faster than the client reads, are dropped.
+async fn serve_tcp_clients(
+    listener: TcpListener,
+    in_tx: mpsc::Sender<Chunk>,
+    mut out_rx: mpsc::Receiver<Vec<u8>>,
+) {
+    let mut client: Option<(mpsc::Sender<Vec<u8>>, tokio::task::JoinHandle<()>)> = None;
+    loop {
+        tokio::select! {
+            accepted = listener.accept() => match accepted {
+                Ok((stream, peer)) => {
+                    tracing::info!(%peer, "tcp client connected");
+                    if let Some((_, previous)) = client.take() {
+                        previous.abort();
+                    }
+                    let (tx, rx) = mpsc::channel(CHANNEL_CAPACITY);
+                    client = Some((tx, tokio::spawn(serve_tcp_stream(stream, in_tx.clone(), rx))));
+                }
+                Err(error) => {
+                    tracing::error!(%error, "tcp accept failed");
+                    return;
+                }
+            },
+            bytes = out_rx.recv() => match (bytes, &client) {
+                (Some(bytes), Some((tx, _))) => {
+                    if tx.try_send(bytes).is_err() {
+                        tracing::debug!("tcp client is not keeping up; bytes dropped");
+                    }
+                }
+                (Some(_), None) => {}
+                (None, _) => return,
+            },
+        }
+    }
+}
+
+async fn serve_tcp_stream(
+    stream: TcpStream,
+    in_tx: mpsc::Sender<Chunk>,
+    mut out_rx: mpsc::Receiver<Vec<u8>>,
+) {
+    let (mut read, mut write) = stream.into_split();
+    let reader = async {
+        let mut buffer = vec![0u8; READ_BUFFER];
+        loop {
+            match read.read(&mut buffer).await {
+                Ok(0) => break,
+                Ok(n) => {
+                    if in_tx
+                        .send(Chunk {
+                            bytes: buffer[..n].to_vec(),
+                            datagram: false,
+                        })
+                        .await
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+                Err(error) => {
+                    tracing::warn!(%error, "tcp read failed");
+                    break;
+                }
+            }
+        }
+    };
+    let writer = async {
+        while let Some(bytes) = out_rx.recv().await {
+            if let Err(error) = write.write_all(&bytes).await {
+                tracing::warn!(%error, "tcp write failed");
+                break;
+            }
+        }
+    };
+    tokio::select! { () = reader => {}, () = writer => {} }
+    tracing::info!("tcp connection closed");
+}
+
+/// Serial ports are blocking: one thread reads, one writes.
+fn spawn_serial(
+    port: Box<dyn serialport::SerialPort>,
+    in_tx: mpsc::Sender<Chunk>,
+    mut out_rx: mpsc::Receiver<Vec<u8>>,
+) {
+    let mut writer = match port.try_clone() {
+        Ok(writer) => writer,
+        Err(error) => {
+            tracing::error!(%error, "cannot clone the serial port handle for writing");
+            return;
+        }
+    };
+    let mut reader = port;
+    std::thread::spawn(move || {
+        let mut buffer = vec![0u8; READ_BUFFER];
+        loop {
+            match reader.read(&mut buffer) {
+                Ok(0) => {}
+                Ok(n) => {
+                    if in_tx
+                        .blocking_send(Chunk {
+                            bytes: buffer[..n].to_vec(),
+                            datagram: false,
+                        })
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+                Err(error) if error.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(error) => {
+                    tracing::error!(%error, "serial read failed; the device may have been unplugged");
+                    break;
+                }
+            }
+        }
+    });
+    std::thread::spawn(move || {
+        while let Some(bytes) = out_rx.blocking_recv() {
+            if let Err(error) = std::io::Write::write_all(&mut writer, &bytes) {
+                tracing::error!(%error, "serial write failed");
+                break;
+            }
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::time::timeout;
+
+    const WAIT: Duration = Duration::from_secs(2);
+
+    #[tokio::test]
+    async fn udpin_answers_whoever_sent_to_it() {
+        let mut server = Transport::open(&"udpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = server.local_addr().unwrap().port();
+        let mut client = Transport::open(&format!("udpout:127.0.0.1:{port}").parse().unwrap())
+            .await
+            .unwrap();
+        assert!(client.try_send(b"hello".to_vec()));
+        let chunk = timeout(WAIT, server.recv()).await.unwrap().unwrap();
+        assert_eq!(chunk.bytes, b"hello");
+        assert!(chunk.datagram);
+        assert!(server.try_send(b"back".to_vec()));
+        assert_eq!(
+            timeout(WAIT, client.recv()).await.unwrap().unwrap().bytes,
+            b"back"
+        );
+    }
+
+    #[tokio::test]
+    async fn tcp_carries_a_byte_stream_both_ways() {
+        let mut server = Transport::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = server.local_addr().unwrap().port();
+        let mut client = Transport::open(&format!("tcpout:127.0.0.1:{port}").parse().unwrap())
+            .await
+            .unwrap();
+        assert!(client.try_send(b"ping".to_vec()));
+        let chunk = timeout(WAIT, server.recv()).await.unwrap().unwrap();
+        assert_eq!(chunk.bytes, b"ping");
+        assert!(!chunk.datagram);
+        assert!(server.try_send(b"pong".to_vec()));
+        assert_eq!(
+            timeout(WAIT, client.recv()).await.unwrap().unwrap().bytes,
+            b"pong"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_missing_serial_port_is_named_in_the_error() {
+        let error = Transport::open(&"serial:/dev/does-not-exist:57600".parse().unwrap())
+            .await
+            .unwrap_err();
+        assert!(error.to_string().contains("/dev/does-not-exist"), "{error}");
+    }
+
+    #[tokio::test]
+    async fn in_process_pair_is_back_to_back() {
+        let (a, mut b) = Transport::in_process_pair();
+        assert!(a.try_send(vec![1, 2, 3]));
+        assert_eq!(
+            timeout(WAIT, b.recv()).await.unwrap().unwrap().bytes,
+            vec![1, 2, 3]
+        );
+    }
+}
