@@ -53,7 +53,7 @@ pub enum TransportError {
 #[derive(Debug)]
 pub struct Transport {
     incoming: mpsc::Receiver<Chunk>,
-    outgoing: mpsc::Sender<Vec<u8>>,
+    outgoing: mpsc::Sender<Chunk>,
     local: Option<SocketAddr>,
 }
 
@@ -140,33 +140,24 @@ impl Transport {
         })
     }
 
-    /// Two ends joined back to back, for the in-process SITL.
+    /// Two ends joined back to back, for the in-process SITL. What one end sends is in the
+    /// other's queue when `try_send` returns, so a peer that sends and then signals is
+    /// always heard first.
     pub fn in_process_pair() -> (Self, Self) {
-        let (a_tx, a_rx) = mpsc::channel::<Vec<u8>>(CHANNEL_CAPACITY);
-        let (b_tx, b_rx) = mpsc::channel::<Vec<u8>>(CHANNEL_CAPACITY);
-        let end = |outgoing, mut from_peer: mpsc::Receiver<Vec<u8>>| {
-            let (tx, incoming) = mpsc::channel(CHANNEL_CAPACITY);
-            tokio::spawn(async move {
-                while let Some(bytes) = from_peer.recv().await {
-                    if tx
-                        .send(Chunk {
-                            bytes,
-                            datagram: true,
-                        })
-                        .await
-                        .is_err()
-                    {
-                        break;
-                    }
-                }
-            });
+        let (a_tx, a_rx) = mpsc::channel(CHANNEL_CAPACITY);
+        let (b_tx, b_rx) = mpsc::channel(CHANNEL_CAPACITY);
+        (
             Self {
-                incoming,
-                outgoing,
+                incoming: a_rx,
+                outgoing: b_tx,
                 local: None,
-            }
-        };
-        (end(a_tx, b_rx), end(b_tx, a_rx))
+            },
+            Self {
+                incoming: b_rx,
+                outgoing: a_tx,
+                local: None,
+            },
+        )
     }
 
     /// The bound local address of a socket transport.
@@ -187,7 +178,12 @@ impl Transport {
     /// Queues bytes for sending without waiting; returns false if they were dropped (the
     /// transport is closed or its queue is full).
     pub fn try_send(&self, bytes: Vec<u8>) -> bool {
-        self.outgoing.try_send(bytes).is_ok()
+        self.outgoing
+            .try_send(Chunk {
+                bytes,
+                datagram: true,
+            })
+            .is_ok()
     }
 }
 
@@ -196,7 +192,7 @@ fn spawn_udp(
     socket: UdpSocket,
     remote: Option<SocketAddr>,
     in_tx: mpsc::Sender<Chunk>,
-    mut out_rx: mpsc::Receiver<Vec<u8>>,
+    mut out_rx: mpsc::Receiver<Chunk>,
 ) {
     let socket = Arc::new(socket);
     let peers = Arc::new(Mutex::new(remote.into_iter().collect::<Vec<SocketAddr>>()));
@@ -234,7 +230,7 @@ fn spawn_udp(
         }
     });
     tokio::spawn(async move {
-        while let Some(bytes) = out_rx.recv().await {
+        while let Some(Chunk { bytes, .. }) = out_rx.recv().await {
             let targets = peers.lock().expect("peer list lock").clone();
             for peer in targets {
                 if let Err(error) = socket.send_to(&bytes, peer).await {
@@ -250,9 +246,9 @@ fn spawn_udp(
 async fn serve_tcp_clients(
     listener: TcpListener,
     in_tx: mpsc::Sender<Chunk>,
-    mut out_rx: mpsc::Receiver<Vec<u8>>,
+    mut out_rx: mpsc::Receiver<Chunk>,
 ) {
-    let mut client: Option<(mpsc::Sender<Vec<u8>>, tokio::task::JoinHandle<()>)> = None;
+    let mut client: Option<(mpsc::Sender<Chunk>, tokio::task::JoinHandle<()>)> = None;
     loop {
         tokio::select! {
             accepted = listener.accept() => match accepted {
@@ -285,7 +281,7 @@ async fn serve_tcp_clients(
 async fn serve_tcp_stream(
     stream: TcpStream,
     in_tx: mpsc::Sender<Chunk>,
-    mut out_rx: mpsc::Receiver<Vec<u8>>,
+    mut out_rx: mpsc::Receiver<Chunk>,
 ) {
     let (mut read, mut write) = stream.into_split();
     let reader = async {
@@ -313,7 +309,7 @@ async fn serve_tcp_stream(
         }
     };
     let writer = async {
-        while let Some(bytes) = out_rx.recv().await {
+        while let Some(Chunk { bytes, .. }) = out_rx.recv().await {
             if let Err(error) = write.write_all(&bytes).await {
                 tracing::warn!(%error, "tcp write failed");
                 break;
@@ -328,7 +324,7 @@ async fn serve_tcp_stream(
 fn spawn_serial(
     port: Box<dyn serialport::SerialPort>,
     in_tx: mpsc::Sender<Chunk>,
-    mut out_rx: mpsc::Receiver<Vec<u8>>,
+    mut out_rx: mpsc::Receiver<Chunk>,
 ) {
     let mut writer = match port.try_clone() {
         Ok(writer) => writer,
@@ -363,7 +359,7 @@ fn spawn_serial(
         }
     });
     std::thread::spawn(move || {
-        while let Some(bytes) = out_rx.blocking_recv() {
+        while let Some(Chunk { bytes, .. }) = out_rx.blocking_recv() {
             if let Err(error) = std::io::Write::write_all(&mut writer, &bytes) {
                 tracing::error!(%error, "serial write failed");
                 break;

@@ -9,6 +9,7 @@
 
 pub mod airframe;
 pub mod control;
+pub mod endpoint;
 pub mod environment;
 pub mod mission;
 pub mod motors;
@@ -112,6 +113,8 @@ pub struct Sim {
     estimate: Estimate,
     specific_force_body_m_s2: Vector3<f64>,
     landed: bool,
+    /// External wrench injected by fault injection (a gust's moment).
+    disturbance: Wrench,
 }
 
 impl Sim {
@@ -190,6 +193,7 @@ impl Sim {
             estimate: Estimate::exact(&state),
             specific_force_body_m_s2: Vector3::new(0.0, 0.0, -STANDARD_GRAVITY_M_S2),
             landed,
+            disturbance: Wrench::default(),
         })
     }
 
@@ -227,7 +231,9 @@ impl Sim {
         let airspeed_body =
             self.state.velocity_body_m_s - attitude.inverse_transform_vector(&self.wind_ned_m_s);
         let mut wrench = self.motors.wrench(&self.vehicle);
-        wrench.force_body_n += drag_body_n(&self.vehicle, &airspeed_body, &rotor_speeds);
+        wrench.force_body_n += drag_body_n(&self.vehicle, &airspeed_body, &rotor_speeds)
+            + self.disturbance.force_body_n;
+        wrench.moment_body_nm += self.disturbance.moment_body_nm;
 
         let mut next =
             self.vehicle
@@ -294,6 +300,17 @@ impl Sim {
     /// [`SetpointError`] for a non-finite or out-of-range setpoint; the previous one stays.
     pub fn set_setpoint(&mut self, setpoint: Setpoint) -> Result<(), SetpointError> {
         self.autopilot.set_setpoint(setpoint)
+    }
+
+    /// An external force and moment acting on the body from now on (fault injection).
+    pub fn set_disturbance(&mut self, wrench: Wrench) {
+        self.disturbance = wrench;
+    }
+
+    /// Scales the thrust (and drag torque) of rotor `index` (0-based) by `efficiency`,
+    /// clamped to 0..=1: a damaged propeller or failing ESC.
+    pub fn set_motor_efficiency(&mut self, index: usize, efficiency: f64) {
+        self.motors.set_efficiency(index, efficiency);
     }
 
     /// Vehicle time since the start [s].

@@ -9,6 +9,8 @@ use crate::dynamics::Wrench;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Motors {
     speeds_rad_s: [f64; 4],
+    /// Fraction of nominal thrust each rotor delivers (fault injection). Default 1.
+    efficiency: [f64; 4],
     /// `1 - exp(-dt / tau)`: the exact discretisation of the first-order lag for one step.
     alpha: f64,
 }
@@ -18,6 +20,7 @@ impl Motors {
     pub fn new(vehicle: &Vehicle, dt_s: f64) -> Self {
         Self {
             speeds_rad_s: [0.0; 4],
+            efficiency: [1.0; 4],
             alpha: 1.0 - (-dt_s / vehicle.airframe.motor_time_constant_s).exp(),
         }
     }
@@ -45,6 +48,12 @@ impl Motors {
         self.speeds_rad_s
     }
 
+    pub fn set_efficiency(&mut self, index: usize, efficiency: f64) {
+        if let Some(e) = self.efficiency.get_mut(index) {
+            *e = efficiency.clamp(0.0, 1.0);
+        }
+    }
+
     pub fn speeds_rad_s(&self) -> [f64; 4] {
         self.speeds_rad_s
     }
@@ -56,7 +65,7 @@ impl Motors {
         let mut force = Vector3::zeros();
         let mut moment = Vector3::zeros();
         for i in 0..4 {
-            let w2 = self.speeds_rad_s[i] * self.speeds_rad_s[i];
+            let w2 = self.efficiency[i] * self.speeds_rad_s[i] * self.speeds_rad_s[i];
             let thrust = Vector3::new(0.0, 0.0, -k_t * w2);
             force += thrust;
             moment += vehicle.rotor_positions_m[i].cross(&thrust);

@@ -294,6 +294,11 @@ impl Autopilot {
         self.allocation.motors
     }
 
+    /// The attitude the attitude loop is steering to (the last one it was given).
+    pub fn attitude_target(&self) -> UnitQuaternion<f64> {
+        self.attitude_target.attitude
+    }
+
     /// The body rates [rad/s] and collective thrust the rate loop is flying now: what a
     /// PX4 autopilot reports in ATTITUDE_TARGET.
     pub fn rate_target(&self) -> (Vector3<f64>, f64) {

@@ -1,0 +1,423 @@
+//! The built-in SITL's MAVLink face: speaks to the daemon, pymavlink scripts and ground
+//! stations as PX4 (or, selectable, ArduCopter) does on the wire.
+//!
+//! [`Sitl`] is the pure protocol core: it takes decoded frames, advances the simulated
+//! vehicle on its own clock and queues the messages to send. It refuses what the real
+//! autopilot refuses and streams what it streams. [`server`] puts it on a transport; it
+//! must never read a clock itself, so a seeded in-process run is deterministic.
+
+mod commands;
+pub mod faults;
+pub mod modes;
+pub mod params;
+pub mod server;
+mod setpoints;
+pub mod telemetry;
+
+pub use faults::Faults;
+pub use modes::{Mode, Personality};
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::{MavLandedState, MavMessage, MavSeverity, STATUSTEXT_DATA};
+use nalgebra::Vector3;
+
+use crate::link::Frame;
+use crate::sim::control::{Setpoint, TrajectorySetpoint};
+use crate::sim::{Sim, SimConfig, SimError};
+use params::Params;
+use setpoints::ExternalStream;
+use telemetry::Streams;
+
+/// How the SITL presents itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SitlConfig {
+    pub sim: SimConfig,
+    pub personality: Personality,
+    /// Our MAVLink system id. Default 1.
+    pub system_id: u8,
+    pub faults: Faults,
+}
+
+impl Default for SitlConfig {
+    fn default() -> Self {
+        Self {
+            sim: SimConfig::default(),
+            personality: Personality::Px4,
+            system_id: 1,
+            faults: Faults::default(),
+        }
+    }
+}
+
+/// MAV_COMP_ID_AUTOPILOT1.
+pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+
+/// What the autopilot is doing within its mode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Task {
+    /// On the ground, motors idle or stopped.
+    Idle,
+    /// Climbing to a hold at `target_ned_m` at the takeoff speed, from `from_ned_m`.
+    Climb {
+        from_ned_m: Vector3<f64>,
+        target_ned_m: Vector3<f64>,
+        started_s: f64,
+    },
+    /// Holding a position and heading.
+    HoldAt {
+        position_ned_m: Vector3<f64>,
+        yaw_rad: f64,
+    },
+    /// Descending at the landing speed over a horizontal position.
+    Descend { north_m: f64, east_m: f64 },
+    /// Following setpoints from the companion computer.
+    External,
+}
+
+/// The simulated autopilot.
+#[derive(Debug)]
+pub struct Sitl {
+    config: SitlConfig,
+    sim: Sim,
+    params: Params,
+    streams: Streams,
+    mode: Mode,
+    armed: bool,
+    task: Task,
+    external: ExternalStream,
+    /// When the vehicle last touched down (or was armed on the ground), for auto-disarm.
+    on_ground_since_s: Option<f64>,
+    outbox: Vec<MavMessage>,
+    decode_errors: u64,
+    next_behaviour_s: f64,
+}
+
+/// How often the autopilot's mode logic runs [s] (PX4's commander and navigator).
+const BEHAVIOUR_PERIOD_S: f64 = 0.02;
+/// PX4 needs its estimator to converge before it arms.
+const ESTIMATOR_INIT_S: f64 = 2.0;
+
+impl Sitl {
+    /// # Errors
+    /// [`SimError`] for a bad vehicle configuration.
+    pub fn new(config: SitlConfig) -> Result<Self, SimError> {
+        let sim = Sim::new(config.sim)?;
+        Ok(Self {
+            params: Params::new(config.personality),
+            streams: Streams::new(config.personality),
+            mode: config.personality.boot_mode(),
+            armed: false,
+            task: Task::Idle,
+            external: ExternalStream::default(),
+            on_ground_since_s: None,
+            outbox: Vec::new(),
+            decode_errors: 0,
+            next_behaviour_s: 0.0,
+            sim,
+            config,
+        })
+    }
+
+    pub fn config(&self) -> &SitlConfig {
+        &self.config
+    }
+
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.sim.time_s()
+    }
+
+    /// Counts frames the link could not decode, for SYS_STATUS.errors_comm.
+    pub fn count_decode_errors(&mut self, errors: u64) {
+        self.decode_errors += errors;
+    }
+
+    /// The messages queued since the last call.
+    pub fn take_outbox(&mut self) -> Vec<MavMessage> {
+        std::mem::take(&mut self.outbox)
+    }
+
+    /// Handles one frame from the link. Frames addressed to another system are ignored.
+    pub fn handle(&mut self, frame: &Frame) {
+        use mavlink::Message;
+        if frame
+            .message
+            .target_system_id()
+            .is_some_and(|target| target != 0 && target != self.config.system_id)
+        {
+            return;
+        }
+        match &frame.message {
+            MavMessage::COMMAND_LONG(c) => {
+                let params = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ];
+                self.command(c.command, params);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                let params = [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ];
+                self.command(c.command, params);
+            }
+            // Deprecated, but pymavlink's set_mode() and many scripts still send it, and both
+            // autopilots still honour it.
+            #[allow(deprecated)]
+            MavMessage::SET_MODE(m) => self.set_mode_message(m.custom_mode),
+            MavMessage::SET_ATTITUDE_TARGET(sp) => self.attitude_target(sp),
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => self.position_target(sp),
+            MavMessage::PARAM_REQUEST_LIST(_) => {
+                for index in 0..self.params.count() {
+                    self.outbox.extend(self.params.value_message(index));
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(r) => {
+                let name = r.param_id.to_str().unwrap_or("").to_owned();
+                let index = if r.param_index >= 0 {
+                    Some(r.param_index as usize)
+                } else {
+                    self.params.index_of(&name)
+                };
+                match index.and_then(|i| self.params.value_message(i)) {
+                    Some(message) => self.outbox.push(message),
+                    None => self.status(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("unknown parameter {name}"),
+                    ),
+                }
+            }
+            MavMessage::PARAM_SET(p) => {
+                let name = p.param_id.to_str().unwrap_or("").to_owned();
+                match self.params.set(&name, p.param_value) {
+                    Ok(index) => self.outbox.extend(self.params.value_message(index)),
+                    Err(error) => {
+                        self.status(MavSeverity::MAV_SEVERITY_WARNING, &error.to_string())
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Advances the vehicle by `seconds` (whole physics steps), running the mode logic and
+    /// queueing the streams that fall due.
+    ///
+    /// # Errors
+    /// [`SimError::Diverged`] if the simulation blew up.
+    pub fn advance(&mut self, seconds: f64) -> Result<(), SimError> {
+        let steps = (seconds / self.sim.dt_s()).round() as u64;
+        for _ in 0..steps {
+            if self.sim.time_s() >= self.next_behaviour_s {
+                self.next_behaviour_s += BEHAVIOUR_PERIOD_S;
+                self.apply_faults();
+                self.behaviour();
+            }
+            self.sim.step()?;
+            for message_id in self.streams.due(self.sim.time_us()) {
+                self.outbox.extend(self.telemetry(message_id));
+            }
+        }
+        Ok(())
+    }
+
+    fn status(&mut self, severity: MavSeverity, text: &str) {
+        tracing::info!(target: "sitl", "{text}");
+        self.outbox.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.into(),
+        }));
+    }
+
+    /// Enters `mode` (already checked), announcing it with a heartbeat right away so that
+    /// a client sees the change without waiting up to a second.
+    fn enter(&mut self, mode: Mode) {
+        if mode != self.mode {
+            tracing::info!(target: "sitl", from = %self.mode, to = %mode, "mode change");
+        }
+        self.mode = mode;
+        let here = self.sim.estimate().position_ned_m;
+        let yaw = self.sim.estimate().attitude.euler_angles().2;
+        self.task = match mode {
+            _ if self.sim.landed()
+                && !matches!(mode, Mode::Takeoff)
+                && !mode.follows_external_setpoints() =>
+            {
+                Task::Idle
+            }
+            Mode::Land => Task::Descend {
+                north_m: here.x,
+                east_m: here.y,
+            },
+            Mode::ReturnToLaunch => Task::Climb {
+                from_ned_m: here,
+                target_ned_m: Vector3::new(0.0, 0.0, here.z),
+                started_s: self.sim.time_s(),
+            },
+            m if m.follows_external_setpoints() => {
+                if self.external.fresh(self.sim.time_s()) {
+                    Task::External
+                } else {
+                    Task::HoldAt {
+                        position_ned_m: here,
+                        yaw_rad: yaw,
+                    }
+                }
+            }
+            _ => Task::HoldAt {
+                position_ned_m: here,
+                yaw_rad: yaw,
+            },
+        };
+        self.outbox.push(self.heartbeat());
+    }
+
+    fn landed_state(&self) -> MavLandedState {
+        match (self.sim.landed(), self.task) {
+            (true, _) => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+            (false, Task::Climb { .. }) if self.mode == Mode::Takeoff => {
+                MavLandedState::MAV_LANDED_STATE_TAKEOFF
+            }
+            (false, Task::Descend { .. }) => MavLandedState::MAV_LANDED_STATE_LANDING,
+            (false, _) => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+        }
+    }
+
+    /// The mode logic: failsafes, auto-disarm, and the setpoint each task flies.
+    fn behaviour(&mut self) {
+        let now = self.sim.time_s();
+        self.check_setpoint_timeouts(now);
+        self.check_auto_disarm(now);
+        let setpoint = if self.armed {
+            self.task_setpoint(now)
+        } else {
+            Setpoint::Rates {
+                rates_rad_s: Vector3::zeros(),
+                thrust: 0.0,
+            }
+        };
+        if let Err(error) = self.sim.set_setpoint(setpoint) {
+            // Only validated setpoints reach here; if one does not, hold instead of flying it.
+            tracing::error!(target: "sitl", %error, "internal setpoint refused; holding");
+        }
+    }
+
+    fn task_setpoint(&mut self, now: f64) -> Setpoint {
+        let idle = Setpoint::Rates {
+            rates_rad_s: Vector3::zeros(),
+            thrust: 0.0,
+        };
+        match self.task {
+            Task::Idle => idle,
+            Task::HoldAt {
+                position_ned_m,
+                yaw_rad,
+            } => Setpoint::Trajectory(TrajectorySetpoint::hold(position_ned_m.into(), yaw_rad)),
+            Task::Climb {
+                from_ned_m,
+                target_ned_m,
+                started_s,
+            } => {
+                let speed = match self.config.personality {
+                    Personality::Px4 => self.params.get("MPC_TKO_SPEED"),
+                    Personality::Ardupilot => self.params.get("WPNAV_SPEED_UP") / 100.0,
+                };
+                let leg = crate::sim::mission::Move {
+                    from_ned_m,
+                    to_ned_m: target_ned_m,
+                    max_speed_m_s: speed,
+                    max_accel_m_s2: 2.0,
+                };
+                let t = now - started_s;
+                if t >= leg.duration_s() + 0.5 {
+                    self.climb_done(target_ned_m);
+                }
+                let r = leg.sample(t);
+                Setpoint::Trajectory(TrajectorySetpoint {
+                    position_ned_m: r.position_ned_m.map(Some).into(),
+                    velocity_ned_m_s: r.velocity_ned_m_s.map(Some).into(),
+                    acceleration_ned_m_s2: r.acceleration_ned_m_s2.into(),
+                    yaw_rad: self.sim.estimate().attitude.euler_angles().2,
+                })
+            }
+            Task::Descend { north_m, east_m } => {
+                let speed = match self.config.personality {
+                    Personality::Px4 => self.params.get("MPC_LAND_SPEED"),
+                    Personality::Ardupilot => self.params.get("LAND_SPEED") / 100.0,
+                };
+                Setpoint::Trajectory(TrajectorySetpoint {
+                    position_ned_m: [Some(north_m), Some(east_m), None],
+                    velocity_ned_m_s: [None, None, Some(speed)],
+                    acceleration_ned_m_s2: [0.0; 3],
+                    yaw_rad: self.sim.estimate().attitude.euler_angles().2,
+                })
+            }
+            Task::External => self.external_setpoint(now).unwrap_or(idle),
+        }
+    }
+
+    /// A climb has reached its target: PX4 switches from TAKEOFF to Hold; a return to
+    /// launch goes on to land; ArduCopter stays in GUIDED holding the point.
+    fn climb_done(&mut self, target_ned_m: Vector3<f64>) {
+        let yaw_rad = self.sim.estimate().attitude.euler_angles().2;
+        match self.mode {
+            Mode::Takeoff => self.enter(Mode::Hold),
+            Mode::ReturnToLaunch => {
+                self.task = Task::Descend {
+                    north_m: target_ned_m.x,
+                    east_m: target_ned_m.y,
+                }
+            }
+            _ => {
+                self.task = Task::HoldAt {
+                    position_ned_m: target_ned_m,
+                    yaw_rad,
+                }
+            }
+        }
+    }
+
+    /// PX4 disarms COM_DISARM_LAND after touchdown and COM_DISARM_PRFLT after arming if
+    /// it never took off; ArduCopter uses DISARM_DELAY for both.
+    fn check_auto_disarm(&mut self, now: f64) {
+        if !self.armed || !self.sim.landed() {
+            self.on_ground_since_s = None;
+            return;
+        }
+        let since = *self.on_ground_since_s.get_or_insert(now);
+        let limit = match (self.config.personality, self.task) {
+            (Personality::Px4, Task::Descend { .. }) => self.params.get("COM_DISARM_LAND"),
+            (Personality::Px4, _) => self.params.get("COM_DISARM_PRFLT"),
+            (Personality::Ardupilot, _) => self.params.get("DISARM_DELAY"),
+        };
+        let taking_off = matches!(self.task, Task::Climb { .. } | Task::External);
+        if limit > 0.0 && now - since >= limit && !taking_off {
+            self.armed = false;
+            self.task = Task::Idle;
+            self.status(MavSeverity::MAV_SEVERITY_INFO, "Disarmed by landing");
+            self.outbox.push(self.heartbeat());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
+
+/// The header our frames carry.
+pub fn header(system_id: u8, sequence: u8) -> MavHeader {
+    MavHeader {
+        system_id: u32::from(system_id),
+        component_id: AUTOPILOT_COMPONENT_ID,
+        sequence,
+    }
+}

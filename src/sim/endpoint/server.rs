@@ -1,0 +1,258 @@
+//! Puts a [`Sitl`] on a transport: decodes what arrives, paces the vehicle against the wall
+//! clock (or runs in lockstep with an in-process peer), injects link faults, and records a
+//! tlog.
+
+use std::collections::VecDeque;
+use std::future::Future;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use mavlink::MavlinkVersion;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+use super::{Sitl, header};
+use crate::link::tlog::TlogWriter;
+use crate::link::transport::Transport;
+use crate::link::{DecodeStats, Decoder, Frame, encode};
+use crate::sim::SimError;
+
+/// Vehicle time advanced between looks at the link [s].
+const SLICE_S: f64 = 0.004;
+
+/// How the vehicle's clock relates to the wall clock.
+#[derive(Debug)]
+pub enum Pacing {
+    /// `speed` vehicle seconds per wall second (1 = real time).
+    RealTime { speed: f64 },
+    /// In-process lockstep, as PX4 SITL runs with its simulator: after every slice that
+    /// produced messages the vehicle waits until the peer says it has handled them.
+    Lockstep { handled: mpsc::Receiver<()> },
+}
+
+/// Options of [`serve`].
+#[derive(Debug)]
+pub struct ServeOptions {
+    pub pacing: Pacing,
+    /// Record every frame in and out here.
+    pub record: Option<PathBuf>,
+    /// Stop after this much vehicle time [s].
+    pub duration_s: Option<f64>,
+    /// Seeds the packet-loss draws.
+    pub seed: u64,
+}
+
+/// What a serving session did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct ServeSummary {
+    pub vehicle_time_s: f64,
+    pub frames_in: u64,
+    pub frames_out: u64,
+    pub dropped_by_fault: u64,
+    pub decode: DecodeStats,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("cannot write the tlog {path}: {source}")]
+    Tlog {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Frames held back by the latency fault until their release time.
+struct Delayed {
+    due: Instant,
+    bytes: Vec<u8>,
+    datagram: bool,
+}
+
+/// Serves `sitl` over `transport` until `shutdown` resolves, the peer hangs up (lockstep),
+/// or `duration_s` of vehicle time has passed.
+///
+/// # Errors
+/// [`ServeError`] if the simulation diverges or the tlog cannot be written; what was
+/// recorded so far is flushed first.
+pub async fn serve(
+    mut sitl: Sitl,
+    mut transport: Transport,
+    options: ServeOptions,
+    shutdown: impl Future<Output = ()>,
+) -> Result<ServeSummary, ServeError> {
+    let faults = sitl.config().faults;
+    let latency = Duration::from_secs_f64(faults.latency_ms / 1000.0);
+    let mut tlog = match &options.record {
+        Some(path) => Some(TlogWriter::create(path).map_err(|source| ServeError::Tlog {
+            path: path.clone(),
+            source,
+        })?),
+        None => None,
+    };
+    let tlog_error = |path: &std::path::Path, source| ServeError::Tlog {
+        path: path.to_owned(),
+        source,
+    };
+    let mut loss_rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let mut decoder = Decoder::default();
+    let mut reported_errors = 0;
+    let mut inbound: VecDeque<Delayed> = VecDeque::new();
+    let mut outbound: VecDeque<Delayed> = VecDeque::new();
+    let mut summary = ServeSummary::default();
+    let mut sequence: u8 = 0;
+    let mut peer_version = MavlinkVersion::V2;
+    let started = Instant::now();
+    let (speed, mut handled) = match options.pacing {
+        Pacing::RealTime { speed } => (Some(speed), None),
+        Pacing::Lockstep { handled } => (None, Some(handled)),
+    };
+    tokio::pin!(shutdown);
+
+    loop {
+        if options.duration_s.is_some_and(|d| sitl.time_s() >= d) {
+            break;
+        }
+        // What has arrived: drop (loss fault), delay (latency fault), or hand over.
+        while let Some(chunk) = transport.try_recv() {
+            if faults.packet_loss > 0.0 && loss_rng.random::<f64>() < faults.packet_loss {
+                summary.dropped_by_fault += 1;
+                continue;
+            }
+            inbound.push_back(Delayed {
+                due: Instant::now() + latency,
+                bytes: chunk.bytes,
+                datagram: chunk.datagram,
+            });
+        }
+        let now = Instant::now();
+        while inbound.front().is_some_and(|d| d.due <= now) {
+            let delayed = inbound.pop_front().expect("checked non-empty");
+            decoder.push(&delayed.bytes);
+            while let Some(frame) = decoder.next_frame() {
+                summary.frames_in += 1;
+                peer_version = frame.version;
+                if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
+                    tlog.record(&frame.raw).map_err(|e| tlog_error(path, e))?;
+                }
+                handle_frame(&mut sitl, &frame);
+            }
+            if delayed.datagram {
+                decoder.clear_partial();
+            }
+        }
+        let errors = decode_errors(&decoder.stats());
+        sitl.count_decode_errors(errors - reported_errors);
+        reported_errors = errors;
+
+        sitl.advance(SLICE_S)?;
+
+        let messages = sitl.take_outbox();
+        let produced = !messages.is_empty();
+        let mut batch = Vec::new();
+        for message in messages {
+            // MAVLink 1 cannot carry message ids above 255.
+            let version = if peer_version == MavlinkVersion::V1
+                && mavlink::Message::message_id(&message) <= 255
+            {
+                MavlinkVersion::V1
+            } else {
+                MavlinkVersion::V2
+            };
+            let bytes = encode(version, header(sitl.config().system_id, sequence), &message);
+            sequence = sequence.wrapping_add(1);
+            summary.frames_out += 1;
+            if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
+                tlog.record(&bytes).map_err(|e| tlog_error(path, e))?;
+            }
+            if faults.packet_loss > 0.0 && loss_rng.random::<f64>() < faults.packet_loss {
+                summary.dropped_by_fault += 1;
+                continue;
+            }
+            if handled.is_some() {
+                batch.extend(bytes);
+            } else {
+                outbound.push_back(Delayed {
+                    due: Instant::now() + latency,
+                    bytes,
+                    datagram: true,
+                });
+            }
+        }
+        let now = Instant::now();
+        while outbound.front().is_some_and(|d| d.due <= now) {
+            let delayed = outbound.pop_front().expect("checked non-empty");
+            if !transport.try_send(delayed.bytes) {
+                tracing::debug!("outgoing queue full; frame dropped");
+            }
+        }
+
+        match (speed, handled.as_mut()) {
+            (_, Some(handled)) => {
+                if produced {
+                    // One chunk per slice, so the peer knows when it has seen everything.
+                    transport.try_send(batch);
+                    tokio::select! {
+                        ack = handled.recv() => if ack.is_none() { break },
+                        () = &mut shutdown => break,
+                    }
+                }
+            }
+            (Some(speed), None) => {
+                let due = started + Duration::from_secs_f64(sitl.time_s() / speed);
+                tokio::select! {
+                    () = tokio::time::sleep_until(due) => {}
+                    () = &mut shutdown => break,
+                }
+            }
+            (None, None) => unreachable!("pacing is either real time or lockstep"),
+        }
+    }
+    if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
+        tlog.flush().map_err(|e| tlog_error(path, e))?;
+    }
+    summary.vehicle_time_s = sitl.time_s();
+    summary.decode = decoder.stats();
+    Ok(summary)
+}
+
+fn decode_errors(stats: &DecodeStats) -> u64 {
+    stats.bad_crc + stats.unknown_message + stats.malformed
+}
+
+fn handle_frame(sitl: &mut Sitl, frame: &Frame) {
+    tracing::trace!(target: "sitl", message = mavlink::Message::message_name(&frame.message), sysid = frame.header.system_id, "received");
+    sitl.handle(frame);
+}
+
+/// The client's end of an in-process SITL in lockstep.
+#[derive(Debug)]
+pub struct InProcess {
+    /// Bytes to and from the vehicle; each chunk from it is one slice's messages.
+    pub transport: Transport,
+    /// Send `()` once everything received so far has been handled (and answered): the
+    /// vehicle does not advance until then. Dropping it ends the session.
+    pub handled: mpsc::Sender<()>,
+    pub task: tokio::task::JoinHandle<Result<ServeSummary, ServeError>>,
+}
+
+/// Starts `sitl` in lockstep with the caller, on the current tokio runtime.
+pub fn in_process(sitl: Sitl, record: Option<PathBuf>, seed: u64) -> InProcess {
+    let (vehicle_end, client_end) = Transport::in_process_pair();
+    let (handled, acks) = mpsc::channel(1);
+    let options = ServeOptions {
+        pacing: Pacing::Lockstep { handled: acks },
+        record,
+        duration_s: None,
+        seed,
+    };
+    let task = tokio::spawn(serve(sitl, vehicle_end, options, std::future::pending()));
+    InProcess {
+        transport: client_end,
+        handled,
+        task,
+    }
+}

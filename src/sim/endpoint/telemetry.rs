@@ -1,0 +1,368 @@
+//! What the SITL streams: the message-interval table and the messages built from the
+//! simulated vehicle, on the vehicle's clock.
+
+use mavlink::dialects::common::*;
+use nalgebra::Vector3;
+
+use super::Sitl;
+use super::modes::Personality;
+
+/// Message ids the SITL can stream or send on request.
+pub mod id {
+    pub const HEARTBEAT: u32 = 0;
+    pub const SYS_STATUS: u32 = 1;
+    pub const SYSTEM_TIME: u32 = 2;
+    pub const ATTITUDE: u32 = 30;
+    pub const ATTITUDE_QUATERNION: u32 = 31;
+    pub const LOCAL_POSITION_NED: u32 = 32;
+    pub const ATTITUDE_TARGET: u32 = 83;
+    pub const HIGHRES_IMU: u32 = 105;
+    pub const AUTOPILOT_VERSION: u32 = 148;
+    pub const EXTENDED_SYS_STATE: u32 = 245;
+    pub const ODOMETRY: u32 = 331;
+}
+
+const STREAMABLE: [u32; 10] = [
+    id::HEARTBEAT,
+    id::SYS_STATUS,
+    id::SYSTEM_TIME,
+    id::ATTITUDE,
+    id::ATTITUDE_QUATERNION,
+    id::LOCAL_POSITION_NED,
+    id::ATTITUDE_TARGET,
+    id::HIGHRES_IMU,
+    id::EXTENDED_SYS_STATE,
+    id::ODOMETRY,
+];
+
+/// Default rates [Hz]: PX4's onboard-link set, and ArduCopter's modest SRn_ defaults
+/// (messages PX4 streams and ArduCopter does not are off until requested).
+fn default_rate_hz(personality: Personality, message_id: u32) -> f64 {
+    match (personality, message_id) {
+        (_, id::HEARTBEAT) => 1.0,
+        (Personality::Px4, id::SYS_STATUS | id::SYSTEM_TIME | id::EXTENDED_SYS_STATE) => 1.0,
+        (
+            Personality::Px4,
+            id::ATTITUDE | id::ATTITUDE_QUATERNION | id::ATTITUDE_TARGET | id::HIGHRES_IMU,
+        ) => 50.0,
+        (Personality::Px4, id::LOCAL_POSITION_NED | id::ODOMETRY) => 30.0,
+        (Personality::Ardupilot, id::SYS_STATUS | id::EXTENDED_SYS_STATE) => 2.0,
+        (Personality::Ardupilot, id::ATTITUDE) => 10.0,
+        (Personality::Ardupilot, id::LOCAL_POSITION_NED) => 4.0,
+        _ => 0.0,
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Stream {
+    message_id: u32,
+    /// 0 = off.
+    interval_us: u64,
+    next_us: u64,
+}
+
+/// The stream table, as SET_MESSAGE_INTERVAL changes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Streams {
+    personality: Personality,
+    entries: Vec<Stream>,
+}
+
+fn interval_for(rate_hz: f64) -> u64 {
+    if rate_hz > 0.0 {
+        (1e6 / rate_hz).round() as u64
+    } else {
+        0
+    }
+}
+
+impl Streams {
+    pub fn new(personality: Personality) -> Self {
+        let entries = STREAMABLE
+            .iter()
+            .map(|&message_id| Stream {
+                message_id,
+                interval_us: interval_for(default_rate_hz(personality, message_id)),
+                next_us: 0,
+            })
+            .collect();
+        Self {
+            personality,
+            entries,
+        }
+    }
+
+    /// Applies MAV_CMD_SET_MESSAGE_INTERVAL: `interval_us` -1 stops the stream, 0 restores the
+    /// default, anything else is the new interval. Returns false for a message that cannot
+    /// be streamed.
+    pub fn set_interval(&mut self, message_id: u32, interval_us: f32, now_us: u64) -> bool {
+        let personality = self.personality;
+        let Some(stream) = self.entries.iter_mut().find(|s| s.message_id == message_id) else {
+            return false;
+        };
+        stream.interval_us = match interval_us {
+            v if v < 0.0 => 0,
+            0.0 => interval_for(default_rate_hz(personality, message_id)),
+            v => (v as u64).max(1),
+        };
+        stream.next_us = now_us;
+        true
+    }
+
+    /// The interval as MESSAGE_INTERVAL reports it (-1 off, 0 unsupported).
+    pub fn reported_interval_us(&self, message_id: u32) -> i32 {
+        match self.entries.iter().find(|s| s.message_id == message_id) {
+            Some(s) if s.interval_us > 0 => s.interval_us.min(i32::MAX as u64) as i32,
+            Some(_) => -1,
+            None => 0,
+        }
+    }
+
+    /// The streams due at `now_us`, each rescheduled.
+    pub fn due(&mut self, now_us: u64) -> Vec<u32> {
+        let mut due = Vec::new();
+        for stream in self.entries.iter_mut().filter(|s| s.interval_us > 0) {
+            if now_us >= stream.next_us {
+                due.push(stream.message_id);
+                // Stay on the grid; after a long stall, restart from now instead of bursting.
+                stream.next_us = (stream.next_us + stream.interval_us).max(now_us);
+            }
+        }
+        due
+    }
+}
+
+fn f32s(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+impl Sitl {
+    fn time_boot_ms(&self) -> u32 {
+        (self.sim.time_us() / 1000) as u32
+    }
+
+    /// Builds message `message_id` from the present state, if the SITL knows it.
+    pub(super) fn telemetry(&self, message_id: u32) -> Option<MavMessage> {
+        let estimate = self.sim.estimate();
+        let time_boot_ms = self.time_boot_ms();
+        let rates = f32s(&estimate.rates_body_rad_s);
+        let q = estimate.attitude.quaternion();
+        let q_wxyz = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
+        Some(match message_id {
+            id::HEARTBEAT => self.heartbeat(),
+            id::SYS_STATUS => {
+                let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: sensors,
+                    onboard_control_sensors_enabled: sensors,
+                    onboard_control_sensors_health: sensors,
+                    load: 200,
+                    voltage_battery: 16_200,
+                    current_battery: 1_000,
+                    battery_remaining: 100,
+                    errors_comm: self.decode_errors.min(u64::from(u16::MAX)) as u16,
+                    ..Default::default()
+                })
+            }
+            id::SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                time_unix_usec: 0,
+                time_boot_ms,
+            }),
+            id::ATTITUDE => {
+                let (roll, pitch, yaw) = estimate.attitude.euler_angles();
+                MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms,
+                    roll: roll as f32,
+                    pitch: pitch as f32,
+                    yaw: yaw as f32,
+                    rollspeed: rates[0],
+                    pitchspeed: rates[1],
+                    yawspeed: rates[2],
+                })
+            }
+            id::ATTITUDE_QUATERNION => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms,
+                q1: q_wxyz[0],
+                q2: q_wxyz[1],
+                q3: q_wxyz[2],
+                q4: q_wxyz[3],
+                rollspeed: rates[0],
+                pitchspeed: rates[1],
+                yawspeed: rates[2],
+            }),
+            id::LOCAL_POSITION_NED => {
+                let [x, y, z] = f32s(&estimate.position_ned_m);
+                let [vx, vy, vz] = f32s(&estimate.velocity_ned_m_s);
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms,
+                    x,
+                    y,
+                    z,
+                    vx,
+                    vy,
+                    vz,
+                })
+            }
+            id::ATTITUDE_TARGET => {
+                let (rates_sp, thrust) = self.sim.autopilot().rate_target();
+                let [p, q_rate, r] = f32s(&rates_sp);
+                let target = *self.sim.autopilot().attitude_target().quaternion();
+                MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
+                    time_boot_ms,
+                    q: [
+                        target.w as f32,
+                        target.i as f32,
+                        target.j as f32,
+                        target.k as f32,
+                    ],
+                    body_roll_rate: p,
+                    body_pitch_rate: q_rate,
+                    body_yaw_rate: r,
+                    thrust: thrust as f32,
+                    type_mask: AttitudeTargetTypemask::empty(),
+                })
+            }
+            id::HIGHRES_IMU => {
+                let imu = self.sim.imu();
+                let [xacc, yacc, zacc] = f32s(&imu.accel_m_s2);
+                let [xgyro, ygyro, zgyro] = f32s(&imu.gyro_rad_s);
+                MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
+                    time_usec: self.sim.time_us(),
+                    xacc,
+                    yacc,
+                    zacc,
+                    xgyro,
+                    ygyro,
+                    zgyro,
+                    abs_pressure: 1013.25,
+                    temperature: 25.0,
+                    fields_updated: HighresImuUpdatedFlags::from_bits_truncate(0x3F),
+                    ..Default::default()
+                })
+            }
+            id::EXTENDED_SYS_STATE => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: self.landed_state(),
+            }),
+            id::ODOMETRY => {
+                let [x, y, z] = f32s(&estimate.position_ned_m);
+                let velocity_body = estimate
+                    .attitude
+                    .inverse_transform_vector(&estimate.velocity_ned_m_s);
+                let [vx, vy, vz] = f32s(&velocity_body);
+                let mut unknown = [0.0f32; 21];
+                unknown[0] = f32::NAN;
+                MavMessage::ODOMETRY(ODOMETRY_DATA {
+                    time_usec: self.sim.time_us(),
+                    x,
+                    y,
+                    z,
+                    q: q_wxyz,
+                    vx,
+                    vy,
+                    vz,
+                    rollspeed: rates[0],
+                    pitchspeed: rates[1],
+                    yawspeed: rates[2],
+                    pose_covariance: unknown,
+                    velocity_covariance: unknown,
+                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+                })
+            }
+            id::AUTOPILOT_VERSION => {
+                let encoding = match self.config.personality {
+                    Personality::Px4 => {
+                        MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                    }
+                    Personality::Ardupilot => {
+                        MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                    }
+                };
+                MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+                    capabilities: encoding
+                        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                        | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+                    uid: 0xFA1C_0000 + u64::from(self.config.system_id),
+                    ..Default::default()
+                })
+            }
+            _ => return None,
+        })
+    }
+
+    pub(super) fn heartbeat(&self) -> MavMessage {
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        if self.armed {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        if self.mode.follows_external_setpoints()
+            || matches!(
+                self.mode,
+                super::Mode::Hold
+                    | super::Mode::Takeoff
+                    | super::Mode::Land
+                    | super::Mode::ReturnToLaunch
+            )
+        {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        }
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self.config.personality.custom_mode(self.mode).unwrap_or(0),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: match self.config.personality {
+                Personality::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                Personality::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            },
+            base_mode,
+            system_status: if self.armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn streams_run_at_their_interval_and_can_be_changed_or_stopped() {
+        let mut streams = Streams::new(Personality::Px4);
+        let heartbeats = (0..3_000_000u64)
+            .step_by(10_000)
+            .filter(|&t| streams.due(t).contains(&id::HEARTBEAT))
+            .count();
+        assert_eq!(heartbeats, 3);
+        assert!(streams.set_interval(id::ATTITUDE, 100_000.0, 0));
+        assert_eq!(streams.reported_interval_us(id::ATTITUDE), 100_000);
+        assert!(streams.set_interval(id::ATTITUDE, -1.0, 0));
+        assert_eq!(streams.reported_interval_us(id::ATTITUDE), -1);
+        assert!(!streams.set_interval(9999, 1000.0, 0));
+        assert_eq!(streams.reported_interval_us(9999), 0);
+    }
+
+    #[test]
+    fn ardupilot_streams_no_odometry_until_asked() {
+        let mut streams = Streams::new(Personality::Ardupilot);
+        assert_eq!(streams.reported_interval_us(id::ODOMETRY), -1);
+        streams.set_interval(id::ODOMETRY, 0.0, 0);
+        assert_eq!(
+            streams.reported_interval_us(id::ODOMETRY),
+            -1,
+            "0 restores the default, which is off"
+        );
+    }
+}

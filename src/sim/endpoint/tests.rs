@@ -1,0 +1,457 @@
+//! The SITL's protocol behaviour, driven frame by frame without sockets.
+
+use mavlink::dialects::common::*;
+use mavlink::{MavHeader, MavlinkVersion};
+
+use super::*;
+use crate::sim::environment::WindConfig;
+
+const GCS: MavHeader = MavHeader {
+    system_id: 255,
+    component_id: 190,
+    sequence: 0,
+};
+
+fn sitl(personality: Personality) -> Sitl {
+    Sitl::new(SitlConfig {
+        personality,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+fn send(sitl: &mut Sitl, message: MavMessage) -> Vec<MavMessage> {
+    sitl.handle(&Frame {
+        version: MavlinkVersion::V2,
+        header: GCS,
+        message,
+        raw: Vec::new(),
+    });
+    sitl.take_outbox()
+}
+
+fn command(sitl: &mut Sitl, command: MavCmd, p: [f32; 7]) -> MavResult {
+    let out = send(
+        sitl,
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        }),
+    );
+    let acks: Vec<_> = out
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        acks.len(),
+        1,
+        "exactly one ACK for {command:?}, got {out:?}"
+    );
+    acks[0]
+}
+
+fn run(sitl: &mut Sitl, seconds: f64) -> Vec<MavMessage> {
+    sitl.advance(seconds).unwrap();
+    sitl.take_outbox()
+}
+
+fn px4_mode(main: f32, sub: f32) -> [f32; 7] {
+    [1.0, main, sub, 0.0, 0.0, 0.0, 0.0]
+}
+
+fn rates(roll_rate: f32, thrust: f32, mask: u8) -> MavMessage {
+    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms: 0,
+        q: [1.0, 0.0, 0.0, 0.0],
+        body_roll_rate: roll_rate,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
+        thrust,
+        target_system: 1,
+        target_component: 1,
+        type_mask: AttitudeTargetTypemask::from_bits_truncate(mask),
+    })
+}
+
+/// Streams `message` at 20 Hz for `seconds`.
+fn stream(sitl: &mut Sitl, message: &MavMessage, seconds: f64) -> Vec<MavMessage> {
+    let mut out = Vec::new();
+    for _ in 0..(seconds / 0.05).round() as usize {
+        out.extend(send(sitl, message.clone()));
+        out.extend(run(sitl, 0.05));
+    }
+    out
+}
+
+fn arm_and_climb(sitl: &mut Sitl, altitude: f32) {
+    run(sitl, 2.5);
+    assert_eq!(
+        command(
+            sitl,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        command(
+            sitl,
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    run(sitl, 8.0);
+    let altitude_now = -sitl.sim().truth().position_ned_m.z;
+    assert!(
+        (altitude_now - f64::from(altitude)).abs() < 0.2,
+        "at {altitude_now} m"
+    );
+}
+
+fn heartbeats(messages: &[MavMessage]) -> Vec<HEARTBEAT_DATA> {
+    messages
+        .iter()
+        .filter_map(|m| {
+            if let MavMessage::HEARTBEAT(h) = m {
+                Some(h.clone())
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn px4_heartbeat_says_px4_quadrotor_at_one_hertz() {
+    let mut px4 = sitl(Personality::Px4);
+    // One at boot, then one a second: t = 0, 1, 2, 3.
+    let beats = heartbeats(&run(&mut px4, 3.5));
+    assert_eq!(beats.len(), 4);
+    assert_eq!(beats[0].autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
+    assert_eq!(beats[0].mavtype, MavType::MAV_TYPE_QUADROTOR);
+    assert_eq!(
+        beats[0].custom_mode,
+        4 << 16 | 3 << 24,
+        "boots in AUTO.LOITER"
+    );
+    assert_eq!(beats[0].system_status, MavState::MAV_STATE_STANDBY);
+    assert!(
+        !beats[0]
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+    );
+}
+
+#[test]
+fn arming_is_refused_until_the_estimator_has_converged() {
+    let mut px4 = sitl(Personality::Px4);
+    run(&mut px4, 0.5);
+    let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm),
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+    );
+    run(&mut px4, 2.0);
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert!(px4.armed());
+}
+
+#[test]
+fn px4_takes_off_then_holds_and_refuses_to_disarm_in_the_air() {
+    let mut px4 = sitl(Personality::Px4);
+    arm_and_climb(&mut px4, 5.0);
+    assert_eq!(px4.mode(), Mode::Hold);
+    let disarm = [0.0; 7];
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, disarm),
+        MavResult::MAV_RESULT_DENIED
+    );
+    let out = run(&mut px4, 1.0);
+    assert!(out.iter().any(|m| matches!(m, MavMessage::EXTENDED_SYS_STATE(s) if s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR)));
+}
+
+#[test]
+fn offboard_is_refused_without_a_prior_setpoint_stream() {
+    let mut px4 = sitl(Personality::Px4);
+    arm_and_climb(&mut px4, 5.0);
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0)),
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+    );
+    assert_eq!(px4.mode(), Mode::Hold);
+}
+
+#[test]
+fn offboard_follows_body_rates_and_falls_back_to_hold_when_the_stream_stops() {
+    let mut px4 = sitl(Personality::Px4);
+    arm_and_climb(&mut px4, 5.0);
+    let hover = rates(0.0, 0.5, 128);
+    stream(&mut px4, &hover, 1.5);
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0)),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(px4.mode(), Mode::Offboard);
+    stream(&mut px4, &rates(0.3, 0.5, 128), 0.5);
+    let roll = px4.sim().truth().attitude_unit().euler_angles().0;
+    assert!(roll > 0.08, "roll {roll} after 0.5 s at 0.3 rad/s");
+    stream(&mut px4, &hover, 0.3);
+    // The last setpoint went out one stream period before the end of the stream.
+    let stopped = px4.time_s() - 0.05;
+    let loss = px4.params.get("COM_OF_LOSS_T");
+    while px4.mode() == Mode::Offboard {
+        run(&mut px4, 0.02);
+        assert!(
+            px4.time_s() - stopped < loss + 0.5,
+            "no failsafe within COM_OF_LOSS_T + 0.5 s"
+        );
+    }
+    assert_eq!(px4.mode(), Mode::Hold);
+    assert!(
+        px4.time_s() - stopped >= loss,
+        "failsafe before COM_OF_LOSS_T"
+    );
+}
+
+#[test]
+fn every_command_gets_an_ack_even_unsupported_ones() {
+    let mut px4 = sitl(Personality::Px4);
+    assert_eq!(
+        command(
+            &mut px4,
+            MavCmd::MAV_CMD_DO_SET_SERVO,
+            [1.0, 1500.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_UNSUPPORTED
+    );
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(1.0, 0.0)),
+        MavResult::MAV_RESULT_DENIED,
+        "MANUAL needs RC"
+    );
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7]),
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        "disarmed"
+    );
+}
+
+#[test]
+fn message_interval_changes_the_stream_rate() {
+    let mut px4 = sitl(Personality::Px4);
+    command(
+        &mut px4,
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [30.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    let attitudes = run(&mut px4, 1.0)
+        .iter()
+        .filter(|m| matches!(m, MavMessage::ATTITUDE(_)))
+        .count();
+    assert!(
+        (9..=11).contains(&attitudes),
+        "{attitudes} ATTITUDE in 1 s at 10 Hz"
+    );
+    assert_eq!(
+        command(
+            &mut px4,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [9999.0, 1000.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_DENIED
+    );
+}
+
+#[test]
+fn param_set_changes_behaviour_and_answers_with_param_value() {
+    let mut px4 = sitl(Personality::Px4);
+    let out = send(
+        &mut px4,
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 2.5,
+            target_system: 1,
+            target_component: 1,
+            param_id: "COM_OF_LOSS_T".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }),
+    );
+    assert!(matches!(&out[0], MavMessage::PARAM_VALUE(v) if v.param_value == 2.5));
+    assert_eq!(px4.params.get("COM_OF_LOSS_T"), 2.5);
+    let all = send(
+        &mut px4,
+        MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        }),
+    );
+    assert_eq!(all.len(), px4.params.count());
+}
+
+#[test]
+fn messages_for_another_system_are_ignored() {
+    let mut px4 = sitl(Personality::Px4);
+    let out = send(
+        &mut px4,
+        MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 7,
+            target_component: 1,
+        }),
+    );
+    assert!(out.is_empty());
+}
+
+#[test]
+fn ardupilot_reads_thrust_as_climb_rate_unless_guid_options_says_otherwise() {
+    let mut copter = sitl(Personality::Ardupilot);
+    assert_eq!(
+        heartbeats(&run(&mut copter, 1.0))[0].autopilot,
+        MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+    );
+    arm_and_climb(&mut copter, 5.0);
+    assert_eq!(copter.mode(), Mode::Guided);
+    // thrust 0.5 is "hold height" as a climb rate: the vehicle must neither fall nor climb.
+    stream(&mut copter, &rates(0.0, 0.5, 128), 2.0);
+    let altitude = -copter.sim().truth().position_ned_m.z;
+    assert!(
+        (altitude - 5.0).abs() < 0.3,
+        "altitude {altitude} with thrust read as climb rate"
+    );
+    // thrust 0.7 climbs at 0.4 * WPNAV_SPEED_UP = 1 m/s.
+    stream(&mut copter, &rates(0.0, 0.7, 128), 2.0);
+    let climb = -copter.sim().truth().velocity_ned_m_s().z;
+    assert!((climb - 1.0).abs() < 0.2, "climb {climb} m/s");
+    send(
+        &mut copter,
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 8.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "GUID_OPTIONS".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        }),
+    );
+    let (_, thrust) = {
+        stream(&mut copter, &rates(0.0, 0.3, 128), 0.2);
+        copter.sim().autopilot().rate_target()
+    };
+    assert!(
+        (thrust - 0.3).abs() < 1e-6,
+        "with GUID_OPTIONS=8 thrust is thrust, got {thrust}"
+    );
+}
+
+#[test]
+fn ardupilot_stops_on_a_partial_rate_mask_and_levels_after_guid_timeout() {
+    let mut copter = sitl(Personality::Ardupilot);
+    arm_and_climb(&mut copter, 5.0);
+    stream(&mut copter, &rates(0.2, 0.5, 128), 0.5);
+    let out = send(&mut copter, rates(0.2, 0.5, 128 | 4));
+    assert!(out.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(_))));
+    run(&mut copter, 3.0);
+    let roll = copter.sim().truth().attitude_unit().euler_angles().0;
+    assert!(roll.abs() < 0.05, "stopped and level, roll {roll}");
+    // A rate stream that stops: after GUID_TIMEOUT the vehicle is levelled.
+    stream(&mut copter, &rates(0.3, 0.5, 128), 0.6);
+    let timeout = copter.params.get("GUID_TIMEOUT");
+    run(&mut copter, timeout + 2.0);
+    let roll = copter.sim().truth().attitude_unit().euler_angles().0;
+    assert!(
+        roll.abs() < 0.05,
+        "levelled after GUID_TIMEOUT, roll {roll}"
+    );
+}
+
+#[test]
+fn injected_faults_refuse_modes_tip_the_vehicle_and_fail_a_motor() {
+    let refusing = Faults {
+        refuse_mode_changes: true,
+        ..Default::default()
+    };
+    let mut px4 = Sitl::new(SitlConfig {
+        faults: refusing,
+        ..Default::default()
+    })
+    .unwrap();
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(3.0, 0.0)),
+        MavResult::MAV_RESULT_DENIED
+    );
+
+    let tipping = Faults {
+        tip_at_s: Some(11.0),
+        ..Default::default()
+    };
+    let mut px4 = Sitl::new(SitlConfig {
+        faults: tipping,
+        ..Default::default()
+    })
+    .unwrap();
+    arm_and_climb(&mut px4, 10.0);
+    let mut worst: f64 = 0.0;
+    for _ in 0..150 {
+        run(&mut px4, 0.01);
+        worst = worst.max(px4.sim().truth().attitude_unit().euler_angles().0.abs());
+    }
+    assert!(
+        worst > 45f64.to_radians(),
+        "worst roll {} deg",
+        worst.to_degrees()
+    );
+
+    let broken = Faults {
+        motor_failure: Some(faults::MotorFailure {
+            at_s: 0.0,
+            motor: 1,
+            thrust_fraction: 0.2,
+        }),
+        ..Default::default()
+    };
+    let mut px4 = Sitl::new(SitlConfig {
+        faults: broken,
+        ..Default::default()
+    })
+    .unwrap();
+    run(&mut px4, 2.5);
+    assert_eq!(
+        command(
+            &mut px4,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_DENIED
+    );
+}
+
+#[test]
+fn wind_reaches_the_vehicle_through_the_sitl() {
+    let config = SitlConfig {
+        sim: SimConfig {
+            wind: WindConfig {
+                steady_ned_m_s: [0.0, 4.0, 0.0],
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut px4 = Sitl::new(config).unwrap();
+    arm_and_climb(&mut px4, 5.0);
+    let roll = px4.sim().truth().attitude_unit().euler_angles().0;
+    assert!(roll < -0.02, "leans into an easterly wind: roll {roll}");
+}
