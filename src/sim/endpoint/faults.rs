@@ -102,3 +102,30 @@ impl Faults {
         self.motor_failure.is_none_or(|f| now_s < f.at_s)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_faults_file_reads_as_the_help_text_says() {
+        let text = "packet_loss = 0.2\nlatency_ms = 200\n[motor_failure]\nat_s = 30\nmotor = 2\nthrust_fraction = 0.5\n";
+        let faults: Faults = toml::from_str(text).unwrap();
+        assert_eq!(faults.packet_loss, 0.2);
+        assert_eq!(faults.motor_failure.unwrap().motor, 2);
+        faults.validate().unwrap();
+        assert!(
+            toml::from_str::<Faults>("packet_los = 0.2").is_err(),
+            "a misspelt key is an error"
+        );
+        let bad = Faults {
+            motor_failure: Some(MotorFailure {
+                at_s: 0.0,
+                motor: 5,
+                thrust_fraction: 0.5,
+            }),
+            ..Default::default()
+        };
+        assert!(matches!(bad.validate(), Err(FaultError::Motor { .. })));
+    }
+}

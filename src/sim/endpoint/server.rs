@@ -145,8 +145,11 @@ pub async fn serve(
             }
         }
         let errors = decode_errors(&decoder.stats());
-        sitl.count_decode_errors(errors - reported_errors);
-        reported_errors = errors;
+        if errors > reported_errors {
+            tracing::warn!(target: "sitl", new = errors - reported_errors, total = errors, "undecodable frames received (bad CRC, unknown id or malformed); counted in SYS_STATUS.errors_comm");
+            sitl.count_decode_errors(errors - reported_errors);
+            reported_errors = errors;
+        }
 
         sitl.advance(SLICE_S)?;
 

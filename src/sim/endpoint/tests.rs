@@ -5,6 +5,7 @@ use mavlink::{MavHeader, MavlinkVersion};
 
 use super::*;
 use crate::sim::environment::WindConfig;
+use nalgebra::Vector3;
 
 const GCS: MavHeader = MavHeader {
     system_id: 255,
@@ -454,4 +455,88 @@ fn wind_reaches_the_vehicle_through_the_sitl() {
     arm_and_climb(&mut px4, 5.0);
     let roll = px4.sim().truth().attitude_unit().euler_angles().0;
     assert!(roll < -0.02, "leans into an easterly wind: roll {roll}");
+}
+
+#[test]
+fn px4_offboard_flies_to_a_local_ned_position_target() {
+    let mut px4 = sitl(Personality::Px4);
+    arm_and_climb(&mut px4, 5.0);
+    let target = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        x: 3.0,
+        y: -2.0,
+        z: -6.0,
+        type_mask: PositionTargetTypemask::from_bits_truncate(0b1111_1111_1000), // position only, yaw ignored
+        target_system: 1,
+        target_component: 1,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..Default::default()
+    });
+    stream(&mut px4, &target, 1.5);
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0)),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    stream(&mut px4, &target, 8.0);
+    let p = px4.sim().truth().position_ned_m;
+    assert!((p - Vector3::new(3.0, -2.0, -6.0)).norm() < 0.2, "at {p}");
+}
+
+#[test]
+fn position_targets_in_other_frames_are_refused_with_a_reason() {
+    let mut px4 = sitl(Personality::Px4);
+    let body = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        target_system: 1,
+        coordinate_frame: MavFrame::MAV_FRAME_BODY_FRD,
+        ..Default::default()
+    });
+    let out = send(&mut px4, body);
+    assert!(matches!(&out[..], [MavMessage::STATUSTEXT(_)]), "{out:?}");
+    assert!(
+        !px4.external.fresh(px4.time_s()),
+        "a refused setpoint is no proof of life"
+    );
+}
+
+#[test]
+fn ardupilot_mode_numbers_switch_modes_through_set_mode() {
+    let mut copter = sitl(Personality::Ardupilot);
+    #[allow(deprecated)]
+    let set_mode = |custom_mode| {
+        MavMessage::SET_MODE(SET_MODE_DATA {
+            custom_mode,
+            target_system: 1,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        })
+    };
+    for (number, mode) in [
+        (5, Mode::Hold),
+        (17, Mode::Brake),
+        (20, Mode::GuidedNoGps),
+        (9, Mode::Land),
+        (4, Mode::Guided),
+    ] {
+        let out = send(&mut copter, set_mode(number));
+        assert!(out.iter().any(|m| matches!(m, MavMessage::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)), "{number}: {out:?}");
+        assert_eq!(copter.mode(), mode);
+        assert_eq!(heartbeats(&out)[0].custom_mode, number);
+    }
+}
+
+#[test]
+fn command_int_is_handled_like_command_long() {
+    let mut px4 = sitl(Personality::Px4);
+    let out = send(
+        &mut px4,
+        MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            param1: 1.0,
+            param2: 3.0,
+            command: MavCmd::MAV_CMD_DO_SET_MODE,
+            target_system: 1,
+            target_component: 1,
+            frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..Default::default()
+        }),
+    );
+    assert!(out.iter().any(|m| matches!(m, MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_MODE && a.result == MavResult::MAV_RESULT_ACCEPTED)));
+    assert_eq!(px4.mode(), Mode::Position);
 }
