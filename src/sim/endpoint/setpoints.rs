@@ -20,30 +20,18 @@ const GUID_OPTIONS_THRUST: f64 = 8.0;
 /// Vertical-speed gain of ArduCopter's climb-rate interpretation [1/s].
 const CLIMB_RATE_GAIN: f64 = 3.0;
 
-/// The latest external setpoint, as received.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum External {
-    Rates {
-        rates_rad_s: Vector3<f64>,
-        thrust: f64,
-    },
-    Attitude {
-        attitude: UnitQuaternion<f64>,
-        thrust: f64,
-    },
-    Trajectory(TrajectorySetpoint),
-}
-
 /// Setpoint stream book-keeping.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(super) struct ExternalStream {
     last_s: Option<f64>,
     since_s: f64,
-    latest: Option<External>,
+    /// The latest setpoint as received: its thrust is the message's field (clamped to
+    /// 0..1), which ArduCopter may read as a climb rate when it is flown.
+    latest: Option<Setpoint>,
 }
 
 impl ExternalStream {
-    fn note(&mut self, now: f64, setpoint: External) {
+    fn note(&mut self, now: f64, setpoint: Setpoint) {
         if self.last_s.is_none_or(|last| now - last > STREAM_GAP_S) {
             self.since_s = now;
         }
@@ -77,7 +65,7 @@ impl Sitl {
         }
     }
 
-    fn take(&mut self, setpoint: External) {
+    fn take(&mut self, setpoint: Setpoint) {
         let now = self.sim.time_s();
         self.external.note(now, setpoint);
         if self.mode.follows_external_setpoints()
@@ -107,7 +95,7 @@ impl Sitl {
             AttMask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
         ]
         .map(|bit| mask.contains(bit));
-        let thrust = f64::from(sp.thrust);
+        let thrust = f64::from(sp.thrust).clamp(0.0, 1.0);
         let setpoint = if mask.contains(AttMask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE) {
             if self.config.personality == Personality::Ardupilot && rate_ignored.iter().any(|&i| i)
             {
@@ -128,7 +116,7 @@ impl Sitl {
                     f64::from(rates[i])
                 }
             });
-            External::Rates {
+            Setpoint::Rates {
                 rates_rad_s,
                 thrust,
             }
@@ -139,7 +127,7 @@ impl Sitl {
                 return self
                     .refuse_setpoint("SET_ATTITUDE_TARGET ignored: quaternion is not a rotation");
             }
-            External::Attitude {
+            Setpoint::Attitude {
                 attitude: UnitQuaternion::from_quaternion(q),
                 thrust,
             }
@@ -185,7 +173,7 @@ impl Sitl {
             return self
                 .refuse_setpoint(&format!("SET_POSITION_TARGET_LOCAL_NED ignored: {error}"));
         }
-        self.take(External::Trajectory(trajectory));
+        self.take(Setpoint::Trajectory(trajectory));
     }
 
     /// What the latest external setpoint asks of the cascade now.
@@ -203,23 +191,23 @@ impl Sitl {
             }
         };
         Some(match latest {
-            External::Trajectory(sp) => Setpoint::Trajectory(sp),
+            Setpoint::Trajectory(sp) => Setpoint::Trajectory(sp),
             // GUID_TIMEOUT: ArduCopter levels the vehicle and holds its height.
-            External::Rates { .. } | External::Attitude { .. } if timed_out => {
+            Setpoint::Rates { .. } | Setpoint::Attitude { .. } if timed_out => {
                 let yaw = self.sim.estimate().attitude.euler_angles().2;
                 Setpoint::Attitude {
                     attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
                     thrust: self.vertical_speed_thrust(0.0),
                 }
             }
-            External::Rates {
+            Setpoint::Rates {
                 rates_rad_s,
                 thrust,
             } => Setpoint::Rates {
                 rates_rad_s,
                 thrust: thrust_for(thrust, self),
             },
-            External::Attitude { attitude, thrust } => Setpoint::Attitude {
+            Setpoint::Attitude { attitude, thrust } => Setpoint::Attitude {
                 attitude,
                 thrust: thrust_for(thrust, self),
             },
