@@ -9,3 +9,4 @@ pub mod bench;
 pub mod dynamics;
 pub mod link;
 pub mod sim;
+pub mod telemetry;

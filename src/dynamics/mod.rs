@@ -8,7 +8,7 @@
 mod euler;
 mod rk4;
 
-pub use euler::{EulerState, YawUnwrapper};
+pub use euler::{EulerState, YawUnwrapper, wrap_pi};
 pub use rk4::{Integrable, euler_step, rk4_step};
 
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};

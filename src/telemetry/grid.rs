@@ -1,0 +1,409 @@
+//! Resampling onto the model grid.
+
+use std::collections::VecDeque;
+
+use mavlink::dialects::common::MavMessage;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use super::stats::SourceStats;
+use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
+
+/// The three streams a grid point needs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// Attitude and body rates: ATTITUDE_QUATERNION, ATTITUDE or ODOMETRY.
+    Attitude,
+    /// Position and velocity: LOCAL_POSITION_NED or ODOMETRY.
+    Position,
+    /// The rates and thrust the autopilot applied: ATTITUDE_TARGET.
+    Action,
+}
+
+/// The action of the paper: body-rate setpoint [rad/s] and collective thrust (0..1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Action {
+    pub rates_rad_s: Vector3<f64>,
+    pub thrust: f64,
+}
+
+/// One point of the model grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Vehicle time [s].
+    pub time_s: f64,
+    pub state: EulerState,
+    pub action: Action,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GridPoint {
+    Sample(Sample),
+    /// No sample at `time_s`: `missing` had nothing close enough on both sides.
+    Gap {
+        time_s: f64,
+        missing: Source,
+    },
+    /// The vehicle's clock jumped back (the autopilot rebooted); the grid restarts.
+    ClockReset {
+        time_s: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Timed<T> {
+    t: f64,
+    value: T,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Attitude {
+    q: UnitQuaternion<f64>,
+    rates: Vector3<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Position {
+    position: Vector3<f64>,
+    velocity_ned: Vector3<f64>,
+}
+
+/// A clock that goes back more than this is a reboot, not reordering [s].
+const REBOOT_JUMP_S: f64 = 1.0;
+
+/// Turns messages into grid points at `rate_hz` on the vehicle's clock.
+#[derive(Debug, Clone)]
+pub struct Resampler {
+    period_s: f64,
+    max_gap_s: f64,
+    attitude: VecDeque<Timed<Attitude>>,
+    position: VecDeque<Timed<Position>>,
+    action: VecDeque<Timed<Action>>,
+    next_s: Option<f64>,
+    unwrapper: YawUnwrapper,
+    stats: [SourceStats; 3],
+    gaps: u64,
+    resets: u64,
+}
+
+impl Resampler {
+    /// A grid at `rate_hz` (> 0). Samples further apart than three grid periods (at least
+    /// 0.2 s) are not interpolated across: the grid gets a gap there.
+    pub fn new(rate_hz: f64) -> Self {
+        let period_s = 1.0 / rate_hz;
+        Self {
+            period_s,
+            max_gap_s: (3.0 * period_s).max(0.2),
+            attitude: VecDeque::new(),
+            position: VecDeque::new(),
+            action: VecDeque::new(),
+            next_s: None,
+            unwrapper: YawUnwrapper::default(),
+            stats: [SourceStats::default(); 3],
+            gaps: 0,
+            resets: 0,
+        }
+    }
+
+    pub fn stats(&self, source: Source) -> SourceStats {
+        self.stats[source as usize]
+    }
+
+    pub fn gaps(&self) -> u64 {
+        self.gaps
+    }
+
+    pub fn clock_resets(&self) -> u64 {
+        self.resets
+    }
+
+    /// Takes one message; returns the grid points it completed.
+    pub fn push(&mut self, message: &MavMessage) -> Vec<GridPoint> {
+        let mut out = Vec::new();
+        match message {
+            MavMessage::ATTITUDE_QUATERNION(a) => {
+                let q = UnitQuaternion::from_quaternion(Quaternion::new(
+                    f64::from(a.q1),
+                    f64::from(a.q2),
+                    f64::from(a.q3),
+                    f64::from(a.q4),
+                ));
+                let rates = Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast();
+                self.insert_attitude(ms(a.time_boot_ms), Attitude { q, rates }, &mut out);
+            }
+            MavMessage::ATTITUDE(a) => {
+                let q = UnitQuaternion::from_euler_angles(
+                    f64::from(a.roll),
+                    f64::from(a.pitch),
+                    f64::from(a.yaw),
+                );
+                let rates = Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast();
+                self.insert_attitude(ms(a.time_boot_ms), Attitude { q, rates }, &mut out);
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                let value = Position {
+                    position: Vector3::new(p.x, p.y, p.z).cast(),
+                    velocity_ned: Vector3::new(p.vx, p.vy, p.vz).cast(),
+                };
+                self.insert_position(ms(p.time_boot_ms), value, &mut out);
+            }
+            MavMessage::ODOMETRY(o) => {
+                let t = o.time_usec as f64 * 1e-6;
+                let [w, x, y, z] = o.q.map(f64::from);
+                let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+                let rates = Vector3::new(o.rollspeed, o.pitchspeed, o.yawspeed).cast();
+                // PX4 sends ODOMETRY velocity in the child (body) frame.
+                let velocity_ned = q * Vector3::new(o.vx, o.vy, o.vz).cast();
+                self.insert_attitude(t, Attitude { q, rates }, &mut out);
+                self.insert_position(
+                    t,
+                    Position {
+                        position: Vector3::new(o.x, o.y, o.z).cast(),
+                        velocity_ned,
+                    },
+                    &mut out,
+                );
+            }
+            MavMessage::ATTITUDE_TARGET(a) => {
+                let action = Action {
+                    rates_rad_s: Vector3::new(a.body_roll_rate, a.body_pitch_rate, a.body_yaw_rate)
+                        .cast(),
+                    thrust: f64::from(a.thrust),
+                };
+                self.check_clock(ms(a.time_boot_ms), &mut out);
+                insert(
+                    &mut self.action,
+                    &mut self.stats[Source::Action as usize],
+                    ms(a.time_boot_ms),
+                    action,
+                );
+            }
+            _ => return out,
+        }
+        self.emit(&mut out);
+        out
+    }
+
+    fn insert_attitude(&mut self, t: f64, value: Attitude, out: &mut Vec<GridPoint>) {
+        self.check_clock(t, out);
+        insert(
+            &mut self.attitude,
+            &mut self.stats[Source::Attitude as usize],
+            t,
+            value,
+        );
+    }
+
+    fn insert_position(&mut self, t: f64, value: Position, out: &mut Vec<GridPoint>) {
+        self.check_clock(t, out);
+        insert(
+            &mut self.position,
+            &mut self.stats[Source::Position as usize],
+            t,
+            value,
+        );
+    }
+
+    /// A reboot restarts the vehicle clock: drop the history and start a new grid.
+    fn check_clock(&mut self, t: f64, out: &mut Vec<GridPoint>) {
+        let latest = [
+            self.attitude.back().map(|s| s.t),
+            self.position.back().map(|s| s.t),
+            self.action.back().map(|s| s.t),
+        ]
+        .into_iter()
+        .flatten()
+        .fold(f64::NEG_INFINITY, f64::max);
+        if t < latest - REBOOT_JUMP_S {
+            self.attitude.clear();
+            self.position.clear();
+            self.action.clear();
+            self.next_s = None;
+            self.unwrapper = YawUnwrapper::default();
+            self.resets += 1;
+            out.push(GridPoint::ClockReset { time_s: t });
+        }
+    }
+
+    fn latest(&self) -> [Option<f64>; 3] {
+        [
+            self.attitude.back().map(|s| s.t),
+            self.position.back().map(|s| s.t),
+            self.action.back().map(|s| s.t),
+        ]
+    }
+
+    fn emit(&mut self, out: &mut Vec<GridPoint>) {
+        let latest = self.latest();
+        let Some(clock) = latest.iter().flatten().copied().reduce(f64::max) else {
+            return;
+        };
+        let next = match self.next_s {
+            Some(next) => next,
+            None => {
+                // Start once every source has spoken, on a multiple of the period.
+                let Some(start) = latest
+                    .iter()
+                    .copied()
+                    .collect::<Option<Vec<f64>>>()
+                    .and_then(|t| t.into_iter().reduce(f64::max))
+                else {
+                    return;
+                };
+                (start / self.period_s).ceil() * self.period_s
+            }
+        };
+        let mut t = next;
+        loop {
+            let attitude = bracket(&self.attitude, t, self.max_gap_s);
+            let position = bracket(&self.position, t, self.max_gap_s);
+            let action = hold(&self.action, t, self.max_gap_s);
+            let sources = [Source::Attitude, Source::Position, Source::Action];
+            match (attitude, position, action) {
+                (Lookup::Found(attitude), Lookup::Found(position), Lookup::Found(action)) => {
+                    let rigid = RigidBodyState {
+                        position_ned_m: position.position,
+                        velocity_body_m_s: attitude
+                            .q
+                            .inverse_transform_vector(&position.velocity_ned),
+                        attitude: *attitude.q.quaternion(),
+                        rates_body_rad_s: attitude.rates,
+                    };
+                    let state = EulerState::from_rigid_body(&rigid, &mut self.unwrapper);
+                    out.push(GridPoint::Sample(Sample {
+                        time_s: t,
+                        state,
+                        action,
+                    }));
+                }
+                (a, p, u) => {
+                    let kinds = [a.kind(), p.kind(), u.kind()];
+                    // A source that has a hole around t, or one that has gone quiet while the
+                    // others carried the clock on, makes a gap; otherwise wait for more data.
+                    let missing = kinds.iter().position(|k| *k == Kind::Missing).or_else(|| {
+                        (clock - t > self.max_gap_s)
+                            .then(|| kinds.iter().position(|k| *k == Kind::NotYet))
+                            .flatten()
+                    });
+                    let Some(index) = missing else { break };
+                    out.push(GridPoint::Gap {
+                        time_s: t,
+                        missing: sources[index],
+                    });
+                    self.gaps += 1;
+                }
+            }
+            t += self.period_s;
+        }
+        self.next_s = Some(t);
+        let keep_from = t - 2.0 * self.max_gap_s;
+        prune(&mut self.attitude, keep_from);
+        prune(&mut self.position, keep_from);
+        prune(&mut self.action, keep_from);
+    }
+}
+
+fn ms(time_boot_ms: u32) -> f64 {
+    f64::from(time_boot_ms) * 1e-3
+}
+
+/// Appends a sample; repeats and reordered samples of the same source are dropped.
+fn insert<T>(history: &mut VecDeque<Timed<T>>, stats: &mut SourceStats, t: f64, value: T) {
+    match history.back() {
+        Some(last) if t <= last.t => {}
+        Some(last) => {
+            stats.record_interval(t - last.t);
+            history.push_back(Timed { t, value });
+        }
+        None => {
+            stats.record_first();
+            history.push_back(Timed { t, value });
+        }
+    }
+}
+
+fn prune<T>(history: &mut VecDeque<Timed<T>>, keep_from: f64) {
+    while history.len() > 2 && history[1].t < keep_from {
+        history.pop_front();
+    }
+}
+
+enum Lookup<T> {
+    Found(T),
+    /// The samples around t are too far apart.
+    Missing,
+    /// Nothing at or after t yet.
+    NotYet,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Found,
+    Missing,
+    NotYet,
+}
+
+impl<T> Lookup<T> {
+    fn kind(&self) -> Kind {
+        match self {
+            Self::Found(_) => Kind::Found,
+            Self::Missing => Kind::Missing,
+            Self::NotYet => Kind::NotYet,
+        }
+    }
+}
+
+trait Interpolate: Copy {
+    fn lerp(&self, other: &Self, s: f64) -> Self;
+}
+
+impl Interpolate for Attitude {
+    fn lerp(&self, other: &Self, s: f64) -> Self {
+        Self {
+            q: self.q.slerp(&other.q, s),
+            rates: self.rates.lerp(&other.rates, s),
+        }
+    }
+}
+
+impl Interpolate for Position {
+    fn lerp(&self, other: &Self, s: f64) -> Self {
+        Self {
+            position: self.position.lerp(&other.position, s),
+            velocity_ned: self.velocity_ned.lerp(&other.velocity_ned, s),
+        }
+    }
+}
+
+/// Linear interpolation between the samples either side of `t`.
+fn bracket<T: Interpolate>(history: &VecDeque<Timed<T>>, t: f64, max_gap_s: f64) -> Lookup<T> {
+    let Some(after) = history.iter().position(|s| s.t >= t) else {
+        return Lookup::NotYet;
+    };
+    let b = &history[after];
+    if b.t == t {
+        return Lookup::Found(b.value);
+    }
+    let Some(a) = after.checked_sub(1).map(|i| &history[i]) else {
+        return Lookup::Missing;
+    };
+    if b.t - a.t > max_gap_s {
+        return Lookup::Missing;
+    }
+    Lookup::Found(a.value.lerp(&b.value, (t - a.t) / (b.t - a.t)))
+}
+
+/// Zero-order hold: the action in force at `t` is the last one reported at or before it,
+/// and only if a later report shows the stream was alive.
+fn hold(history: &VecDeque<Timed<Action>>, t: f64, max_gap_s: f64) -> Lookup<Action> {
+    let Some(after) = history.iter().position(|s| s.t >= t) else {
+        return Lookup::NotYet;
+    };
+    if history[after].t == t {
+        return Lookup::Found(history[after].value);
+    }
+    match after.checked_sub(1).map(|i| &history[i]) {
+        Some(a) if history[after].t - a.t <= max_gap_s => Lookup::Found(a.value),
+        _ => Lookup::Missing,
+    }
+}

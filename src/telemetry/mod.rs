@@ -1,0 +1,15 @@
+//! Telemetry to model inputs: MAVLink messages become the paper's 12-D state and the
+//! applied action on a fixed grid of the vehicle's clock, interpolated between samples,
+//! with explicit gaps where samples are missing, and statistics of rate, jitter and
+//! dropouts per source.
+//!
+//! Pure: it reads message timestamps, never a clock.
+
+mod grid;
+mod stats;
+
+pub use grid::{Action, GridPoint, Resampler, Sample, Source};
+pub use stats::SourceStats;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,195 @@
+use mavlink::dialects::common::*;
+
+use super::*;
+use crate::dynamics::wrap_pi;
+
+fn attitude(ms: u32, roll: f32, yaw: f32) -> MavMessage {
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms: ms,
+        roll,
+        yaw,
+        rollspeed: 0.1,
+        ..Default::default()
+    })
+}
+
+fn position(ms: u32, x: f32, vx: f32) -> MavMessage {
+    MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        time_boot_ms: ms,
+        x,
+        vx,
+        z: -5.0,
+        ..Default::default()
+    })
+}
+
+fn target(ms: u32, thrust: f32) -> MavMessage {
+    MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
+        time_boot_ms: ms,
+        thrust,
+        body_roll_rate: 0.2,
+        ..Default::default()
+    })
+}
+
+fn samples(points: &[GridPoint]) -> Vec<Sample> {
+    points
+        .iter()
+        .filter_map(|p| {
+            if let GridPoint::Sample(s) = p {
+                Some(*s)
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+/// 50 Hz attitude, 30 Hz position, 50 Hz targets, moving north at 2 m/s.
+fn flight(
+    resampler: &mut Resampler,
+    from_ms: u32,
+    to_ms: u32,
+    skip: impl Fn(u32) -> bool,
+) -> Vec<GridPoint> {
+    let mut out = Vec::new();
+    for ms in from_ms..to_ms {
+        if skip(ms) {
+            continue;
+        }
+        let t = ms as f32 / 1000.0;
+        if ms % 20 == 0 {
+            out.extend(resampler.push(&attitude(ms, 0.1, 0.0)));
+            out.extend(resampler.push(&target(ms, 0.5)));
+        }
+        if ms % 33 == 0 {
+            out.extend(resampler.push(&position(ms, 2.0 * t, 2.0)));
+        }
+    }
+    out
+}
+
+#[test]
+fn samples_land_on_the_grid_and_interpolate_position() {
+    let mut resampler = Resampler::new(20.0);
+    let points = flight(&mut resampler, 0, 2000, |_| false);
+    let grid = samples(&points);
+    assert!(grid.len() >= 37, "{} samples", grid.len());
+    for pair in grid.windows(2) {
+        assert!((pair[1].time_s - pair[0].time_s - 0.05).abs() < 1e-9);
+    }
+    for s in &grid {
+        assert!(
+            (s.state.position_ned_m.x - 2.0 * s.time_s).abs() < 1e-3,
+            "interpolated x at {}",
+            s.time_s
+        );
+        assert!((s.state.euler_rad.x - 0.1).abs() < 1e-6);
+        assert_eq!(s.action.thrust, 0.5);
+        // NED velocity north seen from a rolled body: still 2 m/s forward.
+        assert!((s.state.velocity_body_m_s.x - 2.0).abs() < 1e-3);
+    }
+    let stats = resampler.stats(Source::Position);
+    assert!((stats.rate_hz - 1000.0 / 33.0).abs() < 0.5, "{stats:?}");
+}
+
+#[test]
+fn missing_samples_become_explicit_gaps_not_interpolation() {
+    let mut resampler = Resampler::new(20.0);
+    // Position drops out between 1.0 s and 1.6 s.
+    let points = flight(&mut resampler, 0, 3000, |ms| {
+        (1000..1600).contains(&ms) && ms % 33 == 0
+    });
+    let gaps: Vec<_> = points
+        .iter()
+        .filter(|p| {
+            matches!(
+                p,
+                GridPoint::Gap {
+                    missing: Source::Position,
+                    ..
+                }
+            )
+        })
+        .collect();
+    assert!(
+        !gaps.is_empty(),
+        "a 0.6 s hole in position must show as gaps"
+    );
+    assert!(resampler.stats(Source::Position).dropouts >= 1);
+    // And the grid goes on afterwards.
+    assert!(samples(&points).iter().any(|s| s.time_s > 2.0));
+}
+
+#[test]
+fn a_source_that_goes_quiet_does_not_stall_the_grid() {
+    let mut resampler = Resampler::new(20.0);
+    let points = flight(&mut resampler, 0, 1000, |_| false);
+    assert!(!samples(&points).is_empty());
+    // Targets stop; attitude and position go on for a second.
+    let mut out = Vec::new();
+    for ms in (1000..2000).step_by(20) {
+        out.extend(resampler.push(&attitude(ms, 0.1, 0.0)));
+        out.extend(resampler.push(&position(ms, 0.0, 0.0)));
+    }
+    assert!(
+        out.iter()
+            .filter(|p| matches!(
+                p,
+                GridPoint::Gap {
+                    missing: Source::Action,
+                    ..
+                }
+            ))
+            .count()
+            >= 10
+    );
+}
+
+#[test]
+fn yaw_is_unwrapped_across_the_pi_boundary() {
+    let mut resampler = Resampler::new(20.0);
+    let mut out = Vec::new();
+    for i in 0..100u32 {
+        let ms = i * 20;
+        let yaw = wrap_pi(3.0 + 0.02 * i as f64) as f32;
+        out.extend(resampler.push(&attitude(ms, 0.0, yaw)));
+        out.extend(resampler.push(&target(ms, 0.5)));
+        out.extend(resampler.push(&position(ms, 0.0, 0.0)));
+    }
+    let yaws: Vec<f64> = samples(&out).iter().map(|s| s.state.euler_rad.z).collect();
+    assert!(yaws.last().unwrap() > &std::f64::consts::PI, "{yaws:?}");
+    for pair in yaws.windows(2) {
+        assert!((pair[1] - pair[0]).abs() < 0.1);
+    }
+}
+
+#[test]
+fn a_reboot_resets_the_grid() {
+    let mut resampler = Resampler::new(20.0);
+    flight(&mut resampler, 10_000, 11_000, |_| false);
+    let points = flight(&mut resampler, 0, 1000, |_| false);
+    assert!(matches!(points.first(), Some(GridPoint::ClockReset { .. })));
+    assert_eq!(resampler.clock_resets(), 1);
+    assert!(samples(&points).iter().all(|s| s.time_s < 1.0));
+}
+
+#[test]
+fn odometry_alone_provides_attitude_and_position() {
+    let mut resampler = Resampler::new(20.0);
+    let mut out = Vec::new();
+    for i in 0..40u32 {
+        let ms = i * 20;
+        out.extend(resampler.push(&MavMessage::ODOMETRY(ODOMETRY_DATA {
+            time_usec: u64::from(ms) * 1000,
+            q: [1.0, 0.0, 0.0, 0.0],
+            vx: 1.5,
+            x: 1.5 * ms as f32 / 1000.0,
+            ..Default::default()
+        })));
+        out.extend(resampler.push(&target(ms, 0.4)));
+    }
+    let grid = samples(&out);
+    assert!(grid.len() >= 15, "{} samples in 0.8 s at 20 Hz", grid.len());
+    assert!((grid[5].state.velocity_body_m_s.x - 1.5).abs() < 1e-6);
+}
