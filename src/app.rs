@@ -12,7 +12,7 @@ use crate::bench;
 use crate::link::Address;
 use crate::link::transport::Transport;
 use crate::sim::endpoint::server::{Pacing, ServeOptions, serve};
-use crate::sim::endpoint::{Faults, Personality, Sitl, SitlConfig};
+use crate::sim::endpoint::{Faults, Flavour, Sitl, SitlConfig};
 use crate::sim::environment::WindConfig;
 use crate::sim::mission::{DemoPlan, FlightReport, fly_demo};
 use crate::sim::{Sim, SimConfig};
@@ -46,8 +46,8 @@ pub struct SimArgs {
     #[arg(long, default_value = "udpin:127.0.0.1:14540", value_name = "ADDR")]
     pub listen: String,
     /// The autopilot to impersonate.
-    #[arg(long, value_enum, default_value_t = Personality::Px4)]
-    pub autopilot: Personality,
+    #[arg(long, value_enum, default_value_t = Flavour::Px4)]
+    pub autopilot: Flavour,
     /// Vehicle seconds per wall second (1 = real time).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -336,7 +336,7 @@ fn run_sim(args: &SimArgs) -> Result<(), Failure> {
         };
         println!("falcon-companion sim: {} SITL listening on {shown} (system {}, speed {}x, seed {})", args.autopilot, config.system_id, args.speed, args.seed);
         std::io::stdout().flush().context("stdout").map_err(Failure::runtime)?;
-        let options = ServeOptions { pacing: Pacing::RealTime { speed: args.speed }, record: args.record.clone(), duration_s: args.duration, seed: args.seed };
+        let options = ServeOptions { pacing: Pacing::RealTime { speed: args.speed }, record: args.record.clone(), duration_s: args.duration, seed: args.seed, truth: None };
         let summary = serve(sitl, transport, options, shutdown_signal()).await.map_err(|e| Failure::runtime(e.into()))?;
         if args.json {
             println!("{}", serde_json::to_string(&summary).expect("summary serialises"));

@@ -5,8 +5,10 @@
 //! and returns values; I/O lives at the edges ([`app`], and the link once it exists).
 
 pub mod app;
+pub mod autopilot;
 pub mod bench;
 pub mod dynamics;
 pub mod link;
+pub mod safety;
 pub mod sim;
 pub mod telemetry;

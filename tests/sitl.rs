@@ -160,6 +160,7 @@ async fn serve_on(
         record: None,
         duration_s: None,
         seed: 0,
+        truth: None,
     };
     let sitl = Sitl::new(SitlConfig::default()).unwrap();
     let task = tokio::spawn(async move {

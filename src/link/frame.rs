@@ -252,3 +252,83 @@ mod tests {
         assert_eq!(decoder.stats().unknown_message, 1);
     }
 }
+
+/// MAVLink 2 message signing with a shared 32-byte key.
+pub struct Signer {
+    data: mavlink::SigningData,
+    allow_unsigned: bool,
+}
+
+impl std::fmt::Debug for Signer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Signer { key: <secret> }")
+    }
+}
+
+impl Signer {
+    /// Signs what we send; accepts unsigned frames only when `allow_unsigned` (an autopilot
+    /// that has not been given the key yet).
+    pub fn new(key: [u8; 32], link_id: u8, allow_unsigned: bool) -> Self {
+        Self {
+            data: mavlink::SigningData::from_config(mavlink::SigningConfig::new(
+                key,
+                link_id,
+                true,
+                allow_unsigned,
+            )),
+            allow_unsigned,
+        }
+    }
+
+    /// Serialises and signs `message` (always MAVLink 2).
+    pub fn encode(&self, header: MavHeader, message: &MavMessage) -> Vec<u8> {
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message_for_signing(header, message);
+        self.data.sign_message(&mut raw);
+        raw.raw_bytes().to_vec()
+    }
+
+    /// Whether a received frame passes the signature check.
+    pub fn verify(&self, frame: &Frame) -> bool {
+        if frame.version == MavlinkVersion::V1 {
+            // MAVLink 1 cannot be signed.
+            return self.allow_unsigned;
+        }
+        let mut raw = MAVLinkV2MessageRaw::new();
+        let len = frame.raw.len().min(raw.as_mut_slice().len());
+        raw.as_mut_slice()[..len].copy_from_slice(&frame.raw[..len]);
+        self.data.verify_signature(&raw)
+    }
+}
+
+#[cfg(test)]
+mod signing_tests {
+    use super::*;
+
+    fn decode_one(bytes: &[u8]) -> Frame {
+        let mut decoder = Decoder::default();
+        decoder.push(bytes);
+        decoder.next_frame().expect("a frame")
+    }
+
+    #[test]
+    fn signed_frames_verify_with_the_key_and_fail_without_it() {
+        let ours = Signer::new([7; 32], 1, false);
+        let theirs = Signer::new([9; 32], 1, false);
+        let message = MavMessage::HEARTBEAT(Default::default());
+        let frame = decode_one(&ours.encode(
+            MavHeader {
+                system_id: 1,
+                component_id: 191,
+                sequence: 0,
+            },
+            &message,
+        ));
+        assert_eq!(frame.message, message);
+        assert!(ours.verify(&frame));
+        assert!(!theirs.verify(&frame));
+        let unsigned = decode_one(&encode(MavlinkVersion::V2, MavHeader::default(), &message));
+        assert!(!ours.verify(&unsigned));
+        assert!(Signer::new([7; 32], 1, true).verify(&unsigned));
+    }
+}

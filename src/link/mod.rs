@@ -2,9 +2,11 @@
 //! recording. It knows nothing of flight.
 
 pub mod address;
+pub mod connection;
 pub mod frame;
 pub mod tlog;
 pub mod transport;
 
 pub use address::{Address, AddressError};
-pub use frame::{DecodeStats, Decoder, Frame, encode};
+pub use connection::{Link, LinkConfig, LinkError, LinkStats};
+pub use frame::{DecodeStats, Decoder, Frame, Signer, encode};

@@ -7,7 +7,7 @@ use mavlink::dialects::common::{
 use nalgebra::Vector3;
 
 use super::telemetry::id;
-use super::{ESTIMATOR_INIT_S, Mode, Personality, Sitl, Task};
+use super::{ESTIMATOR_INIT_S, Flavour, Mode, Sitl, Task};
 
 /// COMPONENT_ARM_DISARM param2 that forces disarming in flight.
 const FORCE_MAGIC: f32 = 21196.0;
@@ -89,7 +89,7 @@ impl Sitl {
 
     fn arm(&mut self) -> MavResult {
         let now = self.sim.time_s();
-        let px4 = self.config.personality == Personality::Px4;
+        let px4 = self.config.personality == Flavour::Px4;
         if self.armed {
             return MavResult::MAV_RESULT_ACCEPTED;
         }
@@ -152,7 +152,7 @@ impl Sitl {
             return MavResult::MAV_RESULT_ACCEPTED;
         }
         if !self.sim.landed() && !forced {
-            let text = if self.config.personality == Personality::Px4 {
+            let text = if self.config.personality == Flavour::Px4 {
                 "Disarming denied: not landed"
             } else {
                 "Disarm: vehicle is flying"
@@ -185,9 +185,9 @@ impl Sitl {
             );
         }
         let altitude_m = match self.config.personality {
-            Personality::Px4 if param7.is_finite() && param7 > 0.0 => f64::from(param7),
-            Personality::Px4 => self.params.get("MIS_TAKEOFF_ALT"),
-            Personality::Ardupilot => {
+            Flavour::Px4 if param7.is_finite() && param7 > 0.0 => f64::from(param7),
+            Flavour::Px4 => self.params.get("MIS_TAKEOFF_ALT"),
+            Flavour::Ardupilot => {
                 if !matches!(self.mode, Mode::Guided) {
                     return self.refuse(
                         MavResult::MAV_RESULT_FAILED,
@@ -203,7 +203,7 @@ impl Sitl {
                 f64::from(param7)
             }
         };
-        if self.config.personality == Personality::Px4 {
+        if self.config.personality == Flavour::Px4 {
             self.enter(Mode::Takeoff);
         }
         self.start_climb(altitude_m);
@@ -222,7 +222,7 @@ impl Sitl {
 
     /// The checks both autopilots make before they change mode.
     pub(super) fn request_mode(&mut self, mode: Option<Mode>) -> MavResult {
-        let px4 = self.config.personality == Personality::Px4;
+        let px4 = self.config.personality == Flavour::Px4;
         let Some(mode) = mode.filter(|m| self.config.personality.custom_mode(*m).is_some()) else {
             return self.refuse(
                 MavResult::MAV_RESULT_DENIED,

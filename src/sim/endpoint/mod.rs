@@ -8,14 +8,13 @@
 
 mod commands;
 pub mod faults;
-pub mod modes;
 pub mod params;
 pub mod server;
 mod setpoints;
 pub mod telemetry;
 
+pub use crate::autopilot::{Flavour, Mode};
 pub use faults::Faults;
-pub use modes::{Mode, Personality};
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::{MavLandedState, MavMessage, MavSeverity, STATUSTEXT_DATA};
@@ -32,7 +31,7 @@ use telemetry::Streams;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SitlConfig {
     pub sim: SimConfig,
-    pub personality: Personality,
+    pub personality: Flavour,
     /// Our MAVLink system id. Default 1.
     pub system_id: u8,
     pub faults: Faults,
@@ -42,7 +41,7 @@ impl Default for SitlConfig {
     fn default() -> Self {
         Self {
             sim: SimConfig::default(),
-            personality: Personality::Px4,
+            personality: Flavour::Px4,
             system_id: 1,
             faults: Faults::default(),
         }
@@ -329,8 +328,8 @@ impl Sitl {
                 started_s,
             } => {
                 let speed = match self.config.personality {
-                    Personality::Px4 => self.params.get("MPC_TKO_SPEED"),
-                    Personality::Ardupilot => self.params.get("WPNAV_SPEED_UP") / 100.0,
+                    Flavour::Px4 => self.params.get("MPC_TKO_SPEED"),
+                    Flavour::Ardupilot => self.params.get("WPNAV_SPEED_UP") / 100.0,
                 };
                 let leg = crate::sim::mission::Move {
                     from_ned_m,
@@ -352,8 +351,8 @@ impl Sitl {
             }
             Task::Descend { north_m, east_m } => {
                 let speed = match self.config.personality {
-                    Personality::Px4 => self.params.get("MPC_LAND_SPEED"),
-                    Personality::Ardupilot => self.params.get("LAND_SPEED") / 100.0,
+                    Flavour::Px4 => self.params.get("MPC_LAND_SPEED"),
+                    Flavour::Ardupilot => self.params.get("LAND_SPEED") / 100.0,
                 };
                 Setpoint::Trajectory(TrajectorySetpoint {
                     position_ned_m: [Some(north_m), Some(east_m), None],
@@ -396,9 +395,9 @@ impl Sitl {
         }
         let since = *self.on_ground_since_s.get_or_insert(now);
         let limit = match (self.config.personality, self.task) {
-            (Personality::Px4, Task::Descend { .. }) => self.params.get("COM_DISARM_LAND"),
-            (Personality::Px4, _) => self.params.get("COM_DISARM_PRFLT"),
-            (Personality::Ardupilot, _) => self.params.get("DISARM_DELAY"),
+            (Flavour::Px4, Task::Descend { .. }) => self.params.get("COM_DISARM_LAND"),
+            (Flavour::Px4, _) => self.params.get("COM_DISARM_PRFLT"),
+            (Flavour::Ardupilot, _) => self.params.get("DISARM_DELAY"),
         };
         let taking_off = matches!(self.task, Task::Climb { .. } | Task::External);
         if limit > 0.0 && now - since >= limit && !taking_off {

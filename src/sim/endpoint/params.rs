@@ -3,7 +3,7 @@
 
 use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_VALUE_DATA};
 
-use super::modes::Personality;
+use crate::autopilot::Flavour;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Param {
@@ -76,15 +76,15 @@ pub enum ParamError {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Params {
-    personality: Personality,
+    personality: Flavour,
     entries: Vec<Param>,
 }
 
 impl Params {
-    pub fn new(personality: Personality) -> Self {
+    pub fn new(personality: Flavour) -> Self {
         let entries = match personality {
-            Personality::Px4 => PX4,
-            Personality::Ardupilot => ARDUPILOT,
+            Flavour::Px4 => PX4,
+            Flavour::Ardupilot => ARDUPILOT,
         };
         Self {
             personality,
@@ -157,16 +157,16 @@ impl Params {
 
 /// PX4 puts an integer's bytes into the float field (MAVLink's byte-wise encoding);
 /// ArduPilot casts it (C-cast encoding).
-fn encode(personality: Personality, integer: bool, value: f64) -> f32 {
+fn encode(personality: Flavour, integer: bool, value: f64) -> f32 {
     match (personality, integer) {
-        (Personality::Px4, true) => f32::from_bits((value as i32) as u32),
+        (Flavour::Px4, true) => f32::from_bits((value as i32) as u32),
         _ => value as f32,
     }
 }
 
-fn decode(personality: Personality, integer: bool, wire: f32) -> f64 {
+fn decode(personality: Flavour, integer: bool, wire: f32) -> f64 {
     match (personality, integer) {
-        (Personality::Px4, true) => f64::from(wire.to_bits() as i32),
+        (Flavour::Px4, true) => f64::from(wire.to_bits() as i32),
         _ => f64::from(wire),
     }
 }
@@ -177,14 +177,14 @@ mod tests {
 
     #[test]
     fn px4_integers_travel_bytewise_and_ardupilot_integers_as_floats() {
-        let px4 = Params::new(Personality::Px4);
+        let px4 = Params::new(Flavour::Px4);
         let Some(MavMessage::PARAM_VALUE(value)) =
             px4.value_message(px4.index_of("COM_OBL_RC_ACT").unwrap())
         else {
             panic!()
         };
         assert_eq!(value.param_value.to_bits(), 5);
-        let ardupilot = Params::new(Personality::Ardupilot);
+        let ardupilot = Params::new(Flavour::Ardupilot);
         let Some(MavMessage::PARAM_VALUE(value)) = ardupilot.value_message(0) else {
             panic!()
         };
@@ -194,7 +194,7 @@ mod tests {
 
     #[test]
     fn set_applies_in_range_values_and_refuses_others() {
-        let mut params = Params::new(Personality::Ardupilot);
+        let mut params = Params::new(Flavour::Ardupilot);
         params.set("GUID_OPTIONS", 8.0).unwrap();
         assert_eq!(params.get("GUID_OPTIONS"), 8.0);
         assert!(matches!(
@@ -205,7 +205,7 @@ mod tests {
             params.set("NO_SUCH", 1.0),
             Err(ParamError::Unknown(_))
         ));
-        let mut px4 = Params::new(Personality::Px4);
+        let mut px4 = Params::new(Flavour::Px4);
         px4.set("COM_OBL_RC_ACT", f32::from_bits(4)).unwrap();
         assert_eq!(px4.get("COM_OBL_RC_ACT"), 4.0);
     }

@@ -42,6 +42,16 @@ pub struct ServeOptions {
     pub duration_s: Option<f64>,
     /// Seeds the packet-loss draws.
     pub seed: u64,
+    /// Publishes the true state after every slice (for tests that check what a client
+    /// believes against what is).
+    pub truth: Option<tokio::sync::watch::Sender<Truth>>,
+}
+
+/// The simulator's true state at a vehicle time.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Truth {
+    pub time_s: f64,
+    pub state: crate::dynamics::RigidBodyState,
 }
 
 /// What a serving session did.
@@ -65,9 +75,10 @@ pub enum ServeError {
     },
 }
 
-/// Frames held back by the latency fault until their release time.
+/// Frames held back by the latency fault until their release time, on the vehicle clock
+/// (so a lockstep run with latency stays deterministic).
 struct Delayed {
-    due: Instant,
+    due_s: f64,
     bytes: Vec<u8>,
     datagram: bool,
 }
@@ -85,7 +96,7 @@ pub async fn serve(
     shutdown: impl Future<Output = ()>,
 ) -> Result<ServeSummary, ServeError> {
     let faults = sitl.config().faults;
-    let latency = Duration::from_secs_f64(faults.latency_ms / 1000.0);
+    let latency_s = faults.latency_ms / 1000.0;
     let mut tlog = match &options.record {
         Some(path) => Some(TlogWriter::create(path).map_err(|source| ServeError::Tlog {
             path: path.clone(),
@@ -123,13 +134,13 @@ pub async fn serve(
                 continue;
             }
             inbound.push_back(Delayed {
-                due: Instant::now() + latency,
+                due_s: sitl.time_s() + latency_s,
                 bytes: chunk.bytes,
                 datagram: chunk.datagram,
             });
         }
-        let now = Instant::now();
-        while inbound.front().is_some_and(|d| d.due <= now) {
+        let now = sitl.time_s();
+        while inbound.front().is_some_and(|d| d.due_s <= now) {
             let delayed = inbound.pop_front().expect("checked non-empty");
             decoder.push(&delayed.bytes);
             while let Some(frame) = decoder.next_frame() {
@@ -152,10 +163,14 @@ pub async fn serve(
         }
 
         sitl.advance(SLICE_S)?;
+        if let Some(truth) = &options.truth {
+            truth.send_replace(Truth {
+                time_s: sitl.time_s(),
+                state: *sitl.sim().truth(),
+            });
+        }
 
         let messages = sitl.take_outbox();
-        let produced = !messages.is_empty();
-        let mut batch = Vec::new();
         for message in messages {
             // MAVLink 1 cannot carry message ids above 255.
             let version = if peer_version == MavlinkVersion::V1
@@ -175,27 +190,26 @@ pub async fn serve(
                 summary.dropped_by_fault += 1;
                 continue;
             }
-            if handled.is_some() {
-                batch.extend(bytes);
-            } else {
-                outbound.push_back(Delayed {
-                    due: Instant::now() + latency,
-                    bytes,
-                    datagram: true,
-                });
-            }
+            outbound.push_back(Delayed {
+                due_s: sitl.time_s() + latency_s,
+                bytes,
+                datagram: true,
+            });
         }
-        let now = Instant::now();
-        while outbound.front().is_some_and(|d| d.due <= now) {
+        let now = sitl.time_s();
+        let mut batch = Vec::new();
+        while outbound.front().is_some_and(|d| d.due_s <= now) {
             let delayed = outbound.pop_front().expect("checked non-empty");
-            if !transport.try_send(delayed.bytes) {
+            if handled.is_some() {
+                batch.extend(delayed.bytes);
+            } else if !transport.try_send(delayed.bytes) {
                 tracing::debug!("outgoing queue full; frame dropped");
             }
         }
 
         match (speed, handled.as_mut()) {
             (_, Some(handled)) => {
-                if produced {
+                if !batch.is_empty() {
                     // One chunk per slice, so the peer knows when it has seen everything.
                     transport.try_send(batch);
                     tokio::select! {
@@ -251,6 +265,7 @@ pub fn in_process(sitl: Sitl, record: Option<PathBuf>, seed: u64) -> InProcess {
         record,
         duration_s: None,
         seed,
+        truth: None,
     };
     let task = tokio::spawn(serve(sitl, vehicle_end, options, std::future::pending()));
     InProcess {

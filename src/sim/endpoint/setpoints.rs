@@ -7,7 +7,7 @@ use mavlink::dialects::common::{
 };
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use super::{Mode, Personality, Sitl, Task};
+use super::{Flavour, Mode, Sitl, Task};
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
 use crate::sim::control::{Setpoint, TrajectorySetpoint};
 
@@ -58,8 +58,8 @@ impl Sitl {
     fn accepts_setpoints(&self, position: bool) -> bool {
         match self.config.personality {
             // PX4 takes them in any mode: they are also the proof of life OFFBOARD needs.
-            Personality::Px4 => true,
-            Personality::Ardupilot => {
+            Flavour::Px4 => true,
+            Flavour::Ardupilot => {
                 matches!(self.mode, Mode::Guided) || (!position && self.mode == Mode::GuidedNoGps)
             }
         }
@@ -97,8 +97,7 @@ impl Sitl {
         .map(|bit| mask.contains(bit));
         let thrust = f64::from(sp.thrust).clamp(0.0, 1.0);
         let setpoint = if mask.contains(AttMask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE) {
-            if self.config.personality == Personality::Ardupilot && rate_ignored.iter().any(|&i| i)
-            {
+            if self.config.personality == Flavour::Ardupilot && rate_ignored.iter().any(|&i| i) {
                 // ArduCopter needs all three rates; anything less makes it stop and hold.
                 let here = self.sim.estimate().position_ned_m;
                 let yaw = self.sim.estimate().attitude.euler_angles().2;
@@ -179,7 +178,7 @@ impl Sitl {
     /// What the latest external setpoint asks of the cascade now.
     pub(super) fn external_setpoint(&self, now: f64) -> Option<Setpoint> {
         let latest = self.external.latest?;
-        let ardupilot = self.config.personality == Personality::Ardupilot;
+        let ardupilot = self.config.personality == Flavour::Ardupilot;
         let climb_rate_thrust =
             ardupilot && self.params.get("GUID_OPTIONS") as u32 & GUID_OPTIONS_THRUST as u32 == 0;
         let timed_out = ardupilot && self.external.age(now) > self.params.get("GUID_TIMEOUT");
@@ -239,7 +238,7 @@ impl Sitl {
 
     /// PX4: OFFBOARD without a setpoint for COM_OF_LOSS_T does COM_OBL_RC_ACT.
     pub(super) fn check_setpoint_timeouts(&mut self, now: f64) {
-        if self.config.personality != Personality::Px4 || self.mode != Mode::Offboard {
+        if self.config.personality != Flavour::Px4 || self.mode != Mode::Offboard {
             return;
         }
         if self.external.age(now) <= self.params.get("COM_OF_LOSS_T") {

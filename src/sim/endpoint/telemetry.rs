@@ -5,7 +5,7 @@ use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
 use super::Sitl;
-use super::modes::Personality;
+use crate::autopilot::Flavour;
 
 /// Message ids the SITL can stream or send on request.
 pub mod id {
@@ -37,18 +37,18 @@ const STREAMABLE: [u32; 10] = [
 
 /// Default rates [Hz]: PX4's onboard-link set, and ArduCopter's modest SRn_ defaults
 /// (messages PX4 streams and ArduCopter does not are off until requested).
-fn default_rate_hz(personality: Personality, message_id: u32) -> f64 {
+fn default_rate_hz(personality: Flavour, message_id: u32) -> f64 {
     match (personality, message_id) {
         (_, id::HEARTBEAT) => 1.0,
-        (Personality::Px4, id::SYS_STATUS | id::SYSTEM_TIME | id::EXTENDED_SYS_STATE) => 1.0,
+        (Flavour::Px4, id::SYS_STATUS | id::SYSTEM_TIME | id::EXTENDED_SYS_STATE) => 1.0,
         (
-            Personality::Px4,
+            Flavour::Px4,
             id::ATTITUDE | id::ATTITUDE_QUATERNION | id::ATTITUDE_TARGET | id::HIGHRES_IMU,
         ) => 50.0,
-        (Personality::Px4, id::LOCAL_POSITION_NED | id::ODOMETRY) => 30.0,
-        (Personality::Ardupilot, id::SYS_STATUS | id::EXTENDED_SYS_STATE) => 2.0,
-        (Personality::Ardupilot, id::ATTITUDE) => 10.0,
-        (Personality::Ardupilot, id::LOCAL_POSITION_NED) => 4.0,
+        (Flavour::Px4, id::LOCAL_POSITION_NED | id::ODOMETRY) => 30.0,
+        (Flavour::Ardupilot, id::SYS_STATUS | id::EXTENDED_SYS_STATE) => 2.0,
+        (Flavour::Ardupilot, id::ATTITUDE) => 10.0,
+        (Flavour::Ardupilot, id::LOCAL_POSITION_NED) => 4.0,
         _ => 0.0,
     }
 }
@@ -64,7 +64,7 @@ struct Stream {
 /// The stream table, as SET_MESSAGE_INTERVAL changes it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Streams {
-    personality: Personality,
+    personality: Flavour,
     entries: Vec<Stream>,
 }
 
@@ -77,7 +77,7 @@ fn interval_for(rate_hz: f64) -> u64 {
 }
 
 impl Streams {
-    pub fn new(personality: Personality) -> Self {
+    pub fn new(personality: Flavour) -> Self {
         let entries = STREAMABLE
             .iter()
             .map(|&message_id| Stream {
@@ -278,10 +278,10 @@ impl Sitl {
             }
             id::AUTOPILOT_VERSION => {
                 let encoding = match self.config.personality {
-                    Personality::Px4 => {
+                    Flavour::Px4 => {
                         MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                     }
-                    Personality::Ardupilot => {
+                    Flavour::Ardupilot => {
                         MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
                     }
                 };
@@ -320,8 +320,8 @@ impl Sitl {
             custom_mode: self.config.personality.custom_mode(self.mode).unwrap_or(0),
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: match self.config.personality {
-                Personality::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
-                Personality::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                Flavour::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+                Flavour::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
             },
             base_mode,
             system_status: if self.armed {
@@ -340,7 +340,7 @@ mod tests {
 
     #[test]
     fn streams_run_at_their_interval_and_can_be_changed_or_stopped() {
-        let mut streams = Streams::new(Personality::Px4);
+        let mut streams = Streams::new(Flavour::Px4);
         let heartbeats = (0..3_000_000u64)
             .step_by(10_000)
             .filter(|&t| streams.due(t).contains(&id::HEARTBEAT))
@@ -356,7 +356,7 @@ mod tests {
 
     #[test]
     fn ardupilot_streams_no_odometry_until_asked() {
-        let mut streams = Streams::new(Personality::Ardupilot);
+        let mut streams = Streams::new(Flavour::Ardupilot);
         assert_eq!(streams.reported_interval_us(id::ODOMETRY), -1);
         streams.set_interval(id::ODOMETRY, 0.0, 0);
         assert_eq!(

@@ -13,7 +13,7 @@ const GCS: MavHeader = MavHeader {
     sequence: 0,
 };
 
-fn sitl(personality: Personality) -> Sitl {
+fn sitl(personality: Flavour) -> Sitl {
     Sitl::new(SitlConfig {
         personality,
         ..Default::default()
@@ -137,7 +137,7 @@ fn heartbeats(messages: &[MavMessage]) -> Vec<HEARTBEAT_DATA> {
 
 #[test]
 fn px4_heartbeat_says_px4_quadrotor_at_one_hertz() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     // One at boot, then one a second: t = 0, 1, 2, 3.
     let beats = heartbeats(&run(&mut px4, 3.5));
     assert_eq!(beats.len(), 4);
@@ -158,7 +158,7 @@ fn px4_heartbeat_says_px4_quadrotor_at_one_hertz() {
 
 #[test]
 fn arming_is_refused_until_the_estimator_has_converged() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     run(&mut px4, 0.5);
     let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     assert_eq!(
@@ -175,7 +175,7 @@ fn arming_is_refused_until_the_estimator_has_converged() {
 
 #[test]
 fn px4_takes_off_then_holds_and_refuses_to_disarm_in_the_air() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     arm_and_climb(&mut px4, 5.0);
     assert_eq!(px4.mode(), Mode::Hold);
     let disarm = [0.0; 7];
@@ -189,7 +189,7 @@ fn px4_takes_off_then_holds_and_refuses_to_disarm_in_the_air() {
 
 #[test]
 fn offboard_is_refused_without_a_prior_setpoint_stream() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     arm_and_climb(&mut px4, 5.0);
     assert_eq!(
         command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0)),
@@ -200,7 +200,7 @@ fn offboard_is_refused_without_a_prior_setpoint_stream() {
 
 #[test]
 fn offboard_follows_body_rates_and_falls_back_to_hold_when_the_stream_stops() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     arm_and_climb(&mut px4, 5.0);
     let hover = rates(0.0, 0.5, 128);
     stream(&mut px4, &hover, 1.5);
@@ -232,7 +232,7 @@ fn offboard_follows_body_rates_and_falls_back_to_hold_when_the_stream_stops() {
 
 #[test]
 fn every_command_gets_an_ack_even_unsupported_ones() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     assert_eq!(
         command(
             &mut px4,
@@ -255,7 +255,7 @@ fn every_command_gets_an_ack_even_unsupported_ones() {
 
 #[test]
 fn message_interval_changes_the_stream_rate() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     command(
         &mut px4,
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -281,7 +281,7 @@ fn message_interval_changes_the_stream_rate() {
 
 #[test]
 fn param_set_changes_behaviour_and_answers_with_param_value() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     let out = send(
         &mut px4,
         MavMessage::PARAM_SET(PARAM_SET_DATA {
@@ -306,7 +306,7 @@ fn param_set_changes_behaviour_and_answers_with_param_value() {
 
 #[test]
 fn messages_for_another_system_are_ignored() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     let out = send(
         &mut px4,
         MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
@@ -319,7 +319,7 @@ fn messages_for_another_system_are_ignored() {
 
 #[test]
 fn ardupilot_reads_thrust_as_climb_rate_unless_guid_options_says_otherwise() {
-    let mut copter = sitl(Personality::Ardupilot);
+    let mut copter = sitl(Flavour::Ardupilot);
     assert_eq!(
         heartbeats(&run(&mut copter, 1.0))[0].autopilot,
         MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -359,7 +359,7 @@ fn ardupilot_reads_thrust_as_climb_rate_unless_guid_options_says_otherwise() {
 
 #[test]
 fn ardupilot_stops_on_a_partial_rate_mask_and_levels_after_guid_timeout() {
-    let mut copter = sitl(Personality::Ardupilot);
+    let mut copter = sitl(Flavour::Ardupilot);
     arm_and_climb(&mut copter, 5.0);
     stream(&mut copter, &rates(0.2, 0.5, 128), 0.5);
     let out = send(&mut copter, rates(0.2, 0.5, 128 | 4));
@@ -459,7 +459,7 @@ fn wind_reaches_the_vehicle_through_the_sitl() {
 
 #[test]
 fn px4_offboard_flies_to_a_local_ned_position_target() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     arm_and_climb(&mut px4, 5.0);
     let target = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
         x: 3.0,
@@ -483,7 +483,7 @@ fn px4_offboard_flies_to_a_local_ned_position_target() {
 
 #[test]
 fn position_targets_in_other_frames_are_refused_with_a_reason() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     let body = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
         target_system: 1,
         coordinate_frame: MavFrame::MAV_FRAME_BODY_FRD,
@@ -499,7 +499,7 @@ fn position_targets_in_other_frames_are_refused_with_a_reason() {
 
 #[test]
 fn ardupilot_mode_numbers_switch_modes_through_set_mode() {
-    let mut copter = sitl(Personality::Ardupilot);
+    let mut copter = sitl(Flavour::Ardupilot);
     #[allow(deprecated)]
     let set_mode = |custom_mode| {
         MavMessage::SET_MODE(SET_MODE_DATA {
@@ -524,7 +524,7 @@ fn ardupilot_mode_numbers_switch_modes_through_set_mode() {
 
 #[test]
 fn command_int_is_handled_like_command_long() {
-    let mut px4 = sitl(Personality::Px4);
+    let mut px4 = sitl(Flavour::Px4);
     let out = send(
         &mut px4,
         MavMessage::COMMAND_INT(COMMAND_INT_DATA {

@@ -1,11 +1,12 @@
-//! Flight modes and their numbers on the wire, per autopilot personality.
+//! Flight modes and their numbers on the wire, per autopilot flavour. The daemon reads
+//! and requests modes with these; the built-in SITL serves them.
 
 use std::fmt;
 
-/// Which autopilot the SITL impersonates.
+/// Which autopilot is on the other end (or which one the SITL impersonates).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
-pub enum Personality {
+pub enum Flavour {
     /// PX4: MAV_AUTOPILOT_PX4, main/sub custom modes, OFFBOARD.
     #[default]
     Px4,
@@ -13,8 +14,8 @@ pub enum Personality {
     Ardupilot,
 }
 
-/// The modes the simulated autopilot can fly. Each has one number per personality; a mode
-/// a personality does not have is refused when asked for.
+/// The modes the simulated autopilot can fly. Each has one number per flavour; a mode
+/// a flavour does not have is refused when asked for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
     /// PX4 POSCTL / ArduCopter POSHOLD: hold position (no sticks).
@@ -73,7 +74,7 @@ fn px4_custom(main: u8, sub: u8) -> u32 {
     u32::from(main) << 16 | u32::from(sub) << 24
 }
 
-impl fmt::Display for Personality {
+impl fmt::Display for Flavour {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
             Self::Px4 => "PX4",
@@ -82,7 +83,7 @@ impl fmt::Display for Personality {
     }
 }
 
-impl Personality {
+impl Flavour {
     /// The mode a vehicle boots in.
     pub fn boot_mode(self) -> Mode {
         match self {
@@ -166,9 +167,10 @@ impl Mode {
     }
 }
 
-impl fmt::Display for Mode {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let name = match self {
+impl Mode {
+    /// The mode's name as ground stations show it.
+    pub fn name(self) -> &'static str {
+        match self {
             Self::Position => "POSITION",
             Self::Hold => "HOLD",
             Self::Brake => "BRAKE",
@@ -179,8 +181,13 @@ impl fmt::Display for Mode {
             Self::Guided => "GUIDED",
             Self::GuidedNoGps => "GUIDED_NOGPS",
             Self::Manual(_) => "MANUAL",
-        };
-        f.write_str(name)
+        }
+    }
+}
+
+impl fmt::Display for Mode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -190,17 +197,17 @@ mod tests {
 
     #[test]
     fn px4_offboard_and_hold_have_the_documented_numbers() {
-        assert_eq!(Personality::Px4.custom_mode(Mode::Offboard), Some(6 << 16));
+        assert_eq!(Flavour::Px4.custom_mode(Mode::Offboard), Some(6 << 16));
         assert_eq!(
-            Personality::Px4.custom_mode(Mode::Hold),
+            Flavour::Px4.custom_mode(Mode::Hold),
             Some(4 << 16 | 3 << 24)
         );
-        assert_eq!(Personality::Px4.requested_mode(4.0, 6.0), Some(Mode::Land));
+        assert_eq!(Flavour::Px4.requested_mode(4.0, 6.0), Some(Mode::Land));
     }
 
     #[test]
     fn every_mode_reads_back_from_its_own_custom_mode() {
-        for personality in [Personality::Px4, Personality::Ardupilot] {
+        for flavour in [Flavour::Px4, Flavour::Ardupilot] {
             for mode in [
                 Mode::Position,
                 Mode::Hold,
@@ -212,11 +219,11 @@ mod tests {
                 Mode::Guided,
                 Mode::GuidedNoGps,
             ] {
-                if let Some(custom) = personality.custom_mode(mode) {
+                if let Some(custom) = flavour.custom_mode(mode) {
                     assert_eq!(
-                        personality.mode_from_custom(custom),
+                        flavour.mode_from_custom(custom),
                         Some(mode),
-                        "{personality:?} {mode}"
+                        "{flavour:?} {mode}"
                     );
                 }
             }
@@ -226,9 +233,9 @@ mod tests {
     #[test]
     fn ardupilot_guided_nogps_is_twenty() {
         assert_eq!(
-            Personality::Ardupilot.requested_mode(20.0, 0.0),
+            Flavour::Ardupilot.requested_mode(20.0, 0.0),
             Some(Mode::GuidedNoGps)
         );
-        assert_eq!(Personality::Ardupilot.custom_mode(Mode::Offboard), None);
+        assert_eq!(Flavour::Ardupilot.custom_mode(Mode::Offboard), None);
     }
 }

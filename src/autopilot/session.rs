@@ -1,0 +1,676 @@
+//! A session with one autopilot over a [`Link`]: identify it, configure its streams, and
+//! run the flavour's procedures (arm, take off, enter and leave offboard) with ACKs,
+//! retries, timeouts and confirmation from the heartbeat, while telemetry keeps flowing
+//! into the model grid and an approved setpoint stream keeps going out.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use mavlink::dialects::common::{
+    COMMAND_LONG_DATA, MavCmd, MavMessage, MavParamType, MavResult, PARAM_REQUEST_READ_DATA,
+    PARAM_SET_DATA,
+};
+use tokio::time::Instant;
+
+use super::command::{CommandError, CommandTracker, Outcome};
+use super::{Flavour, IdentifyError, Mode, VehicleStatus};
+use crate::link::{Link, LinkError};
+use crate::safety::Approved;
+use crate::telemetry::{GridPoint, Resampler, Sample};
+
+/// How long a wait for the vehicle may take, on the wall clock.
+const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
+const PUMP_WAIT: Duration = Duration::from_millis(20);
+/// No heartbeat from the autopilot for this long means the link is down.
+pub const HEARTBEAT_LOSS: Duration = Duration::from_secs(3);
+/// Setpoint stream rate on the vehicle clock [Hz].
+pub const STREAM_HZ: f64 = 50.0;
+/// Rate at which the streams behind the model grid are requested [Hz].
+pub const TELEMETRY_HZ: f64 = 50.0;
+const ATTITUDE_QUATERNION: u32 = 31;
+const LOCAL_POSITION_NED: u32 = 32;
+const ATTITUDE_TARGET: u32 = 83;
+/// GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust.
+const GUID_OPTIONS_THRUST: u32 = 8;
+
+/// Why a procedure failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    #[error(transparent)]
+    Command(#[from] CommandError),
+    #[error(
+        "no heartbeat from an autopilot within {0:?}: check the address, the baud rate and that the autopilot streams on this port"
+    )]
+    NoAutopilot(Duration),
+    #[error(transparent)]
+    Identify(#[from] IdentifyError),
+    #[error(
+        "the autopilot acknowledged {wanted} but its heartbeat still says {actual} after {timeout:?}"
+    )]
+    NotConfirmed {
+        wanted: &'static str,
+        actual: &'static str,
+        timeout: Duration,
+    },
+    #[error("{0} has no number in this autopilot's mode table")]
+    NoSuchMode(Mode),
+    #[error(
+        "parameter {0} did not come back from the autopilot; is the name right for this firmware?"
+    )]
+    ParamUnavailable(String),
+    #[error(
+        "ArduCopter reads SET_ATTITUDE_TARGET thrust as a climb rate unless GUID_OPTIONS has bit 3 (8) set; it is {0}. Set GUID_OPTIONS to include 8 (e.g. `param set GUID_OPTIONS 8`) and try again"
+    )]
+    GuidedThrustIsClimbRate(u32),
+    #[error("offboard control needs a setpoint stream: start one before entering {0}")]
+    NoStream(Mode),
+    #[error("did not reach {wanted_m:.1} m within {timeout_s:.0} s (at {actual_m:.1} m)")]
+    ClimbTimeout {
+        wanted_m: f64,
+        actual_m: f64,
+        timeout_s: f64,
+    },
+}
+
+/// The autopilot as this session sees it.
+#[derive(Debug)]
+pub struct Session {
+    link: Link,
+    status: Option<VehicleStatus>,
+    last_heartbeat: Option<Instant>,
+    tracker: CommandTracker,
+    resampler: Resampler,
+    latest: Option<Sample>,
+    samples: Vec<Sample>,
+    keep_samples: bool,
+    params: HashMap<String, f32>,
+    intervals: Vec<(u32, f64)>,
+    stream: Option<Approved>,
+    last_setpoint_ms: Option<u32>,
+    vehicle_time_ms: u32,
+    reboots: u64,
+    statustexts: Vec<String>,
+    /// The result of the pending command, once its ACK has come.
+    command_result: Option<Result<(), CommandError>>,
+    /// Origin of the vehicle-clock instants used in lockstep.
+    epoch: Instant,
+}
+
+impl Session {
+    /// A session on `link`, resampling telemetry at `grid_hz`.
+    pub fn new(link: Link, grid_hz: f64) -> Self {
+        Self {
+            link,
+            status: None,
+            last_heartbeat: None,
+            tracker: CommandTracker::default(),
+            resampler: Resampler::new(grid_hz),
+            latest: None,
+            samples: Vec::new(),
+            keep_samples: false,
+            params: HashMap::new(),
+            intervals: Vec::new(),
+            stream: None,
+            last_setpoint_ms: None,
+            vehicle_time_ms: 0,
+            reboots: 0,
+            statustexts: Vec::new(),
+            command_result: None,
+            epoch: Instant::now(),
+        }
+    }
+
+    pub fn status(&self) -> Option<&VehicleStatus> {
+        self.status.as_ref()
+    }
+
+    pub fn link(&self) -> &Link {
+        &self.link
+    }
+
+    pub fn resampler(&self) -> &Resampler {
+        &self.resampler
+    }
+
+    /// The newest grid sample.
+    pub fn latest(&self) -> Option<&Sample> {
+        self.latest.as_ref()
+    }
+
+    /// Keep every grid sample from now on (for recording and tests).
+    pub fn keep_samples(&mut self, keep: bool) {
+        self.keep_samples = keep;
+    }
+
+    pub fn take_samples(&mut self) -> Vec<Sample> {
+        std::mem::take(&mut self.samples)
+    }
+
+    /// Vehicle time of the newest telemetry [s].
+    pub fn vehicle_time_s(&self) -> f64 {
+        f64::from(self.vehicle_time_ms) / 1000.0
+    }
+
+    pub fn reboots(&self) -> u64 {
+        self.reboots
+    }
+
+    pub fn statustexts(&self) -> &[String] {
+        &self.statustexts
+    }
+
+    /// The session's clock for timeouts and retries: the wall clock on a real link, the
+    /// vehicle clock against the lockstep SITL (where wall time says nothing about how
+    /// long the vehicle has waited).
+    fn now(&self) -> Instant {
+        if self.link.lockstep() {
+            self.epoch + Duration::from_millis(u64::from(self.vehicle_time_ms))
+        } else {
+            Instant::now()
+        }
+    }
+
+    /// Whether the autopilot's heartbeat is fresh.
+    pub fn link_alive(&self) -> bool {
+        self.last_heartbeat
+            .is_some_and(|t| t.elapsed() < HEARTBEAT_LOSS)
+    }
+
+    /// Starts (or replaces) the setpoint stream, sent at [`STREAM_HZ`] on the vehicle clock.
+    pub fn stream(&mut self, setpoint: Approved) {
+        self.stream = Some(setpoint);
+    }
+
+    /// Stops the setpoint stream.
+    pub fn stop_stream(&mut self) {
+        self.stream = None;
+    }
+
+    pub fn streaming(&self) -> bool {
+        self.stream.is_some()
+    }
+
+    fn target(&self) -> (u8, u8) {
+        self.status
+            .map_or((1, 1), |s| (s.system_id, s.component_id))
+    }
+
+    /// One turn: receive, handle, keep the stream going, and let a lockstep SITL go on.
+    ///
+    /// # Errors
+    /// [`SessionError::Link`] if the link failed.
+    pub async fn pump(&mut self) -> Result<(), SessionError> {
+        let frames = self.link.recv(PUMP_WAIT, self.now()).await?;
+        for frame in &frames {
+            self.handle(
+                frame.header.system_id as u8,
+                frame.header.component_id,
+                &frame.message,
+            );
+        }
+        if let Some(setpoint) = self.stream {
+            let period_ms = (1000.0 / STREAM_HZ) as u32;
+            if self.last_setpoint_ms.is_none_or(|last| {
+                self.vehicle_time_ms.wrapping_sub(last) >= period_ms || self.vehicle_time_ms < last
+            }) {
+                let (system, component) = self.target();
+                self.link
+                    .send(&setpoint.to_message(system, component, self.vehicle_time_ms))?;
+                self.last_setpoint_ms = Some(self.vehicle_time_ms);
+            }
+        }
+        self.link.handled().await?;
+        Ok(())
+    }
+
+    fn handle(&mut self, system_id: u8, component_id: u8, message: &MavMessage) {
+        let from_target = self
+            .status
+            .is_none_or(|s| s.system_id == system_id && s.component_id == component_id);
+        match message {
+            MavMessage::HEARTBEAT(hb) => {
+                match VehicleStatus::from_heartbeat(system_id, component_id, hb) {
+                    Ok(status) if from_target => {
+                        if self.status.is_none() {
+                            tracing::info!(flavour = %status.flavour, system_id, mode = status.mode_name, "autopilot found");
+                            self.link.set_system_id(system_id);
+                        } else if self.status.is_some_and(|old| {
+                            old.custom_mode != status.custom_mode || old.armed != status.armed
+                        }) {
+                            tracing::info!(
+                                mode = status.mode_name,
+                                armed = status.armed,
+                                "vehicle state changed"
+                            );
+                        }
+                        self.status = Some(status);
+                        self.last_heartbeat = Some(Instant::now());
+                    }
+                    _ => {}
+                }
+            }
+            _ if !from_target => {}
+            MavMessage::COMMAND_ACK(ack) => {
+                if let Some(result) = self.tracker.on_ack(ack, self.now().into_std()) {
+                    if let Err(error) = &result {
+                        tracing::warn!(%error, "command refused");
+                    }
+                    self.command_result = Some(result);
+                }
+            }
+            MavMessage::PARAM_VALUE(p) => {
+                self.params.insert(
+                    p.param_id
+                        .to_str()
+                        .unwrap_or("")
+                        .trim_end_matches('\0')
+                        .to_owned(),
+                    p.param_value,
+                );
+            }
+            MavMessage::STATUSTEXT(t) => {
+                let text = t
+                    .text
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_owned();
+                tracing::info!(severity = ?t.severity, "autopilot: {text}");
+                self.statustexts.push(text);
+            }
+            other => {
+                for point in self.resampler.push(other) {
+                    match point {
+                        GridPoint::Sample(sample) => {
+                            self.vehicle_time_ms =
+                                self.vehicle_time_ms.max((sample.time_s * 1000.0) as u32);
+                            self.latest = Some(sample);
+                            if self.keep_samples {
+                                self.samples.push(sample);
+                            }
+                        }
+                        GridPoint::ClockReset { time_s } => self.on_reboot(time_s),
+                        GridPoint::Gap { .. } => {}
+                    }
+                }
+                if let Some(ms) = message_time_ms(other) {
+                    self.vehicle_time_ms = self.vehicle_time_ms.max(ms);
+                }
+            }
+        }
+    }
+
+    /// The autopilot rebooted: its clock restarted and its stream settings are gone.
+    fn on_reboot(&mut self, time_s: f64) {
+        self.reboots += 1;
+        self.vehicle_time_ms = (time_s * 1000.0) as u32;
+        self.last_setpoint_ms = None;
+        tracing::warn!(
+            reboots = self.reboots,
+            "autopilot rebooted; requesting the message intervals again"
+        );
+        let intervals = self.intervals.clone();
+        for (message_id, hz) in intervals {
+            let (system, component) = self.target();
+            let command = interval_command(system, component, message_id, hz);
+            if let Err(error) = self.link.send(&MavMessage::COMMAND_LONG(command)) {
+                tracing::error!(%error, "cannot re-request a message interval");
+            }
+        }
+    }
+
+    /// Waits for the first autopilot heartbeat.
+    ///
+    /// # Errors
+    /// [`SessionError::NoAutopilot`] after `timeout`.
+    pub async fn identify(&mut self, timeout: Duration) -> Result<VehicleStatus, SessionError> {
+        let deadline = self.now() + timeout;
+        while self.now() < deadline {
+            self.pump().await?;
+            if let Some(status) = self.status {
+                return Ok(status);
+            }
+        }
+        Err(SessionError::NoAutopilot(timeout))
+    }
+
+    /// Sends a command and waits for its ACK, retrying on silence.
+    ///
+    /// # Errors
+    /// [`SessionError::Command`] if it is refused or never acknowledged.
+    pub async fn command(&mut self, command: MavCmd, params: [f32; 7]) -> Result<(), SessionError> {
+        let (system, component) = self.target();
+        let [param1, param2, param3, param4, param5, param6, param7] = params;
+        let data = COMMAND_LONG_DATA {
+            param1,
+            param2,
+            param3,
+            param4,
+            param5,
+            param6,
+            param7,
+            command,
+            target_system: system,
+            target_component: component,
+            confirmation: 0,
+        };
+        let first = self.tracker.start(data, self.now().into_std());
+        self.command_result = None;
+        self.link.send(&first)?;
+        loop {
+            self.pump().await?;
+            if let Some(result) = self.command_result.take() {
+                return result.map_err(Into::into);
+            }
+            match self.tracker.poll(self.now().into_std()) {
+                Outcome::Waiting => {}
+                Outcome::Resend(message) => self.link.send(&message)?,
+                Outcome::Done(result) => return result.map_err(Into::into),
+            }
+        }
+    }
+
+    /// Asks for `message_id` at `hz` (remembered, and asked again after a reboot).
+    ///
+    /// # Errors
+    /// As [`Session::command`].
+    pub async fn set_message_interval(
+        &mut self,
+        message_id: u32,
+        hz: f64,
+    ) -> Result<(), SessionError> {
+        let (system, component) = self.target();
+        let c = interval_command(system, component, message_id, hz);
+        self.command(
+            c.command,
+            [
+                c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+            ],
+        )
+        .await?;
+        self.intervals.retain(|(id, _)| *id != message_id);
+        self.intervals.push((message_id, hz));
+        Ok(())
+    }
+
+    /// Asks for what the model grid needs at [`TELEMETRY_HZ`]: attitude with rates,
+    /// local position with velocity, and the applied rates and thrust. ArduCopter streams
+    /// none of them fast enough by default.
+    ///
+    /// # Errors
+    /// As [`Session::command`]; a refusal names the message.
+    pub async fn configure_streams(&mut self) -> Result<(), SessionError> {
+        for message_id in [ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET] {
+            self.set_message_interval(message_id, TELEMETRY_HZ).await?;
+        }
+        Ok(())
+    }
+
+    /// Reads a parameter (PARAM_REQUEST_READ), as the wire carries it.
+    ///
+    /// # Errors
+    /// [`SessionError::ParamUnavailable`] if it does not come back.
+    pub async fn read_param(&mut self, name: &str) -> Result<f32, SessionError> {
+        self.params.remove(name);
+        for _attempt in 0..3 {
+            let (system, component) = self.target();
+            self.link
+                .send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                    param_index: -1,
+                    target_system: system,
+                    target_component: component,
+                    param_id: name.into(),
+                }))?;
+            let deadline = self.now() + Duration::from_secs(1);
+            while self.now() < deadline {
+                self.pump().await?;
+                if let Some(value) = self.params.get(name) {
+                    return Ok(*value);
+                }
+            }
+        }
+        Err(SessionError::ParamUnavailable(name.to_owned()))
+    }
+
+    /// Sets a parameter and waits for the PARAM_VALUE echo.
+    ///
+    /// # Errors
+    /// [`SessionError::ParamUnavailable`] if no echo comes back.
+    pub async fn set_param(
+        &mut self,
+        name: &str,
+        wire_value: f32,
+        param_type: MavParamType,
+    ) -> Result<(), SessionError> {
+        self.params.remove(name);
+        let (system, component) = self.target();
+        self.link.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: wire_value,
+            target_system: system,
+            target_component: component,
+            param_id: name.into(),
+            param_type,
+        }))?;
+        let deadline = self.now() + Duration::from_secs(2);
+        while self.now() < deadline {
+            self.pump().await?;
+            if self.params.contains_key(name) {
+                return Ok(());
+            }
+        }
+        Err(SessionError::ParamUnavailable(name.to_owned()))
+    }
+
+    async fn confirm(
+        &mut self,
+        wanted: &'static str,
+        check: impl Fn(&VehicleStatus) -> bool,
+    ) -> Result<(), SessionError> {
+        let deadline = self.now() + CONFIRM_TIMEOUT;
+        loop {
+            if self.status.as_ref().is_some_and(&check) {
+                return Ok(());
+            }
+            if self.now() >= deadline {
+                let actual = self.status.map_or("no heartbeat", |s| s.mode_name);
+                return Err(SessionError::NotConfirmed {
+                    wanted,
+                    actual,
+                    timeout: CONFIRM_TIMEOUT,
+                });
+            }
+            self.pump().await?;
+        }
+    }
+
+    /// Switches mode and waits until the heartbeat shows it.
+    ///
+    /// # Errors
+    /// [`SessionError`] if the mode is refused, unknown, or not confirmed.
+    pub async fn set_mode(&mut self, mode: Mode) -> Result<(), SessionError> {
+        let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
+        let custom = flavour
+            .custom_mode(mode)
+            .ok_or(SessionError::NoSuchMode(mode))?;
+        let params = match flavour {
+            Flavour::Px4 => [
+                1.0,
+                f32::from((custom >> 16) as u8),
+                f32::from((custom >> 24) as u8),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
+            Flavour::Ardupilot => [1.0, custom as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+        };
+        self.command(MavCmd::MAV_CMD_DO_SET_MODE, params).await?;
+        self.confirm(mode.name(), |s| s.mode == Some(mode)).await
+    }
+
+    /// Arms, retrying while the autopilot says "not yet" (its estimator converging), and
+    /// waits for the heartbeat to show it.
+    ///
+    /// # Errors
+    /// [`SessionError`] if arming is refused for good or never confirmed.
+    pub async fn arm(&mut self) -> Result<(), SessionError> {
+        let deadline = self.now() + Duration::from_secs(15);
+        loop {
+            match self
+                .command(
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                )
+                .await
+            {
+                Ok(()) => break,
+                Err(SessionError::Command(CommandError::Rejected {
+                    result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    ..
+                })) if self.now() < deadline => {
+                    let wait_until = self.now() + Duration::from_millis(250);
+                    while self.now() < wait_until {
+                        self.pump().await?;
+                    }
+                }
+                Err(error) => return Err(error),
+            }
+        }
+        self.confirm("ARMED", |s| s.armed).await
+    }
+
+    /// Takes off to `altitude_m` above the ground and waits until there. PX4 takes the
+    /// altitude from MIS_TAKEOFF_ALT (NAV_TAKEOFF's param7 is AMSL there); ArduCopter
+    /// from param7, in GUIDED.
+    ///
+    /// # Errors
+    /// [`SessionError`] if a step is refused or the climb does not finish in time.
+    pub async fn takeoff(&mut self, altitude_m: f64) -> Result<(), SessionError> {
+        let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
+        let param7 = match flavour {
+            Flavour::Px4 => {
+                self.set_param(
+                    "MIS_TAKEOFF_ALT",
+                    altitude_m as f32,
+                    MavParamType::MAV_PARAM_TYPE_REAL32,
+                )
+                .await?;
+                f32::NAN
+            }
+            Flavour::Ardupilot => {
+                if self.status.and_then(|s| s.mode) != Some(Mode::Guided) {
+                    self.set_mode(Mode::Guided).await?;
+                }
+                altitude_m as f32
+            }
+        };
+        if !self.status.is_some_and(|s| s.armed) {
+            self.arm().await?;
+        }
+        self.command(
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, f32::NAN, 0.0, 0.0, param7],
+        )
+        .await?;
+        let start = self.vehicle_time_s();
+        let timeout_s = 10.0 + altitude_m / 0.5;
+        loop {
+            self.pump().await?;
+            let height = self.latest.map_or(0.0, |s| -s.state.position_ned_m.z);
+            let climbing = self
+                .latest
+                .map_or(1.0, |s| s.state.velocity_body_m_s.norm());
+            if height > altitude_m - 0.3 && climbing < 0.2 {
+                return Ok(());
+            }
+            if self.vehicle_time_s() - start > timeout_s {
+                return Err(SessionError::ClimbTimeout {
+                    wanted_m: altitude_m,
+                    actual_m: height,
+                    timeout_s,
+                });
+            }
+        }
+    }
+
+    /// Hands control to the companion: PX4 OFFBOARD once the stream has run for over a
+    /// second; ArduCopter GUIDED once GUID_OPTIONS says thrust is thrust.
+    ///
+    /// # Errors
+    /// [`SessionError`] if there is no stream, ArduCopter is set up to read thrust as a
+    /// climb rate, or the mode is refused.
+    pub async fn enter_offboard(&mut self) -> Result<(), SessionError> {
+        let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
+        let mode = flavour.offboard_mode();
+        if self.stream.is_none() {
+            return Err(SessionError::NoStream(mode));
+        }
+        if flavour == Flavour::Ardupilot {
+            let options = self.read_param("GUID_OPTIONS").await? as u32;
+            if options & GUID_OPTIONS_THRUST == 0 {
+                return Err(SessionError::GuidedThrustIsClimbRate(options));
+            }
+        }
+        let start = self.vehicle_time_s();
+        while self.vehicle_time_s() - start < 1.2 {
+            self.pump().await?;
+        }
+        self.set_mode(mode).await
+    }
+
+    /// Gives the vehicle back to the autopilot's own controller; the stream stops only once
+    /// the heartbeat confirms the new mode, so the vehicle is never in offboard without it.
+    ///
+    /// # Errors
+    /// [`SessionError`] if the fallback mode is refused or not confirmed (the stream keeps
+    /// going, so the autopilot keeps a setpoint).
+    pub async fn hand_back(&mut self) -> Result<(), SessionError> {
+        let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
+        self.set_mode(flavour.fallback_mode()).await?;
+        self.stop_stream();
+        Ok(())
+    }
+
+    /// Keeps the session going for `seconds` of vehicle time.
+    ///
+    /// # Errors
+    /// [`SessionError::Link`] if the link fails.
+    pub async fn run_for(&mut self, seconds: f64) -> Result<(), SessionError> {
+        let start = self.vehicle_time_s();
+        let wall_deadline = Instant::now() + Duration::from_secs_f64(seconds * 4.0 + 5.0);
+        while self.vehicle_time_s() - start < seconds && Instant::now() < wall_deadline {
+            self.pump().await?;
+        }
+        Ok(())
+    }
+}
+
+fn interval_command(
+    target_system: u8,
+    target_component: u8,
+    message_id: u32,
+    hz: f64,
+) -> COMMAND_LONG_DATA {
+    let interval_us = if hz > 0.0 { (1e6 / hz) as f32 } else { -1.0 };
+    COMMAND_LONG_DATA {
+        param1: message_id as f32,
+        param2: interval_us,
+        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        target_system,
+        target_component,
+        ..Default::default()
+    }
+}
+
+fn message_time_ms(message: &MavMessage) -> Option<u32> {
+    match message {
+        MavMessage::ATTITUDE(m) => Some(m.time_boot_ms),
+        MavMessage::ATTITUDE_QUATERNION(m) => Some(m.time_boot_ms),
+        MavMessage::LOCAL_POSITION_NED(m) => Some(m.time_boot_ms),
+        MavMessage::ATTITUDE_TARGET(m) => Some(m.time_boot_ms),
+        MavMessage::SYSTEM_TIME(m) => Some(m.time_boot_ms),
+        _ => None,
+    }
+}

@@ -1,0 +1,344 @@
+//! The daemon's side of the link: one connection to the autopilot with our heartbeat,
+//! signing, tlog recording and reconnection.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use mavlink::dialects::common::{
+    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType,
+};
+use mavlink::{MavHeader, MavlinkVersion};
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+use super::tlog::TlogWriter;
+use super::transport::{Transport, TransportError};
+use super::{Address, DecodeStats, Decoder, Frame, Signer, encode};
+use crate::sim::SimError;
+use crate::sim::endpoint::server::{InProcess, ServeError, ServeSummary, in_process};
+use crate::sim::endpoint::{Sitl, SitlConfig};
+
+/// MAV_COMP_ID_ONBOARD_COMPUTER.
+pub const COMPANION_COMPONENT_ID: u8 = 191;
+const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
+const BACKOFF_START: Duration = Duration::from_millis(250);
+const BACKOFF_MAX: Duration = Duration::from_secs(4);
+
+/// How to reach the autopilot.
+#[derive(Debug, Clone)]
+pub struct LinkConfig {
+    pub address: Address,
+    /// Our system id: a companion computer shares its autopilot's. Default 1.
+    pub system_id: u8,
+    /// Default 191 (MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// Record every frame in and out here (rotated by size).
+    pub tlog: Option<PathBuf>,
+    /// Rotate the tlog past this size [bytes]. Default 64 MiB.
+    pub tlog_max_bytes: u64,
+    /// MAVLink 2 signing key; with it, unsigned frames from the vehicle are dropped.
+    pub signing_key: Option<[u8; 32]>,
+    /// The vehicle behind `Address::Sim`.
+    pub sim: SitlConfig,
+}
+
+impl LinkConfig {
+    pub fn new(address: Address) -> Self {
+        Self {
+            address,
+            system_id: 1,
+            component_id: COMPANION_COMPONENT_ID,
+            tlog: None,
+            tlog_max_bytes: 64 << 20,
+            signing_key: None,
+            sim: SitlConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    #[error("cannot start the built-in SITL: {0}")]
+    Sim(#[from] SimError),
+    #[error("the built-in SITL stopped: {0}")]
+    SimStopped(String),
+    #[error("cannot write the tlog {path}: {source}")]
+    Tlog {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("the link to {0} closed")]
+    Closed(Address),
+}
+
+/// Counters of the link.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct LinkStats {
+    pub frames_in: u64,
+    pub frames_out: u64,
+    pub unsigned_dropped: u64,
+    pub send_dropped: u64,
+    pub reconnects: u64,
+    pub decode: DecodeStats,
+}
+
+/// The in-process SITL's side channel: where to say a batch is handled, and its task.
+type Lockstep = (
+    mpsc::Sender<()>,
+    tokio::task::JoinHandle<Result<ServeSummary, ServeError>>,
+);
+
+/// An open link.
+#[derive(Debug)]
+pub struct Link {
+    config: LinkConfig,
+    transport: Transport,
+    decoder: Decoder,
+    sequence: u8,
+    peer_version: MavlinkVersion,
+    tlog: Option<TlogWriter>,
+    signer: Option<Signer>,
+    /// Present for the in-process SITL: say when a batch has been handled.
+    lockstep: Option<Lockstep>,
+    last_heartbeat: Option<Instant>,
+    /// Lockstep: a batch has arrived that has not been declared handled yet.
+    unacknowledged: bool,
+    /// Lockstep: frames to deliver when the batch is declared handled, so the vehicle sees
+    /// them at the same point of its clock in every run.
+    held: Vec<Vec<u8>>,
+    stats: LinkStats,
+}
+
+impl Link {
+    /// Opens the link (binding, connecting, or starting the in-process SITL).
+    ///
+    /// # Errors
+    /// [`LinkError`] naming what could not be opened.
+    pub async fn open(config: LinkConfig) -> Result<Self, LinkError> {
+        let (transport, lockstep) = match &config.address {
+            Address::Sim => {
+                let InProcess {
+                    transport,
+                    handled,
+                    task,
+                } = in_process(Sitl::new(config.sim)?, None, config.sim.sim.seed);
+                (transport, Some((handled, task)))
+            }
+            address => (Transport::open(address).await?, None),
+        };
+        let tlog = match &config.tlog {
+            Some(path) => Some(
+                TlogWriter::create_rotating(path, config.tlog_max_bytes).map_err(|source| {
+                    LinkError::Tlog {
+                        path: path.clone(),
+                        source,
+                    }
+                })?,
+            ),
+            None => None,
+        };
+        let signer = config.signing_key.map(|key| Signer::new(key, 0, false));
+        tracing::info!(address = %config.address, "link open");
+        Ok(Self {
+            config,
+            transport,
+            decoder: Decoder::default(),
+            sequence: 0,
+            peer_version: MavlinkVersion::V2,
+            tlog,
+            signer,
+            lockstep,
+            last_heartbeat: None,
+            unacknowledged: false,
+            held: Vec::new(),
+            stats: LinkStats::default(),
+        })
+    }
+
+    pub fn address(&self) -> &Address {
+        &self.config.address
+    }
+
+    pub fn stats(&self) -> LinkStats {
+        LinkStats {
+            decode: self.decoder.stats(),
+            ..self.stats
+        }
+    }
+
+    /// True for the in-process SITL, which waits for [`Link::handled`] after every batch.
+    pub fn lockstep(&self) -> bool {
+        self.lockstep.is_some()
+    }
+
+    /// The bound local address of a socket link.
+    pub fn local_addr(&self) -> Option<std::net::SocketAddr> {
+        self.transport.local_addr()
+    }
+
+    /// Sets the system id we send as (once the autopilot's is known).
+    pub fn set_system_id(&mut self, system_id: u8) {
+        self.config.system_id = system_id;
+    }
+
+    /// Waits up to `wait` for frames and returns what arrived (possibly nothing). Sends our
+    /// heartbeat when one is due by `now` (the caller's clock: the vehicle's in lockstep,
+    /// so the run stays deterministic). A TCP or serial link that drops is reopened with
+    /// backoff.
+    ///
+    /// # Errors
+    /// [`LinkError`] if the link closed for good or the tlog cannot be written.
+    pub async fn recv(&mut self, wait: Duration, now: Instant) -> Result<Vec<Frame>, LinkError> {
+        self.heartbeat_if_due(now)?;
+        let chunk = match tokio::time::timeout(wait, self.transport.recv()).await {
+            Err(_elapsed) => {
+                return Ok(Vec::new());
+            }
+            Ok(Some(chunk)) => {
+                self.unacknowledged = self.lockstep.is_some();
+                chunk
+            }
+            Ok(None) => {
+                self.reconnect().await?;
+                return Ok(Vec::new());
+            }
+        };
+        let mut frames = Vec::new();
+        self.decoder.push(&chunk.bytes);
+        while let Some(frame) = self.decoder.next_frame() {
+            if self
+                .signer
+                .as_ref()
+                .is_some_and(|signer| !signer.verify(&frame))
+            {
+                self.stats.unsigned_dropped += 1;
+                continue;
+            }
+            self.stats.frames_in += 1;
+            self.peer_version = frame.version;
+            self.record(&frame.raw)?;
+            frames.push(frame);
+        }
+        if chunk.datagram {
+            self.decoder.clear_partial();
+        }
+        Ok(frames)
+    }
+
+    /// Lockstep: everything received so far has been handled; let the SITL go on.
+    /// A no-op on real links.
+    ///
+    /// # Errors
+    /// [`LinkError::SimStopped`] if the in-process SITL has ended.
+    pub async fn handled(&mut self) -> Result<(), LinkError> {
+        let Some((handled, task)) = &mut self.lockstep else {
+            return Ok(());
+        };
+        if !std::mem::take(&mut self.unacknowledged) {
+            return Ok(());
+        }
+        for bytes in self.held.drain(..) {
+            if !self.transport.try_send(bytes) {
+                self.stats.send_dropped += 1;
+            }
+        }
+        if handled.send(()).await.is_ok() {
+            return Ok(());
+        }
+        let reason = match task.await {
+            Ok(Ok(_)) => "it finished".to_owned(),
+            Ok(Err(error)) => error.to_string(),
+            Err(error) => error.to_string(),
+        };
+        Err(LinkError::SimStopped(reason))
+    }
+
+    /// Sends `message` from our system and component.
+    ///
+    /// # Errors
+    /// [`LinkError::Tlog`] if recording fails (the frame is still sent).
+    pub fn send(&mut self, message: &MavMessage) -> Result<(), LinkError> {
+        let header = MavHeader {
+            system_id: u32::from(self.config.system_id),
+            component_id: self.config.component_id,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let bytes = match &self.signer {
+            Some(signer) => signer.encode(header, message),
+            None if self.peer_version == MavlinkVersion::V1
+                && mavlink::Message::message_id(message) <= 255 =>
+            {
+                encode(MavlinkVersion::V1, header, message)
+            }
+            None => encode(MavlinkVersion::V2, header, message),
+        };
+        self.stats.frames_out += 1;
+        let recorded = self.record(&bytes);
+        if self.lockstep.is_some() {
+            self.held.push(bytes);
+        } else if !self.transport.try_send(bytes) {
+            self.stats.send_dropped += 1;
+        }
+        recorded
+    }
+
+    fn heartbeat_if_due(&mut self, now: Instant) -> Result<(), LinkError> {
+        if self
+            .last_heartbeat
+            .is_some_and(|last| now.duration_since(last) < HEARTBEAT_PERIOD)
+        {
+            return Ok(());
+        }
+        self.last_heartbeat = Some(now);
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }))
+    }
+
+    fn record(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        match (&mut self.tlog, &self.config.tlog) {
+            (Some(tlog), Some(path)) => tlog.record(bytes).map_err(|source| LinkError::Tlog {
+                path: path.clone(),
+                source,
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// Reopens a TCP client or serial link that dropped, backing off between tries. Other
+    /// links do not come back by reopening.
+    async fn reconnect(&mut self) -> Result<(), LinkError> {
+        if !matches!(
+            self.config.address,
+            Address::TcpOut(_) | Address::Serial { .. }
+        ) {
+            return Err(LinkError::Closed(self.config.address.clone()));
+        }
+        tracing::warn!(address = %self.config.address, "link lost; reconnecting");
+        let mut backoff = BACKOFF_START;
+        loop {
+            tokio::time::sleep(backoff).await;
+            match Transport::open(&self.config.address).await {
+                Ok(transport) => {
+                    self.transport = transport;
+                    self.decoder = Decoder::default();
+                    self.stats.reconnects += 1;
+                    tracing::info!(address = %self.config.address, "link back");
+                    return Ok(());
+                }
+                Err(error) => {
+                    tracing::warn!(%error, retry_in_ms = (backoff * 2).min(BACKOFF_MAX).as_millis() as u64, "reconnect failed");
+                    backoff = (backoff * 2).min(BACKOFF_MAX);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,155 @@
+//! The safety supervisor is the only path to the link for setpoints. A setpoint that is
+//! not finite or leaves the envelope cannot be constructed past it: the link sends only
+//! [`Approved`] values, and only this module makes them.
+
+use mavlink::dialects::common::{AttitudeTargetTypemask, MavMessage, SET_ATTITUDE_TARGET_DATA};
+use nalgebra::Vector3;
+
+/// What a controller asks for: body rates [rad/s] and collective thrust (0..1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub rates_rad_s: Vector3<f64>,
+    pub thrust: f64,
+}
+
+/// The limits every command must respect.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Envelope {
+    /// Largest body rate on any axis [rad/s]. Default 3.0 (172 deg/s).
+    pub max_rate_rad_s: f64,
+    /// Collective thrust range. Default 0.1..0.9: never idle the motors in the air, never
+    /// leave the autopilot no headroom.
+    pub min_thrust: f64,
+    pub max_thrust: f64,
+}
+
+impl Default for Envelope {
+    fn default() -> Self {
+        Self {
+            max_rate_rad_s: 3.0,
+            min_thrust: 0.1,
+            max_thrust: 0.9,
+        }
+    }
+}
+
+/// Why a command was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Refusal {
+    #[error("command is not finite: rates {rates:?}, thrust {thrust}")]
+    NonFinite { rates: [f64; 3], thrust: f64 },
+    #[error("body rate {rate_rad_s:.2} rad/s exceeds the envelope's {limit_rad_s:.2} rad/s")]
+    Rate { rate_rad_s: f64, limit_rad_s: f64 },
+    #[error("thrust {thrust:.3} is outside the envelope's {min:.2}..{max:.2}")]
+    Thrust { thrust: f64, min: f64, max: f64 },
+}
+
+/// A command that passed the envelope: the only thing the link will send as a setpoint.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Approved {
+    command: Command,
+}
+
+impl Approved {
+    pub fn command(&self) -> Command {
+        self.command
+    }
+
+    /// SET_ATTITUDE_TARGET with body rates and thrust (type_mask 128: attitude ignored).
+    pub fn to_message(
+        &self,
+        target_system: u8,
+        target_component: u8,
+        time_boot_ms: u32,
+    ) -> MavMessage {
+        let r = self.command.rates_rad_s;
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            time_boot_ms,
+            q: [1.0, 0.0, 0.0, 0.0],
+            body_roll_rate: r.x as f32,
+            body_pitch_rate: r.y as f32,
+            body_yaw_rate: r.z as f32,
+            thrust: self.command.thrust as f32,
+            target_system,
+            target_component,
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        })
+    }
+}
+
+impl Envelope {
+    /// # Errors
+    /// [`Refusal`] for a non-finite command or one outside the envelope.
+    pub fn approve(&self, command: Command) -> Result<Approved, Refusal> {
+        let r = command.rates_rad_s;
+        if !(r.iter().all(|v| v.is_finite()) && command.thrust.is_finite()) {
+            return Err(Refusal::NonFinite {
+                rates: [r.x, r.y, r.z],
+                thrust: command.thrust,
+            });
+        }
+        let fastest = r.abs().max();
+        if fastest > self.max_rate_rad_s {
+            return Err(Refusal::Rate {
+                rate_rad_s: fastest,
+                limit_rad_s: self.max_rate_rad_s,
+            });
+        }
+        if !(self.min_thrust..=self.max_thrust).contains(&command.thrust) {
+            return Err(Refusal::Thrust {
+                thrust: command.thrust,
+                min: self.min_thrust,
+                max: self.max_thrust,
+            });
+        }
+        Ok(Approved { command })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refuses_nan_fast_and_out_of_range_commands() {
+        let envelope = Envelope::default();
+        let ok = Command {
+            rates_rad_s: Vector3::new(0.5, -0.2, 0.0),
+            thrust: 0.5,
+        };
+        assert!(envelope.approve(ok).is_ok());
+        assert!(matches!(
+            envelope.approve(Command {
+                thrust: f64::NAN,
+                ..ok
+            }),
+            Err(Refusal::NonFinite { .. })
+        ));
+        assert!(matches!(
+            envelope.approve(Command {
+                rates_rad_s: Vector3::new(4.0, 0.0, 0.0),
+                ..ok
+            }),
+            Err(Refusal::Rate { .. })
+        ));
+        assert!(matches!(
+            envelope.approve(Command { thrust: 0.0, ..ok }),
+            Err(Refusal::Thrust { .. })
+        ));
+    }
+
+    #[test]
+    fn approved_commands_become_body_rate_setpoints() {
+        let approved = Envelope::default()
+            .approve(Command {
+                rates_rad_s: Vector3::new(0.3, 0.0, 0.0),
+                thrust: 0.45,
+            })
+            .unwrap();
+        let MavMessage::SET_ATTITUDE_TARGET(sp) = approved.to_message(1, 1, 0) else {
+            panic!()
+        };
+        assert_eq!(sp.type_mask.bits(), 128);
+        assert_eq!((sp.body_roll_rate, sp.thrust), (0.3, 0.45));
+    }
+}

@@ -1,0 +1,237 @@
+//! The daemon's link, autopilot and telemetry layers against the built-in SITL, both
+//! flavours, in process (lockstep) and over real UDP sockets.
+
+use std::time::Duration;
+
+use falcon_companion::autopilot::session::{Session, SessionError};
+use falcon_companion::autopilot::{Flavour, Mode};
+use falcon_companion::link::transport::Transport;
+use falcon_companion::link::{Address, Link, LinkConfig};
+use falcon_companion::safety::{Command, Envelope};
+use falcon_companion::sim::SimConfig;
+use falcon_companion::sim::endpoint::server::{Pacing, ServeOptions, Truth, serve};
+use falcon_companion::sim::endpoint::{Faults, Sitl, SitlConfig};
+use mavlink::dialects::common::MavParamType;
+use nalgebra::Vector3;
+
+const IDENTIFY: Duration = Duration::from_secs(10);
+const GRID_HZ: f64 = 20.0;
+
+fn hover(thrust: f64, roll_rate: f64) -> falcon_companion::safety::Approved {
+    Envelope::default()
+        .approve(Command {
+            rates_rad_s: Vector3::new(roll_rate, 0.0, 0.0),
+            thrust,
+        })
+        .unwrap()
+}
+
+/// identify -> intervals -> arm -> take off -> offboard with a body-rate stream -> back.
+/// `latency_s` is how old telemetry is when it arrives.
+async fn fly(session: &mut Session, flavour: Flavour) {
+    fly_with_latency(session, flavour, 0.0).await;
+}
+
+async fn fly_with_latency(session: &mut Session, flavour: Flavour, latency_s: f64) {
+    let status = session.identify(IDENTIFY).await.unwrap();
+    assert_eq!(status.flavour, flavour);
+    session.configure_streams().await.unwrap();
+    if flavour == Flavour::Ardupilot {
+        // Without bit 3 the daemon must refuse to fly rates: thrust would be a climb rate.
+        session.stream(hover(0.5, 0.0));
+        assert!(matches!(
+            session.enter_offboard().await,
+            Err(SessionError::GuidedThrustIsClimbRate(0))
+        ));
+        session.stop_stream();
+        session
+            .set_param("GUID_OPTIONS", 8.0, MavParamType::MAV_PARAM_TYPE_INT32)
+            .await
+            .unwrap();
+    }
+    session.takeoff(5.0).await.unwrap();
+    assert!(session.status().unwrap().armed);
+    let height = -session.latest().unwrap().state.position_ned_m.z;
+    assert!((height - 5.0).abs() < 0.4, "at {height} m");
+
+    session.stream(hover(0.5, 0.0));
+    if let Err(error) = session.enter_offboard().await {
+        panic!("{error}; autopilot said {:?}", session.statustexts());
+    }
+    assert_eq!(
+        session.status().unwrap().mode,
+        Some(flavour.offboard_mode())
+    );
+    session.stream(hover(0.5, 0.3));
+    session.run_for(0.6 + 2.0 * latency_s).await.unwrap();
+    let roll = session.latest().unwrap().state.euler_rad.x;
+    assert!(roll > 0.08, "roll {roll} after 0.6 s at 0.3 rad/s");
+    let applied = session.latest().unwrap().action;
+    assert!(
+        (applied.rates_rad_s.x - 0.3).abs() < 1e-3,
+        "ATTITUDE_TARGET reports the applied rate: {applied:?}"
+    );
+    session.stream(hover(0.5, -0.3));
+    session.run_for(0.6 + 2.0 * latency_s).await.unwrap();
+    session.stream(hover(0.5, 0.0));
+    session.hand_back().await.unwrap();
+    assert_eq!(session.status().unwrap().mode, Some(Mode::Hold));
+    assert!(
+        !session.streaming(),
+        "the stream stops once the fallback is confirmed"
+    );
+    session.run_for(2.0).await.unwrap();
+    assert_eq!(
+        session.status().unwrap().mode,
+        Some(Mode::Hold),
+        "no failsafe: the autopilot holds on its own"
+    );
+}
+
+async fn in_process(flavour: Flavour) -> Session {
+    let mut config = LinkConfig::new(Address::Sim);
+    config.sim = SitlConfig {
+        personality: flavour,
+        ..Default::default()
+    };
+    Session::new(Link::open(config).await.unwrap(), GRID_HZ)
+}
+
+#[tokio::test]
+async fn px4_flow_in_process() {
+    let mut session = in_process(Flavour::Px4).await;
+    fly(&mut session, Flavour::Px4).await;
+    assert!(session.link().stats().frames_in > 1000);
+}
+
+#[tokio::test]
+async fn ardupilot_flow_in_process() {
+    let mut session = in_process(Flavour::Ardupilot).await;
+    fly(&mut session, Flavour::Ardupilot).await;
+}
+
+/// A SITL served on a real UDP socket at `speed`, publishing its truth.
+async fn udp_sitl(
+    flavour: Flavour,
+    faults: Faults,
+    speed: f64,
+) -> (Session, tokio::sync::watch::Receiver<Truth>) {
+    let transport = Transport::open(&"udpin:127.0.0.1:0".parse().unwrap())
+        .await
+        .unwrap();
+    let port = transport.local_addr().unwrap().port();
+    let (truth_tx, truth_rx) = tokio::sync::watch::channel(Truth::default());
+    let sitl = Sitl::new(SitlConfig {
+        personality: flavour,
+        faults,
+        sim: SimConfig {
+            seed: 3,
+            ..Default::default()
+        },
+        ..Default::default()
+    })
+    .unwrap();
+    let options = ServeOptions {
+        pacing: Pacing::RealTime { speed },
+        record: None,
+        duration_s: None,
+        seed: 3,
+        truth: Some(truth_tx),
+    };
+    tokio::spawn(serve(sitl, transport, options, std::future::pending()));
+    let link = Link::open(LinkConfig::new(
+        format!("udpout:127.0.0.1:{port}").parse().unwrap(),
+    ))
+    .await
+    .unwrap();
+    (Session::new(link, GRID_HZ), truth_rx)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn px4_flow_over_udp_with_state_matching_the_truth() {
+    let (mut session, truth) = udp_sitl(Flavour::Px4, Faults::default(), 5.0).await;
+    fly(&mut session, Flavour::Px4).await;
+    // Hovering in Hold: what the daemon believes is what is, within sensor noise.
+    let believed = *session.latest().unwrap();
+    let real = *truth.borrow();
+    let position_error = (believed.state.position_ned_m - real.state.position_ned_m).norm();
+    assert!(
+        position_error < 0.15,
+        "position off by {position_error} m (t {} vs {})",
+        believed.time_s,
+        real.time_s
+    );
+    let (roll, pitch, _) = real.state.attitude_unit().euler_angles();
+    assert!(
+        (believed.state.euler_rad.x - roll).abs() < 0.03
+            && (believed.state.euler_rad.y - pitch).abs() < 0.03
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ardupilot_flow_over_udp() {
+    let (mut session, _) = udp_sitl(Flavour::Ardupilot, Faults::default(), 5.0).await;
+    fly(&mut session, Flavour::Ardupilot).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn flies_through_twenty_percent_packet_loss_and_200_ms_latency() {
+    let faults = Faults {
+        packet_loss: 0.2,
+        latency_ms: 200.0,
+        ..Default::default()
+    };
+    let (mut session, _) = udp_sitl(Flavour::Px4, faults, 1.0).await;
+    fly_with_latency(&mut session, Flavour::Px4, 0.2).await;
+    assert!(
+        session.resampler().gaps() < 100,
+        "{} gaps",
+        session.resampler().gaps()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_mode_is_reported_and_the_stream_keeps_the_vehicle_safe() {
+    let faults = Faults {
+        refuse_mode_changes: true,
+        ..Default::default()
+    };
+    let (mut session, _) = udp_sitl(Flavour::Px4, faults, 5.0).await;
+    session.identify(IDENTIFY).await.unwrap();
+    session.takeoff(3.0).await.unwrap();
+    session.stream(hover(0.5, 0.0));
+    let error = session.enter_offboard().await.unwrap_err();
+    assert!(error.to_string().contains("DENIED"), "{error}");
+    assert!(
+        session.statustexts().iter().any(|t| t.contains("denied")),
+        "{:?}",
+        session.statustexts()
+    );
+    assert_eq!(session.status().unwrap().mode, Some(Mode::Hold));
+}
+
+/// Lockstep holds the daemon's frames until it has handled each batch, so even a lossy,
+/// laggy in-process session is the same run every time.
+#[tokio::test]
+async fn a_lossy_lockstep_session_is_the_same_every_run() {
+    let mut runs = Vec::new();
+    for _ in 0..2 {
+        let mut config = LinkConfig::new(Address::Sim);
+        config.sim = SitlConfig {
+            faults: Faults {
+                packet_loss: 0.2,
+                latency_ms: 200.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
+        session.keep_samples(true);
+        session.identify(IDENTIFY).await.unwrap();
+        session.configure_streams().await.unwrap();
+        session.run_for(3.0).await.unwrap();
+        runs.push((session.take_samples(), session.link().stats()));
+    }
+    assert!(runs[0].0.len() > 40);
+    assert_eq!(runs[0], runs[1]);
+}
