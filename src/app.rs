@@ -8,9 +8,12 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 
+use crate::autopilot::check::{CheckReport, check};
+use crate::autopilot::session::Session;
 use crate::bench;
 use crate::link::Address;
 use crate::link::transport::Transport;
+use crate::link::{Link, LinkConfig};
 use crate::sim::endpoint::server::{Pacing, ServeOptions, serve};
 use crate::sim::endpoint::{Faults, Flavour, Sitl, SitlConfig};
 use crate::sim::environment::WindConfig;
@@ -21,9 +24,13 @@ use crate::sim::{Sim, SimConfig};
 #[derive(Debug, Parser)]
 #[command(version, about)]
 pub struct Cli {
-    /// The vehicle: `sim` (the built-in SITL, the default when left out).
+    /// The vehicle: udpin:HOST:PORT (or udp:), udpout:, tcpin:, tcpout:,
+    /// serial:PORT:BAUD, or sim (the built-in SITL, the default when left out).
     #[arg(long, global = true, value_name = "ADDR")]
     pub connect: Option<String>,
+    /// Where recorded data goes (the link's tlog among it).
+    #[arg(long, global = true, value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
     #[command(subcommand)]
     pub command: Option<Command>,
 }
@@ -35,8 +42,21 @@ pub enum Command {
     Run(RunArgs),
     /// Serve the built-in SITL over MAVLink, as PX4 (or ArduCopter) SITL does.
     Sim(SimArgs),
+    /// Preflight: connect, identify, and report whether the vehicle is set up right (exit
+    /// code 0 ready, 1 not ready or unreachable).
+    Check(CheckArgs),
     /// Benchmark figures beside their baseline.
     Bench(BenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CheckArgs {
+    /// Seconds to wait for the autopilot's first heartbeat.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
+    /// Print one JSON object on stdout instead of the report.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -165,16 +185,23 @@ impl fmt::Display for Failure {
 /// # Errors
 /// A [`Failure`] carrying exit code 2 for bad usage and 1 for a run that failed.
 pub fn run(cli: Cli) -> Result<(), Failure> {
-    match cli.connect.as_deref() {
-        None | Some("sim") => {}
-        Some(other) => {
-            return Err(Failure::usage(anyhow::anyhow!(
-                "--connect {other}: this build flies only the built-in SITL; leave --connect out or pass `sim`"
-            )));
-        }
-    }
+    let address: Address = match cli.connect.as_deref() {
+        None => Address::Sim,
+        Some(text) => text
+            .parse()
+            .map_err(|e: crate::link::AddressError| Failure::usage(e.into()))?,
+    };
     match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
-        Command::Run(args) => run_demo(&args),
+        Command::Run(args) => {
+            if address != Address::Sim {
+                return Err(Failure::usage(anyhow::anyhow!(
+                    "--connect {address}: flying a real vehicle (excite, record, learn) is not built yet; \
+                     `falcon-companion --connect {address} check` checks it is set up, and no --connect flies the built-in SITL"
+                )));
+            }
+            run_demo(&args)
+        }
+        Command::Check(args) => run_check(address, cli.data_dir, &args),
         Command::Sim(args) => run_sim(&args),
         Command::Bench(args) => run_bench(&args),
     }
@@ -378,5 +405,98 @@ async fn shutdown_signal() {
     #[cfg(not(unix))]
     if let Err(error) = interrupt.await {
         tracing::error!(%error, "cannot listen for SIGINT");
+    }
+}
+
+/// The model grid's rate [Hz] (the paper's 20 Hz).
+const GRID_HZ: f64 = 20.0;
+
+fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+        .map_err(Failure::runtime)
+}
+
+fn link_config(address: Address, data_dir: Option<PathBuf>) -> Result<LinkConfig, Failure> {
+    let mut config = LinkConfig::new(address);
+    if let Some(dir) = data_dir {
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create the data directory {}", dir.display()))
+            .map_err(Failure::usage)?;
+        config.tlog = Some(dir.join("link.tlog"));
+    }
+    Ok(config)
+}
+
+fn run_check(address: Address, data_dir: Option<PathBuf>, args: &CheckArgs) -> Result<(), Failure> {
+    if !(args.timeout.is_finite() && args.timeout > 0.0) {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--timeout must be above zero seconds"
+        )));
+    }
+    let config = link_config(address, data_dir)?;
+    let report = runtime()?.block_on(async {
+        let link = Link::open(config)
+            .await
+            .map_err(|e| Failure::runtime(e.into()))?;
+        let mut session = Session::new(link, GRID_HZ);
+        check(
+            &mut session,
+            GRID_HZ,
+            std::time::Duration::from_secs_f64(args.timeout),
+        )
+        .await
+        .map_err(|e| Failure::runtime(e.into()))
+    })?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).expect("the report serialises")
+        );
+    } else {
+        print_check(&report);
+    }
+    if report.ready {
+        Ok(())
+    } else {
+        Err(Failure::runtime(anyhow::anyhow!(
+            "the vehicle is not ready for falcon-companion (see the findings above)"
+        )))
+    }
+}
+
+fn print_check(report: &CheckReport) {
+    println!(
+        "autopilot: {} (system {}, component {}), mode {}, {}",
+        report.autopilot,
+        report.system_id,
+        report.component_id,
+        report.mode,
+        if report.armed { "armed" } else { "disarmed" }
+    );
+    for (name, rate) in &report.message_rates_hz {
+        println!("  {name:<16} {rate:>6.1} Hz");
+    }
+    for (name, value) in &report.params {
+        println!("  {name:<16} {value}");
+    }
+    if report.findings.is_empty() {
+        println!("ready: yes");
+    } else {
+        for finding in &report.findings {
+            println!(
+                "{}: {}",
+                if finding.severity == crate::autopilot::check::Severity::Error {
+                    "ERROR"
+                } else {
+                    "warning"
+                },
+                finding.text
+            );
+        }
+        println!("ready: {}", if report.ready { "yes" } else { "NO" });
     }
 }

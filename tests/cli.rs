@@ -64,14 +64,52 @@ fn same_seed_gives_the_same_flight_and_another_seed_does_not() {
 }
 
 #[test]
-fn an_address_this_build_cannot_fly_is_bad_usage() {
+fn running_on_a_real_vehicle_is_refused_with_a_pointer_to_check() {
     let output = falcon(&["--connect", "udp:127.0.0.1:14540"]);
     assert_eq!(output.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(
-        stderr.contains("udp:127.0.0.1:14540") && stderr.contains("--connect"),
+        stderr.contains("udpin:127.0.0.1:14540") && stderr.contains("check"),
         "{stderr}"
     );
+}
+
+#[test]
+fn a_malformed_address_is_bad_usage_that_names_the_fix() {
+    let output = falcon(&["--connect", "udp:localhost", "check"]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("HOST:PORT") && stderr.contains("udp:0.0.0.0:14540"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn check_on_the_built_in_sitl_reports_a_ready_px4_in_json() {
+    let output = falcon(&["check", "--json"]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+    assert_eq!(json["autopilot"], "px4");
+    assert_eq!(json["system_id"], 1);
+    assert_eq!(json["ready"], true);
+    assert!(
+        json["message_rates_hz"]["attitude"].as_f64().unwrap() > 40.0,
+        "{json}"
+    );
+    assert_eq!(json["params"]["COM_OBL_RC_ACT"], 5.0);
+}
+
+#[test]
+fn check_with_nobody_there_fails_with_a_hint() {
+    let output = falcon(&["--connect", "udpin:127.0.0.1:0", "check", "--timeout", "1"]);
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("no heartbeat"), "{stderr}");
 }
 
 #[test]

@@ -4,6 +4,7 @@
 //!
 //! It never sends a setpoint: that is the safety supervisor's alone.
 
+pub mod check;
 mod command;
 mod modes;
 pub mod session;

@@ -117,3 +117,19 @@ def connect(sitl):
     hb = link.recv("HEARTBEAT", timeout=10)
     assert hb is not None, "no heartbeat from the SITL"
     return link, hb
+
+
+def free_udp_port():
+    """A UDP port nobody holds right now, for programs (MAVProxy) that cannot bind port 0."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def falcon(*args, timeout=60):
+    """Runs the daemon's command line; returns (exit code, stdout, stderr)."""
+    env = dict(os.environ, FALCON_LOG="warn")
+    done = subprocess.run([BIN, *args], capture_output=True, text=True, timeout=timeout, env=env)
+    return done.returncode, done.stdout, done.stderr
