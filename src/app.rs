@@ -99,6 +99,9 @@ pub struct SimArgs {
     /// Tip the vehicle past 45 degrees with a gust at this vehicle time [s].
     #[arg(long, value_name = "SECONDS")]
     pub tip_at: Option<f64>,
+    /// Reboot the autopilot at this vehicle time [s].
+    #[arg(long, value_name = "SECONDS")]
+    pub reboot_at: Option<f64>,
     /// Print the closing summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -309,6 +312,9 @@ fn sim_faults(args: &SimArgs) -> anyhow::Result<Faults> {
     faults.refuse_mode_changes |= args.refuse_mode_changes;
     if args.tip_at.is_some() {
         faults.tip_at_s = args.tip_at;
+    }
+    if args.reboot_at.is_some() {
+        faults.reboot_at_s = args.reboot_at;
     }
     faults.validate()?;
     Ok(faults)

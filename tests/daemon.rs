@@ -235,3 +235,42 @@ async fn a_lossy_lockstep_session_is_the_same_every_run() {
     assert!(runs[0].0.len() > 40);
     assert_eq!(runs[0], runs[1]);
 }
+
+/// ArduCopter streams no ATTITUDE_TARGET by default: after a reboot the daemon must ask
+/// again, and it must not keep streaming setpoints at a vehicle that restarted.
+#[tokio::test]
+async fn an_autopilot_reboot_mid_flight_is_reported_and_the_streams_are_asked_for_again() {
+    let mut config = LinkConfig::new(Address::Sim);
+    config.sim = SitlConfig {
+        personality: Flavour::Ardupilot,
+        faults: Faults {
+            reboot_at_s: Some(16.0),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
+    session.identify(IDENTIFY).await.unwrap();
+    session.configure_streams().await.unwrap();
+    session
+        .set_param("GUID_OPTIONS", 8.0, MavParamType::MAV_PARAM_TYPE_INT32)
+        .await
+        .unwrap();
+    session.takeoff(5.0).await.unwrap();
+    session.stream(hover(0.5, 0.0));
+    session.enter_offboard().await.unwrap();
+    while session.reboots() == 0 {
+        session.run_for(0.5).await.unwrap();
+        assert!(session.vehicle_time_s() < 30.0, "no reboot seen");
+    }
+    assert!(!session.streaming(), "no setpoints at a rebooted autopilot");
+    session.keep_samples(true);
+    session.run_for(3.0).await.unwrap();
+    let samples = session.take_samples();
+    assert!(
+        samples.len() > 40,
+        "the grid resumed with the applied action: {} samples",
+        samples.len()
+    );
+    assert!(!session.status().unwrap().armed);
+}

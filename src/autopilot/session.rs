@@ -311,6 +311,10 @@ impl Session {
             reboots = self.reboots,
             "autopilot rebooted; requesting the message intervals again"
         );
+        if self.stream.take().is_some() {
+            // The setpoints were for a vehicle state that no longer exists.
+            tracing::warn!("setpoint stream stopped: the autopilot rebooted");
+        }
         let intervals = self.intervals.clone();
         for (message_id, hz) in intervals {
             let (system, component) = self.target();

@@ -47,6 +47,14 @@ impl Sitl {
                 MavResult::MAV_RESULT_ACCEPTED
             }
             MavCmd::MAV_CMD_REQUEST_MESSAGE => self.send_requested(p[0] as u32),
+            MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN if p[0] == 1.0 => {
+                if self.armed {
+                    self.refuse(MavResult::MAV_RESULT_DENIED, "Reboot denied: disarm first")
+                } else {
+                    self.reboot_pending = true;
+                    MavResult::MAV_RESULT_ACCEPTED
+                }
+            }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 self.send_requested(id::AUTOPILOT_VERSION)
             }

@@ -29,6 +29,8 @@ pub struct Faults {
     /// Vehicle time of a gust that rolls the vehicle past 45 degrees [s].
     pub tip_at_s: Option<f64>,
     pub motor_failure: Option<MotorFailure>,
+    /// Vehicle time at which the autopilot reboots, once [s].
+    pub reboot_at_s: Option<f64>,
 }
 
 /// The tipping gust: a roll moment beyond the motors' authority, briefly.
@@ -60,7 +62,11 @@ impl Faults {
         if !(self.latency_ms.is_finite() && self.latency_ms >= 0.0) {
             return Err(FaultError::Latency(self.latency_ms));
         }
-        if let Some(t) = self.tip_at_s.filter(|t| !t.is_finite()) {
+        if let Some(t) = [self.tip_at_s, self.reboot_at_s]
+            .into_iter()
+            .flatten()
+            .find(|t| !t.is_finite())
+        {
             return Err(FaultError::Time(t));
         }
         if let Some(m) = self.motor_failure {

@@ -89,12 +89,20 @@ pub struct Sitl {
     outbox: Vec<MavMessage>,
     decode_errors: u64,
     next_behaviour_s: f64,
+    /// A reboot was asked for; it happens at the next step, after the ACK has gone out.
+    reboot_pending: bool,
+    /// The reboot fault fires once.
+    reboot_fault_fired: bool,
+    /// While booting the autopilot says nothing and hears nothing.
+    booting_until_s: Option<f64>,
 }
 
 /// How often the autopilot's mode logic runs [s] (PX4's commander and navigator).
 const BEHAVIOUR_PERIOD_S: f64 = 0.02;
 /// PX4 needs its estimator to converge before it arms.
 const ESTIMATOR_INIT_S: f64 = 2.0;
+/// How long a rebooting autopilot is silent [s].
+const BOOT_S: f64 = 1.0;
 
 impl Sitl {
     /// # Errors
@@ -112,6 +120,9 @@ impl Sitl {
             outbox: Vec::new(),
             decode_errors: 0,
             next_behaviour_s: 0.0,
+            reboot_pending: false,
+            reboot_fault_fired: false,
+            booting_until_s: None,
             sim,
             config,
         })
@@ -150,6 +161,9 @@ impl Sitl {
     /// Handles one frame from the link. Frames addressed to another system are ignored.
     pub fn handle(&mut self, frame: &Frame) {
         use mavlink::Message;
+        if self.booting() {
+            return;
+        }
         if frame
             .message
             .target_system_id()
@@ -217,17 +231,46 @@ impl Sitl {
     pub fn advance(&mut self, seconds: f64) -> Result<(), SimError> {
         let steps = (seconds / self.sim.dt_s()).round() as u64;
         for _ in 0..steps {
+            if std::mem::take(&mut self.reboot_pending) {
+                self.reboot();
+            }
             if self.sim.time_s() >= self.next_behaviour_s {
                 self.next_behaviour_s += BEHAVIOUR_PERIOD_S;
                 self.apply_faults();
                 self.behaviour();
             }
             self.sim.step()?;
+            if self.booting() {
+                continue;
+            }
             for message_id in self.streams.due(self.sim.time_us()) {
                 self.outbox.extend(self.telemetry(message_id));
             }
         }
         Ok(())
+    }
+
+    fn booting(&self) -> bool {
+        self.booting_until_s
+            .is_some_and(|until| self.sim.time_s() < until)
+    }
+
+    /// The autopilot restarts: its clock from zero, disarmed in its boot mode, streams at
+    /// their defaults, parameters kept (they live in flash). The vehicle restarts on the
+    /// ground: a reboot in the air is a crash, and the simulation does not model one.
+    fn reboot(&mut self) {
+        tracing::warn!(target: "sitl", at_s = self.sim.time_s(), "autopilot rebooting");
+        self.sim = Sim::new(self.config.sim)
+            .expect("the configuration was validated when the SITL started");
+        self.mode = self.config.personality.boot_mode();
+        self.armed = false;
+        self.task = Task::Idle;
+        self.external = ExternalStream::default();
+        self.streams = Streams::new(self.config.personality);
+        self.on_ground_since_s = None;
+        self.next_behaviour_s = 0.0;
+        self.outbox.clear();
+        self.booting_until_s = Some(BOOT_S);
     }
 
     fn status(&mut self, severity: MavSeverity, text: &str) {

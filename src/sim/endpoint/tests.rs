@@ -540,3 +540,54 @@ fn command_int_is_handled_like_command_long() {
     assert!(out.iter().any(|m| matches!(m, MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_MODE && a.result == MavResult::MAV_RESULT_ACCEPTED)));
     assert_eq!(px4.mode(), Mode::Position);
 }
+
+#[test]
+fn a_reboot_restarts_the_clock_silently_and_forgets_the_streams() {
+    let mut px4 = sitl(Flavour::Px4);
+    run(&mut px4, 3.0);
+    command(
+        &mut px4,
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [30.0, 500_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(
+        command(
+            &mut px4,
+            MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert!(run(&mut px4, 0.9).is_empty(), "silent while booting");
+    assert!(px4.time_s() < 1.0, "the clock restarted");
+    let attitudes = run(&mut px4, 1.0)
+        .iter()
+        .filter(|m| matches!(m, MavMessage::ATTITUDE(_)))
+        .count();
+    assert!(
+        attitudes > 20,
+        "ATTITUDE back at its default rate, {attitudes} in 1 s"
+    );
+}
+
+#[test]
+fn the_reboot_fault_strikes_once_in_flight() {
+    let faults = Faults {
+        reboot_at_s: Some(11.0),
+        ..Default::default()
+    };
+    let mut px4 = Sitl::new(SitlConfig {
+        faults,
+        ..Default::default()
+    })
+    .unwrap();
+    arm_and_climb(&mut px4, 5.0);
+    run(&mut px4, 1.0);
+    assert!(
+        !px4.armed() && px4.time_s() < 2.0,
+        "rebooted at 11 s: t = {}",
+        px4.time_s()
+    );
+    run(&mut px4, 12.0);
+    assert!(px4.time_s() > 12.0, "and only once");
+}
