@@ -117,6 +117,10 @@ impl Sitl {
             };
             return self.refuse(MavResult::MAV_RESULT_DENIED, text);
         }
+        if matches!(self.task, Task::Climb { .. }) {
+            // A retransmission (its ACK was lost) of the takeoff under way.
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
         if !self.sim.landed() {
             return self.refuse(
                 MavResult::MAV_RESULT_DENIED,
