@@ -131,9 +131,14 @@ pub struct RunArgs {
 pub struct BenchArgs {
     /// What to measure.
     pub target: BenchTarget,
-    /// Vehicle seconds simulated per timed run.
-    #[arg(long, default_value_t = 300.0)]
-    pub seconds: f64,
+    /// Vehicle seconds per timed run (sim: default 300; link: seconds of offboard hover
+    /// whose turnarounds are timed, default 10).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// link: wall seconds of real-time flight whose CPU and memory cost is measured
+    /// (0 skips it).
+    #[arg(long, default_value_t = 20.0)]
+    pub flying_seconds: f64,
     /// Timed runs per figure (the median is reported).
     #[arg(long, default_value_t = 5)]
     pub runs: usize,
@@ -146,6 +151,8 @@ pub struct BenchArgs {
 pub enum BenchTarget {
     /// The simulated vehicle: physics + motors + aerodynamics + controllers, one core.
     Sim,
+    /// The link: decode throughput, telemetry-to-setpoint latency, cost of flying.
+    Link,
 }
 
 /// A failed command, with the exit code the command line contract gives it.
@@ -271,23 +278,28 @@ fn print_flight(report: &FlightReport, wall_s: f64) {
 }
 
 fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
-    if !(args.seconds.is_finite() && args.seconds > 0.0) || args.runs == 0 {
+    let seconds_ok = args.seconds.is_none_or(|s| s.is_finite() && s > 0.0);
+    if !seconds_ok
+        || args.runs == 0
+        || !(args.flying_seconds.is_finite() && args.flying_seconds >= 0.0)
+    {
         return Err(Failure::usage(anyhow::anyhow!(
-            "--seconds must be above zero and --runs at least 1"
+            "--seconds must be above zero, --runs at least 1 and --flying-seconds at or above zero"
         )));
     }
+
     match args.target {
         BenchTarget::Sim => {
-            let result =
-                bench::sim(args.seconds, args.runs).map_err(|e| Failure::runtime(e.into()))?;
-            if args.json {
-                println!(
-                    "{}",
-                    serde_json::to_string(&result).expect("bench figures serialise")
-                );
-            } else {
-                println!("{result}");
-            }
+            let result = bench::sim(args.seconds.unwrap_or(300.0), args.runs)
+                .map_err(|e| Failure::runtime(e.into()))?;
+            print_figures(&result, args.json);
+        }
+        BenchTarget::Link => {
+            let seconds = args.seconds.unwrap_or(10.0);
+            let result = runtime()?
+                .block_on(bench::link::link(seconds, args.flying_seconds))
+                .map_err(|e| Failure::runtime(e.into()))?;
+            print_figures(&result, args.json);
         }
     }
     Ok(())
@@ -504,5 +516,16 @@ fn print_check(report: &CheckReport) {
             );
         }
         println!("ready: {}", if report.ready { "yes" } else { "NO" });
+    }
+}
+
+fn print_figures<T: serde::Serialize + fmt::Display>(figures: &T, json: bool) {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(figures).expect("bench figures serialise")
+        );
+    } else {
+        println!("{figures}");
     }
 }

@@ -140,11 +140,14 @@ impl Link {
             None => None,
         };
         let signer = config.signing_key.map(|key| Signer::new(key, 0, false));
+        let keep_raw = tlog.is_some() || signer.is_some();
+
         tracing::info!(address = %config.address, "link open");
         Ok(Self {
             config,
             transport,
-            decoder: Decoder::default(),
+            decoder: Decoder::new(keep_raw),
+
             sequence: 0,
             peer_version: MavlinkVersion::V2,
             tlog,
@@ -329,7 +332,7 @@ impl Link {
             match Transport::open(&self.config.address).await {
                 Ok(transport) => {
                     self.transport = transport;
-                    self.decoder = Decoder::default();
+                    self.decoder = Decoder::new(self.tlog.is_some() || self.signer.is_some());
                     self.stats.reconnects += 1;
                     tracing::info!(address = %self.config.address, "link back");
                     return Ok(());

@@ -18,7 +18,8 @@ pub struct Frame {
     pub version: MavlinkVersion,
     pub header: MavHeader,
     pub message: MavMessage,
-    /// The frame's bytes as they arrived (for the tlog and for relays).
+    /// The frame's bytes as they arrived (for the tlog and signature checks); empty when
+    /// the decoder was told not to keep them.
     pub raw: Vec<u8>,
 }
 
@@ -36,21 +37,42 @@ pub struct DecodeStats {
 }
 
 /// Incremental decoder: push bytes as they come, pull frames.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Decoder {
     buffer: Vec<u8>,
+    /// Where the unread bytes of `buffer` begin.
+    start: usize,
+    /// Keep each frame's bytes in [`Frame::raw`] (for a tlog or a signature check).
+    keep_raw: bool,
     stats: DecodeStats,
 }
 
-/// Outcome of looking at the head of the buffer.
+/// Outcome of looking at the head of the buffer. Short-lived and moved once, so the frame
+/// travels unboxed: boxing it cost a third of the decoder's throughput.
+#[allow(clippy::large_enum_variant)]
 enum Head {
     NeedMore,
     Skip(usize),
-    Frame(Box<Frame>, usize),
+    Frame(Frame, usize),
 }
 
 impl Decoder {
+    /// A decoder that keeps each frame's bytes only when `keep_raw`.
+    pub fn new(keep_raw: bool) -> Self {
+        Self {
+            buffer: Vec::new(),
+            start: 0,
+            keep_raw,
+            stats: DecodeStats::default(),
+        }
+    }
+
     pub fn push(&mut self, bytes: &[u8]) {
+        // Consumed bytes are dropped here, in one move, rather than frame by frame.
+        if self.start > 0 {
+            self.buffer.drain(..self.start);
+            self.start = 0;
+        }
         self.buffer.extend_from_slice(bytes);
     }
 
@@ -63,13 +85,11 @@ impl Decoder {
         loop {
             match self.head() {
                 Head::NeedMore => return None,
-                Head::Skip(n) => {
-                    self.buffer.drain(..n);
-                }
+                Head::Skip(n) => self.start += n,
                 Head::Frame(frame, n) => {
-                    self.buffer.drain(..n);
+                    self.start += n;
                     self.stats.frames += 1;
-                    return Some(*frame);
+                    return Some(frame);
                 }
             }
         }
@@ -77,23 +97,26 @@ impl Decoder {
 
     /// Drops the buffered partial frame (a datagram boundary ends any frame).
     pub fn clear_partial(&mut self) {
-        self.stats.garbage_bytes += self.buffer.len() as u64;
+        self.stats.garbage_bytes += (self.buffer.len() - self.start) as u64;
         self.buffer.clear();
+        self.start = 0;
     }
 
     fn head(&mut self) -> Head {
-        if self.buffer.is_empty() {
+        let pending = &self.buffer[self.start..];
+        if pending.is_empty() {
             return Head::NeedMore;
         }
-        let Some(start) = self.buffer.iter().position(|&b| b == STX_V1 || b == STX_V2) else {
-            self.stats.garbage_bytes += self.buffer.len() as u64;
-            return Head::Skip(self.buffer.len());
+        let Some(start) = pending.iter().position(|&b| b == STX_V1 || b == STX_V2) else {
+            self.stats.garbage_bytes += pending.len() as u64;
+            return Head::Skip(pending.len());
         };
+
         if start > 0 {
             self.stats.garbage_bytes += start as u64;
             return Head::Skip(start);
         }
-        let b = &self.buffer;
+        let b = &self.buffer[self.start..];
         let (version, header_len) = if b[0] == STX_V2 {
             (MavlinkVersion::V2, V2_HEADER)
         } else {
@@ -126,30 +149,39 @@ impl Decoder {
                 u32::from(b[5]),
             ),
         };
-        if MavMessage::default_message_from_id(id).is_none() {
-            // Without the dialect's CRC_EXTRA the frame cannot be checked: it may be a real
-            // message we do not know, or noise that looked like a header. Skip only the
-            // marker so a real frame hiding inside is still found.
-            self.stats.unknown_message += 1;
-            return Head::Skip(1);
-        }
         let crc_end = header_len + payload_len;
         let expected = mavlink::calculate_crc(&b[1..crc_end], MavMessage::extra_crc(id));
         let received = u16::from_le_bytes([b[crc_end], b[crc_end + 1]]);
         if expected != received {
-            self.stats.bad_crc += 1;
+            // An id the dialect does not know has no CRC_EXTRA to check against: it may be
+            // a real message we do not know, or noise that looked like a header. Either way
+            // skip only the marker, so a real frame hiding inside is still found.
+            let unknown = matches!(
+                MavMessage::parse(version, id, &[]),
+                Err(mavlink::error::ParserError::UnknownMessage { .. })
+            );
+            if unknown {
+                self.stats.unknown_message += 1;
+            } else {
+                self.stats.bad_crc += 1;
+            }
             return Head::Skip(1);
         }
         match MavMessage::parse(version, id, &b[header_len..crc_end]) {
             Ok(message) => Head::Frame(
-                Box::new(Frame {
+                Frame {
                     version,
                     header,
                     message,
-                    raw: b[..total].to_vec(),
-                }),
+                    raw: if self.keep_raw {
+                        b[..total].to_vec()
+                    } else {
+                        Vec::new()
+                    },
+                },
                 total,
             ),
+
             Err(_) => {
                 self.stats.malformed += 1;
                 Head::Skip(total)
@@ -330,5 +362,12 @@ mod signing_tests {
         let unsigned = decode_one(&encode(MavlinkVersion::V2, MavHeader::default(), &message));
         assert!(!ours.verify(&unsigned));
         assert!(Signer::new([7; 32], 1, true).verify(&unsigned));
+    }
+}
+
+impl Default for Decoder {
+    /// Keeps the raw bytes.
+    fn default() -> Self {
+        Self::new(true)
     }
 }

@@ -109,7 +109,8 @@ pub async fn serve(
         source,
     };
     let mut loss_rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let mut decoder = Decoder::default();
+    let mut decoder = Decoder::new(options.record.is_some());
+
     let mut reported_errors = 0;
     let mut inbound: VecDeque<Delayed> = VecDeque::new();
     let mut outbound: VecDeque<Delayed> = VecDeque::new();

@@ -1,4 +1,4 @@
-//! `falcon-companion bench`: figures measured beside their baseline in the same run.
+//! `bench sim`: the simulated vehicle against the same vehicle stepped with explicit Euler.
 
 use std::fmt;
 use std::time::Instant;
