@@ -1,0 +1,75 @@
+//! `falcon-companion bench`: run a benchmark and print its figures.
+
+use std::fmt;
+
+use clap::ValueEnum;
+
+use super::{Failure, runtime};
+use crate::bench;
+
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// What to measure.
+    pub target: BenchTarget,
+    /// Vehicle seconds per timed run (sim: default 300; link: seconds of offboard hover
+    /// whose turnarounds are timed, default 10).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// link: wall seconds of real-time flight whose CPU and memory cost is measured
+    /// (0 skips it).
+    #[arg(long, default_value_t = 20.0)]
+    pub flying_seconds: f64,
+    /// Timed runs per figure (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    pub runs: usize,
+    /// Print one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum BenchTarget {
+    /// The simulated vehicle: physics + motors + aerodynamics + controllers, one core.
+    Sim,
+    /// The link: decode throughput, telemetry-to-setpoint latency, cost of flying.
+    Link,
+}
+
+pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
+    let seconds_ok = args.seconds.is_none_or(|s| s.is_finite() && s > 0.0);
+    if !seconds_ok
+        || args.runs == 0
+        || !(args.flying_seconds.is_finite() && args.flying_seconds >= 0.0)
+    {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--seconds must be above zero, --runs at least 1 and --flying-seconds at or above zero"
+        )));
+    }
+
+    match args.target {
+        BenchTarget::Sim => {
+            let result = bench::sim(args.seconds.unwrap_or(300.0), args.runs)
+                .map_err(|e| Failure::runtime(e.into()))?;
+            print_figures(&result, args.json);
+        }
+        BenchTarget::Link => {
+            let seconds = args.seconds.unwrap_or(10.0);
+            let result = runtime()?
+                .block_on(bench::link::link(seconds, args.flying_seconds))
+                .map_err(|e| Failure::runtime(e.into()))?;
+            print_figures(&result, args.json);
+        }
+    }
+    Ok(())
+}
+
+fn print_figures<T: serde::Serialize + fmt::Display>(figures: &T, json: bool) {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(figures).expect("bench figures serialise")
+        );
+    } else {
+        println!("{figures}");
+    }
+}

@@ -1,0 +1,133 @@
+//! Wiring: turns the parsed command line into work and reports it.
+
+use std::fmt;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+mod benchmark;
+mod demo;
+mod preflight;
+mod sim;
+
+pub use benchmark::{BenchArgs, BenchTarget};
+pub use demo::RunArgs;
+pub use preflight::CheckArgs;
+pub use sim::SimArgs;
+
+use crate::link::{Address, LinkConfig};
+
+/// falcon-companion: learns a multirotor's dynamics in flight over MAVLink.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+pub struct Cli {
+    /// The vehicle: udpin:HOST:PORT (or udp:), udpout:, tcpin:, tcpout:,
+    /// serial:PORT:BAUD, or sim (the built-in SITL, the default when left out).
+    #[arg(long, global = true, value_name = "ADDR")]
+    pub connect: Option<String>,
+    /// Where recorded data goes (the link's tlog among it).
+    #[arg(long, global = true, value_name = "DIR")]
+    pub data_dir: Option<PathBuf>,
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// (default) Fly the vehicle: at this stage, the scripted takeoff / hover / forward /
+    /// hover / land on the built-in SITL, with the tracking error of each phase.
+    Run(RunArgs),
+    /// Serve the built-in SITL over MAVLink, as PX4 (or ArduCopter) SITL does.
+    Sim(SimArgs),
+    /// Preflight: connect, identify, and report whether the vehicle is set up right (exit
+    /// code 0 ready, 1 not ready or unreachable).
+    Check(CheckArgs),
+    /// Benchmark figures beside their baseline.
+    Bench(BenchArgs),
+}
+
+/// A failed command, with the exit code the command line contract gives it.
+#[derive(Debug)]
+pub struct Failure {
+    exit_code: u8,
+    error: anyhow::Error,
+}
+
+impl Failure {
+    /// Bad usage or bad input: exit code 2.
+    fn usage(error: anyhow::Error) -> Self {
+        Self {
+            exit_code: 2,
+            error,
+        }
+    }
+
+    /// The work itself failed: exit code 1.
+    fn runtime(error: anyhow::Error) -> Self {
+        Self {
+            exit_code: 1,
+            error,
+        }
+    }
+
+    pub fn exit_code(&self) -> u8 {
+        self.exit_code
+    }
+}
+
+impl fmt::Display for Failure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:#}", self.error)
+    }
+}
+
+/// Runs the command.
+///
+/// # Errors
+/// A [`Failure`] carrying exit code 2 for bad usage and 1 for a run that failed.
+pub fn run(cli: Cli) -> Result<(), Failure> {
+    let address: Address = match cli.connect.as_deref() {
+        None => Address::Sim,
+        Some(text) => text
+            .parse()
+            .map_err(|e: crate::link::AddressError| Failure::usage(e.into()))?,
+    };
+    match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
+        Command::Run(args) => {
+            if address != Address::Sim {
+                return Err(Failure::usage(anyhow::anyhow!(
+                    "--connect {address}: flying a real vehicle (excite, record, learn) is not built yet; \
+                     `falcon-companion --connect {address} check` checks it is set up, and no --connect flies the built-in SITL"
+                )));
+            }
+            demo::run_demo(&args)
+        }
+        Command::Check(args) => preflight::run_check(address, cli.data_dir, &args),
+        Command::Sim(args) => sim::run_sim(&args),
+        Command::Bench(args) => benchmark::run_bench(&args),
+    }
+}
+
+/// The model grid's rate [Hz] (the paper's 20 Hz).
+const GRID_HZ: f64 = 20.0;
+
+fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+        .map_err(Failure::runtime)
+}
+
+fn link_config(address: Address, data_dir: Option<PathBuf>) -> Result<LinkConfig, Failure> {
+    let mut config = LinkConfig::new(address);
+    if let Some(dir) = data_dir {
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create the data directory {}", dir.display()))
+            .map_err(Failure::usage)?;
+        config.tlog = Some(dir.join("link.tlog"));
+    }
+    Ok(config)
+}

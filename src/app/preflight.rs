@@ -1,0 +1,92 @@
+//! `falcon-companion check`: preflight report on a vehicle.
+
+use std::path::PathBuf;
+
+use super::{Failure, GRID_HZ, link_config, runtime};
+use crate::autopilot::check::{CheckReport, Severity, check};
+use crate::autopilot::session::Session;
+use crate::link::{Address, Link};
+
+#[derive(Debug, clap::Args)]
+pub struct CheckArgs {
+    /// Seconds to wait for the autopilot's first heartbeat.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
+    /// Print one JSON object on stdout instead of the report.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub(super) fn run_check(
+    address: Address,
+    data_dir: Option<PathBuf>,
+    args: &CheckArgs,
+) -> Result<(), Failure> {
+    if !(args.timeout.is_finite() && args.timeout > 0.0) {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--timeout must be above zero seconds"
+        )));
+    }
+    let config = link_config(address, data_dir)?;
+    let report = runtime()?.block_on(async {
+        let link = Link::open(config)
+            .await
+            .map_err(|e| Failure::runtime(e.into()))?;
+        let mut session = Session::new(link, GRID_HZ);
+        check(
+            &mut session,
+            GRID_HZ,
+            std::time::Duration::from_secs_f64(args.timeout),
+        )
+        .await
+        .map_err(|e| Failure::runtime(e.into()))
+    })?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).expect("the report serialises")
+        );
+    } else {
+        print_check(&report);
+    }
+    if report.ready {
+        Ok(())
+    } else {
+        Err(Failure::runtime(anyhow::anyhow!(
+            "the vehicle is not ready for falcon-companion (see the findings above)"
+        )))
+    }
+}
+
+fn print_check(report: &CheckReport) {
+    println!(
+        "autopilot: {} (system {}, component {}), mode {}, {}",
+        report.autopilot,
+        report.system_id,
+        report.component_id,
+        report.mode,
+        if report.armed { "armed" } else { "disarmed" }
+    );
+    for (name, rate) in &report.message_rates_hz {
+        println!("  {name:<16} {rate:>6.1} Hz");
+    }
+    for (name, value) in &report.params {
+        println!("  {name:<16} {value}");
+    }
+    if report.findings.is_empty() {
+        println!("ready: yes");
+    } else {
+        for finding in &report.findings {
+            println!(
+                "{}: {}",
+                if finding.severity == Severity::Error {
+                    "ERROR"
+                } else {
+                    "warning"
+                },
+                finding.text
+            );
+        }
+        println!("ready: {}", if report.ready { "yes" } else { "NO" });
+    }
+}

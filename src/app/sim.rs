@@ -1,0 +1,187 @@
+//! `falcon-companion sim`: the built-in SITL on a socket or serial port.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use super::{Failure, runtime};
+use crate::link::Address;
+use crate::link::transport::Transport;
+use crate::sim::SimConfig;
+use crate::sim::endpoint::server::{Pacing, ServeOptions, serve};
+use crate::sim::endpoint::{Faults, Flavour, Sitl, SitlConfig};
+use crate::sim::environment::WindConfig;
+
+#[derive(Debug, clap::Args)]
+pub struct SimArgs {
+    /// Where to serve: udpin:HOST:PORT (clients connect with udpout:), udpout:, tcpin:,
+    /// tcpout:, serial:PORT:BAUD. Port 0 picks a free port; the first line says which.
+    #[arg(long, default_value = "udpin:127.0.0.1:14540", value_name = "ADDR")]
+    pub listen: String,
+    /// The autopilot to impersonate.
+    #[arg(long, value_enum, default_value_t = Flavour::Px4)]
+    pub autopilot: Flavour,
+    /// Vehicle seconds per wall second (1 = real time).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Seed for wind, sensor noise and injected packet loss.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Steady wind N,E,D [m/s], e.g. --wind 3,0,0.
+    #[arg(long, value_name = "N,E,D", value_parser = parse_wind)]
+    pub wind: Option<[f64; 3]>,
+    /// Record every frame in and out to this .tlog.
+    #[arg(long, value_name = "FILE.tlog")]
+    pub record: Option<PathBuf>,
+    /// Stop after this many seconds of vehicle time (default: run until SIGINT/SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Faults to inject, as a TOML file with keys packet_loss, latency_ms,
+    /// refuse_mode_changes, tip_at_s, [motor_failure] at_s/motor/thrust_fraction.
+    #[arg(long, value_name = "FILE.toml")]
+    pub faults: Option<PathBuf>,
+    /// Drop this fraction of frames each way (0..1).
+    #[arg(long, value_name = "FRACTION")]
+    pub packet_loss: Option<f64>,
+    /// Delay every frame each way by this much [ms].
+    #[arg(long, value_name = "MS")]
+    pub latency_ms: Option<f64>,
+    /// Refuse every mode change.
+    #[arg(long)]
+    pub refuse_mode_changes: bool,
+    /// Tip the vehicle past 45 degrees with a gust at this vehicle time [s].
+    #[arg(long, value_name = "SECONDS")]
+    pub tip_at: Option<f64>,
+    /// Reboot the autopilot at this vehicle time [s].
+    #[arg(long, value_name = "SECONDS")]
+    pub reboot_at: Option<f64>,
+    /// Print the closing summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_wind(text: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{e}: expected N,E,D in m/s, e.g. 3,0,0"))?;
+    <[f64; 3]>::try_from(parts)
+        .map_err(|_| "expected three numbers N,E,D in m/s, e.g. 3,0,0".to_owned())
+}
+
+fn sim_faults(args: &SimArgs) -> anyhow::Result<Faults> {
+    let mut faults = match &args.faults {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read the faults file {}", path.display()))?;
+            toml::from_str(&text)
+                .with_context(|| format!("{} is not a valid faults file", path.display()))?
+        }
+        None => Faults::default(),
+    };
+    if let Some(loss) = args.packet_loss {
+        faults.packet_loss = loss;
+    }
+    if let Some(latency) = args.latency_ms {
+        faults.latency_ms = latency;
+    }
+    faults.refuse_mode_changes |= args.refuse_mode_changes;
+    if args.tip_at.is_some() {
+        faults.tip_at_s = args.tip_at;
+    }
+    if args.reboot_at.is_some() {
+        faults.reboot_at_s = args.reboot_at;
+    }
+    faults.validate()?;
+    Ok(faults)
+}
+
+pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
+    let address: Address = args
+        .listen
+        .parse()
+        .map_err(|e: crate::link::AddressError| Failure::usage(e.into()))?;
+    if address == Address::Sim {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--listen sim: the in-process SITL has no address; give a socket or serial port"
+        )));
+    }
+    if !(args.speed.is_finite() && args.speed > 0.0) {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--speed must be above zero (1 = real time), got {}",
+            args.speed
+        )));
+    }
+    let faults = sim_faults(args).map_err(Failure::usage)?;
+    let mut sim = SimConfig {
+        seed: args.seed,
+        ..Default::default()
+    };
+    if let Some(wind) = args.wind {
+        sim.wind = WindConfig {
+            steady_ned_m_s: wind,
+            ..Default::default()
+        };
+    }
+    let config = SitlConfig {
+        sim,
+        personality: args.autopilot,
+        faults,
+        ..Default::default()
+    };
+    let sitl = Sitl::new(config).map_err(|e| Failure::usage(e.into()))?;
+    runtime()?.block_on(async {
+        let transport = Transport::open(&address).await.map_err(|e| Failure::runtime(e.into()))?;
+        let shown = match (&address, transport.local_addr()) {
+            (Address::UdpIn(_), Some(local)) => Address::UdpIn(local).to_string(),
+            (Address::TcpIn(_), Some(local)) => Address::TcpIn(local).to_string(),
+            _ => address.to_string(),
+        };
+        println!("falcon-companion sim: {} SITL listening on {shown} (system {}, speed {}x, seed {})", args.autopilot, config.system_id, args.speed, args.seed);
+        std::io::stdout().flush().context("stdout").map_err(Failure::runtime)?;
+        let options = ServeOptions { pacing: Pacing::RealTime { speed: args.speed }, record: args.record.clone(), duration_s: args.duration, seed: args.seed, truth: None };
+        let summary = serve(sitl, transport, options, shutdown_signal()).await.map_err(|e| Failure::runtime(e.into()))?;
+        if args.json {
+            println!("{}", serde_json::to_string(&summary).expect("summary serialises"));
+        } else {
+            println!(
+                "sim stopped at t = {:.1} s: {} frames in, {} out, {} dropped by fault injection, {} undecodable",
+                summary.vehicle_time_s,
+                summary.frames_in,
+                summary.frames_out,
+                summary.dropped_by_fault,
+                summary.decode.bad_crc + summary.decode.unknown_message + summary.decode.malformed
+            );
+        }
+        Ok(())
+    })
+}
+
+/// Resolves on SIGINT or SIGTERM (systemd's stop).
+async fn shutdown_signal() {
+    let interrupt = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut terminate =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(signal) => signal,
+                Err(error) => {
+                    tracing::warn!(%error, "cannot listen for SIGTERM; only SIGINT stops the SITL");
+                    if let Err(error) = interrupt.await {
+                        tracing::error!(%error, "cannot listen for SIGINT");
+                    }
+                    return;
+                }
+            };
+        tokio::select! {
+            _ = interrupt => {}
+            _ = terminate.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    if let Err(error) = interrupt.await {
+        tracing::error!(%error, "cannot listen for SIGINT");
+    }
+}
