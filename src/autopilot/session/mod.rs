@@ -6,16 +6,15 @@
 use std::collections::HashMap;
 use std::time::Duration;
 
-use mavlink::dialects::common::{
-    COMMAND_LONG_DATA, MavCmd, MavMessage, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
-};
+use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage};
 use tokio::time::Instant;
 
 mod procedures;
+mod requests;
 
-use super::command::{CommandError, CommandTracker, Outcome};
-
+use super::command::{CommandError, CommandTracker};
 use super::{IdentifyError, Mode, VehicleStatus};
+
 use crate::link::{Link, LinkError};
 use crate::safety::Approved;
 use crate::telemetry::{GridPoint, Resampler, Sample};
@@ -344,148 +343,6 @@ impl Session {
                 tracing::error!(%error, "cannot re-request a message interval");
             }
         }
-    }
-
-    /// Waits for the first autopilot heartbeat.
-    ///
-    /// # Errors
-    /// [`SessionError::NoAutopilot`] after `timeout`.
-    pub async fn identify(&mut self, timeout: Duration) -> Result<VehicleStatus, SessionError> {
-        let deadline = self.now() + timeout;
-        while self.now() < deadline {
-            self.pump().await?;
-            if let Some(status) = self.status {
-                return Ok(status);
-            }
-        }
-        Err(SessionError::NoAutopilot(timeout))
-    }
-
-    /// Sends a command and waits for its ACK, retrying on silence.
-    ///
-    /// # Errors
-    /// [`SessionError::Command`] if it is refused or never acknowledged.
-    pub async fn command(&mut self, command: MavCmd, params: [f32; 7]) -> Result<(), SessionError> {
-        let (system, component) = self.target();
-        let [param1, param2, param3, param4, param5, param6, param7] = params;
-        let data = COMMAND_LONG_DATA {
-            param1,
-            param2,
-            param3,
-            param4,
-            param5,
-            param6,
-            param7,
-            command,
-            target_system: system,
-            target_component: component,
-            confirmation: 0,
-        };
-        let first = self.tracker.start(data, self.now().into_std());
-        self.command_result = None;
-        self.link.send(&first)?;
-        loop {
-            self.pump().await?;
-            if let Some(result) = self.command_result.take() {
-                return result.map_err(Into::into);
-            }
-            match self.tracker.poll(self.now().into_std()) {
-                Outcome::Waiting => {}
-                Outcome::Resend(message) => self.link.send(&message)?,
-                Outcome::Done(result) => return result.map_err(Into::into),
-            }
-        }
-    }
-
-    /// Asks for `message_id` at `hz` (remembered, and asked again after a reboot).
-    ///
-    /// # Errors
-    /// As [`Session::command`].
-    pub async fn set_message_interval(
-        &mut self,
-        message_id: u32,
-        hz: f64,
-    ) -> Result<(), SessionError> {
-        let (system, component) = self.target();
-        let c = interval_command(system, component, message_id, hz);
-        self.command(
-            c.command,
-            [
-                c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
-            ],
-        )
-        .await?;
-        self.intervals.retain(|(id, _)| *id != message_id);
-        self.intervals.push((message_id, hz));
-        Ok(())
-    }
-
-    /// Asks for what the model grid needs at [`TELEMETRY_HZ`]: attitude with rates,
-    /// local position with velocity, and the applied rates and thrust. ArduCopter streams
-    /// none of them fast enough by default.
-    ///
-    /// # Errors
-    /// As [`Session::command`]; a refusal names the message.
-    pub async fn configure_streams(&mut self) -> Result<(), SessionError> {
-        for message_id in [ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET] {
-            self.set_message_interval(message_id, TELEMETRY_HZ).await?;
-        }
-        Ok(())
-    }
-
-    /// Reads a parameter (PARAM_REQUEST_READ), as the wire carries it.
-    ///
-    /// # Errors
-    /// [`SessionError::ParamUnavailable`] if it does not come back.
-    pub async fn read_param(&mut self, name: &str) -> Result<f32, SessionError> {
-        self.params.remove(name);
-        for _attempt in 0..3 {
-            let (system, component) = self.target();
-            self.link
-                .send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
-                    param_index: -1,
-                    target_system: system,
-                    target_component: component,
-                    param_id: name.into(),
-                }))?;
-            let deadline = self.now() + Duration::from_secs(1);
-            while self.now() < deadline {
-                self.pump().await?;
-                if let Some(value) = self.params.get(name) {
-                    return Ok(*value);
-                }
-            }
-        }
-        Err(SessionError::ParamUnavailable(name.to_owned()))
-    }
-
-    /// Sets a parameter and waits for the PARAM_VALUE echo.
-    ///
-    /// # Errors
-    /// [`SessionError::ParamUnavailable`] if no echo comes back.
-    pub async fn set_param(
-        &mut self,
-        name: &str,
-        wire_value: f32,
-        param_type: MavParamType,
-    ) -> Result<(), SessionError> {
-        self.params.remove(name);
-        let (system, component) = self.target();
-        self.link.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: wire_value,
-            target_system: system,
-            target_component: component,
-            param_id: name.into(),
-            param_type,
-        }))?;
-        let deadline = self.now() + Duration::from_secs(2);
-        while self.now() < deadline {
-            self.pump().await?;
-            if self.params.contains_key(name) {
-                return Ok(());
-            }
-        }
-        Err(SessionError::ParamUnavailable(name.to_owned()))
     }
 }
 
