@@ -150,12 +150,8 @@ fn decode_throughput(messages: usize) -> Decode {
     }
 }
 
-/// Hovers in offboard for `seconds` of vehicle time, measuring every turnaround.
-async fn turnaround(
-    name: &'static str,
-    mut session: Session,
-    seconds: f64,
-) -> Result<Turnaround, BenchError> {
+/// Identify, take off to 3 m, and hover in offboard on a zero-rate stream.
+async fn hover_in_offboard(session: &mut Session) -> Result<(), BenchError> {
     session.identify(Duration::from_secs(10)).await?;
     session.configure_streams().await?;
     session.takeoff(3.0).await?;
@@ -167,6 +163,16 @@ async fn turnaround(
         .expect("hover is inside the envelope");
     session.stream(hover);
     session.enter_offboard().await?;
+    Ok(())
+}
+
+/// Hovers in offboard for `seconds` of vehicle time, measuring every turnaround.
+async fn turnaround(
+    name: &'static str,
+    mut session: Session,
+    seconds: f64,
+) -> Result<Turnaround, BenchError> {
+    hover_in_offboard(&mut session).await?;
     session.measure_turnaround(true);
     session.run_for(seconds).await?;
     let mut us: Vec<f64> = session
@@ -243,17 +249,7 @@ async fn flying(seconds: f64) -> Result<Option<Flying>, BenchError> {
     let (mut child, address) = spawn_sim(1.0)?;
     let result = async {
         let mut session = udp_session(&address).await?;
-        session.identify(Duration::from_secs(10)).await?;
-        session.configure_streams().await?;
-        session.takeoff(3.0).await?;
-        let hover = Envelope::default()
-            .approve(RateCommand {
-                rates_rad_s: nalgebra::Vector3::zeros(),
-                thrust: 0.5,
-            })
-            .expect("hover is inside the envelope");
-        session.stream(hover);
-        session.enter_offboard().await?;
+        hover_in_offboard(&mut session).await?;
         let Some((cpu_start, _)) = usage() else {
             return Ok(None);
         };
