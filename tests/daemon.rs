@@ -274,3 +274,133 @@ async fn an_autopilot_reboot_mid_flight_is_reported_and_the_streams_are_asked_fo
     );
     assert!(!session.status().unwrap().armed);
 }
+
+async fn serve_tcp(
+    listen: &str,
+) -> (
+    u16,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<()>,
+) {
+    let transport = Transport::open(&listen.parse().unwrap()).await.unwrap();
+    let port = transport.local_addr().unwrap().port();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let options = ServeOptions {
+        pacing: Pacing::RealTime { speed: 5.0 },
+        record: None,
+        duration_s: None,
+        seed: 0,
+        truth: None,
+    };
+    let sitl = Sitl::new(SitlConfig::default()).unwrap();
+    let task = tokio::spawn(async move {
+        serve(sitl, transport, options, async {
+            let _ = stopped.await;
+        })
+        .await
+        .unwrap();
+    });
+    (port, stop, task)
+}
+
+/// Pumps until `done` holds, for at most `seconds` of wall time.
+async fn pump_until(session: &mut Session, seconds: u64, done: impl Fn(&Session) -> bool) -> bool {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(seconds);
+    while tokio::time::Instant::now() < deadline {
+        session.pump().await.unwrap();
+        if done(session) {
+            return true;
+        }
+    }
+    false
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dropped_tcp_link_is_reported_and_reconnected_with_backoff() {
+    let (port, stop, task) = serve_tcp("tcpin:127.0.0.1:0").await;
+    let link = Link::open(LinkConfig::new(
+        format!("tcpout:127.0.0.1:{port}").parse().unwrap(),
+    ))
+    .await
+    .unwrap();
+    let mut session = Session::new(link, GRID_HZ);
+    session.identify(IDENTIFY).await.unwrap();
+    stop.send(()).unwrap();
+    task.await.unwrap();
+    assert!(
+        pump_until(&mut session, 5, |s| s.link().down()).await,
+        "the drop was noticed"
+    );
+    // The autopilot comes back on the same port.
+    let (_, _stop_again, _task) = serve_tcp(&format!("tcpin:127.0.0.1:{port}")).await;
+    assert!(
+        pump_until(&mut session, 15, |s| s.link().stats().reconnects == 1
+            && s.link_alive()
+            && !s.link().down())
+        .await,
+        "reconnected"
+    );
+}
+
+/// A USB serial adapter pulled out: the daemon's loop keeps turning (so its safety checks
+/// do), the link reports itself down, and the autopilot's heartbeat is seen as lost.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_serial_device_that_disappears_is_reported_without_hanging_the_daemon() {
+    use falcon_companion::link::{Decoder, encode};
+    use serialport::SerialPort;
+    use std::io::{Read, Write};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+    let path = slave.name().unwrap();
+    master.set_timeout(Duration::from_millis(5)).unwrap();
+    let unplugged = Arc::new(AtomicBool::new(false));
+    let unplug = unplugged.clone();
+    // The vehicle's end of the cable: a SITL stepping at about real time.
+    let vehicle = std::thread::spawn(move || {
+        let mut sitl = Sitl::new(SitlConfig::default()).unwrap();
+        let mut decoder = Decoder::default();
+        let mut buffer = [0u8; 1024];
+        let mut sequence = 0u8;
+        while !unplug.load(Ordering::Relaxed) {
+            if let Ok(n) = master.read(&mut buffer) {
+                decoder.push(&buffer[..n]);
+                while let Some(frame) = decoder.next_frame() {
+                    sitl.handle(&frame);
+                }
+            }
+            sitl.advance(0.01).unwrap();
+            for message in sitl.take_outbox() {
+                let header = falcon_companion::sim::endpoint::header(1, sequence);
+                sequence = sequence.wrapping_add(1);
+                if master
+                    .write_all(&encode(mavlink::MavlinkVersion::V2, header, &message))
+                    .is_err()
+                {
+                    break;
+                }
+            }
+        }
+        drop(master);
+    });
+    let link = Link::open(LinkConfig::new(
+        format!("serial:{path}:57600").parse().unwrap(),
+    ))
+    .await
+    .unwrap();
+    let mut session = Session::new(link, GRID_HZ);
+    session.identify(IDENTIFY).await.unwrap();
+    unplugged.store(true, Ordering::Relaxed);
+    vehicle.join().unwrap();
+    drop(slave);
+    assert!(
+        pump_until(&mut session, 10, |s| s.link().down()).await,
+        "the unplug was noticed"
+    );
+    assert!(
+        pump_until(&mut session, 10, |s| !s.link_alive()).await,
+        "the heartbeat is reported lost"
+    );
+    assert!(session.link().down(), "the device is still gone");
+}

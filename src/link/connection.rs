@@ -103,6 +103,8 @@ pub struct Link {
     /// Present for the in-process SITL: say when a batch has been handled.
     lockstep: Option<Lockstep>,
     last_heartbeat: Option<Instant>,
+    /// Set while a dropped TCP or serial link waits to be reopened.
+    down: Option<Reconnect>,
     /// Lockstep: a batch has arrived that has not been declared handled yet.
     unacknowledged: bool,
     /// Lockstep: frames to deliver when the batch is declared handled, so the vehicle sees
@@ -155,6 +157,8 @@ impl Link {
             lockstep,
             last_heartbeat: None,
             unacknowledged: false,
+            down: None,
+
             held: Vec::new(),
             stats: LinkStats::default(),
         })
@@ -194,6 +198,10 @@ impl Link {
     /// # Errors
     /// [`LinkError`] if the link closed for good or the tlog cannot be written.
     pub async fn recv(&mut self, wait: Duration, now: Instant) -> Result<Vec<Frame>, LinkError> {
+        if self.down.is_some() {
+            self.try_reconnect(wait).await;
+            return Ok(Vec::new());
+        }
         self.heartbeat_if_due(now)?;
         let chunk = match tokio::time::timeout(wait, self.transport.recv()).await {
             Err(_elapsed) => {
@@ -204,7 +212,7 @@ impl Link {
                 chunk
             }
             Ok(None) => {
-                self.reconnect().await?;
+                self.lost()?;
                 return Ok(Vec::new());
             }
         };
@@ -316,32 +324,60 @@ impl Link {
         }
     }
 
-    /// Reopens a TCP client or serial link that dropped, backing off between tries. Other
-    /// links do not come back by reopening.
-    async fn reconnect(&mut self) -> Result<(), LinkError> {
+    /// The transport closed: a TCP client or serial link is reopened later, with backoff;
+    /// any other link is gone for good.
+    fn lost(&mut self) -> Result<(), LinkError> {
         if !matches!(
             self.config.address,
             Address::TcpOut(_) | Address::Serial { .. }
         ) {
             return Err(LinkError::Closed(self.config.address.clone()));
         }
-        tracing::warn!(address = %self.config.address, "link lost; reconnecting");
-        let mut backoff = BACKOFF_START;
-        loop {
-            tokio::time::sleep(backoff).await;
-            match Transport::open(&self.config.address).await {
-                Ok(transport) => {
-                    self.transport = transport;
-                    self.decoder = Decoder::new(self.tlog.is_some() || self.signer.is_some());
-                    self.stats.reconnects += 1;
-                    tracing::info!(address = %self.config.address, "link back");
-                    return Ok(());
-                }
-                Err(error) => {
-                    tracing::warn!(%error, retry_in_ms = (backoff * 2).min(BACKOFF_MAX).as_millis() as u64, "reconnect failed");
-                    backoff = (backoff * 2).min(BACKOFF_MAX);
-                }
+        tracing::warn!(address = %self.config.address, "link lost; will reconnect");
+        self.down = Some(Reconnect {
+            next_try: Instant::now() + BACKOFF_START,
+            backoff: BACKOFF_START,
+        });
+        Ok(())
+    }
+
+    /// One reconnection attempt if it is due; otherwise waits out `wait` so the caller's
+    /// loop (and its safety checks) keeps turning while the link is down.
+    async fn try_reconnect(&mut self, wait: Duration) {
+        let Some(state) = self.down else { return };
+        let now = Instant::now();
+        if now < state.next_try {
+            tokio::time::sleep(wait.min(state.next_try - now)).await;
+            return;
+        }
+        match Transport::open(&self.config.address).await {
+            Ok(transport) => {
+                self.transport = transport;
+                self.decoder = Decoder::new(self.tlog.is_some() || self.signer.is_some());
+                self.down = None;
+                self.stats.reconnects += 1;
+                tracing::info!(address = %self.config.address, "link back");
+            }
+            Err(error) => {
+                let backoff = (state.backoff * 2).min(BACKOFF_MAX);
+                tracing::warn!(%error, retry_in_ms = backoff.as_millis() as u64, "reconnect failed");
+                self.down = Some(Reconnect {
+                    next_try: Instant::now() + backoff,
+                    backoff,
+                });
             }
         }
     }
+
+    /// True while a dropped link waits to be reopened.
+    pub fn down(&self) -> bool {
+        self.down.is_some()
+    }
+}
+
+/// Backoff state of a dropped link.
+#[derive(Debug, Clone, Copy)]
+struct Reconnect {
+    next_try: Instant,
+    backoff: Duration,
 }
