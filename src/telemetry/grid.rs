@@ -68,6 +68,17 @@ struct Position {
     velocity_ned: Vector3<f64>,
 }
 
+/// Which message a source prefers when the autopilot streams several that carry it:
+/// ATTITUDE_QUATERNION over ODOMETRY over ATTITUDE for attitude, LOCAL_POSITION_NED over
+/// ODOMETRY for position. Mixing them would interleave two sample grids of one quantity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
+enum Rank {
+    #[default]
+    Fallback,
+    Second,
+    Best,
+}
+
 /// A clock that goes back more than this is a reboot, not reordering [s].
 const REBOOT_JUMP_S: f64 = 1.0;
 
@@ -82,6 +93,8 @@ pub struct Resampler {
     next_s: Option<f64>,
     unwrapper: YawUnwrapper,
     stats: [SourceStats; 3],
+    /// The best message seen so far for each source.
+    ranks: [Rank; 3],
     gaps: u64,
     resets: u64,
 }
@@ -100,6 +113,7 @@ impl Resampler {
             next_s: None,
             unwrapper: YawUnwrapper::default(),
             stats: [SourceStats::default(); 3],
+            ranks: [Rank::Fallback; 3],
             gaps: 0,
             resets: 0,
         }
@@ -129,7 +143,12 @@ impl Resampler {
                     f64::from(a.q4),
                 ));
                 let rates = Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast();
-                self.insert_attitude(ms(a.time_boot_ms), Attitude { q, rates }, &mut out);
+                self.insert_attitude(
+                    ms(a.time_boot_ms),
+                    Attitude { q, rates },
+                    Rank::Best,
+                    &mut out,
+                );
             }
             MavMessage::ATTITUDE(a) => {
                 let q = UnitQuaternion::from_euler_angles(
@@ -138,14 +157,19 @@ impl Resampler {
                     f64::from(a.yaw),
                 );
                 let rates = Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast();
-                self.insert_attitude(ms(a.time_boot_ms), Attitude { q, rates }, &mut out);
+                self.insert_attitude(
+                    ms(a.time_boot_ms),
+                    Attitude { q, rates },
+                    Rank::Fallback,
+                    &mut out,
+                );
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 let value = Position {
                     position: Vector3::new(p.x, p.y, p.z).cast(),
                     velocity_ned: Vector3::new(p.vx, p.vy, p.vz).cast(),
                 };
-                self.insert_position(ms(p.time_boot_ms), value, &mut out);
+                self.insert_position(ms(p.time_boot_ms), value, Rank::Best, &mut out);
             }
             MavMessage::ODOMETRY(o) => {
                 let t = o.time_usec as f64 * 1e-6;
@@ -154,13 +178,14 @@ impl Resampler {
                 let rates = Vector3::new(o.rollspeed, o.pitchspeed, o.yawspeed).cast();
                 // PX4 sends ODOMETRY velocity in the child (body) frame.
                 let velocity_ned = q * Vector3::new(o.vx, o.vy, o.vz).cast();
-                self.insert_attitude(t, Attitude { q, rates }, &mut out);
+                self.insert_attitude(t, Attitude { q, rates }, Rank::Second, &mut out);
                 self.insert_position(
                     t,
                     Position {
                         position: Vector3::new(o.x, o.y, o.z).cast(),
                         velocity_ned,
                     },
+                    Rank::Second,
                     &mut out,
                 );
             }
@@ -184,8 +209,12 @@ impl Resampler {
         out
     }
 
-    fn insert_attitude(&mut self, t: f64, value: Attitude, out: &mut Vec<GridPoint>) {
+    fn insert_attitude(&mut self, t: f64, value: Attitude, rank: Rank, out: &mut Vec<GridPoint>) {
         self.check_clock(t, out);
+        if rank < self.ranks[Source::Attitude as usize] {
+            return;
+        }
+        self.ranks[Source::Attitude as usize] = rank;
         insert(
             &mut self.attitude,
             &mut self.stats[Source::Attitude as usize],
@@ -194,8 +223,12 @@ impl Resampler {
         );
     }
 
-    fn insert_position(&mut self, t: f64, value: Position, out: &mut Vec<GridPoint>) {
+    fn insert_position(&mut self, t: f64, value: Position, rank: Rank, out: &mut Vec<GridPoint>) {
         self.check_clock(t, out);
+        if rank < self.ranks[Source::Position as usize] {
+            return;
+        }
+        self.ranks[Source::Position as usize] = rank;
         insert(
             &mut self.position,
             &mut self.stats[Source::Position as usize],
@@ -221,6 +254,7 @@ impl Resampler {
             self.next_s = None;
             self.unwrapper = YawUnwrapper::default();
             self.resets += 1;
+            self.ranks = [Rank::Fallback; 3];
             out.push(GridPoint::ClockReset { time_s: t });
         }
     }

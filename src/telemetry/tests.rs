@@ -193,3 +193,23 @@ fn odometry_alone_provides_attitude_and_position() {
     assert!(grid.len() >= 15, "{} samples in 0.8 s at 20 Hz", grid.len());
     assert!((grid[5].state.velocity_body_m_s.x - 1.5).abs() < 1e-6);
 }
+
+#[test]
+fn attitude_quaternion_wins_over_attitude_when_both_stream() {
+    let mut resampler = Resampler::new(20.0);
+    for i in 0..100u32 {
+        let ms = i * 20;
+        resampler.push(&attitude(ms, 0.1, 0.0));
+        // Streamed at the same rate but half a period later, as after a SET_MESSAGE_INTERVAL.
+        resampler.push(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+            time_boot_ms: ms + 10,
+            q1: 1.0,
+            ..Default::default()
+        }));
+    }
+    let stats = resampler.stats(Source::Attitude);
+    assert!(
+        (stats.rate_hz - 50.0).abs() < 1.0,
+        "one grid of samples, not two interleaved: {stats:?}"
+    );
+}
