@@ -7,6 +7,7 @@
 pub mod app;
 pub mod autopilot;
 pub mod bench;
+pub mod controller;
 pub mod dynamics;
 pub mod link;
 pub mod safety;
