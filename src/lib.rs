@@ -10,6 +10,7 @@ pub mod bench;
 pub mod controller;
 pub mod dynamics;
 pub mod link;
+pub mod replay;
 pub mod safety;
 pub mod sim;
 pub mod telemetry;

@@ -132,3 +132,87 @@ fn bench_refuses_a_nonsense_duration() {
     let output = falcon(&["bench", "sim", "--seconds=0"]);
     assert_eq!(output.status.code(), Some(2));
 }
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("falcon-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn replay_info_and_export_read_what_was_recorded() {
+    use falcon_companion::replay::store::{Interrupt, ReplayWriter};
+    use falcon_companion::replay::{Source, Transition};
+    let dir = temp_dir("replay");
+    {
+        let (mut writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
+        for i in 0..40u32 {
+            let mut state = [0.0; 12];
+            state[9] = if i % 2 == 0 { 0.4 } else { -0.3 };
+            state[3] = f64::from(i) * 0.05;
+            let source = if i < 30 {
+                Source::Chirp
+            } else {
+                Source::Autopilot
+            };
+            writer
+                .append(&Transition {
+                    time_s: f64::from(i) * 0.05,
+                    state,
+                    action: [0.0, 0.0, 0.0, 0.5],
+                    dt_s: 0.05,
+                    source,
+                    segment: u32::from(i >= 30),
+                })
+                .unwrap();
+        }
+        writer
+            .append_interrupt(&Interrupt {
+                time_s: 1.5,
+                cause: "roll limit".into(),
+            })
+            .unwrap();
+    }
+    let data_dir = dir.to_str().unwrap();
+    let output = falcon(&["--data-dir", data_dir, "replay", "info", "--json"]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let info: serde_json::Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+    assert_eq!(info["transitions"], 40);
+    assert_eq!(info["segments"], 2);
+    assert_eq!(info["interrupts"], 1);
+    assert_eq!(info["sources"]["chirp"], 30);
+    assert_eq!(
+        info["coverage"]["rates_rad_s"][0],
+        serde_json::json!([-0.3, 0.4])
+    );
+    let csv = dir.join("out.csv");
+    let output = falcon(&[
+        "--data-dir",
+        data_dir,
+        "replay",
+        "export",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(output.status.success());
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(text.lines().count(), 41);
+    assert!(text.starts_with("time_s,n,e,d,"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn replay_info_without_a_replay_says_where_it_looked() {
+    let dir = temp_dir("empty");
+    let output = falcon(&["--data-dir", dir.to_str().unwrap(), "replay", "info"]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("replay.bin") && stderr.contains("collect"),
+        "{stderr}"
+    );
+}

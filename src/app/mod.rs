@@ -9,11 +9,14 @@ use clap::{Parser, Subcommand};
 mod benchmark;
 mod demo;
 mod preflight;
+mod replay;
 mod sim;
 
 pub use benchmark::{BenchArgs, BenchTarget};
 pub use demo::RunArgs;
 pub use preflight::CheckArgs;
+pub use replay::{ReplayAction, ReplayArgs};
+
 pub use sim::SimArgs;
 
 use crate::link::{Address, LinkConfig};
@@ -45,6 +48,8 @@ pub enum Command {
     Check(CheckArgs),
     /// Benchmark figures beside their baseline.
     Bench(BenchArgs),
+    /// Inspect or export the recorded data in --data-dir (default ./falcon-data).
+    Replay(ReplayArgs),
 }
 
 /// A failed command, with the exit code the command line contract gives it.
@@ -106,8 +111,16 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Check(args) => preflight::run_check(address, cli.data_dir, &args),
         Command::Sim(args) => sim::run_sim(&args),
         Command::Bench(args) => benchmark::run_bench(&args),
+        Command::Replay(args) => replay::run_replay(
+            &cli.data_dir
+                .unwrap_or_else(|| PathBuf::from(DEFAULT_DATA_DIR)),
+            &args,
+        ),
     }
 }
+
+/// Where recorded data goes when --data-dir is not given.
+const DEFAULT_DATA_DIR: &str = "falcon-data";
 
 /// The model grid's rate [Hz] (the paper's 20 Hz).
 const GRID_HZ: f64 = 20.0;

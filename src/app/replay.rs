@@ -1,0 +1,157 @@
+//! `falcon-companion replay info | export`: what the recorded data holds, and the data
+//! itself for pandas.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use super::Failure;
+use crate::replay::store::{Loaded, load};
+use crate::replay::{Coverage, ReplayBuffer, Source};
+
+/// The replay file inside a data directory.
+pub const REPLAY_FILE: &str = "replay.bin";
+
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    #[command(subcommand)]
+    pub action: ReplayAction,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum ReplayAction {
+    /// Counts, segments, interrupts and coverage of the recorded data.
+    Info {
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write every transition as CSV (one row per transition, header first).
+    Export {
+        /// Where to write (default: stdout).
+        #[arg(long, value_name = "FILE.csv")]
+        csv: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Info {
+    path: PathBuf,
+    transitions: usize,
+    segments: usize,
+    interrupts: usize,
+    duration_s: f64,
+    sources: BTreeMap<&'static str, usize>,
+    coverage: Coverage,
+    corrupt_tail_bytes: u64,
+}
+
+fn read(data_dir: &Path) -> Result<(PathBuf, Loaded), Failure> {
+    let path = data_dir.join(REPLAY_FILE);
+    if !path.exists() {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "no replay at {}: `collect` records one there, or pass --data-dir",
+            path.display()
+        )));
+    }
+    let loaded = load(&path).map_err(|e| Failure::usage(e.into()))?;
+    Ok((path, loaded))
+}
+
+pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failure> {
+    let (path, loaded) = read(data_dir)?;
+    match &args.action {
+        ReplayAction::Info { json } => {
+            let mut buffer = ReplayBuffer::new(loaded.transitions.len().max(1));
+            for t in &loaded.transitions {
+                buffer.push(*t).map_err(|e| Failure::usage(e.into()))?;
+            }
+            let mut sources = BTreeMap::new();
+            for t in &loaded.transitions {
+                let name = match t.source {
+                    Source::Chirp => "chirp",
+                    Source::Policy => "policy",
+                    Source::Autopilot => "autopilot",
+                };
+                *sources.entry(name).or_insert(0) += 1;
+            }
+            let info = Info {
+                path,
+                transitions: loaded.transitions.len(),
+                segments: buffer.segments(),
+                interrupts: loaded.interrupts.len(),
+                duration_s: loaded.transitions.iter().map(|t| t.dt_s).sum(),
+                sources,
+                coverage: Coverage::of(&loaded.transitions),
+                corrupt_tail_bytes: loaded.corrupt_tail_bytes,
+            };
+            if *json {
+                println!(
+                    "{}",
+                    serde_json::to_string(&info).expect("replay info serialises")
+                );
+            } else {
+                println!(
+                    "{}: {} transitions ({:.1} s) in {} segments, {} interrupts",
+                    info.path.display(),
+                    info.transitions,
+                    info.duration_s,
+                    info.segments,
+                    info.interrupts
+                );
+                for (name, count) in &info.sources {
+                    println!("  {name:<10} {count}");
+                }
+                let [p, q, r] = info.coverage.rates_rad_s;
+                println!(
+                    "  rates p {:.2}..{:.2}  q {:.2}..{:.2}  r {:.2}..{:.2} rad/s",
+                    p[0], p[1], q[0], q[1], r[0], r[1]
+                );
+                let [u, v, w] = info.coverage.velocity_m_s;
+                println!(
+                    "  velocity u {:.2}..{:.2}  v {:.2}..{:.2}  w {:.2}..{:.2} m/s",
+                    u[0], u[1], v[0], v[1], w[0], w[1]
+                );
+                if info.corrupt_tail_bytes > 0 {
+                    println!(
+                        "  a torn tail of {} bytes was ignored (a write cut short)",
+                        info.corrupt_tail_bytes
+                    );
+                }
+            }
+        }
+        ReplayAction::Export { csv } => {
+            let mut out: Box<dyn Write> = match csv {
+                Some(file) => Box::new(
+                    std::fs::File::create(file)
+                        .with_context(|| format!("cannot create {}", file.display()))
+                        .map_err(Failure::usage)?,
+                ),
+                None => Box::new(std::io::stdout().lock()),
+            };
+            let write = |out: &mut dyn Write| -> std::io::Result<()> {
+                writeln!(
+                    out,
+                    "time_s,n,e,d,u,v,w,roll,pitch,yaw,p,q,r,p_sp,q_sp,r_sp,thrust,dt_s,source,segment"
+                )?;
+                for t in &loaded.transitions {
+                    let values: Vec<String> = [t.time_s]
+                        .iter()
+                        .chain(&t.state)
+                        .chain(&t.action)
+                        .chain([t.dt_s].iter())
+                        .map(|v| v.to_string())
+                        .collect();
+                    writeln!(out, "{},{:?},{}", values.join(","), t.source, t.segment)?;
+                }
+                out.flush()
+            };
+            write(&mut out)
+                .context("cannot write the CSV")
+                .map_err(Failure::runtime)?;
+        }
+    }
+    Ok(())
+}

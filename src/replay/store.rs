@@ -1,0 +1,371 @@
+//! The replay on disk: an append-only file of checksummed records.
+//!
+//! Why a store of its own rather than rebuilding from the tlog: the tlog keeps every byte
+//! of the link (the truth of what was said), but a transition also carries what only the
+//! daemon knows (the grid, the source, the segment and interrupt boundaries). Records are
+//! `magic | kind | length | payload | FNV-1a 64 of kind+length+payload`, flushed to the OS
+//! at least once a second, so a `kill -9` loses at most the last second. On open, reading
+//! stops at the first record that is short or fails its checksum; that tail is reported
+//! and cut before anything is appended, so it is never read as data.
+
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use super::{Source, Transition};
+
+const FILE_MAGIC: &[u8; 8] = b"FALCONRB";
+const FORMAT_VERSION: u32 = 1;
+const RECORD_MAGIC: u32 = 0xFA1C_0DE5;
+const KIND_TRANSITION: u8 = 1;
+const KIND_INTERRUPT: u8 = 2;
+const FLUSH_EVERY: Duration = Duration::from_secs(1);
+/// No record is anywhere near this long; a longer length field is corruption.
+const MAX_PAYLOAD: u32 = 4096;
+
+/// A fallback recorded in the replay: when and why the daemon handed the vehicle back.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Interrupt {
+    pub time_s: f64,
+    pub cause: String,
+}
+
+/// Everything a replay file held.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Loaded {
+    pub transitions: Vec<Transition>,
+    pub interrupts: Vec<Interrupt>,
+    /// Bytes of the file that held good records.
+    pub valid_bytes: u64,
+    /// Bytes after the last good record (a write cut short); 0 for a clean file.
+    pub corrupt_tail_bytes: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("cannot read or write the replay {path}: {source}")]
+    Io { path: PathBuf, source: io::Error },
+    #[error(
+        "{path} is not a falcon-companion replay file (its first bytes are not {magic:?}); point --data-dir at the daemon's data directory"
+    )]
+    NotAReplay { path: PathBuf, magic: &'static str },
+    #[error("{path} is replay format {found}; this build reads format {FORMAT_VERSION}")]
+    Version { path: PathBuf, found: u32 },
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |hash, &b| {
+        (hash ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+fn encode_transition(t: &Transition) -> Vec<u8> {
+    let mut out = Vec::with_capacity(160);
+    for v in [t.time_s]
+        .iter()
+        .chain(&t.state)
+        .chain(&t.action)
+        .chain([t.dt_s].iter())
+    {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.push(t.source.code());
+    out.extend_from_slice(&t.segment.to_le_bytes());
+    out
+}
+
+fn decode_transition(payload: &[u8]) -> Option<Transition> {
+    if payload.len() != 18 * 8 + 1 + 4 {
+        return None;
+    }
+    let f = |i: usize| f64::from_le_bytes(payload[i * 8..i * 8 + 8].try_into().expect("8 bytes"));
+    let mut state = [0.0; 12];
+    let mut action = [0.0; 4];
+    for (i, s) in state.iter_mut().enumerate() {
+        *s = f(1 + i);
+    }
+    for (i, a) in action.iter_mut().enumerate() {
+        *a = f(13 + i);
+    }
+    let source = Source::from_code(payload[144])?;
+    let segment = u32::from_le_bytes(payload[145..149].try_into().expect("4 bytes"));
+    Some(Transition {
+        time_s: f(0),
+        state,
+        action,
+        dt_s: f(17),
+        source,
+        segment,
+    })
+}
+
+fn record(kind: u8, payload: &[u8]) -> Vec<u8> {
+    let mut body = vec![kind];
+    body.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    body.extend_from_slice(payload);
+    let mut out = RECORD_MAGIC.to_le_bytes().to_vec();
+    out.extend_from_slice(&body);
+    out.extend_from_slice(&fnv1a(&body).to_le_bytes());
+    out
+}
+
+/// Reads `path`, stopping at the first bad record.
+///
+/// # Errors
+/// [`StoreError`] if the file cannot be read or is not a replay of this format.
+pub fn load(path: &Path) -> Result<Loaded, StoreError> {
+    let io_error = |source| StoreError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let mut bytes = Vec::new();
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(io_error)?;
+    if bytes.len() < 12 || &bytes[..8] != FILE_MAGIC {
+        return Err(StoreError::NotAReplay {
+            path: path.to_owned(),
+            magic: "FALCONRB",
+        });
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if version != FORMAT_VERSION {
+        return Err(StoreError::Version {
+            path: path.to_owned(),
+            found: version,
+        });
+    }
+    let mut loaded = Loaded::default();
+    let mut at = 12;
+    while let Some(head) = bytes.get(at..at + 9) {
+        if u32::from_le_bytes(head[..4].try_into().expect("4 bytes")) != RECORD_MAGIC {
+            break;
+        }
+        let kind = head[4];
+        let len = u32::from_le_bytes(head[5..9].try_into().expect("4 bytes"));
+        if len > MAX_PAYLOAD {
+            break;
+        }
+        let end = at + 9 + len as usize;
+        let Some(sum) = bytes.get(end..end + 8) else {
+            break;
+        };
+        if fnv1a(&bytes[at + 4..end]) != u64::from_le_bytes(sum.try_into().expect("8 bytes")) {
+            break;
+        }
+        let payload = &bytes[at + 9..end];
+        match kind {
+            KIND_TRANSITION => match decode_transition(payload) {
+                Some(t) => loaded.transitions.push(t),
+                None => break,
+            },
+            KIND_INTERRUPT if payload.len() >= 8 => loaded.interrupts.push(Interrupt {
+                time_s: f64::from_le_bytes(payload[..8].try_into().expect("8 bytes")),
+                cause: String::from_utf8_lossy(&payload[8..]).into_owned(),
+            }),
+            _ => break,
+        }
+        at = end + 8;
+    }
+    loaded.valid_bytes = at as u64;
+    loaded.corrupt_tail_bytes = (bytes.len() - at) as u64;
+    Ok(loaded)
+}
+
+/// Appends to a replay file.
+#[derive(Debug)]
+pub struct ReplayWriter {
+    path: PathBuf,
+    out: BufWriter<File>,
+    last_flush: Instant,
+}
+
+impl ReplayWriter {
+    /// Opens `path` for appending, creating it if needed. What it already holds is loaded
+    /// and returned; a corrupt tail is cut off first (and reported in the returned value).
+    ///
+    /// # Errors
+    /// [`StoreError`] for I/O failures or a file that is not a replay.
+    pub fn open(path: &Path) -> Result<(Self, Loaded), StoreError> {
+        let io_error = |source| StoreError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        let loaded = if path.exists() && std::fs::metadata(path).map_err(io_error)?.len() > 0 {
+            load(path)?
+        } else {
+            let mut file = File::create(path).map_err(io_error)?;
+            file.write_all(FILE_MAGIC)
+                .and_then(|()| file.write_all(&FORMAT_VERSION.to_le_bytes()))
+                .map_err(io_error)?;
+            Loaded {
+                valid_bytes: 12,
+                ..Loaded::default()
+            }
+        };
+        let file = OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(io_error)?;
+        if loaded.corrupt_tail_bytes > 0 {
+            tracing::warn!(path = %path.display(), bytes = loaded.corrupt_tail_bytes, "replay had a torn tail (a write cut short); cutting it off");
+        }
+        file.set_len(loaded.valid_bytes).map_err(io_error)?;
+        let mut out = BufWriter::new(file);
+        std::io::Seek::seek(out.get_mut(), io::SeekFrom::End(0)).map_err(io_error)?;
+        Ok((
+            Self {
+                path: path.to_owned(),
+                out,
+                last_flush: Instant::now(),
+            },
+            loaded,
+        ))
+    }
+
+    fn write(&mut self, bytes: &[u8]) -> Result<(), StoreError> {
+        self.out.write_all(bytes).map_err(|source| StoreError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
+        if self.last_flush.elapsed() >= FLUSH_EVERY {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// # Errors
+    /// [`StoreError::Io`] if the write fails.
+    pub fn append(&mut self, transition: &Transition) -> Result<(), StoreError> {
+        self.write(&record(KIND_TRANSITION, &encode_transition(transition)))
+    }
+
+    /// # Errors
+    /// [`StoreError::Io`] if the write fails.
+    pub fn append_interrupt(&mut self, interrupt: &Interrupt) -> Result<(), StoreError> {
+        let mut payload = interrupt.time_s.to_le_bytes().to_vec();
+        payload.extend_from_slice(interrupt.cause.as_bytes());
+        self.write(&record(KIND_INTERRUPT, &payload))
+    }
+
+    /// Hands everything written to the OS (which keeps it through a process kill).
+    ///
+    /// # Errors
+    /// [`StoreError::Io`] if the flush fails.
+    pub fn flush(&mut self) -> Result<(), StoreError> {
+        self.last_flush = Instant::now();
+        self.out.flush().map_err(|source| StoreError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+impl Drop for ReplayWriter {
+    fn drop(&mut self) {
+        if let Err(error) = self.out.flush() {
+            tracing::error!(path = %self.path.display(), %error, "could not flush the replay");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("falcon-replay-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn transition(i: u32) -> Transition {
+        Transition {
+            time_s: f64::from(i) * 0.05,
+            state: [f64::from(i); 12],
+            action: [0.1, -0.2, 0.3, 0.5],
+            dt_s: 0.05,
+            source: Source::Chirp,
+            segment: i / 10,
+        }
+    }
+
+    #[test]
+    fn round_trips_transitions_and_interrupts() {
+        let path = dir("roundtrip").join("replay.bin");
+        {
+            let (mut writer, loaded) = ReplayWriter::open(&path).unwrap();
+            assert!(loaded.transitions.is_empty());
+            for i in 0..25 {
+                writer.append(&transition(i)).unwrap();
+            }
+            writer
+                .append_interrupt(&Interrupt {
+                    time_s: 1.2,
+                    cause: "roll 52 deg > 45 deg".into(),
+                })
+                .unwrap();
+        }
+        let loaded = load(&path).unwrap();
+        assert_eq!(
+            loaded.transitions,
+            (0..25).map(transition).collect::<Vec<_>>()
+        );
+        assert_eq!(loaded.interrupts[0].cause, "roll 52 deg > 45 deg");
+        assert_eq!(loaded.corrupt_tail_bytes, 0);
+    }
+
+    #[test]
+    fn a_torn_or_corrupted_tail_is_cut_and_never_read_as_data() {
+        let path = dir("torn").join("replay.bin");
+        {
+            let (mut writer, _) = ReplayWriter::open(&path).unwrap();
+            for i in 0..10 {
+                writer.append(&transition(i)).unwrap();
+            }
+        }
+        let full = std::fs::read(&path).unwrap();
+        // A write cut short in the middle of the last record.
+        std::fs::write(&path, &full[..full.len() - 40]).unwrap();
+        let loaded = load(&path).unwrap();
+        assert_eq!(loaded.transitions.len(), 9);
+        assert!(loaded.corrupt_tail_bytes > 0);
+        // A flipped byte inside record 5: records from there on are not trusted.
+        let mut flipped = full.clone();
+        let record_len = (full.len() - 12) / 10;
+        flipped[12 + 5 * record_len + 30] ^= 0x40;
+        std::fs::write(&path, &flipped).unwrap();
+        let (mut writer, loaded) = ReplayWriter::open(&path).unwrap();
+        assert_eq!(loaded.transitions.len(), 5);
+        writer.append(&transition(99)).unwrap();
+        drop(writer);
+        let reloaded = load(&path).unwrap();
+        assert_eq!(
+            reloaded.transitions.len(),
+            6,
+            "the cut tail is gone and the new record follows the good ones"
+        );
+        assert_eq!(reloaded.transitions[5], transition(99));
+        assert_eq!(reloaded.corrupt_tail_bytes, 0);
+    }
+
+    #[test]
+    fn a_file_that_is_not_a_replay_is_refused_with_a_hint() {
+        let path = dir("foreign").join("notes.txt");
+        std::fs::write(&path, b"hello, this is not a replay").unwrap();
+        let error = load(&path).unwrap_err();
+        assert!(
+            error.to_string().contains("not a falcon-companion replay"),
+            "{error}"
+        );
+        assert!(
+            ReplayWriter::open(&path).is_err(),
+            "and it is not overwritten"
+        );
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            b"hello, this is not a replay"
+        );
+    }
+}
