@@ -2,6 +2,10 @@
 //! not finite or leaves the envelope cannot be constructed past it: the link sends only
 //! [`Approved`] values, and only this module makes them.
 
+pub mod supervisor;
+
+pub use supervisor::{Cause, Limits, Supervisor, Verdict};
+
 use mavlink::dialects::common::{AttitudeTargetTypemask, MavMessage, SET_ATTITUDE_TARGET_DATA};
 use nalgebra::Vector3;
 
