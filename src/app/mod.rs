@@ -7,12 +7,14 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 mod benchmark;
+pub mod collect;
 mod demo;
 mod preflight;
 mod replay;
 mod sim;
 
 pub use benchmark::{BenchArgs, BenchTarget};
+pub use collect::CollectArgs;
 pub use demo::RunArgs;
 pub use preflight::CheckArgs;
 pub use replay::{ReplayAction, ReplayArgs};
@@ -48,6 +50,9 @@ pub enum Command {
     Check(CheckArgs),
     /// Benchmark figures beside their baseline.
     Bench(BenchArgs),
+    /// Excite and record only: chirps over randomised trims into the replay in --data-dir
+    /// (default ./falcon-data), under the safety supervisor.
+    Collect(CollectArgs),
     /// Inspect or export the recorded data in --data-dir (default ./falcon-data).
     Replay(ReplayArgs),
 }
@@ -111,6 +116,13 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Check(args) => preflight::run_check(address, cli.data_dir, &args),
         Command::Sim(args) => sim::run_sim(&args),
         Command::Bench(args) => benchmark::run_bench(&args),
+        Command::Collect(args) => collect::run_collect(
+            address,
+            cli.data_dir
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(DEFAULT_DATA_DIR)),
+            &args,
+        ),
         Command::Replay(args) => replay::run_replay(
             &cli.data_dir
                 .unwrap_or_else(|| PathBuf::from(DEFAULT_DATA_DIR)),
@@ -125,7 +137,7 @@ const DEFAULT_DATA_DIR: &str = "falcon-data";
 /// The model grid's rate [Hz] (the paper's 20 Hz).
 const GRID_HZ: f64 = 20.0;
 
-fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
+pub(super) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -134,7 +146,10 @@ fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
         .map_err(Failure::runtime)
 }
 
-fn link_config(address: Address, data_dir: Option<PathBuf>) -> Result<LinkConfig, Failure> {
+pub(super) fn link_config(
+    address: Address,
+    data_dir: Option<PathBuf>,
+) -> Result<LinkConfig, Failure> {
     let mut config = LinkConfig::new(address);
     if let Some(dir) = data_dir {
         std::fs::create_dir_all(&dir)

@@ -160,7 +160,7 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
 }
 
 /// Resolves on SIGINT or SIGTERM (systemd's stop).
-async fn shutdown_signal() {
+pub(super) async fn shutdown_signal() {
     let interrupt = tokio::signal::ctrl_c();
     #[cfg(unix)]
     {

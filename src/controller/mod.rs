@@ -5,4 +5,5 @@
 //! [`Command`]: crate::safety::Command
 
 pub mod excitation;
+pub mod schedule;
 pub mod trim;

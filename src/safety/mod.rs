@@ -6,7 +6,10 @@ pub mod supervisor;
 
 pub use supervisor::{Cause, Limits, Supervisor, Verdict};
 
-use mavlink::dialects::common::{AttitudeTargetTypemask, MavMessage, SET_ATTITUDE_TARGET_DATA};
+use mavlink::dialects::common::{
+    AttitudeTargetTypemask, MavFrame, MavMessage, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
+    SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
 use nalgebra::Vector3;
 
 /// What a controller asks for: body rates [rad/s] and collective thrust (0..1).
@@ -48,36 +51,69 @@ pub enum Refusal {
     Thrust { thrust: f64, min: f64, max: f64 },
 }
 
-/// A command that passed the envelope: the only thing the link will send as a setpoint.
+/// A setpoint that passed the supervisor: the only thing the link will send.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Approved {
-    command: Command,
+    setpoint: Approval,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Approval {
+    /// Body rates and thrust inside the envelope.
+    Rates(Command),
+    /// Hold a position through the autopilot's own position controller (used between
+    /// chirps to bring the vehicle back to where excitation started).
+    Position { ned_m: Vector3<f64>, yaw_rad: f64 },
 }
 
 impl Approved {
-    pub fn command(&self) -> Command {
-        self.command
+    /// The rate command, if this is one.
+    pub fn command(&self) -> Option<Command> {
+        match self.setpoint {
+            Approval::Rates(command) => Some(command),
+            Approval::Position { .. } => None,
+        }
     }
 
-    /// SET_ATTITUDE_TARGET with body rates and thrust (type_mask 128: attitude ignored).
+    /// SET_ATTITUDE_TARGET with body rates and thrust (type_mask 128: attitude ignored), or
+    /// SET_POSITION_TARGET_LOCAL_NED with a position and heading only.
     pub fn to_message(
         &self,
         target_system: u8,
         target_component: u8,
         time_boot_ms: u32,
     ) -> MavMessage {
-        let r = self.command.rates_rad_s;
-        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
-            time_boot_ms,
-            q: [1.0, 0.0, 0.0, 0.0],
-            body_roll_rate: r.x as f32,
-            body_pitch_rate: r.y as f32,
-            body_yaw_rate: r.z as f32,
-            thrust: self.command.thrust as f32,
-            target_system,
-            target_component,
-            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
-        })
+        match self.setpoint {
+            Approval::Rates(command) => {
+                let r = command.rates_rad_s;
+                MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                    time_boot_ms,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    body_roll_rate: r.x as f32,
+                    body_pitch_rate: r.y as f32,
+                    body_yaw_rate: r.z as f32,
+                    thrust: command.thrust as f32,
+                    target_system,
+                    target_component,
+                    type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                })
+            }
+            Approval::Position { ned_m, yaw_rad } => {
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    time_boot_ms,
+                    x: ned_m.x as f32,
+                    y: ned_m.y as f32,
+                    z: ned_m.z as f32,
+                    yaw: yaw_rad as f32,
+                    // Position and yaw only: velocity, acceleration and yaw rate ignored.
+                    type_mask: PositionTargetTypemask::from_bits_truncate(0b1001_1111_1000),
+                    target_system,
+                    target_component,
+                    coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                    ..Default::default()
+                })
+            }
+        }
     }
 }
 
@@ -106,7 +142,9 @@ impl Envelope {
                 max: self.max_thrust,
             });
         }
-        Ok(Approved { command })
+        Ok(Approved {
+            setpoint: Approval::Rates(command),
+        })
     }
 }
 

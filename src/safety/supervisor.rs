@@ -127,6 +127,21 @@ impl Supervisor {
         &self.interrupts
     }
 
+    pub fn origin_ned_m(&self) -> nalgebra::Vector3<f64> {
+        self.origin_ned_m
+    }
+
+    /// A position hold at the origin, flown by the autopilot's position controller: inside
+    /// the envelope by construction.
+    pub fn hold_origin(&self, yaw_rad: f64) -> Approved {
+        Approved {
+            setpoint: super::Approval::Position {
+                ned_m: self.origin_ned_m,
+                yaw_rad,
+            },
+        }
+    }
+
     /// The first limit `sample` breaks, with limits scaled by `scale` (1 = the envelope,
     /// below 1 = the tighter re-engage envelope).
     fn violation(&self, sample: &Sample, scale: f64) -> Option<Cause> {

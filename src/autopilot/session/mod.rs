@@ -275,7 +275,7 @@ impl Session {
             MavMessage::COMMAND_ACK(ack) => {
                 if let Some(result) = self.tracker.on_ack(ack, self.now().into_std()) {
                     if let Err(error) = &result {
-                        tracing::warn!(%error, "command refused");
+                        tracing::debug!(%error, "command refused");
                     }
                     self.command_result = Some(result);
                 }

@@ -1,0 +1,359 @@
+//! `falcon-companion collect`: the paper's data collection, made safe to run on a vehicle.
+//! Chirps over randomised trims in offboard; between them the autopilot's position
+//! controller brings the vehicle home; the supervisor hands the vehicle back the moment
+//! anything leaves the envelope, and collection resumes once it has settled. Every grid
+//! sample becomes a transition in the replay.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::autopilot::session::{Session, SessionError};
+use crate::controller::schedule::{Phase, Schedule, Scheduler};
+use crate::controller::trim::{TrimGains, excite, hold_velocity};
+use crate::replay::store::{Interrupt, ReplayWriter, StoreError};
+use crate::replay::{ReplayBuffer, Source, Transition};
+use crate::safety::{Limits, Supervisor, Verdict};
+use crate::telemetry::Sample;
+
+/// What `collect` does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CollectOptions {
+    /// Vehicle seconds of collection after takeoff. Default 100 (the paper's).
+    pub duration_s: f64,
+    pub schedule: Schedule,
+    pub limits: Limits,
+    /// Takeoff height when starting on the ground [m]. Default 5.
+    pub takeoff_m: f64,
+    /// The model grid [Hz]. Default 20.
+    pub grid_hz: f64,
+}
+
+impl Default for CollectOptions {
+    fn default() -> Self {
+        Self {
+            duration_s: 100.0,
+            schedule: Schedule::default(),
+            limits: Limits::default(),
+            takeoff_m: 5.0,
+            grid_hz: 20.0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(
+        "no telemetry from the vehicle after it took off; check that it streams attitude and position"
+    )]
+    NoTelemetry,
+}
+
+/// What a collection did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct CollectSummary {
+    pub transitions: u64,
+    pub chirp_transitions: u64,
+    pub segments: u32,
+    pub chirps: u32,
+    pub interrupts: Vec<crate::safety::supervisor::Interrupt>,
+    pub vehicle_time_s: f64,
+    pub replay: PathBuf,
+}
+
+/// Turns grid samples into transitions (each written once the next sample gives its dt).
+struct Recorder {
+    pending: Option<(Sample, Source)>,
+    segment: u32,
+    period_s: f64,
+    buffer: ReplayBuffer,
+    summary: CollectSummary,
+}
+
+impl Recorder {
+    fn new(grid_hz: f64, first_segment: u32, replay: &Path) -> Self {
+        Self {
+            pending: None,
+            segment: first_segment,
+            period_s: 1.0 / grid_hz,
+            buffer: ReplayBuffer::new(1 << 20),
+            summary: CollectSummary {
+                replay: replay.to_owned(),
+                ..Default::default()
+            },
+        }
+    }
+
+    /// Starts a new segment at the next sample (phase change, interrupt, gap).
+    fn cut(&mut self) {
+        self.pending = None;
+        self.segment += 1;
+    }
+
+    fn record(
+        &mut self,
+        writer: &mut ReplayWriter,
+        sample: Sample,
+        source: Source,
+    ) -> Result<(), StoreError> {
+        if let Some((previous, previous_source)) = self.pending.take() {
+            let dt = sample.time_s - previous.time_s;
+            if dt > 0.0 && dt <= 1.5 * self.period_s && previous_source == source {
+                let transition = Transition::from_sample(&previous, dt, source, self.segment);
+                if self.buffer.push(transition).is_ok() {
+                    writer.append(&transition)?;
+                    self.summary.transitions += 1;
+                    self.summary.chirp_transitions += u64::from(source == Source::Chirp);
+                }
+            } else {
+                self.segment += 1;
+            }
+        }
+        self.pending = Some((sample, source));
+        Ok(())
+    }
+}
+
+fn speed_and_distance(sample: &Sample, origin: &Vector3<f64>) -> (f64, f64) {
+    let e = sample.state.euler_rad;
+    let velocity =
+        UnitQuaternion::from_euler_angles(e.x, e.y, e.z) * sample.state.velocity_body_m_s;
+    (
+        velocity.norm(),
+        (sample.state.position_ned_m - origin).xy().norm(),
+    )
+}
+
+/// Collects for `options.duration_s` of vehicle time into `writer` (appending after what
+/// it holds, in new segments).
+///
+/// # Errors
+/// [`CollectError`] if the vehicle cannot be flown or the replay cannot be written. The
+/// vehicle is handed back to the autopilot before any error is returned once flying.
+pub async fn collect(
+    session: &mut Session,
+    writer: &mut ReplayWriter,
+    first_segment: u32,
+    replay: &Path,
+    options: &CollectOptions,
+    stop: &tokio::sync::watch::Receiver<bool>,
+) -> Result<CollectSummary, CollectError> {
+    session.identify(Duration::from_secs(10)).await?;
+    session.configure_streams().await?;
+    session.run_for(0.5).await?;
+    if session
+        .latest()
+        .is_none_or(|s| -s.state.position_ned_m.z < options.limits.min_height_m)
+    {
+        session.takeoff(options.takeoff_m).await?;
+    }
+    session.keep_samples(true);
+    session.take_samples();
+    let result = fly(session, writer, first_segment, replay, options, stop).await;
+    if session.streaming() {
+        // Whatever happened, the autopilot gets the vehicle back before we return.
+        if let Err(error) = session.hand_back().await {
+            tracing::error!(%error, "could not hand the vehicle back at the end of collection");
+        }
+    }
+    writer.flush()?;
+    result
+}
+
+async fn fly(
+    session: &mut Session,
+    writer: &mut ReplayWriter,
+    first_segment: u32,
+    replay: &Path,
+    options: &CollectOptions,
+    stop: &tokio::sync::watch::Receiver<bool>,
+) -> Result<CollectSummary, CollectError> {
+    let first = *session.latest().ok_or(CollectError::NoTelemetry)?;
+    let origin = first.state.position_ned_m;
+    let yaw = first.state.euler_rad.z;
+    let gains = TrimGains::default();
+    let mut supervisor = Supervisor::new(options.limits, origin);
+    let mut recorder = Recorder::new(options.grid_hz, first_segment, replay);
+    session.stream(supervisor.hold_origin(yaw));
+    session.enter_offboard().await?;
+    let start = session.vehicle_time_s();
+    let mut scheduler = Scheduler::new(options.schedule, start);
+    let hover = |s: &Sample| hold_velocity(&gains, &s.state, &Vector3::zeros(), yaw);
+    tracing::info!(duration_s = options.duration_s, "collection started");
+    while session.vehicle_time_s() - start < options.duration_s {
+        if *stop.borrow() {
+            tracing::warn!("stop requested: handing the vehicle back before exit");
+            break;
+        }
+        session.pump().await?;
+        let source = match (supervisor.engaged(), scheduler.phase()) {
+            (true, Phase::Chirp { .. }) => Source::Chirp,
+            _ => Source::Autopilot,
+        };
+        for sample in session.take_samples() {
+            recorder.record(writer, sample, source)?;
+        }
+        let Some(latest) = session.latest().copied() else {
+            continue;
+        };
+        let now = session.vehicle_time_s();
+        let alive = session.link_alive();
+        if !supervisor.engaged() {
+            if let Verdict::Fly(_) = supervisor.check(now, Some(&latest), alive, hover(&latest)) {
+                tracing::info!("vehicle settled; re-engaging");
+                session.stream(supervisor.hold_origin(yaw));
+                session.enter_offboard().await?;
+                scheduler.restart(session.vehicle_time_s());
+                recorder.cut();
+            }
+            continue;
+        }
+        let (speed, distance) = speed_and_distance(&latest, &origin);
+        let before = scheduler.phase();
+        let phase = scheduler.update(now, distance, speed);
+        if std::mem::discriminant(&before) != std::mem::discriminant(&phase) {
+            recorder.cut();
+        }
+        let command = match phase {
+            Phase::Chirp {
+                trim_ned_m_s,
+                start_s,
+                ..
+            } => excite(
+                &gains,
+                &options.schedule.chirp,
+                &latest.state,
+                &trim_ned_m_s,
+                yaw,
+                now - start_s,
+            ),
+            Phase::Return { .. } => hover(&latest),
+        };
+        match supervisor.check(now, Some(&latest), alive, command) {
+            Verdict::Fly(approved) => match phase {
+                Phase::Chirp { .. } => session.stream(approved),
+                Phase::Return { .. } => session.stream(supervisor.hold_origin(yaw)),
+            },
+            Verdict::HandBack(cause) => {
+                tracing::warn!(%cause, "envelope left: handing the vehicle back to the autopilot");
+                writer.append_interrupt(&Interrupt {
+                    time_s: now,
+                    cause: cause.to_string(),
+                })?;
+                recorder.cut();
+                session.hand_back().await?;
+            }
+            Verdict::Wait => {}
+        }
+    }
+    session.hand_back().await?;
+    for sample in session.take_samples() {
+        recorder.record(writer, sample, Source::Autopilot)?;
+    }
+    let mut summary = recorder.summary;
+    summary.segments = recorder.buffer.segments() as u32;
+    summary.chirps = scheduler.chirps_started();
+    summary.interrupts = supervisor.interrupts().to_vec();
+    summary.vehicle_time_s = session.vehicle_time_s() - start;
+    Ok(summary)
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CollectArgs {
+    /// Seconds of vehicle time to collect for.
+    #[arg(long, default_value_t = 100.0)]
+    pub duration: f64,
+    /// Seed for the trims.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub(super) fn run_collect(
+    address: crate::link::Address,
+    data_dir: PathBuf,
+    args: &CollectArgs,
+) -> Result<(), super::Failure> {
+    use super::Failure;
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--duration must be above zero seconds"
+        )));
+    }
+    let config = super::link_config(address, Some(data_dir.clone()))?;
+    let replay = data_dir.join(super::replay::REPLAY_FILE);
+    let (mut writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
+    if loaded.corrupt_tail_bytes > 0 {
+        eprintln!(
+            "warning: {} ended in a torn record ({} bytes, a write cut short); it was cut off",
+            replay.display(),
+            loaded.corrupt_tail_bytes
+        );
+    }
+    let first_segment = loaded
+        .transitions
+        .iter()
+        .map(|t| t.segment + 1)
+        .max()
+        .unwrap_or(0);
+    let options = CollectOptions {
+        duration_s: args.duration,
+        schedule: Schedule {
+            seed: args.seed,
+            ..Schedule::default()
+        },
+        ..CollectOptions::default()
+    };
+    let summary = super::runtime()?.block_on(async {
+        let (stop_tx, stop) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            super::sim::shutdown_signal().await;
+            stop_tx.send_replace(true);
+        });
+        let link = crate::link::Link::open(config)
+            .await
+            .map_err(|e| Failure::runtime(e.into()))?;
+        let mut session = Session::new(link, options.grid_hz);
+        collect(
+            &mut session,
+            &mut writer,
+            first_segment,
+            &replay,
+            &options,
+            &stop,
+        )
+        .await
+        .map_err(|e| Failure::runtime(e.into()))
+    })?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&summary).expect("the summary serialises")
+        );
+    } else {
+        println!(
+            "collected {:.1} s: {} transitions ({} during chirps) in {} segments, {} chirps, {} interrupts -> {}",
+            summary.vehicle_time_s,
+            summary.transitions,
+            summary.chirp_transitions,
+            summary.segments,
+            summary.chirps,
+            summary.interrupts.len(),
+            summary.replay.display()
+        );
+        for interrupt in &summary.interrupts {
+            println!(
+                "  interrupt at t = {:.1} s: {}",
+                interrupt.time_s, interrupt.cause
+            );
+        }
+    }
+    Ok(())
+}

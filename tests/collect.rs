@@ -1,0 +1,284 @@
+//! Collection on the built-in SITL: chirps across trims into the replay, the supervisor's
+//! fallback on a tipping gust, both autopilot flavours, and a SIGKILL in the middle.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use falcon_companion::app::collect::{CollectOptions, CollectSummary, collect};
+use falcon_companion::autopilot::Flavour;
+use falcon_companion::autopilot::session::Session;
+use falcon_companion::link::{Address, Decoder, Link, LinkConfig};
+use falcon_companion::replay::Source;
+use falcon_companion::replay::store::{ReplayWriter, load};
+use falcon_companion::sim::endpoint::{Faults, SitlConfig};
+use mavlink::dialects::common::{MavCmd, MavMessage};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("falcon-collect-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) -> CollectSummary {
+    let mut config = LinkConfig::new(Address::Sim);
+    config.sim = sitl;
+    config.tlog = Some(dir.join("link.tlog"));
+    let mut session = Session::new(Link::open(config).await.unwrap(), 20.0);
+    if guid_options {
+        session.identify(Duration::from_secs(10)).await.unwrap();
+        session
+            .set_param(
+                "GUID_OPTIONS",
+                8.0,
+                mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_INT32,
+            )
+            .await
+            .unwrap();
+    }
+    let replay = dir.join("replay.bin");
+    let (mut writer, _) = ReplayWriter::open(&replay).unwrap();
+    let (_stop_tx, stop) = tokio::sync::watch::channel(false);
+    let options = CollectOptions {
+        duration_s,
+        ..Default::default()
+    };
+    collect(&mut session, &mut writer, 0, &replay, &options, &stop)
+        .await
+        .unwrap()
+}
+
+#[tokio::test]
+async fn a_hundred_seconds_of_chirps_across_trims_fill_the_replay() {
+    let dir = temp_dir("px4");
+    let summary = run(&dir, SitlConfig::default(), 100.0, false).await;
+    assert!(summary.interrupts.is_empty(), "{:?}", summary.interrupts);
+    assert!(
+        (1900..=2100).contains(&summary.transitions),
+        "{} transitions at 20 Hz for 100 s",
+        summary.transitions
+    );
+    assert!(summary.chirps >= 15, "{} chirps", summary.chirps);
+    assert!(
+        summary.chirp_transitions >= 600,
+        "{} chirp transitions",
+        summary.chirp_transitions
+    );
+    let loaded = load(&dir.join("replay.bin")).unwrap();
+    assert_eq!(loaded.transitions.len() as u64, summary.transitions);
+    let chirp: Vec<_> = loaded
+        .transitions
+        .iter()
+        .filter(|t| t.source == Source::Chirp)
+        .collect();
+    let range = |i: usize| {
+        chirp
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
+                (lo.min(t.state[i]), hi.max(t.state[i]))
+            })
+    };
+    let (p_lo, p_hi) = range(9);
+    assert!(
+        p_lo < -0.3 && p_hi > 0.3,
+        "roll rate covered {p_lo}..{p_hi}"
+    );
+    let (u_lo, u_hi) = range(3);
+    assert!(
+        u_lo < -0.5 && u_hi > 0.5,
+        "several trims: forward speed {u_lo}..{u_hi}"
+    );
+}
+
+#[tokio::test]
+async fn the_ardupilot_personality_collects_the_same_way() {
+    let dir = temp_dir("ardupilot");
+    let summary = run(
+        &dir,
+        SitlConfig {
+            personality: Flavour::Ardupilot,
+            ..Default::default()
+        },
+        40.0,
+        true,
+    )
+    .await;
+    assert!(summary.interrupts.is_empty(), "{:?}", summary.interrupts);
+    assert!(summary.chirp_transitions >= 200, "{summary:?}");
+}
+
+/// Frames of our own (component 191) and the autopilot's, in recorded order.
+fn tlog_frames(path: &Path) -> Vec<(u8, MavMessage)> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut decoder = Decoder::default();
+    decoder.push(&bytes);
+    std::iter::from_fn(|| decoder.next_frame())
+        .map(|f| (f.header.component_id, f.message))
+        .collect()
+}
+
+#[tokio::test]
+async fn a_tipping_gust_hands_the_vehicle_back_and_collection_resumes() {
+    let dir = temp_dir("gust");
+    let faults = Faults {
+        tip_at_s: Some(20.0),
+        ..Default::default()
+    };
+    let summary = run(
+        &dir,
+        SitlConfig {
+            faults,
+            ..Default::default()
+        },
+        50.0,
+        false,
+    )
+    .await;
+    assert_eq!(summary.interrupts.len(), 1, "{:?}", summary.interrupts);
+    let interrupt = &summary.interrupts[0];
+    let cause = serde_json::to_value(interrupt).unwrap()["cause"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    assert!(cause == "tilt" || cause == "rate", "{cause}");
+
+    // On the wire: our switch to Hold, the heartbeat confirming it, then no setpoint from us
+    // until we asked for OFFBOARD again.
+    let frames = tlog_frames(&dir.join("link.tlog"));
+    let ours = |c: u8| c == 191;
+    let hold_request = frames
+        .iter()
+        .position(|(c, m)| ours(*c) && matches!(m, MavMessage::COMMAND_LONG(l) if l.command == MavCmd::MAV_CMD_DO_SET_MODE && l.param2 == 4.0 && l.param3 == 3.0))
+        .expect("a switch to Hold was sent");
+    let confirmed = hold_request
+        + frames[hold_request..]
+            .iter()
+            .position(|(c, m)| {
+                !ours(*c)
+                    && matches!(m, MavMessage::HEARTBEAT(h) if h.custom_mode == 4 << 16 | 3 << 24)
+            })
+            .expect("Hold confirmed");
+    let resumed = confirmed
+        + frames[confirmed..]
+            .iter()
+            .position(|(c, m)| ours(*c) && matches!(m, MavMessage::COMMAND_LONG(l) if l.command == MavCmd::MAV_CMD_DO_SET_MODE && l.param2 == 6.0))
+            .expect("collection asked for OFFBOARD again");
+    // The vehicle clock at a frame: the newest autopilot time_boot_ms recorded before it.
+    let clock_at = |index: usize| {
+        frames[..index].iter().rev().find_map(|(c, m)| match m {
+            MavMessage::ATTITUDE(a) if !ours(*c) => Some(f64::from(a.time_boot_ms) / 1000.0),
+            MavMessage::ATTITUDE_QUATERNION(a) if !ours(*c) => {
+                Some(f64::from(a.time_boot_ms) / 1000.0)
+            }
+            _ => None,
+        })
+    };
+    let first_setpoint = confirmed
+        + frames[confirmed..resumed]
+            .iter()
+            .position(|(c, m)| {
+                ours(*c)
+                    && matches!(
+                        m,
+                        MavMessage::SET_ATTITUDE_TARGET(_)
+                            | MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)
+                    )
+            })
+            .expect("the stream restarts before OFFBOARD is asked for again");
+    let silent_s = clock_at(first_setpoint).unwrap() - clock_at(confirmed).unwrap();
+    // Nothing at all is sent while the autopilot has the vehicle: the first setpoint after
+    // the handover is the proof-of-life stream of the re-engagement, after the vehicle has
+    // been calm for the supervisor's recovery time.
+    assert!(
+        silent_s >= falcon_companion::safety::Limits::default().recover_after_s - 0.1,
+        "a setpoint {silent_s:.2} s after the handover"
+    );
+
+    let loaded = load(&dir.join("replay.bin")).unwrap();
+    assert_eq!(loaded.interrupts.len(), 1);
+    let after = loaded
+        .transitions
+        .iter()
+        .filter(|t| t.source == Source::Chirp && t.time_s > interrupt.time_s)
+        .count();
+    assert!(
+        after > 50,
+        "collection resumed after recovery: {after} chirp transitions after the interrupt"
+    );
+}
+
+#[test]
+fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt() {
+    use std::io::BufRead;
+    use std::process::{Command, Stdio};
+    let dir = temp_dir("kill");
+    let bin = env!("CARGO_BIN_EXE_falcon-companion");
+    let mut sim = Command::new(bin)
+        .args(["sim", "--listen", "udpin:127.0.0.1:0", "--speed", "4"])
+        .env("FALCON_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(sim.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line
+        .split("listening on ")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .rsplit(':')
+        .next()
+        .unwrap()
+        .to_owned();
+    let mut daemon = Command::new(bin)
+        .args([
+            "--connect",
+            &format!("udpout:127.0.0.1:{port}"),
+            "--data-dir",
+            dir.to_str().unwrap(),
+            "collect",
+            "--duration",
+            "100",
+        ])
+        .env("FALCON_LOG", "warn")
+        .spawn()
+        .unwrap();
+    // Wait for data on disk (an event, not a guess), then pull the plug.
+    let replay = dir.join("replay.bin");
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let mut seen = 0;
+    while seen < 150 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no data reached the disk"
+        );
+        seen = load(&replay).map(|l| l.transitions.len()).unwrap_or(0);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    daemon.kill().unwrap();
+    daemon.wait().unwrap();
+    sim.kill().unwrap();
+    sim.wait().unwrap();
+
+    let loaded = load(&replay).unwrap();
+    assert!(
+        loaded.transitions.len() >= seen,
+        "what was on disk before the kill is still there"
+    );
+    assert!(loaded.transitions.iter().all(|t| t.is_finite()));
+    assert!(
+        loaded
+            .transitions
+            .windows(2)
+            .all(|w| w[1].time_s > w[0].time_s && w[1].segment >= w[0].segment),
+        "records are in order"
+    );
+    // Restarting appends after the good records (a torn tail, if any, is cut).
+    let (_writer, reopened) = ReplayWriter::open(&replay).unwrap();
+    assert_eq!(reopened.transitions.len(), loaded.transitions.len());
+    assert_eq!(load(&replay).unwrap().corrupt_tail_bytes, 0);
+}
