@@ -282,3 +282,40 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
     assert_eq!(reopened.transitions.len(), loaded.transitions.len());
     assert_eq!(load(&replay).unwrap().corrupt_tail_bytes, 0);
 }
+
+#[tokio::test]
+async fn fallbacks_are_announced_to_the_ground_station() {
+    let dir = temp_dir("statustext");
+    let faults = Faults {
+        tip_at_s: Some(20.0),
+        ..Default::default()
+    };
+    run(
+        &dir,
+        SitlConfig {
+            faults,
+            ..Default::default()
+        },
+        30.0,
+        false,
+    )
+    .await;
+    let texts: Vec<String> = tlog_frames(&dir.join("link.tlog"))
+        .into_iter()
+        .filter_map(|(c, m)| match m {
+            MavMessage::STATUSTEXT(t) if c == 191 => Some(
+                t.text
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_owned(),
+            ),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        texts.iter().any(|t| t.starts_with("falcon: fallback: ")),
+        "{texts:?}"
+    );
+    assert!(texts.iter().any(|t| t.contains("resuming")), "{texts:?}");
+}

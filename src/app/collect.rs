@@ -7,6 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use mavlink::dialects::common::MavSeverity;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::autopilot::session::{Session, SessionError};
@@ -185,6 +186,7 @@ async fn fly(
     let mut scheduler = Scheduler::new(options.schedule, start);
     let hover = |s: &Sample| hold_velocity(&gains, &s.state, &Vector3::zeros(), yaw);
     tracing::info!(duration_s = options.duration_s, "collection started");
+    session.announce(MavSeverity::MAV_SEVERITY_INFO, "collection started")?;
     while session.vehicle_time_s() - start < options.duration_s {
         if *stop.borrow() {
             tracing::warn!("stop requested: handing the vehicle back before exit");
@@ -206,6 +208,10 @@ async fn fly(
         if !supervisor.engaged() {
             if let Verdict::Fly(_) = supervisor.check(now, Some(&latest), alive, hover(&latest)) {
                 tracing::info!("vehicle settled; re-engaging");
+                session.announce(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "settled, resuming excitation",
+                )?;
                 session.stream(supervisor.hold_origin(yaw));
                 session.enter_offboard().await?;
                 scheduler.restart(session.vehicle_time_s());
@@ -245,6 +251,10 @@ async fn fly(
                     time_s: now,
                     cause: cause.to_string(),
                 })?;
+                session.announce(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("fallback: {cause}"),
+                )?;
                 recorder.cut();
                 session.hand_back().await?;
             }
@@ -268,9 +278,13 @@ pub struct CollectArgs {
     /// Seconds of vehicle time to collect for.
     #[arg(long, default_value_t = 100.0)]
     pub duration: f64,
-    /// Seed for the trims.
+    /// Seed for the trims (and, with the built-in SITL, its wind and sensors).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// With the built-in SITL (no --connect): vehicle seconds per wall second, 1 = real
+    /// time. Default: lockstep, as fast as the CPU allows.
+    #[arg(long)]
+    pub speed: Option<f64>,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -287,7 +301,19 @@ pub(super) fn run_collect(
             "--duration must be above zero seconds"
         )));
     }
-    let config = super::link_config(address, Some(data_dir.clone()))?;
+    if args.speed.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--speed must be above zero (1 = real time)"
+        )));
+    }
+    if args.speed.is_some() && address != crate::link::Address::Sim {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--speed paces the built-in SITL; a real vehicle ({address}) flies in real time"
+        )));
+    }
+    let mut config = super::link_config(address, Some(data_dir.clone()))?;
+    config.sim_speed = args.speed;
+    config.sim.sim.seed = args.seed;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
     let (mut writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
     if loaded.corrupt_tail_bytes > 0 {

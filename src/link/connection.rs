@@ -15,7 +15,9 @@ use super::tlog::TlogWriter;
 use super::transport::{Transport, TransportError};
 use super::{Address, DecodeStats, Decoder, Frame, Signer, encode};
 use crate::sim::SimError;
-use crate::sim::endpoint::server::{InProcess, ServeError, ServeSummary, in_process};
+use crate::sim::endpoint::server::{
+    InProcess, Pacing, ServeError, ServeOptions, ServeSummary, in_process, serve,
+};
 use crate::sim::endpoint::{Sitl, SitlConfig};
 
 /// MAV_COMP_ID_ONBOARD_COMPUTER.
@@ -40,6 +42,9 @@ pub struct LinkConfig {
     pub signing_key: Option<[u8; 32]>,
     /// The vehicle behind `Address::Sim`.
     pub sim: SitlConfig,
+    /// Pace the in-process SITL at this many vehicle seconds per wall second instead of
+    /// running in lockstep as fast as the CPU allows.
+    pub sim_speed: Option<f64>,
 }
 
 impl LinkConfig {
@@ -52,6 +57,7 @@ impl LinkConfig {
             tlog_max_bytes: 64 << 20,
             signing_key: None,
             sim: SitlConfig::default(),
+            sim_speed: None,
         }
     }
 }
@@ -119,8 +125,25 @@ impl Link {
     /// # Errors
     /// [`LinkError`] naming what could not be opened.
     pub async fn open(config: LinkConfig) -> Result<Self, LinkError> {
-        let (transport, lockstep) = match &config.address {
-            Address::Sim => {
+        let (transport, lockstep) = match (&config.address, config.sim_speed) {
+            (Address::Sim, Some(speed)) => {
+                let (vehicle_end, ours) = Transport::in_process_pair();
+                let options = ServeOptions {
+                    pacing: Pacing::RealTime { speed },
+                    record: None,
+                    duration_s: None,
+                    seed: config.sim.sim.seed,
+                    truth: None,
+                };
+                tokio::spawn(serve(
+                    Sitl::new(config.sim)?,
+                    vehicle_end,
+                    options,
+                    std::future::pending(),
+                ));
+                (ours, None)
+            }
+            (Address::Sim, None) => {
                 let InProcess {
                     transport,
                     handled,
@@ -128,7 +151,7 @@ impl Link {
                 } = in_process(Sitl::new(config.sim)?, None, config.sim.sim.seed);
                 (transport, Some((handled, task)))
             }
-            address => (Transport::open(address).await?, None),
+            (address, _) => (Transport::open(address).await?, None),
         };
         let tlog = match &config.tlog {
             Some(path) => Some(

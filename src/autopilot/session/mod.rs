@@ -6,7 +6,9 @@
 use std::collections::HashMap;
 use std::time::Duration;
 
-use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage};
+use mavlink::dialects::common::{
+    COMMAND_LONG_DATA, MavCmd, MavMessage, MavSeverity, STATUSTEXT_DATA,
+};
 use tokio::time::Instant;
 
 mod procedures;
@@ -192,6 +194,20 @@ impl Session {
     pub fn link_alive(&self) -> bool {
         self.last_heartbeat
             .is_some_and(|t| t.elapsed() < HEARTBEAT_LOSS)
+    }
+
+    /// Tells the ground station: a STATUSTEXT from our component (shown by QGroundControl
+    /// and MAVProxy), cut to the 50 characters MAVLink carries.
+    ///
+    /// # Errors
+    /// [`SessionError::Link`] if it cannot be recorded.
+    pub fn announce(&mut self, severity: MavSeverity, text: &str) -> Result<(), SessionError> {
+        let text: String = format!("falcon: {text}").chars().take(50).collect();
+        self.link.send(&MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.as_str().into(),
+        }))?;
+        Ok(())
     }
 
     /// Starts (or replaces) the setpoint stream, sent at [`STREAM_HZ`] on the vehicle clock.
