@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use super::Failure;
-use crate::replay::store::{Loaded, load};
+use crate::replay::store::{Loaded, ReplayWriter, load};
 use crate::replay::{Coverage, ReplayBuffer, Source};
 
 /// The replay file inside a data directory.
@@ -25,6 +25,15 @@ pub enum ReplayAction {
     /// Counts, segments, interrupts and coverage of the recorded data.
     Info {
         /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Bring a flight log into the replay: a .tlog (QGroundControl, MAVProxy, this daemon)
+    /// or a PX4 .ulg. Reports what was imported and what was skipped, and why.
+    Import {
+        /// The log.
+        file: PathBuf,
+        /// Print the report as one JSON object on stdout.
         #[arg(long)]
         json: bool,
     },
@@ -48,6 +57,47 @@ struct Info {
     corrupt_tail_bytes: u64,
 }
 
+fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
+    std::fs::create_dir_all(data_dir)
+        .with_context(|| format!("cannot create {}", data_dir.display()))
+        .map_err(Failure::usage)?;
+    let path = data_dir.join(REPLAY_FILE);
+    let (mut writer, loaded) = ReplayWriter::open(&path).map_err(|e| Failure::usage(e.into()))?;
+    let first_segment = loaded
+        .transitions
+        .iter()
+        .map(|t| t.segment + 1)
+        .max()
+        .unwrap_or(0);
+    let (transitions, report) = crate::replay::import::import(file, super::GRID_HZ, first_segment)
+        .map_err(|e| Failure::usage(e.into()))?;
+    for t in &transitions {
+        writer.append(t).map_err(|e| Failure::runtime(e.into()))?;
+    }
+    writer.flush().map_err(|e| Failure::runtime(e.into()))?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).expect("the report serialises")
+        );
+    } else {
+        println!(
+            "{}: imported {} transitions in {} segments into {}",
+            file.display(),
+            report.transitions,
+            report.segments,
+            path.display()
+        );
+        for (why, count) in &report.skipped {
+            println!("  skipped {count} grid points: {why}");
+        }
+        for note in &report.notes {
+            println!("  note: {note}");
+        }
+    }
+    Ok(())
+}
+
 fn read(data_dir: &Path) -> Result<(PathBuf, Loaded), Failure> {
     let path = data_dir.join(REPLAY_FILE);
     if !path.exists() {
@@ -61,9 +111,10 @@ fn read(data_dir: &Path) -> Result<(PathBuf, Loaded), Failure> {
 }
 
 pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failure> {
-    let (path, loaded) = read(data_dir)?;
     match &args.action {
+        ReplayAction::Import { file, json } => import(data_dir, file, *json)?,
         ReplayAction::Info { json } => {
+            let (path, loaded) = read(data_dir)?;
             let mut buffer = ReplayBuffer::new(loaded.transitions.len().max(1));
             for t in &loaded.transitions {
                 buffer.push(*t).map_err(|e| Failure::usage(e.into()))?;
@@ -123,6 +174,7 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
             }
         }
         ReplayAction::Export { csv } => {
+            let (_, loaded) = read(data_dir)?;
             let mut out: Box<dyn Write> = match csv {
                 Some(file) => Box::new(
                     std::fs::File::create(file)

@@ -6,6 +6,7 @@
 //! The buffer is pure; only [`store`] touches files.
 
 mod buffer;
+pub mod import;
 mod stats;
 pub mod store;
 

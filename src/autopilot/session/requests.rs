@@ -14,6 +14,9 @@ use super::{
 use crate::autopilot::VehicleStatus;
 use crate::autopilot::command::Outcome;
 
+/// Tries of a parameter read or write before giving up.
+const PARAM_ATTEMPTS: usize = 5;
+
 impl Session {
     /// Waits for the first autopilot heartbeat.
     ///
@@ -108,7 +111,7 @@ impl Session {
     /// [`SessionError::ParamUnavailable`] if it does not come back.
     pub async fn read_param(&mut self, name: &str) -> Result<f32, SessionError> {
         self.params.remove(name);
-        for _attempt in 0..3 {
+        for _attempt in 0..PARAM_ATTEMPTS {
             let (system, component) = self.target();
             self.link
                 .send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
@@ -139,19 +142,23 @@ impl Session {
         param_type: MavParamType,
     ) -> Result<(), SessionError> {
         self.params.remove(name);
-        let (system, component) = self.target();
-        self.link.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: wire_value,
-            target_system: system,
-            target_component: component,
-            param_id: name.into(),
-            param_type,
-        }))?;
-        let deadline = self.now() + Duration::from_secs(2);
-        while self.now() < deadline {
-            self.pump().await?;
-            if self.params.contains_key(name) {
-                return Ok(());
+        // PARAM_SET has no ACK but the PARAM_VALUE echo; a lost one is sent again, as
+        // QGroundControl does.
+        for _attempt in 0..PARAM_ATTEMPTS {
+            let (system, component) = self.target();
+            self.link.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: wire_value,
+                target_system: system,
+                target_component: component,
+                param_id: name.into(),
+                param_type,
+            }))?;
+            let deadline = self.now() + Duration::from_secs(1);
+            while self.now() < deadline {
+                self.pump().await?;
+                if self.params.contains_key(name) {
+                    return Ok(());
+                }
             }
         }
         Err(SessionError::ParamUnavailable(name.to_owned()))

@@ -1,0 +1,203 @@
+//! Bringing existing flight logs into the replay: `.tlog` files (QGroundControl, MAVProxy,
+//! this daemon; MAVLink 1 and 2) and PX4 `.ulg` logs. Real logs are messy, so this imports
+//! what is usable and reports what was skipped and why; it never panics on bad input.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use mavlink::dialects::common::{MavMessage, MavModeFlag};
+
+use super::{Source, Transition};
+use crate::link::Decoder;
+use crate::telemetry::{GridPoint, Resampler, Sample};
+
+pub mod ulog;
+
+/// What an import did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct ImportReport {
+    pub transitions: usize,
+    pub segments: usize,
+    /// Why grid points were not imported, with counts.
+    pub skipped: BTreeMap<String, usize>,
+    /// Anything the reader should know (missing streams, undecodable bytes).
+    pub notes: Vec<String>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImportError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: {reason}")]
+    Format { path: String, reason: String },
+    #[error("{0} has no extension this importer knows: use a .tlog or a .ulg file")]
+    Kind(String),
+}
+
+/// Turns grid points into transitions, one segment per unbroken run.
+pub(super) struct Builder {
+    pending: Option<Sample>,
+    segment: u32,
+    period_s: f64,
+    pub(super) out: Vec<Transition>,
+    pub(super) report: ImportReport,
+}
+
+impl Builder {
+    pub(super) fn new(grid_hz: f64, first_segment: u32) -> Self {
+        Self {
+            pending: None,
+            segment: first_segment,
+            period_s: 1.0 / grid_hz,
+            out: Vec::new(),
+            report: ImportReport::default(),
+        }
+    }
+
+    pub(super) fn skip(&mut self, why: &str) {
+        *self.report.skipped.entry(why.to_owned()).or_insert(0) += 1;
+        if self.pending.take().is_some() {
+            self.segment += 1;
+        }
+    }
+
+    pub(super) fn sample(&mut self, sample: Sample) {
+        if let Some(previous) = self.pending.take() {
+            let dt = sample.time_s - previous.time_s;
+            if dt > 0.0 && dt <= 1.5 * self.period_s {
+                let transition =
+                    Transition::from_sample(&previous, dt, Source::Autopilot, self.segment);
+                if transition.is_finite() {
+                    self.out.push(transition);
+                } else {
+                    *self
+                        .report
+                        .skipped
+                        .entry("non-finite values".to_owned())
+                        .or_insert(0) += 1;
+                }
+            } else {
+                self.segment += 1;
+            }
+        }
+        self.pending = Some(sample);
+    }
+
+    pub(super) fn point(&mut self, point: GridPoint) {
+        match point {
+            GridPoint::Sample(sample) => self.sample(sample),
+            GridPoint::Gap { missing, .. } => {
+                self.skip(&format!("gap: no {missing:?} near the grid point").to_lowercase())
+            }
+            GridPoint::ClockReset { .. } => self.skip("autopilot reboot"),
+        }
+    }
+
+    pub(super) fn finish(mut self) -> (Vec<Transition>, ImportReport) {
+        let mut segments: Vec<u32> = self.out.iter().map(|t| t.segment).collect();
+        segments.dedup();
+        self.report.transitions = self.out.len();
+        self.report.segments = segments.len();
+        (self.out, self.report)
+    }
+}
+
+/// Reads a `.tlog`: frames from the first autopilot heard, resampled onto the grid, with
+/// stretches where it was disarmed left out.
+///
+/// # Errors
+/// [`ImportError::Io`] if the file cannot be read.
+pub fn tlog(
+    path: &Path,
+    grid_hz: f64,
+    first_segment: u32,
+) -> Result<(Vec<Transition>, ImportReport), ImportError> {
+    let bytes = std::fs::read(path).map_err(|source| ImportError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    // The 8-byte timestamps between frames are not frames: the decoder skips them (and
+    // counts them as garbage); the vehicle's own clock comes from the messages.
+    let mut decoder = Decoder::new(false);
+    decoder.push(&bytes);
+    let mut resampler = Resampler::new(grid_hz);
+    let mut builder = Builder::new(grid_hz, first_segment);
+    let mut autopilot: Option<(u32, u8)> = None;
+    let mut armed = false;
+    let mut seen = BTreeMap::new();
+    while let Some(frame) = decoder.next_frame() {
+        let from = (frame.header.system_id, frame.header.component_id);
+        if let MavMessage::HEARTBEAT(hb) = &frame.message {
+            let is_autopilot = !matches!(
+                hb.autopilot,
+                mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID
+            );
+            if autopilot.is_none() && is_autopilot {
+                autopilot = Some(from);
+            }
+            if autopilot == Some(from) {
+                armed = hb
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+            }
+            continue;
+        }
+        if autopilot != Some(from) {
+            continue;
+        }
+        *seen
+            .entry(mavlink::Message::message_name(&frame.message))
+            .or_insert(0usize) += 1;
+        for point in resampler.push(&frame.message) {
+            match point {
+                GridPoint::Sample(_) if !armed => builder.skip("disarmed"),
+                point => builder.point(point),
+            }
+        }
+    }
+    let stats = decoder.stats();
+    if autopilot.is_none() {
+        builder
+            .report
+            .notes
+            .push("no autopilot heartbeat in the log: nothing to import".to_owned());
+    }
+    for (needed, what) in [
+        ("ATTITUDE_TARGET", "the applied rates and thrust"),
+        ("LOCAL_POSITION_NED", "position and velocity"),
+    ] {
+        let carried = seen.contains_key(needed)
+            || (needed == "LOCAL_POSITION_NED" && seen.contains_key("ODOMETRY"));
+        if !carried {
+            builder.report.notes.push(format!("no {needed} in the log, so {what} are unknown and nothing could be imported; stream it (SET_MESSAGE_INTERVAL) when recording"));
+        }
+    }
+    if stats.bad_crc + stats.malformed + stats.unknown_message > 0 {
+        builder.report.notes.push(format!("{} frames failed their CRC, {} did not parse and {} had unknown ids; they were skipped", stats.bad_crc, stats.malformed, stats.unknown_message));
+    }
+    Ok(builder.finish())
+}
+
+/// Imports `path` by its extension.
+///
+/// # Errors
+/// [`ImportError`] for unreadable files, unknown kinds, or a `.ulg` that is not a ULog.
+pub fn import(
+    path: &Path,
+    grid_hz: f64,
+    first_segment: u32,
+) -> Result<(Vec<Transition>, ImportReport), ImportError> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("tlog") => tlog(path, grid_hz, first_segment),
+        Some("ulg") => ulog::import(path, grid_hz, first_segment),
+        _ => Err(ImportError::Kind(path.display().to_string())),
+    }
+}

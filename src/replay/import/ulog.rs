@@ -1,0 +1,373 @@
+//! PX4 ULog import: the attitude, angular velocity, local position and rate/thrust
+//! setpoint topics, old and new schemas, resampled onto the model grid like telemetry.
+//!
+//! ULog: a 16-byte header ("ULog" magic, version, start time), then messages of
+//! `u16 size, u8 type, payload`. `F` defines a topic's fields, `A` subscribes a topic
+//! instance to an id, `D` carries one sample (a u16 id, then the fields packed in
+//! definition order, trailing padding dropped). Everything else is skipped.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use mavlink::dialects::common::{
+    ATTITUDE_QUATERNION_DATA, ATTITUDE_TARGET_DATA, AttitudeTargetTypemask,
+    LOCAL_POSITION_NED_DATA, MavMessage,
+};
+
+use super::{Builder, ImportError, ImportReport};
+use crate::replay::Transition;
+use crate::telemetry::{GridPoint, Resampler};
+
+const MAGIC: [u8; 7] = [0x55, 0x4c, 0x6f, 0x67, 0x01, 0x12, 0x35];
+
+#[derive(Debug, Clone)]
+struct Field {
+    kind: String,
+    name: String,
+    count: usize,
+}
+
+/// A topic's layout: field name -> (byte offset, element type).
+#[derive(Debug, Clone, Default)]
+struct Layout {
+    fields: HashMap<String, (usize, String)>,
+}
+
+fn primitive_size(kind: &str) -> Option<usize> {
+    Some(match kind {
+        "int8_t" | "uint8_t" | "bool" | "char" => 1,
+        "int16_t" | "uint16_t" => 2,
+        "int32_t" | "uint32_t" | "float" => 4,
+        "int64_t" | "uint64_t" | "double" => 8,
+        _ => return None,
+    })
+}
+
+fn parse_format(text: &str) -> Option<(String, Vec<Field>)> {
+    let (name, rest) = text.split_once(':')?;
+    let fields = rest
+        .split(';')
+        .filter(|f| !f.trim().is_empty())
+        .filter_map(|f| {
+            let (kind, name) = f.trim().split_once(' ')?;
+            let (kind, count) = match kind.split_once('[') {
+                Some((k, n)) => (k.to_owned(), n.trim_end_matches(']').parse().ok()?),
+                None => (kind.to_owned(), 1),
+            };
+            Some(Field {
+                kind,
+                name: name.to_owned(),
+                count,
+            })
+        })
+        .collect();
+    Some((name.to_owned(), fields))
+}
+
+/// Size of a type, nested formats included (None for an unknown type).
+fn type_size(kind: &str, formats: &HashMap<String, Vec<Field>>, depth: usize) -> Option<usize> {
+    if let Some(size) = primitive_size(kind) {
+        return Some(size);
+    }
+    if depth > 8 {
+        return None;
+    }
+    formats
+        .get(kind)?
+        .iter()
+        .map(|f| type_size(&f.kind, formats, depth + 1).map(|s| s * f.count))
+        .sum()
+}
+
+fn layout(fields: &[Field], formats: &HashMap<String, Vec<Field>>) -> Option<Layout> {
+    let mut out = Layout::default();
+    let mut offset = 0;
+    for f in fields {
+        let size = type_size(&f.kind, formats, 0)?;
+        if f.count == 1 {
+            out.fields.insert(f.name.clone(), (offset, f.kind.clone()));
+        } else {
+            for i in 0..f.count {
+                out.fields.insert(
+                    format!("{}[{i}]", f.name),
+                    (offset + i * size, f.kind.clone()),
+                );
+            }
+        }
+        offset += size * f.count;
+    }
+    Some(out)
+}
+
+impl Layout {
+    fn read(&self, payload: &[u8], name: &str) -> Option<f64> {
+        let (offset, kind) = self.fields.get(name)?;
+        let bytes = payload.get(*offset..*offset + primitive_size(kind)?)?;
+        Some(match kind.as_str() {
+            "float" => f64::from(f32::from_le_bytes(bytes.try_into().ok()?)),
+            "double" => f64::from_le_bytes(bytes.try_into().ok()?),
+            "uint64_t" => u64::from_le_bytes(bytes.try_into().ok()?) as f64,
+            "int64_t" => i64::from_le_bytes(bytes.try_into().ok()?) as f64,
+            "uint32_t" => f64::from(u32::from_le_bytes(bytes.try_into().ok()?)),
+            "int32_t" => f64::from(i32::from_le_bytes(bytes.try_into().ok()?)),
+            "uint16_t" => f64::from(u16::from_le_bytes(bytes.try_into().ok()?)),
+            "int16_t" => f64::from(i16::from_le_bytes(bytes.try_into().ok()?)),
+            "uint8_t" | "bool" | "char" => f64::from(bytes[0]),
+            "int8_t" => f64::from(bytes[0] as i8),
+            _ => return None,
+        })
+    }
+}
+
+/// One sample of a topic: its timestamp [us] and a reader of its fields.
+struct Row<'a> {
+    topic: &'a str,
+    layout: &'a Layout,
+    payload: &'a [u8],
+}
+
+impl Row<'_> {
+    fn get(&self, name: &str) -> Option<f64> {
+        self.layout.read(self.payload, name)
+    }
+}
+
+const TOPICS: [&str; 7] = [
+    "vehicle_attitude",
+    "vehicle_angular_velocity",
+    "vehicle_local_position",
+    "vehicle_rates_setpoint",
+    "vehicle_thrust_setpoint",
+    "vehicle_status",
+    "actuator_armed",
+];
+
+/// State carried between rows while converting to telemetry messages.
+#[derive(Default)]
+struct Converter {
+    q: Option<[f32; 4]>,
+    has_angular_velocity: bool,
+    thrust_from_topic: Option<f32>,
+    armed: Option<bool>,
+}
+
+impl Converter {
+    /// The telemetry messages a row stands for.
+    fn messages(&mut self, row: &Row, time_boot_ms: u32) -> Vec<MavMessage> {
+        let f = |name: &str| row.get(name).map(|v| v as f32);
+        match row.topic {
+            "vehicle_attitude" => {
+                let Some(q) = (|| Some([f("q[0]")?, f("q[1]")?, f("q[2]")?, f("q[3]")?]))() else {
+                    return Vec::new();
+                };
+                self.q = Some(q);
+                // The old schema carries the rates too; the new one has its own topic.
+                match (f("rollspeed"), f("pitchspeed"), f("yawspeed")) {
+                    (Some(p), Some(r), Some(y)) if !self.has_angular_velocity => {
+                        vec![attitude(time_boot_ms, q, [p, r, y])]
+                    }
+                    _ => Vec::new(),
+                }
+            }
+            "vehicle_angular_velocity" => {
+                self.has_angular_velocity = true;
+                match (self.q, f("xyz[0]"), f("xyz[1]"), f("xyz[2]")) {
+                    (Some(q), Some(p), Some(r), Some(y)) => {
+                        vec![attitude(time_boot_ms, q, [p, r, y])]
+                    }
+                    _ => Vec::new(),
+                }
+            }
+            "vehicle_local_position" => match (f("x"), f("y"), f("z"), f("vx"), f("vy"), f("vz")) {
+                (Some(x), Some(y), Some(z), Some(vx), Some(vy), Some(vz)) => {
+                    vec![MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                        time_boot_ms,
+                        x,
+                        y,
+                        z,
+                        vx,
+                        vy,
+                        vz,
+                    })]
+                }
+                _ => Vec::new(),
+            },
+            "vehicle_thrust_setpoint" => {
+                // FRD thrust: negative z is up.
+                self.thrust_from_topic = f("xyz[2]").map(|z| -z);
+                Vec::new()
+            }
+            "vehicle_rates_setpoint" => {
+                // Old schema: `thrust` (0..1). Newer: `thrust_body` (FRD, negative z up), or
+                // the separate vehicle_thrust_setpoint topic.
+                let thrust = f("thrust")
+                    .or_else(|| f("thrust_body[2]").map(|z| -z))
+                    .or(self.thrust_from_topic);
+                match (f("roll"), f("pitch"), f("yaw"), thrust) {
+                    (Some(p), Some(q), Some(r), Some(thrust)) => {
+                        vec![MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
+                            time_boot_ms,
+                            q: [1.0, 0.0, 0.0, 0.0],
+                            body_roll_rate: p,
+                            body_pitch_rate: q,
+                            body_yaw_rate: r,
+                            thrust,
+                            type_mask:
+                                AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                        })]
+                    }
+                    _ => Vec::new(),
+                }
+            }
+            "vehicle_status" => {
+                // arming_state 2 is ARMED in every PX4 release that logs it.
+                if let Some(state) = row.get("arming_state") {
+                    self.armed = Some(state as u8 == 2);
+                }
+                Vec::new()
+            }
+            "actuator_armed" => {
+                if let Some(armed) = row.get("armed") {
+                    self.armed = Some(armed != 0.0);
+                }
+                Vec::new()
+            }
+            _ => Vec::new(),
+        }
+    }
+}
+
+fn attitude(time_boot_ms: u32, q: [f32; 4], rates: [f32; 3]) -> MavMessage {
+    MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+        time_boot_ms,
+        q1: q[0],
+        q2: q[1],
+        q3: q[2],
+        q4: q[3],
+        rollspeed: rates[0],
+        pitchspeed: rates[1],
+        yawspeed: rates[2],
+    })
+}
+
+/// Reads a ULog into transitions.
+///
+/// # Errors
+/// [`ImportError`] if the file cannot be read or is not a ULog.
+pub fn import(
+    path: &Path,
+    grid_hz: f64,
+    first_segment: u32,
+) -> Result<(Vec<Transition>, ImportReport), ImportError> {
+    let name = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| ImportError::Io {
+        path: name.clone(),
+        source,
+    })?;
+    if bytes.len() < 16 || bytes[..7] != MAGIC {
+        return Err(ImportError::Format {
+            path: name,
+            reason: "not a ULog file (bad magic); PX4 logs start with \"ULog\"".to_owned(),
+        });
+    }
+    let mut formats: HashMap<String, Vec<Field>> = HashMap::new();
+    let mut layouts: HashMap<String, Layout> = HashMap::new();
+    let mut subscriptions: HashMap<u16, String> = HashMap::new();
+    let mut converter = Converter::default();
+    let mut resampler = Resampler::new(grid_hz);
+    let mut builder = Builder::new(grid_hz, first_segment);
+    let mut rows_seen: HashMap<&'static str, usize> = HashMap::new();
+    let mut truncated = false;
+    // Timestamps count from the log's start (SITL logs use the Unix epoch, which does not
+    // fit time_boot_ms).
+    let start_us = u64::from_le_bytes(bytes[8..16].try_into().expect("8 bytes"));
+    let mut at = 16;
+    while at + 3 <= bytes.len() {
+        let size = usize::from(u16::from_le_bytes([bytes[at], bytes[at + 1]]));
+        let kind = bytes[at + 2];
+        let Some(payload) = bytes.get(at + 3..at + 3 + size) else {
+            truncated = true;
+            break;
+        };
+        at += 3 + size;
+        match kind {
+            b'F' => {
+                if let Some((topic, fields)) =
+                    std::str::from_utf8(payload).ok().and_then(parse_format)
+                {
+                    formats.insert(topic, fields);
+                }
+            }
+            b'A' if payload.len() > 3 => {
+                let multi_id = payload[0];
+                let id = u16::from_le_bytes([payload[1], payload[2]]);
+                let topic = String::from_utf8_lossy(&payload[3..]).into_owned();
+                if multi_id == 0
+                    && TOPICS.contains(&topic.as_str())
+                    && let Some(layout) = formats.get(&topic).and_then(|f| layout(f, &formats))
+                {
+                    layouts.insert(topic.clone(), layout);
+                    subscriptions.insert(id, topic);
+                }
+            }
+            b'D' if payload.len() > 2 => {
+                let id = u16::from_le_bytes([payload[0], payload[1]]);
+                let Some(topic) = subscriptions.get(&id) else {
+                    continue;
+                };
+                let layout = &layouts[topic];
+                let row = Row {
+                    topic,
+                    layout,
+                    payload: &payload[2..],
+                };
+                let Some(timestamp_us) = row.get("timestamp") else {
+                    continue;
+                };
+                let topic_name = TOPICS
+                    .iter()
+                    .find(|t| **t == topic.as_str())
+                    .expect("subscribed topics are known");
+                *rows_seen.entry(topic_name).or_insert(0) += 1;
+                let time_boot_ms = ((timestamp_us as u64).saturating_sub(start_us) / 1000) as u32;
+                for message in converter.messages(&row, time_boot_ms) {
+                    for point in resampler.push(&message) {
+                        match point {
+                            GridPoint::Sample(_) if converter.armed == Some(false) => {
+                                builder.skip("disarmed")
+                            }
+                            point => builder.point(point),
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    if truncated {
+        builder.report.notes.push(format!(
+            "the log ends in a cut-off message at byte {at}; everything before it was read"
+        ));
+    }
+    for (topic, why) in [
+        ("vehicle_attitude", "attitude"),
+        ("vehicle_local_position", "position and velocity"),
+        ("vehicle_rates_setpoint", "the applied rates"),
+    ] {
+        if !rows_seen.contains_key(topic) {
+            builder.report.notes.push(format!(
+                "no {topic} in the log: without {why} nothing could be imported"
+            ));
+        }
+    }
+    let (transitions, mut report) = builder.finish();
+    report.notes.push(format!("topics read: {}", {
+        let mut seen: Vec<String> = rows_seen
+            .iter()
+            .map(|(t, n)| format!("{t} ({n})"))
+            .collect();
+        seen.sort();
+        seen.join(", ")
+    }));
+    Ok((transitions, report))
+}

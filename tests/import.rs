@@ -1,0 +1,142 @@
+//! Importing other people's logs: the sample PX4 ULogs (one SITL flight, one bench log
+//! that never arms), broken files, and a tlog this daemon recorded.
+
+use std::path::{Path, PathBuf};
+
+use falcon_companion::replay::import::{import, tlog};
+
+const GRID_HZ: f64 = 20.0;
+
+fn px4_log(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/px4-logs")
+        .join(name)
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("falcon-import-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn a_px4_sitl_flight_imports_its_armed_part() {
+    let (transitions, report) = import(&px4_log("sample_px4_events.ulg"), GRID_HZ, 0).unwrap();
+    assert!(
+        (250..=400).contains(&transitions.len()),
+        "{} transitions: {report:?}",
+        transitions.len()
+    );
+    assert!(
+        report.skipped.get("disarmed").copied().unwrap_or(0) > 100,
+        "{report:?}"
+    );
+    let highest = transitions
+        .iter()
+        .map(|t| -t.state[2])
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!(
+        (1.5..3.0).contains(&highest),
+        "took off to about 2.2 m, got {highest}"
+    );
+    assert!(
+        transitions
+            .iter()
+            .all(|t| (0.0..=1.0).contains(&t.action[3])),
+        "thrust comes from thrust_body, up positive"
+    );
+    assert!(transitions.windows(2).all(|w| w[1].time_s > w[0].time_s));
+}
+
+#[test]
+fn a_bench_log_that_never_armed_imports_nothing_and_says_why() {
+    let (transitions, report) = import(&px4_log("sample.ulg"), GRID_HZ, 0).unwrap();
+    assert!(transitions.is_empty());
+    assert!(report.skipped["disarmed"] > 1000, "{report:?}");
+    assert!(
+        report.notes.iter().any(|n| n.contains("vehicle_attitude")),
+        "the old schema's topics were read: {report:?}"
+    );
+}
+
+#[test]
+fn a_cut_off_ulog_imports_what_came_before_the_cut() {
+    let bytes = std::fs::read(px4_log("sample_px4_events.ulg")).unwrap();
+    let cut = temp("cut.ulg");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3 + 7]).unwrap();
+    let (transitions, report) = import(&cut, GRID_HZ, 0).unwrap();
+    assert!(!transitions.is_empty());
+    assert!(
+        report.notes.iter().any(|n| n.contains("cut-off")),
+        "{report:?}"
+    );
+}
+
+#[test]
+fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
+    let fake = temp("fake.ulg");
+    std::fs::write(&fake, b"definitely not a ulog").unwrap();
+    let error = import(&fake, GRID_HZ, 0).unwrap_err().to_string();
+    assert!(error.contains("not a ULog"), "{error}");
+    let noise = temp("noise.tlog");
+    std::fs::write(
+        &noise,
+        (0..20_000u32)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
+    let (transitions, report) = tlog(&noise, GRID_HZ, 0).unwrap();
+    assert!(transitions.is_empty());
+    assert!(
+        report
+            .notes
+            .iter()
+            .any(|n| n.contains("no autopilot heartbeat")),
+        "{report:?}"
+    );
+    assert!(
+        import(&temp("flight.csv"), GRID_HZ, 0)
+            .unwrap_err()
+            .to_string()
+            .contains(".tlog or a .ulg")
+    );
+}
+
+#[tokio::test]
+async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
+    use falcon_companion::app::collect::{CollectOptions, collect};
+    use falcon_companion::autopilot::session::Session;
+    use falcon_companion::link::{Address, Link, LinkConfig};
+    use falcon_companion::replay::store::ReplayWriter;
+    let dir = temp("tlog-flight");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut config = LinkConfig::new(Address::Sim);
+    config.tlog = Some(dir.join("link.tlog"));
+    let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
+    let (mut writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
+    let (_stop_tx, stop) = tokio::sync::watch::channel(false);
+    let options = CollectOptions {
+        duration_s: 20.0,
+        ..Default::default()
+    };
+    let summary = collect(
+        &mut session,
+        &mut writer,
+        0,
+        &dir.join("replay.bin"),
+        &options,
+        &stop,
+    )
+    .await
+    .unwrap();
+    drop(session);
+    let (transitions, report) = tlog(&dir.join("link.tlog"), GRID_HZ, 0).unwrap();
+    // The tlog also holds the takeoff and the hand-back, which collect does not record.
+    assert!(
+        transitions.len() as u64 >= summary.transitions,
+        "{} from the tlog, {} collected: {report:?}",
+        transitions.len(),
+        summary.transitions
+    );
+}
