@@ -174,14 +174,20 @@ async fn ardupilot_flow_over_udp() {
     fly(&mut session, Flavour::Ardupilot).await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+/// In lockstep, so the seeded losses and the latency fall the same way on every machine.
+#[tokio::test]
 async fn flies_through_twenty_percent_packet_loss_and_200_ms_latency() {
+    let mut config = LinkConfig::new(Address::Sim);
     let faults = Faults {
         packet_loss: 0.2,
         latency_ms: 200.0,
         ..Default::default()
     };
-    let (mut session, _) = udp_sitl(Flavour::Px4, faults, 1.0).await;
+    config.sim = SitlConfig {
+        faults,
+        ..Default::default()
+    };
+    let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
     fly_with_latency(&mut session, Flavour::Px4, 0.2).await;
     assert!(
         session.resampler().gaps() < 100,
