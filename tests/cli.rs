@@ -202,6 +202,21 @@ fn replay_info_and_export_read_what_was_recorded() {
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 41);
     assert!(text.starts_with("time_s,n,e,d,"));
+    let parquet = dir.join("out.parquet");
+    let output = falcon(&[
+        "--data-dir",
+        data_dir,
+        "replay",
+        "export",
+        "--parquet",
+        parquet.to_str().unwrap(),
+    ]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert_eq!(&std::fs::read(&parquet).unwrap()[..4], b"PAR1");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

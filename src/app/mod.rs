@@ -107,8 +107,9 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Run(args) => {
             if address != Address::Sim {
                 return Err(Failure::usage(anyhow::anyhow!(
-                    "--connect {address}: flying a real vehicle (excite, record, learn) is not built yet; \
-                     `falcon-companion --connect {address} check` checks it is set up, and no --connect flies the built-in SITL"
+                    "--connect {address}: the full loop on a real vehicle (record, learn, fly the policy) is not built yet; \
+                     `falcon-companion --connect {address} check` checks it is set up and `... collect` records data; \
+                     with no --connect, run flies the built-in SITL"
                 )));
             }
             demo::run_demo(&args)

@@ -37,11 +37,15 @@ pub enum ReplayAction {
         #[arg(long)]
         json: bool,
     },
-    /// Write every transition as CSV (one row per transition, header first).
+    /// Write every transition as CSV (one row per transition, header first; stdout unless
+    /// --csv FILE) or as Parquet (--parquet FILE), for pandas.
     Export {
-        /// Where to write (default: stdout).
-        #[arg(long, value_name = "FILE.csv")]
+        /// Where to write the CSV (default: stdout).
+        #[arg(long, value_name = "FILE.csv", conflicts_with = "parquet")]
         csv: Option<PathBuf>,
+        /// Write Parquet to this file instead.
+        #[arg(long, value_name = "FILE.parquet")]
+        parquet: Option<PathBuf>,
     },
 }
 
@@ -173,7 +177,15 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                 }
             }
         }
-        ReplayAction::Export { csv } => {
+        ReplayAction::Export {
+            parquet: Some(file),
+            ..
+        } => {
+            let (_, loaded) = read(data_dir)?;
+            crate::replay::parquet::write(file, &loaded.transitions)
+                .map_err(|e| Failure::runtime(e.into()))?;
+        }
+        ReplayAction::Export { csv, parquet: None } => {
             let (_, loaded) = read(data_dir)?;
             let mut out: Box<dyn Write> = match csv {
                 Some(file) => Box::new(

@@ -7,6 +7,7 @@
 
 mod buffer;
 pub mod import;
+pub mod parquet;
 mod stats;
 pub mod store;
 
