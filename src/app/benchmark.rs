@@ -1,7 +1,5 @@
 //! `falcon-companion bench`: run a benchmark and print its figures.
 
-use std::fmt;
-
 use clap::ValueEnum;
 
 use super::{Failure, runtime};
@@ -50,26 +48,15 @@ pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
         BenchTarget::Sim => {
             let result = bench::sim(args.seconds.unwrap_or(300.0), args.runs)
                 .map_err(|e| Failure::runtime(e.into()))?;
-            print_figures(&result, args.json);
+            super::report(&result, args.json, |r| println!("{r}"));
         }
         BenchTarget::Link => {
             let seconds = args.seconds.unwrap_or(10.0);
             let result = runtime()?
                 .block_on(bench::link::link(seconds, args.flying_seconds))
                 .map_err(|e| Failure::runtime(e.into()))?;
-            print_figures(&result, args.json);
+            super::report(&result, args.json, |r| println!("{r}"));
         }
     }
     Ok(())
-}
-
-fn print_figures<T: serde::Serialize + fmt::Display>(figures: &T, json: bool) {
-    if json {
-        println!(
-            "{}",
-            serde_json::to_string(figures).expect("bench figures serialise")
-        );
-    } else {
-        println!("{figures}");
-    }
 }

@@ -358,12 +358,7 @@ pub(super) fn run_collect(
         .await
         .map_err(|e| Failure::runtime(e.into()))
     })?;
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string(&summary).expect("the summary serialises")
-        );
-    } else {
+    super::report(&summary, args.json, |summary| {
         println!(
             "collected {:.1} s: {} transitions ({} during chirps) in {} segments, {} chirps, {} interrupts -> {}",
             summary.vehicle_time_s,
@@ -380,6 +375,6 @@ pub(super) fn run_collect(
                 interrupt.time_s, interrupt.cause
             );
         }
-    }
+    });
     Ok(())
 }

@@ -132,6 +132,18 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
     }
 }
 
+/// Prints `value` as one JSON object on stdout (for scripts), or as `human` writes it.
+fn report<T: serde::Serialize>(value: &T, json: bool, human: impl FnOnce(&T)) {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(value).expect("reports serialise to JSON")
+        );
+    } else {
+        human(value);
+    }
+}
+
 /// Where recorded data goes when --data-dir is not given.
 const DEFAULT_DATA_DIR: &str = "falcon-data";
 

@@ -41,14 +41,7 @@ pub(super) fn run_check(
         .await
         .map_err(|e| Failure::runtime(e.into()))
     })?;
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).expect("the report serialises")
-        );
-    } else {
-        print_check(&report);
-    }
+    super::report(&report, args.json, print_check);
     if report.ready {
         Ok(())
     } else {

@@ -79,12 +79,7 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
         writer.append(t).map_err(|e| Failure::runtime(e.into()))?;
     }
     writer.flush().map_err(|e| Failure::runtime(e.into()))?;
-    if json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).expect("the report serialises")
-        );
-    } else {
+    super::report(&report, json, |report| {
         println!(
             "{}: imported {} transitions in {} segments into {}",
             file.display(),
@@ -98,7 +93,7 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
         for note in &report.notes {
             println!("  note: {note}");
         }
-    }
+    });
     Ok(())
 }
 
@@ -142,12 +137,7 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                 coverage: Coverage::of(&loaded.transitions),
                 corrupt_tail_bytes: loaded.corrupt_tail_bytes,
             };
-            if *json {
-                println!(
-                    "{}",
-                    serde_json::to_string(&info).expect("replay info serialises")
-                );
-            } else {
+            super::report(&info, *json, |info| {
                 println!(
                     "{}: {} transitions ({:.1} s) in {} segments, {} interrupts",
                     info.path.display(),
@@ -175,7 +165,7 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                         info.corrupt_tail_bytes
                     );
                 }
-            }
+            });
         }
         ReplayAction::Export {
             parquet: Some(file),

@@ -143,9 +143,7 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
         std::io::stdout().flush().context("stdout").map_err(Failure::runtime)?;
         let options = ServeOptions { pacing: Pacing::RealTime { speed: args.speed }, record: args.record.clone(), duration_s: args.duration, seed: args.seed, truth: None };
         let summary = serve(sitl, transport, options, shutdown_signal()).await.map_err(|e| Failure::runtime(e.into()))?;
-        if args.json {
-            println!("{}", serde_json::to_string(&summary).expect("summary serialises"));
-        } else {
+        super::report(&summary, args.json, |summary| {
             println!(
                 "sim stopped at t = {:.1} s: {} frames in, {} out, {} dropped by fault injection, {} undecodable",
                 summary.vehicle_time_s,
@@ -154,7 +152,7 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
                 summary.dropped_by_fault,
                 summary.decode.bad_crc + summary.decode.unknown_message + summary.decode.malformed
             );
-        }
+        });
         Ok(())
     })
 }
