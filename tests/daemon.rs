@@ -1,6 +1,8 @@
 //! The daemon's link, autopilot and telemetry layers against the built-in SITL, both
 //! flavours, in process (lockstep) and over real UDP sockets.
 
+mod common;
+
 use std::time::Duration;
 
 use falcon_companion::autopilot::session::{Session, SessionError};
@@ -281,34 +283,6 @@ async fn an_autopilot_reboot_mid_flight_is_reported_and_the_streams_are_asked_fo
     assert!(!session.status().unwrap().armed);
 }
 
-async fn serve_tcp(
-    listen: &str,
-) -> (
-    u16,
-    tokio::sync::oneshot::Sender<()>,
-    tokio::task::JoinHandle<()>,
-) {
-    let transport = Transport::open(&listen.parse().unwrap()).await.unwrap();
-    let port = transport.local_addr().unwrap().port();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let options = ServeOptions {
-        pacing: Pacing::RealTime { speed: 5.0 },
-        record: None,
-        duration_s: None,
-        seed: 0,
-        truth: None,
-    };
-    let sitl = Sitl::new(SitlConfig::default()).unwrap();
-    let task = tokio::spawn(async move {
-        serve(sitl, transport, options, async {
-            let _ = stopped.await;
-        })
-        .await
-        .unwrap();
-    });
-    (port, stop, task)
-}
-
 /// Pumps until `done` holds, for at most `seconds` of wall time.
 async fn pump_until(session: &mut Session, seconds: u64, done: impl Fn(&Session) -> bool) -> bool {
     let deadline = tokio::time::Instant::now() + Duration::from_secs(seconds);
@@ -323,7 +297,7 @@ async fn pump_until(session: &mut Session, seconds: u64, done: impl Fn(&Session)
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_dropped_tcp_link_is_reported_and_reconnected_with_backoff() {
-    let (port, stop, task) = serve_tcp("tcpin:127.0.0.1:0").await;
+    let common::Served { port, stop, task } = common::serve_sitl("tcpin:127.0.0.1:0", 5.0).await;
     let link = Link::open(LinkConfig::new(
         format!("tcpout:127.0.0.1:{port}").parse().unwrap(),
     ))
@@ -338,7 +312,7 @@ async fn a_dropped_tcp_link_is_reported_and_reconnected_with_backoff() {
         "the drop was noticed"
     );
     // The autopilot comes back on the same port.
-    let (_, _stop_again, _task) = serve_tcp(&format!("tcpin:127.0.0.1:{port}")).await;
+    let _again = common::serve_sitl(&format!("tcpin:127.0.0.1:{port}"), 5.0).await;
     assert!(
         pump_until(&mut session, 15, |s| s.link().stats().reconnects == 1
             && s.link_alive()

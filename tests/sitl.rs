@@ -1,11 +1,13 @@
 //! The SITL served for real: in process in lockstep, and over UDP and TCP sockets.
 
+mod common;
+
 use std::time::Duration;
 
 use falcon_companion::link::transport::Transport;
 use falcon_companion::link::{Decoder, encode};
 use falcon_companion::sim::SimConfig;
-use falcon_companion::sim::endpoint::server::{Pacing, ServeOptions, in_process, serve};
+use falcon_companion::sim::endpoint::server::in_process;
 use falcon_companion::sim::endpoint::{Sitl, SitlConfig};
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};
@@ -145,37 +147,9 @@ async fn in_process_lockstep_flight_is_deterministic_for_a_seed() {
     assert_ne!(first, lockstep_flight(5).await);
 }
 
-async fn serve_on(
-    listen: &str,
-) -> (
-    u16,
-    tokio::sync::oneshot::Sender<()>,
-    tokio::task::JoinHandle<falcon_companion::sim::endpoint::server::ServeSummary>,
-) {
-    let transport = Transport::open(&listen.parse().unwrap()).await.unwrap();
-    let port = transport.local_addr().unwrap().port();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let options = ServeOptions {
-        pacing: Pacing::RealTime { speed: 20.0 },
-        record: None,
-        duration_s: None,
-        seed: 0,
-        truth: None,
-    };
-    let sitl = Sitl::new(SitlConfig::default()).unwrap();
-    let task = tokio::spawn(async move {
-        serve(sitl, transport, options, async {
-            let _ = stopped.await;
-        })
-        .await
-        .unwrap()
-    });
-    (port, stop, task)
-}
-
 #[tokio::test]
 async fn udp_sitl_answers_a_mavlink1_peer_in_mavlink1_and_survives_garbage() {
-    let (port, stop, task) = serve_on("udpin:127.0.0.1:0").await;
+    let common::Served { port, stop, task } = common::serve_sitl("udpin:127.0.0.1:0", 20.0).await;
     let mut client = Transport::open(&format!("udpout:127.0.0.1:{port}").parse().unwrap())
         .await
         .unwrap();
@@ -212,7 +186,7 @@ async fn udp_sitl_answers_a_mavlink1_peer_in_mavlink1_and_survives_garbage() {
 
 #[tokio::test]
 async fn tcp_sitl_streams_heartbeats_to_its_client() {
-    let (port, stop, task) = serve_on("tcpin:127.0.0.1:0").await;
+    let common::Served { port, stop, task } = common::serve_sitl("tcpin:127.0.0.1:0", 20.0).await;
     let mut client = Transport::open(&format!("tcpout:127.0.0.1:{port}").parse().unwrap())
         .await
         .unwrap();
