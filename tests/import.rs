@@ -7,10 +7,17 @@ use falcon_companion::replay::import::{import, tlog};
 
 const GRID_HZ: f64 = 20.0;
 
+/// The sample logs in the project's shared data (beside the checkout, as CI lays it out).
 fn px4_log(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/px4-logs")
-        .join(name)
+        .join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: the tests expect the project's shared/ folder beside the checkout",
+        path.display()
+    );
+    path
 }
 
 fn temp(name: &str) -> PathBuf {
