@@ -136,6 +136,7 @@ fn speed_and_distance(sample: &Sample, origin: &Vector3<f64>) -> (f64, f64) {
 /// # Errors
 /// [`CollectError`] if the vehicle cannot be flown or the replay cannot be written. The
 /// vehicle is handed back to the autopilot before any error is returned once flying.
+#[tracing::instrument(name = "collect", skip_all, fields(duration_s = options.duration_s))]
 pub async fn collect(
     session: &mut Session,
     writer: &mut ReplayWriter,
@@ -224,6 +225,22 @@ async fn fly(
         let phase = scheduler.update(now, distance, speed);
         if std::mem::discriminant(&before) != std::mem::discriminant(&phase) {
             recorder.cut();
+            match phase {
+                Phase::Chirp {
+                    index,
+                    trim_ned_m_s,
+                    ..
+                } => {
+                    tracing::info!(
+                        index,
+                        trim_n = trim_ned_m_s.x,
+                        trim_e = trim_ned_m_s.y,
+                        trim_d = trim_ned_m_s.z,
+                        "chirp"
+                    );
+                }
+                Phase::Return { .. } => tracing::debug!("returning to the origin"),
+            }
         }
         let command = match phase {
             Phase::Chirp {

@@ -38,6 +38,7 @@ impl Session {
     ///
     /// # Errors
     /// [`SessionError`] if the mode is refused, unknown, or not confirmed.
+    #[tracing::instrument(skip(self))]
     pub async fn set_mode(&mut self, mode: Mode) -> Result<(), SessionError> {
         let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
         let custom = flavour
@@ -64,6 +65,7 @@ impl Session {
     ///
     /// # Errors
     /// [`SessionError`] if arming is refused for good or never confirmed.
+    #[tracing::instrument(skip_all)]
     pub async fn arm(&mut self) -> Result<(), SessionError> {
         let deadline = self.now() + Duration::from_secs(15);
         loop {
@@ -96,6 +98,7 @@ impl Session {
     ///
     /// # Errors
     /// [`SessionError`] if a step is refused or the climb does not finish in time.
+    #[tracing::instrument(skip(self))]
     pub async fn takeoff(&mut self, altitude_m: f64) -> Result<(), SessionError> {
         let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
         let param7 = match flavour {
@@ -150,6 +153,7 @@ impl Session {
     /// # Errors
     /// [`SessionError`] if there is no stream, ArduCopter is set up to read thrust as a
     /// climb rate, or the mode is refused.
+    #[tracing::instrument(skip_all)]
     pub async fn enter_offboard(&mut self) -> Result<(), SessionError> {
         let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
         let mode = flavour.offboard_mode();
@@ -175,6 +179,7 @@ impl Session {
     /// # Errors
     /// [`SessionError`] if the fallback mode is refused or not confirmed (the stream keeps
     /// going, so the autopilot keeps a setpoint).
+    #[tracing::instrument(skip_all)]
     pub async fn hand_back(&mut self) -> Result<(), SessionError> {
         let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
         self.set_mode(flavour.fallback_mode()).await?;

@@ -103,7 +103,7 @@ impl Sitl {
         }
         if now < ESTIMATOR_INIT_S {
             let text = if px4 {
-                "Preflight Fail: ekf2 not ready, wait for the estimator"
+                "Preflight Fail: ekf2 not ready, wait"
             } else {
                 "PreArm: EKF3 still initialising"
             };
@@ -254,7 +254,7 @@ impl Sitl {
             ),
             Mode::Offboard if !self.external.offboard_ready(self.sim.time_s()) => self.refuse(
                 MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                "Switching to Offboard is currently not available: stream setpoints first",
+                "Switching to Offboard is currently not available",
             ),
             Mode::Takeoff if px4 => {
                 if !(self.armed && self.sim.landed()) {

@@ -106,7 +106,7 @@ impl Sitl {
                     yaw_rad: yaw,
                 };
                 self.external.latest = None;
-                return self.refuse_setpoint("Guided: rate target needs all three rates; stopping");
+                return self.refuse_setpoint("Guided: rate target needs all 3 rates; stopping");
             }
             let rates_rad_s = Vector3::from_fn(|i, _| {
                 if rate_ignored[i] {
@@ -123,8 +123,7 @@ impl Sitl {
             let [w, x, y, z] = sp.q.map(f64::from);
             let q = Quaternion::new(w, x, y, z);
             if q.norm() < 0.5 {
-                return self
-                    .refuse_setpoint("SET_ATTITUDE_TARGET ignored: quaternion is not a rotation");
+                return self.refuse_setpoint("Attitude target ignored: bad quaternion");
             }
             Setpoint::Attitude {
                 attitude: UnitQuaternion::from_quaternion(q),
@@ -139,9 +138,7 @@ impl Sitl {
             return;
         }
         if sp.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED {
-            return self.refuse_setpoint(
-                "SET_POSITION_TARGET_LOCAL_NED ignored: only MAV_FRAME_LOCAL_NED is supported",
-            );
+            return self.refuse_setpoint("Position target ignored: frame must be LOCAL_NED");
         }
         let m = sp.type_mask;
         let pick = |value: f32, bit: PosMask| (!m.contains(bit)).then_some(f64::from(value));
@@ -169,8 +166,7 @@ impl Sitl {
             yaw_rad,
         };
         if let Err(error) = Setpoint::Trajectory(trajectory).validate() {
-            return self
-                .refuse_setpoint(&format!("SET_POSITION_TARGET_LOCAL_NED ignored: {error}"));
+            return self.refuse_setpoint(&format!("Position target ignored: {error}"));
         }
         self.take(Setpoint::Trajectory(trajectory));
     }
@@ -252,7 +248,7 @@ impl Sitl {
         };
         self.status(
             MavSeverity::MAV_SEVERITY_CRITICAL,
-            &format!("Failsafe: offboard signal lost, switching to {name}"),
+            &format!("Failsafe: offboard lost, switching to {name}"),
         );
         self.enter(mode);
     }
