@@ -340,12 +340,7 @@ pub(super) fn run_collect(
             loaded.corrupt_tail_bytes
         );
     }
-    let first_segment = loaded
-        .transitions
-        .iter()
-        .map(|t| t.segment + 1)
-        .max()
-        .unwrap_or(0);
+    let first_segment = loaded.next_segment();
     let options = CollectOptions {
         duration_s: args.duration,
         schedule: Schedule {

@@ -67,12 +67,7 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
         .map_err(Failure::usage)?;
     let path = data_dir.join(REPLAY_FILE);
     let (mut writer, loaded) = ReplayWriter::open(&path).map_err(|e| Failure::usage(e.into()))?;
-    let first_segment = loaded
-        .transitions
-        .iter()
-        .map(|t| t.segment + 1)
-        .max()
-        .unwrap_or(0);
+    let first_segment = loaded.next_segment();
     let (transitions, report) = crate::replay::import::import(file, super::GRID_HZ, first_segment)
         .map_err(|e| Failure::usage(e.into()))?;
     for t in &transitions {

@@ -42,6 +42,18 @@ pub struct Loaded {
     pub corrupt_tail_bytes: u64,
 }
 
+impl Loaded {
+    /// The segment id that follows everything held, so appended data never joins an old
+    /// segment.
+    pub fn next_segment(&self) -> u32 {
+        self.transitions
+            .iter()
+            .map(|t| t.segment + 1)
+            .max()
+            .unwrap_or(0)
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("cannot read or write the replay {path}: {source}")]
