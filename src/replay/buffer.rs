@@ -114,10 +114,36 @@ impl ReplayBuffer {
         starts
     }
 
+    /// The earliest window of `length` consecutive transitions, if any.
+    pub fn first_window(&self, length: usize) -> Option<Sequence> {
+        let start = *self.valid_starts(length).first()?;
+        Some(self.ring.range(start..start + length).copied().collect())
+    }
+
     /// `batch` sequences of `length`, half uniform over all the data and half from the
     /// newest, never crossing a segment boundary or a hole. Fewer (or none) when the data
     /// does not hold that many windows.
     pub fn sample(&self, length: usize, batch: usize, rng: &mut ChaCha8Rng) -> Vec<Sequence> {
+        self.sample_with(length, batch, RECENT_FRACTION, rng)
+    }
+
+    /// As [`ReplayBuffer::sample`], uniform over all the data (what an evaluation wants).
+    pub fn sample_uniform(
+        &self,
+        length: usize,
+        batch: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Sequence> {
+        self.sample_with(length, batch, 0.0, rng)
+    }
+
+    fn sample_with(
+        &self,
+        length: usize,
+        batch: usize,
+        recent_fraction: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Sequence> {
         let starts = self.valid_starts(length);
         if starts.is_empty() {
             return Vec::new();
@@ -125,7 +151,7 @@ impl ReplayBuffer {
         let recent_from = starts
             .len()
             .saturating_sub(RECENT_WINDOW_SEQUENCES * length);
-        let recent = (batch as f64 * RECENT_FRACTION).round() as usize;
+        let recent = (batch as f64 * recent_fraction).round() as usize;
         (0..batch)
             .map(|k| {
                 let pool = if k < recent {

@@ -62,7 +62,8 @@ pub struct Transition {
     pub dt_s: f64,
     pub source: Source,
     /// Contiguous stretch this transition belongs to; a new segment starts at every gap,
-    /// interrupt, reboot and change of source.
+    /// interrupt and reboot. A change of source (chirp to return) is not a cut: the
+    /// flight went on and the action is the one applied either way.
     pub segment: u32,
 }
 

@@ -166,11 +166,25 @@ impl Session {
                 return Err(SessionError::GuidedThrustIsClimbRate(options));
             }
         }
-        let start = self.vehicle_time_s();
-        while self.vehicle_time_s() - start < 1.2 {
-            self.pump().await?;
+        // PX4 answers TEMPORARILY_REJECTED while it has not yet seen the stream for long
+        // enough (a busy link, a loaded companion computer): stream on and ask again.
+        let mut attempts = 0;
+        loop {
+            let start = self.vehicle_time_s();
+            while self.vehicle_time_s() - start < 1.2 {
+                self.pump().await?;
+            }
+            attempts += 1;
+            match self.set_mode(mode).await {
+                Err(SessionError::Command(CommandError::Rejected {
+                    result: MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    ..
+                })) if attempts < 3 => {
+                    tracing::info!(attempts, "{} not accepted yet; streaming on", mode.name());
+                }
+                result => return result,
+            }
         }
-        self.set_mode(mode).await
     }
 
     /// Gives the vehicle back to the autopilot's own controller; the stream stops only once
