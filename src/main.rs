@@ -7,6 +7,11 @@ use clap::Parser;
 use falcon_companion::app::{self, Cli};
 use tracing_subscriber::EnvFilter;
 
+/// Training allocates and frees thousands of small tensors per update; glibc's allocator
+/// spent ~15 % of an update in malloc/free, mimalloc a fraction of that (`bench train`).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()

@@ -3,6 +3,7 @@
 
 pub mod link;
 pub mod sim;
+pub mod train;
 
 pub use sim::{SIM_TARGET_REALTIME_FACTOR, SimBench, sim};
 

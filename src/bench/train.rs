@@ -1,0 +1,331 @@
+//! `bench train`: milliseconds per training update (rollout forward, backward, Adam) at
+//! batch 32 and a 64-step rollout, f32 on this CPU, beside the same model written the
+//! straightforward way.
+
+use std::time::Instant;
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::model::train::{TrainConfig, Trainer};
+use crate::model::{ModelConfig, ModelKind, Scaling, Window};
+use crate::replay::{ReplayBuffer, Source, Transition};
+
+/// The targets [ms per update].
+pub const PHYSICS_TARGET_MS: f64 = 30.0;
+pub const RNN_TARGET_MS: f64 = 10.0;
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TrainBench {
+    pub model: ModelKind,
+    pub batch: usize,
+    pub horizon: usize,
+    pub ms_per_update: f64,
+    pub target_ms_per_update: f64,
+    /// What the baseline is.
+    pub baseline: &'static str,
+    pub baseline_ms_per_update: f64,
+    pub speedup: f64,
+    pub updates_timed: usize,
+}
+
+impl std::fmt::Display for TrainBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{} model, batch {}, {}-step rollout, f32, forward + backward + Adam ({} timed updates, median):",
+            self.model, self.batch, self.horizon, self.updates_timed
+        )?;
+        writeln!(
+            f,
+            "  falcon-companion   {:>8.1} ms/update  (target <= {:.0} ms: {})",
+            self.ms_per_update,
+            self.target_ms_per_update,
+            if self.ms_per_update <= self.target_ms_per_update {
+                "met"
+            } else {
+                "NOT met"
+            }
+        )?;
+        write!(
+            f,
+            "  baseline           {:>8.1} ms/update  ({}), {:.1}x faster",
+            self.baseline_ms_per_update, self.baseline, self.speedup
+        )
+    }
+}
+
+/// A synthetic flight, one long segment: the reference airframe under a simple rate loop
+/// (moment proportional to the rate error) and collective thrust, flown on smooth
+/// multi-sine rate and thrust commands, integrated at 1 kHz and sampled at 20 Hz. Real
+/// physics, so a model can learn it, and no simulator run, so a benchmark or test makes
+/// it in milliseconds.
+pub fn synthetic_buffer(transitions: usize) -> ReplayBuffer {
+    use crate::dynamics::{
+        EulerState, Integrator, RigidBody, RigidBodyState, STANDARD_GRAVITY_M_S2, Wrench,
+        YawUnwrapper,
+    };
+    use nalgebra::{Matrix3, Vector3};
+    let body = RigidBody::new(
+        2.0,
+        Matrix3::from_diagonal(&Vector3::new(0.0217, 0.0217, 0.040)),
+    )
+    .expect("the reference airframe is physical");
+    let mut x = RigidBodyState {
+        position_ned_m: Vector3::new(0.0, 0.0, -5.0),
+        ..RigidBodyState::default()
+    };
+    let mut unwrap = YawUnwrapper::default();
+    let mut buffer = ReplayBuffer::new(transitions.max(1));
+    let hover = 0.5;
+    let command = |t: f64| {
+        let rates = Vector3::new(
+            0.6 * (1.3 * t).sin() + 0.3 * (3.1 * t).sin(),
+            0.6 * (1.1 * t + 1.0).sin() + 0.3 * (2.7 * t).sin(),
+            0.3 * (0.7 * t).sin(),
+        );
+        (rates, hover + 0.05 * (0.9 * t).sin())
+    };
+    for i in 0..transitions {
+        let t = i as f64 * 0.05;
+        let (rates, thrust) = command(t);
+        let state = EulerState::from_rigid_body(&x, &mut unwrap).to_array();
+        buffer
+            .push(Transition {
+                time_s: t,
+                state,
+                action: [rates.x, rates.y, rates.z, thrust],
+                dt_s: 0.05,
+                source: Source::Chirp,
+                segment: 0,
+            })
+            .expect("synthetic flight is finite");
+        for _ in 0..50 {
+            let wrench = Wrench {
+                force_body_n: Vector3::new(
+                    -0.2 * x.velocity_body_m_s.x,
+                    -0.2 * x.velocity_body_m_s.y,
+                    -thrust / hover * 2.0 * STANDARD_GRAVITY_M_S2,
+                ),
+                moment_body_nm: body.inertia_kg_m2() * ((rates - x.rates_body_rad_s) * 12.0),
+            };
+            x = body.step(&x, &wrench, 1e-3, Integrator::Rk4);
+        }
+    }
+    buffer
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    super::quantile(&mut values, 0.5)
+}
+
+/// Times `updates` calls of `step` after two warm-up calls; the median in ms.
+fn time_updates(updates: usize, mut step: impl FnMut()) -> f64 {
+    step();
+    step();
+    median(
+        (0..updates)
+            .map(|_| {
+                let start = Instant::now();
+                step();
+                start.elapsed().as_secs_f64() * 1e3
+            })
+            .collect(),
+    )
+}
+
+/// Benchmarks `kind` for `updates` timed updates.
+pub fn train(kind: ModelKind, updates: usize) -> TrainBench {
+    let buffer = synthetic_buffer(4000);
+    let config = TrainConfig {
+        horizon_start: 64,
+        ..TrainConfig::default()
+    };
+    let model_config = ModelConfig::new(kind);
+    let scaling = Scaling::from_normaliser(buffer.normaliser());
+    let mut trainer = Trainer::new(model_config.clone(), config.clone(), scaling.clone());
+    let ms = time_updates(updates, || {
+        trainer.step(&buffer).expect("synthetic data trains");
+    });
+    let (baseline, baseline_ms) = match kind {
+        ModelKind::Physics => (
+            "the same model, equations of motion written term by term",
+            time_baseline(
+                &buffer,
+                &config,
+                &model_config,
+                &scaling,
+                updates,
+                |m, w| m.rollout_with(w, naive::rk4_step),
+            ),
+        ),
+        ModelKind::Rnn => (
+            "burn's nn::Lstm cell (eight linears per step)",
+            naive::time_lstm(&buffer, &config, &model_config, &scaling, updates),
+        ),
+    };
+    TrainBench {
+        model: kind,
+        batch: config.batch,
+        horizon: config.horizon,
+        ms_per_update: ms,
+        target_ms_per_update: match kind {
+            ModelKind::Physics => PHYSICS_TARGET_MS,
+            ModelKind::Rnn => RNN_TARGET_MS,
+        },
+        baseline,
+        baseline_ms_per_update: baseline_ms,
+        speedup: baseline_ms / ms,
+        updates_timed: updates,
+    }
+}
+
+/// One Adam update of a physics model whose rollout is `rollout`.
+fn time_baseline(
+    buffer: &ReplayBuffer,
+    config: &TrainConfig,
+    model_config: &ModelConfig,
+    scaling: &Scaling,
+    updates: usize,
+    rollout: impl Fn(&crate::model::PhysicsModel, &Window) -> Tensor<3>,
+) -> f64 {
+    let device = Device::flex().autodiff();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut model = crate::model::PhysicsModel::new(model_config, scaling, &mut rng, &device);
+    let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
+    let length = Window::length(model_config.history, config.horizon);
+    time_updates(updates, || {
+        let sequences = buffer.sample(length, config.batch, &mut rng);
+        let window = Window::from_sequences(&sequences, model_config.history, &device);
+        let loss = (rollout(&model, &window) - window.targets.clone())
+            .square()
+            .mean();
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optimizer.step(config.learning_rate, model.clone(), grads);
+    })
+}
+
+/// The straightforward versions the fast ones are measured against.
+mod naive {
+    use burn::module::Module;
+    use burn::nn::{Lstm, LstmConfig, LstmState};
+    use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+    use burn::tensor::{Device, Tensor};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::{Window, time_updates};
+    use crate::dynamics::STANDARD_GRAVITY_M_S2;
+    use crate::model::train::TrainConfig;
+    use crate::model::{ModelConfig, Scaling, physics::Body};
+    use crate::replay::ReplayBuffer;
+
+    fn col(x: &Tensor<2>, i: usize) -> Tensor<2> {
+        x.clone().narrow(1, i, 1)
+    }
+
+    /// The 6-DOF derivative on `[B, 1]` columns, one op per product (diagonal inertia).
+    fn derivative(x: &Tensor<2>, wrench: &Tensor<2>, body: &Body) -> Tensor<2> {
+        let m = body.mass_kg as f32;
+        let j = body.inertia_kg_m2;
+        let (jx, jy, jz) = (j[(0, 0)] as f32, j[(1, 1)] as f32, j[(2, 2)] as f32);
+        let g = STANDARD_GRAVITY_M_S2 as f32;
+        let [u, v, w] = [3, 4, 5].map(|i| col(x, i));
+        let [roll, pitch, yaw] = [6, 7, 8].map(|i| col(x, i));
+        let [p, q, r] = [9, 10, 11].map(|i| col(x, i));
+        let [fx, fy, fz, mx, my, mz] = [0, 1, 2, 3, 4, 5].map(|i| col(wrench, i));
+        let (sr, cr) = (roll.clone().sin(), roll.cos());
+        let (sp, cp) = (pitch.clone().sin(), pitch.cos());
+        let (sy, cy) = (yaw.clone().sin(), yaw.cos());
+        let tp = sp.clone() / cp.clone();
+        let n_dot = cp.clone() * cy.clone() * u.clone()
+            + (sr.clone() * sp.clone() * cy.clone() - cr.clone() * sy.clone()) * v.clone()
+            + (cr.clone() * sp.clone() * cy.clone() + sr.clone() * sy.clone()) * w.clone();
+        let e_dot = cp.clone() * sy.clone() * u.clone()
+            + (sr.clone() * sp.clone() * sy.clone() + cr.clone() * cy.clone()) * v.clone()
+            + (cr.clone() * sp.clone() * sy - sr.clone() * cy) * w.clone();
+        let d_dot = -sp.clone() * u.clone()
+            + sr.clone() * cp.clone() * v.clone()
+            + cr.clone() * cp.clone() * w.clone();
+        let u_dot = fx / m - sp * g - q.clone() * w.clone() + r.clone() * v.clone();
+        let v_dot =
+            fy / m + sr.clone() * cp.clone() * g - r.clone() * u.clone() + p.clone() * w.clone();
+        let w_dot = fz / m + cr.clone() * cp.clone() * g - p.clone() * v + q.clone() * u;
+        let roll_dot =
+            p.clone() + q.clone() * sr.clone() * tp.clone() + r.clone() * cr.clone() * tp;
+        let pitch_dot = q.clone() * cr.clone() - r.clone() * sr.clone();
+        let yaw_dot = (q.clone() * sr + r.clone() * cr) / cp;
+        let p_dot = (mx - q.clone() * r.clone() * (jz - jy)) / jx;
+        let q_dot = (my - p.clone() * r.clone() * (jx - jz)) / jy;
+        let r_dot = (mz - p * q * (jy - jx)) / jz;
+        Tensor::cat(
+            vec![
+                n_dot, e_dot, d_dot, u_dot, v_dot, w_dot, roll_dot, pitch_dot, yaw_dot, p_dot,
+                q_dot, r_dot,
+            ],
+            1,
+        )
+    }
+
+    pub fn rk4_step(x: Tensor<2>, wrench: &Tensor<2>, dt: &Tensor<2>, body: &Body) -> Tensor<2> {
+        let half = dt.clone() * 0.5;
+        let k1 = derivative(&x, wrench, body);
+        let k2 = derivative(&(x.clone() + k1.clone() * half.clone()), wrench, body);
+        let k3 = derivative(&(x.clone() + k2.clone() * half), wrench, body);
+        let k4 = derivative(&(x.clone() + k3.clone() * dt.clone()), wrench, body);
+        x + (k1 + (k2 + k3) * 2.0 + k4) * (dt.clone() / 6.0)
+    }
+
+    #[derive(Module, Debug)]
+    struct BaselineRnn {
+        init: burn::nn::Linear,
+        lstm: Lstm,
+        head: burn::nn::Linear,
+    }
+
+    pub fn time_lstm(
+        buffer: &ReplayBuffer,
+        config: &TrainConfig,
+        model_config: &ModelConfig,
+        _scaling: &Scaling,
+        updates: usize,
+    ) -> f64 {
+        let device = Device::flex().autodiff();
+        let h = model_config.hidden;
+        let history = model_config.history;
+        let mut model = BaselineRnn {
+            init: burn::nn::LinearConfig::new(history * 16, 2 * h).init(&device),
+            lstm: LstmConfig::new(16, h, true).init(&device),
+            head: burn::nn::LinearConfig::new(h, 12).init(&device),
+        };
+        let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let length = Window::length(history, config.horizon);
+        time_updates(updates, || {
+            let sequences = buffer.sample(length, config.batch, &mut rng);
+            let window = Window::from_sequences(&sequences, history, &device);
+            let b = window.batch();
+            let z = model
+                .init
+                .forward(window.history.clone().reshape([b, history * 16]));
+            let mut state = LstmState::new(z.clone().narrow(1, h, h), z.narrow(1, 0, h).tanh());
+            let mut x = window.start.clone();
+            let mut out = Vec::new();
+            for action in window.actions.clone().split(1, 1) {
+                let input: Tensor<3> =
+                    Tensor::cat(vec![x.clone(), action.reshape([b, 4])], 1).unsqueeze_dim(1);
+                let (output, next) = model.lstm.forward(input, Some(state));
+                state = next;
+                x = x + model.head.forward(output.reshape([b, h]));
+                out.push(x.clone());
+            }
+            let loss = (Tensor::stack::<3>(out, 1) - window.targets.clone())
+                .square()
+                .mean();
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optimizer.step(config.learning_rate, model.clone(), grads);
+        })
+    }
+}

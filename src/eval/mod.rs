@@ -1,0 +1,293 @@
+//! The paper's evaluation: open-loop rollouts of a world model on recorded actions, from
+//! the true state at the start, and the RMSE of every state component against what the
+//! vehicle did. In-distribution: 128-step windows sampled from the replay the model was
+//! trained on. Out-of-distribution: a hover-to-forward-flight transition never in the
+//! training data, 50 steps at 20 Hz.
+
+pub mod ood;
+pub mod plot;
+
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::dynamics::wrap_pi;
+use crate::model::{STATE, Window, WorldModel};
+use crate::replay::{ReplayBuffer, Sequence};
+
+/// The paper's in-distribution rollout length.
+pub const ID_STEPS: usize = 128;
+/// The paper's out-of-distribution rollout length.
+pub const OOD_STEPS: usize = 50;
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Position {
+    pub n: f64,
+    pub e: f64,
+    pub d: f64,
+    pub overall: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct BodyVelocity {
+    pub f: f64,
+    pub r: f64,
+    pub d: f64,
+    pub overall: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Axes {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub overall: f64,
+}
+
+/// RMSE per state component in the paper's layout (Tables 1-2); each group's overall is
+/// the RMS of its three components.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct RmseTable {
+    /// Earth frame [m].
+    pub position: Position,
+    /// Body frame [m/s].
+    pub velocity: BodyVelocity,
+    /// Roll, pitch, yaw [rad].
+    pub attitude: Axes,
+    /// Body rates [rad/s].
+    pub rates: Axes,
+}
+
+impl RmseTable {
+    /// From the 12 per-component RMSEs.
+    pub fn from_components(c: &[f64; STATE]) -> Self {
+        let overall = |g: usize| {
+            ((c[3 * g].powi(2) + c[3 * g + 1].powi(2) + c[3 * g + 2].powi(2)) / 3.0).sqrt()
+        };
+        Self {
+            position: Position {
+                n: c[0],
+                e: c[1],
+                d: c[2],
+                overall: overall(0),
+            },
+            velocity: BodyVelocity {
+                f: c[3],
+                r: c[4],
+                d: c[5],
+                overall: overall(1),
+            },
+            attitude: Axes {
+                x: c[6],
+                y: c[7],
+                z: c[8],
+                overall: overall(2),
+            },
+            rates: Axes {
+                x: c[9],
+                y: c[10],
+                z: c[11],
+                overall: overall(3),
+            },
+        }
+    }
+
+    /// The four groups' overall RMSE (position, velocity, attitude, rates).
+    pub fn overall(&self) -> [f64; 4] {
+        [
+            self.position.overall,
+            self.velocity.overall,
+            self.attitude.overall,
+            self.rates.overall,
+        ]
+    }
+
+    /// The paper's table, one row per group.
+    pub fn render(&self) -> String {
+        let rows = [
+            (
+                "Position (Earth) [m]",
+                ["N", "E", "D"],
+                self.position_values(),
+            ),
+            (
+                "Velocity (Body) [m/s]",
+                ["F", "R", "D"],
+                self.velocity_values(),
+            ),
+            (
+                "Attitude [rad]",
+                ["x", "y", "z"],
+                axes_values(&self.attitude),
+            ),
+            (
+                "Angular velocity [rad/s]",
+                ["x", "y", "z"],
+                axes_values(&self.rates),
+            ),
+        ];
+        let mut out = String::new();
+        for (name, labels, values) in rows {
+            out.push_str(&format!(
+                "  {name:<26}{:>8}{:>8}{:>8}{:>9}\n  {:<26}{:>8.3}{:>8.3}{:>8.3}{:>9.3}\n",
+                labels[0],
+                labels[1],
+                labels[2],
+                "Overall",
+                "RMSE",
+                values[0],
+                values[1],
+                values[2],
+                values[3]
+            ));
+        }
+        out
+    }
+
+    fn position_values(&self) -> [f64; 4] {
+        let p = self.position;
+        [p.n, p.e, p.d, p.overall]
+    }
+
+    fn velocity_values(&self) -> [f64; 4] {
+        let v = self.velocity;
+        [v.f, v.r, v.d, v.overall]
+    }
+}
+
+fn axes_values(a: &Axes) -> [f64; 4] {
+    [a.x, a.y, a.z, a.overall]
+}
+
+/// One evaluation: the table and the error over time behind it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    pub table: RmseTable,
+    /// RMSE across rollouts at each step, per component `[T][12]`.
+    pub rmse_over_time: Vec<[f64; STATE]>,
+    /// The first rollout's signed error at each step (for the paper's figures).
+    pub error_over_time: Vec<[f64; STATE]>,
+    pub rollouts: usize,
+    pub steps: usize,
+    /// Whether every prediction was a finite number.
+    pub finite: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EvalError {
+    #[error(
+        "the replay holds no contiguous stretch of {steps} steps ({seconds:.1} s) for a {rollout}-step rollout; collect longer"
+    )]
+    NotEnoughData {
+        steps: usize,
+        seconds: f64,
+        rollout: usize,
+    },
+    #[error("the {0}-step test sequence is shorter than the model's history plus one step")]
+    TooShort(usize),
+}
+
+/// Rolls `model` out over `sequences` (each `history + steps + 1` long) and scores it.
+pub fn evaluate(
+    model: &WorldModel,
+    sequences: &[Sequence],
+    history: usize,
+    device: &Device,
+) -> Evaluation {
+    let window = Window::from_sequences(sequences, history, device);
+    let (b, t) = (window.batch(), window.horizon());
+    let predicted = model
+        .rollout(&window)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap_or_default();
+    let truth = window
+        .targets
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap_or_default();
+    let finite = predicted.iter().all(|v| v.is_finite());
+    let mut sum = vec![[0.0f64; STATE]; t];
+    let mut first = vec![[0.0f64; STATE]; t];
+    let mut total = [0.0f64; STATE];
+    for i in 0..b {
+        for k in 0..t {
+            for c in 0..STATE {
+                let index = (i * t + k) * STATE + c;
+                let mut error = f64::from(predicted[index]) - f64::from(truth[index]);
+                if (6..9).contains(&c) {
+                    error = wrap_pi(error);
+                }
+                if !error.is_finite() {
+                    error = f64::INFINITY;
+                }
+                sum[k][c] += error * error;
+                total[c] += error * error;
+                if i == 0 {
+                    first[k][c] = error;
+                }
+            }
+        }
+    }
+    let components = total.map(|s| (s / (b * t) as f64).sqrt());
+    Evaluation {
+        table: RmseTable::from_components(&components),
+        rmse_over_time: sum
+            .iter()
+            .map(|row| row.map(|s| (s / b as f64).sqrt()))
+            .collect(),
+        error_over_time: first,
+        rollouts: b,
+        steps: t,
+        finite,
+    }
+}
+
+/// `count` in-distribution windows of [`ID_STEPS`] sampled uniformly from `buffer`.
+///
+/// # Errors
+/// [`EvalError::NotEnoughData`] when no window fits.
+pub fn id_windows(
+    buffer: &ReplayBuffer,
+    history: usize,
+    steps: usize,
+    count: usize,
+    seed: u64,
+) -> Result<Vec<Sequence>, EvalError> {
+    let length = Window::length(history, steps);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let sequences = buffer.sample_uniform(length, count, &mut rng);
+    if sequences.is_empty() {
+        return Err(EvalError::NotEnoughData {
+            steps: length,
+            seconds: length as f64 / crate::app::GRID_HZ,
+            rollout: steps,
+        });
+    }
+    Ok(sequences)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_overall_is_the_rms_of_the_group_as_in_the_paper() {
+        // The paper's Table 1, attitude: 0.098, 0.103, 0.253 -> 0.168.
+        let mut c = [0.0; STATE];
+        c[6..9].copy_from_slice(&[0.098, 0.103, 0.253]);
+        let table = RmseTable::from_components(&c);
+        assert!((table.attitude.overall - 0.168).abs() < 5e-4);
+        let json = serde_json::to_value(table).unwrap();
+        for (group, keys) in [
+            ("position", ["n", "e", "d", "overall"]),
+            ("velocity", ["f", "r", "d", "overall"]),
+            ("attitude", ["x", "y", "z", "overall"]),
+            ("rates", ["x", "y", "z", "overall"]),
+        ] {
+            for key in keys {
+                assert!(json[group][key].is_number(), "{group}.{key}");
+            }
+        }
+    }
+}

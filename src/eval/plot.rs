@@ -1,0 +1,266 @@
+//! Error-over-time plots like the paper's Figures 4-5, as PNG: four panels (position,
+//! velocity, attitude, rates), three components each.
+//!
+//! Drawn here on a plain RGB raster with a built-in 5x7 pixel font and encoded with the
+//! `png` crate. A plotting library would need a font from the system (fontconfig) or one
+//! shipped in the repository to write its labels; a companion computer has neither
+//! reliably, and four line charts do not need more than this.
+
+use std::path::Path;
+
+use crate::model::STATE;
+
+const WIDTH: usize = 900;
+const PANEL_HEIGHT: usize = 200;
+const MARGIN_LEFT: usize = 80;
+const MARGIN_RIGHT: usize = 130;
+const MARGIN_TOP: usize = 40;
+const GAP: usize = 30;
+const SCALE: usize = 2;
+
+type Rgb = [u8; 3];
+const BLACK: Rgb = [0, 0, 0];
+const GREY: Rgb = [200, 200, 200];
+const COLOURS: [Rgb; 3] = [[214, 39, 40], [31, 119, 180], [44, 160, 44]];
+
+struct Canvas {
+    width: usize,
+    height: usize,
+    pixels: Vec<u8>,
+}
+
+impl Canvas {
+    fn new(width: usize, height: usize) -> Self {
+        Self {
+            width,
+            height,
+            pixels: vec![255; width * height * 3],
+        }
+    }
+
+    fn set(&mut self, x: i64, y: i64, colour: Rgb) {
+        if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
+            let i = (y as usize * self.width + x as usize) * 3;
+            self.pixels[i..i + 3].copy_from_slice(&colour);
+        }
+    }
+
+    fn line(&mut self, from: (f64, f64), to: (f64, f64), colour: Rgb, thick: bool) {
+        let steps = ((to.0 - from.0).abs().max((to.1 - from.1).abs()).ceil() as usize).max(1);
+        for i in 0..=steps {
+            let t = i as f64 / steps as f64;
+            let x = (from.0 + t * (to.0 - from.0)).round() as i64;
+            let y = (from.1 + t * (to.1 - from.1)).round() as i64;
+            self.set(x, y, colour);
+            if thick {
+                self.set(x + 1, y, colour);
+                self.set(x, y + 1, colour);
+            }
+        }
+    }
+
+    fn text(&mut self, x: usize, y: usize, text: &str, colour: Rgb) {
+        for (i, c) in text.chars().enumerate() {
+            let rows = glyph(c.to_ascii_uppercase());
+            for (r, bits) in rows.iter().enumerate() {
+                for col in 0..5 {
+                    if bits & (0x10 >> col) != 0 {
+                        for dy in 0..SCALE {
+                            for dx in 0..SCALE {
+                                self.set(
+                                    (x + (i * 6 + col) * SCALE + dx) as i64,
+                                    (y + r * SCALE + dy) as i64,
+                                    colour,
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn text_width(text: &str) -> usize {
+        text.chars().count() * 6 * SCALE
+    }
+}
+
+/// Plots `series[t][12]` against time (`period_s` apart) into a PNG at `path`.
+///
+/// # Errors
+/// When the file cannot be written.
+pub fn error_over_time(
+    path: &Path,
+    title: &str,
+    series: &[[f64; STATE]],
+    period_s: f64,
+) -> std::io::Result<()> {
+    let groups = [
+        ("POSITION [M]", ["N", "E", "D"]),
+        ("VELOCITY [M/S]", ["F", "R", "D"]),
+        ("ATTITUDE [RAD]", ["ROLL", "PITCH", "YAW"]),
+        ("RATES [RAD/S]", ["P", "Q", "R"]),
+    ];
+    let height = MARGIN_TOP + groups.len() * (PANEL_HEIGHT + GAP) + 30;
+    let mut canvas = Canvas::new(WIDTH, height);
+    canvas.text(MARGIN_LEFT, 10, title, BLACK);
+    let plot_width = (WIDTH - MARGIN_LEFT - MARGIN_RIGHT) as f64;
+    let duration = (series.len().max(2) - 1) as f64 * period_s;
+    for (g, (name, labels)) in groups.iter().enumerate() {
+        let top = MARGIN_TOP + g * (PANEL_HEIGHT + GAP);
+        let values = || {
+            series
+                .iter()
+                .flat_map(move |row| row[3 * g..3 * g + 3].iter().copied())
+                .filter(|v| v.is_finite())
+        };
+        let low = values().fold(0.0f64, f64::min);
+        let high = values().fold(0.0f64, f64::max);
+        let span = (high - low).max(1e-6);
+        let (low, high) = (low - 0.05 * span, high + 0.05 * span);
+        let to_y = |v: f64| top as f64 + (high - v) / (high - low) * PANEL_HEIGHT as f64;
+        let to_x = |k: usize| MARGIN_LEFT as f64 + k as f64 * period_s / duration * plot_width;
+        // Frame, zero line, labels.
+        let (left, right) = (MARGIN_LEFT as f64, MARGIN_LEFT as f64 + plot_width);
+        let bottom = (top + PANEL_HEIGHT) as f64;
+        for (a, b) in [
+            ((left, top as f64), (right, top as f64)),
+            ((left, bottom), (right, bottom)),
+            ((left, top as f64), (left, bottom)),
+            ((right, top as f64), (right, bottom)),
+        ] {
+            canvas.line(a, b, BLACK, false);
+        }
+        if low < 0.0 && high > 0.0 {
+            canvas.line((left, to_y(0.0)), (right, to_y(0.0)), GREY, false);
+        }
+        canvas.text(MARGIN_LEFT + 6, top + 6, name, BLACK);
+        for value in [high, low] {
+            let label = format!("{value:.2}");
+            let x = MARGIN_LEFT.saturating_sub(Canvas::text_width(&label) + 6);
+            canvas.text(x, (to_y(value) as usize).saturating_sub(7), &label, BLACK);
+        }
+        for (c, label) in labels.iter().enumerate() {
+            let colour = COLOURS[c];
+            let y = top + 20 + c * 24;
+            canvas.line(
+                (right + 10.0, y as f64 + 7.0),
+                (right + 30.0, y as f64 + 7.0),
+                colour,
+                true,
+            );
+            canvas.text(right as usize + 36, y, label, colour);
+            let mut previous: Option<(f64, f64)> = None;
+            for (k, row) in series.iter().enumerate() {
+                let v = row[3 * g + c];
+                if !v.is_finite() {
+                    previous = None;
+                    continue;
+                }
+                let point = (to_x(k), to_y(v));
+                if let Some(p) = previous {
+                    canvas.line(p, point, colour, true);
+                }
+                previous = Some(point);
+            }
+        }
+    }
+    let axis = format!("TIME [S], 0 TO {duration:.1}");
+    canvas.text(MARGIN_LEFT, height - 24, &axis, BLACK);
+    write_png(path, &canvas)
+}
+
+fn write_png(path: &Path, canvas: &Canvas) -> std::io::Result<()> {
+    let temporary = path.with_extension("png.partial");
+    {
+        let file = std::fs::File::create(&temporary)?;
+        let mut encoder = png::Encoder::new(
+            std::io::BufWriter::new(file),
+            canvas.width as u32,
+            canvas.height as u32,
+        );
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+        writer
+            .write_image_data(&canvas.pixels)
+            .map_err(std::io::Error::other)?;
+        writer.finish().map_err(std::io::Error::other)?;
+    }
+    std::fs::rename(&temporary, path)
+}
+
+/// 5x7 glyphs, one byte per row, the high five bits of the low byte used left to right.
+fn glyph(c: char) -> [u8; 7] {
+    match c {
+        '0' => [0x0E, 0x11, 0x13, 0x15, 0x19, 0x11, 0x0E],
+        '1' => [0x04, 0x0C, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        '2' => [0x0E, 0x11, 0x01, 0x02, 0x04, 0x08, 0x1F],
+        '3' => [0x1F, 0x02, 0x04, 0x02, 0x01, 0x11, 0x0E],
+        '4' => [0x02, 0x06, 0x0A, 0x12, 0x1F, 0x02, 0x02],
+        '5' => [0x1F, 0x10, 0x1E, 0x01, 0x01, 0x11, 0x0E],
+        '6' => [0x06, 0x08, 0x10, 0x1E, 0x11, 0x11, 0x0E],
+        '7' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x08, 0x08],
+        '8' => [0x0E, 0x11, 0x11, 0x0E, 0x11, 0x11, 0x0E],
+        '9' => [0x0E, 0x11, 0x11, 0x0F, 0x01, 0x02, 0x0C],
+        'A' => [0x0E, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'B' => [0x1E, 0x11, 0x11, 0x1E, 0x11, 0x11, 0x1E],
+        'C' => [0x0E, 0x11, 0x10, 0x10, 0x10, 0x11, 0x0E],
+        'D' => [0x1C, 0x12, 0x11, 0x11, 0x11, 0x12, 0x1C],
+        'E' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x1F],
+        'F' => [0x1F, 0x10, 0x10, 0x1E, 0x10, 0x10, 0x10],
+        'G' => [0x0E, 0x11, 0x10, 0x17, 0x11, 0x11, 0x0F],
+        'H' => [0x11, 0x11, 0x11, 0x1F, 0x11, 0x11, 0x11],
+        'I' => [0x0E, 0x04, 0x04, 0x04, 0x04, 0x04, 0x0E],
+        'J' => [0x07, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C],
+        'K' => [0x11, 0x12, 0x14, 0x18, 0x14, 0x12, 0x11],
+        'L' => [0x10, 0x10, 0x10, 0x10, 0x10, 0x10, 0x1F],
+        'M' => [0x11, 0x1B, 0x15, 0x15, 0x11, 0x11, 0x11],
+        'N' => [0x11, 0x11, 0x19, 0x15, 0x13, 0x11, 0x11],
+        'O' => [0x0E, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'P' => [0x1E, 0x11, 0x11, 0x1E, 0x10, 0x10, 0x10],
+        'Q' => [0x0E, 0x11, 0x11, 0x11, 0x15, 0x12, 0x0D],
+        'R' => [0x1E, 0x11, 0x11, 0x1E, 0x14, 0x12, 0x11],
+        'S' => [0x0F, 0x10, 0x10, 0x0E, 0x01, 0x01, 0x1E],
+        'T' => [0x1F, 0x04, 0x04, 0x04, 0x04, 0x04, 0x04],
+        'U' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x11, 0x0E],
+        'V' => [0x11, 0x11, 0x11, 0x11, 0x11, 0x0A, 0x04],
+        'W' => [0x11, 0x11, 0x11, 0x15, 0x15, 0x15, 0x0A],
+        'X' => [0x11, 0x11, 0x0A, 0x04, 0x0A, 0x11, 0x11],
+        'Y' => [0x11, 0x11, 0x11, 0x0A, 0x04, 0x04, 0x04],
+        'Z' => [0x1F, 0x01, 0x02, 0x04, 0x08, 0x10, 0x1F],
+        '.' => [0x00, 0x00, 0x00, 0x00, 0x00, 0x0C, 0x0C],
+        ',' => [0x00, 0x00, 0x00, 0x00, 0x0C, 0x04, 0x08],
+        '-' => [0x00, 0x00, 0x00, 0x1F, 0x00, 0x00, 0x00],
+        '+' => [0x00, 0x04, 0x04, 0x1F, 0x04, 0x04, 0x00],
+        ':' => [0x00, 0x0C, 0x0C, 0x00, 0x0C, 0x0C, 0x00],
+        '/' => [0x00, 0x01, 0x02, 0x04, 0x08, 0x10, 0x00],
+        '(' | '[' => [0x02, 0x04, 0x08, 0x08, 0x08, 0x04, 0x02],
+        ')' | ']' => [0x08, 0x04, 0x02, 0x02, 0x02, 0x04, 0x08],
+        '=' => [0x00, 0x00, 0x1F, 0x00, 0x1F, 0x00, 0x00],
+        _ => [0; 7],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plot_is_a_readable_png_of_the_expected_size() {
+        let dir = std::env::temp_dir().join(format!("falcon-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("errors.png");
+        let series: Vec<[f64; STATE]> = (0..50)
+            .map(|k| std::array::from_fn(|c| (k as f64 * 0.1 + c as f64).sin()))
+            .collect();
+        error_over_time(&path, "TEST 1.5", &series, 0.05).unwrap();
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
+        let reader = decoder.read_info().unwrap();
+        let info = reader.info();
+        assert_eq!(info.width as usize, WIDTH);
+        assert!(info.height as usize > 4 * PANEL_HEIGHT);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,51 @@
+//! The one layer both models are built from, initialised from a seeded ChaCha stream so
+//! that a model is the same on every machine and thread (burn's own initialisers draw from
+//! a process-wide generator).
+
+use burn::module::{Module, Param};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+
+/// `y = x W + b`.
+#[derive(Module, Debug)]
+pub struct Dense {
+    weight: Param<Tensor<2>>,
+    bias: Param<Tensor<1>>,
+}
+
+impl Dense {
+    /// Uniform in +-`gain`/sqrt(fan_in) (the LeCun/PyTorch default at gain 1), bias `bias`.
+    pub fn new(
+        inputs: usize,
+        outputs: usize,
+        gain: f64,
+        bias: &[f32],
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
+        let bound = gain / (inputs as f64).sqrt();
+        let weights: Vec<f32> = (0..inputs * outputs)
+            .map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32)
+            .collect();
+        let bias: Vec<f32> = (0..outputs)
+            .map(|i| bias.get(i).copied().unwrap_or(0.0))
+            .collect();
+        Self {
+            weight: Param::from_tensor(Tensor::from_data(
+                TensorData::new(weights, [inputs, outputs]),
+                device,
+            )),
+            bias: Param::from_tensor(Tensor::from_data(TensorData::new(bias, [outputs]), device)),
+        }
+    }
+
+    /// The weights `[in, out]` and bias `[1, out]`.
+    pub fn parts(&self) -> (Tensor<2>, Tensor<2>) {
+        (self.weight.val(), self.bias.val().unsqueeze())
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        x.matmul(self.weight.val()) + self.bias.val().unsqueeze()
+    }
+}

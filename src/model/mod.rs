@@ -1,0 +1,254 @@
+//! The world models, in burn on the CPU: the baseline (MLP initializer + LSTM, Mohajerin &
+//! Waslander 2018) and the physics-informed model (MLP -> net body force and moment ->
+//! 6-DOF equations -> RK4, gradients through the integrator), their training loop and
+//! checkpoints.
+//!
+//! Both roll out the same way: from the true state at the start of a window, on the
+//! recorded actions, on their own predictions. Maths only: the files a checkpoint lives
+//! in are [`checkpoint`]'s business.
+
+pub mod checkpoint;
+mod layers;
+pub mod physics;
+mod rigid_body;
+pub mod rnn;
+pub mod train;
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::replay::{Normaliser, Sequence};
+
+pub use physics::PhysicsModel;
+pub use rigid_body::RigidBodyTensors;
+pub use rnn::RnnModel;
+
+/// State (12) and action (4) widths.
+pub const STATE: usize = 12;
+pub const ACTION: usize = 4;
+
+/// Which world model.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelKind {
+    /// MLP -> net force and moment -> 6-DOF equations -> RK4.
+    Physics,
+    /// MLP initializer + LSTM (the baseline).
+    Rnn,
+}
+
+impl ModelKind {
+    pub const ALL: [Self; 2] = [Self::Physics, Self::Rnn];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Physics => "physics",
+            Self::Rnn => "rnn",
+        }
+    }
+}
+
+impl std::fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What it takes to rebuild a model: its architecture and the vehicle's mass properties.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub kind: ModelKind,
+    /// Width of the hidden layers (and of the LSTM's state).
+    pub hidden: usize,
+    /// Steps of (state, action) before a rollout starts: the RNN's initializer reads them,
+    /// the physics model (Markov in its state) does not.
+    pub history: usize,
+    /// Vehicle mass [kg] and inertia [kg m^2], body FRD: the physics model's known part.
+    pub mass_kg: f64,
+    pub inertia_kg_m2: [[f64; 3]; 3],
+    /// Seed of the initial weights.
+    pub seed: u64,
+}
+
+impl ModelConfig {
+    /// The paper's reference airframe (2.0 kg, diag(0.0217, 0.0217, 0.040)).
+    pub fn new(kind: ModelKind) -> Self {
+        Self {
+            kind,
+            hidden: 64,
+            history: 10,
+            mass_kg: 2.0,
+            inertia_kg_m2: [[0.0217, 0.0, 0.0], [0.0, 0.0217, 0.0], [0.0, 0.0, 0.040]],
+            seed: 0,
+        }
+    }
+
+    /// # Errors
+    /// A message naming the field when the config cannot make a model.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(1..=4096).contains(&self.hidden) {
+            return Err(format!("hidden must be 1..=4096, got {}", self.hidden));
+        }
+        if self.kind == ModelKind::Rnn && !(1..=200).contains(&self.history) {
+            return Err(format!(
+                "history must be 1..=200 steps for the rnn, got {}",
+                self.history
+            ));
+        }
+        let inertia = nalgebra::Matrix3::from_fn(|r, c| self.inertia_kg_m2[r][c]);
+        crate::dynamics::RigidBody::new(self.mass_kg, inertia)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// Per-dimension mean and spread of the states then the actions, frozen when a model is
+/// made (from the replay's running [`Normaliser`]) and saved with its checkpoints.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Scaling {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl Scaling {
+    /// From the replay's statistics; spreads are floored (a dimension that never moved,
+    /// such as yaw in a still-heading flight, must not blow up its normalised error).
+    pub fn from_normaliser(normaliser: &Normaliser) -> Self {
+        const FLOOR: [f64; STATE + ACTION] = [
+            0.1, 0.1, 0.1, 0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05,
+            0.01,
+        ];
+        let std = normaliser.std();
+        let mean = if normaliser.mean.len() == STATE + ACTION {
+            normaliser.mean.clone()
+        } else {
+            vec![0.0; STATE + ACTION]
+        };
+        Self {
+            mean: mean.iter().map(|&m| m as f32).collect(),
+            std: (0..STATE + ACTION)
+                .map(|i| std.get(i).copied().unwrap_or(1.0).max(FLOOR[i]) as f32)
+                .collect(),
+        }
+    }
+
+    fn row(values: &[f32], device: &Device) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(values.to_vec(), [1, values.len()]), device)
+    }
+
+    pub fn is_valid(&self) -> bool {
+        self.mean.len() == STATE + ACTION
+            && self.std.len() == STATE + ACTION
+            && self.mean.iter().all(|v| v.is_finite())
+            && self.std.iter().all(|v| v.is_finite() && *v > 0.0)
+    }
+}
+
+/// A batch of rollout windows: `history` steps, then `horizon` steps to predict.
+#[derive(Debug, Clone)]
+pub struct Window {
+    /// States and actions before the start, raw `[B, H, 16]`.
+    pub history: Tensor<3>,
+    /// The true state the rollout starts from `[B, 12]`.
+    pub start: Tensor<2>,
+    /// Actions applied at each step `[B, T, 4]`.
+    pub actions: Tensor<3>,
+    /// Step lengths [s] `[B, T, 1]`.
+    pub dt: Tensor<3>,
+    /// The true states after each step `[B, T, 12]`.
+    pub targets: Tensor<3>,
+}
+
+impl Window {
+    /// Transitions a window of `history` + `horizon` steps needs.
+    pub fn length(history: usize, horizon: usize) -> usize {
+        history + horizon + 1
+    }
+
+    /// From sequences of [`Window::length`] transitions each.
+    ///
+    /// # Panics
+    /// If `sequences` is empty or a sequence is shorter than `history + 2`.
+    pub fn from_sequences(sequences: &[Sequence], history: usize, device: &Device) -> Self {
+        let b = sequences.len();
+        let t = sequences[0].len() - history - 1;
+        let mut past = Vec::with_capacity(b * history * (STATE + ACTION));
+        let (mut start, mut actions, mut dt, mut targets) = (vec![], vec![], vec![], vec![]);
+        for s in sequences {
+            assert_eq!(
+                s.len(),
+                history + t + 1,
+                "windows of one batch have one length"
+            );
+            for x in &s[..history] {
+                past.extend(x.state.iter().chain(&x.action).map(|&v| v as f32));
+            }
+            start.extend(s[history].state.iter().map(|&v| v as f32));
+            for k in history..history + t {
+                actions.extend(s[k].action.iter().map(|&v| v as f32));
+                dt.push(s[k].dt_s as f32);
+                targets.extend(s[k + 1].state.iter().map(|&v| v as f32));
+            }
+        }
+        let tensor3 = |data: Vec<f32>, shape: [usize; 3]| {
+            Tensor::from_data(TensorData::new(data, shape), device)
+        };
+        Self {
+            history: tensor3(past, [b, history, STATE + ACTION]),
+            start: Tensor::from_data(TensorData::new(start, [b, STATE]), device),
+            actions: tensor3(actions, [b, t, ACTION]),
+            dt: tensor3(dt, [b, t, 1]),
+            targets: tensor3(targets, [b, t, STATE]),
+        }
+    }
+
+    pub fn batch(&self) -> usize {
+        self.start.dims()[0]
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.actions.dims()[1]
+    }
+}
+
+/// Either world model, behind one rollout.
+// A handful exist at a time (one per trainer or evaluation); boxing buys nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Module, Debug)]
+pub enum WorldModel {
+    Physics(PhysicsModel),
+    Rnn(RnnModel),
+}
+
+impl WorldModel {
+    /// A freshly initialised model (weights from `config.seed`).
+    pub fn new(config: &ModelConfig, scaling: &Scaling, device: &Device) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        match config.kind {
+            ModelKind::Physics => {
+                Self::Physics(PhysicsModel::new(config, scaling, &mut rng, device))
+            }
+            ModelKind::Rnn => Self::Rnn(RnnModel::new(config, scaling, &mut rng, device)),
+        }
+    }
+
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            Self::Physics(_) => ModelKind::Physics,
+            Self::Rnn(_) => ModelKind::Rnn,
+        }
+    }
+
+    /// Predicted states after each step of `window` `[B, T, 12]`, raw units.
+    pub fn rollout(&self, window: &Window) -> Tensor<3> {
+        match self {
+            Self::Physics(model) => model.rollout(window),
+            Self::Rnn(model) => model.rollout(window),
+        }
+    }
+}

@@ -1,0 +1,414 @@
+//! Training: multi-step rollout loss on normalised states with per-group weights, Adam with
+//! gradient-norm clipping, a horizon curriculum, seeded sampling. A step that produces a
+//! non-finite loss is refused before it touches the weights.
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{
+    AdamConfig, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig,
+};
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::{ModelConfig, STATE, Scaling, Window, WorldModel};
+use crate::replay::ReplayBuffer;
+
+/// Weights of the loss per state group.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroupWeights {
+    pub position: f64,
+    pub velocity: f64,
+    pub attitude: f64,
+    pub rates: f64,
+}
+
+impl Default for GroupWeights {
+    /// The paper's code: position 0.1, velocity 0.1, attitude 1, rates 5.
+    fn default() -> Self {
+        Self {
+            position: 0.1,
+            velocity: 0.1,
+            attitude: 1.0,
+            rates: 5.0,
+        }
+    }
+}
+
+impl GroupWeights {
+    fn per_dimension(&self) -> [f64; STATE] {
+        let g = [self.position, self.velocity, self.attitude, self.rates];
+        std::array::from_fn(|i| g[i / 3])
+    }
+}
+
+/// How to train.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Gradient updates in all (the paper reports after 5000).
+    pub updates: u64,
+    pub batch: usize,
+    /// Rollout steps per window once the curriculum is done.
+    pub horizon: usize,
+    /// Rollout steps at the first update; the horizon grows linearly to `horizon`.
+    pub horizon_start: usize,
+    /// Share of `updates` over which the horizon grows.
+    pub curriculum: f64,
+    pub learning_rate: f64,
+    /// The learning rate decays along a half cosine to this share of `learning_rate` by
+    /// the last update (1 keeps it constant).
+    pub learning_rate_final: f64,
+    /// Gradient L2-norm clip.
+    pub clip_norm: f32,
+    pub weights: GroupWeights,
+    /// Seed of the window sampling.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            updates: 5000,
+            batch: 32,
+            horizon: 64,
+            horizon_start: 8,
+            curriculum: 0.4,
+            learning_rate: 1e-3,
+            learning_rate_final: 0.1,
+            clip_norm: 10.0,
+            weights: GroupWeights::default(),
+            seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// # Errors
+    /// A message naming the field that is out of range.
+    pub fn validate(&self) -> Result<(), String> {
+        let w = self.weights;
+        let checks = [
+            (self.batch >= 1, "batch must be at least 1"),
+            (
+                self.horizon >= 1 && self.horizon <= 1024,
+                "horizon must be 1..=1024 steps",
+            ),
+            (
+                self.horizon_start >= 1 && self.horizon_start <= self.horizon,
+                "horizon_start must be 1..=horizon",
+            ),
+            (
+                (0.0..=1.0).contains(&self.curriculum),
+                "curriculum must be a share in 0..=1",
+            ),
+            (
+                self.learning_rate.is_finite() && self.learning_rate > 0.0,
+                "learning_rate must be above zero",
+            ),
+            (
+                self.learning_rate_final.is_finite()
+                    && self.learning_rate_final > 0.0
+                    && self.learning_rate_final <= 1.0,
+                "learning_rate_final must be a share in (0, 1]",
+            ),
+            (
+                self.clip_norm.is_finite() && self.clip_norm > 0.0,
+                "clip_norm must be above zero",
+            ),
+            (
+                [w.position, w.velocity, w.attitude, w.rates]
+                    .iter()
+                    .all(|v| v.is_finite() && *v >= 0.0),
+                "weights must be finite and >= 0",
+            ),
+        ];
+        match checks.iter().find(|(ok, _)| !ok) {
+            Some((_, message)) => Err((*message).to_owned()),
+            None => Ok(()),
+        }
+    }
+
+    /// The learning rate at update `update`.
+    pub fn learning_rate_at(&self, update: u64) -> f64 {
+        let share = (update as f64 / self.updates.max(1) as f64).min(1.0);
+        let cosine = 0.5 * (1.0 + (std::f64::consts::PI * share).cos());
+        self.learning_rate * (self.learning_rate_final + (1.0 - self.learning_rate_final) * cosine)
+    }
+
+    /// Rollout steps at update `update` (counting from 0).
+    pub fn horizon_at(&self, update: u64) -> usize {
+        let ramp = (self.curriculum * self.updates as f64).max(1.0);
+        let share = (update as f64 / ramp).min(1.0);
+        let steps = self.horizon_start as f64 + share * (self.horizon - self.horizon_start) as f64;
+        steps.round() as usize
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrainError {
+    #[error(
+        "the replay holds no contiguous stretch of {steps} steps ({seconds:.1} s) to train on; \
+         collect longer (`falcon-companion collect --duration 100`) or lower the horizon"
+    )]
+    NotEnoughData { steps: usize, seconds: f64 },
+    #[error(
+        "update {update} gave a non-finite loss ({loss}); the step was refused and the weights \
+         kept; lower the learning rate or the horizon"
+    )]
+    NonFinite { update: u64, loss: f64 },
+}
+
+/// A model being trained, its optimizer and its sampler.
+pub struct Trainer {
+    model: WorldModel,
+    optimizer: ModuleOptimizer,
+    pub model_config: ModelConfig,
+    pub config: TrainConfig,
+    pub scaling: Scaling,
+    rng: ChaCha8Rng,
+    updates: u64,
+    last_loss: Option<f64>,
+    device: Device,
+}
+
+pub(super) fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_grad_clipping(Some(GradientClippingConfig::Norm(config.clip_norm)))
+        .init()
+}
+
+impl Trainer {
+    /// A fresh model on the CPU.
+    pub fn new(model_config: ModelConfig, config: TrainConfig, scaling: Scaling) -> Self {
+        let device = Device::flex().autodiff();
+        let model = WorldModel::new(&model_config, &scaling, &device);
+        Self::from_parts(
+            model,
+            optimizer(&config),
+            model_config,
+            config,
+            scaling,
+            0,
+            device,
+        )
+    }
+
+    /// Resumes `model` and `optimizer` after `updates` updates.
+    pub fn from_parts(
+        model: WorldModel,
+        optimizer: ModuleOptimizer,
+        model_config: ModelConfig,
+        config: TrainConfig,
+        scaling: Scaling,
+        updates: u64,
+        device: Device,
+    ) -> Self {
+        let rng = ChaCha8Rng::seed_from_u64(config.seed);
+        Self {
+            model,
+            optimizer,
+            model_config,
+            config,
+            scaling,
+            rng,
+            updates,
+            last_loss: None,
+            device,
+        }
+    }
+
+    pub fn model(&self) -> &WorldModel {
+        &self.model
+    }
+
+    pub fn optimizer(&self) -> &ModuleOptimizer {
+        &self.optimizer
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    pub fn last_loss(&self) -> Option<f64> {
+        self.last_loss
+    }
+
+    pub fn done(&self) -> bool {
+        self.updates >= self.config.updates
+    }
+
+    /// The loss of `model` on `window`: mean over batch and steps of the weighted squared
+    /// error of the normalised states.
+    pub fn loss(&self, model: &WorldModel, window: &Window) -> Tensor<1> {
+        let weights = self.config.weights.per_dimension();
+        let factor: Vec<f32> = (0..STATE)
+            .map(|i| (weights[i].sqrt() / f64::from(self.scaling.std[i])) as f32)
+            .collect();
+        let factor: Tensor<3> = Scaling::row(&factor, &self.device).unsqueeze();
+        ((model.rollout(window) - window.targets.clone()) * factor)
+            .square()
+            .sum_dim(2)
+            .mean()
+    }
+
+    /// One update on a batch drawn from `buffer`; returns the loss before the update.
+    ///
+    /// # Errors
+    /// [`TrainError::NotEnoughData`] when no window fits; [`TrainError::NonFinite`] when
+    /// the loss is not finite (the weights are left as they were).
+    pub fn step(&mut self, buffer: &ReplayBuffer) -> Result<f64, TrainError> {
+        // Each update draws from its own place in the stream, so a resumed run samples
+        // what the uninterrupted one would have.
+        self.rng.set_word_pos(u128::from(self.updates) << 20);
+        let history = self.model_config.history;
+        let horizon = self.config.horizon_at(self.updates);
+        let length = Window::length(history, horizon);
+        let sequences = buffer.sample(length, self.config.batch, &mut self.rng);
+        if sequences.is_empty() {
+            return Err(TrainError::NotEnoughData {
+                steps: length,
+                seconds: length as f64 / crate::app::GRID_HZ,
+            });
+        }
+        let window = Window::from_sequences(&sequences, history, &self.device);
+        let loss = self.loss(&self.model, &window);
+        let value = f64::from(loss.clone().into_scalar::<f32>());
+        if !value.is_finite() {
+            return Err(TrainError::NonFinite {
+                update: self.updates,
+                loss: value,
+            });
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        // A clone shares the parameters' storage; the step hands back the updated model.
+        self.model = self.optimizer.step(
+            self.config.learning_rate_at(self.updates),
+            self.model.clone(),
+            grads,
+        );
+        self.updates += 1;
+        self.last_loss = Some(value);
+        Ok(value)
+    }
+}
+
+#[cfg(test)]
+impl Trainer {
+    /// Rewrites the weights (a test's stand-in for an update that diverged).
+    pub(crate) fn poison_for_test(&mut self, mapper: &mut impl burn::module::ModuleMapper) {
+        self.model = self.model.clone().map(mapper);
+    }
+}
+
+/// True when every weight of `model` is a finite number.
+pub fn weights_finite(model: &WorldModel) -> bool {
+    struct Finite(bool);
+    impl ModuleVisitor for Finite {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if self.0 {
+                self.0 = param
+                    .val()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .is_ok_and(|v| v.iter().all(|x| x.is_finite()));
+            }
+        }
+    }
+    let mut visitor = Finite(true);
+    model.visit(&mut visitor);
+    visitor.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::train::synthetic_buffer;
+    use crate::model::ModelKind;
+
+    pub(crate) fn small(kind: ModelKind) -> (ModelConfig, TrainConfig) {
+        let model = ModelConfig {
+            hidden: 16,
+            history: 4,
+            seed: 3,
+            ..ModelConfig::new(kind)
+        };
+        let train = TrainConfig {
+            updates: 40,
+            batch: 8,
+            horizon: 8,
+            horizon_start: 4,
+            learning_rate: 3e-3,
+            seed: 5,
+            ..TrainConfig::default()
+        };
+        (model, train)
+    }
+
+    #[test]
+    fn the_loss_goes_down_on_a_fixed_seed() {
+        let buffer = synthetic_buffer(600);
+        for kind in ModelKind::ALL {
+            let (model, train) = small(kind);
+            let train = TrainConfig {
+                horizon_start: 8,
+                ..train
+            };
+            let mut trainer =
+                Trainer::new(model, train, Scaling::from_normaliser(buffer.normaliser()));
+            let mut losses = Vec::new();
+            while !trainer.done() {
+                losses.push(trainer.step(&buffer).unwrap());
+            }
+            let first: f64 = losses[..5].iter().sum();
+            let last: f64 = losses[losses.len() - 5..].iter().sum();
+            assert!(last < 0.7 * first, "{kind}: loss {first:.4} -> {last:.4}");
+        }
+    }
+
+    #[test]
+    fn the_same_seed_trains_the_same_model() {
+        let buffer = synthetic_buffer(400);
+        let run = || {
+            let (model, train) = small(ModelKind::Physics);
+            let mut trainer = Trainer::new(
+                model,
+                TrainConfig {
+                    updates: 5,
+                    ..train
+                },
+                Scaling::from_normaliser(buffer.normaliser()),
+            );
+            (0..5)
+                .map(|_| trainer.step(&buffer).unwrap())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn too_little_data_is_named() {
+        let buffer = synthetic_buffer(5);
+        let (model, train) = small(ModelKind::Rnn);
+        let mut trainer = Trainer::new(model, train, Scaling::from_normaliser(buffer.normaliser()));
+        let error = trainer.step(&buffer).unwrap_err();
+        assert!(
+            matches!(error, TrainError::NotEnoughData { steps: 9, .. }),
+            "{error}"
+        );
+        assert!(error.to_string().contains("collect longer"));
+    }
+
+    #[test]
+    fn the_horizon_grows_over_the_curriculum() {
+        let config = TrainConfig::default();
+        assert_eq!(config.horizon_at(0), 8);
+        assert_eq!(config.horizon_at(1000), 36);
+        assert_eq!(config.horizon_at(2000), 64);
+        assert_eq!(config.horizon_at(4999), 64);
+    }
+}
