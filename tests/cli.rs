@@ -16,8 +16,8 @@ fn stdout(output: &Output) -> String {
 }
 
 #[test]
-fn with_no_arguments_flies_the_built_in_sitl_and_reports_every_phase() {
-    let output = falcon(&[]);
+fn the_demo_flight_flies_the_built_in_sitl_and_reports_every_phase() {
+    let output = falcon(&["sim", "--demo"]);
     assert!(
         output.status.success(),
         "{}",
@@ -36,8 +36,8 @@ fn with_no_arguments_flies_the_built_in_sitl_and_reports_every_phase() {
 }
 
 #[test]
-fn run_json_prints_one_object_with_the_tracking_errors() {
-    let output = falcon(&["run", "--json", "--seed", "3"]);
+fn demo_json_prints_one_object_with_the_tracking_errors() {
+    let output = falcon(&["sim", "--demo", "--json", "--seed", "3"]);
     assert!(output.status.success());
     let json: serde_json::Value =
         serde_json::from_str(stdout(&output).trim()).expect("one JSON object on stdout");
@@ -54,9 +54,10 @@ fn run_json_prints_one_object_with_the_tracking_errors() {
 #[test]
 fn same_seed_gives_the_same_flight_and_another_seed_does_not() {
     let flight = |seed: &str| {
-        let json: serde_json::Value =
-            serde_json::from_str(stdout(&falcon(&["run", "--json", "--seed", seed])).trim())
-                .unwrap();
+        let json: serde_json::Value = serde_json::from_str(
+            stdout(&falcon(&["sim", "--demo", "--json", "--seed", seed])).trim(),
+        )
+        .unwrap();
         json["flight"]["phases"].clone()
     };
     assert_eq!(flight("11"), flight("11"));
@@ -64,14 +65,20 @@ fn same_seed_gives_the_same_flight_and_another_seed_does_not() {
 }
 
 #[test]
-fn running_on_a_real_vehicle_is_refused_with_a_pointer_to_check() {
-    let output = falcon(&["--connect", "udp:127.0.0.1:14540"]);
-    assert_eq!(output.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(
-        stderr.contains("udpin:127.0.0.1:14540") && stderr.contains("check"),
-        "{stderr}"
-    );
+fn bad_run_settings_are_bad_usage_that_names_the_flag() {
+    for (args, flag) in [
+        (&["run", "--fill", "0"][..], "--fill"),
+        (&["run", "--updates", "0"][..], "--updates"),
+        (
+            &["--connect", "udp:127.0.0.1:14540", "run", "--speed", "2"][..],
+            "--speed",
+        ),
+    ] {
+        let output = falcon(args);
+        assert_eq!(output.status.code(), Some(2), "{args:?}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(flag), "{args:?}: {stderr}");
+    }
 }
 
 #[test]

@@ -43,9 +43,17 @@ async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) 
         duration_s,
         ..Default::default()
     };
-    collect(&mut session, &mut writer, 0, &replay, &options, &stop)
-        .await
-        .unwrap()
+    collect(
+        &mut session,
+        &mut writer,
+        0,
+        &replay,
+        &options,
+        Vec::new(),
+        &stop,
+    )
+    .await
+    .unwrap()
 }
 
 #[tokio::test]

@@ -133,6 +133,7 @@ async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
         0,
         &dir.join("replay.bin"),
         &options,
+        Vec::new(),
         &stop,
     )
     .await

@@ -17,9 +17,13 @@ pub struct BenchArgs {
     /// (0 skips it).
     #[arg(long, default_value_t = 20.0)]
     pub flying_seconds: f64,
-    /// Timed runs per figure (the median is reported).
-    #[arg(long, default_value_t = 5)]
-    pub runs: usize,
+    /// train: which world model.
+    #[arg(long, value_enum, default_value_t = crate::model::ModelKind::Physics)]
+    pub model: crate::model::ModelKind,
+    /// Timed runs per figure, the median reported (sim: default 5; train: timed
+    /// updates, default 20).
+    #[arg(long)]
+    pub runs: Option<usize>,
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -31,12 +35,14 @@ pub enum BenchTarget {
     Sim,
     /// The link: decode throughput, telemetry-to-setpoint latency, cost of flying.
     Link,
+    /// A world model's training update (forward + backward + Adam), batch 32, 64 steps.
+    Train,
 }
 
 pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
     let seconds_ok = args.seconds.is_none_or(|s| s.is_finite() && s > 0.0);
     if !seconds_ok
-        || args.runs == 0
+        || args.runs == Some(0)
         || !(args.flying_seconds.is_finite() && args.flying_seconds >= 0.0)
     {
         return Err(Failure::usage(anyhow::anyhow!(
@@ -46,8 +52,12 @@ pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
 
     match args.target {
         BenchTarget::Sim => {
-            let result = bench::sim(args.seconds.unwrap_or(300.0), args.runs)
+            let result = bench::sim(args.seconds.unwrap_or(300.0), args.runs.unwrap_or(5))
                 .map_err(|e| Failure::runtime(e.into()))?;
+            super::report(&result, args.json, |r| println!("{r}"));
+        }
+        BenchTarget::Train => {
+            let result = bench::train::train(args.model, args.runs.unwrap_or(20));
             super::report(&result, args.json, |r| println!("{r}"));
         }
         BenchTarget::Link => {

@@ -5,6 +5,7 @@
 //! sample becomes a transition in the replay.
 
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::Sender;
 use std::time::Duration;
 
 use mavlink::dialects::common::MavSeverity;
@@ -29,6 +30,9 @@ pub struct CollectOptions {
     pub takeoff_m: f64,
     /// The model grid [Hz]. Default 20.
     pub grid_hz: f64,
+    /// With a lockstep SITL: after this many vehicle seconds of collection, fly at real
+    /// time (what `run` does once the replay is filled and training shares the CPU).
+    pub realtime_after_s: Option<f64>,
 }
 
 impl Default for CollectOptions {
@@ -39,6 +43,7 @@ impl Default for CollectOptions {
             limits: Limits::default(),
             takeoff_m: 5.0,
             grid_hz: 20.0,
+            realtime_after_s: None,
         }
     }
 }
@@ -70,6 +75,8 @@ pub struct CollectSummary {
 /// Turns grid samples into transitions (each written once the next sample gives its dt).
 struct Recorder {
     pending: Option<(Sample, Source)>,
+    /// Where else each stored transition goes (the trainers of `run`).
+    taps: Vec<Sender<Transition>>,
     segment: u32,
     period_s: f64,
     buffer: ReplayBuffer,
@@ -77,9 +84,10 @@ struct Recorder {
 }
 
 impl Recorder {
-    fn new(grid_hz: f64, first_segment: u32, replay: &Path) -> Self {
+    fn new(grid_hz: f64, first_segment: u32, replay: &Path, taps: Vec<Sender<Transition>>) -> Self {
         Self {
             pending: None,
+            taps,
             segment: first_segment,
             period_s: 1.0 / grid_hz,
             buffer: ReplayBuffer::new(1 << 20),
@@ -90,7 +98,7 @@ impl Recorder {
         }
     }
 
-    /// Starts a new segment at the next sample (phase change, interrupt, gap).
+    /// Starts a new segment at the next sample (interrupt, re-engagement).
     fn cut(&mut self) {
         self.pending = None;
         self.segment += 1;
@@ -104,10 +112,16 @@ impl Recorder {
     ) -> Result<(), StoreError> {
         if let Some((previous, previous_source)) = self.pending.take() {
             let dt = sample.time_s - previous.time_s;
-            if dt > 0.0 && dt <= 1.5 * self.period_s && previous_source == source {
-                let transition = Transition::from_sample(&previous, dt, source, self.segment);
+            // A change of who flies (chirp to return) does not cut the segment: the vehicle
+            // flew on continuously and the action is what the autopilot applied either
+            // way, so a model's rollout may run across it. Interrupts and gaps do cut.
+            if dt > 0.0 && dt <= 1.5 * self.period_s {
+                let transition =
+                    Transition::from_sample(&previous, dt, previous_source, self.segment);
                 if self.buffer.push(transition).is_ok() {
                     writer.append(&transition)?;
+                    // A trainer that has finished has dropped its receiver; that is fine.
+                    self.taps.retain(|tap| tap.send(transition).is_ok());
                     self.summary.transitions += 1;
                     self.summary.chirp_transitions += u64::from(source == Source::Chirp);
                 }
@@ -143,6 +157,7 @@ pub async fn collect(
     first_segment: u32,
     replay: &Path,
     options: &CollectOptions,
+    taps: Vec<Sender<Transition>>,
     stop: &tokio::sync::watch::Receiver<bool>,
 ) -> Result<CollectSummary, CollectError> {
     session.identify(Duration::from_secs(10)).await?;
@@ -156,7 +171,8 @@ pub async fn collect(
     }
     session.keep_samples(true);
     session.take_samples();
-    let result = fly(session, writer, first_segment, replay, options, stop).await;
+    let recorder = Recorder::new(options.grid_hz, first_segment, replay, taps);
+    let result = fly(session, writer, recorder, options, stop).await;
     if session.streaming() {
         // Whatever happened, the autopilot gets the vehicle back before we return.
         if let Err(error) = session.hand_back().await {
@@ -170,8 +186,7 @@ pub async fn collect(
 async fn fly(
     session: &mut Session,
     writer: &mut ReplayWriter,
-    first_segment: u32,
-    replay: &Path,
+    mut recorder: Recorder,
     options: &CollectOptions,
     stop: &tokio::sync::watch::Receiver<bool>,
 ) -> Result<CollectSummary, CollectError> {
@@ -180,7 +195,6 @@ async fn fly(
     let yaw = first.state.euler_rad.z;
     let gains = TrimGains::default();
     let mut supervisor = Supervisor::new(options.limits, origin);
-    let mut recorder = Recorder::new(options.grid_hz, first_segment, replay);
     session.stream(supervisor.hold_origin(yaw));
     session.enter_offboard().await?;
     let start = session.vehicle_time_s();
@@ -188,10 +202,21 @@ async fn fly(
     let hover = |s: &Sample| hold_velocity(&gains, &s.state, &Vector3::zeros(), yaw);
     tracing::info!(duration_s = options.duration_s, "collection started");
     session.announce(MavSeverity::MAV_SEVERITY_INFO, "collection started")?;
+    let mut pace: Option<(f64, std::time::Instant)> = None;
     while session.vehicle_time_s() - start < options.duration_s {
         if *stop.borrow() {
-            tracing::warn!("stop requested: handing the vehicle back before exit");
+            tracing::info!("stop requested: handing the vehicle back");
             break;
+        }
+        let elapsed = session.vehicle_time_s() - start;
+        if options
+            .realtime_after_s
+            .is_some_and(|after| elapsed >= after)
+        {
+            // Lockstep SITL only (never a real vehicle): hold vehicle time to wall time.
+            let (vehicle0, wall0) = *pace.get_or_insert((elapsed, std::time::Instant::now()));
+            let due = wall0 + Duration::from_secs_f64(elapsed - vehicle0);
+            tokio::time::sleep_until(due.into()).await;
         }
         session.pump().await?;
         let source = match (supervisor.engaged(), scheduler.phase()) {
@@ -224,7 +249,6 @@ async fn fly(
         let before = scheduler.phase();
         let phase = scheduler.update(now, distance, speed);
         if std::mem::discriminant(&before) != std::mem::discriminant(&phase) {
-            recorder.cut();
             match phase {
                 Phase::Chirp {
                     index,
@@ -365,6 +389,7 @@ pub(super) fn run_collect(
             first_segment,
             &replay,
             &options,
+            Vec::new(),
             &stop,
         )
         .await

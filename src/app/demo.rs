@@ -1,4 +1,4 @@
-//! `falcon-companion run` on the built-in simulator: the scripted demo flight.
+//! `falcon-companion sim --demo`: the scripted demo flight on the built-in simulator.
 
 use std::time::Instant;
 
@@ -8,28 +8,18 @@ use super::Failure;
 use crate::sim::mission::{DemoPlan, FlightReport, fly_demo};
 use crate::sim::{Sim, SimConfig};
 
-#[derive(Debug, Default, clap::Args)]
-pub struct RunArgs {
-    /// Seed for the simulator's wind and sensor noise.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Print one JSON object on stdout instead of the table.
-    #[arg(long)]
-    pub json: bool,
-}
-
-pub(super) fn run_demo(args: &RunArgs) -> Result<(), Failure> {
+pub(super) fn run_demo(seed: u64, json: bool) -> Result<(), Failure> {
     let notice = format!(
         "falcon-companion: no vehicle given, flying the built-in SITL (quad-X, PX4-like controllers, seed {})",
-        args.seed
+        seed
     );
-    if args.json {
+    if json {
         tracing::info!("{notice}");
     } else {
         println!("{notice}");
     }
     let mut sim = Sim::new(SimConfig {
-        seed: args.seed,
+        seed,
         ..Default::default()
     })
     .map_err(|e| Failure::usage(e.into()))?;
@@ -38,7 +28,7 @@ pub(super) fn run_demo(args: &RunArgs) -> Result<(), Failure> {
         .context("the demo flight failed")
         .map_err(Failure::runtime)?;
     let wall_s = wall.elapsed().as_secs_f64();
-    if args.json {
+    if json {
         let json = serde_json::json!({ "flight": report, "wall_s": wall_s });
         println!("{json}");
     } else {

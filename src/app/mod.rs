@@ -8,18 +8,23 @@ use clap::{Parser, Subcommand};
 
 mod benchmark;
 pub mod collect;
+mod daemon;
 mod demo;
+pub mod evaluate;
 mod preflight;
 mod replay;
 mod sim;
+pub mod train;
 
 pub use benchmark::{BenchArgs, BenchTarget};
 pub use collect::CollectArgs;
-pub use demo::RunArgs;
+pub use daemon::RunArgs;
+pub use evaluate::EvalArgs;
 pub use preflight::CheckArgs;
 pub use replay::{ReplayAction, ReplayArgs};
 
 pub use sim::SimArgs;
+pub use train::TrainArgs;
 
 use crate::link::{Address, LinkConfig};
 
@@ -40,8 +45,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// (default) Fly the vehicle: at this stage, the scripted takeoff / hover / forward /
-    /// hover / land on the built-in SITL, with the tracking error of each phase.
+    /// (default) The daemon: fill the replay with chirps, train the world models on their
+    /// own threads while the vehicle flies on, hand back, and report their rollout RMSE.
     Run(RunArgs),
     /// Serve the built-in SITL over MAVLink, as PX4 (or ArduCopter) SITL does.
     Sim(SimArgs),
@@ -55,6 +60,10 @@ pub enum Command {
     Collect(CollectArgs),
     /// Inspect or export the recorded data in --data-dir (default ./falcon-data).
     Replay(ReplayArgs),
+    /// Train a world model on recorded data; checkpoints go to --data-dir/models.
+    Train(TrainArgs),
+    /// In- and out-of-distribution rollout RMSE tables and plots for a checkpoint.
+    Eval(EvalArgs),
 }
 
 /// A failed command, with the exit code the command line contract gives it.
@@ -103,33 +112,23 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
             .parse()
             .map_err(|e: crate::link::AddressError| Failure::usage(e.into()))?,
     };
-    match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
-        Command::Run(args) => {
-            if address != Address::Sim {
-                return Err(Failure::usage(anyhow::anyhow!(
-                    "--connect {address}: the full loop on a real vehicle (record, learn, fly the policy) is not built yet; \
-                     `falcon-companion --connect {address} check` checks it is set up and `... collect` records data; \
-                     with no --connect, run flies the built-in SITL"
-                )));
-            }
-            demo::run_demo(&args)
-        }
+    match cli
+        .command
+        .unwrap_or_else(|| Command::Run(RunArgs::parse_default()))
+    {
+        Command::Run(args) => daemon::run_daemon(address, data_dir(cli.data_dir), &args),
         Command::Check(args) => preflight::run_check(address, cli.data_dir, &args),
         Command::Sim(args) => sim::run_sim(&args),
         Command::Bench(args) => benchmark::run_bench(&args),
-        Command::Collect(args) => collect::run_collect(
-            address,
-            cli.data_dir
-                .clone()
-                .unwrap_or_else(|| PathBuf::from(DEFAULT_DATA_DIR)),
-            &args,
-        ),
-        Command::Replay(args) => replay::run_replay(
-            &cli.data_dir
-                .unwrap_or_else(|| PathBuf::from(DEFAULT_DATA_DIR)),
-            &args,
-        ),
+        Command::Collect(args) => collect::run_collect(address, data_dir(cli.data_dir), &args),
+        Command::Replay(args) => replay::run_replay(&data_dir(cli.data_dir), &args),
+        Command::Train(args) => train::run_train(&data_dir(cli.data_dir), &args),
+        Command::Eval(args) => evaluate::run_eval(&data_dir(cli.data_dir), &args),
     }
+}
+
+fn data_dir(given: Option<PathBuf>) -> PathBuf {
+    given.unwrap_or_else(|| PathBuf::from(DEFAULT_DATA_DIR))
 }
 
 /// Prints `value` as one JSON object on stdout (for scripts), or as `human` writes it.
@@ -148,7 +147,7 @@ fn report<T: serde::Serialize>(value: &T, json: bool, human: impl FnOnce(&T)) {
 const DEFAULT_DATA_DIR: &str = "falcon-data";
 
 /// The model grid's rate [Hz] (the paper's 20 Hz).
-const GRID_HZ: f64 = 20.0;
+pub const GRID_HZ: f64 = 20.0;
 
 pub(super) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
     tokio::runtime::Builder::new_multi_thread()

@@ -59,6 +59,10 @@ pub struct SimArgs {
     /// Print the closing summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Serve nothing: fly the scripted demo flight (takeoff, hover, 60 m forward at 5 m/s,
+    /// hover, land) in-process and print each phase's tracking error against the truth.
+    #[arg(long)]
+    pub demo: bool,
 }
 
 fn parse_wind(text: &str) -> Result<[f64; 3], String> {
@@ -99,6 +103,9 @@ fn sim_faults(args: &SimArgs) -> anyhow::Result<Faults> {
 }
 
 pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
+    if args.demo {
+        return super::demo::run_demo(args.seed, args.json);
+    }
     let address: Address = args
         .listen
         .parse()

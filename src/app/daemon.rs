@@ -1,0 +1,343 @@
+//! `falcon-companion run`, the daemon: connect, fill the replay with chirps, then keep
+//! flying chirps while the world models train on their own threads from what the recorder
+//! feeds them, hand the vehicle back, and report both models' rollout RMSE (the paper's
+//! pipeline, Figure 3).
+//!
+//! Tasks and channels as ARCHITECTURE.md draws them: the flight loop (link -> telemetry
+//! -> supervisor -> link) runs on the async runtime and is the only sender of setpoints;
+//! every transition it records is also sent down one `mpsc` channel per trainer; each
+//! trainer is a plain thread (burn is synchronous and CPU-bound, and must never stall the
+//! control loop) that drains its channel before every update. A `watch` channel tells
+//! the flight to hand back once every trainer is done, or on SIGINT/SIGTERM; an atomic
+//! flag tells the trainers to checkpoint and stop on a signal.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::time::Instant;
+
+use super::collect::{CollectOptions, CollectSummary, collect};
+use super::evaluate::{EvalReport, evaluate_checkpoint, print_report};
+use super::train::{TrainFailure, TrainSummary, print_summary, progress_reporter, train_loop};
+use super::{Failure, GRID_HZ};
+use crate::autopilot::session::Session;
+use crate::controller::schedule::Schedule;
+use crate::link::Address;
+use crate::model::train::{TrainConfig, Trainer};
+use crate::model::{ModelConfig, ModelKind, Scaling};
+use crate::replay::store::ReplayWriter;
+use crate::replay::{ReplayBuffer, Transition};
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Seconds of chirps that fill the replay before training starts (the paper's 100).
+    #[arg(long, default_value_t = 100.0)]
+    pub fill: f64,
+    /// Gradient updates per model (the paper reports after 5000).
+    #[arg(long, default_value_t = 5000)]
+    pub updates: u64,
+    /// The world models to train, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = ModelKind::ALL)]
+    pub models: Vec<ModelKind>,
+    /// Seed for the trims, the models and (with the built-in SITL) its wind and sensors.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// With the built-in SITL: vehicle seconds per wall second while filling (default:
+    /// lockstep, as fast as the CPU allows; the flight then goes on at real time while the
+    /// models train).
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// The out-of-distribution test flight (.tlog, .ulg or replay file). Default with the
+    /// built-in SITL: flown there; with a real vehicle: skipped unless given.
+    #[arg(long, value_name = "FILE")]
+    pub ood: Option<PathBuf>,
+    /// Save a checkpoint every this many updates (and at the end).
+    #[arg(long, default_value_t = 500)]
+    pub checkpoint_every: u64,
+    /// Print one JSON object on stdout instead of the tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl RunArgs {
+    /// The defaults, as `falcon-companion run` with no flags.
+    pub fn parse_default() -> Self {
+        #[derive(clap::Parser)]
+        struct Defaults {
+            #[command(flatten)]
+            args: RunArgs,
+        }
+        <Defaults as clap::Parser>::parse_from(["run"]).args
+    }
+}
+
+/// What `run` did.
+#[derive(Debug, serde::Serialize)]
+pub struct RunReport {
+    pub collect: CollectSummary,
+    pub training: Vec<TrainSummary>,
+    pub eval: Vec<EvalReport>,
+    pub wall_s: f64,
+}
+
+fn check_args(address: &Address, args: &RunArgs) -> Result<(), Failure> {
+    let usage = |m: &str| Err(Failure::usage(anyhow::anyhow!("{m}")));
+    if !(args.fill.is_finite() && args.fill > 0.0) {
+        return usage("--fill must be above zero seconds");
+    }
+    if args.updates == 0 {
+        return usage("--updates must be at least 1");
+    }
+    if args.models.is_empty() {
+        return usage("--models needs at least one of physics, rnn");
+    }
+    if args.speed.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+        return usage("--speed must be above zero (1 = real time)");
+    }
+    if args.speed.is_some() && *address != Address::Sim {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--speed paces the built-in SITL; a real vehicle ({address}) flies in real time"
+        )));
+    }
+    Ok(())
+}
+
+/// One trainer thread: waits for `fill_transitions`, then trains to the end.
+fn spawn_trainer(
+    kind: ModelKind,
+    args: &RunArgs,
+    data_dir: PathBuf,
+    fill_transitions: usize,
+    incoming: mpsc::Receiver<Transition>,
+    abort: Arc<AtomicBool>,
+    on_done: impl FnOnce() + Send + 'static,
+) -> std::thread::JoinHandle<Result<TrainSummary, TrainFailure>> {
+    let model = ModelConfig {
+        seed: args.seed,
+        ..ModelConfig::new(kind)
+    };
+    let train = TrainConfig {
+        updates: args.updates,
+        seed: args.seed,
+        ..TrainConfig::default()
+    };
+    let every = args.checkpoint_every;
+    std::thread::Builder::new()
+        .name(format!("train-{kind}"))
+        .spawn(move || {
+            let result = train_after_fill(
+                model,
+                train,
+                &data_dir,
+                every,
+                fill_transitions,
+                &incoming,
+                &abort,
+            );
+            on_done();
+            result
+        })
+        .expect("the OS starts a thread")
+}
+
+/// Waits until `fill_transitions` have arrived on `incoming`, then trains to the end.
+fn train_after_fill(
+    model: ModelConfig,
+    train: TrainConfig,
+    data_dir: &std::path::Path,
+    every: u64,
+    fill_transitions: usize,
+    incoming: &mpsc::Receiver<Transition>,
+    abort: &AtomicBool,
+) -> Result<TrainSummary, TrainFailure> {
+    let kind = model.kind;
+    let mut buffer = ReplayBuffer::new(1 << 16);
+    while buffer.len() < fill_transitions && !abort.load(Ordering::Relaxed) {
+        match incoming.recv() {
+            Ok(t) => {
+                let _ = buffer.push(t);
+            }
+            // The flight ended before the replay was full.
+            Err(mpsc::RecvError) => break,
+        }
+    }
+    tracing::info!(model = %kind, transitions = buffer.len(), "replay filled, training");
+    let scaling = Scaling::from_normaliser(buffer.normaliser());
+    let mut trainer = Trainer::new(model, train, scaling);
+    // Two trainers share the terminal: log lines, not bars.
+    let progress = progress_reporter(trainer.config.updates, false);
+    train_loop(
+        &mut trainer,
+        &mut buffer,
+        data_dir,
+        every,
+        Some(incoming),
+        abort,
+        progress,
+    )
+}
+
+pub(super) fn run_daemon(
+    address: Address,
+    data_dir: PathBuf,
+    args: &RunArgs,
+) -> Result<(), Failure> {
+    check_args(&address, args)?;
+    let notice = if address == Address::Sim {
+        format!(
+            "falcon-companion: no vehicle given, flying the built-in SITL (PX4, quad-X, seed {}): {} s of chirps, then {} updates of {} while it flies on",
+            args.seed,
+            args.fill,
+            args.updates,
+            names(&args.models)
+        )
+    } else {
+        format!("falcon-companion: flying {address}")
+    };
+    if args.json {
+        tracing::info!("{notice}");
+    } else {
+        println!("{notice}");
+    }
+    let wall = Instant::now();
+    let mut config = super::link_config(address.clone(), Some(data_dir.clone()))?;
+    config.sim_speed = args.speed;
+    config.sim.sim.seed = args.seed;
+    let replay = data_dir.join(super::replay::REPLAY_FILE);
+    let (mut writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
+    let first_segment = loaded.next_segment();
+    let options = CollectOptions {
+        duration_s: f64::INFINITY,
+        schedule: Schedule {
+            seed: args.seed,
+            ..Schedule::default()
+        },
+        realtime_after_s: (address == Address::Sim && args.speed.is_none()).then_some(args.fill),
+        ..CollectOptions::default()
+    };
+    let fill_transitions = (args.fill * GRID_HZ * 0.95) as usize;
+    let abort = Arc::new(AtomicBool::new(false));
+    let (stop_tx, stop) = tokio::sync::watch::channel(false);
+    let stop_tx = Arc::new(stop_tx);
+    let remaining = Arc::new(AtomicUsize::new(args.models.len()));
+    let mut taps = Vec::new();
+    let mut trainers = Vec::new();
+    for &kind in &args.models {
+        let (tx, rx) = mpsc::channel();
+        taps.push(tx);
+        let (stop_tx, remaining) = (stop_tx.clone(), remaining.clone());
+        trainers.push((
+            kind,
+            spawn_trainer(
+                kind,
+                args,
+                data_dir.clone(),
+                fill_transitions,
+                rx,
+                abort.clone(),
+                move || {
+                    if remaining.fetch_sub(1, Ordering::SeqCst) == 1 {
+                        stop_tx.send_replace(true);
+                    }
+                },
+            ),
+        ));
+    }
+    let flight = super::runtime()?.block_on(async {
+        let (signal_stop, signal_abort) = (stop_tx.clone(), abort.clone());
+        tokio::spawn(async move {
+            super::sim::shutdown_signal().await;
+            tracing::warn!("signal: checkpointing the models and handing the vehicle back");
+            signal_abort.store(true, Ordering::Relaxed);
+            signal_stop.send_replace(true);
+        });
+        let link = crate::link::Link::open(config).await?;
+        let mut session = Session::new(link, GRID_HZ);
+        let summary = collect(
+            &mut session,
+            &mut writer,
+            first_segment,
+            &replay,
+            &options,
+            taps,
+            &stop,
+        )
+        .await?;
+        anyhow::Ok(summary)
+    });
+    // Whatever the flight did, the trainers stop and keep their checkpoints.
+    if flight.is_err() {
+        abort.store(true, Ordering::Relaxed);
+    }
+    let mut training = Vec::new();
+    let mut failures = Vec::new();
+    for (kind, handle) in trainers {
+        match handle.join() {
+            Ok(Ok(summary)) => training.push(summary),
+            Ok(Err(error)) => failures.push(format!("{kind}: {error}")),
+            Err(_) => failures.push(format!("{kind}: the training thread panicked")),
+        }
+    }
+    let collect = flight.map_err(Failure::runtime)?;
+    if !failures.is_empty() {
+        let hint = if failures.iter().any(|f| f.contains("contiguous")) {
+            " (interrupts cut the replay short: see `replay info`)"
+        } else {
+            ""
+        };
+        return Err(Failure::runtime(anyhow::anyhow!(
+            "training failed: {}{hint}",
+            failures.join("; ")
+        )));
+    }
+    let ood = args.ood.clone();
+    let evaluate_ood = ood.is_some() || address == Address::Sim;
+    let mut eval = Vec::new();
+    for summary in &training {
+        let Some(dir) = &summary.checkpoint else {
+            continue;
+        };
+        let report =
+            evaluate_checkpoint(dir, &data_dir, ood.as_deref(), 64, args.seed, evaluate_ood)
+                .map_err(Failure::runtime)?;
+        eval.push(report);
+    }
+    let report = RunReport {
+        collect,
+        training,
+        eval,
+        wall_s: wall.elapsed().as_secs_f64(),
+    };
+    super::report(&report, args.json, print_run);
+    Ok(())
+}
+
+fn names(models: &[ModelKind]) -> String {
+    models
+        .iter()
+        .map(|m| m.name())
+        .collect::<Vec<_>>()
+        .join(" and ")
+}
+
+fn print_run(report: &RunReport) {
+    let c = &report.collect;
+    println!(
+        "flew {:.1} s: {} transitions ({} during chirps), {} chirps, {} interrupts -> {}",
+        c.vehicle_time_s,
+        c.transitions,
+        c.chirp_transitions,
+        c.chirps,
+        c.interrupts.len(),
+        c.replay.display()
+    );
+    for summary in &report.training {
+        print_summary(summary);
+    }
+    for eval in &report.eval {
+        println!();
+        print_report(eval);
+    }
+    println!("\ndone in {:.0} s", report.wall_s);
+}

@@ -1,0 +1,230 @@
+//! The world models from the command line: `run` (the paper's pipeline) in-process and
+//! over UDP, `train` with checkpoints and resume, `eval` with the paper's tables.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn falcon(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .arg("--data-dir")
+        .arg(dir)
+        .args(args)
+        .env("FALCON_LOG", "warn")
+        .output()
+        .expect("the binary runs")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("falcon-model-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn json(output: &Output) -> serde_json::Value {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_str(String::from_utf8_lossy(&output.stdout).trim())
+        .expect("one JSON object on stdout")
+}
+
+/// The paper's table layout.
+fn assert_table(table: &serde_json::Value) {
+    for (group, keys) in [
+        ("position", ["n", "e", "d", "overall"]),
+        ("velocity", ["f", "r", "d", "overall"]),
+        ("attitude", ["x", "y", "z", "overall"]),
+        ("rates", ["x", "y", "z", "overall"]),
+    ] {
+        for key in keys {
+            let v = table[group][key].as_f64();
+            assert!(v.is_some_and(|v| v >= 0.0), "{group}.{key} in {table}");
+        }
+    }
+}
+
+#[test]
+fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
+    let dir = temp_dir("run");
+    let report = json(&falcon(
+        &dir,
+        &["run", "--fill", "30", "--updates", "30", "--json"],
+    ));
+    let collected = report["collect"]["transitions"].as_u64().unwrap();
+    assert!(collected >= 570, "30 s at 20 Hz: {collected}");
+    let training = report["training"].as_array().unwrap();
+    assert_eq!(training.len(), 2);
+    for t in training {
+        assert_eq!(t["updates"], 30);
+        assert!(
+            Path::new(t["checkpoint"].as_str().unwrap())
+                .join("checkpoint.json")
+                .exists()
+        );
+    }
+    let eval = report["eval"].as_array().unwrap();
+    let models: Vec<&str> = eval.iter().map(|e| e["model"].as_str().unwrap()).collect();
+    assert_eq!(models, ["physics", "rnn"]);
+    for e in eval {
+        assert_table(&e["id"]);
+        assert_table(&e["ood"]);
+        assert_eq!(e["id_steps"], 128);
+        assert_eq!(e["ood_steps"], 50);
+        for plot in e["plots"].as_array().unwrap() {
+            let bytes = std::fs::read(plot.as_str().unwrap()).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_main_job_says_it_flies_the_built_in_sitl_and_prints_the_tables() {
+    let dir = temp_dir("text");
+    let output = falcon(
+        &dir,
+        &[
+            "run",
+            "--fill",
+            "20",
+            "--updates",
+            "10",
+            "--models",
+            "physics",
+        ],
+    );
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let text = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        text.lines().next().unwrap().contains("built-in SITL"),
+        "{text}"
+    );
+    for row in [
+        "Position (Earth) [m]",
+        "Velocity (Body) [m/s]",
+        "Attitude [rad]",
+        "Angular velocity [rad/s]",
+        "In-distribution",
+        "Out-of-distribution",
+    ] {
+        assert!(text.contains(row), "no {row} in:\n{text}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn train_checkpoints_resumes_and_eval_reads_the_newest() {
+    let dir = temp_dir("train");
+    let collected = falcon(&dir, &["collect", "--duration", "30"]);
+    assert!(collected.status.success());
+    let first = json(&falcon(
+        &dir,
+        &[
+            "train",
+            "--model",
+            "rnn",
+            "--updates",
+            "20",
+            "--checkpoint-every",
+            "10",
+            "--json",
+        ],
+    ));
+    assert_eq!(first["updates"], 20);
+    let resumed = json(&falcon(
+        &dir,
+        &[
+            "train",
+            "--model",
+            "rnn",
+            "--updates",
+            "30",
+            "--resume",
+            "--json",
+        ],
+    ));
+    assert_eq!(resumed["updates"], 30, "a resumed run counts what was done");
+    assert!(
+        resumed["checkpoint"]
+            .as_str()
+            .unwrap()
+            .ends_with("rnn-u0000030")
+    );
+    let report = json(&falcon(&dir, &["eval", "--json", "--rollouts", "8"]));
+    assert_eq!(report["model"], "rnn");
+    assert_eq!(report["updates"], 30);
+    assert_table(&report["id"]);
+    assert_table(&report["ood"]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn eval_without_a_checkpoint_and_train_without_data_are_bad_usage() {
+    let dir = temp_dir("empty");
+    let output = falcon(&dir, &["eval"]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("train one first"));
+    let output = falcon(&dir, &["train", "--updates", "5"]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("collect"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
+    use std::io::BufRead;
+    use std::process::Stdio;
+    let dir = temp_dir("udp");
+    let bin = env!("CARGO_BIN_EXE_falcon-companion");
+    let mut sim = Command::new(bin)
+        .args(["sim", "--listen", "udpin:127.0.0.1:0", "--speed", "4"])
+        .env("FALCON_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(sim.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let port = line
+        .split("listening on ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|shown| shown.rsplit(':').next())
+        .unwrap()
+        .to_owned();
+    let address = format!("udpout:127.0.0.1:{port}");
+    let output = falcon(
+        &dir,
+        &[
+            "--connect",
+            &address,
+            "run",
+            "--fill",
+            "20",
+            "--updates",
+            "10",
+            "--models",
+            "physics",
+            "--json",
+        ],
+    );
+    sim.kill().unwrap();
+    sim.wait().unwrap();
+    let report = json(&output);
+    assert!(report["collect"]["transitions"].as_u64().unwrap() >= 380);
+    let eval = &report["eval"][0];
+    assert_table(&eval["id"]);
+    assert!(
+        eval["ood"].is_null(),
+        "a real vehicle has no built-in test flight unless --ood is given"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
