@@ -38,6 +38,11 @@ pub struct EvalArgs {
 /// The paper's best in-distribution RMSE per group (position, velocity, attitude, rates),
 /// the target for the physics-informed model.
 pub const PAPER_BEST_ID: [f64; 4] = [0.051, 0.064, 0.126, 0.226];
+/// The paper's Tables 1 (RNN) and 2 (physics-informed), overall per group.
+const PAPER_ID: [(ModelKind, [f64; 4]); 2] = [
+    (ModelKind::Rnn, [0.051, 0.064, 0.168, 0.344]),
+    (ModelKind::Physics, [0.215, 0.276, 0.126, 0.226]),
+];
 
 /// What `eval` reports.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -152,6 +157,15 @@ pub(super) fn print_report(report: &EvalReport) {
         report.id_rollouts, report.id_steps
     );
     print!("{}", report.id.render());
+    let paper = PAPER_ID
+        .iter()
+        .find(|(kind, _)| *kind == report.model)
+        .map(|(_, v)| v)
+        .expect("both models are in the paper");
+    println!(
+        "  the paper's {} (Gazebo): position {:.3}, velocity {:.3}, attitude {:.3}, rates {:.3}",
+        report.model, paper[0], paper[1], paper[2], paper[3]
+    );
     if report.model == ModelKind::Physics {
         let names = ["position", "velocity", "attitude", "rates"];
         let verdicts: Vec<String> = report

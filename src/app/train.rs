@@ -34,6 +34,9 @@ pub struct TrainArgs {
     /// Seed of the initial weights and of the sampling.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Width of the hidden layers (and of the LSTM's state). Default 64.
+    #[arg(long)]
+    pub hidden: Option<usize>,
     /// Save a checkpoint every this many updates (and at the end).
     #[arg(long, default_value_t = 500)]
     pub checkpoint_every: u64,
@@ -204,10 +207,15 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
         tracing::info!(checkpoint = %dir.display(), "resuming");
         checkpoint::resume(&dir, Some(args.updates)).map_err(|e| Failure::usage(e.into()))?
     } else {
+        let defaults = ModelConfig::new(args.model);
         let model = ModelConfig {
             seed: args.seed,
-            ..ModelConfig::new(args.model)
+            hidden: args.hidden.unwrap_or(defaults.hidden),
+            ..defaults
         };
+        model
+            .validate()
+            .map_err(|e| Failure::usage(anyhow::anyhow!("--hidden: {e}")))?;
         let train = TrainConfig {
             updates: args.updates,
             seed: args.seed,

@@ -68,6 +68,10 @@ pub struct ModelConfig {
     /// Steps of (state, action) before a rollout starts: the RNN's initializer reads them,
     /// the physics model (Markov in its state) does not.
     pub history: usize,
+    /// Previous actions the physics model's network sees beside the current one (at most
+    /// `history`). The motors and the autopilot's rate loop lag the command, so the wrench
+    /// at a step depends on the last few commands, not on the current one alone.
+    pub action_memory: usize,
     /// Vehicle mass [kg] and inertia [kg m^2], body FRD: the physics model's known part.
     pub mass_kg: f64,
     pub inertia_kg_m2: [[f64; 3]; 3],
@@ -82,6 +86,7 @@ impl ModelConfig {
             kind,
             hidden: 64,
             history: 10,
+            action_memory: 2,
             mass_kg: 2.0,
             inertia_kg_m2: [[0.0217, 0.0, 0.0], [0.0, 0.0217, 0.0], [0.0, 0.0, 0.040]],
             seed: 0,
@@ -98,6 +103,12 @@ impl ModelConfig {
             return Err(format!(
                 "history must be 1..=200 steps for the rnn, got {}",
                 self.history
+            ));
+        }
+        if self.action_memory > self.history {
+            return Err(format!(
+                "action_memory ({}) must not exceed history ({})",
+                self.action_memory, self.history
             ));
         }
         let inertia = nalgebra::Matrix3::from_fn(|r, c| self.inertia_kg_m2[r][c]);

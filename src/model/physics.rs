@@ -27,6 +27,7 @@ pub struct PhysicsModel {
     scaling: Scaling,
     #[module(skip)]
     body: Body,
+    action_memory: usize,
 }
 
 impl PhysicsModel {
@@ -41,12 +42,20 @@ impl PhysicsModel {
         // an untrained model hovers instead of falling, which keeps early rollouts in the
         // range the data covers.
         let layers = vec![
-            Dense::new(STATE + ACTION, h, 1.0, &[], rng, device),
+            Dense::new(
+                STATE + ACTION * (1 + config.action_memory),
+                h,
+                1.0,
+                &[],
+                rng,
+                device,
+            ),
             Dense::new(h, h, 1.0, &[], rng, device),
             Dense::new(h, 6, 0.1, &[0.0, 0.0, -1.0, 0.0, 0.0, 0.0], rng, device),
         ];
         Self {
             layers,
+            action_memory: config.action_memory,
             scaling: scaling.clone(),
             body: Body {
                 mass_kg: config.mass_kg,
@@ -60,20 +69,19 @@ impl PhysicsModel {
     /// step pays for neither. Position and yaw are masked out of the input: the forces on
     /// a multirotor in still air do not depend on where it is or which way it points.
     fn folded_layers(&self, device: &Device) -> Vec<(Tensor<2>, Option<Tensor<2>>)> {
-        let scale: Vec<f32> = self
+        let mut scale: Vec<f32> = self
             .scaling
             .std
             .iter()
             .enumerate()
             .map(|(i, s)| if i < 3 || i == 8 { 0.0 } else { 1.0 / s })
             .collect();
-        let offset: Vec<f32> = self
-            .scaling
-            .mean
-            .iter()
-            .zip(&scale)
-            .map(|(m, s)| m * s)
-            .collect();
+        let mut mean = self.scaling.mean.clone();
+        for _ in 0..self.action_memory {
+            scale.extend_from_within(STATE..STATE + ACTION);
+            mean.extend_from_slice(&self.scaling.mean[STATE..STATE + ACTION]);
+        }
+        let offset: Vec<f32> = mean.iter().zip(&scale).map(|(m, s)| m * s).collect();
         let weight = self.body.mass_kg * STANDARD_GRAVITY_M_S2;
         let j = self.body.inertia_kg_m2;
         let units = [
@@ -139,12 +147,31 @@ impl PhysicsModel {
         let last = layers.len() - 1;
         let actions = window.actions.clone().split(1, 1);
         let dts = window.dt.clone().split(1, 1);
+        // The previous actions, newest first, from the window's history.
+        let h = window.history.dims()[1];
+        let mut previous: std::collections::VecDeque<Tensor<2>> = (0..self.action_memory)
+            .map(|k| {
+                window
+                    .history
+                    .clone()
+                    .narrow(1, h - 1 - k, 1)
+                    .narrow(2, STATE, ACTION)
+                    .reshape([b, ACTION])
+            })
+            .collect();
         let mut x = window.start.clone();
         let mut states = Vec::with_capacity(t);
         for (action, dt) in actions.into_iter().zip(dts) {
             let action: Tensor<2> = action.reshape([b, ACTION]);
             let dt: Tensor<2> = dt.reshape([b, 1]);
-            let input = Tensor::cat(vec![x.clone(), action, one.clone()], 1);
+            let mut parts = vec![x.clone(), action.clone()];
+            parts.extend(previous.iter().cloned());
+            parts.push(one.clone());
+            if self.action_memory > 0 {
+                previous.pop_back();
+                previous.push_front(action);
+            }
+            let input = Tensor::cat(parts, 1);
             let wrench = layers.iter().enumerate().fold(input, |h, (i, (w, bias))| {
                 let y = match bias {
                     Some(bias) => h.matmul(w.clone()) + bias.clone(),
