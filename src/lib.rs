@@ -7,6 +7,7 @@
 pub mod app;
 pub mod autopilot;
 pub mod bench;
+pub mod config;
 pub mod controller;
 pub mod dynamics;
 pub mod eval;

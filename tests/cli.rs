@@ -238,3 +238,68 @@ fn replay_info_without_a_replay_says_where_it_looked() {
         "{stderr}"
     );
 }
+
+#[test]
+fn config_print_shows_the_effective_config_with_overrides() {
+    let output = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .args(["--connect", "udp:0.0.0.0:14540", "config", "--json"])
+        .env("FALCON_ENVELOPE_MAX_TILT_DEG", "30")
+        .env("FALCON_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+    assert_eq!(json["envelope"]["max_tilt_deg"], 30.0);
+    assert_eq!(
+        json["connect"], "udp:0.0.0.0:14540",
+        "a flag beats the default"
+    );
+    assert_eq!(json["run"]["updates"], 5000);
+    let text = stdout(&falcon(&[
+        "--config",
+        "deploy/config.toml",
+        "config",
+        "--print",
+    ]));
+    assert!(
+        text.contains("connect = \"serial:/dev/ttyAMA0:921600\""),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_bad_config_stops_start_up_naming_the_key() {
+    let dir = std::env::temp_dir().join(format!("falcon-cli-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("config.toml");
+    for (text, named) in [
+        ("[envelope]\nmax_tilt = 30\n", "max_tilt"),
+        (
+            "[envelope]\nmax_tilt_deg = 95\n",
+            "envelope.max_tilt_deg = 95",
+        ),
+        (
+            "[link]\nsigning_key_file = \"/nonexistent/key\"\n",
+            "signing_key_file",
+        ),
+    ] {
+        std::fs::write(&file, text).unwrap();
+        let output = falcon(&["--config", file.to_str().unwrap(), "run"]);
+        assert_eq!(output.status.code(), Some(2), "{text}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(named), "{text}: {stderr}");
+    }
+    let output = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .arg("run")
+        .env("FALCON_RUN_UPDATES", "0")
+        .env("FALCON_LOG", "warn")
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("run.updates"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -333,9 +333,10 @@ pub struct CollectArgs {
 
 pub(super) fn run_collect(
     address: crate::link::Address,
-    data_dir: PathBuf,
+    settings: &crate::config::Config,
     args: &CollectArgs,
 ) -> Result<(), super::Failure> {
+    let data_dir = settings.data_dir.clone();
     use super::Failure;
     if !(args.duration.is_finite() && args.duration > 0.0) {
         return Err(Failure::usage(anyhow::anyhow!(
@@ -352,7 +353,7 @@ pub(super) fn run_collect(
             "--speed paces the built-in SITL; a real vehicle ({address}) flies in real time"
         )));
     }
-    let mut config = super::link_config(address, Some(data_dir.clone()))?;
+    let mut config = super::link_config(address, Some(data_dir.clone()), settings)?;
     config.sim_speed = args.speed;
     config.sim.sim.seed = args.seed;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
@@ -367,10 +368,8 @@ pub(super) fn run_collect(
     let first_segment = loaded.next_segment();
     let options = CollectOptions {
         duration_s: args.duration,
-        schedule: Schedule {
-            seed: args.seed,
-            ..Schedule::default()
-        },
+        schedule: settings.schedule(args.seed),
+        limits: settings.limits(),
         ..CollectOptions::default()
     };
     let summary = super::runtime()?.block_on(async {

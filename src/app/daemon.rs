@@ -22,7 +22,7 @@ use super::evaluate::{EvalReport, evaluate_checkpoint, print_report};
 use super::train::{TrainFailure, TrainSummary, print_summary, progress_reporter, train_loop};
 use super::{Failure, GRID_HZ};
 use crate::autopilot::session::Session;
-use crate::controller::schedule::Schedule;
+use crate::config::Config;
 use crate::link::Address;
 use crate::model::train::{TrainConfig, Trainer};
 use crate::model::{ModelConfig, ModelKind, Scaling};
@@ -31,14 +31,16 @@ use crate::replay::{ReplayBuffer, Transition};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
-    /// Seconds of chirps that fill the replay before training starts (the paper's 100).
-    #[arg(long, default_value_t = 100.0)]
-    pub fill: f64,
-    /// Gradient updates per model (the paper reports after 5000).
-    #[arg(long, default_value_t = 5000)]
-    pub updates: u64,
-    /// The world models to train, comma-separated.
-    #[arg(long, value_enum, value_delimiter = ',', default_values_t = ModelKind::ALL)]
+    /// Seconds of chirps that fill the replay before training starts (config run.fill_s,
+    /// default 100, the paper's).
+    #[arg(long)]
+    pub fill: Option<f64>,
+    /// Gradient updates per model (config run.updates, default 5000, what the paper
+    /// reports after).
+    #[arg(long)]
+    pub updates: Option<u64>,
+    /// The world models to train, comma-separated (config run.models, default both).
+    #[arg(long, value_enum, value_delimiter = ',')]
     pub models: Vec<ModelKind>,
     /// Seed for the trims, the models and (with the built-in SITL) its wind and sensors.
     #[arg(long, default_value_t = 0)]
@@ -52,9 +54,10 @@ pub struct RunArgs {
     /// built-in SITL: flown there; with a real vehicle: skipped unless given.
     #[arg(long, value_name = "FILE")]
     pub ood: Option<PathBuf>,
-    /// Save a checkpoint every this many updates (and at the end).
-    #[arg(long, default_value_t = 500)]
-    pub checkpoint_every: u64,
+    /// Save a checkpoint every this many updates, and at the end (config
+    /// run.checkpoint_every, default 500).
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
     /// Print one JSON object on stdout instead of the tables.
     #[arg(long)]
     pub json: bool,
@@ -81,7 +84,39 @@ pub struct RunReport {
     pub wall_s: f64,
 }
 
-fn check_args(address: &Address, args: &RunArgs) -> Result<(), Failure> {
+/// `run`'s settings once flags and the config are merged (flags win).
+#[derive(Debug, Clone)]
+struct Plan {
+    fill: f64,
+    updates: u64,
+    models: Vec<ModelKind>,
+    checkpoint_every: u64,
+    seed: u64,
+    speed: Option<f64>,
+    ood: Option<PathBuf>,
+    json: bool,
+}
+
+impl Plan {
+    fn new(args: &RunArgs, config: &Config) -> Self {
+        Self {
+            fill: args.fill.unwrap_or(config.run.fill_s),
+            updates: args.updates.unwrap_or(config.run.updates),
+            models: if args.models.is_empty() {
+                config.run.models.clone()
+            } else {
+                args.models.clone()
+            },
+            checkpoint_every: args.checkpoint_every.unwrap_or(config.run.checkpoint_every),
+            seed: args.seed,
+            speed: args.speed,
+            ood: args.ood.clone(),
+            json: args.json,
+        }
+    }
+}
+
+fn check_args(address: &Address, args: &Plan) -> Result<(), Failure> {
     let usage = |m: &str| Err(Failure::usage(anyhow::anyhow!("{m}")));
     if !(args.fill.is_finite() && args.fill > 0.0) {
         return usage("--fill must be above zero seconds");
@@ -106,7 +141,7 @@ fn check_args(address: &Address, args: &RunArgs) -> Result<(), Failure> {
 /// One trainer thread: waits for `fill_transitions`, then trains to the end.
 fn spawn_trainer(
     kind: ModelKind,
-    args: &RunArgs,
+    args: &Plan,
     data_dir: PathBuf,
     fill_transitions: usize,
     incoming: mpsc::Receiver<Transition>,
@@ -180,9 +215,12 @@ fn train_after_fill(
 
 pub(super) fn run_daemon(
     address: Address,
-    data_dir: PathBuf,
+    settings: &Config,
     args: &RunArgs,
 ) -> Result<(), Failure> {
+    let data_dir = settings.data_dir.clone();
+    let plan = Plan::new(args, settings);
+    let args = &plan;
     check_args(&address, args)?;
     let notice = if address == Address::Sim {
         format!(
@@ -201,7 +239,7 @@ pub(super) fn run_daemon(
         println!("{notice}");
     }
     let wall = Instant::now();
-    let mut config = super::link_config(address.clone(), Some(data_dir.clone()))?;
+    let mut config = super::link_config(address.clone(), Some(data_dir.clone()), settings)?;
     config.sim_speed = args.speed;
     config.sim.sim.seed = args.seed;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
@@ -209,10 +247,8 @@ pub(super) fn run_daemon(
     let first_segment = loaded.next_segment();
     let options = CollectOptions {
         duration_s: f64::INFINITY,
-        schedule: Schedule {
-            seed: args.seed,
-            ..Schedule::default()
-        },
+        schedule: settings.schedule(args.seed),
+        limits: settings.limits(),
         realtime_after_s: (address == Address::Sim && args.speed.is_none()).then_some(args.fill),
         ..CollectOptions::default()
     };

@@ -26,6 +26,7 @@ pub use replay::{ReplayAction, ReplayArgs};
 pub use sim::SimArgs;
 pub use train::TrainArgs;
 
+use crate::config::Config;
 use crate::link::{Address, LinkConfig};
 
 /// falcon-companion: learns a multirotor's dynamics in flight over MAVLink.
@@ -36,9 +37,15 @@ pub struct Cli {
     /// serial:PORT:BAUD, or sim (the built-in SITL, the default when left out).
     #[arg(long, global = true, value_name = "ADDR")]
     pub connect: Option<String>,
-    /// Where recorded data goes (the link's tlog among it).
+    /// Where recorded data goes (the link's tlog among it). Default: the config's
+    /// data_dir, ./falcon-data.
     #[arg(long, global = true, value_name = "DIR")]
     pub data_dir: Option<PathBuf>,
+    /// The configuration file (TOML; deploy/config.toml shows every key). Default:
+    /// $FALCON_CONFIG, else the built-in defaults. FALCON_<SECTION>_<KEY> variables
+    /// override it, flags override both.
+    #[arg(long, global = true, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(subcommand)]
     pub command: Option<Command>,
 }
@@ -64,6 +71,17 @@ pub enum Command {
     Train(TrainArgs),
     /// In- and out-of-distribution rollout RMSE tables and plots for a checkpoint.
     Eval(EvalArgs),
+    /// The effective configuration (defaults, file, environment, flags).
+    Config(ConfigArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ConfigArgs {
+    /// Print it (as TOML; --json for one JSON object).
+    #[arg(long)]
+    pub print: bool,
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// A failed command, with the exit code the command line contract gives it.
@@ -106,29 +124,50 @@ impl fmt::Display for Failure {
 /// # Errors
 /// A [`Failure`] carrying exit code 2 for bad usage and 1 for a run that failed.
 pub fn run(cli: Cli) -> Result<(), Failure> {
-    let address: Address = match cli.connect.as_deref() {
-        None => Address::Sim,
-        Some(text) => text
-            .parse()
-            .map_err(|e: crate::link::AddressError| Failure::usage(e.into()))?,
-    };
+    let file = cli
+        .config
+        .clone()
+        .or_else(|| std::env::var_os("FALCON_CONFIG").map(PathBuf::from));
+    let mut config =
+        Config::load(file.as_deref(), std::env::vars()).map_err(|e| Failure::usage(e.into()))?;
+    if let Some(connect) = &cli.connect {
+        config.connect.clone_from(connect);
+    }
+    let explicit_data_dir = cli.data_dir.clone();
+    if let Some(dir) = cli.data_dir {
+        config.data_dir = dir;
+    }
+    let address: Address = config
+        .connect
+        .parse()
+        .map_err(|e: crate::link::AddressError| Failure::usage(e.into()))?;
+    let data_dir = config.data_dir.clone();
     match cli
         .command
         .unwrap_or_else(|| Command::Run(RunArgs::parse_default()))
     {
-        Command::Run(args) => daemon::run_daemon(address, data_dir(cli.data_dir), &args),
-        Command::Check(args) => preflight::run_check(address, cli.data_dir, &args),
+        Command::Run(args) => daemon::run_daemon(address, &config, &args),
+        Command::Check(args) => preflight::run_check(address, explicit_data_dir, &config, &args),
         Command::Sim(args) => sim::run_sim(&args),
         Command::Bench(args) => benchmark::run_bench(&args),
-        Command::Collect(args) => collect::run_collect(address, data_dir(cli.data_dir), &args),
-        Command::Replay(args) => replay::run_replay(&data_dir(cli.data_dir), &args),
-        Command::Train(args) => train::run_train(&data_dir(cli.data_dir), &args),
-        Command::Eval(args) => evaluate::run_eval(&data_dir(cli.data_dir), &args),
+        Command::Collect(args) => collect::run_collect(address, &config, &args),
+        Command::Replay(args) => replay::run_replay(&data_dir, &args),
+        Command::Train(args) => train::run_train(&data_dir, &args),
+        Command::Eval(args) => evaluate::run_eval(&data_dir, &args),
+        Command::Config(args) => {
+            if !args.print && !args.json {
+                return Err(Failure::usage(anyhow::anyhow!(
+                    "config: say --print (TOML) or --json"
+                )));
+            }
+            if args.json {
+                report(&config, true, |_| {});
+            } else {
+                print!("{}", config.to_toml());
+            }
+            Ok(())
+        }
     }
-}
-
-fn data_dir(given: Option<PathBuf>) -> PathBuf {
-    given.unwrap_or_else(|| PathBuf::from(DEFAULT_DATA_DIR))
 }
 
 /// Prints `value` as one JSON object on stdout (for scripts), or as `human` writes it.
@@ -142,9 +181,6 @@ fn report<T: serde::Serialize>(value: &T, json: bool, human: impl FnOnce(&T)) {
         human(value);
     }
 }
-
-/// Where recorded data goes when --data-dir is not given.
-const DEFAULT_DATA_DIR: &str = "falcon-data";
 
 /// The model grid's rate [Hz] (the paper's 20 Hz).
 pub const GRID_HZ: f64 = 20.0;
@@ -161,8 +197,15 @@ pub(super) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
 pub(super) fn link_config(
     address: Address,
     data_dir: Option<PathBuf>,
+    settings: &Config,
 ) -> Result<LinkConfig, Failure> {
     let mut config = LinkConfig::new(address);
+    config.system_id = settings.link.system_id;
+    config.component_id = settings.link.component_id;
+    config.tlog_max_bytes = settings.link.tlog_max_mb * 1024 * 1024;
+    config.signing_key = settings
+        .signing_key()
+        .map_err(|e| Failure::usage(e.into()))?;
     if let Some(dir) = data_dir {
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create the data directory {}", dir.display()))

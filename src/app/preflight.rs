@@ -20,6 +20,7 @@ pub struct CheckArgs {
 pub(super) fn run_check(
     address: Address,
     data_dir: Option<PathBuf>,
+    settings: &crate::config::Config,
     args: &CheckArgs,
 ) -> Result<(), Failure> {
     if !(args.timeout.is_finite() && args.timeout > 0.0) {
@@ -27,7 +28,7 @@ pub(super) fn run_check(
             "--timeout must be above zero seconds"
         )));
     }
-    let config = link_config(address, data_dir)?;
+    let config = link_config(address, data_dir, settings)?;
     let report = runtime()?.block_on(async {
         let link = Link::open(config)
             .await

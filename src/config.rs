@@ -1,0 +1,655 @@
+//! The daemon's configuration: built-in defaults, then a TOML file (`--config FILE`, or
+//! `$FALCON_CONFIG`), then environment variables (`FALCON_<SECTION>_<KEY>`, e.g.
+//! `FALCON_ENVELOPE_MAX_TILT_DEG=30`, or `FALCON_CONNECT` for a top-level key), then
+//! command-line flags. Validated once at start: an unknown key or a value out of range
+//! stops start-up with a message that names the key and the allowed range.
+//!
+//! Units in the file are the ones people tune in: degrees for angles, metres, seconds.
+//! `deploy/config.toml` shows every key with its default; a test keeps the two equal.
+
+use std::path::{Path, PathBuf};
+
+use crate::controller::excitation::Chirp;
+use crate::controller::schedule::Schedule;
+use crate::model::ModelKind;
+use crate::safety::Limits;
+
+/// Variables that are the process's, not configuration keys.
+const NOT_KEYS: [&str; 3] = ["FALCON_LOG", "FALCON_CONFIG", "FALCON_BIN"];
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// The vehicle (the address syntax of `--connect`).
+    pub connect: String,
+    /// Where the replay, the tlog, checkpoints and plots go.
+    pub data_dir: PathBuf,
+    pub link: LinkSection,
+    pub chirp: ChirpSection,
+    pub schedule: ScheduleSection,
+    pub envelope: EnvelopeSection,
+    pub run: RunSection,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkSection {
+    pub system_id: u8,
+    pub component_id: u8,
+    pub tlog_max_mb: u64,
+    /// MAVLink 2 signing key: 32 bytes, raw or as 64 hex digits; mode 0600 or stricter.
+    /// Empty: unsigned.
+    pub signing_key_file: PathBuf,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChirpSection {
+    /// Peak rate on roll, pitch, yaw [deg/s].
+    pub amplitude_deg_s: [f64; 3],
+    pub frequency_min_hz: f64,
+    pub frequency_max_hz: f64,
+    pub duration_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScheduleSection {
+    /// Largest velocity trim north, east, down [m/s].
+    pub trim_m_s: [f64; 3],
+    pub settle_s: f64,
+    pub max_return_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvelopeSection {
+    pub max_tilt_deg: f64,
+    /// Largest commanded body rate [deg/s].
+    pub max_rate_command_deg_s: f64,
+    /// Largest measured body rate [deg/s].
+    pub max_rate_deg_s: f64,
+    pub min_height_m: f64,
+    pub max_height_m: f64,
+    pub max_distance_m: f64,
+    pub max_speed_m_s: f64,
+    pub max_telemetry_age_s: f64,
+    pub recover_after_s: f64,
+    pub hysteresis: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    pub fill_s: f64,
+    pub updates: u64,
+    pub models: Vec<ModelKind>,
+    pub checkpoint_every: u64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            connect: "sim".to_owned(),
+            data_dir: PathBuf::from("falcon-data"),
+            link: LinkSection::default(),
+            chirp: ChirpSection::default(),
+            schedule: ScheduleSection::default(),
+            envelope: EnvelopeSection::default(),
+            run: RunSection::default(),
+        }
+    }
+}
+
+impl Default for LinkSection {
+    fn default() -> Self {
+        Self {
+            system_id: 1,
+            component_id: 191,
+            tlog_max_mb: 64,
+            signing_key_file: PathBuf::new(),
+        }
+    }
+}
+
+impl Default for ChirpSection {
+    fn default() -> Self {
+        let chirp = Chirp::default();
+        Self {
+            amplitude_deg_s: chirp.amplitude_rad_s.map(|v| round6(v.to_degrees())),
+            frequency_min_hz: chirp.frequency_min_hz,
+            frequency_max_hz: chirp.frequency_max_hz,
+            duration_s: chirp.duration_s,
+        }
+    }
+}
+
+impl Default for ScheduleSection {
+    fn default() -> Self {
+        let s = Schedule::default();
+        Self {
+            trim_m_s: [s.trims.north_m_s, s.trims.east_m_s, s.trims.down_m_s],
+            settle_s: s.settle_s,
+            max_return_s: s.max_return_s,
+        }
+    }
+}
+
+impl Default for EnvelopeSection {
+    fn default() -> Self {
+        let l = Limits::default();
+        Self {
+            max_tilt_deg: round6(l.max_tilt_rad.to_degrees()),
+            max_rate_command_deg_s: round6(l.envelope.max_rate_rad_s.to_degrees()),
+            max_rate_deg_s: round6(l.max_measured_rate_rad_s.to_degrees()),
+            min_height_m: l.min_height_m,
+            max_height_m: l.max_height_m,
+            max_distance_m: l.max_distance_m,
+            max_speed_m_s: l.max_speed_m_s,
+            max_telemetry_age_s: l.max_telemetry_age_s,
+            recover_after_s: l.recover_after_s,
+            hysteresis: l.hysteresis,
+        }
+    }
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            fill_s: 100.0,
+            updates: 5000,
+            models: ModelKind::ALL.to_vec(),
+            checkpoint_every: 500,
+        }
+    }
+}
+
+/// Degrees shown in the file without float noise (34.377468 rather than 34.37746770784939).
+fn round6(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read the config file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error(
+        "{origin}: {key} is not a configuration key; `falcon-companion config --print` lists them"
+    )]
+    UnknownKey { origin: String, key: String },
+    #[error("{key} = {value} is out of range: {rule}")]
+    Range {
+        key: &'static str,
+        value: String,
+        rule: &'static str,
+    },
+    #[error("link.signing_key_file {path}: {why}")]
+    SigningKey { path: PathBuf, why: String },
+}
+
+impl Config {
+    /// Defaults, then `file` (when given), then the `FALCON_*` variables of `env`; validated.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the file, variable or key at fault.
+    pub fn load(
+        file: Option<&Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ConfigError> {
+        let mut table = match file {
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                    path: path.to_owned(),
+                    source,
+                })?;
+                text.parse::<toml::Table>()
+                    .map_err(|e| ConfigError::Parse {
+                        origin: path.display().to_string(),
+                        message: e.to_string(),
+                    })?
+            }
+            None => toml::Table::new(),
+        };
+        let origin = file.map_or_else(|| "the defaults".to_owned(), |p| p.display().to_string());
+        // Unknown keys in the file are named with the file.
+        Self::from_table(table.clone(), &origin)?;
+        let mut env: Vec<(String, String)> = env
+            .into_iter()
+            .filter(|(k, _)| k.starts_with("FALCON_") && !NOT_KEYS.contains(&k.as_str()))
+            .collect();
+        env.sort();
+        for (name, value) in env {
+            let (section, key) = Self::key_of(&name).ok_or_else(|| ConfigError::UnknownKey {
+                origin: format!("environment variable {name}"),
+                key: name.trim_start_matches("FALCON_").to_lowercase(),
+            })?;
+            // A value is read as TOML (numbers, booleans, arrays), else as a plain string.
+            let parsed = format!("v = {value}")
+                .parse::<toml::Table>()
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or(toml::Value::String(value.clone()));
+            match section {
+                Some(section) => {
+                    let entry = table
+                        .entry(section)
+                        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                    if let toml::Value::Table(t) = entry {
+                        t.insert(key, parsed);
+                    }
+                }
+                None => {
+                    table.insert(key, parsed);
+                }
+            }
+            Self::from_table(table.clone(), &format!("environment variable {name}"))?;
+        }
+        let config = Self::from_table(table, &origin)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn from_table(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
+        toml::Value::Table(table).try_into::<Self>().map_err(|e| {
+            let message = e.to_string();
+            match message.split("unknown field `").nth(1) {
+                Some(rest) => ConfigError::UnknownKey {
+                    origin: origin.to_owned(),
+                    key: rest.split('`').next().unwrap_or(rest).to_owned(),
+                },
+                None => ConfigError::Parse {
+                    origin: origin.to_owned(),
+                    message: message.trim().to_owned(),
+                },
+            }
+        })
+    }
+
+    /// `FALCON_ENVELOPE_MAX_TILT_DEG` -> (Some("envelope"), "max_tilt_deg").
+    fn key_of(name: &str) -> Option<(Option<String>, String)> {
+        let rest = name.strip_prefix("FALCON_")?.to_lowercase();
+        for section in ["link", "chirp", "schedule", "envelope", "run"] {
+            if let Some(key) = rest.strip_prefix(&format!("{section}_")) {
+                return Some((Some(section.to_owned()), key.to_owned()));
+            }
+        }
+        let top_level = ["connect", "data_dir"].contains(&rest.as_str());
+        top_level.then_some((None, rest))
+    }
+
+    /// # Errors
+    /// [`ConfigError::Range`] for the first value out of range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = &self.chirp;
+        let s = &self.schedule;
+        let e = &self.envelope;
+        let r = &self.run;
+        let finite = |v: f64| v.is_finite();
+        let checks: [(&'static str, String, bool, &'static str); 22] = [
+            (
+                "link.component_id",
+                self.link.component_id.to_string(),
+                self.link.component_id > 0,
+                "1..=255",
+            ),
+            (
+                "link.tlog_max_mb",
+                self.link.tlog_max_mb.to_string(),
+                self.link.tlog_max_mb >= 1,
+                "at least 1",
+            ),
+            (
+                "chirp.amplitude_deg_s",
+                format!("{:?}", c.amplitude_deg_s),
+                c.amplitude_deg_s
+                    .iter()
+                    .all(|&v| finite(v) && (0.0..=180.0).contains(&v)),
+                "0..=180 on each axis",
+            ),
+            (
+                "chirp.frequency_min_hz",
+                c.frequency_min_hz.to_string(),
+                finite(c.frequency_min_hz)
+                    && c.frequency_min_hz > 0.0
+                    && c.frequency_min_hz < c.frequency_max_hz,
+                "above 0 and below frequency_max_hz",
+            ),
+            (
+                "chirp.frequency_max_hz",
+                c.frequency_max_hz.to_string(),
+                finite(c.frequency_max_hz) && c.frequency_max_hz <= 20.0,
+                "at most 20 (the telemetry's reach)",
+            ),
+            (
+                "chirp.duration_s",
+                c.duration_s.to_string(),
+                finite(c.duration_s) && (0.5..=60.0).contains(&c.duration_s),
+                "0.5..=60",
+            ),
+            (
+                "schedule.trim_m_s",
+                format!("{:?}", s.trim_m_s),
+                s.trim_m_s
+                    .iter()
+                    .all(|&v| finite(v) && (0.0..=10.0).contains(&v)),
+                "0..=10 on each axis",
+            ),
+            (
+                "schedule.settle_s",
+                s.settle_s.to_string(),
+                finite(s.settle_s) && (0.0..=60.0).contains(&s.settle_s),
+                "0..=60",
+            ),
+            (
+                "schedule.max_return_s",
+                s.max_return_s.to_string(),
+                finite(s.max_return_s) && (1.0..=120.0).contains(&s.max_return_s),
+                "1..=120",
+            ),
+            (
+                "envelope.max_tilt_deg",
+                e.max_tilt_deg.to_string(),
+                finite(e.max_tilt_deg) && (5.0..=80.0).contains(&e.max_tilt_deg),
+                "5..=80",
+            ),
+            (
+                "envelope.max_rate_command_deg_s",
+                e.max_rate_command_deg_s.to_string(),
+                finite(e.max_rate_command_deg_s)
+                    && (10.0..=720.0).contains(&e.max_rate_command_deg_s),
+                "10..=720",
+            ),
+            (
+                "envelope.max_rate_deg_s",
+                e.max_rate_deg_s.to_string(),
+                finite(e.max_rate_deg_s) && (10.0..=1000.0).contains(&e.max_rate_deg_s),
+                "10..=1000",
+            ),
+            (
+                "envelope.min_height_m",
+                e.min_height_m.to_string(),
+                finite(e.min_height_m) && e.min_height_m >= 0.5 && e.min_height_m < e.max_height_m,
+                "at least 0.5 and below max_height_m",
+            ),
+            (
+                "envelope.max_height_m",
+                e.max_height_m.to_string(),
+                finite(e.max_height_m) && e.max_height_m <= 120.0,
+                "at most 120 (the usual legal ceiling)",
+            ),
+            (
+                "envelope.max_distance_m",
+                e.max_distance_m.to_string(),
+                finite(e.max_distance_m) && (1.0..=500.0).contains(&e.max_distance_m),
+                "1..=500",
+            ),
+            (
+                "envelope.max_speed_m_s",
+                e.max_speed_m_s.to_string(),
+                finite(e.max_speed_m_s) && (0.5..=30.0).contains(&e.max_speed_m_s),
+                "0.5..=30",
+            ),
+            (
+                "envelope.max_telemetry_age_s",
+                e.max_telemetry_age_s.to_string(),
+                finite(e.max_telemetry_age_s) && (0.05..=2.0).contains(&e.max_telemetry_age_s),
+                "0.05..=2",
+            ),
+            (
+                "envelope.recover_after_s",
+                e.recover_after_s.to_string(),
+                finite(e.recover_after_s) && (0.0..=60.0).contains(&e.recover_after_s),
+                "0..=60",
+            ),
+            (
+                "envelope.hysteresis",
+                e.hysteresis.to_string(),
+                finite(e.hysteresis) && e.hysteresis > 0.0 && e.hysteresis <= 1.0,
+                "above 0, at most 1",
+            ),
+            (
+                "run.fill_s",
+                r.fill_s.to_string(),
+                finite(r.fill_s) && r.fill_s > 0.0,
+                "above 0",
+            ),
+            (
+                "run.updates",
+                r.updates.to_string(),
+                r.updates >= 1,
+                "at least 1",
+            ),
+            (
+                "run.models",
+                format!("{:?}", r.models),
+                !r.models.is_empty(),
+                "at least one of \"physics\", \"rnn\"",
+            ),
+        ];
+        if let Some((key, value, _, rule)) = checks.into_iter().find(|(_, _, ok, _)| !ok) {
+            return Err(ConfigError::Range { key, value, rule });
+        }
+        self.connect
+            .parse::<crate::link::Address>()
+            .map_err(|e| ConfigError::Parse {
+                origin: "connect".to_owned(),
+                message: e.to_string(),
+            })?;
+        self.signing_key()?;
+        Ok(())
+    }
+
+    /// The chirp as the controller takes it.
+    pub fn chirp(&self) -> Chirp {
+        Chirp {
+            amplitude_rad_s: self.chirp.amplitude_deg_s.map(f64::to_radians),
+            frequency_min_hz: self.chirp.frequency_min_hz,
+            frequency_max_hz: self.chirp.frequency_max_hz,
+            duration_s: self.chirp.duration_s,
+            ..Chirp::default()
+        }
+    }
+
+    /// The collection schedule, seeded with `seed`.
+    pub fn schedule(&self, seed: u64) -> Schedule {
+        let d = Schedule::default();
+        let [north, east, down] = self.schedule.trim_m_s;
+        Schedule {
+            chirp: self.chirp(),
+            trims: crate::controller::trim::TrimBox {
+                north_m_s: north,
+                east_m_s: east,
+                down_m_s: down,
+            },
+            settle_s: self.schedule.settle_s,
+            max_return_s: self.schedule.max_return_s,
+            seed,
+            ..d
+        }
+    }
+
+    /// The supervisor's limits.
+    pub fn limits(&self) -> Limits {
+        let e = &self.envelope;
+        let d = Limits::default();
+        Limits {
+            envelope: crate::safety::Envelope {
+                max_rate_rad_s: e.max_rate_command_deg_s.to_radians(),
+                ..d.envelope
+            },
+            max_tilt_rad: e.max_tilt_deg.to_radians(),
+            max_measured_rate_rad_s: e.max_rate_deg_s.to_radians(),
+            min_height_m: e.min_height_m,
+            max_height_m: e.max_height_m,
+            max_distance_m: e.max_distance_m,
+            max_speed_m_s: e.max_speed_m_s,
+            max_telemetry_age_s: e.max_telemetry_age_s,
+            recover_after_s: e.recover_after_s,
+            hysteresis: e.hysteresis,
+        }
+    }
+
+    /// The signing key, read from `link.signing_key_file` (none when it is empty).
+    ///
+    /// # Errors
+    /// [`ConfigError::SigningKey`] when the file cannot be read, is readable by others than
+    /// its owner, or is not 32 bytes (raw or 64 hex digits).
+    pub fn signing_key(&self) -> Result<Option<[u8; 32]>, ConfigError> {
+        let path = &self.link.signing_key_file;
+        if path.as_os_str().is_empty() {
+            return Ok(None);
+        }
+        let fail = |why: String| ConfigError::SigningKey {
+            path: path.clone(),
+            why,
+        };
+        let metadata =
+            std::fs::metadata(path).map_err(|e| fail(format!("cannot read it ({e})")))?;
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = metadata.permissions().mode() & 0o777;
+            if mode & 0o077 != 0 {
+                return Err(fail(format!(
+                    "mode {mode:03o} lets others read the key; `chmod 600` it (owned by the service user)"
+                )));
+            }
+        }
+        let bytes = std::fs::read(path).map_err(|e| fail(format!("cannot read it ({e})")))?;
+        let text = String::from_utf8_lossy(&bytes);
+        let hex = text.trim();
+        let key: Vec<u8> = if hex.len() == 64 && hex.chars().all(|c| c.is_ascii_hexdigit()) {
+            (0..32)
+                .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("checked hex"))
+                .collect()
+        } else {
+            bytes
+        };
+        <[u8; 32]>::try_from(key.as_slice()).map(Some).map_err(|_| {
+            fail(format!(
+                "holds {} bytes; a key is 32 bytes, raw or as 64 hex digits",
+                key.len()
+            ))
+        })
+    }
+
+    /// The effective config as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("the config serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
+        pairs
+            .iter()
+            .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
+            .collect()
+    }
+
+    #[test]
+    fn the_shipped_config_file_is_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/config.toml");
+        let shipped = Config::load(Some(&path), env(&[])).unwrap();
+        let defaults = Config {
+            connect: "serial:/dev/ttyAMA0:921600".to_owned(),
+            data_dir: PathBuf::from("/var/lib/falcon-companion"),
+            ..Config::default()
+        };
+        assert_eq!(
+            shipped, defaults,
+            "deploy/config.toml must show every default"
+        );
+        Config::default().validate().unwrap();
+    }
+
+    #[test]
+    fn the_environment_overrides_the_file_and_names_a_bad_variable() {
+        let config = Config::load(
+            None,
+            env(&[
+                ("FALCON_ENVELOPE_MAX_TILT_DEG", "30"),
+                ("FALCON_CONNECT", "udp:0.0.0.0:14540"),
+                ("FALCON_RUN_MODELS", "[\"rnn\"]"),
+                ("FALCON_LOG", "debug"),
+            ]),
+        )
+        .unwrap();
+        assert_eq!(config.envelope.max_tilt_deg, 30.0);
+        assert_eq!(config.connect, "udp:0.0.0.0:14540");
+        assert_eq!(config.run.models, vec![ModelKind::Rnn]);
+        assert!((config.limits().max_tilt_rad - 30f64.to_radians()).abs() < 1e-12);
+
+        let error = Config::load(None, env(&[("FALCON_ENVELOPE_MAX_TILT", "30")])).unwrap_err();
+        let text = error.to_string();
+        assert!(
+            text.contains("FALCON_ENVELOPE_MAX_TILT") && text.contains("max_tilt"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn unknown_keys_and_values_out_of_range_are_named() {
+        let dir = std::env::temp_dir().join(format!("falcon-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.toml");
+        std::fs::write(&path, "[envelope]\nmax_tilt = 30\n").unwrap();
+        let text = Config::load(Some(&path), env(&[])).unwrap_err().to_string();
+        assert!(
+            text.contains("max_tilt") && text.contains("bad.toml"),
+            "{text}"
+        );
+        std::fs::write(&path, "[envelope]\nmax_tilt_deg = 95\n").unwrap();
+        let text = Config::load(Some(&path), env(&[])).unwrap_err().to_string();
+        assert!(
+            text.contains("envelope.max_tilt_deg = 95") && text.contains("5..=80"),
+            "{text}"
+        );
+        std::fs::write(&path, "connect = \"udp:localhost\"\n").unwrap();
+        let text = Config::load(Some(&path), env(&[])).unwrap_err().to_string();
+        assert!(text.contains("connect"), "{text}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_signing_key_readable_by_others_is_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("falcon-key-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key = dir.join("signing.key");
+        std::fs::write(&key, "ab".repeat(32)).unwrap();
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let mut config = Config::default();
+        config.link.signing_key_file = key.clone();
+        let text = config.validate().unwrap_err().to_string();
+        assert!(text.contains("chmod 600") && text.contains("644"), "{text}");
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        assert_eq!(config.signing_key().unwrap(), Some([0xab; 32]));
+        std::fs::write(&key, "short").unwrap();
+        assert!(
+            config
+                .signing_key()
+                .unwrap_err()
+                .to_string()
+                .contains("32 bytes")
+        );
+        config.link.signing_key_file = dir.join("missing.key");
+        assert!(
+            config
+                .validate()
+                .unwrap_err()
+                .to_string()
+                .contains("cannot read")
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
