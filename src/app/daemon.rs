@@ -274,12 +274,14 @@ pub(super) fn run_daemon(
                 abort.clone(),
                 move || {
                     if remaining.fetch_sub(1, Ordering::SeqCst) == 1 {
+                        tracing::info!("every model has trained; handing the vehicle back");
                         stop_tx.send_replace(true);
                     }
                 },
             ),
         ));
     }
+    let notifier = super::notify::Notifier::from_env();
     let flight = super::runtime()?.block_on(async {
         let (signal_stop, signal_abort) = (stop_tx.clone(), abort.clone());
         tokio::spawn(async move {
@@ -290,6 +292,8 @@ pub(super) fn run_daemon(
         });
         let link = crate::link::Link::open(config).await?;
         let mut session = Session::new(link, GRID_HZ);
+        notifier.watch(session.liveness());
+        notifier.ready(&format!("flying {address}: filling the replay"));
         let summary = collect(
             &mut session,
             &mut writer,
@@ -302,6 +306,7 @@ pub(super) fn run_daemon(
         .await?;
         anyhow::Ok(summary)
     });
+    notifier.status("vehicle handed back; finishing training and evaluating");
     // Whatever the flight did, the trainers stop and keep their checkpoints.
     if flight.is_err() {
         abort.store(true, Ordering::Relaxed);
@@ -345,6 +350,7 @@ pub(super) fn run_daemon(
         eval,
         wall_s: wall.elapsed().as_secs_f64(),
     };
+    notifier.stopping();
     super::report(&report, args.json, print_run);
     Ok(())
 }

@@ -102,6 +102,8 @@ pub struct Session {
     /// Record how long each telemetry batch took to turn into a setpoint on the wire.
     measure_turnaround: bool,
     turnarounds: Vec<Duration>,
+    /// Counts pumps: what a watchdog reads to know the loop is turning.
+    pumps: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl Session {
@@ -127,7 +129,13 @@ impl Session {
             epoch: Instant::now(),
             measure_turnaround: false,
             turnarounds: Vec::new(),
+            pumps: std::sync::Arc::default(),
         }
+    }
+
+    /// A counter that goes up with every pump of this session (for a watchdog).
+    pub fn liveness(&self) -> std::sync::Arc<std::sync::atomic::AtomicU64> {
+        self.pumps.clone()
     }
 
     pub fn status(&self) -> Option<&VehicleStatus> {
@@ -234,6 +242,8 @@ impl Session {
     /// # Errors
     /// [`SessionError::Link`] if the link failed.
     pub async fn pump(&mut self) -> Result<(), SessionError> {
+        self.pumps
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let frames = self.link.recv(PUMP_WAIT, self.now()).await?;
         let received_at = std::time::Instant::now();
         for frame in &frames {
