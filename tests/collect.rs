@@ -1,6 +1,8 @@
 //! Collection on the built-in SITL: chirps across trims into the replay, the supervisor's
 //! fallback on a tipping gust, both autopilot flavours, and a SIGKILL in the middle.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -217,31 +219,10 @@ async fn a_tipping_gust_hands_the_vehicle_back_and_collection_resumes() {
 
 #[test]
 fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt() {
-    use std::io::BufRead;
-    use std::process::{Command, Stdio};
+    use std::process::Command;
     let dir = temp_dir("kill");
     let bin = env!("CARGO_BIN_EXE_falcon-companion");
-    let mut sim = Command::new(bin)
-        .args(["sim", "--listen", "udpin:127.0.0.1:0", "--speed", "4"])
-        .env("FALCON_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(sim.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let port = line
-        .split("listening on ")
-        .nth(1)
-        .unwrap()
-        .split_whitespace()
-        .next()
-        .unwrap()
-        .rsplit(':')
-        .next()
-        .unwrap()
-        .to_owned();
+    let (mut sim, port) = common::spawn_sim_process("4");
     let mut daemon = Command::new(bin)
         .args([
             "--connect",

@@ -1,6 +1,8 @@
 //! The world models from the command line: `run` (the paper's pipeline) in-process and
 //! over UDP, `train` with checkpoints and resume, `eval` with the paper's tables.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -179,27 +181,8 @@ fn eval_without_a_checkpoint_and_train_without_data_are_bad_usage() {
 
 #[test]
 fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
-    use std::io::BufRead;
-    use std::process::Stdio;
     let dir = temp_dir("udp");
-    let bin = env!("CARGO_BIN_EXE_falcon-companion");
-    let mut sim = Command::new(bin)
-        .args(["sim", "--listen", "udpin:127.0.0.1:0", "--speed", "4"])
-        .env("FALCON_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(sim.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let port = line
-        .split("listening on ")
-        .nth(1)
-        .and_then(|rest| rest.split_whitespace().next())
-        .and_then(|shown| shown.rsplit(':').next())
-        .unwrap()
-        .to_owned();
+    let (mut sim, port) = common::spawn_sim_process("4");
     let address = format!("udpout:127.0.0.1:{port}");
     let output = falcon(
         &dir,

@@ -395,22 +395,27 @@ pub(super) fn run_collect(
         .map_err(|e| Failure::runtime(e.into()))
     })?;
     super::report(&summary, args.json, |summary| {
-        println!(
-            "collected {:.1} s: {} transitions ({} during chirps) in {} segments, {} chirps, {} interrupts -> {}",
-            summary.vehicle_time_s,
-            summary.transitions,
-            summary.chirp_transitions,
-            summary.segments,
-            summary.chirps,
-            summary.interrupts.len(),
-            summary.replay.display()
-        );
-        for interrupt in &summary.interrupts {
-            println!(
-                "  interrupt at t = {:.1} s: {}",
-                interrupt.time_s, interrupt.cause
-            );
-        }
+        print_summary("collected", summary)
     });
     Ok(())
+}
+
+/// The collection's line (and its interrupts) for people.
+pub(super) fn print_summary(verb: &str, summary: &CollectSummary) {
+    println!(
+        "{verb} {:.1} s: {} transitions ({} during chirps) in {} segments, {} chirps, {} interrupts -> {}",
+        summary.vehicle_time_s,
+        summary.transitions,
+        summary.chirp_transitions,
+        summary.segments,
+        summary.chirps,
+        summary.interrupts.len(),
+        summary.replay.display()
+    );
+    for interrupt in &summary.interrupts {
+        println!(
+            "  interrupt at t = {:.1} s: {}",
+            interrupt.time_s, interrupt.cause
+        );
+    }
 }

@@ -364,16 +364,7 @@ fn names(models: &[ModelKind]) -> String {
 }
 
 fn print_run(report: &RunReport) {
-    let c = &report.collect;
-    println!(
-        "flew {:.1} s: {} transitions ({} during chirps), {} chirps, {} interrupts -> {}",
-        c.vehicle_time_s,
-        c.transitions,
-        c.chirp_transitions,
-        c.chirps,
-        c.interrupts.len(),
-        c.replay.display()
-    );
+    super::collect::print_summary("flew", &report.collect);
     for summary in &report.training {
         print_summary(summary);
     }

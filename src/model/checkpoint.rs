@@ -271,17 +271,13 @@ mod tests {
 
     fn trained(kind: ModelKind) -> (Trainer, crate::replay::ReplayBuffer) {
         let buffer = synthetic_buffer(300);
-        let model = ModelConfig {
-            hidden: 16,
-            history: 4,
-            ..ModelConfig::new(kind)
-        };
+        let (model, train) = crate::model::train::tests::small(kind);
         let train = TrainConfig {
             updates: 3,
             batch: 4,
             horizon: 6,
             horizon_start: 6,
-            ..TrainConfig::default()
+            ..train
         };
         let mut trainer = Trainer::new(model, train, Scaling::from_normaliser(buffer.normaliser()));
         while !trainer.done() {

@@ -325,7 +325,7 @@ pub fn weights_finite(model: &WorldModel) -> bool {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::bench::train::synthetic_buffer;
     use crate::model::ModelKind;
