@@ -303,3 +303,38 @@ fn a_bad_config_stops_start_up_naming_the_key() {
     assert!(String::from_utf8_lossy(&output.stderr).contains("run.updates"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn check_params_names_what_differs_from_the_firmware_file() {
+    let output = falcon(&[
+        "check",
+        "--params",
+        "firmware-params/px4-companion.params",
+        "--json",
+    ]);
+    let json: serde_json::Value = serde_json::from_str(stdout(&output).trim())
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&output.stderr)));
+    let differing: Vec<&str> = json["param_differences"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["name"].as_str().unwrap())
+        .collect();
+    // The SITL's TELEM2 is as a vehicle leaves the factory; its failsafes are already right.
+    assert_eq!(
+        differing,
+        [
+            "MAV_1_CONFIG",
+            "MAV_1_MODE",
+            "MAV_1_FORWARD",
+            "SER_TEL2_BAUD"
+        ]
+    );
+    let baud = &json["param_differences"][3];
+    assert_eq!(baud["vehicle"], 57600.0);
+    assert_eq!(baud["file"], 921600.0);
+    assert!(baud["why"].as_str().unwrap().contains("921600"));
+    let output = falcon(&["check", "--params", "Cargo.toml"]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("not a parameter file"));
+}

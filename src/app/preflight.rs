@@ -12,6 +12,10 @@ pub struct CheckArgs {
     /// Seconds to wait for the autopilot's first heartbeat.
     #[arg(long, default_value_t = 10.0)]
     pub timeout: f64,
+    /// Compare the vehicle's parameters with this file (firmware-params/*.params for PX4,
+    /// *.parm for ArduPilot) and say what differs.
+    #[arg(long, value_name = "FILE")]
+    pub params: Option<PathBuf>,
     /// Print one JSON object on stdout instead of the report.
     #[arg(long)]
     pub json: bool,
@@ -28,6 +32,12 @@ pub(super) fn run_check(
             "--timeout must be above zero seconds"
         )));
     }
+    let param_file = args
+        .params
+        .as_deref()
+        .map(crate::autopilot::param_file::read)
+        .transpose()
+        .map_err(|e| Failure::usage(e.into()))?;
     let config = link_config(address, data_dir, settings)?;
     let report = runtime()?.block_on(async {
         let link = Link::open(config)
@@ -38,6 +48,7 @@ pub(super) fn run_check(
             &mut session,
             GRID_HZ,
             std::time::Duration::from_secs_f64(args.timeout),
+            param_file.as_ref(),
         )
         .await
         .map_err(|e| Failure::runtime(e.into()))

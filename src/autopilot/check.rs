@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
+use super::param_file::ParamFile;
 use super::session::{Session, SessionError, TELEMETRY_HZ};
 use super::{Flavour, VehicleStatus};
 use crate::telemetry::Source;
@@ -39,7 +40,49 @@ pub struct CheckReport {
     pub message_rates_hz: BTreeMap<&'static str, f64>,
     pub params: BTreeMap<&'static str, f64>,
     pub findings: Vec<Finding>,
+    /// Where the vehicle differs from the parameter file given (`check --params`).
+    pub param_differences: Vec<ParamDifference>,
     pub ready: bool,
+}
+
+/// One parameter that is not what the file says.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ParamDifference {
+    pub name: String,
+    /// None when the vehicle does not have it.
+    pub vehicle: Option<f64>,
+    pub file: f64,
+    /// The file's comment: why the value matters.
+    pub why: String,
+}
+
+/// Reads every parameter `file` names and lists those that differ from it.
+async fn compare(
+    session: &mut Session,
+    flavour: Flavour,
+    file: &ParamFile,
+) -> Result<Vec<ParamDifference>, SessionError> {
+    let mut out = Vec::new();
+    for p in &file.params {
+        let vehicle = match session.read_param(&p.name).await {
+            Ok(wire) if p.integer && flavour == Flavour::Px4 => {
+                Some(f64::from(wire.to_bits() as i32))
+            }
+            Ok(wire) => Some(f64::from(wire)),
+            Err(SessionError::ParamUnavailable(_)) => None,
+            Err(error) => return Err(error),
+        };
+        let same = vehicle.is_some_and(|v| (v - p.value).abs() <= 1e-4 * p.value.abs().max(1.0));
+        if !same {
+            out.push(ParamDifference {
+                name: p.name.clone(),
+                vehicle,
+                file: p.value,
+                why: p.why.clone(),
+            });
+        }
+    }
+    Ok(out)
 }
 
 /// The parameters `check` reads, per flavour.
@@ -134,6 +177,7 @@ pub async fn check(
     session: &mut Session,
     grid_hz: f64,
     identify_timeout: std::time::Duration,
+    param_file: Option<&ParamFile>,
 ) -> Result<CheckReport, SessionError> {
     let status: VehicleStatus = session.identify(identify_timeout).await?;
     let mut findings_before = Vec::new();
@@ -166,6 +210,32 @@ pub async fn check(
     .collect();
     let mut all = findings_before;
     all.extend(findings(status.flavour, &params, &rates, grid_hz));
+    let mut param_differences = Vec::new();
+    if let Some(file) = param_file {
+        if file.flavour != status.flavour {
+            all.push(Finding {
+                severity: Severity::Error,
+                text: format!(
+                    "the parameter file is for {:?} but the vehicle is {:?}",
+                    file.flavour, status.flavour
+                ),
+            });
+        } else {
+            param_differences = compare(session, status.flavour, file).await?;
+            for d in &param_differences {
+                let vehicle = d
+                    .vehicle
+                    .map_or_else(|| "missing".to_owned(), |v| v.to_string());
+                all.push(Finding {
+                    severity: Severity::Warning,
+                    text: format!(
+                        "{} is {vehicle}, the file says {}: {}",
+                        d.name, d.file, d.why
+                    ),
+                });
+            }
+        }
+    }
     let status = *session.status().unwrap_or(&status);
     Ok(CheckReport {
         autopilot: status.flavour,
@@ -177,6 +247,7 @@ pub async fn check(
         params,
         ready: all.iter().all(|f| f.severity != Severity::Error),
         findings: all,
+        param_differences,
     })
 }
 

@@ -7,6 +7,7 @@
 pub mod check;
 mod command;
 mod modes;
+pub mod param_file;
 pub mod session;
 
 pub use command::{CommandError, CommandTracker, Outcome};

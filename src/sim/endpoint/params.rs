@@ -46,6 +46,12 @@ const PX4: &[Param] = &[
     real("MPC_LAND_SPEED", 0.7, 0.6, 5.0),
     real("MPC_THR_HOVER", 0.5, 0.1, 0.8),
     int("MAV_SYS_ID", 1.0, 1.0, 250.0),
+    // TELEM2 as a vehicle leaves the factory: no MAVLink on it yet.
+    int("MAV_1_CONFIG", 0.0, 0.0, 1000.0),
+    int("MAV_1_MODE", 0.0, 0.0, 13.0),
+    int("MAV_1_RATE", 0.0, 0.0, 1e7),
+    int("MAV_1_FORWARD", 0.0, 0.0, 1.0),
+    int("SER_TEL2_BAUD", 57_600.0, 0.0, 3e6),
 ];
 
 /// ArduCopter's parameters (speeds in cm/s, as ArduCopter keeps them).
@@ -58,6 +64,11 @@ const ARDUPILOT: &[Param] = &[
     real("DISARM_DELAY", 10.0, 0.0, 127.0),
     real("MOT_THST_HOVER", 0.5, 0.125, 0.6875),
     int("SYSID_THISMAV", 1.0, 1.0, 255.0),
+    // SERIAL2 (TELEM2) with ArduCopter's defaults.
+    int("SERIAL2_PROTOCOL", 2.0, -1.0, 50.0),
+    int("SERIAL2_BAUD", 57.0, 1.0, 2000.0),
+    int("SR2_EXTRA1", 4.0, 0.0, 400.0),
+    int("SR2_POSITION", 2.0, 0.0, 400.0),
 ];
 
 /// Why a PARAM_SET was not applied.
