@@ -56,8 +56,9 @@ impl Loaded {
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
-    #[error("cannot read or write the replay {path}: {source}")]
-    Io { path: PathBuf, source: io::Error },
+    // The io error is in the message, not chained as a source: `{:#}` would print it twice.
+    #[error("cannot read or write the replay {path}: {cause}")]
+    Io { path: PathBuf, cause: io::Error },
     #[error(
         "{path} is not a falcon-companion replay file (its first bytes are not {magic:?}); point --data-dir at the daemon's data directory"
     )]
@@ -129,7 +130,7 @@ fn record(kind: u8, payload: &[u8]) -> Vec<u8> {
 pub fn load(path: &Path) -> Result<Loaded, StoreError> {
     let io_error = |source| StoreError::Io {
         path: path.to_owned(),
-        source,
+        cause: source,
     };
     let mut bytes = Vec::new();
     File::open(path)
@@ -202,7 +203,7 @@ impl ReplayWriter {
     pub fn open(path: &Path) -> Result<(Self, Loaded), StoreError> {
         let io_error = |source| StoreError::Io {
             path: path.to_owned(),
-            source,
+            cause: source,
         };
         let loaded = if path.exists() && std::fs::metadata(path).map_err(io_error)?.len() > 0 {
             load(path)?
@@ -239,7 +240,7 @@ impl ReplayWriter {
     fn write(&mut self, bytes: &[u8]) -> Result<(), StoreError> {
         self.out.write_all(bytes).map_err(|source| StoreError::Io {
             path: self.path.clone(),
-            source,
+            cause: source,
         })?;
         if self.last_flush.elapsed() >= FLUSH_EVERY {
             self.flush()?;
@@ -269,7 +270,7 @@ impl ReplayWriter {
         self.last_flush = Instant::now();
         self.out.flush().map_err(|source| StoreError::Io {
             path: self.path.clone(),
-            source,
+            cause: source,
         })
     }
 }

@@ -26,11 +26,9 @@ pub struct ImportReport {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ImportError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The io error is in the message, not chained as a source: `{:#}` would print it twice.
+    #[error("cannot read {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{path}: {reason}")]
     Format { path: String, reason: String },
     #[error("{0} has no extension this importer knows: use a .tlog or a .ulg file")]
@@ -117,7 +115,7 @@ pub fn tlog(
 ) -> Result<(Vec<Transition>, ImportReport), ImportError> {
     let bytes = std::fs::read(path).map_err(|source| ImportError::Io {
         path: path.display().to_string(),
-        source,
+        cause: source,
     })?;
     // The 8-byte timestamps between frames are not frames: the decoder skips them (and
     // counts them as garbage); the vehicle's own clock comes from the messages.

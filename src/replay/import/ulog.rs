@@ -262,7 +262,7 @@ pub fn import(
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| ImportError::Io {
         path: name.clone(),
-        source,
+        cause: source,
     })?;
     if bytes.len() < 16 || bytes[..7] != MAGIC {
         return Err(ImportError::Format {
