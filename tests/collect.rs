@@ -6,7 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use falcon_companion::app::collect::{CollectOptions, CollectSummary, collect};
+use falcon_companion::app::collect::{CollectOptions, CollectSummary, Shared, collect};
 use falcon_companion::autopilot::Flavour;
 use falcon_companion::autopilot::session::Session;
 use falcon_companion::link::{Address, Decoder, Link, LinkConfig};
@@ -51,7 +51,7 @@ async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) 
         0,
         &replay,
         &options,
-        Vec::new(),
+        Shared::default(),
         &stop,
     )
     .await

@@ -112,7 +112,7 @@ fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
 
 #[tokio::test]
 async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
-    use falcon_companion::app::collect::{CollectOptions, collect};
+    use falcon_companion::app::collect::{CollectOptions, Shared, collect};
     use falcon_companion::autopilot::session::Session;
     use falcon_companion::link::{Address, Link, LinkConfig};
     use falcon_companion::replay::store::ReplayWriter;
@@ -133,7 +133,7 @@ async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
         0,
         &dir.join("replay.bin"),
         &options,
-        Vec::new(),
+        Shared::default(),
         &stop,
     )
     .await

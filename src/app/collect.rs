@@ -5,12 +5,15 @@
 //! sample becomes a transition in the replay.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::Sender;
 use std::time::Duration;
 
 use mavlink::dialects::common::MavSeverity;
 use nalgebra::{UnitQuaternion, Vector3};
 
+use super::gcs::{OwnParams, named_value};
 use crate::autopilot::session::{Session, SessionError};
 use crate::controller::schedule::{Phase, Schedule, Scheduler};
 use crate::controller::trim::{TrimGains, excite, hold_velocity};
@@ -30,9 +33,11 @@ pub struct CollectOptions {
     pub takeoff_m: f64,
     /// The model grid [Hz]. Default 20.
     pub grid_hz: f64,
-    /// With a lockstep SITL: after this many vehicle seconds of collection, fly at real
-    /// time (what `run` does once the replay is filled and training shares the CPU).
-    pub realtime_after_s: Option<f64>,
+    /// Seconds that fill the replay before training (`run`): announced to the ground
+    /// station when reached.
+    pub fill_s: Option<f64>,
+    /// With a lockstep SITL: fly at real time once filled (training shares the CPU).
+    pub realtime_after_fill: bool,
 }
 
 impl Default for CollectOptions {
@@ -43,7 +48,8 @@ impl Default for CollectOptions {
             limits: Limits::default(),
             takeoff_m: 5.0,
             grid_hz: 20.0,
-            realtime_after_s: None,
+            fill_s: None,
+            realtime_after_fill: false,
         }
     }
 }
@@ -70,6 +76,16 @@ pub struct CollectSummary {
     pub interrupts: Vec<crate::safety::supervisor::Interrupt>,
     pub vehicle_time_s: f64,
     pub replay: PathBuf,
+}
+
+/// What the flight loop shares with the rest of the daemon.
+#[derive(Debug, Default)]
+pub struct Shared {
+    /// Where else each stored transition goes (the trainers of `run`).
+    pub taps: Vec<Sender<Transition>>,
+    /// Figures to show in the ground station's graphs once a second, as NAMED_VALUE_FLOAT
+    /// (name at most 10 characters, value as `f64::to_bits`; NaN is not sent).
+    pub gauges: Vec<(&'static str, Arc<AtomicU64>)>,
 }
 
 /// Turns grid samples into transitions (each written once the next sample gives its dt).
@@ -157,7 +173,7 @@ pub async fn collect(
     first_segment: u32,
     replay: &Path,
     options: &CollectOptions,
-    taps: Vec<Sender<Transition>>,
+    shared: Shared,
     stop: &tokio::sync::watch::Receiver<bool>,
 ) -> Result<CollectSummary, CollectError> {
     session.identify(Duration::from_secs(10)).await?;
@@ -171,8 +187,8 @@ pub async fn collect(
     }
     session.keep_samples(true);
     session.take_samples();
-    let recorder = Recorder::new(options.grid_hz, first_segment, replay, taps);
-    let result = fly(session, writer, recorder, options, stop).await;
+    let recorder = Recorder::new(options.grid_hz, first_segment, replay, shared.taps);
+    let result = fly(session, writer, recorder, options, &shared.gauges, stop).await;
     if session.streaming() {
         // Whatever happened, the autopilot gets the vehicle back before we return.
         if let Err(error) = session.hand_back().await {
@@ -188,6 +204,7 @@ async fn fly(
     writer: &mut ReplayWriter,
     mut recorder: Recorder,
     options: &CollectOptions,
+    gauges: &[(&'static str, Arc<AtomicU64>)],
     stop: &tokio::sync::watch::Receiver<bool>,
 ) -> Result<CollectSummary, CollectError> {
     let first = *session.latest().ok_or(CollectError::NoTelemetry)?;
@@ -195,6 +212,10 @@ async fn fly(
     let yaw = first.state.euler_rad.z;
     let gains = TrimGains::default();
     let mut supervisor = Supervisor::new(options.limits, origin);
+    let mut schedule = options.schedule;
+    let mut params = OwnParams::new(&schedule, &options.limits);
+    let mut next_report_s = session.vehicle_time_s();
+    let mut filled = false;
     session.stream(supervisor.hold_origin(yaw));
     session.enter_offboard().await?;
     let start = session.vehicle_time_s();
@@ -209,16 +230,47 @@ async fn fly(
             break;
         }
         let elapsed = session.vehicle_time_s() - start;
-        if options
-            .realtime_after_s
-            .is_some_and(|after| elapsed >= after)
-        {
+        if options.realtime_after_fill && options.fill_s.is_some_and(|fill| elapsed >= fill) {
             // Lockstep SITL only (never a real vehicle): hold vehicle time to wall time.
             let (vehicle0, wall0) = *pace.get_or_insert((elapsed, std::time::Instant::now()));
             let due = wall0 + Duration::from_secs_f64(elapsed - vehicle0);
             tokio::time::sleep_until(due.into()).await;
         }
         session.pump().await?;
+        for (_, _, request) in session.take_ground_requests() {
+            let answer = params.answer(&request);
+            for reply in &answer.replies {
+                session.send_own(reply)?;
+            }
+            if let Some(why) = &answer.refused {
+                tracing::warn!("ground station: {why}");
+                session.announce(MavSeverity::MAV_SEVERITY_WARNING, why)?;
+            }
+            if answer.changed {
+                schedule = params.schedule(&options.schedule);
+                supervisor.set_limits(params.limits(&options.limits));
+                tracing::info!("ground station changed a parameter; the chirp and envelope follow");
+            }
+        }
+        if options.fill_s.is_some_and(|fill| elapsed >= fill) && !filled {
+            filled = true;
+            tracing::info!("replay filled; training while flying on");
+            session.announce(MavSeverity::MAV_SEVERITY_INFO, "replay filled, training")?;
+        }
+        let now = session.vehicle_time_s();
+        if now >= next_report_s {
+            next_report_s = now + 1.0;
+            let time_boot_ms = (now * 1e3) as u32;
+            let interrupts = supervisor.interrupts().len() as f64;
+            session.send_own(&named_value(time_boot_ms, "interrupts", interrupts))?;
+            for (name, bits) in gauges {
+                let value = f64::from_bits(bits.load(Ordering::Relaxed));
+                if value.is_finite() {
+                    session.send_own(&named_value(time_boot_ms, name, value))?;
+                }
+            }
+        }
+        params.set_engaged(supervisor.engaged());
         let source = match (supervisor.engaged(), scheduler.phase()) {
             (true, Phase::Chirp { .. }) => Source::Chirp,
             _ => Source::Autopilot,
@@ -273,7 +325,7 @@ async fn fly(
                 ..
             } => excite(
                 &gains,
-                &options.schedule.chirp,
+                &schedule.chirp,
                 &latest.state,
                 &trim_ned_m_s,
                 yaw,
@@ -388,7 +440,7 @@ pub(super) fn run_collect(
             first_segment,
             &replay,
             &options,
-            Vec::new(),
+            Shared::default(),
             &stop,
         )
         .await

@@ -13,11 +13,11 @@
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::time::Instant;
 
-use super::collect::{CollectOptions, CollectSummary, collect};
+use super::collect::{CollectOptions, CollectSummary, Shared, collect};
 use super::evaluate::{EvalReport, evaluate_checkpoint, print_report};
 use super::train::{TrainFailure, TrainSummary, print_summary, progress_reporter, train_loop};
 use super::{Failure, GRID_HZ};
@@ -28,6 +28,7 @@ use crate::model::train::{TrainConfig, Trainer};
 use crate::model::{ModelConfig, ModelKind, Scaling};
 use crate::replay::store::ReplayWriter;
 use crate::replay::{ReplayBuffer, Transition};
+use mavlink::dialects::common::MavSeverity;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -138,14 +139,21 @@ fn check_args(address: &Address, args: &Plan) -> Result<(), Failure> {
     Ok(())
 }
 
+/// A trainer thread's ends of the channels: transitions in, its loss out (for the ground
+/// station), and the flag that stops it.
+struct TrainerLink {
+    incoming: mpsc::Receiver<Transition>,
+    loss: Arc<AtomicU64>,
+    abort: Arc<AtomicBool>,
+}
+
 /// One trainer thread: waits for `fill_transitions`, then trains to the end.
 fn spawn_trainer(
     kind: ModelKind,
     args: &Plan,
     data_dir: PathBuf,
     fill_transitions: usize,
-    incoming: mpsc::Receiver<Transition>,
-    abort: Arc<AtomicBool>,
+    link: TrainerLink,
     on_done: impl FnOnce() + Send + 'static,
 ) -> std::thread::JoinHandle<Result<TrainSummary, TrainFailure>> {
     let model = ModelConfig {
@@ -161,15 +169,7 @@ fn spawn_trainer(
     std::thread::Builder::new()
         .name(format!("train-{kind}"))
         .spawn(move || {
-            let result = train_after_fill(
-                model,
-                train,
-                &data_dir,
-                every,
-                fill_transitions,
-                &incoming,
-                &abort,
-            );
+            let result = train_after_fill(model, train, &data_dir, every, fill_transitions, &link);
             on_done();
             result
         })
@@ -183,9 +183,13 @@ fn train_after_fill(
     data_dir: &std::path::Path,
     every: u64,
     fill_transitions: usize,
-    incoming: &mpsc::Receiver<Transition>,
-    abort: &AtomicBool,
+    link: &TrainerLink,
 ) -> Result<TrainSummary, TrainFailure> {
+    let TrainerLink {
+        incoming,
+        loss,
+        abort,
+    } = link;
     let kind = model.kind;
     let mut buffer = ReplayBuffer::new(1 << 16);
     while buffer.len() < fill_transitions && !abort.load(Ordering::Relaxed) {
@@ -201,7 +205,7 @@ fn train_after_fill(
     let scaling = Scaling::from_normaliser(buffer.normaliser());
     let mut trainer = Trainer::new(model, train, scaling);
     // Two trainers share the terminal: log lines, not bars.
-    let progress = progress_reporter(trainer.config.updates, false);
+    let mut progress = progress_reporter(trainer.config.updates, false);
     train_loop(
         &mut trainer,
         &mut buffer,
@@ -209,7 +213,14 @@ fn train_after_fill(
         every,
         Some(incoming),
         abort,
-        progress,
+        |t: &Trainer| {
+            // The flight loop shows it to the ground station.
+            loss.store(
+                t.last_loss().unwrap_or(f64::NAN).to_bits(),
+                Ordering::Relaxed,
+            );
+            progress(t);
+        },
     )
 }
 
@@ -249,7 +260,8 @@ pub(super) fn run_daemon(
         duration_s: f64::INFINITY,
         schedule: settings.schedule(args.seed),
         limits: settings.limits(),
-        realtime_after_s: (address == Address::Sim && args.speed.is_none()).then_some(args.fill),
+        fill_s: Some(args.fill),
+        realtime_after_fill: address == Address::Sim && args.speed.is_none(),
         ..CollectOptions::default()
     };
     let fill_transitions = (args.fill * GRID_HZ * 0.95) as usize;
@@ -257,11 +269,13 @@ pub(super) fn run_daemon(
     let (stop_tx, stop) = tokio::sync::watch::channel(false);
     let stop_tx = Arc::new(stop_tx);
     let remaining = Arc::new(AtomicUsize::new(args.models.len()));
-    let mut taps = Vec::new();
+    let mut shared = Shared::default();
     let mut trainers = Vec::new();
     for &kind in &args.models {
         let (tx, rx) = mpsc::channel();
-        taps.push(tx);
+        shared.taps.push(tx);
+        let loss = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
+        shared.gauges.push((loss_gauge(kind), loss.clone()));
         let (stop_tx, remaining) = (stop_tx.clone(), remaining.clone());
         trainers.push((
             kind,
@@ -270,8 +284,11 @@ pub(super) fn run_daemon(
                 args,
                 data_dir.clone(),
                 fill_transitions,
-                rx,
-                abort.clone(),
+                TrainerLink {
+                    incoming: rx,
+                    loss,
+                    abort: abort.clone(),
+                },
                 move || {
                     if remaining.fetch_sub(1, Ordering::SeqCst) == 1 {
                         tracing::info!("every model has trained; handing the vehicle back");
@@ -290,60 +307,53 @@ pub(super) fn run_daemon(
             signal_abort.store(true, Ordering::Relaxed);
             signal_stop.send_replace(true);
         });
-        let link = crate::link::Link::open(config).await?;
+        let link = crate::link::Link::open(config)
+            .await
+            .map_err(|e| Failure::runtime(e.into()))?;
         let mut session = Session::new(link, GRID_HZ);
         notifier.watch(session.liveness());
         notifier.ready(&format!("flying {address}: filling the replay"));
-        let summary = collect(
+        let flown = collect(
             &mut session,
             &mut writer,
             first_segment,
             &replay,
             &options,
-            taps,
+            shared,
             &stop,
         )
-        .await?;
-        anyhow::Ok(summary)
-    });
-    notifier.status("vehicle handed back; finishing training and evaluating");
-    // Whatever the flight did, the trainers stop and keep their checkpoints.
-    if flight.is_err() {
-        abort.store(true, Ordering::Relaxed);
-    }
-    let mut training = Vec::new();
-    let mut failures = Vec::new();
-    for (kind, handle) in trainers {
-        match handle.join() {
-            Ok(Ok(summary)) => training.push(summary),
-            Ok(Err(error)) => failures.push(format!("{kind}: {error}")),
-            Err(_) => failures.push(format!("{kind}: the training thread panicked")),
+        .await;
+        notifier.status("vehicle handed back; finishing training and evaluating");
+        // Whatever the flight did, the trainers stop and keep their checkpoints.
+        if flown.is_err() {
+            abort.store(true, Ordering::Relaxed);
         }
-    }
-    let collect = flight.map_err(Failure::runtime)?;
-    if !failures.is_empty() {
-        let hint = if failures.iter().any(|f| f.contains("contiguous")) {
-            " (interrupts cut the replay short: see `replay info`)"
-        } else {
-            ""
-        };
-        return Err(Failure::runtime(anyhow::anyhow!(
-            "training failed: {}{hint}",
-            failures.join("; ")
-        )));
-    }
-    let ood = args.ood.clone();
-    let evaluate_ood = ood.is_some() || address == Address::Sim;
-    let mut eval = Vec::new();
-    for summary in &training {
-        let Some(dir) = &summary.checkpoint else {
-            continue;
-        };
-        let report =
-            evaluate_checkpoint(dir, &data_dir, ood.as_deref(), 64, args.seed, evaluate_ood)
-                .map_err(Failure::runtime)?;
-        eval.push(report);
-    }
+        let mut training = Vec::new();
+        let mut failures = Vec::new();
+        for (kind, handle) in trainers {
+            match handle.join() {
+                Ok(Ok(summary)) => training.push(summary),
+                Ok(Err(error)) => failures.push(format!("{kind}: {error}")),
+                Err(_) => failures.push(format!("{kind}: the training thread panicked")),
+            }
+        }
+        let collected = flown.map_err(|e| Failure::runtime(e.into()))?;
+        if !failures.is_empty() {
+            let hint = if failures.iter().any(|f| f.contains("contiguous")) {
+                " (interrupts cut the replay short: see `replay info`)"
+            } else {
+                ""
+            };
+            return Err(Failure::runtime(anyhow::anyhow!(
+                "training failed: {}{hint}",
+                failures.join("; ")
+            )));
+        }
+        let eval = evaluate_all(&training, &data_dir, args, address == Address::Sim)?;
+        report_to_ground(&mut session, &eval).await;
+        Ok((collected, training, eval))
+    });
+    let (collect, training, eval) = flight?;
     let report = RunReport {
         collect,
         training,
@@ -353,6 +363,68 @@ pub(super) fn run_daemon(
     notifier.stopping();
     super::report(&report, args.json, print_run);
     Ok(())
+}
+
+/// The NAMED_VALUE_FLOAT name of a model's training loss (10 characters at most).
+fn loss_gauge(kind: ModelKind) -> &'static str {
+    match kind {
+        ModelKind::Physics => "loss_phys",
+        ModelKind::Rnn => "loss_rnn",
+    }
+}
+
+/// Both tables for every trained checkpoint.
+fn evaluate_all(
+    training: &[TrainSummary],
+    data_dir: &std::path::Path,
+    args: &Plan,
+    built_in: bool,
+) -> Result<Vec<EvalReport>, Failure> {
+    let with_ood = args.ood.is_some() || built_in;
+    training
+        .iter()
+        .filter_map(|summary| summary.checkpoint.as_ref())
+        .map(|dir| {
+            evaluate_checkpoint(dir, data_dir, args.ood.as_deref(), 64, args.seed, with_ood)
+                .map_err(Failure::runtime)
+        })
+        .collect()
+}
+
+/// The models' in-distribution RMSE to the ground station, as NAMED_VALUE_FLOAT (for its
+/// graphs) and one STATUSTEXT each; a second of pumping lets them go out.
+async fn report_to_ground(session: &mut Session, eval: &[EvalReport]) {
+    let time_boot_ms = (session.vehicle_time_s() * 1e3) as u32;
+    for report in eval {
+        let prefix = match report.model {
+            ModelKind::Physics => "phys",
+            ModelKind::Rnn => "rnn",
+        };
+        let [position, velocity, attitude, rates] = report.id.overall();
+        let mut sent = Ok(());
+        for (what, value) in [
+            ("pos", position),
+            ("vel", velocity),
+            ("att", attitude),
+            ("rate", rates),
+        ] {
+            sent = sent.and(session.send_own(&super::gcs::named_value(
+                time_boot_ms,
+                &format!("{prefix}_{what}"),
+                value,
+            )));
+        }
+        let text = format!(
+            "{} RMSE pos {position:.2} vel {velocity:.2} att {attitude:.3}",
+            report.model
+        );
+        if let Err(error) = sent.and(session.announce(MavSeverity::MAV_SEVERITY_INFO, &text)) {
+            tracing::warn!(%error, "could not tell the ground station the model RMSE");
+        }
+    }
+    if let Err(error) = session.run_for(1.0).await {
+        tracing::debug!(%error, "the link ended before the report went out");
+    }
 }
 
 fn names(models: &[ModelKind]) -> String {

@@ -11,6 +11,7 @@ pub mod collect;
 mod daemon;
 mod demo;
 pub mod evaluate;
+mod gcs;
 pub mod notify;
 mod preflight;
 mod replay;

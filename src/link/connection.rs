@@ -208,6 +208,11 @@ impl Link {
         self.transport.local_addr()
     }
 
+    /// The (system, component) ids we send as.
+    pub fn own_ids(&self) -> (u8, u8) {
+        (self.config.system_id, self.config.component_id)
+    }
+
     /// Sets the system id we send as (once the autopilot's is known).
     pub fn set_system_id(&mut self, system_id: u8) {
         self.config.system_id = system_id;

@@ -123,6 +123,11 @@ impl Supervisor {
         self.engaged
     }
 
+    /// New limits (a ground station retuned the envelope); the next check uses them.
+    pub fn set_limits(&mut self, limits: Limits) {
+        self.limits = limits;
+    }
+
     pub fn interrupts(&self) -> &[Interrupt] {
         &self.interrupts
     }

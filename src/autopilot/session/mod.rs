@@ -102,6 +102,8 @@ pub struct Session {
     /// Record how long each telemetry batch took to turn into a setpoint on the wire.
     measure_turnaround: bool,
     turnarounds: Vec<Duration>,
+    /// A ground station's parameter requests to us, waiting for the app.
+    ground_requests: Vec<(u8, u8, MavMessage)>,
     /// Counts pumps: what a watchdog reads to know the loop is turning.
     pumps: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
@@ -130,7 +132,37 @@ impl Session {
             measure_turnaround: false,
             turnarounds: Vec::new(),
             pumps: std::sync::Arc::default(),
+            ground_requests: Vec::new(),
         }
+    }
+
+    /// Whether `message` from (`system_id`, `component_id`) asks this daemon something: a
+    /// ground station's parameter request to our component (or to every component), not
+    /// our own frame heard back.
+    fn addressed_to_us(&self, system_id: u8, component_id: u8, message: &MavMessage) -> bool {
+        use mavlink::Message;
+        let (own_system, own_component) = self.link.own_ids();
+        if (system_id, component_id) == (own_system, own_component) {
+            return false;
+        }
+        let system = message.target_system_id().unwrap_or(0);
+        let component = message.target_component_id().unwrap_or(0);
+        (system == own_system || system == 0) && (component == own_component || component == 0)
+    }
+
+    /// Parameter requests from a ground station to this daemon since the last call, with
+    /// who sent them.
+    pub fn take_ground_requests(&mut self) -> Vec<(u8, u8, MavMessage)> {
+        std::mem::take(&mut self.ground_requests)
+    }
+
+    /// Sends `message` as this daemon's component (the ground station's answers, reports).
+    ///
+    /// # Errors
+    /// [`SessionError::Link`] if the link refuses it.
+    pub fn send_own(&mut self, message: &MavMessage) -> Result<(), SessionError> {
+        self.link.send(message)?;
+        Ok(())
     }
 
     /// A counter that goes up with every pump of this session (for a watchdog).
@@ -296,6 +328,14 @@ impl Session {
                     }
                     _ => {}
                 }
+            }
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_)
+                if self.addressed_to_us(system_id, component_id, message) =>
+            {
+                self.ground_requests
+                    .push((system_id, component_id, message.clone()));
             }
             _ if !from_target => {}
             MavMessage::COMMAND_ACK(ack) => {

@@ -61,6 +61,8 @@ pub struct ServeSummary {
     pub frames_in: u64,
     pub frames_out: u64,
     pub dropped_by_fault: u64,
+    /// Frames passed on between peers (a companion's STATUSTEXT to a ground station).
+    pub frames_forwarded: u64,
     pub decode: DecodeStats,
 }
 
@@ -109,7 +111,9 @@ pub async fn serve(
         source,
     };
     let mut loss_rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let mut decoder = Decoder::new(options.record.is_some());
+    // Forwarding needs each frame's bytes as they came.
+    let forwarding = matches!(options.pacing, Pacing::RealTime { .. });
+    let mut decoder = Decoder::new(options.record.is_some() || forwarding);
 
     let mut reported_errors = 0;
     let mut inbound: VecDeque<Delayed> = VecDeque::new();
@@ -151,6 +155,14 @@ pub async fn serve(
                     tlog.record(&frame.raw).map_err(|e| tlog_error(path, e))?;
                 }
                 handle_frame(&mut sitl, &frame);
+                if forwarding && forwarded(&frame, sitl.config().system_id) {
+                    summary.frames_forwarded += 1;
+                    outbound.push_back(Delayed {
+                        due_s: sitl.time_s() + latency_s,
+                        bytes: frame.raw.clone(),
+                        datagram: true,
+                    });
+                }
             }
             if delayed.datagram {
                 decoder.clear_partial();
@@ -240,6 +252,20 @@ pub async fn serve(
 fn decode_errors(stats: &DecodeStats) -> u64 {
     stats.bad_crc + stats.unknown_message + stats.malformed
 }
+
+/// Whether a frame from one peer goes on to the others, as PX4 forwards between its
+/// MAVLink links (MAV_x_FORWARD) and ArduPilot between its serial ports: everything except
+/// what is addressed to the autopilot alone. The UDP server sends to every peer, so the
+/// sender hears its own frame back; the daemon ignores frames with its own ids.
+fn forwarded(frame: &Frame, own_system: u8) -> bool {
+    use mavlink::Message;
+    let to_us = frame.message.target_system_id() == Some(own_system)
+        && frame.message.target_component_id() == Some(AUTOPILOT_COMPONENT);
+    !to_us
+}
+
+/// The autopilot's component id (MAV_COMP_ID_AUTOPILOT1).
+const AUTOPILOT_COMPONENT: u8 = 1;
 
 fn handle_frame(sitl: &mut Sitl, frame: &Frame) {
     tracing::trace!(target: "sitl", message = mavlink::Message::message_name(&frame.message), sysid = frame.header.system_id, "received");

@@ -1,0 +1,241 @@
+//! The daemon's face to a ground station, through the autopilot's MAVLink forwarding: its
+//! own parameters over the PARAM protocol, so an operator can read and steer it from
+//! QGroundControl or MAVProxy (`param show FC_*` with the companion as the target), and
+//! its figures as NAMED_VALUE_FLOAT for their graphs. Pure: requests in, messages out.
+
+use mavlink::dialects::common::{
+    MavMessage, MavParamType, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA,
+};
+
+use crate::controller::schedule::Schedule;
+use crate::safety::Limits;
+
+/// One parameter: its range, and whether a ground station may set it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Def {
+    name: &'static str,
+    min: f32,
+    max: f32,
+    writable: bool,
+}
+
+const fn def(name: &'static str, min: f32, max: f32) -> Def {
+    Def {
+        name,
+        min,
+        max,
+        writable: true,
+    }
+}
+
+/// The ranges are the configuration file's (`deploy/config.toml`).
+const DEFS: [Def; 10] = [
+    // 1 while the supervisor lets the excitation fly, 0 while the autopilot has it.
+    Def {
+        name: "FC_ENGAGED",
+        min: 0.0,
+        max: 1.0,
+        writable: false,
+    },
+    def("FC_CHIRP_P", 0.0, 180.0),
+    def("FC_CHIRP_Q", 0.0, 180.0),
+    def("FC_CHIRP_R", 0.0, 180.0),
+    def("FC_MAX_TILT", 5.0, 80.0),
+    def("FC_MAX_RATE", 10.0, 720.0),
+    def("FC_MIN_HGT", 0.5, 120.0),
+    def("FC_MAX_HGT", 1.0, 120.0),
+    def("FC_MAX_DIST", 1.0, 500.0),
+    def("FC_MAX_SPEED", 0.5, 30.0),
+];
+
+/// The daemon's parameters (angles in degrees, as people tune them).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OwnParams {
+    values: [f32; DEFS.len()],
+}
+
+/// What a request asks of the flight.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Answer {
+    /// PARAM_VALUE messages to send back.
+    pub replies: Vec<MavMessage>,
+    /// Why a PARAM_SET was refused (for a STATUSTEXT).
+    pub refused: Option<String>,
+    /// A value changed: the schedule and limits should be read again.
+    pub changed: bool,
+}
+
+impl OwnParams {
+    pub fn new(schedule: &Schedule, limits: &Limits) -> Self {
+        let a = schedule
+            .chirp
+            .amplitude_rad_s
+            .map(|v| v.to_degrees() as f32);
+        Self {
+            values: [
+                1.0,
+                a[0],
+                a[1],
+                a[2],
+                limits.max_tilt_rad.to_degrees() as f32,
+                limits.envelope.max_rate_rad_s.to_degrees() as f32,
+                limits.min_height_m as f32,
+                limits.max_height_m as f32,
+                limits.max_distance_m as f32,
+                limits.max_speed_m_s as f32,
+            ],
+        }
+    }
+
+    fn index(name: &str) -> Option<usize> {
+        DEFS.iter().position(|d| d.name == name)
+    }
+
+    pub fn set_engaged(&mut self, engaged: bool) {
+        self.values[0] = f32::from(u8::from(engaged));
+    }
+
+    fn value_message(&self, index: usize) -> MavMessage {
+        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: self.values[index],
+            param_count: DEFS.len() as u16,
+            param_index: index as u16,
+            param_id: DEFS[index].name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })
+    }
+
+    /// Answers a PARAM_REQUEST_LIST, PARAM_REQUEST_READ or PARAM_SET.
+    pub fn answer(&mut self, request: &MavMessage) -> Answer {
+        let mut answer = Answer::default();
+        match request {
+            MavMessage::PARAM_REQUEST_LIST(_) => {
+                answer.replies = (0..DEFS.len()).map(|i| self.value_message(i)).collect();
+            }
+            MavMessage::PARAM_REQUEST_READ(read) => {
+                let name = read.param_id.to_str().unwrap_or_default();
+                let index = if read.param_index >= 0 {
+                    Some(read.param_index as usize).filter(|&i| i < DEFS.len())
+                } else {
+                    Self::index(name)
+                };
+                answer.replies.extend(index.map(|i| self.value_message(i)));
+            }
+            MavMessage::PARAM_SET(set) => {
+                let name = set.param_id.to_str().unwrap_or_default().to_owned();
+                let Some(index) = Self::index(&name) else {
+                    return answer;
+                };
+                let d = DEFS[index];
+                let value = set.param_value;
+                let other_height_ok = match d.name {
+                    "FC_MIN_HGT" => value < self.values[7],
+                    "FC_MAX_HGT" => value > self.values[6],
+                    _ => true,
+                };
+                if !d.writable {
+                    answer.refused = Some(format!("{name} is read-only"));
+                } else if !(value.is_finite()
+                    && (d.min..=d.max).contains(&value)
+                    && other_height_ok)
+                {
+                    answer.refused = Some(format!("{name} {value} refused: {}..{}", d.min, d.max));
+                } else {
+                    answer.changed = self.values[index] != value;
+                    self.values[index] = value;
+                }
+                // The echo carries the value in force, so a refused set shows the old one.
+                answer.replies.push(self.value_message(index));
+            }
+            _ => {}
+        }
+        answer
+    }
+
+    /// `schedule` with the chirp amplitudes set here.
+    pub fn schedule(&self, schedule: &Schedule) -> Schedule {
+        let mut out = *schedule;
+        out.chirp.amplitude_rad_s =
+            [self.values[1], self.values[2], self.values[3]].map(|v| f64::from(v).to_radians());
+        out
+    }
+
+    /// `limits` with the envelope set here.
+    pub fn limits(&self, limits: &Limits) -> Limits {
+        let v = |i: usize| f64::from(self.values[i]);
+        let mut out = *limits;
+        out.max_tilt_rad = v(4).to_radians();
+        out.envelope.max_rate_rad_s = v(5).to_radians();
+        out.min_height_m = v(6);
+        out.max_height_m = v(7);
+        out.max_distance_m = v(8);
+        out.max_speed_m_s = v(9);
+        out
+    }
+}
+
+/// A figure for the ground station's graphs (`name` at most 10 characters).
+pub fn named_value(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
+    MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+        time_boot_ms,
+        name: name.chars().take(10).collect::<String>().as_str().into(),
+        value: value as f32,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA};
+
+    fn set(name: &str, value: f32) -> MavMessage {
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 191,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })
+    }
+
+    #[test]
+    fn a_set_in_range_changes_the_limits_and_one_out_of_range_is_refused() {
+        let (schedule, limits) = (Schedule::default(), Limits::default());
+        let mut params = OwnParams::new(&schedule, &limits);
+        let list = params.answer(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 191,
+        }));
+        assert_eq!(list.replies.len(), DEFS.len());
+
+        let ok = params.answer(&set("FC_MAX_TILT", 25.0));
+        assert!(ok.changed && ok.refused.is_none());
+        assert!((params.limits(&limits).max_tilt_rad - 25f64.to_radians()).abs() < 1e-6);
+
+        let refused = params.answer(&set("FC_MAX_TILT", 95.0));
+        assert!(!refused.changed);
+        assert!(refused.refused.unwrap().contains("5..80"));
+        let MavMessage::PARAM_VALUE(echo) = &refused.replies[0] else {
+            panic!("an echo")
+        };
+        assert_eq!(echo.param_value, 25.0, "the echo shows the value in force");
+
+        assert!(
+            params
+                .answer(&set("FC_ENGAGED", 0.0))
+                .refused
+                .unwrap()
+                .contains("read-only")
+        );
+        assert!(
+            params.answer(&set("FC_MIN_HGT", 40.0)).refused.is_some(),
+            "min below max"
+        );
+        let amp = params.answer(&set("FC_CHIRP_P", 10.0));
+        assert!(amp.changed);
+        assert!(
+            (params.schedule(&schedule).chirp.amplitude_rad_s[0] - 10f64.to_radians()).abs() < 1e-6
+        );
+        assert!(params.answer(&set("NOT_OURS", 1.0)).replies.is_empty());
+    }
+}
