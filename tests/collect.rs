@@ -222,7 +222,11 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
     use std::process::Command;
     let dir = temp_dir("kill");
     let bin = env!("CARGO_BIN_EXE_falcon-companion");
-    let (mut sim, port) = common::spawn_sim_process("4");
+    let common::SimProcess {
+        child: mut sim,
+        port,
+        stdout: _sim_stdout,
+    } = common::spawn_sim_process("4", &[]);
     let mut daemon = Command::new(bin)
         .args([
             "--connect",

@@ -134,6 +134,7 @@ async fn udp_sitl(
     })
     .unwrap();
     let options = ServeOptions {
+        signing_key: None,
         pacing: Pacing::RealTime { speed },
         record: None,
         duration_s: None,

@@ -182,7 +182,11 @@ fn eval_without_a_checkpoint_and_train_without_data_are_bad_usage() {
 #[test]
 fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
     let dir = temp_dir("udp");
-    let (mut sim, port) = common::spawn_sim_process("4");
+    let common::SimProcess {
+        child: mut sim,
+        port,
+        stdout: _sim_stdout,
+    } = common::spawn_sim_process("4", &[]);
     let address = format!("udpout:127.0.0.1:{port}");
     let output = falcon(
         &dir,

@@ -86,6 +86,8 @@ pub struct Shared {
     /// Figures to show in the ground station's graphs once a second, as NAMED_VALUE_FLOAT
     /// (name at most 10 characters, value as `f64::to_bits`; NaN is not sent).
     pub gauges: Vec<(&'static str, Arc<AtomicU64>)>,
+    /// The systems whose PARAM_SET is honoured; `None` honours anyone's.
+    pub ground_systems: Option<Vec<u8>>,
 }
 
 /// Turns grid samples into transitions (each written once the next sample gives its dt).
@@ -173,7 +175,7 @@ pub async fn collect(
     first_segment: u32,
     replay: &Path,
     options: &CollectOptions,
-    shared: Shared,
+    mut shared: Shared,
     stop: &tokio::sync::watch::Receiver<bool>,
 ) -> Result<CollectSummary, CollectError> {
     session.identify(Duration::from_secs(10)).await?;
@@ -187,8 +189,13 @@ pub async fn collect(
     }
     session.keep_samples(true);
     session.take_samples();
-    let recorder = Recorder::new(options.grid_hz, first_segment, replay, shared.taps);
-    let result = fly(session, writer, recorder, options, &shared.gauges, stop).await;
+    let recorder = Recorder::new(
+        options.grid_hz,
+        first_segment,
+        replay,
+        std::mem::take(&mut shared.taps),
+    );
+    let result = fly(session, writer, recorder, options, &shared, stop).await;
     if session.streaming() {
         // Whatever happened, the autopilot gets the vehicle back before we return.
         if let Err(error) = session.hand_back().await {
@@ -204,7 +211,7 @@ async fn fly(
     writer: &mut ReplayWriter,
     mut recorder: Recorder,
     options: &CollectOptions,
-    gauges: &[(&'static str, Arc<AtomicU64>)],
+    shared: &Shared,
     stop: &tokio::sync::watch::Receiver<bool>,
 ) -> Result<CollectSummary, CollectError> {
     let first = *session.latest().ok_or(CollectError::NoTelemetry)?;
@@ -237,8 +244,12 @@ async fn fly(
             tokio::time::sleep_until(due.into()).await;
         }
         session.pump().await?;
-        for (_, _, request) in session.take_ground_requests() {
-            let answer = params.answer(&request);
+        for (system, _, request) in session.take_ground_requests() {
+            let allowed = shared
+                .ground_systems
+                .as_ref()
+                .is_none_or(|ids| ids.contains(&system));
+            let answer = params.answer(&request, allowed.then_some(()).ok_or(system));
             for reply in &answer.replies {
                 session.send_own(reply)?;
             }
@@ -263,7 +274,7 @@ async fn fly(
             let time_boot_ms = (now * 1e3) as u32;
             let interrupts = supervisor.interrupts().len() as f64;
             session.send_own(&named_value(time_boot_ms, "interrupts", interrupts))?;
-            for (name, bits) in gauges {
+            for (name, bits) in &shared.gauges {
                 let value = f64::from_bits(bits.load(Ordering::Relaxed));
                 if value.is_finite() {
                     session.send_own(&named_value(time_boot_ms, name, value))?;

@@ -269,7 +269,10 @@ pub(super) fn run_daemon(
     let (stop_tx, stop) = tokio::sync::watch::channel(false);
     let stop_tx = Arc::new(stop_tx);
     let remaining = Arc::new(AtomicUsize::new(args.models.len()));
-    let mut shared = Shared::default();
+    let mut shared = Shared {
+        ground_systems: Some(settings.link.ground_system_ids.clone()),
+        ..Shared::default()
+    };
     let mut trainers = Vec::new();
     for &kind in &args.models {
         let (tx, rx) = mpsc::channel();

@@ -52,6 +52,8 @@ const DEFS: [Def; 10] = [
 #[derive(Debug, Clone, PartialEq)]
 pub struct OwnParams {
     values: [f32; DEFS.len()],
+    /// PARAM_SETs refused because the sender is not a configured ground station.
+    pub refused_senders: u64,
 }
 
 /// What a request asks of the flight.
@@ -84,6 +86,7 @@ impl OwnParams {
                 limits.max_distance_m as f32,
                 limits.max_speed_m_s as f32,
             ],
+            refused_senders: 0,
         }
     }
 
@@ -105,8 +108,10 @@ impl OwnParams {
         })
     }
 
-    /// Answers a PARAM_REQUEST_LIST, PARAM_REQUEST_READ or PARAM_SET.
-    pub fn answer(&mut self, request: &MavMessage) -> Answer {
+    /// Answers a PARAM_REQUEST_LIST, PARAM_REQUEST_READ or PARAM_SET; `may_set` is
+    /// `Err(system)` when the sender is not one of the configured ground stations (it may
+    /// read, not set).
+    pub fn answer(&mut self, request: &MavMessage, may_set: Result<(), u8>) -> Answer {
         let mut answer = Answer::default();
         match request {
             MavMessage::PARAM_REQUEST_LIST(_) => {
@@ -133,7 +138,11 @@ impl OwnParams {
                     "FC_MAX_HGT" => value > self.values[6],
                     _ => true,
                 };
-                if !d.writable {
+                if let Err(system) = may_set {
+                    self.refused_senders += 1;
+                    answer.refused =
+                        Some(format!("{name}: system {system} may not set parameters"));
+                } else if !d.writable {
                     answer.refused = Some(format!("{name} is read-only"));
                 } else if !(value.is_finite()
                     && (d.min..=d.max).contains(&value)
@@ -198,21 +207,45 @@ mod tests {
         })
     }
 
+    impl OwnParams {
+        fn answer_as_gcs(&mut self, request: &MavMessage) -> Answer {
+            self.answer(request, Ok(()))
+        }
+    }
+
+    #[test]
+    fn only_configured_ground_stations_may_set() {
+        let mut params = OwnParams::new(&Schedule::default(), &Limits::default());
+        let answer = params.answer(&set("FC_MAX_TILT", 25.0), Err(42));
+        assert!(!answer.changed);
+        assert!(answer.refused.unwrap().contains("system 42"));
+        assert_eq!(params.refused_senders, 1);
+        // Reading is for anyone.
+        let read = params.answer(
+            &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 191,
+            }),
+            Err(42),
+        );
+        assert_eq!(read.replies.len(), DEFS.len());
+    }
+
     #[test]
     fn a_set_in_range_changes_the_limits_and_one_out_of_range_is_refused() {
         let (schedule, limits) = (Schedule::default(), Limits::default());
         let mut params = OwnParams::new(&schedule, &limits);
-        let list = params.answer(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+        let list = params.answer_as_gcs(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
             target_system: 1,
             target_component: 191,
         }));
         assert_eq!(list.replies.len(), DEFS.len());
 
-        let ok = params.answer(&set("FC_MAX_TILT", 25.0));
+        let ok = params.answer_as_gcs(&set("FC_MAX_TILT", 25.0));
         assert!(ok.changed && ok.refused.is_none());
         assert!((params.limits(&limits).max_tilt_rad - 25f64.to_radians()).abs() < 1e-6);
 
-        let refused = params.answer(&set("FC_MAX_TILT", 95.0));
+        let refused = params.answer_as_gcs(&set("FC_MAX_TILT", 95.0));
         assert!(!refused.changed);
         assert!(refused.refused.unwrap().contains("5..80"));
         let MavMessage::PARAM_VALUE(echo) = &refused.replies[0] else {
@@ -222,20 +255,28 @@ mod tests {
 
         assert!(
             params
-                .answer(&set("FC_ENGAGED", 0.0))
+                .answer_as_gcs(&set("FC_ENGAGED", 0.0))
                 .refused
                 .unwrap()
                 .contains("read-only")
         );
         assert!(
-            params.answer(&set("FC_MIN_HGT", 40.0)).refused.is_some(),
+            params
+                .answer_as_gcs(&set("FC_MIN_HGT", 40.0))
+                .refused
+                .is_some(),
             "min below max"
         );
-        let amp = params.answer(&set("FC_CHIRP_P", 10.0));
+        let amp = params.answer_as_gcs(&set("FC_CHIRP_P", 10.0));
         assert!(amp.changed);
         assert!(
             (params.schedule(&schedule).chirp.amplitude_rad_s[0] - 10f64.to_radians()).abs() < 1e-6
         );
-        assert!(params.answer(&set("NOT_OURS", 1.0)).replies.is_empty());
+        assert!(
+            params
+                .answer_as_gcs(&set("NOT_OURS", 1.0))
+                .replies
+                .is_empty()
+        );
     }
 }

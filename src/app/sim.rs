@@ -59,6 +59,10 @@ pub struct SimArgs {
     /// Print the closing summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Sign with this MAVLink 2 key (32 bytes raw or 64 hex digits, mode 0600) and reject
+    /// every frame without a valid signature, as a signed autopilot does.
+    #[arg(long, value_name = "FILE")]
+    pub signing_key: Option<PathBuf>,
     /// Serve nothing: fly the scripted demo flight (takeoff, hover, 60 m forward at 5 m/s,
     /// hover, land) in-process and print each phase's tracking error against the truth.
     #[arg(long)]
@@ -122,6 +126,12 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
         )));
     }
     let faults = sim_faults(args).map_err(Failure::usage)?;
+    let signing_key = args
+        .signing_key
+        .as_deref()
+        .map(crate::config::read_signing_key)
+        .transpose()
+        .map_err(|e| Failure::usage(e.into()))?;
     let mut sim = SimConfig {
         seed: args.seed,
         ..Default::default()
@@ -148,16 +158,18 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
         };
         println!("falcon-companion sim: {} SITL listening on {shown} (system {}, speed {}x, seed {})", args.autopilot, config.system_id, args.speed, args.seed);
         std::io::stdout().flush().context("stdout").map_err(Failure::runtime)?;
-        let options = ServeOptions { pacing: Pacing::RealTime { speed: args.speed }, record: args.record.clone(), duration_s: args.duration, seed: args.seed, truth: None };
+        let options = ServeOptions { pacing: Pacing::RealTime { speed: args.speed }, record: args.record.clone(), duration_s: args.duration, seed: args.seed, truth: None, signing_key };
         let summary = serve(sitl, transport, options, shutdown_signal()).await.map_err(|e| Failure::runtime(e.into()))?;
         super::report(&summary, args.json, |summary| {
             println!(
-                "sim stopped at t = {:.1} s: {} frames in, {} out, {} dropped by fault injection, {} undecodable",
+                "sim stopped at t = {:.1} s: {} frames in, {} out, {} forwarded, {} dropped by fault injection, {} undecodable, {} rejected unsigned",
                 summary.vehicle_time_s,
                 summary.frames_in,
                 summary.frames_out,
+                summary.frames_forwarded,
                 summary.dropped_by_fault,
-                summary.decode.bad_crc + summary.decode.unknown_message + summary.decode.malformed
+                summary.decode.bad_crc + summary.decode.unknown_message + summary.decode.malformed,
+                summary.rejected_unsigned
             );
         });
         Ok(())

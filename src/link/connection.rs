@@ -129,6 +129,7 @@ impl Link {
             (Address::Sim, Some(speed)) => {
                 let (vehicle_end, ours) = Transport::in_process_pair();
                 let options = ServeOptions {
+                    signing_key: None,
                     pacing: Pacing::RealTime { speed },
                     record: None,
                     duration_s: None,

@@ -20,6 +20,7 @@ pub async fn serve_sitl(listen: &str, speed: f64) -> Served {
     let port = transport.local_addr().unwrap().port();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let options = ServeOptions {
+        signing_key: None,
         pacing: Pacing::RealTime { speed },
         record: None,
         duration_s: None,
@@ -38,21 +39,30 @@ pub async fn serve_sitl(listen: &str, speed: f64) -> Served {
     Served { port, stop, task }
 }
 
-/// `falcon-companion sim` in a process of its own on a free UDP port at `speed` x real
-/// time; returns it and the port (read from its first line, so it is listening).
+/// `falcon-companion sim` in a process of its own.
 #[allow(dead_code)]
-pub fn spawn_sim_process(speed: &str) -> (std::process::Child, String) {
+pub struct SimProcess {
+    pub child: std::process::Child,
+    pub port: String,
+    /// The rest of its stdout (the closing summary), kept open so it can print it.
+    pub stdout: std::io::BufReader<std::process::ChildStdout>,
+}
+
+/// `falcon-companion sim` on a free UDP port at `speed` x real time with `extra` flags;
+/// returns once it listens (its first line names the port).
+#[allow(dead_code)]
+pub fn spawn_sim_process(speed: &str, extra: &[&str]) -> SimProcess {
     use std::io::BufRead;
-    let mut sim = std::process::Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
         .args(["sim", "--listen", "udpin:127.0.0.1:0", "--speed", speed])
+        .args(extra)
         .env("FALCON_LOG", "warn")
         .stdout(std::process::Stdio::piped())
         .spawn()
         .unwrap();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
     let mut line = String::new();
-    std::io::BufReader::new(sim.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    stdout.read_line(&mut line).unwrap();
     let port = line
         .split("listening on ")
         .nth(1)
@@ -60,5 +70,9 @@ pub fn spawn_sim_process(speed: &str) -> (std::process::Child, String) {
         .and_then(|shown| shown.rsplit(':').next())
         .unwrap_or_else(|| panic!("no port in {line:?}"))
         .to_owned();
-    (sim, port)
+    SimProcess {
+        child,
+        port,
+        stdout,
+    }
 }

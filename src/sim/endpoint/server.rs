@@ -45,6 +45,9 @@ pub struct ServeOptions {
     /// Publishes the true state after every slice (for tests that check what a client
     /// believes against what is).
     pub truth: Option<tokio::sync::watch::Sender<Truth>>,
+    /// MAVLink 2 signing key: sign what the vehicle sends, and reject (and count) every
+    /// frame that is unsigned or signed with another key, as a signed autopilot does.
+    pub signing_key: Option<[u8; 32]>,
 }
 
 /// The simulator's true state at a vehicle time.
@@ -63,6 +66,8 @@ pub struct ServeSummary {
     pub dropped_by_fault: u64,
     /// Frames passed on between peers (a companion's STATUSTEXT to a ground station).
     pub frames_forwarded: u64,
+    /// Frames rejected for a missing or wrong signature (with a signing key).
+    pub rejected_unsigned: u64,
     pub decode: DecodeStats,
 }
 
@@ -113,7 +118,10 @@ pub async fn serve(
     let mut loss_rng = ChaCha8Rng::seed_from_u64(options.seed);
     // Forwarding needs each frame's bytes as they came.
     let forwarding = matches!(options.pacing, Pacing::RealTime { .. });
-    let mut decoder = Decoder::new(options.record.is_some() || forwarding);
+    let signer = options
+        .signing_key
+        .map(|key| crate::link::Signer::new(key, 0, false));
+    let mut decoder = Decoder::new(options.record.is_some() || forwarding || signer.is_some());
 
     let mut reported_errors = 0;
     let mut inbound: VecDeque<Delayed> = VecDeque::new();
@@ -149,6 +157,17 @@ pub async fn serve(
             let delayed = inbound.pop_front().expect("checked non-empty");
             decoder.push(&delayed.bytes);
             while let Some(frame) = decoder.next_frame() {
+                if signer.as_ref().is_some_and(|signer| !signer.verify(&frame)) {
+                    summary.rejected_unsigned += 1;
+                    tracing::warn!(
+                        target: "sitl",
+                        sysid = frame.header.system_id,
+                        message = mavlink::Message::message_name(&frame.message),
+                        total = summary.rejected_unsigned,
+                        "rejected a frame without a valid signature"
+                    );
+                    continue;
+                }
                 summary.frames_in += 1;
                 peer_version = frame.version;
                 if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
@@ -193,7 +212,11 @@ pub async fn serve(
             } else {
                 MavlinkVersion::V2
             };
-            let bytes = encode(version, header(sitl.config().system_id, sequence), &message);
+            let frame_header = header(sitl.config().system_id, sequence);
+            let bytes = match &signer {
+                Some(signer) => signer.encode(frame_header, &message),
+                None => encode(version, frame_header, &message),
+            };
             sequence = sequence.wrapping_add(1);
             summary.frames_out += 1;
             if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
@@ -288,6 +311,7 @@ pub fn in_process(sitl: Sitl, record: Option<PathBuf>, seed: u64) -> InProcess {
     let (vehicle_end, client_end) = Transport::in_process_pair();
     let (handled, acks) = mpsc::channel(1);
     let options = ServeOptions {
+        signing_key: None,
         pacing: Pacing::Lockstep { handled: acks },
         record,
         duration_s: None,
