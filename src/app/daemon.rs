@@ -340,13 +340,20 @@ pub(super) fn run_daemon(
                 Err(_) => failures.push(format!("{kind}: the training thread panicked")),
             }
         }
-        let collected = flown.map_err(|e| Failure::runtime(e.into()))?;
+        let collected = match flown {
+            Ok(collected) => collected,
+            Err(error) => {
+                tell_ground_error(&mut session, &format!("error: {error}"));
+                return Err(Failure::runtime(error.into()));
+            }
+        };
         if !failures.is_empty() {
             let hint = if failures.iter().any(|f| f.contains("contiguous")) {
                 " (interrupts cut the replay short: see `replay info`)"
             } else {
                 ""
             };
+            tell_ground_error(&mut session, &format!("training failed: {}", failures[0]));
             return Err(Failure::runtime(anyhow::anyhow!(
                 "training failed: {}{hint}",
                 failures.join("; ")
@@ -427,6 +434,13 @@ async fn report_to_ground(session: &mut Session, eval: &[EvalReport]) {
     }
     if let Err(error) = session.run_for(1.0).await {
         tracing::debug!(%error, "the link ended before the report went out");
+    }
+}
+
+/// An error for the ground station (best effort: the link may be what failed).
+fn tell_ground_error(session: &mut Session, text: &str) {
+    if let Err(error) = session.announce(MavSeverity::MAV_SEVERITY_ERROR, text) {
+        tracing::debug!(%error, "could not tell the ground station: {text}");
     }
 }
 

@@ -22,6 +22,9 @@ pub struct Chunk {
     pub bytes: Vec<u8>,
     /// A datagram holds whole frames: a partial frame left at its end is garbage.
     pub datagram: bool,
+    /// UDP: who sent it (incoming), or who must not get it (outgoing: a forwarded frame
+    /// never goes back to its sender).
+    pub peer: Option<SocketAddr>,
 }
 
 /// Why a transport could not be opened or stopped working.
@@ -178,10 +181,16 @@ impl Transport {
     /// Queues bytes for sending without waiting; returns false if they were dropped (the
     /// transport is closed or its queue is full).
     pub fn try_send(&self, bytes: Vec<u8>) -> bool {
+        self.try_send_except(bytes, None)
+    }
+
+    /// As [`Transport::try_send`], to every UDP peer but `except`.
+    pub fn try_send_except(&self, bytes: Vec<u8>, except: Option<SocketAddr>) -> bool {
         self.outgoing
             .try_send(Chunk {
                 bytes,
                 datagram: true,
+                peer: except,
             })
             .is_ok()
     }
@@ -213,6 +222,7 @@ fn spawn_udp(
                         .send(Chunk {
                             bytes: buffer[..n].to_vec(),
                             datagram: true,
+                            peer: Some(from),
                         })
                         .await
                         .is_err()
@@ -230,9 +240,10 @@ fn spawn_udp(
         }
     });
     tokio::spawn(async move {
-        while let Some(Chunk { bytes, .. }) = out_rx.recv().await {
+        while let Some(Chunk { bytes, peer, .. }) = out_rx.recv().await {
+            let except = peer;
             let targets = peers.lock().expect("peer list lock").clone();
-            for peer in targets {
+            for peer in targets.into_iter().filter(|p| Some(*p) != except) {
                 if let Err(error) = socket.send_to(&bytes, peer).await {
                     tracing::debug!(%peer, %error, "udp send failed");
                 }
@@ -294,6 +305,7 @@ async fn serve_tcp_stream(
                         .send(Chunk {
                             bytes: buffer[..n].to_vec(),
                             datagram: false,
+                            peer: None,
                         })
                         .await
                         .is_err()
@@ -344,6 +356,7 @@ fn spawn_serial(
                         .blocking_send(Chunk {
                             bytes: buffer[..n].to_vec(),
                             datagram: false,
+                            peer: None,
                         })
                         .is_err()
                     {

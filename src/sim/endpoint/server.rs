@@ -88,6 +88,8 @@ struct Delayed {
     due_s: f64,
     bytes: Vec<u8>,
     datagram: bool,
+    /// Inbound: the UDP peer it came from. Outbound: the peer it must not go back to.
+    peer: Option<std::net::SocketAddr>,
 }
 
 /// Serves `sitl` over `transport` until `shutdown` resolves, the peer hangs up (lockstep),
@@ -150,6 +152,7 @@ pub async fn serve(
                 due_s: sitl.time_s() + latency_s,
                 bytes: chunk.bytes,
                 datagram: chunk.datagram,
+                peer: chunk.peer,
             });
         }
         let now = sitl.time_s();
@@ -180,6 +183,7 @@ pub async fn serve(
                         due_s: sitl.time_s() + latency_s,
                         bytes: frame.raw.clone(),
                         datagram: true,
+                        peer: delayed.peer,
                     });
                 }
             }
@@ -230,6 +234,7 @@ pub async fn serve(
                 due_s: sitl.time_s() + latency_s,
                 bytes,
                 datagram: true,
+                peer: None,
             });
         }
         let now = sitl.time_s();
@@ -238,7 +243,7 @@ pub async fn serve(
             let delayed = outbound.pop_front().expect("checked non-empty");
             if handled.is_some() {
                 batch.extend(delayed.bytes);
-            } else if !transport.try_send(delayed.bytes) {
+            } else if !transport.try_send_except(delayed.bytes, delayed.peer) {
                 tracing::debug!("outgoing queue full; frame dropped");
             }
         }
@@ -278,8 +283,7 @@ fn decode_errors(stats: &DecodeStats) -> u64 {
 
 /// Whether a frame from one peer goes on to the others, as PX4 forwards between its
 /// MAVLink links (MAV_x_FORWARD) and ArduPilot between its serial ports: everything except
-/// what is addressed to the autopilot alone. The UDP server sends to every peer, so the
-/// sender hears its own frame back; the daemon ignores frames with its own ids.
+/// what is addressed to the autopilot alone, to every peer but the one it came from.
 fn forwarded(frame: &Frame, own_system: u8) -> bool {
     use mavlink::Message;
     let to_us = frame.message.target_system_id() == Some(own_system)
