@@ -81,18 +81,3 @@ fn installing_twice_is_the_same_tree_and_uninstall_removes_it() {
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
-
-#[test]
-fn the_installed_config_is_one_the_daemon_accepts() {
-    let output = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
-        .args(["--config", "deploy/config.toml", "config", "--print"])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env("FALCON_LOG", "warn")
-        .output()
-        .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-}

@@ -18,7 +18,7 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use super::collect::{CollectOptions, CollectSummary, Shared, collect};
-use super::evaluate::{EvalReport, evaluate_checkpoint, print_report};
+use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
 use super::train::{TrainFailure, TrainSummary, print_summary, progress_reporter, train_loop};
 use super::{Failure, GRID_HZ};
 use crate::autopilot::session::Session;
@@ -390,13 +390,12 @@ fn evaluate_all(
     args: &Plan,
     built_in: bool,
 ) -> Result<Vec<EvalReport>, Failure> {
-    let with_ood = args.ood.is_some() || built_in;
+    let test_flight = TestFlight::choose(args.ood.as_deref(), built_in);
     training
         .iter()
         .filter_map(|summary| summary.checkpoint.as_ref())
         .map(|dir| {
-            evaluate_checkpoint(dir, data_dir, args.ood.as_deref(), 64, args.seed, with_ood)
-                .map_err(Failure::runtime)
+            evaluate_checkpoint(dir, data_dir, test_flight, 64, args.seed).map_err(Failure::runtime)
         })
         .collect()
 }

@@ -10,6 +10,7 @@ use super::Failure;
 use crate::eval::{self, ID_STEPS, OOD_STEPS, RmseTable, ood};
 use crate::model::ModelKind;
 use crate::model::checkpoint;
+use crate::replay::ReplayBuffer;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
@@ -64,6 +65,28 @@ pub struct EvalReport {
     pub plots: Vec<PathBuf>,
 }
 
+/// The out-of-distribution test flight.
+#[derive(Debug, Clone, Copy)]
+pub enum TestFlight<'a> {
+    /// A recorded one (`--ood FILE`).
+    Recorded(&'a Path),
+    /// Flown now on the built-in SITL.
+    BuiltIn,
+    /// None (a real vehicle and no recording): the OOD table is left out.
+    Skip,
+}
+
+impl<'a> TestFlight<'a> {
+    /// The recording when there is one, else the built-in flight if `built_in` is there.
+    pub fn choose(recorded: Option<&'a Path>, built_in: bool) -> Self {
+        match (recorded, built_in) {
+            (Some(path), _) => Self::Recorded(path),
+            (None, true) => Self::BuiltIn,
+            (None, false) => Self::Skip,
+        }
+    }
+}
+
 /// Evaluates the checkpoint in `dir` on the replay in `data_dir`.
 ///
 /// # Errors
@@ -71,28 +94,27 @@ pub struct EvalReport {
 pub fn evaluate_checkpoint(
     dir: &Path,
     data_dir: &Path,
-    ood_file: Option<&Path>,
+    test_flight: TestFlight<'_>,
     rollouts: usize,
     seed: u64,
-    with_ood: bool,
 ) -> anyhow::Result<EvalReport> {
     let device = Device::flex();
     let (model, meta) = checkpoint::load(dir, &device)?;
     let history = meta.model.history;
-    let buffer = super::train::buffer_of(super::train::load_transitions(data_dir)?);
+    let buffer = ReplayBuffer::holding(crate::replay::read_recorded(data_dir)?);
     let windows = eval::id_windows(&buffer, history, ID_STEPS, rollouts.max(1), seed)?;
     let id = eval::evaluate(&model, &windows, history, &device);
-    let test = match (ood_file, with_ood) {
-        (Some(path), _) => Some((
+    let test = match test_flight {
+        TestFlight::Recorded(path) => Some((
             ood::from_log(path, history, OOD_STEPS)?,
             path.display().to_string(),
         )),
-        (None, true) => Some((
+        TestFlight::BuiltIn => Some((
             ood::hover_to_forward(history, OOD_STEPS, seed)
                 .context("the built-in SITL could not fly the test transition")?,
             "built-in SITL: hover at 5 m, velocity step to 5 m/s north".to_owned(),
         )),
-        (None, false) => None,
+        TestFlight::Skip => None,
     };
     let ood = test.as_ref().map(|(sequence, _)| {
         eval::evaluate(&model, std::slice::from_ref(sequence), history, &device)
@@ -215,15 +237,9 @@ pub(super) fn run_eval(data_dir: &Path, args: &EvalArgs) -> Result<(), Failure> 
         None => checkpoint::newest(data_dir, args.model).map_err(|e| Failure::usage(e.into()))?,
     };
     // The built-in SITL flies the test transition unless a recorded one is given.
-    let report = evaluate_checkpoint(
-        &dir,
-        data_dir,
-        args.ood.as_deref(),
-        args.rollouts,
-        args.seed,
-        true,
-    )
-    .map_err(Failure::usage)?;
+    let test_flight = TestFlight::choose(args.ood.as_deref(), true);
+    let report = evaluate_checkpoint(&dir, data_dir, test_flight, args.rollouts, args.seed)
+        .map_err(Failure::usage)?;
     super::report(&report, args.json, print_report);
     Ok(())
 }

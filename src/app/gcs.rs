@@ -28,6 +28,19 @@ const fn def(name: &'static str, min: f32, max: f32) -> Def {
     }
 }
 
+/// Where each parameter sits in [`DEFS`] (and in `OwnParams::values`).
+mod at {
+    pub const ENGAGED: usize = 0;
+    /// Roll, pitch, yaw at CHIRP, CHIRP + 1, CHIRP + 2.
+    pub const CHIRP: usize = 1;
+    pub const MAX_TILT: usize = 4;
+    pub const MAX_RATE: usize = 5;
+    pub const MIN_HGT: usize = 6;
+    pub const MAX_HGT: usize = 7;
+    pub const MAX_DIST: usize = 8;
+    pub const MAX_SPEED: usize = 9;
+}
+
 /// The ranges are the configuration file's (`deploy/config.toml`).
 const DEFS: [Def; 10] = [
     // 1 while the supervisor lets the excitation fly, 0 while the autopilot has it.
@@ -95,7 +108,7 @@ impl OwnParams {
     }
 
     pub fn set_engaged(&mut self, engaged: bool) {
-        self.values[0] = f32::from(u8::from(engaged));
+        self.values[at::ENGAGED] = f32::from(u8::from(engaged));
     }
 
     fn value_message(&self, index: usize) -> MavMessage {
@@ -133,9 +146,9 @@ impl OwnParams {
                 };
                 let d = DEFS[index];
                 let value = set.param_value;
-                let other_height_ok = match d.name {
-                    "FC_MIN_HGT" => value < self.values[7],
-                    "FC_MAX_HGT" => value > self.values[6],
+                let other_height_ok = match index {
+                    at::MIN_HGT => value < self.values[at::MAX_HGT],
+                    at::MAX_HGT => value > self.values[at::MIN_HGT],
                     _ => true,
                 };
                 if let Err(system) = may_set {
@@ -165,7 +178,7 @@ impl OwnParams {
     pub fn schedule(&self, schedule: &Schedule) -> Schedule {
         let mut out = *schedule;
         out.chirp.amplitude_rad_s =
-            [self.values[1], self.values[2], self.values[3]].map(|v| f64::from(v).to_radians());
+            std::array::from_fn(|axis| f64::from(self.values[at::CHIRP + axis]).to_radians());
         out
     }
 
@@ -173,12 +186,12 @@ impl OwnParams {
     pub fn limits(&self, limits: &Limits) -> Limits {
         let v = |i: usize| f64::from(self.values[i]);
         let mut out = *limits;
-        out.max_tilt_rad = v(4).to_radians();
-        out.envelope.max_rate_rad_s = v(5).to_radians();
-        out.min_height_m = v(6);
-        out.max_height_m = v(7);
-        out.max_distance_m = v(8);
-        out.max_speed_m_s = v(9);
+        out.max_tilt_rad = v(at::MAX_TILT).to_radians();
+        out.envelope.max_rate_rad_s = v(at::MAX_RATE).to_radians();
+        out.min_height_m = v(at::MIN_HGT);
+        out.max_height_m = v(at::MAX_HGT);
+        out.max_distance_m = v(at::MAX_DIST);
+        out.max_speed_m_s = v(at::MAX_SPEED);
         out
     }
 }

@@ -184,8 +184,7 @@ fn report<T: serde::Serialize>(value: &T, json: bool, human: impl FnOnce(&T)) {
     }
 }
 
-/// The model grid's rate [Hz] (the paper's 20 Hz).
-pub const GRID_HZ: f64 = 20.0;
+pub use crate::telemetry::GRID_HZ;
 
 pub(super) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
     tokio::runtime::Builder::new_multi_thread()

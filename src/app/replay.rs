@@ -11,8 +11,7 @@ use super::Failure;
 use crate::replay::store::{Loaded, ReplayWriter, load};
 use crate::replay::{Coverage, ReplayBuffer, Source};
 
-/// The replay file inside a data directory.
-pub const REPLAY_FILE: &str = "replay.bin";
+pub use crate::replay::store::REPLAY_FILE;
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {

@@ -123,48 +123,6 @@ pub fn train_loop(
     })
 }
 
-/// The transitions in `source`: a data directory, a replay file, or a flight log.
-pub(super) fn load_transitions(source: &Path) -> anyhow::Result<Vec<Transition>> {
-    let is_log = source
-        .extension()
-        .is_some_and(|e| e == "tlog" || e == "ulg");
-    if is_log {
-        let (transitions, report) = crate::replay::import::import(source, super::GRID_HZ, 0)
-            .with_context(|| format!("cannot read {}", source.display()))?;
-        tracing::info!(?report, "imported the log to train on");
-        return Ok(transitions);
-    }
-    let file = if source.is_dir() {
-        source.join(super::replay::REPLAY_FILE)
-    } else {
-        source.to_owned()
-    };
-    if !file.exists() {
-        anyhow::bail!(
-            "no recorded data at {}; record some with `falcon-companion collect`, or pass --from DIR|FILE",
-            file.display()
-        );
-    }
-    let loaded = crate::replay::store::load(&file)
-        .with_context(|| format!("cannot read the replay {}", file.display()))?;
-    if loaded.corrupt_tail_bytes > 0 {
-        tracing::warn!(
-            bytes = loaded.corrupt_tail_bytes,
-            "the replay ends in a torn record; it is ignored"
-        );
-    }
-    Ok(loaded.transitions)
-}
-
-/// The buffer a trainer samples from.
-pub(super) fn buffer_of(transitions: Vec<Transition>) -> ReplayBuffer {
-    let mut buffer = ReplayBuffer::new(transitions.len().max(1 << 16));
-    for t in transitions {
-        let _ = buffer.push(t);
-    }
-    buffer
-}
-
 /// A progress bar on a terminal, a log line every tenth otherwise.
 pub(super) fn progress_reporter(total: u64, bar: bool) -> impl FnMut(&Trainer) {
     let terminal = bar && std::io::stderr().is_terminal();
@@ -199,8 +157,8 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
         )));
     }
     let source = args.from.clone().unwrap_or_else(|| data_dir.to_owned());
-    let transitions = load_transitions(&source).map_err(Failure::usage)?;
-    let mut buffer = buffer_of(transitions);
+    let transitions = crate::replay::read_recorded(&source).map_err(Failure::usage)?;
+    let mut buffer = ReplayBuffer::holding(transitions);
     let mut trainer = if args.resume {
         let dir =
             checkpoint::newest(data_dir, Some(args.model)).map_err(|e| Failure::usage(e.into()))?;

@@ -163,7 +163,7 @@ pub fn train(kind: ModelKind, updates: usize) -> TrainBench {
         ),
         ModelKind::Rnn => (
             "burn's nn::Lstm cell (eight linears per step)",
-            naive::time_lstm(&buffer, &config, &model_config, &scaling, updates),
+            naive::time_lstm(&buffer, &config, &model_config, updates),
         ),
     };
     TrainBench {
@@ -219,7 +219,7 @@ mod naive {
     use super::{Window, time_updates};
     use crate::dynamics::STANDARD_GRAVITY_M_S2;
     use crate::model::train::TrainConfig;
-    use crate::model::{ModelConfig, Scaling, physics::Body};
+    use crate::model::{ModelConfig, physics::Body};
     use crate::replay::ReplayBuffer;
 
     fn col(x: &Tensor<2>, i: usize) -> Tensor<2> {
@@ -289,7 +289,6 @@ mod naive {
         buffer: &ReplayBuffer,
         config: &TrainConfig,
         model_config: &ModelConfig,
-        _scaling: &Scaling,
         updates: usize,
     ) -> f64 {
         let device = Device::flex().autodiff();

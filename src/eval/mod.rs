@@ -260,7 +260,7 @@ pub fn id_windows(
     if sequences.is_empty() {
         return Err(EvalError::NotEnoughData {
             steps: length,
-            seconds: length as f64 / crate::app::GRID_HZ,
+            seconds: length as f64 / crate::telemetry::GRID_HZ,
             rollout: steps,
         });
     }

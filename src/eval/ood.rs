@@ -90,20 +90,9 @@ pub fn hover_to_forward(history: usize, steps: usize, seed: u64) -> Result<Seque
 /// A message naming the file and what is missing.
 pub fn from_log(path: &Path, history: usize, steps: usize) -> anyhow::Result<Sequence> {
     use anyhow::Context;
-    let transitions = if path.extension().is_some_and(|e| e == "tlog" || e == "ulg") {
-        crate::replay::import::import(path, crate::app::GRID_HZ, 0)
-            .with_context(|| format!("cannot read the test flight {}", path.display()))?
-            .0
-    } else {
-        crate::replay::store::load(path)
-            .with_context(|| format!("cannot read the test flight {}", path.display()))?
-            .transitions
-    };
+    let transitions = crate::replay::read_recorded(path).context("the test flight")?;
     let length = history + steps + 1;
-    let mut buffer = crate::replay::ReplayBuffer::new(transitions.len().max(1));
-    for t in transitions {
-        let _ = buffer.push(t);
-    }
+    let buffer = crate::replay::ReplayBuffer::holding(transitions);
     buffer.first_window(length).with_context(|| {
         format!(
             "{} holds no contiguous stretch of {length} steps ({:.1} s) for the test rollout",

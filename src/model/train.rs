@@ -272,7 +272,7 @@ impl Trainer {
         if sequences.is_empty() {
             return Err(TrainError::NotEnoughData {
                 steps: length,
-                seconds: length as f64 / crate::app::GRID_HZ,
+                seconds: length as f64 / crate::telemetry::GRID_HZ,
             });
         }
         let window = Window::from_sequences(&sequences, history, &self.device);

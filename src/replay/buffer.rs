@@ -44,6 +44,17 @@ impl ReplayBuffer {
         }
     }
 
+    /// A buffer holding `transitions` (the non-finite ones refused), with room for at
+    /// least 65536 (an hour at 20 Hz) so that training can add to it.
+    pub fn holding(transitions: Vec<Transition>) -> Self {
+        let mut buffer = Self::new(transitions.len().max(1 << 16));
+        for t in transitions {
+            // A refusal is the buffer's own rule; the rest is kept.
+            let _ = buffer.push(t);
+        }
+        buffer
+    }
+
     pub fn len(&self) -> usize {
         self.ring.len()
     }

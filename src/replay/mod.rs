@@ -14,6 +14,10 @@ pub mod store;
 pub use buffer::{ReplayBuffer, Sequence};
 pub use stats::{Coverage, Normaliser};
 
+use std::path::Path;
+
+use anyhow::Context;
+
 use crate::dynamics::EulerState;
 use crate::telemetry::{Action, Sample};
 
@@ -93,4 +97,41 @@ impl Transition {
 
 fn state_array(state: &EulerState) -> [f64; 12] {
     state.to_array()
+}
+
+/// The transitions recorded at `source`: a data directory (its replay), a replay file, or
+/// a flight log (`.tlog`, `.ulg`, imported on the model grid).
+///
+/// # Errors
+/// A message naming the file and what to do when there is nothing to read.
+pub fn read_recorded(source: &Path) -> anyhow::Result<Vec<Transition>> {
+    if source
+        .extension()
+        .is_some_and(|e| e == "tlog" || e == "ulg")
+    {
+        let (transitions, report) = import::import(source, crate::telemetry::GRID_HZ, 0)
+            .with_context(|| format!("cannot read {}", source.display()))?;
+        tracing::info!(?report, "imported {}", source.display());
+        return Ok(transitions);
+    }
+    let file = if source.is_dir() {
+        source.join(store::REPLAY_FILE)
+    } else {
+        source.to_owned()
+    };
+    if !file.exists() {
+        anyhow::bail!(
+            "no recorded data at {}; record some with `falcon-companion collect`, or pass --from DIR|FILE",
+            file.display()
+        );
+    }
+    let loaded =
+        store::load(&file).with_context(|| format!("cannot read the replay {}", file.display()))?;
+    if loaded.corrupt_tail_bytes > 0 {
+        tracing::warn!(
+            bytes = loaded.corrupt_tail_bytes,
+            "the replay ends in a torn record; it is ignored"
+        );
+    }
+    Ok(loaded.transitions)
 }

@@ -25,6 +25,9 @@ const FLUSH_EVERY: Duration = Duration::from_secs(1);
 const MAX_PAYLOAD: u32 = 4096;
 
 /// A fallback recorded in the replay: when and why the daemon handed the vehicle back.
+/// The replay file inside a data directory.
+pub const REPLAY_FILE: &str = "replay.bin";
+
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Interrupt {
     pub time_s: f64,

@@ -11,5 +11,8 @@ mod stats;
 pub use grid::{Action, GridPoint, Resampler, Sample, Source};
 pub use stats::SourceStats;
 
+/// The model grid's rate [Hz] (the paper's 20 Hz).
+pub const GRID_HZ: f64 = 20.0;
+
 #[cfg(test)]
 mod tests;

@@ -287,12 +287,9 @@ fn decode_errors(stats: &DecodeStats) -> u64 {
 fn forwarded(frame: &Frame, own_system: u8) -> bool {
     use mavlink::Message;
     let to_us = frame.message.target_system_id() == Some(own_system)
-        && frame.message.target_component_id() == Some(AUTOPILOT_COMPONENT);
+        && frame.message.target_component_id() == Some(super::AUTOPILOT_COMPONENT_ID);
     !to_us
 }
-
-/// The autopilot's component id (MAV_COMP_ID_AUTOPILOT1).
-const AUTOPILOT_COMPONENT: u8 = 1;
 
 fn handle_frame(sitl: &mut Sitl, frame: &Frame) {
     tracing::trace!(target: "sitl", message = mavlink::Message::message_name(&frame.message), sysid = frame.header.system_id, "received");
