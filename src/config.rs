@@ -108,7 +108,7 @@ impl Default for LinkSection {
     fn default() -> Self {
         Self {
             system_id: 1,
-            component_id: 191,
+            component_id: crate::protocol::COMPANION_COMPONENT_ID,
             tlog_max_mb: 64,
             signing_key_file: PathBuf::new(),
             ground_system_ids: vec![255],

@@ -6,14 +6,16 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use falcon_companion::app::collect::{CollectOptions, CollectSummary, Shared, collect};
 use falcon_companion::autopilot::Flavour;
 use falcon_companion::autopilot::session::Session;
-use falcon_companion::link::{Address, Decoder, Link, LinkConfig};
+use falcon_companion::flight::{FlightOptions, FlightSummary, fly};
+use falcon_companion::link::{Address, Decoder, LinkConfig};
 use falcon_companion::replay::Source;
+use falcon_companion::replay::recorder::Recorder;
 use falcon_companion::replay::store::{ReplayWriter, load};
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
 use mavlink::dialects::common::{MavCmd, MavMessage};
+use tokio_util::sync::CancellationToken;
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("falcon-collect-{name}-{}", std::process::id()));
@@ -22,11 +24,10 @@ fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
-async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) -> CollectSummary {
+async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) -> FlightSummary {
     let mut config = LinkConfig::new(Address::Sim);
-    config.sim = sitl;
     config.tlog = Some(dir.join("link.tlog"));
-    let mut session = Session::new(Link::open(config).await.unwrap(), 20.0);
+    let mut session = Session::new(common::in_process_link(config, sitl), 20.0);
     if guid_options {
         session.identify(Duration::from_secs(10)).await.unwrap();
         session
@@ -38,21 +39,18 @@ async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) 
             .await
             .unwrap();
     }
-    let replay = dir.join("replay.bin");
-    let (mut writer, _) = ReplayWriter::open(&replay).unwrap();
-    let (_stop_tx, stop) = tokio::sync::watch::channel(false);
-    let options = CollectOptions {
+    let (writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
+    let mut recorder = Recorder::new(writer, 0, 20.0);
+    let options = FlightOptions {
         duration_s,
         ..Default::default()
     };
-    collect(
+    fly(
         &mut session,
-        &mut writer,
-        0,
-        &replay,
+        &mut recorder,
         &options,
-        Shared::default(),
-        &stop,
+        &[],
+        &CancellationToken::new(),
     )
     .await
     .unwrap()
@@ -64,18 +62,21 @@ async fn a_hundred_seconds_of_chirps_across_trims_fill_the_replay() {
     let summary = run(&dir, SitlConfig::default(), 100.0, false).await;
     assert!(summary.interrupts.is_empty(), "{:?}", summary.interrupts);
     assert!(
-        (1900..=2100).contains(&summary.transitions),
+        (1900..=2100).contains(&summary.recorded.transitions),
         "{} transitions at 20 Hz for 100 s",
-        summary.transitions
+        summary.recorded.transitions
     );
     assert!(summary.chirps >= 15, "{} chirps", summary.chirps);
     assert!(
-        summary.chirp_transitions >= 600,
+        summary.recorded.chirp_transitions >= 600,
         "{} chirp transitions",
-        summary.chirp_transitions
+        summary.recorded.chirp_transitions
     );
     let loaded = load(&dir.join("replay.bin")).unwrap();
-    assert_eq!(loaded.transitions.len() as u64, summary.transitions);
+    assert_eq!(
+        loaded.transitions.len() as u64,
+        summary.recorded.transitions
+    );
     let chirp: Vec<_> = loaded
         .transitions
         .iter()
@@ -114,7 +115,7 @@ async fn the_ardupilot_personality_collects_the_same_way() {
     )
     .await;
     assert!(summary.interrupts.is_empty(), "{:?}", summary.interrupts);
-    assert!(summary.chirp_transitions >= 200, "{summary:?}");
+    assert!(summary.recorded.chirp_transitions >= 200, "{summary:?}");
 }
 
 /// Frames of our own (component 191) and the autopilot's, in recorded order.

@@ -91,12 +91,12 @@ async fn fly_with_latency(session: &mut Session, flavour: Flavour, latency_s: f6
 }
 
 async fn in_process(flavour: Flavour) -> Session {
-    let mut config = LinkConfig::new(Address::Sim);
-    config.sim = SitlConfig {
+    let config = LinkConfig::new(Address::Sim);
+    let sitl = SitlConfig {
         personality: flavour,
         ..Default::default()
     };
-    Session::new(Link::open(config).await.unwrap(), GRID_HZ)
+    Session::new(common::in_process_link(config, sitl), GRID_HZ)
 }
 
 #[tokio::test]
@@ -180,17 +180,17 @@ async fn ardupilot_flow_over_udp() {
 /// In lockstep, so the seeded losses and the latency fall the same way on every machine.
 #[tokio::test]
 async fn flies_through_twenty_percent_packet_loss_and_200_ms_latency() {
-    let mut config = LinkConfig::new(Address::Sim);
+    let config = LinkConfig::new(Address::Sim);
     let faults = Faults {
         packet_loss: 0.2,
         latency_ms: 200.0,
         ..Default::default()
     };
-    config.sim = SitlConfig {
+    let sitl = SitlConfig {
         faults,
         ..Default::default()
     };
-    let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
+    let mut session = Session::new(common::in_process_link(config, sitl), GRID_HZ);
     fly_with_latency(&mut session, Flavour::Px4, 0.2).await;
     assert!(
         session.resampler().gaps() < 100,
@@ -225,8 +225,8 @@ async fn a_refused_mode_is_reported_and_the_stream_keeps_the_vehicle_safe() {
 async fn a_lossy_lockstep_session_is_the_same_every_run() {
     let mut runs = Vec::new();
     for _ in 0..2 {
-        let mut config = LinkConfig::new(Address::Sim);
-        config.sim = SitlConfig {
+        let config = LinkConfig::new(Address::Sim);
+        let sitl = SitlConfig {
             faults: Faults {
                 packet_loss: 0.2,
                 latency_ms: 200.0,
@@ -234,7 +234,7 @@ async fn a_lossy_lockstep_session_is_the_same_every_run() {
             },
             ..Default::default()
         };
-        let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
+        let mut session = Session::new(common::in_process_link(config, sitl), GRID_HZ);
         session.keep_samples(true);
         session.identify(IDENTIFY).await.unwrap();
         session.configure_streams().await.unwrap();
@@ -249,8 +249,8 @@ async fn a_lossy_lockstep_session_is_the_same_every_run() {
 /// again, and it must not keep streaming setpoints at a vehicle that restarted.
 #[tokio::test]
 async fn an_autopilot_reboot_mid_flight_is_reported_and_the_streams_are_asked_for_again() {
-    let mut config = LinkConfig::new(Address::Sim);
-    config.sim = SitlConfig {
+    let config = LinkConfig::new(Address::Sim);
+    let sitl = SitlConfig {
         personality: Flavour::Ardupilot,
         faults: Faults {
             reboot_at_s: Some(16.0),
@@ -258,7 +258,7 @@ async fn an_autopilot_reboot_mid_flight_is_reported_and_the_streams_are_asked_fo
         },
         ..Default::default()
     };
-    let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
+    let mut session = Session::new(common::in_process_link(config, sitl), GRID_HZ);
     session.identify(IDENTIFY).await.unwrap();
     session.configure_streams().await.unwrap();
     session

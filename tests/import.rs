@@ -1,6 +1,8 @@
 //! Importing other people's logs: the sample PX4 ULogs (one SITL flight, one bench log
 //! that never arms), broken files, and a tlog this daemon recorded.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use falcon_companion::replay::import::{import, tlog};
@@ -112,39 +114,33 @@ fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
 
 #[tokio::test]
 async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
-    use falcon_companion::app::collect::{CollectOptions, Shared, collect};
     use falcon_companion::autopilot::session::Session;
-    use falcon_companion::link::{Address, Link, LinkConfig};
+    use falcon_companion::flight::{FlightOptions, fly};
+    use falcon_companion::link::{Address, LinkConfig};
+    use falcon_companion::replay::recorder::Recorder;
     use falcon_companion::replay::store::ReplayWriter;
     let dir = temp("tlog-flight");
     std::fs::create_dir_all(&dir).unwrap();
     let mut config = LinkConfig::new(Address::Sim);
     config.tlog = Some(dir.join("link.tlog"));
-    let mut session = Session::new(Link::open(config).await.unwrap(), GRID_HZ);
-    let (mut writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
-    let (_stop_tx, stop) = tokio::sync::watch::channel(false);
-    let options = CollectOptions {
+    let mut session = Session::new(common::in_process_link(config, Default::default()), GRID_HZ);
+    let (writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
+    let mut recorder = Recorder::new(writer, 0, GRID_HZ);
+    let options = FlightOptions {
         duration_s: 20.0,
         ..Default::default()
     };
-    let summary = collect(
-        &mut session,
-        &mut writer,
-        0,
-        &dir.join("replay.bin"),
-        &options,
-        Shared::default(),
-        &stop,
-    )
-    .await
-    .unwrap();
+    let stop = tokio_util::sync::CancellationToken::new();
+    let summary = fly(&mut session, &mut recorder, &options, &[], &stop)
+        .await
+        .unwrap();
     drop(session);
     let (transitions, report) = tlog(&dir.join("link.tlog"), GRID_HZ, 0).unwrap();
     // The tlog also holds the takeoff and the hand-back, which collect does not record.
     assert!(
-        transitions.len() as u64 >= summary.transitions,
+        transitions.len() as u64 >= summary.recorded.transitions,
         "{} from the tlog, {} collected: {report:?}",
         transitions.len(),
-        summary.transitions
+        summary.recorded.transitions
     );
 }

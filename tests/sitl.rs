@@ -46,6 +46,7 @@ async fn lockstep_flight(seed: u64) -> Vec<f32> {
         ..Default::default()
     };
     let mut vehicle = in_process(Sitl::new(config).unwrap(), None, seed);
+    let handled = vehicle.handled.take().expect("in process means lockstep");
     let mut decoder = Decoder::default();
     let mut rolls = Vec::new();
     let (mut armed_sent, mut takeoff_sent, mut offboard_sent) = (false, false, false);
@@ -123,13 +124,9 @@ async fn lockstep_flight(seed: u64) -> Vec<f32> {
                 break;
             }
         }
-        vehicle
-            .handled
-            .send(())
-            .await
-            .expect("the vehicle is waiting");
+        handled.send(()).await.expect("the vehicle is waiting");
     }
-    drop(vehicle.handled);
+    drop(handled);
     let summary = timeout(WAIT, vehicle.task).await.unwrap().unwrap().unwrap();
     assert!(summary.frames_in >= 2);
     rolls

@@ -5,30 +5,35 @@
 //!
 //! Tasks and channels as ARCHITECTURE.md draws them: the flight loop (link -> telemetry
 //! -> supervisor -> link) runs on the async runtime and is the only sender of setpoints;
-//! every transition it records is also sent down one `mpsc` channel per trainer; each
-//! trainer is a plain thread (burn is synchronous and CPU-bound, and must never stall the
-//! control loop) that drains its channel before every update. A `watch` channel tells
-//! the flight to hand back once every trainer is done, or on SIGINT/SIGTERM; an atomic
-//! flag tells the trainers to checkpoint and stop on a signal.
+//! every transition it records is also offered, without ever blocking, to one bounded
+//! channel per trainer; each trainer is a plain thread (`model::worker`) that drains its
+//! channel before every update and publishes its loss on a `watch` channel. One
+//! cancellation token stops everything on SIGINT/SIGTERM (the trainers checkpoint, the
+//! flight hands back); a child of it stops the flight once the last trainer is done.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::mpsc;
 use std::time::Instant;
 
-use super::collect::{CollectOptions, CollectSummary, Shared, collect};
+use anyhow::anyhow;
+use mavlink::dialects::common::MavSeverity;
+use tokio_util::sync::CancellationToken;
+
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
-use super::train::{TrainFailure, TrainSummary, print_summary, progress_reporter, train_loop};
-use super::{Failure, GRID_HZ};
+use super::train::print_summary;
+use super::{Failure, GRID_HZ, Shutdown};
 use crate::autopilot::session::Session;
 use crate::config::Config;
+use crate::flight::{FlightOptions, FlightSummary, Gauge, fly};
 use crate::link::Address;
-use crate::model::train::{TrainConfig, Trainer};
-use crate::model::{ModelConfig, ModelKind, Scaling};
+use crate::model::train::{TrainConfig, TrainError};
+use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
+use crate::model::{ModelConfig, ModelKind};
+use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
-use crate::replay::{ReplayBuffer, Transition};
-use mavlink::dialects::common::MavSeverity;
+
+/// Transitions a trainer's feed holds before the recorder drops (and counts) the newest:
+/// 200 s of flight, far more than an update takes.
+const FEED_CAPACITY: usize = 4096;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -79,7 +84,7 @@ impl RunArgs {
 /// What `run` did.
 #[derive(Debug, serde::Serialize)]
 pub struct RunReport {
-    pub collect: CollectSummary,
+    pub collect: FlightSummary,
     pub training: Vec<TrainSummary>,
     pub eval: Vec<EvalReport>,
     pub wall_s: f64,
@@ -139,89 +144,110 @@ fn check_args(address: &Address, args: &Plan) -> Result<(), Failure> {
     Ok(())
 }
 
-/// A trainer thread's ends of the channels: transitions in, its loss out (for the ground
-/// station), and the flag that stops it.
-struct TrainerLink {
-    incoming: mpsc::Receiver<Transition>,
-    loss: Arc<AtomicU64>,
-    abort: Arc<AtomicBool>,
+/// The trainer threads of a run, and what the flight shows of them.
+struct Trainers {
+    handles: Vec<(
+        ModelKind,
+        std::thread::JoinHandle<Result<TrainSummary, TrainFailure>>,
+    )>,
+    gauges: Vec<Gauge>,
+    /// Cancelled once every trainer is done (or on shutdown): the flight hands back.
+    flight_stop: CancellationToken,
 }
 
-/// One trainer thread: waits for `fill_transitions`, then trains to the end.
-fn spawn_trainer(
-    kind: ModelKind,
-    args: &Plan,
-    data_dir: PathBuf,
-    fill_transitions: usize,
-    link: TrainerLink,
-    on_done: impl FnOnce() + Send + 'static,
-) -> std::thread::JoinHandle<Result<TrainSummary, TrainFailure>> {
-    let model = ModelConfig {
-        seed: args.seed,
-        ..ModelConfig::new(kind)
-    };
-    let train = TrainConfig {
-        updates: args.updates,
-        seed: args.seed,
-        ..TrainConfig::default()
-    };
-    let every = args.checkpoint_every;
-    std::thread::Builder::new()
-        .name(format!("train-{kind}"))
-        .spawn(move || {
-            let result = train_after_fill(model, train, &data_dir, every, fill_transitions, &link);
-            on_done();
-            result
-        })
-        .expect("the OS starts a thread")
-}
-
-/// Waits until `fill_transitions` have arrived on `incoming`, then trains to the end.
-fn train_after_fill(
-    model: ModelConfig,
-    train: TrainConfig,
-    data_dir: &std::path::Path,
-    every: u64,
-    fill_transitions: usize,
-    link: &TrainerLink,
-) -> Result<TrainSummary, TrainFailure> {
-    let TrainerLink {
-        incoming,
-        loss,
-        abort,
-    } = link;
-    let kind = model.kind;
-    let mut buffer = ReplayBuffer::new(1 << 16);
-    while buffer.len() < fill_transitions && !abort.load(Ordering::Relaxed) {
-        match incoming.recv() {
-            Ok(t) => {
-                let _ = buffer.push(t);
+impl Trainers {
+    /// One thread per model, fed by `recorder`, stopped by `shutdown`.
+    fn start(
+        plan: &Plan,
+        data_dir: &std::path::Path,
+        recorder: &mut Recorder,
+        shutdown: &Shutdown,
+    ) -> anyhow::Result<Self> {
+        let fill_transitions = (plan.fill * GRID_HZ * 0.95) as usize;
+        let flight_stop = shutdown.token.child_token();
+        // Every trainer holds a sender; the last one dropped says they are all done.
+        let (done, mut all_done) = tokio::sync::mpsc::channel::<()>(1);
+        let mut trainers = Self {
+            handles: Vec::new(),
+            gauges: Vec::new(),
+            flight_stop: flight_stop.clone(),
+        };
+        for &kind in &plan.models {
+            let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
+            recorder.tap(feed);
+            let (loss, value) = tokio::sync::watch::channel(f64::NAN);
+            trainers.gauges.push(Gauge {
+                name: loss_gauge(kind),
+                value,
+            });
+            let worker_plan = WorkerPlan {
+                model: ModelConfig {
+                    seed: plan.seed,
+                    ..ModelConfig::new(kind)
+                },
+                train: TrainConfig {
+                    updates: plan.updates,
+                    seed: plan.seed,
+                    ..TrainConfig::default()
+                },
+                data_dir: data_dir.to_owned(),
+                checkpoint_every: plan.checkpoint_every,
+                fill_transitions,
+            };
+            let links = WorkerLinks {
+                incoming,
+                loss,
+                stop: shutdown.token.clone(),
+                done: done.clone(),
+            };
+            let handle = worker::spawn(worker_plan, links)
+                .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;
+            trainers.handles.push((kind, handle));
+        }
+        drop(done);
+        shutdown.tasks.spawn(async move {
+            if all_done.recv().await.is_none() && !flight_stop.is_cancelled() {
+                tracing::info!("every model has trained; handing the vehicle back");
             }
-            // The flight ended before the replay was full.
-            Err(mpsc::RecvError) => break,
+            flight_stop.cancel();
+        });
+        Ok(trainers)
+    }
+
+    /// Waits for every trainer: their summaries, or each failure.
+    fn join(self) -> Result<Vec<TrainSummary>, Vec<(ModelKind, TrainFailure)>> {
+        let mut training = Vec::new();
+        let mut failures = Vec::new();
+        for (kind, handle) in self.handles {
+            match handle.join() {
+                Ok(Ok(summary)) => training.push(summary),
+                Ok(Err(error)) => failures.push((kind, error)),
+                Err(_panic) => failures.push((kind, TrainFailure::Panicked)),
+            }
+        }
+        if failures.is_empty() {
+            Ok(training)
+        } else {
+            Err(failures)
         }
     }
-    tracing::info!(model = %kind, transitions = buffer.len(), "replay filled, training");
-    let scaling = Scaling::from_normaliser(buffer.normaliser());
-    let mut trainer = Trainer::new(model, train, scaling);
-    // Two trainers share the terminal: log lines, not bars.
-    let mut progress = progress_reporter(trainer.config.updates, false);
-    train_loop(
-        &mut trainer,
-        &mut buffer,
-        data_dir,
-        every,
-        Some(incoming),
-        abort,
-        |t: &Trainer| {
-            // The flight loop shows it to the ground station.
-            loss.store(
-                t.last_loss().unwrap_or(f64::NAN).to_bits(),
-                Ordering::Relaxed,
-            );
-            progress(t);
-        },
-    )
+}
+
+/// The one-line account of failed trainers, with what to do when the replay was too short.
+fn training_failed(failures: &[(ModelKind, TrainFailure)]) -> String {
+    let listed: Vec<String> = failures
+        .iter()
+        .map(|(kind, error)| format!("{kind}: {error}"))
+        .collect();
+    let short = failures
+        .iter()
+        .any(|(_, error)| matches!(error, TrainFailure::Train(TrainError::NotEnoughData { .. })));
+    let hint = if short {
+        " (interrupts cut the replay short: see `replay info`)"
+    } else {
+        ""
+    };
+    format!("training failed: {}{hint}", listed.join("; "))
 }
 
 pub(super) fn run_daemon(
@@ -231,139 +257,81 @@ pub(super) fn run_daemon(
 ) -> Result<(), Failure> {
     let data_dir = settings.data_dir.clone();
     let plan = Plan::new(args, settings);
-    let args = &plan;
-    check_args(&address, args)?;
+    check_args(&address, &plan)?;
     let notice = if address == Address::Sim {
         format!(
             "falcon-companion: no vehicle given, flying the built-in SITL (PX4, quad-X, seed {}): {} s of chirps, then {} updates of {} while it flies on",
-            args.seed,
-            args.fill,
-            args.updates,
-            names(&args.models)
+            plan.seed,
+            plan.fill,
+            plan.updates,
+            names(&plan.models)
         )
     } else {
         format!("falcon-companion: flying {address}")
     };
-    if args.json {
+    if plan.json {
         tracing::info!("{notice}");
     } else {
         println!("{notice}");
     }
     let wall = Instant::now();
-    let mut config = super::link_config(address.clone(), Some(data_dir.clone()), settings)?;
-    config.sim_speed = args.speed;
-    config.sim.sim.seed = args.seed;
+    let config = super::link_config(address.clone(), Some(data_dir.clone()), settings)?;
+    let mut built_in = super::vehicle::BuiltIn {
+        speed: plan.speed,
+        ..Default::default()
+    };
+    built_in.config.sim.seed = plan.seed;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
-    let (mut writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
-    let first_segment = loaded.next_segment();
-    let options = CollectOptions {
+    let (writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
+    let mut recorder = Recorder::new(writer, loaded.next_segment(), GRID_HZ);
+    let options = FlightOptions {
         duration_s: f64::INFINITY,
-        schedule: settings.schedule(args.seed),
+        schedule: settings.schedule(plan.seed),
         limits: settings.limits(),
-        fill_s: Some(args.fill),
-        realtime_after_fill: address == Address::Sim && args.speed.is_none(),
-        ..CollectOptions::default()
-    };
-    let fill_transitions = (args.fill * GRID_HZ * 0.95) as usize;
-    let abort = Arc::new(AtomicBool::new(false));
-    let (stop_tx, stop) = tokio::sync::watch::channel(false);
-    let stop_tx = Arc::new(stop_tx);
-    let remaining = Arc::new(AtomicUsize::new(args.models.len()));
-    let mut shared = Shared {
+        fill_s: Some(plan.fill),
+        realtime_after_fill: address == Address::Sim && plan.speed.is_none(),
         ground_systems: Some(settings.link.ground_system_ids.clone()),
-        ..Shared::default()
+        ..FlightOptions::default()
     };
-    let mut trainers = Vec::new();
-    for &kind in &args.models {
-        let (tx, rx) = mpsc::channel();
-        shared.taps.push(tx);
-        let loss = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
-        shared.gauges.push((loss_gauge(kind), loss.clone()));
-        let (stop_tx, remaining) = (stop_tx.clone(), remaining.clone());
-        trainers.push((
-            kind,
-            spawn_trainer(
-                kind,
-                args,
-                data_dir.clone(),
-                fill_transitions,
-                TrainerLink {
-                    incoming: rx,
-                    loss,
-                    abort: abort.clone(),
-                },
-                move || {
-                    if remaining.fetch_sub(1, Ordering::SeqCst) == 1 {
-                        tracing::info!("every model has trained; handing the vehicle back");
-                        stop_tx.send_replace(true);
-                    }
-                },
-            ),
-        ));
-    }
     let notifier = super::notify::Notifier::from_env();
-    let flight = super::runtime()?.block_on(async {
-        let (signal_stop, signal_abort) = (stop_tx.clone(), abort.clone());
-        tokio::spawn(async move {
-            super::sim::shutdown_signal().await;
-            tracing::warn!("signal: checkpointing the models and handing the vehicle back");
-            signal_abort.store(true, Ordering::Relaxed);
-            signal_stop.send_replace(true);
-        });
-        let link = crate::link::Link::open(config)
-            .await
-            .map_err(|e| Failure::runtime(e.into()))?;
-        let mut session = Session::new(link, GRID_HZ);
-        notifier.watch(session.liveness());
-        notifier.ready(&format!("flying {address}: filling the replay"));
-        let flown = collect(
-            &mut session,
-            &mut writer,
-            first_segment,
-            &replay,
-            &options,
-            shared,
-            &stop,
-        )
-        .await;
-        notifier.status("vehicle handed back; finishing training and evaluating");
-        // Whatever the flight did, the trainers stop and keep their checkpoints.
-        if flown.is_err() {
-            abort.store(true, Ordering::Relaxed);
-        }
-        let mut training = Vec::new();
-        let mut failures = Vec::new();
-        for (kind, handle) in trainers {
-            match handle.join() {
-                Ok(Ok(summary)) => training.push(summary),
-                Ok(Err(error)) => failures.push(format!("{kind}: {error}")),
-                Err(_) => failures.push(format!("{kind}: the training thread panicked")),
+    let built_in_vehicle = address == Address::Sim;
+    let (collect, training, eval) = super::with_vehicle(
+        config,
+        built_in,
+        "checkpointing the models and handing the vehicle back",
+        async |session, shutdown| {
+            let trainers = Trainers::start(&plan, &data_dir, &mut recorder, shutdown)?;
+            notifier.watch(session.liveness(), shutdown);
+            notifier.ready(&format!("flying {address}: filling the replay"));
+            let gauges = trainers.gauges.clone();
+            let flight_stop = trainers.flight_stop.clone();
+            let flown = fly(session, &mut recorder, &options, &gauges, &flight_stop).await;
+            notifier.status("vehicle handed back; finishing training and evaluating");
+            if flown.is_err() {
+                // Whatever the flight did, the trainers stop and keep their checkpoints.
+                shutdown.token.cancel();
             }
-        }
-        let collected = match flown {
-            Ok(collected) => collected,
-            Err(error) => {
-                tell_ground_error(&mut session, &format!("error: {error}"));
-                return Err(Failure::runtime(error.into()));
-            }
-        };
-        if !failures.is_empty() {
-            let hint = if failures.iter().any(|f| f.contains("contiguous")) {
-                " (interrupts cut the replay short: see `replay info`)"
-            } else {
-                ""
+            let training = trainers.join();
+            let collected = match flown {
+                Ok(collected) => collected,
+                Err(error) => {
+                    tell_ground_error(session, &format!("error: {error}"));
+                    return Err(error.into());
+                }
             };
-            tell_ground_error(&mut session, &format!("training failed: {}", failures[0]));
-            return Err(Failure::runtime(anyhow::anyhow!(
-                "training failed: {}{hint}",
-                failures.join("; ")
-            )));
-        }
-        let eval = evaluate_all(&training, &data_dir, args, address == Address::Sim)?;
-        report_to_ground(&mut session, &eval).await;
-        Ok((collected, training, eval))
-    });
-    let (collect, training, eval) = flight?;
+            let training = match training {
+                Ok(training) => training,
+                Err(failures) => {
+                    let (kind, first) = &failures[0];
+                    tell_ground_error(session, &format!("training failed: {kind}: {first}"));
+                    return Err(anyhow!(training_failed(&failures)));
+                }
+            };
+            let eval = evaluate_all(&training, &data_dir, &plan, built_in_vehicle)?;
+            report_to_ground(session, &eval).await;
+            Ok((collected, training, eval))
+        },
+    )?;
     let report = RunReport {
         collect,
         training,
@@ -371,7 +339,7 @@ pub(super) fn run_daemon(
         wall_s: wall.elapsed().as_secs_f64(),
     };
     notifier.stopping();
-    super::report(&report, args.json, print_run);
+    super::report(&report, plan.json, print_run);
     Ok(())
 }
 
@@ -387,16 +355,14 @@ fn loss_gauge(kind: ModelKind) -> &'static str {
 fn evaluate_all(
     training: &[TrainSummary],
     data_dir: &std::path::Path,
-    args: &Plan,
+    plan: &Plan,
     built_in: bool,
-) -> Result<Vec<EvalReport>, Failure> {
-    let test_flight = TestFlight::choose(args.ood.as_deref(), built_in);
+) -> anyhow::Result<Vec<EvalReport>> {
+    let test_flight = TestFlight::choose(plan.ood.as_deref(), built_in);
     training
         .iter()
         .filter_map(|summary| summary.checkpoint.as_ref())
-        .map(|dir| {
-            evaluate_checkpoint(dir, data_dir, test_flight, 64, args.seed).map_err(Failure::runtime)
-        })
+        .map(|dir| evaluate_checkpoint(dir, data_dir, test_flight, 64, plan.seed))
         .collect()
 }
 
@@ -417,7 +383,7 @@ async fn report_to_ground(session: &mut Session, eval: &[EvalReport]) {
             ("att", attitude),
             ("rate", rates),
         ] {
-            sent = sent.and(session.send_own(&super::gcs::named_value(
+            sent = sent.and(session.send_own(&crate::flight::ground::named_value(
                 time_boot_ms,
                 &format!("{prefix}_{what}"),
                 value,

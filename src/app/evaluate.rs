@@ -110,8 +110,12 @@ pub fn evaluate_checkpoint(
             path.display().to_string(),
         )),
         TestFlight::BuiltIn => Some((
-            ood::hover_to_forward(history, OOD_STEPS, seed)
-                .context("the built-in SITL could not fly the test transition")?,
+            ood::sequence(
+                crate::sim::transition::hover_to_forward(history, OOD_STEPS, ood::PERIOD_S, seed)
+                    .context("the built-in SITL could not fly the test transition")?
+                    .into_iter()
+                    .map(|f| (f.time_s, f.state, f.action)),
+            ),
             "built-in SITL: hover at 5 m, velocity step to 5 m/s north".to_owned(),
         )),
         TestFlight::Skip => None,

@@ -5,18 +5,20 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
 
 mod benchmark;
-pub mod collect;
+mod collect;
 mod daemon;
 mod demo;
-pub mod evaluate;
-mod gcs;
-pub mod notify;
+mod evaluate;
+mod notify;
 mod preflight;
 mod replay;
 mod sim;
-pub mod train;
+mod train;
+mod vehicle;
 
 pub use benchmark::{BenchArgs, BenchTarget};
 pub use collect::CollectArgs;
@@ -28,6 +30,7 @@ pub use replay::{ReplayAction, ReplayArgs};
 pub use sim::SimArgs;
 pub use train::TrainArgs;
 
+use crate::autopilot::session::Session;
 use crate::config::Config;
 use crate::link::{Address, LinkConfig};
 
@@ -185,6 +188,67 @@ fn report<T: serde::Serialize>(value: &T, json: bool, human: impl FnOnce(&T)) {
 }
 
 pub use crate::telemetry::GRID_HZ;
+
+/// One shutdown for a command: the token every task and thread is handed (a signal
+/// cancels it), and the tracker that joins the tasks before the command returns.
+#[derive(Debug, Clone, Default)]
+struct Shutdown {
+    pub token: CancellationToken,
+    pub tasks: TaskTracker,
+}
+
+/// Cancels `shutdown` on SIGINT or SIGTERM, logging `why`; the listening task ends when
+/// the token is cancelled either way.
+fn cancel_on_signal(shutdown: &Shutdown, why: &'static str) {
+    let token = shutdown.token.clone();
+    shutdown.tasks.spawn(async move {
+        tokio::select! {
+            () = sim::shutdown_signal() => {
+                tracing::warn!("signal: {why}");
+                token.cancel();
+            }
+            () = token.cancelled() => {}
+        }
+    });
+}
+
+/// Runs `work` with a session on the vehicle `link` names (the built-in SITL for `sim`),
+/// under one [`Shutdown`]: SIGINT/SIGTERM cancel it (logged as `on_signal`); however `work`
+/// ends, the link is closed, the SITL and every tracked task are joined before returning.
+///
+/// # Errors
+/// A [`Failure`] from connecting, or `work`'s error as a runtime failure (a stopped
+/// built-in SITL is reported as itself).
+fn with_vehicle<T>(
+    link: LinkConfig,
+    built_in: vehicle::BuiltIn,
+    on_signal: &'static str,
+    work: impl AsyncFnOnce(&mut Session, &Shutdown) -> anyhow::Result<T>,
+) -> Result<T, Failure> {
+    runtime()?.block_on(async {
+        let shutdown = Shutdown::default();
+        cancel_on_signal(&shutdown, on_signal);
+        let connected = vehicle::connect(link, built_in, &shutdown.token).await;
+        let result = match connected {
+            Ok((link, mut vehicle)) => {
+                let mut session = Session::new(link, GRID_HZ);
+                let result = match work(&mut session, &shutdown).await {
+                    Ok(value) => Ok(value),
+                    Err(error) => Err(Failure::runtime(vehicle.explain(error).await)),
+                };
+                drop(session);
+                shutdown.token.cancel();
+                vehicle.close().await;
+                result
+            }
+            Err(failure) => Err(failure),
+        };
+        shutdown.token.cancel();
+        shutdown.tasks.close();
+        shutdown.tasks.wait().await;
+        result
+    })
+}
 
 pub(super) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
     tokio::runtime::Builder::new_multi_thread()

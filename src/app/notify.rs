@@ -54,8 +54,9 @@ impl Notifier {
     }
 
     /// Pings the watchdog at half its interval (`$WATCHDOG_USEC`) for as long as `turns`
-    /// keeps going up between pings; a loop that stops turning stops the pings.
-    pub fn watch(&self, turns: Arc<AtomicU64>) {
+    /// keeps going up between pings; a loop that stops turning stops the pings. The task
+    /// is `shutdown`'s and ends with it.
+    pub(super) fn watch(&self, turns: Arc<AtomicU64>, shutdown: &super::Shutdown) {
         let Some(interval) = std::env::var("WATCHDOG_USEC")
             .ok()
             .and_then(|v| v.parse::<u64>().ok())
@@ -64,10 +65,14 @@ impl Notifier {
             return;
         };
         let notifier = self.clone();
-        tokio::spawn(async move {
+        let token = shutdown.token.clone();
+        shutdown.tasks.spawn(async move {
             let mut last = turns.load(Ordering::Relaxed);
             loop {
-                tokio::time::sleep(interval).await;
+                tokio::select! {
+                    () = tokio::time::sleep(interval) => {}
+                    () = token.cancelled() => return,
+                }
                 let now = turns.load(Ordering::Relaxed);
                 if now != last {
                     notifier.send("WATCHDOG=1");

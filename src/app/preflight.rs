@@ -2,10 +2,9 @@
 
 use std::path::PathBuf;
 
-use super::{Failure, GRID_HZ, link_config, runtime};
+use super::{Failure, GRID_HZ, link_config, with_vehicle};
 use crate::autopilot::check::{CheckReport, Severity, check};
-use crate::autopilot::session::Session;
-use crate::link::{Address, Link};
+use crate::link::Address;
 
 #[derive(Debug, clap::Args)]
 pub struct CheckArgs {
@@ -39,20 +38,13 @@ pub(super) fn run_check(
         .transpose()
         .map_err(|e| Failure::usage(e.into()))?;
     let config = link_config(address, data_dir, settings)?;
-    let report = runtime()?.block_on(async {
-        let link = Link::open(config)
-            .await
-            .map_err(|e| Failure::runtime(e.into()))?;
-        let mut session = Session::new(link, GRID_HZ);
-        check(
-            &mut session,
-            GRID_HZ,
-            std::time::Duration::from_secs_f64(args.timeout),
-            param_file.as_ref(),
-        )
-        .await
-        .map_err(|e| Failure::runtime(e.into()))
-    })?;
+    let timeout = std::time::Duration::from_secs_f64(args.timeout);
+    let report = with_vehicle(
+        config,
+        Default::default(),
+        "stopping the check",
+        async |session, _| Ok(check(session, GRID_HZ, timeout, param_file.as_ref()).await?),
+    )?;
     super::report(&report, args.json, print_check);
     if report.ready {
         Ok(())

@@ -19,8 +19,8 @@ pub struct SimArgs {
     /// tcpout:, serial:PORT:BAUD. Port 0 picks a free port; the first line says which.
     #[arg(long, default_value = "udpin:127.0.0.1:14540", value_name = "ADDR")]
     pub listen: String,
-    /// The autopilot to impersonate.
-    #[arg(long, value_enum, default_value_t = Flavour::Px4)]
+    /// The autopilot to impersonate: px4 or ardupilot.
+    #[arg(long, default_value = "px4")]
     pub autopilot: Flavour,
     /// Vehicle seconds per wall second (1 = real time).
     #[arg(long, default_value_t = 1.0)]

@@ -6,12 +6,11 @@
 
 pub mod check;
 mod command;
-mod modes;
 pub mod param_file;
 pub mod session;
 
+pub use crate::protocol::{Flavour, Mode};
 pub use command::{CommandError, CommandTracker, Outcome};
-pub use modes::{Flavour, Mode};
 
 use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavType};
 

@@ -67,6 +67,8 @@ pub enum BenchError {
     Spawn(std::io::Error),
     #[error("`falcon-companion sim` did not say where it listens")]
     NoAddress,
+    #[error("cannot start the built-in SITL: {0}")]
+    Sim(#[from] crate::sim::SimError),
 }
 
 /// A telemetry mix as PX4 streams it to an onboard link.
@@ -288,12 +290,11 @@ async fn flying(seconds: f64) -> Result<Option<Flying>, BenchError> {
 /// [`BenchError`] if a benchmark flight fails.
 pub async fn link(seconds: f64, flying_s: f64) -> Result<LinkBench, BenchError> {
     let decode = decode_throughput(200_000);
-    let in_process = Session::new(
-        Link::open(LinkConfig::new(Address::Sim))
-            .await
-            .map_err(SessionError::from)?,
-        20.0,
-    );
+    let sitl = crate::sim::endpoint::Sitl::new(Default::default())?;
+    let (link, _sitl_task) = crate::sim::endpoint::server::in_process(sitl, None, 0)
+        .link(LinkConfig::new(Address::Sim))
+        .map_err(SessionError::from)?;
+    let in_process = Session::new(link, 20.0);
     let mut figures = vec![turnaround("in process (lockstep)", in_process, seconds).await?];
     let (mut child, address) = spawn_sim(5.0)?;
     let udp = async {

@@ -9,9 +9,10 @@ use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::model::synthetic::synthetic_buffer;
 use crate::model::train::{TrainConfig, Trainer};
 use crate::model::{ModelConfig, ModelKind, Scaling, Window};
-use crate::replay::{ReplayBuffer, Source, Transition};
+use crate::replay::ReplayBuffer;
 
 /// The targets [ms per update].
 pub const PHYSICS_TARGET_MS: f64 = 30.0;
@@ -55,66 +56,6 @@ impl std::fmt::Display for TrainBench {
             self.baseline_ms_per_update, self.baseline, self.speedup
         )
     }
-}
-
-/// A synthetic flight, one long segment: the reference airframe under a simple rate loop
-/// (moment proportional to the rate error) and collective thrust, flown on smooth
-/// multi-sine rate and thrust commands, integrated at 1 kHz and sampled at 20 Hz. Real
-/// physics, so a model can learn it, and no simulator run, so a benchmark or test makes
-/// it in milliseconds.
-pub fn synthetic_buffer(transitions: usize) -> ReplayBuffer {
-    use crate::dynamics::{
-        EulerState, Integrator, RigidBody, RigidBodyState, STANDARD_GRAVITY_M_S2, Wrench,
-        YawUnwrapper,
-    };
-    use nalgebra::{Matrix3, Vector3};
-    let body = RigidBody::new(
-        2.0,
-        Matrix3::from_diagonal(&Vector3::new(0.0217, 0.0217, 0.040)),
-    )
-    .expect("the reference airframe is physical");
-    let mut x = RigidBodyState {
-        position_ned_m: Vector3::new(0.0, 0.0, -5.0),
-        ..RigidBodyState::default()
-    };
-    let mut unwrap = YawUnwrapper::default();
-    let mut buffer = ReplayBuffer::new(transitions.max(1));
-    let hover = 0.5;
-    let command = |t: f64| {
-        let rates = Vector3::new(
-            0.6 * (1.3 * t).sin() + 0.3 * (3.1 * t).sin(),
-            0.6 * (1.1 * t + 1.0).sin() + 0.3 * (2.7 * t).sin(),
-            0.3 * (0.7 * t).sin(),
-        );
-        (rates, hover + 0.05 * (0.9 * t).sin())
-    };
-    for i in 0..transitions {
-        let t = i as f64 * 0.05;
-        let (rates, thrust) = command(t);
-        let state = EulerState::from_rigid_body(&x, &mut unwrap).to_array();
-        buffer
-            .push(Transition {
-                time_s: t,
-                state,
-                action: [rates.x, rates.y, rates.z, thrust],
-                dt_s: 0.05,
-                source: Source::Chirp,
-                segment: 0,
-            })
-            .expect("synthetic flight is finite");
-        for _ in 0..50 {
-            let wrench = Wrench {
-                force_body_n: Vector3::new(
-                    -0.2 * x.velocity_body_m_s.x,
-                    -0.2 * x.velocity_body_m_s.y,
-                    -thrust / hover * 2.0 * STANDARD_GRAVITY_M_S2,
-                ),
-                moment_body_nm: body.inertia_kg_m2() * ((rates - x.rates_body_rad_s) * 12.0),
-            };
-            x = body.step(&x, &wrench, 1e-3, Integrator::Rk4);
-        }
-    }
-    buffer
 }
 
 fn median(mut values: Vec<f64>) -> f64 {

@@ -14,14 +14,8 @@ use tokio::time::Instant;
 use super::tlog::TlogWriter;
 use super::transport::{Transport, TransportError};
 use super::{Address, DecodeStats, Decoder, Frame, Signer, encode};
-use crate::sim::SimError;
-use crate::sim::endpoint::server::{
-    InProcess, Pacing, ServeError, ServeOptions, ServeSummary, in_process, serve,
-};
-use crate::sim::endpoint::{Sitl, SitlConfig};
+use crate::protocol::COMPANION_COMPONENT_ID;
 
-/// MAV_COMP_ID_ONBOARD_COMPUTER.
-pub const COMPANION_COMPONENT_ID: u8 = 191;
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 const BACKOFF_START: Duration = Duration::from_millis(250);
 const BACKOFF_MAX: Duration = Duration::from_secs(4);
@@ -40,11 +34,6 @@ pub struct LinkConfig {
     pub tlog_max_bytes: u64,
     /// MAVLink 2 signing key; with it, unsigned frames from the vehicle are dropped.
     pub signing_key: Option<[u8; 32]>,
-    /// The vehicle behind `Address::Sim`.
-    pub sim: SitlConfig,
-    /// Pace the in-process SITL at this many vehicle seconds per wall second instead of
-    /// running in lockstep as fast as the CPU allows.
-    pub sim_speed: Option<f64>,
 }
 
 impl LinkConfig {
@@ -56,8 +45,6 @@ impl LinkConfig {
             tlog: None,
             tlog_max_bytes: 64 << 20,
             signing_key: None,
-            sim: SitlConfig::default(),
-            sim_speed: None,
         }
     }
 }
@@ -66,10 +53,9 @@ impl LinkConfig {
 pub enum LinkError {
     #[error(transparent)]
     Transport(#[from] TransportError),
-    #[error("cannot start the built-in SITL: {0}")]
-    Sim(#[from] SimError),
-    #[error("the built-in SITL stopped: {0}")]
-    SimStopped(String),
+    /// The in-process peer a lockstep link waits on has gone (its owner knows why).
+    #[error("the in-process vehicle stopped")]
+    PeerStopped,
     #[error("cannot write the tlog {path}: {source}")]
     Tlog {
         path: PathBuf,
@@ -90,12 +76,6 @@ pub struct LinkStats {
     pub decode: DecodeStats,
 }
 
-/// The in-process SITL's side channel: where to say a batch is handled, and its task.
-type Lockstep = (
-    mpsc::Sender<()>,
-    tokio::task::JoinHandle<Result<ServeSummary, ServeError>>,
-);
-
 /// An open link.
 #[derive(Debug)]
 pub struct Link {
@@ -106,8 +86,8 @@ pub struct Link {
     peer_version: MavlinkVersion,
     tlog: Option<TlogWriter>,
     signer: Option<Signer>,
-    /// Present for the in-process SITL: say when a batch has been handled.
-    lockstep: Option<Lockstep>,
+    /// Present for an in-process peer in lockstep: say when a batch has been handled.
+    lockstep: Option<mpsc::Sender<()>>,
     last_heartbeat: Option<Instant>,
     /// Set while a dropped TCP or serial link waits to be reopened.
     down: Option<Reconnect>,
@@ -120,40 +100,28 @@ pub struct Link {
 }
 
 impl Link {
-    /// Opens the link (binding, connecting, or starting the in-process SITL).
+    /// Opens the link by binding, connecting or opening `config.address` (`sim` is
+    /// not a transport: whoever starts the built-in SITL hands its end to [`Link::over`]).
     ///
     /// # Errors
     /// [`LinkError`] naming what could not be opened.
     pub async fn open(config: LinkConfig) -> Result<Self, LinkError> {
-        let (transport, lockstep) = match (&config.address, config.sim_speed) {
-            (Address::Sim, Some(speed)) => {
-                let (vehicle_end, ours) = Transport::in_process_pair();
-                let options = ServeOptions {
-                    signing_key: None,
-                    pacing: Pacing::RealTime { speed },
-                    record: None,
-                    duration_s: None,
-                    seed: config.sim.sim.seed,
-                    truth: None,
-                };
-                tokio::spawn(serve(
-                    Sitl::new(config.sim)?,
-                    vehicle_end,
-                    options,
-                    std::future::pending(),
-                ));
-                (ours, None)
-            }
-            (Address::Sim, None) => {
-                let InProcess {
-                    transport,
-                    handled,
-                    task,
-                } = in_process(Sitl::new(config.sim)?, None, config.sim.sim.seed);
-                (transport, Some((handled, task)))
-            }
-            (address, _) => (Transport::open(address).await?, None),
-        };
+        let transport = Transport::open(&config.address).await?;
+        Self::over(config, transport, None)
+    }
+
+    /// A link over a `transport` already open. With `lockstep`, the peer (an in-process
+    /// SITL) waits after every batch it sends until told, on that channel, that the batch
+    /// has been handled ([`Link::handled`]); what the link sends meanwhile is held until
+    /// then, so the run is the same every time.
+    ///
+    /// # Errors
+    /// [`LinkError::Tlog`] if the tlog cannot be created.
+    pub fn over(
+        config: LinkConfig,
+        transport: Transport,
+        lockstep: Option<mpsc::Sender<()>>,
+    ) -> Result<Self, LinkError> {
         let tlog = match &config.tlog {
             Some(path) => Some(
                 TlogWriter::create_rotating(path, config.tlog_max_bytes).map_err(|source| {
@@ -199,7 +167,8 @@ impl Link {
         }
     }
 
-    /// True for the in-process SITL, which waits for [`Link::handled`] after every batch.
+    /// True for an in-process peer in lockstep, which waits for [`Link::handled`] after
+    /// every batch.
     pub fn lockstep(&self) -> bool {
         self.lockstep.is_some()
     }
@@ -267,13 +236,13 @@ impl Link {
         Ok(frames)
     }
 
-    /// Lockstep: everything received so far has been handled; let the SITL go on.
+    /// Lockstep: everything received so far has been handled; let the peer go on.
     /// A no-op on real links.
     ///
     /// # Errors
-    /// [`LinkError::SimStopped`] if the in-process SITL has ended.
+    /// [`LinkError::PeerStopped`] if the in-process peer has ended.
     pub async fn handled(&mut self) -> Result<(), LinkError> {
-        let Some((handled, task)) = &mut self.lockstep else {
+        let Some(handled) = &self.lockstep else {
             return Ok(());
         };
         if !std::mem::take(&mut self.unacknowledged) {
@@ -284,15 +253,7 @@ impl Link {
                 self.stats.send_dropped += 1;
             }
         }
-        if handled.send(()).await.is_ok() {
-            return Ok(());
-        }
-        let reason = match task.await {
-            Ok(Ok(_)) => "it finished".to_owned(),
-            Ok(Err(error)) => error.to_string(),
-            Err(error) => error.to_string(),
-        };
-        Err(LinkError::SimStopped(reason))
+        handled.send(()).await.map_err(|_| LinkError::PeerStopped)
     }
 
     /// Sends `message` from our system and component.

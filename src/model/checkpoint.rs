@@ -256,8 +256,8 @@ pub fn resume(dir: &Path, updates: Option<u64>) -> Result<Trainer, CheckpointErr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::train::synthetic_buffer;
     use crate::model::Window;
+    use crate::model::synthetic::synthetic_buffer;
     use crate::model::train::TrainConfig;
     use burn::module::{ModuleMapper, Param};
     use burn::tensor::Tensor;

@@ -12,7 +12,9 @@ mod layers;
 pub mod physics;
 mod rigid_body;
 pub mod rnn;
+pub mod synthetic;
 pub mod train;
+pub mod worker;
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};

@@ -327,8 +327,8 @@ pub fn weights_finite(model: &WorldModel) -> bool {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::bench::train::synthetic_buffer;
     use crate::model::ModelKind;
+    use crate::model::synthetic::synthetic_buffer;
 
     pub(crate) fn small(kind: ModelKind) -> (ModelConfig, TrainConfig) {
         let model = ModelConfig {

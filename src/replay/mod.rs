@@ -8,6 +8,7 @@
 mod buffer;
 pub mod import;
 pub mod parquet;
+pub mod recorder;
 mod stats;
 pub mod store;
 

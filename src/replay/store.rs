@@ -198,6 +198,11 @@ pub struct ReplayWriter {
 }
 
 impl ReplayWriter {
+    /// The file written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// Opens `path` for appending, creating it if needed. What it already holds is loaded
     /// and returned; a corrupt tail is cut off first (and reported in the returned value).
     ///

@@ -7,10 +7,11 @@ pub mod supervisor;
 pub use supervisor::{Cause, Limits, Supervisor, Verdict};
 
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavFrame, MavMessage, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
-    SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavFrame, MavMessage, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::Vector3;
+
+use crate::protocol::{BODY_RATES_MASK, POSITION_ONLY_MASK};
 
 /// What a controller asks for: body rates [rad/s] and collective thrust (0..1).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -95,7 +96,7 @@ impl Approved {
                     thrust: command.thrust as f32,
                     target_system,
                     target_component,
-                    type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                    type_mask: BODY_RATES_MASK,
                 })
             }
             Approval::Position { ned_m, yaw_rad } => {
@@ -105,8 +106,7 @@ impl Approved {
                     y: ned_m.y as f32,
                     z: ned_m.z as f32,
                     yaw: yaw_rad as f32,
-                    // Position and yaw only: velocity, acceleration and yaw rate ignored.
-                    type_mask: PositionTargetTypemask::from_bits_truncate(0b1001_1111_1000),
+                    type_mask: POSITION_ONLY_MASK,
                     target_system,
                     target_component,
                     coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,

@@ -14,6 +14,7 @@ pub mod environment;
 pub mod mission;
 pub mod motors;
 pub mod sensors;
+pub mod transition;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::SeedableRng;

@@ -1,8 +1,21 @@
 //! Helpers shared by the integration tests.
 
 use falcon_companion::link::transport::Transport;
-use falcon_companion::sim::endpoint::server::{Pacing, ServeOptions, ServeSummary, serve};
+use falcon_companion::link::{Link, LinkConfig};
+use falcon_companion::sim::endpoint::server::{
+    Pacing, ServeOptions, ServeSummary, in_process, serve,
+};
 use falcon_companion::sim::endpoint::{Sitl, SitlConfig};
+
+/// The daemon's link to `sitl` started in this process, in lockstep (as `--connect sim`).
+#[allow(dead_code)]
+pub fn in_process_link(config: LinkConfig, sitl: SitlConfig) -> Link {
+    let seed = sitl.sim.seed;
+    let (link, _task) = in_process(Sitl::new(sitl).unwrap(), None, seed)
+        .link(config)
+        .unwrap();
+    link
+}
 
 /// A running SITL on a socket.
 #[allow(dead_code)] // each test crate uses the helpers it needs

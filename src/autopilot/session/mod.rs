@@ -33,8 +33,6 @@ pub const TELEMETRY_HZ: f64 = 50.0;
 const ATTITUDE_QUATERNION: u32 = 31;
 const LOCAL_POSITION_NED: u32 = 32;
 const ATTITUDE_TARGET: u32 = 83;
-/// GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust.
-const GUID_OPTIONS_THRUST: u32 = 8;
 
 /// Why a procedure failed.
 #[derive(Debug, thiserror::Error)]

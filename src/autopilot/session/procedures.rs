@@ -7,9 +7,10 @@ use tokio::time::Instant;
 
 use mavlink::dialects::common::{MavCmd, MavParamType, MavResult};
 
-use super::{CONFIRM_TIMEOUT, GUID_OPTIONS_THRUST, Session, SessionError};
+use super::{CONFIRM_TIMEOUT, Session, SessionError};
 use crate::autopilot::command::CommandError;
 use crate::autopilot::{Flavour, Mode, VehicleStatus};
+use crate::protocol::GUID_OPTIONS_THRUST_IS_THRUST;
 
 impl Session {
     async fn confirm(
@@ -162,7 +163,7 @@ impl Session {
         }
         if flavour == Flavour::Ardupilot {
             let options = self.read_param("GUID_OPTIONS").await? as u32;
-            if options & GUID_OPTIONS_THRUST == 0 {
+            if options & GUID_OPTIONS_THRUST_IS_THRUST == 0 {
                 return Err(SessionError::GuidedThrustIsClimbRate(options));
             }
         }

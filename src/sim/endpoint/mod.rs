@@ -14,7 +14,7 @@ pub mod server;
 mod setpoints;
 pub mod telemetry;
 
-pub use crate::autopilot::{Flavour, Mode};
+pub use crate::protocol::{Flavour, Mode};
 pub use faults::Faults;
 
 use mavlink::MavHeader;
@@ -104,6 +104,14 @@ const ESTIMATOR_INIT_S: f64 = 2.0;
 /// How long a rebooting autopilot is silent [s].
 const BOOT_S: f64 = 1.0;
 
+/// The mode the simulated autopilot boots in (a SITL choice, not protocol vocabulary).
+fn boot_mode(personality: Flavour) -> Mode {
+    match personality {
+        Flavour::Px4 => Mode::Hold,
+        Flavour::Ardupilot => Mode::Guided,
+    }
+}
+
 impl Sitl {
     /// # Errors
     /// [`SimError`] for a bad vehicle configuration.
@@ -112,7 +120,7 @@ impl Sitl {
         Ok(Self {
             params: Params::new(config.personality),
             streams: Streams::new(config.personality),
-            mode: config.personality.boot_mode(),
+            mode: boot_mode(config.personality),
             armed: false,
             task: Task::Idle,
             external: ExternalStream::default(),
@@ -262,7 +270,7 @@ impl Sitl {
         tracing::warn!(target: "sitl", at_s = self.sim.time_s(), "autopilot rebooting");
         self.sim = Sim::new(self.config.sim)
             .expect("the configuration was validated when the SITL started");
-        self.mode = self.config.personality.boot_mode();
+        self.mode = boot_mode(self.config.personality);
         self.armed = false;
         self.task = Task::Idle;
         self.external = ExternalStream::default();

@@ -3,7 +3,7 @@
 
 use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_VALUE_DATA};
 
-use crate::autopilot::Flavour;
+use crate::protocol::Flavour;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Param {

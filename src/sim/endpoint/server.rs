@@ -16,7 +16,7 @@ use tokio::time::Instant;
 use super::{Sitl, header};
 use crate::link::tlog::TlogWriter;
 use crate::link::transport::Transport;
-use crate::link::{DecodeStats, Decoder, Frame, encode};
+use crate::link::{DecodeStats, Decoder, Frame, Link, LinkConfig, LinkError, encode};
 use crate::sim::SimError;
 
 /// Vehicle time advanced between looks at the link [s].
@@ -296,15 +296,53 @@ fn handle_frame(sitl: &mut Sitl, frame: &Frame) {
     sitl.handle(frame);
 }
 
-/// The client's end of an in-process SITL in lockstep.
+/// The SITL's task: what it did, or why it stopped.
+pub type SitlTask = tokio::task::JoinHandle<Result<ServeSummary, ServeError>>;
+
+/// The client's end of an in-process SITL.
 #[derive(Debug)]
 pub struct InProcess {
     /// Bytes to and from the vehicle; each chunk from it is one slice's messages.
     pub transport: Transport,
-    /// Send `()` once everything received so far has been handled (and answered): the
-    /// vehicle does not advance until then. Dropping it ends the session.
-    pub handled: mpsc::Sender<()>,
-    pub task: tokio::task::JoinHandle<Result<ServeSummary, ServeError>>,
+    /// In lockstep: send `()` once everything received so far has been handled (and
+    /// answered): the vehicle does not advance until then. Dropping it ends the session.
+    /// `None` when paced against the wall clock.
+    pub handled: Option<mpsc::Sender<()>>,
+    pub task: SitlTask,
+}
+
+impl InProcess {
+    /// The daemon's link over this SITL (in lockstep when it is), and the SITL's task.
+    ///
+    /// # Errors
+    /// [`LinkError`] if the link's tlog cannot be created.
+    pub fn link(self, config: LinkConfig) -> Result<(Link, SitlTask), LinkError> {
+        Ok((Link::over(config, self.transport, self.handled)?, self.task))
+    }
+}
+
+/// Starts `sitl` paced at `speed` vehicle seconds per wall second, on the current tokio
+/// runtime; it runs until `shutdown` resolves or the runtime ends.
+pub fn in_process_paced(
+    sitl: Sitl,
+    speed: f64,
+    seed: u64,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> InProcess {
+    let (vehicle_end, client_end) = Transport::in_process_pair();
+    let options = ServeOptions {
+        signing_key: None,
+        pacing: Pacing::RealTime { speed },
+        record: None,
+        duration_s: None,
+        seed,
+        truth: None,
+    };
+    InProcess {
+        transport: client_end,
+        handled: None,
+        task: tokio::spawn(serve(sitl, vehicle_end, options, shutdown)),
+    }
 }
 
 /// Starts `sitl` in lockstep with the caller, on the current tokio runtime.
@@ -322,7 +360,7 @@ pub fn in_process(sitl: Sitl, record: Option<PathBuf>, seed: u64) -> InProcess {
     let task = tokio::spawn(serve(sitl, vehicle_end, options, std::future::pending()));
     InProcess {
         transport: client_end,
-        handled,
+        handled: Some(handled),
         task,
     }
 }

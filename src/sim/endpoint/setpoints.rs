@@ -9,6 +9,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use super::{Flavour, Mode, Sitl, Task};
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
+use crate::protocol::GUID_OPTIONS_THRUST_IS_THRUST;
 use crate::sim::control::{Setpoint, TrajectorySetpoint};
 
 /// A stream counts as alive while setpoints arrive faster than 2 Hz.
@@ -16,7 +17,6 @@ const STREAM_GAP_S: f64 = 0.5;
 /// PX4 wants the stream alive for this long before it enters OFFBOARD.
 const OFFBOARD_PROOF_S: f64 = 1.0;
 /// GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate.
-const GUID_OPTIONS_THRUST: f64 = 8.0;
 /// Vertical-speed gain of ArduCopter's climb-rate interpretation [1/s].
 const CLIMB_RATE_GAIN: f64 = 3.0;
 
@@ -175,8 +175,8 @@ impl Sitl {
     pub(super) fn external_setpoint(&self, now: f64) -> Option<Setpoint> {
         let latest = self.external.latest?;
         let ardupilot = self.config.personality == Flavour::Ardupilot;
-        let climb_rate_thrust =
-            ardupilot && self.params.get("GUID_OPTIONS") as u32 & GUID_OPTIONS_THRUST as u32 == 0;
+        let climb_rate_thrust = ardupilot
+            && self.params.get("GUID_OPTIONS") as u32 & GUID_OPTIONS_THRUST_IS_THRUST == 0;
         let timed_out = ardupilot && self.external.age(now) > self.params.get("GUID_TIMEOUT");
         let thrust_for = |field: f64, this: &Self| {
             if climb_rate_thrust {

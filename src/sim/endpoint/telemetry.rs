@@ -5,7 +5,7 @@ use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
 use super::Sitl;
-use crate::autopilot::Flavour;
+use crate::protocol::Flavour;
 
 /// Message ids the SITL can stream or send on request.
 pub mod id {

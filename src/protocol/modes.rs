@@ -4,7 +4,7 @@
 use std::fmt;
 
 /// Which autopilot is on the other end (or which one the SITL impersonates).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Flavour {
     /// PX4: MAV_AUTOPILOT_PX4, main/sub custom modes, OFFBOARD.
@@ -83,15 +83,25 @@ impl fmt::Display for Flavour {
     }
 }
 
-impl Flavour {
-    /// The mode a vehicle boots in.
-    pub fn boot_mode(self) -> Mode {
-        match self {
-            Self::Px4 => Mode::Hold,
-            Self::Ardupilot => Mode::Guided,
+/// A flavour name that is neither `px4` nor `ardupilot`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0:?} is not an autopilot: say px4 or ardupilot")]
+pub struct UnknownFlavour(String);
+
+impl std::str::FromStr for Flavour {
+    type Err = UnknownFlavour;
+
+    /// `px4` or `ardupilot` (also `arducopter`), in any case.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "px4" => Ok(Self::Px4),
+            "ardupilot" | "arducopter" => Ok(Self::Ardupilot),
+            _ => Err(UnknownFlavour(s.to_owned())),
         }
     }
+}
 
+impl Flavour {
     /// The heartbeat's custom_mode for `mode`, or `None` if this autopilot has no such mode.
     pub fn custom_mode(self, mode: Mode) -> Option<u32> {
         match (self, mode) {

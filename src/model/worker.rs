@@ -1,0 +1,206 @@
+//! Training as a worker: the loop that trains a model to its updates with checkpoints
+//! (offline in `train`, beside the flight in `run`), and the trainer thread of `run`, which
+//! waits for the replay to fill from the recorder's feed and then trains while the vehicle
+//! flies on. Burn is synchronous and CPU-bound, so a trainer is a plain thread, never a
+//! task on the runtime that flies the vehicle.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use tokio_util::sync::CancellationToken;
+
+use super::checkpoint::{self, CheckpointError};
+use super::train::{TrainConfig, TrainError, Trainer};
+use super::{ModelConfig, ModelKind, Scaling};
+use crate::replay::{ReplayBuffer, Transition};
+
+/// What a training run did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TrainSummary {
+    pub model: ModelKind,
+    pub updates: u64,
+    pub first_loss: Option<f64>,
+    pub final_loss: Option<f64>,
+    pub transitions: usize,
+    pub wall_s: f64,
+    pub ms_per_update: f64,
+    pub checkpoint: Option<PathBuf>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainFailure {
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("the training thread panicked")]
+    Panicked,
+}
+
+/// Trains `trainer` to its configured updates on `buffer`, taking in what arrives on
+/// `incoming` before every update (the daemon's recorder feeds it while flying),
+/// checkpointing every `every` updates and at the end; stops early, with a checkpoint,
+/// when `stop` is cancelled. `progress` sees every update.
+///
+/// # Errors
+/// [`TrainFailure`]; the checkpoints already written are kept, and none is written from
+/// weights that are not finite.
+pub fn train_loop(
+    trainer: &mut Trainer,
+    buffer: &mut ReplayBuffer,
+    data_dir: &Path,
+    every: u64,
+    incoming: Option<&Receiver<Transition>>,
+    stop: &CancellationToken,
+    mut progress: impl FnMut(&Trainer),
+) -> Result<TrainSummary, TrainFailure> {
+    let start = Instant::now();
+    let first_update = trainer.updates();
+    let mut first_loss = None;
+    let mut checkpoint = None;
+    let _span = tracing::info_span!("train", model = %trainer.model_config.kind).entered();
+    while !trainer.done() && !stop.is_cancelled() {
+        if let Some(incoming) = incoming {
+            for transition in incoming.try_iter() {
+                take(buffer, transition);
+            }
+        }
+        let loss = trainer.step(buffer)?;
+        first_loss.get_or_insert(loss);
+        progress(trainer);
+        if every > 0 && trainer.updates().is_multiple_of(every) && !trainer.done() {
+            checkpoint = Some(checkpoint::save(data_dir, trainer)?);
+        }
+    }
+    if trainer.updates() > first_update {
+        checkpoint = Some(checkpoint::save(data_dir, trainer)?);
+    }
+    let done = trainer.updates() - first_update;
+    let wall_s = start.elapsed().as_secs_f64();
+    Ok(TrainSummary {
+        model: trainer.model_config.kind,
+        updates: trainer.updates(),
+        first_loss,
+        final_loss: trainer.last_loss(),
+        transitions: buffer.len(),
+        wall_s,
+        ms_per_update: if done > 0 {
+            wall_s * 1e3 / done as f64
+        } else {
+            0.0
+        },
+        checkpoint,
+    })
+}
+
+/// A progress bar on a terminal, a log line every tenth otherwise.
+pub fn progress_reporter(total: u64, bar: bool) -> impl FnMut(&Trainer) {
+    let terminal = bar && std::io::stderr().is_terminal();
+    let started = Instant::now();
+    move |trainer: &Trainer| {
+        let done = trainer.updates();
+        let loss = trainer.last_loss().unwrap_or(f64::NAN);
+        if terminal {
+            let width = 30;
+            let filled = (done * width / total.max(1)) as usize;
+            let rate = done as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            eprint!(
+                "\r{} [{}{}] {done}/{total} loss {loss:.4} ({rate:.0} updates/s)",
+                trainer.model_config.kind,
+                "#".repeat(filled),
+                ".".repeat(width as usize - filled)
+            );
+            if done >= total {
+                eprintln!();
+            }
+            // A progress bar that cannot be drawn is no reason to stop training.
+            std::io::stderr().flush().ok();
+        } else if done.is_multiple_of((total / 10).max(1)) || done == total {
+            tracing::info!(model = %trainer.model_config.kind, update = done, total, loss, "training");
+        }
+    }
+}
+
+/// Only finite transitions are ever fed to a trainer (the recorder writes no others), so
+/// the buffer cannot refuse one; if it ever did, the transition is skipped, not trained on.
+fn take(buffer: &mut ReplayBuffer, transition: Transition) {
+    if let Err(error) = buffer.push(transition) {
+        tracing::warn!(%error, "a transition fed to the trainer was skipped");
+    }
+}
+
+/// What a trainer thread of `run` is told.
+#[derive(Debug, Clone)]
+pub struct WorkerPlan {
+    pub model: ModelConfig,
+    pub train: TrainConfig,
+    /// Where checkpoints go.
+    pub data_dir: PathBuf,
+    /// Checkpoint every this many updates (and at the end).
+    pub checkpoint_every: u64,
+    /// Train once this many transitions have arrived.
+    pub fill_transitions: usize,
+}
+
+/// A trainer thread's ends of its channels.
+#[derive(Debug)]
+pub struct WorkerLinks {
+    /// The recorder's feed.
+    pub incoming: Receiver<Transition>,
+    /// The newest training loss, for the ground station's graphs.
+    pub loss: tokio::sync::watch::Sender<f64>,
+    /// Cancelled: checkpoint and stop.
+    pub stop: CancellationToken,
+    /// Dropped when the worker ends, however it ends: once every worker's is, the owner's
+    /// receiver says they are all done.
+    pub done: tokio::sync::mpsc::Sender<()>,
+}
+
+/// Starts a trainer thread: it waits for `plan.fill_transitions`, then trains to the end.
+///
+/// # Errors
+/// The OS's error if the thread cannot be started.
+pub fn spawn(
+    plan: WorkerPlan,
+    links: WorkerLinks,
+) -> std::io::Result<std::thread::JoinHandle<Result<TrainSummary, TrainFailure>>> {
+    std::thread::Builder::new()
+        .name(format!("train-{}", plan.model.kind))
+        .spawn(move || train_after_fill(plan, &links))
+}
+
+/// How long the wait for the replay to fill sleeps between looks at the stop token.
+const FILL_POLL: Duration = Duration::from_millis(100);
+
+fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummary, TrainFailure> {
+    let kind = plan.model.kind;
+    let mut buffer = ReplayBuffer::new(1 << 16);
+    while buffer.len() < plan.fill_transitions && !links.stop.is_cancelled() {
+        match links.incoming.recv_timeout(FILL_POLL) {
+            Ok(transition) => take(&mut buffer, transition),
+            Err(RecvTimeoutError::Timeout) => {}
+            // The flight ended before the replay was full.
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    tracing::info!(model = %kind, transitions = buffer.len(), "replay filled, training");
+    let scaling = Scaling::from_normaliser(buffer.normaliser());
+    let mut trainer = Trainer::new(plan.model, plan.train, scaling);
+    // Two trainers share the terminal: log lines, not bars.
+    let mut progress = progress_reporter(trainer.config.updates, false);
+    train_loop(
+        &mut trainer,
+        &mut buffer,
+        &plan.data_dir,
+        plan.checkpoint_every,
+        Some(&links.incoming),
+        &links.stop,
+        |t: &Trainer| {
+            // The flight loop shows it to the ground station.
+            links.loss.send_replace(t.last_loss().unwrap_or(f64::NAN));
+            progress(t);
+        },
+    )
+}

@@ -1,0 +1,53 @@
+//! The MAVLink vocabulary the daemon and the built-in SITL both speak: autopilot flavours,
+//! their modes and custom_mode encodings, component ids, and the bits of the masks and
+//! options the numbers depend on (ARCHITECTURE.md, "Protocol facts").
+//!
+//! A leaf: it depends on the `mavlink` crate alone and never on another module of this
+//! crate, so the daemon's layers and the simulator can share it without importing each
+//! other.
+
+mod modes;
+
+pub use modes::{Flavour, Mode, UnknownFlavour};
+
+use mavlink::dialects::common::{AttitudeTargetTypemask, PositionTargetTypemask};
+
+/// MAV_COMP_ID_ONBOARD_COMPUTER: the component a companion computer sends as.
+pub const COMPANION_COMPONENT_ID: u8 = 191;
+
+/// MAV_COMP_ID_AUTOPILOT1: the autopilot's component.
+pub const AUTOPILOT_COMPONENT_ID: u8 = 1;
+
+/// SET_ATTITUDE_TARGET that flies body rates and thrust: the attitude is ignored (128),
+/// every rate and the thrust are used.
+pub const BODY_RATES_MASK: AttitudeTargetTypemask =
+    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE;
+
+/// SET_POSITION_TARGET_LOCAL_NED with a position and a heading only: velocity (8, 16, 32),
+/// acceleration (64, 128, 256) and yaw rate (2048) ignored.
+pub const POSITION_ONLY_MASK: PositionTargetTypemask =
+    PositionTargetTypemask::from_bits_truncate(0b1001_1111_1000);
+
+/// ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate.
+pub const GUID_OPTIONS_THRUST_IS_THRUST: u32 = 8;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_masks_have_the_documented_bits() {
+        assert_eq!(BODY_RATES_MASK.bits(), 128);
+        assert_eq!(
+            POSITION_ONLY_MASK.bits(),
+            8 | 16 | 32 | 64 | 128 | 256 | 2048
+        );
+    }
+
+    #[test]
+    fn flavours_parse_from_their_names() {
+        assert_eq!("px4".parse(), Ok(Flavour::Px4));
+        assert_eq!("ArduPilot".parse(), Ok(Flavour::Ardupilot));
+        assert!("inav".parse::<Flavour>().is_err());
+    }
+}
