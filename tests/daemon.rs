@@ -7,25 +7,44 @@ use std::time::Duration;
 
 use falcon_companion::autopilot::session::{Session, SessionError};
 use falcon_companion::autopilot::{Flavour, Mode};
+use falcon_companion::dynamics::EulerState;
 use falcon_companion::link::transport::Transport;
 use falcon_companion::link::{Address, Link, LinkConfig};
-use falcon_companion::safety::{Command, Envelope};
+use falcon_companion::safety::{Command, Limits, Supervisor, Verdict};
 use falcon_companion::sim::SimConfig;
 use falcon_companion::sim::endpoint::server::{Pacing, ServeOptions, Truth, serve};
 use falcon_companion::sim::endpoint::{Faults, Sitl, SitlConfig};
+use falcon_companion::telemetry::{Action, Sample};
 use mavlink::dialects::common::MavParamType;
 use nalgebra::Vector3;
 
 const IDENTIFY: Duration = Duration::from_secs(10);
 const GRID_HZ: f64 = 20.0;
 
+/// A rate setpoint as the supervisor approves it for a vehicle hovering level at 5 m.
 fn hover(thrust: f64, roll_rate: f64) -> falcon_companion::safety::Approved {
-    Envelope::default()
-        .approve(Command {
-            rates_rad_s: Vector3::new(roll_rate, 0.0, 0.0),
-            thrust,
-        })
-        .unwrap()
+    let hovering = Sample {
+        time_s: 0.0,
+        state: EulerState {
+            position_ned_m: Vector3::new(0.0, 0.0, -5.0),
+            velocity_body_m_s: Vector3::zeros(),
+            euler_rad: Vector3::zeros(),
+            rates_body_rad_s: Vector3::zeros(),
+        },
+        action: Action {
+            rates_rad_s: Vector3::zeros(),
+            thrust: 0.5,
+        },
+    };
+    let mut supervisor = Supervisor::new(Limits::default(), hovering.state.position_ned_m);
+    let command = Command {
+        rates_rad_s: Vector3::new(roll_rate, 0.0, 0.0),
+        thrust,
+    };
+    match supervisor.check(0.0, Some(&hovering), true, command) {
+        Verdict::Fly(approved) => approved,
+        other => panic!("{command:?} not approved: {other:?}"),
+    }
 }
 
 /// identify -> intervals -> arm -> take off -> offboard with a body-rate stream -> back.

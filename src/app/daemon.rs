@@ -21,8 +21,9 @@ use tokio_util::sync::CancellationToken;
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
 use super::train::print_summary;
 use super::{Failure, GRID_HZ, Shutdown};
-use crate::autopilot::session::Session;
+use crate::autopilot::session::{Report, Session};
 use crate::config::Config;
+use crate::flight::ground::named_value;
 use crate::flight::{FlightOptions, FlightSummary, Gauge, fly};
 use crate::link::Address;
 use crate::model::train::{TrainConfig, TrainError};
@@ -383,11 +384,11 @@ async fn report_to_ground(session: &mut Session, eval: &[EvalReport]) {
             ("att", attitude),
             ("rate", rates),
         ] {
-            sent = sent.and(session.send_own(&crate::flight::ground::named_value(
+            sent = sent.and(session.report(Report::NamedValue(named_value(
                 time_boot_ms,
                 &format!("{prefix}_{what}"),
                 value,
-            )));
+            ))));
         }
         let text = format!(
             "{} RMSE pos {position:.2} vel {velocity:.2} att {attitude:.3}",

@@ -15,7 +15,7 @@ use serde::Serialize;
 use super::quantile;
 use crate::autopilot::session::{Session, SessionError};
 use crate::link::{Address, Decoder, Link, LinkConfig, encode};
-use crate::safety::{Command as RateCommand, Envelope};
+use crate::safety::{Command as RateCommand, Limits, Supervisor, Verdict};
 
 pub const TARGET_P99_US: f64 = 200.0;
 pub const TARGET_CPU_PERCENT: f64 = 5.0;
@@ -69,6 +69,10 @@ pub enum BenchError {
     NoAddress,
     #[error("cannot start the built-in SITL: {0}")]
     Sim(#[from] crate::sim::SimError),
+    #[error("no telemetry after takeoff")]
+    NoTelemetry,
+    #[error("the supervisor refused a level hover after takeoff")]
+    NotApproved,
 }
 
 /// A telemetry mix as PX4 streams it to an onboard link.
@@ -157,12 +161,17 @@ async fn hover_in_offboard(session: &mut Session) -> Result<(), BenchError> {
     session.identify(Duration::from_secs(10)).await?;
     session.configure_streams().await?;
     session.takeoff(3.0).await?;
-    let hover = Envelope::default()
-        .approve(RateCommand {
-            rates_rad_s: nalgebra::Vector3::zeros(),
-            thrust: 0.5,
-        })
-        .expect("hover is inside the envelope");
+    let hovering = *session.latest().ok_or(BenchError::NoTelemetry)?;
+    let hover = RateCommand {
+        rates_rad_s: nalgebra::Vector3::zeros(),
+        thrust: 0.5,
+    };
+    let mut supervisor = Supervisor::new(Limits::default(), hovering.state.position_ned_m);
+    let now = session.vehicle_time_s();
+    let Verdict::Fly(hover) = supervisor.check(now, Some(&hovering), session.link_alive(), hover)
+    else {
+        return Err(BenchError::NotApproved);
+    };
     session.stream(hover);
     session.enter_offboard().await?;
     Ok(())

@@ -8,7 +8,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::ground::named_value;
 use super::machine::{Decision, Flight};
-use crate::autopilot::session::{Session, SessionError};
+use crate::autopilot::session::{Report, Session, SessionError};
 use crate::controller::schedule::{Phase, Schedule};
 use crate::replay::Source;
 use crate::replay::recorder::{Recorded, Recorder};
@@ -232,8 +232,8 @@ async fn carry_out(
 fn answer_ground(session: &mut Session, flight: &mut Flight) -> Result<(), FlightError> {
     for (system, _, request) in session.take_ground_requests() {
         let answer = flight.answer(system, &request);
-        for reply in &answer.replies {
-            session.send_own(reply)?;
+        for reply in answer.replies {
+            session.report(Report::ParamValue(reply))?;
         }
         if let Some(why) = &answer.refused {
             tracing::warn!("ground station: {why}");
@@ -255,11 +255,19 @@ fn report_gauges(
 ) -> Result<(), FlightError> {
     let time_boot_ms = (now_s * 1e3) as u32;
     let interrupts = flight.interrupts().len() as f64;
-    session.send_own(&named_value(time_boot_ms, "interrupts", interrupts))?;
+    session.report(Report::NamedValue(named_value(
+        time_boot_ms,
+        "interrupts",
+        interrupts,
+    )))?;
     for gauge in gauges {
         let value = *gauge.value.borrow();
         if value.is_finite() {
-            session.send_own(&named_value(time_boot_ms, gauge.name, value))?;
+            session.report(Report::NamedValue(named_value(
+                time_boot_ms,
+                gauge.name,
+                value,
+            )))?;
         }
     }
     Ok(())

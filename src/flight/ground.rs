@@ -73,7 +73,7 @@ pub struct OwnParams {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Answer {
     /// PARAM_VALUE messages to send back.
-    pub replies: Vec<MavMessage>,
+    pub replies: Vec<PARAM_VALUE_DATA>,
     /// Why a PARAM_SET was refused (for a STATUSTEXT).
     pub refused: Option<String>,
     /// A value changed: the schedule and limits should be read again.
@@ -111,14 +111,14 @@ impl OwnParams {
         self.values[at::ENGAGED] = f32::from(u8::from(engaged));
     }
 
-    fn value_message(&self, index: usize) -> MavMessage {
-        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+    fn value_message(&self, index: usize) -> PARAM_VALUE_DATA {
+        PARAM_VALUE_DATA {
             param_value: self.values[index],
             param_count: DEFS.len() as u16,
             param_index: index as u16,
             param_id: DEFS[index].name.into(),
             param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
-        })
+        }
     }
 
     /// Answers a PARAM_REQUEST_LIST, PARAM_REQUEST_READ or PARAM_SET; `may_set` is
@@ -197,12 +197,12 @@ impl OwnParams {
 }
 
 /// A figure for the ground station's graphs (`name` at most 10 characters).
-pub fn named_value(time_boot_ms: u32, name: &str, value: f64) -> MavMessage {
-    MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+pub fn named_value(time_boot_ms: u32, name: &str, value: f64) -> NAMED_VALUE_FLOAT_DATA {
+    NAMED_VALUE_FLOAT_DATA {
         time_boot_ms,
         name: name.chars().take(10).collect::<String>().as_str().into(),
         value: value as f32,
-    })
+    }
 }
 
 #[cfg(test)]
@@ -261,9 +261,7 @@ mod tests {
         let refused = params.answer_as_gcs(&set("FC_MAX_TILT", 95.0));
         assert!(!refused.changed);
         assert!(refused.refused.unwrap().contains("5..80"));
-        let MavMessage::PARAM_VALUE(echo) = &refused.replies[0] else {
-            panic!("an echo")
-        };
+        let echo = &refused.replies[0];
         assert_eq!(echo.param_value, 25.0, "the echo shows the value in force");
 
         assert!(

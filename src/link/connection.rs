@@ -15,6 +15,7 @@ use super::tlog::TlogWriter;
 use super::transport::{Transport, TransportError};
 use super::{Address, DecodeStats, Decoder, Frame, Signer, encode};
 use crate::protocol::COMPANION_COMPONENT_ID;
+use crate::safety::Approved;
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 const BACKOFF_START: Duration = Duration::from_millis(250);
@@ -63,6 +64,10 @@ pub enum LinkError {
     },
     #[error("the link to {0} closed")]
     Closed(Address),
+    /// A setpoint offered as a plain message: setpoints go out only as
+    /// [`Approved`] values, through [`Link::send_setpoint`].
+    #[error("{0} is a setpoint; only the safety supervisor's approved setpoints are sent")]
+    Unapproved(&'static str),
 }
 
 /// Counters of the link.
@@ -256,11 +261,42 @@ impl Link {
         handled.send(()).await.map_err(|_| LinkError::PeerStopped)
     }
 
-    /// Sends `message` from our system and component.
+    /// Sends `message` from our system and component. Setpoints are refused: they go out
+    /// through [`Link::send_setpoint`].
+    ///
+    /// # Errors
+    /// [`LinkError::Unapproved`] for a setpoint (nothing is sent); [`LinkError::Tlog`] if
+    /// recording fails (the frame is still sent).
+    pub fn send(&mut self, message: &MavMessage) -> Result<(), LinkError> {
+        if matches!(
+            message,
+            MavMessage::SET_ATTITUDE_TARGET(_)
+                | MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)
+                | MavMessage::SET_POSITION_TARGET_GLOBAL_INT(_)
+                | MavMessage::SET_ACTUATOR_CONTROL_TARGET(_)
+        ) {
+            return Err(LinkError::Unapproved(mavlink::Message::message_name(
+                message,
+            )));
+        }
+        self.send_frame(message)
+    }
+
+    /// Sends a setpoint the safety supervisor approved, to the autopilot's
+    /// (`target_system`, `target_component`), stamped `time_boot_ms`.
     ///
     /// # Errors
     /// [`LinkError::Tlog`] if recording fails (the frame is still sent).
-    pub fn send(&mut self, message: &MavMessage) -> Result<(), LinkError> {
+    pub fn send_setpoint(
+        &mut self,
+        setpoint: &Approved,
+        target: (u8, u8),
+        time_boot_ms: u32,
+    ) -> Result<(), LinkError> {
+        self.send_frame(&setpoint.to_message(target.0, target.1, time_boot_ms))
+    }
+
+    fn send_frame(&mut self, message: &MavMessage) -> Result<(), LinkError> {
         let header = MavHeader {
             system_id: u32::from(self.config.system_id),
             component_id: self.config.component_id,
@@ -294,7 +330,7 @@ impl Link {
             return Ok(());
         }
         self.last_heartbeat = Some(now);
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        self.send_frame(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: 0,
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
             autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
@@ -370,4 +406,30 @@ impl Link {
 struct Reconnect {
     next_try: Instant,
     backoff: Duration,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA};
+
+    #[test]
+    fn a_setpoint_offered_as_a_plain_message_is_refused_and_never_sent() {
+        let (mut vehicle, ours) = Transport::in_process_pair();
+        let mut link = Link::over(LinkConfig::new(Address::Sim), ours, None).unwrap();
+        for setpoint in [
+            MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA::default()),
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA::default()),
+        ] {
+            assert!(matches!(
+                link.send(&setpoint),
+                Err(LinkError::Unapproved(_))
+            ));
+        }
+        assert!(vehicle.try_recv().is_none(), "nothing reached the vehicle");
+        assert_eq!(link.stats().frames_out, 0);
+        link.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()))
+            .unwrap();
+        assert!(vehicle.try_recv().is_some(), "other messages go out");
+    }
 }

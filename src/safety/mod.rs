@@ -1,6 +1,47 @@
 //! The safety supervisor is the only path to the link for setpoints. A setpoint that is
-//! not finite or leaves the envelope cannot be constructed past it: the link sends only
-//! [`Approved`] values, and only this module makes them.
+//! not finite or leaves the envelope cannot be constructed past it: the link sends
+//! SET_ATTITUDE_TARGET and SET_POSITION_TARGET_* only from [`Approved`] values, and only
+//! this module makes them, through [`Supervisor::check`].
+//!
+//! Outside this module an approval can be neither written out nor taken from the envelope
+//! directly; both of these fail to compile:
+//!
+//! ```compile_fail
+//! use falcon_companion::safety::{Approved, Command, Envelope};
+//! let hover = Command { rates_rad_s: nalgebra::Vector3::zeros(), thrust: 0.5 };
+//! let approved: Approved = Envelope::default().approve(hover).unwrap();
+//! ```
+//!
+//! ```compile_fail
+//! use falcon_companion::safety::Approved;
+//! let approved = Approved { setpoint: unreachable!() };
+//! ```
+//!
+//! The one way in is the supervisor, which judges the vehicle's state as well:
+//!
+//! ```
+//! use falcon_companion::dynamics::EulerState;
+//! use falcon_companion::safety::{Command, Limits, Supervisor, Verdict};
+//! use falcon_companion::telemetry::{Action, Sample};
+//! use nalgebra::Vector3;
+//!
+//! let hovering = Sample {
+//!     time_s: 10.0,
+//!     state: EulerState {
+//!         position_ned_m: Vector3::new(0.0, 0.0, -5.0),
+//!         velocity_body_m_s: Vector3::zeros(),
+//!         euler_rad: Vector3::zeros(),
+//!         rates_body_rad_s: Vector3::zeros(),
+//!     },
+//!     action: Action { rates_rad_s: Vector3::zeros(), thrust: 0.5 },
+//! };
+//! let mut supervisor = Supervisor::new(Limits::default(), hovering.state.position_ned_m);
+//! let hover = Command { rates_rad_s: Vector3::zeros(), thrust: 0.5 };
+//! let Verdict::Fly(approved) = supervisor.check(10.0, Some(&hovering), true, hover) else {
+//!     panic!("a level hover at 5 m is inside the envelope");
+//! };
+//! assert_eq!(approved.command(), Some(hover));
+//! ```
 
 pub mod supervisor;
 
@@ -78,8 +119,8 @@ impl Approved {
 
     /// SET_ATTITUDE_TARGET with body rates and thrust (type_mask 128: attitude ignored), or
     /// SET_POSITION_TARGET_LOCAL_NED with a position and heading only.
-    pub fn to_message(
-        &self,
+    pub(crate) fn to_message(
+        self,
         target_system: u8,
         target_component: u8,
         time_boot_ms: u32,
@@ -118,9 +159,12 @@ impl Approved {
 }
 
 impl Envelope {
+    /// Private to `safety`: outside it, only the supervisor approves (it checks the state
+    /// as well as the command).
+    ///
     /// # Errors
     /// [`Refusal`] for a non-finite command or one outside the envelope.
-    pub fn approve(&self, command: Command) -> Result<Approved, Refusal> {
+    fn approve(&self, command: Command) -> Result<Approved, Refusal> {
         let r = command.rates_rad_s;
         if !(r.iter().all(|v| v.is_finite()) && command.thrust.is_finite()) {
             return Err(Refusal::NonFinite {

@@ -7,7 +7,8 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use mavlink::dialects::common::{
-    COMMAND_LONG_DATA, MavCmd, MavMessage, MavSeverity, STATUSTEXT_DATA,
+    COMMAND_LONG_DATA, MavCmd, MavMessage, MavSeverity, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA,
+    STATUSTEXT_DATA,
 };
 use tokio::time::Instant;
 
@@ -33,6 +34,18 @@ pub const TELEMETRY_HZ: f64 = 50.0;
 const ATTITUDE_QUATERNION: u32 = 31;
 const LOCAL_POSITION_NED: u32 = 32;
 const ATTITUDE_TARGET: u32 = 83;
+
+/// What the daemon tells a ground station as itself, besides STATUSTEXT
+/// ([`Session::announce`]): a closed set, so that nothing else reaches the link through
+/// the session. Setpoints go through [`Session::stream`] (approved ones only), requests to
+/// the autopilot through the session's procedures.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Report {
+    /// A parameter's value: the answer to PARAM_REQUEST_LIST/READ or the echo of PARAM_SET.
+    ParamValue(PARAM_VALUE_DATA),
+    /// A figure for the ground station's graphs.
+    NamedValue(NAMED_VALUE_FLOAT_DATA),
+}
 
 /// Why a procedure failed.
 #[derive(Debug, thiserror::Error)]
@@ -154,12 +167,15 @@ impl Session {
         std::mem::take(&mut self.ground_requests)
     }
 
-    /// Sends `message` as this daemon's component (the ground station's answers, reports).
+    /// Sends `report` as this daemon's component.
     ///
     /// # Errors
     /// [`SessionError::Link`] if the link refuses it.
-    pub fn send_own(&mut self, message: &MavMessage) -> Result<(), SessionError> {
-        self.link.send(message)?;
+    pub fn report(&mut self, report: Report) -> Result<(), SessionError> {
+        self.link.send(&match report {
+            Report::ParamValue(value) => MavMessage::PARAM_VALUE(value),
+            Report::NamedValue(value) => MavMessage::NAMED_VALUE_FLOAT(value),
+        })?;
         Ok(())
     }
 
@@ -290,7 +306,7 @@ impl Session {
             }) {
                 let (system, component) = self.target();
                 self.link
-                    .send(&setpoint.to_message(system, component, self.vehicle_time_ms))?;
+                    .send_setpoint(&setpoint, (system, component), self.vehicle_time_ms)?;
                 self.last_setpoint_ms = Some(self.vehicle_time_ms);
                 if self.measure_turnaround && !frames.is_empty() {
                     self.turnarounds.push(received_at.elapsed());
