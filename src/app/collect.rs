@@ -63,8 +63,8 @@ pub(super) fn run_collect(
     let mut recorder = Recorder::new(writer, loaded.next_segment(), GRID_HZ);
     let options = FlightOptions {
         duration_s: args.duration,
-        schedule: settings.schedule(args.seed),
-        limits: settings.limits(),
+        settings: settings.clone(),
+        seed: args.seed,
         ..FlightOptions::default()
     };
     let summary = super::with_vehicle(

@@ -287,11 +287,10 @@ pub(super) fn run_daemon(
     let mut recorder = Recorder::new(writer, loaded.next_segment(), GRID_HZ);
     let options = FlightOptions {
         duration_s: f64::INFINITY,
-        schedule: settings.schedule(plan.seed),
-        limits: settings.limits(),
+        settings: settings.clone(),
+        seed: plan.seed,
         fill_s: Some(plan.fill),
         realtime_after_fill: address == Address::Sim && plan.speed.is_none(),
-        ground_systems: Some(settings.link.ground_system_ids.clone()),
         ..FlightOptions::default()
     };
     let notifier = super::notify::Notifier::from_env();

@@ -9,11 +9,11 @@ use tokio_util::sync::CancellationToken;
 use super::ground::named_value;
 use super::machine::{Decision, Flight};
 use crate::autopilot::session::{Report, Session, SessionError};
-use crate::controller::schedule::{Phase, Schedule};
+use crate::config::Config;
+use crate::controller::schedule::Phase;
 use crate::replay::Source;
 use crate::replay::recorder::{Recorded, Recorder};
 use crate::replay::store::{Interrupt as StoredInterrupt, StoreError};
-use crate::safety::Limits;
 use crate::safety::supervisor::Interrupt;
 
 /// What a flight does.
@@ -21,8 +21,11 @@ use crate::safety::supervisor::Interrupt;
 pub struct FlightOptions {
     /// Vehicle seconds of flight after takeoff. Default 100 (the paper's collection).
     pub duration_s: f64,
-    pub schedule: Schedule,
-    pub limits: Limits,
+    /// The chirp, the schedule and the envelope (which a ground station may retune), and
+    /// the ground stations allowed to (`link.ground_system_ids`).
+    pub settings: Config,
+    /// Seeds the trims.
+    pub seed: u64,
     /// Takeoff height when starting on the ground [m]. Default 5.
     pub takeoff_m: f64,
     /// Seconds that fill the replay before training (`run`): announced to the ground
@@ -30,20 +33,17 @@ pub struct FlightOptions {
     pub fill_s: Option<f64>,
     /// With a lockstep SITL: fly at real time once filled (training shares the CPU).
     pub realtime_after_fill: bool,
-    /// The systems whose PARAM_SET is honoured; `None` honours anyone's.
-    pub ground_systems: Option<Vec<u8>>,
 }
 
 impl Default for FlightOptions {
     fn default() -> Self {
         Self {
             duration_s: 100.0,
-            schedule: Schedule::default(),
-            limits: Limits::default(),
+            settings: Config::default(),
+            seed: 0,
             takeoff_m: 5.0,
             fill_s: None,
             realtime_after_fill: false,
-            ground_systems: None,
         }
     }
 }
@@ -99,7 +99,7 @@ pub async fn fly(
     session.run_for(0.5).await?;
     if session
         .latest()
-        .is_none_or(|s| -s.state.position_ned_m.z < options.limits.min_height_m)
+        .is_none_or(|s| -s.state.position_ned_m.z < options.settings.envelope.min_height_m)
     {
         session.takeoff(options.takeoff_m).await?;
     }
@@ -125,9 +125,8 @@ async fn fly_engaged(
 ) -> Result<FlightSummary, FlightError> {
     let first = *session.latest().ok_or(FlightError::NoTelemetry)?;
     let mut flight = Flight::new(
-        options.schedule,
-        options.limits,
-        options.ground_systems.clone(),
+        &options.settings,
+        options.seed,
         &first,
         session.vehicle_time_s(),
     );

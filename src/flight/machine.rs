@@ -7,12 +7,13 @@ use mavlink::dialects::common::MavMessage;
 use nalgebra::Vector3;
 
 use super::ground::{Answer, OwnParams};
-use crate::controller::schedule::{Phase, Schedule};
+use crate::config::Config;
+use crate::controller::schedule::Phase;
 use crate::controller::trim::TrimGains;
 use crate::controller::{Controller, Demand, Excitation, Hold};
 use crate::replay::Source;
 use crate::safety::supervisor::Interrupt;
-use crate::safety::{Approved, Limits, Supervisor, Verdict};
+use crate::safety::{Approved, Supervisor, Verdict};
 use crate::telemetry::Sample;
 
 /// What to do this tick.
@@ -34,36 +35,28 @@ pub struct Flight {
     supervisor: Supervisor,
     controller: Controller,
     hold: Hold,
+    /// The settings in force, as the ground station has tuned them.
     params: OwnParams,
-    /// The configured schedule and limits, which the ground station's parameters adjust.
-    schedule: Schedule,
-    limits: Limits,
-    /// Systems whose PARAM_SET is honoured; `None` honours anyone's.
-    ground_systems: Option<Vec<u8>>,
 }
 
 impl Flight {
-    /// A flight starting at vehicle time `now_s` around `first`'s position and heading.
-    pub fn new(
-        schedule: Schedule,
-        limits: Limits,
-        ground_systems: Option<Vec<u8>>,
-        first: &Sample,
-        now_s: f64,
-    ) -> Self {
+    /// A flight with `settings` (trims drawn with `seed`) starting at vehicle time `now_s`
+    /// around `first`'s position and heading.
+    pub fn new(settings: &Config, seed: u64, first: &Sample, now_s: f64) -> Self {
         let hold = Hold {
             origin_ned_m: first.state.position_ned_m,
             yaw_rad: first.state.euler_rad.z,
             gains: TrimGains::default(),
         };
         Self {
-            supervisor: Supervisor::new(limits, hold.origin_ned_m),
-            controller: Controller::Excitation(Excitation::new(schedule, now_s, hold)),
+            supervisor: Supervisor::new(settings.limits(), hold.origin_ned_m),
+            controller: Controller::Excitation(Excitation::new(
+                settings.schedule(seed),
+                now_s,
+                hold,
+            )),
             hold,
-            params: OwnParams::new(&schedule, &limits),
-            schedule,
-            limits,
-            ground_systems,
+            params: OwnParams::new(settings),
         }
     }
 
@@ -147,16 +140,18 @@ impl Flight {
     /// value retunes the chirp and the envelope at once.
     pub fn answer(&mut self, system: u8, request: &MavMessage) -> Answer {
         let allowed = self
-            .ground_systems
-            .as_ref()
-            .is_none_or(|ids| ids.contains(&system));
+            .params
+            .settings()
+            .link
+            .ground_system_ids
+            .contains(&system);
         let answer = self
             .params
             .answer(request, allowed.then_some(()).ok_or(system));
         if answer.changed {
-            self.controller
-                .retune(self.params.schedule(&self.schedule).chirp);
-            self.supervisor.set_limits(self.params.limits(&self.limits));
+            let settings = self.params.settings();
+            self.controller.retune(settings.chirp());
+            self.supervisor.set_limits(settings.limits());
         }
         answer
     }

@@ -7,6 +7,11 @@
 //! Units in the file are the ones people tune in: degrees for angles, metres, seconds.
 //! `deploy/config.toml` shows every key with its default; a test keeps the two equal.
 
+mod signing;
+pub mod tunables;
+
+pub use signing::read_signing_key;
+
 use std::path::{Path, PathBuf};
 
 use crate::controller::excitation::Chirp;
@@ -14,11 +19,14 @@ use crate::controller::schedule::Schedule;
 use crate::model::ModelKind;
 use crate::safety::Limits;
 
+/// The file's sections, as `FALCON_<SECTION>_<KEY>` names them.
+const SECTIONS: [&str; 5] = ["link", "chirp", "schedule", "envelope", "run"];
+
 /// Variables that are the process's, not configuration keys.
 const NOT_KEYS: [&str; 3] = ["FALCON_LOG", "FALCON_CONFIG", "FALCON_BIN"];
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct Config {
     /// The vehicle (the address syntax of `--connect`).
     pub connect: String,
@@ -32,7 +40,7 @@ pub struct Config {
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct LinkSection {
     pub system_id: u8,
     pub component_id: u8,
@@ -46,7 +54,7 @@ pub struct LinkSection {
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct ChirpSection {
     /// Peak rate on roll, pitch, yaw [deg/s].
     pub amplitude_deg_s: [f64; 3],
@@ -56,7 +64,7 @@ pub struct ChirpSection {
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct ScheduleSection {
     /// Largest velocity trim north, east, down [m/s].
     pub trim_m_s: [f64; 3],
@@ -65,7 +73,7 @@ pub struct ScheduleSection {
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct EnvelopeSection {
     pub max_tilt_deg: f64,
     /// Largest commanded body rate [deg/s].
@@ -82,7 +90,7 @@ pub struct EnvelopeSection {
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct RunSection {
     pub fill_s: f64,
     pub updates: u64,
@@ -186,12 +194,10 @@ pub enum ConfigError {
         "{origin}: {key} is not a configuration key; `falcon-companion config --print` lists them"
     )]
     UnknownKey { origin: String, key: String },
-    #[error("{key} = {value} is out of range: {rule}")]
-    Range {
-        key: &'static str,
-        value: String,
-        rule: &'static str,
-    },
+    #[error(transparent)]
+    Range(#[from] tunables::OutOfRange),
+    #[error("run.models is empty: name at least one of \"physics\", \"rnn\"")]
+    NoModels,
     #[error("link.signing_key_file {path}: {why}")]
     SigningKey { path: PathBuf, why: String },
 }
@@ -228,10 +234,16 @@ impl Config {
             .collect();
         env.sort();
         for (name, value) in env {
-            let (section, key) = Self::key_of(&name).ok_or_else(|| ConfigError::UnknownKey {
-                origin: format!("environment variable {name}"),
-                key: name.trim_start_matches("FALCON_").to_lowercase(),
-            })?;
+            let Some((section, key)) = Self::key_of(&name) else {
+                // FALCON_HOME and the like belong to someone else: a misspelt key of a
+                // known section still stops start-up (below), this only gets a warning.
+                tracing::warn!(
+                    variable = %name,
+                    "ignored: FALCON_ variables name a config section ({}) or connect/data_dir",
+                    SECTIONS.join(", ")
+                );
+                continue;
+            };
             // A value is read as TOML (numbers, booleans, arrays), else as a plain string.
             let parsed = format!("v = {value}")
                 .parse::<toml::Table>()
@@ -259,25 +271,27 @@ impl Config {
     }
 
     fn from_table(table: toml::Table, origin: &str) -> Result<Self, ConfigError> {
-        toml::Value::Table(table).try_into::<Self>().map_err(|e| {
-            let message = e.to_string();
-            match message.split("unknown field `").nth(1) {
-                Some(rest) => ConfigError::UnknownKey {
-                    origin: origin.to_owned(),
-                    key: rest.split('`').next().unwrap_or(rest).to_owned(),
-                },
-                None => ConfigError::Parse {
-                    origin: origin.to_owned(),
-                    message: message.trim().to_owned(),
-                },
-            }
+        let mut unknown = None;
+        let config: Self = serde_ignored::deserialize(toml::Value::Table(table), |path| {
+            unknown.get_or_insert_with(|| path.to_string());
         })
+        .map_err(|e| ConfigError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string().trim().to_owned(),
+        })?;
+        match unknown {
+            Some(key) => Err(ConfigError::UnknownKey {
+                origin: origin.to_owned(),
+                key,
+            }),
+            None => Ok(config),
+        }
     }
 
     /// `FALCON_ENVELOPE_MAX_TILT_DEG` -> (Some("envelope"), "max_tilt_deg").
     fn key_of(name: &str) -> Option<(Option<String>, String)> {
         let rest = name.strip_prefix("FALCON_")?.to_lowercase();
-        for section in ["link", "chirp", "schedule", "envelope", "run"] {
+        for section in SECTIONS {
             if let Some(key) = rest.strip_prefix(&format!("{section}_")) {
                 return Some((Some(section.to_owned()), key.to_owned()));
             }
@@ -286,157 +300,15 @@ impl Config {
         top_level.then_some((None, rest))
     }
 
+    /// Every tunable in its range ([`tunables::TUNABLES`]), the address parseable, the
+    /// models named and the signing key readable.
+    ///
     /// # Errors
-    /// [`ConfigError::Range`] for the first value out of range.
+    /// [`ConfigError::Range`] for the first value out of range, or what else is wrong.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let c = &self.chirp;
-        let s = &self.schedule;
-        let e = &self.envelope;
-        let r = &self.run;
-        let finite = |v: f64| v.is_finite();
-        let checks: [(&'static str, String, bool, &'static str); 22] = [
-            (
-                "link.component_id",
-                self.link.component_id.to_string(),
-                self.link.component_id > 0,
-                "1..=255",
-            ),
-            (
-                "link.tlog_max_mb",
-                self.link.tlog_max_mb.to_string(),
-                self.link.tlog_max_mb >= 1,
-                "at least 1",
-            ),
-            (
-                "chirp.amplitude_deg_s",
-                format!("{:?}", c.amplitude_deg_s),
-                c.amplitude_deg_s
-                    .iter()
-                    .all(|&v| finite(v) && (0.0..=180.0).contains(&v)),
-                "0..=180 on each axis",
-            ),
-            (
-                "chirp.frequency_min_hz",
-                c.frequency_min_hz.to_string(),
-                finite(c.frequency_min_hz)
-                    && c.frequency_min_hz > 0.0
-                    && c.frequency_min_hz < c.frequency_max_hz,
-                "above 0 and below frequency_max_hz",
-            ),
-            (
-                "chirp.frequency_max_hz",
-                c.frequency_max_hz.to_string(),
-                finite(c.frequency_max_hz) && c.frequency_max_hz <= 20.0,
-                "at most 20 (the telemetry's reach)",
-            ),
-            (
-                "chirp.duration_s",
-                c.duration_s.to_string(),
-                finite(c.duration_s) && (0.5..=60.0).contains(&c.duration_s),
-                "0.5..=60",
-            ),
-            (
-                "schedule.trim_m_s",
-                format!("{:?}", s.trim_m_s),
-                s.trim_m_s
-                    .iter()
-                    .all(|&v| finite(v) && (0.0..=10.0).contains(&v)),
-                "0..=10 on each axis",
-            ),
-            (
-                "schedule.settle_s",
-                s.settle_s.to_string(),
-                finite(s.settle_s) && (0.0..=60.0).contains(&s.settle_s),
-                "0..=60",
-            ),
-            (
-                "schedule.max_return_s",
-                s.max_return_s.to_string(),
-                finite(s.max_return_s) && (1.0..=120.0).contains(&s.max_return_s),
-                "1..=120",
-            ),
-            (
-                "envelope.max_tilt_deg",
-                e.max_tilt_deg.to_string(),
-                finite(e.max_tilt_deg) && (5.0..=80.0).contains(&e.max_tilt_deg),
-                "5..=80",
-            ),
-            (
-                "envelope.max_rate_command_deg_s",
-                e.max_rate_command_deg_s.to_string(),
-                finite(e.max_rate_command_deg_s)
-                    && (10.0..=720.0).contains(&e.max_rate_command_deg_s),
-                "10..=720",
-            ),
-            (
-                "envelope.max_rate_deg_s",
-                e.max_rate_deg_s.to_string(),
-                finite(e.max_rate_deg_s) && (10.0..=1000.0).contains(&e.max_rate_deg_s),
-                "10..=1000",
-            ),
-            (
-                "envelope.min_height_m",
-                e.min_height_m.to_string(),
-                finite(e.min_height_m) && e.min_height_m >= 0.5 && e.min_height_m < e.max_height_m,
-                "at least 0.5 and below max_height_m",
-            ),
-            (
-                "envelope.max_height_m",
-                e.max_height_m.to_string(),
-                finite(e.max_height_m) && e.max_height_m <= 120.0,
-                "at most 120 (the usual legal ceiling)",
-            ),
-            (
-                "envelope.max_distance_m",
-                e.max_distance_m.to_string(),
-                finite(e.max_distance_m) && (1.0..=500.0).contains(&e.max_distance_m),
-                "1..=500",
-            ),
-            (
-                "envelope.max_speed_m_s",
-                e.max_speed_m_s.to_string(),
-                finite(e.max_speed_m_s) && (0.5..=30.0).contains(&e.max_speed_m_s),
-                "0.5..=30",
-            ),
-            (
-                "envelope.max_telemetry_age_s",
-                e.max_telemetry_age_s.to_string(),
-                finite(e.max_telemetry_age_s) && (0.05..=2.0).contains(&e.max_telemetry_age_s),
-                "0.05..=2",
-            ),
-            (
-                "envelope.recover_after_s",
-                e.recover_after_s.to_string(),
-                finite(e.recover_after_s) && (0.0..=60.0).contains(&e.recover_after_s),
-                "0..=60",
-            ),
-            (
-                "envelope.hysteresis",
-                e.hysteresis.to_string(),
-                finite(e.hysteresis) && e.hysteresis > 0.0 && e.hysteresis <= 1.0,
-                "above 0, at most 1",
-            ),
-            (
-                "run.fill_s",
-                r.fill_s.to_string(),
-                finite(r.fill_s) && r.fill_s > 0.0,
-                "above 0",
-            ),
-            (
-                "run.updates",
-                r.updates.to_string(),
-                r.updates >= 1,
-                "at least 1",
-            ),
-            (
-                "run.models",
-                format!("{:?}", r.models),
-                !r.models.is_empty(),
-                "at least one of \"physics\", \"rnn\"",
-            ),
-        ];
-        if let Some((key, value, _, rule)) = checks.into_iter().find(|(_, _, ok, _)| !ok) {
-            return Err(ConfigError::Range { key, value, rule });
+        tunables::check(self)?;
+        if self.run.models.is_empty() {
+            return Err(ConfigError::NoModels);
         }
         self.connect
             .parse::<crate::link::Address>()
@@ -517,45 +389,6 @@ impl Config {
     }
 }
 
-/// A MAVLink 2 signing key from `path`.
-///
-/// # Errors
-/// [`ConfigError::SigningKey`] when the file cannot be read, is readable by others than
-/// its owner, or is not 32 bytes (raw or 64 hex digits).
-pub fn read_signing_key(path: &Path) -> Result<[u8; 32], ConfigError> {
-    let fail = |why: String| ConfigError::SigningKey {
-        path: path.to_owned(),
-        why,
-    };
-    let metadata = std::fs::metadata(path).map_err(|e| fail(format!("cannot read it ({e})")))?;
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        let mode = metadata.permissions().mode() & 0o777;
-        if mode & 0o077 != 0 {
-            return Err(fail(format!(
-                "mode {mode:03o} lets others read the key; `chmod 600` it (owned by the service user)"
-            )));
-        }
-    }
-    let bytes = std::fs::read(path).map_err(|e| fail(format!("cannot read it ({e})")))?;
-    let text = String::from_utf8_lossy(&bytes);
-    let hex = text.trim();
-    let key: Vec<u8> = if hex.len() == 64 && hex.chars().all(|c| c.is_ascii_hexdigit()) {
-        (0..32)
-            .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("checked hex"))
-            .collect()
-    } else {
-        bytes
-    };
-    <[u8; 32]>::try_from(key.as_slice()).map_err(|_| {
-        fail(format!(
-            "holds {} bytes; a key is 32 bytes, raw or as 64 hex digits",
-            key.len()
-        ))
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -581,6 +414,47 @@ mod tests {
             "deploy/config.toml must show every default"
         );
         Config::default().validate().unwrap();
+    }
+
+    /// Each tunable's comment in deploy/config.toml states the range the code enforces.
+    #[test]
+    fn the_shipped_config_file_documents_every_range_the_code_enforces() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/config.toml");
+        let text = std::fs::read_to_string(path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for tunable in &tunables::TUNABLES {
+            let (section, key) = tunable.key.split_once('.').unwrap();
+            let start = lines
+                .iter()
+                .position(|l| *l == format!("[{section}]"))
+                .unwrap_or_else(|| panic!("no [{section}] in deploy/config.toml"));
+            let at = start
+                + lines[start..]
+                    .iter()
+                    .position(|l| l.starts_with(&format!("{key} = ")))
+                    .unwrap_or_else(|| panic!("no {} in deploy/config.toml", tunable.key));
+            let comment: String = lines[..at]
+                .iter()
+                .rev()
+                .take_while(|l| l.starts_with('#'))
+                .copied()
+                .collect::<Vec<_>>()
+                .join(" ");
+            let range = format!("({}", tunable.range);
+            assert!(
+                comment.contains(&range),
+                "deploy/config.toml: the comment on {} should state {range}), it says: {comment}",
+                tunable.key
+            );
+        }
+    }
+
+    #[test]
+    fn a_system_id_of_zero_is_refused_and_foreign_falcon_variables_are_ignored() {
+        let error = Config::load(None, env(&[("FALCON_LINK_SYSTEM_ID", "0")])).unwrap_err();
+        assert!(error.to_string().contains("link.system_id = 0"), "{error}");
+        let config = Config::load(None, env(&[("FALCON_HOME", "/opt/falcon")])).unwrap();
+        assert_eq!(config, Config::default());
     }
 
     #[test]
