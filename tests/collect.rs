@@ -27,7 +27,7 @@ fn temp_dir(name: &str) -> PathBuf {
 async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) -> FlightSummary {
     let mut config = LinkConfig::new(Address::Sim);
     config.tlog = Some(dir.join("link.tlog"));
-    let mut session = Session::new(common::in_process_link(config, sitl), 20.0);
+    let mut session = Session::new(common::in_process_link(config, sitl));
     if guid_options {
         session.identify(Duration::from_secs(10)).await.unwrap();
         session
@@ -40,7 +40,7 @@ async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) 
             .unwrap();
     }
     let (writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
-    let mut recorder = Recorder::new(writer, 0, 20.0);
+    let mut recorder = Recorder::new(writer, 0);
     let options = FlightOptions {
         duration_s,
         ..Default::default()

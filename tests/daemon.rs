@@ -19,7 +19,6 @@ use mavlink::dialects::common::MavParamType;
 use nalgebra::Vector3;
 
 const IDENTIFY: Duration = Duration::from_secs(10);
-const GRID_HZ: f64 = 20.0;
 
 /// A rate setpoint as the supervisor approves it for a vehicle hovering level at 5 m.
 fn hover(thrust: f64, roll_rate: f64) -> falcon_companion::safety::Approved {
@@ -115,7 +114,7 @@ async fn in_process(flavour: Flavour) -> Session {
         personality: flavour,
         ..Default::default()
     };
-    Session::new(common::in_process_link(config, sitl), GRID_HZ)
+    Session::new(common::in_process_link(config, sitl))
 }
 
 #[tokio::test]
@@ -166,7 +165,7 @@ async fn udp_sitl(
     ))
     .await
     .unwrap();
-    (Session::new(link, GRID_HZ), truth_rx)
+    (Session::new(link), truth_rx)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -209,7 +208,7 @@ async fn flies_through_twenty_percent_packet_loss_and_200_ms_latency() {
         faults,
         ..Default::default()
     };
-    let mut session = Session::new(common::in_process_link(config, sitl), GRID_HZ);
+    let mut session = Session::new(common::in_process_link(config, sitl));
     fly_with_latency(&mut session, Flavour::Px4, 0.2).await;
     assert!(
         session.resampler().gaps() < 100,
@@ -253,7 +252,7 @@ async fn a_lossy_lockstep_session_is_the_same_every_run() {
             },
             ..Default::default()
         };
-        let mut session = Session::new(common::in_process_link(config, sitl), GRID_HZ);
+        let mut session = Session::new(common::in_process_link(config, sitl));
         session.keep_samples(true);
         session.identify(IDENTIFY).await.unwrap();
         session.configure_streams().await.unwrap();
@@ -277,7 +276,7 @@ async fn an_autopilot_reboot_mid_flight_is_reported_and_the_streams_are_asked_fo
         },
         ..Default::default()
     };
-    let mut session = Session::new(common::in_process_link(config, sitl), GRID_HZ);
+    let mut session = Session::new(common::in_process_link(config, sitl));
     session.identify(IDENTIFY).await.unwrap();
     session.configure_streams().await.unwrap();
     session
@@ -323,7 +322,7 @@ async fn a_dropped_tcp_link_is_reported_and_reconnected_with_backoff() {
     ))
     .await
     .unwrap();
-    let mut session = Session::new(link, GRID_HZ);
+    let mut session = Session::new(link);
     session.identify(IDENTIFY).await.unwrap();
     stop.send(()).unwrap();
     task.await.unwrap();
@@ -389,7 +388,7 @@ async fn a_serial_device_that_disappears_is_reported_without_hanging_the_daemon(
     ))
     .await
     .unwrap();
-    let mut session = Session::new(link, GRID_HZ);
+    let mut session = Session::new(link);
     session.identify(IDENTIFY).await.unwrap();
     unplugged.store(true, Ordering::Relaxed);
     vehicle.join().unwrap();

@@ -7,8 +7,6 @@ use std::path::{Path, PathBuf};
 
 use falcon_companion::replay::import::{import, tlog};
 
-const GRID_HZ: f64 = 20.0;
-
 /// The sample logs in the project's shared data (beside the checkout, as CI lays it out).
 fn px4_log(name: &str) -> PathBuf {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -30,7 +28,7 @@ fn temp(name: &str) -> PathBuf {
 
 #[test]
 fn a_px4_sitl_flight_imports_its_armed_part() {
-    let (transitions, report) = import(&px4_log("sample_px4_events.ulg"), GRID_HZ, 0).unwrap();
+    let (transitions, report) = import(&px4_log("sample_px4_events.ulg"), 0).unwrap();
     assert!(
         (250..=400).contains(&transitions.len()),
         "{} transitions: {report:?}",
@@ -59,7 +57,7 @@ fn a_px4_sitl_flight_imports_its_armed_part() {
 
 #[test]
 fn a_bench_log_that_never_armed_imports_nothing_and_says_why() {
-    let (transitions, report) = import(&px4_log("sample.ulg"), GRID_HZ, 0).unwrap();
+    let (transitions, report) = import(&px4_log("sample.ulg"), 0).unwrap();
     assert!(transitions.is_empty());
     assert!(report.skipped["disarmed"] > 1000, "{report:?}");
     assert!(
@@ -73,7 +71,7 @@ fn a_cut_off_ulog_imports_what_came_before_the_cut() {
     let bytes = std::fs::read(px4_log("sample_px4_events.ulg")).unwrap();
     let cut = temp("cut.ulg");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3 + 7]).unwrap();
-    let (transitions, report) = import(&cut, GRID_HZ, 0).unwrap();
+    let (transitions, report) = import(&cut, 0).unwrap();
     assert!(!transitions.is_empty());
     assert!(
         report.notes.iter().any(|n| n.contains("cut-off")),
@@ -85,7 +83,7 @@ fn a_cut_off_ulog_imports_what_came_before_the_cut() {
 fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
     let fake = temp("fake.ulg");
     std::fs::write(&fake, b"definitely not a ulog").unwrap();
-    let error = import(&fake, GRID_HZ, 0).unwrap_err().to_string();
+    let error = import(&fake, 0).unwrap_err().to_string();
     assert!(error.contains("not a ULog"), "{error}");
     let noise = temp("noise.tlog");
     std::fs::write(
@@ -95,7 +93,7 @@ fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
             .collect::<Vec<_>>(),
     )
     .unwrap();
-    let (transitions, report) = tlog(&noise, GRID_HZ, 0).unwrap();
+    let (transitions, report) = tlog(&noise, 0).unwrap();
     assert!(transitions.is_empty());
     assert!(
         report
@@ -105,7 +103,7 @@ fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
         "{report:?}"
     );
     assert!(
-        import(&temp("flight.csv"), GRID_HZ, 0)
+        import(&temp("flight.csv"), 0)
             .unwrap_err()
             .to_string()
             .contains(".tlog or a .ulg")
@@ -123,9 +121,9 @@ async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
     std::fs::create_dir_all(&dir).unwrap();
     let mut config = LinkConfig::new(Address::Sim);
     config.tlog = Some(dir.join("link.tlog"));
-    let mut session = Session::new(common::in_process_link(config, Default::default()), GRID_HZ);
+    let mut session = Session::new(common::in_process_link(config, Default::default()));
     let (writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
-    let mut recorder = Recorder::new(writer, 0, GRID_HZ);
+    let mut recorder = Recorder::new(writer, 0);
     let options = FlightOptions {
         duration_s: 20.0,
         ..Default::default()
@@ -135,7 +133,7 @@ async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
         .await
         .unwrap();
     drop(session);
-    let (transitions, report) = tlog(&dir.join("link.tlog"), GRID_HZ, 0).unwrap();
+    let (transitions, report) = tlog(&dir.join("link.tlog"), 0).unwrap();
     // The tlog also holds the takeoff and the hand-back, which collect does not record.
     assert!(
         transitions.len() as u64 >= summary.recorded.transitions,

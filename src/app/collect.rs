@@ -4,7 +4,6 @@
 use crate::flight::{FlightOptions, FlightSummary, fly};
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
-use crate::telemetry::GRID_HZ;
 
 #[derive(Debug, clap::Args)]
 pub struct CollectArgs {
@@ -60,7 +59,7 @@ pub(super) fn run_collect(
             loaded.corrupt_tail_bytes
         );
     }
-    let mut recorder = Recorder::new(writer, loaded.next_segment(), GRID_HZ);
+    let mut recorder = Recorder::new(writer, loaded.next_segment());
     let options = FlightOptions {
         duration_s: args.duration,
         settings: settings.clone(),

@@ -20,7 +20,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
 use super::train::print_summary;
-use super::{Failure, GRID_HZ, Shutdown};
+use super::{Failure, Shutdown};
 use crate::autopilot::session::{Report, Session};
 use crate::config::Config;
 use crate::flight::ground::named_value;
@@ -31,6 +31,7 @@ use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, Worker
 use crate::model::{ModelConfig, ModelKind};
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
+use crate::telemetry::GRID_HZ;
 
 /// Transitions a trainer's feed holds before the recorder drops (and counts) the newest:
 /// 200 s of flight, far more than an update takes.
@@ -284,7 +285,7 @@ pub(super) fn run_daemon(
     built_in.config.sim.seed = plan.seed;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
     let (writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
-    let mut recorder = Recorder::new(writer, loaded.next_segment(), GRID_HZ);
+    let mut recorder = Recorder::new(writer, loaded.next_segment());
     let options = FlightOptions {
         duration_s: f64::INFINITY,
         settings: settings.clone(),

@@ -130,7 +130,7 @@ pub fn evaluate_checkpoint(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| meta.model.kind.to_string());
-    let period = 1.0 / super::GRID_HZ;
+    let period = 1.0 / crate::telemetry::GRID_HZ;
     let id_plot = plots_dir.join(format!("{name}-id-rmse.png"));
     eval::plot::error_over_time(
         &id_plot,

@@ -187,8 +187,6 @@ fn report<T: serde::Serialize>(value: &T, json: bool, human: impl FnOnce(&T)) {
     }
 }
 
-pub use crate::telemetry::GRID_HZ;
-
 /// One shutdown for a command: the token every task and thread is handed (a signal
 /// cancels it), and the tracker that joins the tasks before the command returns.
 #[derive(Debug, Clone, Default)]
@@ -231,7 +229,7 @@ fn with_vehicle<T>(
         let connected = vehicle::connect(link, built_in, &shutdown.token).await;
         let result = match connected {
             Ok((link, mut vehicle)) => {
-                let mut session = Session::new(link, GRID_HZ);
+                let mut session = Session::new(link);
                 let result = match work(&mut session, &shutdown).await {
                     Ok(value) => Ok(value),
                     Err(error) => Err(Failure::runtime(vehicle.explain(error).await)),

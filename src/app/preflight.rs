@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::{Failure, GRID_HZ, link_config, with_vehicle};
+use super::{Failure, link_config, with_vehicle};
 use crate::autopilot::check::{CheckReport, Severity, check};
 use crate::link::Address;
 
@@ -43,7 +43,7 @@ pub(super) fn run_check(
         config,
         Default::default(),
         "stopping the check",
-        async |session, _| Ok(check(session, GRID_HZ, timeout, param_file.as_ref()).await?),
+        async |session, _| Ok(check(session, timeout, param_file.as_ref()).await?),
     )?;
     super::report(&report, args.json, print_check);
     if report.ready {

@@ -67,8 +67,8 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
     let path = data_dir.join(REPLAY_FILE);
     let (mut writer, loaded) = ReplayWriter::open(&path).map_err(|e| Failure::usage(e.into()))?;
     let first_segment = loaded.next_segment();
-    let (transitions, report) = crate::replay::import::import(file, super::GRID_HZ, first_segment)
-        .map_err(|e| Failure::usage(e.into()))?;
+    let (transitions, report) =
+        crate::replay::import::import(file, first_segment).map_err(|e| Failure::usage(e.into()))?;
     for t in &transitions {
         writer.append(t).map_err(|e| Failure::runtime(e.into()))?;
     }

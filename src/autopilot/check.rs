@@ -1,6 +1,7 @@
 //! `falcon-companion check`: is this vehicle set up for falcon-companion, and if not, what
 //! to change.
 
+use crate::telemetry::GRID_HZ;
 use std::collections::BTreeMap;
 
 use serde::Serialize;
@@ -106,8 +107,8 @@ pub fn findings(
     flavour: Flavour,
     params: &BTreeMap<&'static str, f64>,
     rates_hz: &BTreeMap<&'static str, f64>,
-    grid_hz: f64,
 ) -> Vec<Finding> {
+    let grid_hz = GRID_HZ;
     let mut out = Vec::new();
     let mut note = |severity, text: String| out.push(Finding { severity, text });
     match flavour {
@@ -175,7 +176,6 @@ pub fn findings(
 /// [`SessionError`] if no autopilot answers or the link fails.
 pub async fn check(
     session: &mut Session,
-    grid_hz: f64,
     identify_timeout: std::time::Duration,
     param_file: Option<&ParamFile>,
 ) -> Result<CheckReport, SessionError> {
@@ -209,7 +209,7 @@ pub async fn check(
     .map(|(name, source)| (name, session.resampler().stats(source).rate_hz))
     .collect();
     let mut all = findings_before;
-    all.extend(findings(status.flavour, &params, &rates, grid_hz));
+    all.extend(findings(status.flavour, &params, &rates));
     let mut param_differences = Vec::new();
     if let Some(file) = param_file {
         if file.flavour != status.flavour {
@@ -259,7 +259,7 @@ mod tests {
     fn ardupilot_without_guid_options_bit_3_is_not_ready_and_says_what_to_set() {
         let params = BTreeMap::from([("GUID_OPTIONS", 0.0), ("GUID_TIMEOUT", 3.0)]);
         let rates = BTreeMap::from([("attitude", 50.0)]);
-        let found = findings(Flavour::Ardupilot, &params, &rates, 20.0);
+        let found = findings(Flavour::Ardupilot, &params, &rates);
         assert_eq!(found.len(), 1);
         assert!(found[0].text.contains("set GUID_OPTIONS to 8"), "{found:?}");
     }
@@ -268,7 +268,7 @@ mod tests {
     fn slow_streams_and_dangerous_failsafes_are_errors() {
         let params = BTreeMap::from([("COM_OBL_RC_ACT", 7.0), ("COM_OF_LOSS_T", 1.0)]);
         let rates = BTreeMap::from([("attitude", 50.0), ("local_position", 4.0)]);
-        let found = findings(Flavour::Px4, &params, &rates, 20.0);
+        let found = findings(Flavour::Px4, &params, &rates);
         assert_eq!(
             found
                 .iter()

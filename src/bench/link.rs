@@ -235,7 +235,7 @@ async fn udp_session(address: &str) -> Result<Session, BenchError> {
     let link = Link::open(LinkConfig::new(address))
         .await
         .map_err(SessionError::from)?;
-    Ok(Session::new(link, 20.0))
+    Ok(Session::new(link))
 }
 
 /// CPU time of this process [s] and its resident set [MB], from /proc (Linux).
@@ -303,7 +303,7 @@ pub async fn link(seconds: f64, flying_s: f64) -> Result<LinkBench, BenchError> 
     let (link, _sitl_task) = crate::sim::endpoint::server::in_process(sitl, None, 0)
         .link(LinkConfig::new(Address::Sim))
         .map_err(SessionError::from)?;
-    let in_process = Session::new(link, 20.0);
+    let in_process = Session::new(link);
     let mut figures = vec![turnaround("in process (lockstep)", in_process, seconds).await?];
     let (mut child, address) = spawn_sim(5.0)?;
     let udp = async {

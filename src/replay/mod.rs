@@ -110,7 +110,7 @@ pub fn read_recorded(source: &Path) -> anyhow::Result<Vec<Transition>> {
         .extension()
         .is_some_and(|e| e == "tlog" || e == "ulg")
     {
-        let (transitions, report) = import::import(source, crate::telemetry::GRID_HZ, 0)
+        let (transitions, report) = import::import(source, 0)
             .with_context(|| format!("cannot read {}", source.display()))?;
         tracing::info!(?report, "imported {}", source.display());
         return Ok(transitions);

@@ -6,7 +6,7 @@ use std::sync::mpsc::{SyncSender, TrySendError};
 
 use super::store::{Interrupt, ReplayWriter, StoreError};
 use super::{Source, Transition};
-use crate::telemetry::Sample;
+use crate::telemetry::{GRID_HZ, Sample};
 
 /// What has been recorded so far.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -33,15 +33,15 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Records into `writer` from segment `first_segment` on, on a grid of `grid_hz`.
-    pub fn new(writer: ReplayWriter, first_segment: u32, grid_hz: f64) -> Self {
+    /// Records into `writer` from segment `first_segment` on.
+    pub fn new(writer: ReplayWriter, first_segment: u32) -> Self {
         Self {
             writer,
             pending: None,
             taps: Vec::new(),
             segment: first_segment,
             last_written: None,
-            period_s: 1.0 / grid_hz,
+            period_s: 1.0 / GRID_HZ,
             recorded: Recorded::default(),
         }
     }

@@ -2,9 +2,9 @@
 
 use std::collections::VecDeque;
 
-use mavlink::dialects::common::MavMessage;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
+use super::observe::{Observation, Rank};
 use super::stats::SourceStats;
 use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
@@ -68,17 +68,6 @@ struct Position {
     velocity_ned: Vector3<f64>,
 }
 
-/// Which message a source prefers when the autopilot streams several that carry it:
-/// ATTITUDE_QUATERNION over ODOMETRY over ATTITUDE for attitude, LOCAL_POSITION_NED over
-/// ODOMETRY for position. Mixing them would interleave two sample grids of one quantity.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
-enum Rank {
-    #[default]
-    Fallback,
-    Second,
-    Best,
-}
-
 /// A clock that goes back more than this is a reboot, not reordering [s].
 const REBOOT_JUMP_S: f64 = 1.0;
 
@@ -131,79 +120,47 @@ impl Resampler {
         self.resets
     }
 
-    /// Takes one message; returns the grid points it completed.
-    pub fn push(&mut self, message: &MavMessage) -> Vec<GridPoint> {
+    /// Takes one observation; returns the grid points it completed.
+    pub fn push(&mut self, observation: Observation) -> Vec<GridPoint> {
         let mut out = Vec::new();
-        match message {
-            MavMessage::ATTITUDE_QUATERNION(a) => {
-                let q = UnitQuaternion::from_quaternion(Quaternion::new(
-                    f64::from(a.q1),
-                    f64::from(a.q2),
-                    f64::from(a.q3),
-                    f64::from(a.q4),
-                ));
-                let rates = Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast();
-                self.insert_attitude(
-                    ms(a.time_boot_ms),
-                    Attitude { q, rates },
-                    Rank::Best,
-                    &mut out,
-                );
-            }
-            MavMessage::ATTITUDE(a) => {
-                let q = UnitQuaternion::from_euler_angles(
-                    f64::from(a.roll),
-                    f64::from(a.pitch),
-                    f64::from(a.yaw),
-                );
-                let rates = Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast();
-                self.insert_attitude(
-                    ms(a.time_boot_ms),
-                    Attitude { q, rates },
-                    Rank::Fallback,
-                    &mut out,
-                );
-            }
-            MavMessage::LOCAL_POSITION_NED(p) => {
-                let value = Position {
-                    position: Vector3::new(p.x, p.y, p.z).cast(),
-                    velocity_ned: Vector3::new(p.vx, p.vy, p.vz).cast(),
-                };
-                self.insert_position(ms(p.time_boot_ms), value, Rank::Best, &mut out);
-            }
-            MavMessage::ODOMETRY(o) => {
-                let t = o.time_usec as f64 * 1e-6;
-                let [w, x, y, z] = o.q.map(f64::from);
-                let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-                let rates = Vector3::new(o.rollspeed, o.pitchspeed, o.yawspeed).cast();
-                // PX4 sends ODOMETRY velocity in the child (body) frame.
-                let velocity_ned = q * Vector3::new(o.vx, o.vy, o.vz).cast();
-                self.insert_attitude(t, Attitude { q, rates }, Rank::Second, &mut out);
-                self.insert_position(
-                    t,
-                    Position {
-                        position: Vector3::new(o.x, o.y, o.z).cast(),
-                        velocity_ned,
-                    },
-                    Rank::Second,
-                    &mut out,
-                );
-            }
-            MavMessage::ATTITUDE_TARGET(a) => {
-                let action = Action {
-                    rates_rad_s: Vector3::new(a.body_roll_rate, a.body_pitch_rate, a.body_yaw_rate)
-                        .cast(),
-                    thrust: f64::from(a.thrust),
-                };
-                self.check_clock(ms(a.time_boot_ms), &mut out);
+        match observation {
+            Observation::Attitude {
+                time_s,
+                attitude,
+                rates_rad_s,
+                rank,
+            } => self.insert_attitude(
+                time_s,
+                Attitude {
+                    q: attitude,
+                    rates: rates_rad_s,
+                },
+                rank,
+                &mut out,
+            ),
+            Observation::Position {
+                time_s,
+                position_ned_m,
+                velocity_ned_m_s,
+                rank,
+            } => self.insert_position(
+                time_s,
+                Position {
+                    position: position_ned_m,
+                    velocity_ned: velocity_ned_m_s,
+                },
+                rank,
+                &mut out,
+            ),
+            Observation::Applied { time_s, action } => {
+                self.check_clock(time_s, &mut out);
                 insert(
                     &mut self.action,
                     &mut self.stats[Source::Action as usize],
-                    ms(a.time_boot_ms),
+                    time_s,
                     action,
                 );
             }
-            _ => return out,
         }
         self.emit(&mut out);
         out
@@ -335,10 +292,6 @@ impl Resampler {
         prune(&mut self.position, keep_from);
         prune(&mut self.action, keep_from);
     }
-}
-
-fn ms(time_boot_ms: u32) -> f64 {
-    f64::from(time_boot_ms) * 1e-3
 }
 
 /// Appends a sample; repeats and reordered samples of the same source are dropped.

@@ -6,9 +6,13 @@
 //! Pure: it reads message timestamps, never a clock.
 
 mod grid;
+mod intake;
+mod observe;
 mod stats;
 
 pub use grid::{Action, GridPoint, Resampler, Sample, Source};
+pub use intake::Intake;
+pub use observe::{Observation, Rank, observe};
 pub use stats::SourceStats;
 
 /// The model grid's rate [Hz] (the paper's 20 Hz).

@@ -3,6 +3,17 @@ use mavlink::dialects::common::*;
 use super::*;
 use crate::dynamics::wrap_pi;
 
+/// Messages through the decode step into the resampler, as the intake feeds it.
+trait Feed {
+    fn feed(&mut self, message: &MavMessage) -> Vec<GridPoint>;
+}
+
+impl Feed for Resampler {
+    fn feed(&mut self, message: &MavMessage) -> Vec<GridPoint> {
+        observe(message).flat_map(|o| self.push(o)).collect()
+    }
+}
+
 fn attitude(ms: u32, roll: f32, yaw: f32) -> MavMessage {
     MavMessage::ATTITUDE(ATTITUDE_DATA {
         time_boot_ms: ms,
@@ -59,11 +70,11 @@ fn flight(
         }
         let t = ms as f32 / 1000.0;
         if ms % 20 == 0 {
-            out.extend(resampler.push(&attitude(ms, 0.1, 0.0)));
-            out.extend(resampler.push(&target(ms, 0.5)));
+            out.extend(resampler.feed(&attitude(ms, 0.1, 0.0)));
+            out.extend(resampler.feed(&target(ms, 0.5)));
         }
         if ms % 33 == 0 {
-            out.extend(resampler.push(&position(ms, 2.0 * t, 2.0)));
+            out.extend(resampler.feed(&position(ms, 2.0 * t, 2.0)));
         }
     }
     out
@@ -129,8 +140,8 @@ fn a_source_that_goes_quiet_does_not_stall_the_grid() {
     // Targets stop; attitude and position go on for a second.
     let mut out = Vec::new();
     for ms in (1000..2000).step_by(20) {
-        out.extend(resampler.push(&attitude(ms, 0.1, 0.0)));
-        out.extend(resampler.push(&position(ms, 0.0, 0.0)));
+        out.extend(resampler.feed(&attitude(ms, 0.1, 0.0)));
+        out.extend(resampler.feed(&position(ms, 0.0, 0.0)));
     }
     assert!(
         out.iter()
@@ -153,9 +164,9 @@ fn yaw_is_unwrapped_across_the_pi_boundary() {
     for i in 0..100u32 {
         let ms = i * 20;
         let yaw = wrap_pi(3.0 + 0.02 * i as f64) as f32;
-        out.extend(resampler.push(&attitude(ms, 0.0, yaw)));
-        out.extend(resampler.push(&target(ms, 0.5)));
-        out.extend(resampler.push(&position(ms, 0.0, 0.0)));
+        out.extend(resampler.feed(&attitude(ms, 0.0, yaw)));
+        out.extend(resampler.feed(&target(ms, 0.5)));
+        out.extend(resampler.feed(&position(ms, 0.0, 0.0)));
     }
     let yaws: Vec<f64> = samples(&out).iter().map(|s| s.state.euler_rad.z).collect();
     assert!(yaws.last().unwrap() > &std::f64::consts::PI, "{yaws:?}");
@@ -180,14 +191,14 @@ fn odometry_alone_provides_attitude_and_position() {
     let mut out = Vec::new();
     for i in 0..40u32 {
         let ms = i * 20;
-        out.extend(resampler.push(&MavMessage::ODOMETRY(ODOMETRY_DATA {
+        out.extend(resampler.feed(&MavMessage::ODOMETRY(ODOMETRY_DATA {
             time_usec: u64::from(ms) * 1000,
             q: [1.0, 0.0, 0.0, 0.0],
             vx: 1.5,
             x: 1.5 * ms as f32 / 1000.0,
             ..Default::default()
         })));
-        out.extend(resampler.push(&target(ms, 0.4)));
+        out.extend(resampler.feed(&target(ms, 0.4)));
     }
     let grid = samples(&out);
     assert!(grid.len() >= 15, "{} samples in 0.8 s at 20 Hz", grid.len());
@@ -199,9 +210,9 @@ fn attitude_quaternion_wins_over_attitude_when_both_stream() {
     let mut resampler = Resampler::new(20.0);
     for i in 0..100u32 {
         let ms = i * 20;
-        resampler.push(&attitude(ms, 0.1, 0.0));
+        resampler.feed(&attitude(ms, 0.1, 0.0));
         // Streamed at the same rate but half a period later, as after a SET_MESSAGE_INTERVAL.
-        resampler.push(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+        resampler.feed(&MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
             time_boot_ms: ms + 10,
             q1: 1.0,
             ..Default::default()

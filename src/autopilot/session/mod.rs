@@ -20,7 +20,7 @@ use super::{IdentifyError, Mode, VehicleStatus};
 
 use crate::link::{Link, LinkError};
 use crate::safety::Approved;
-use crate::telemetry::{GridPoint, Resampler, Sample};
+use crate::telemetry::{GridPoint, Intake, Resampler, Sample};
 
 /// How long a wait for the vehicle may take, on the wall clock.
 const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
@@ -95,16 +95,11 @@ pub struct Session {
     status: Option<VehicleStatus>,
     last_heartbeat: Option<Instant>,
     tracker: CommandTracker,
-    resampler: Resampler,
-    latest: Option<Sample>,
-    samples: Vec<Sample>,
-    keep_samples: bool,
+    intake: Intake,
     params: HashMap<String, f32>,
     intervals: Vec<(u32, f64)>,
     stream: Option<Approved>,
     last_setpoint_ms: Option<u32>,
-    vehicle_time_ms: u32,
-    reboots: u64,
     statustexts: Vec<String>,
     /// The result of the pending command, once its ACK has come.
     command_result: Option<Result<(), CommandError>>,
@@ -120,23 +115,18 @@ pub struct Session {
 }
 
 impl Session {
-    /// A session on `link`, resampling telemetry at `grid_hz`.
-    pub fn new(link: Link, grid_hz: f64) -> Self {
+    /// A session on `link`, its telemetry resampled onto the model grid.
+    pub fn new(link: Link) -> Self {
         Self {
             link,
             status: None,
             last_heartbeat: None,
             tracker: CommandTracker::default(),
-            resampler: Resampler::new(grid_hz),
-            latest: None,
-            samples: Vec::new(),
-            keep_samples: false,
+            intake: Intake::new(),
             params: HashMap::new(),
             intervals: Vec::new(),
             stream: None,
             last_setpoint_ms: None,
-            vehicle_time_ms: 0,
-            reboots: 0,
             statustexts: Vec::new(),
             command_result: None,
             epoch: Instant::now(),
@@ -193,30 +183,34 @@ impl Session {
     }
 
     pub fn resampler(&self) -> &Resampler {
-        &self.resampler
+        self.intake.resampler()
     }
 
     /// The newest grid sample.
     pub fn latest(&self) -> Option<&Sample> {
-        self.latest.as_ref()
+        self.intake.latest()
     }
 
     /// Keep every grid sample from now on (for recording and tests).
     pub fn keep_samples(&mut self, keep: bool) {
-        self.keep_samples = keep;
+        self.intake.keep_samples(keep);
     }
 
     pub fn take_samples(&mut self) -> Vec<Sample> {
-        std::mem::take(&mut self.samples)
+        self.intake.take_samples()
+    }
+
+    fn vehicle_time_ms(&self) -> u32 {
+        self.intake.vehicle_time_ms()
     }
 
     /// Vehicle time of the newest telemetry [s].
     pub fn vehicle_time_s(&self) -> f64 {
-        f64::from(self.vehicle_time_ms) / 1000.0
+        f64::from(self.vehicle_time_ms()) / 1000.0
     }
 
     pub fn reboots(&self) -> u64 {
-        self.reboots
+        self.intake.reboots()
     }
 
     pub fn statustexts(&self) -> &[String] {
@@ -228,7 +222,7 @@ impl Session {
     /// long the vehicle has waited).
     fn now(&self) -> Instant {
         if self.link.lockstep() {
-            self.epoch + Duration::from_millis(u64::from(self.vehicle_time_ms))
+            self.epoch + Duration::from_millis(u64::from(self.vehicle_time_ms()))
         } else {
             Instant::now()
         }
@@ -301,13 +295,14 @@ impl Session {
         }
         if let Some(setpoint) = self.stream {
             let period_ms = (1000.0 / STREAM_HZ) as u32;
-            if self.last_setpoint_ms.is_none_or(|last| {
-                self.vehicle_time_ms.wrapping_sub(last) >= period_ms || self.vehicle_time_ms < last
-            }) {
-                let (system, component) = self.target();
-                self.link
-                    .send_setpoint(&setpoint, (system, component), self.vehicle_time_ms)?;
-                self.last_setpoint_ms = Some(self.vehicle_time_ms);
+            let now_ms = self.vehicle_time_ms();
+            if self
+                .last_setpoint_ms
+                .is_none_or(|last| now_ms.wrapping_sub(last) >= period_ms || now_ms < last)
+            {
+                let target = self.target();
+                self.link.send_setpoint(&setpoint, target, now_ms)?;
+                self.last_setpoint_ms = Some(now_ms);
                 if self.measure_turnaround && !frames.is_empty() {
                     self.turnarounds.push(received_at.elapsed());
                 }
@@ -381,34 +376,22 @@ impl Session {
                 self.statustexts.push(text);
             }
             other => {
-                for point in self.resampler.push(other) {
-                    match point {
-                        GridPoint::Sample(sample) => {
-                            self.vehicle_time_ms =
-                                self.vehicle_time_ms.max((sample.time_s * 1000.0) as u32);
-                            self.latest = Some(sample);
-                            if self.keep_samples {
-                                self.samples.push(sample);
-                            }
-                        }
-                        GridPoint::ClockReset { time_s } => self.on_reboot(time_s),
-                        GridPoint::Gap { .. } => {}
-                    }
-                }
-                if let Some(ms) = message_time_ms(other) {
-                    self.vehicle_time_ms = self.vehicle_time_ms.max(ms);
+                let points = self.intake.message(other);
+                if points
+                    .iter()
+                    .any(|p| matches!(p, GridPoint::ClockReset { .. }))
+                {
+                    self.on_reboot();
                 }
             }
         }
     }
 
     /// The autopilot rebooted: its clock restarted and its stream settings are gone.
-    fn on_reboot(&mut self, time_s: f64) {
-        self.reboots += 1;
-        self.vehicle_time_ms = (time_s * 1000.0) as u32;
+    fn on_reboot(&mut self) {
         self.last_setpoint_ms = None;
         tracing::warn!(
-            reboots = self.reboots,
+            reboots = self.reboots(),
             "autopilot rebooted; requesting the message intervals again"
         );
         if self.stream.take().is_some() {
@@ -440,16 +423,5 @@ fn interval_command(
         target_system,
         target_component,
         ..Default::default()
-    }
-}
-
-fn message_time_ms(message: &MavMessage) -> Option<u32> {
-    match message {
-        MavMessage::ATTITUDE(m) => Some(m.time_boot_ms),
-        MavMessage::ATTITUDE_QUATERNION(m) => Some(m.time_boot_ms),
-        MavMessage::LOCAL_POSITION_NED(m) => Some(m.time_boot_ms),
-        MavMessage::ATTITUDE_TARGET(m) => Some(m.time_boot_ms),
-        MavMessage::SYSTEM_TIME(m) => Some(m.time_boot_ms),
-        _ => None,
     }
 }

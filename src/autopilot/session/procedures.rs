@@ -131,10 +131,9 @@ impl Session {
         let timeout_s = 10.0 + altitude_m / 0.5;
         loop {
             self.pump().await?;
-            let height = self.latest.map_or(0.0, |s| -s.state.position_ned_m.z);
-            let climbing = self
-                .latest
-                .map_or(1.0, |s| s.state.velocity_body_m_s.norm());
+            let latest = self.latest();
+            let height = latest.map_or(0.0, |s| -s.state.position_ned_m.z);
+            let climbing = latest.map_or(1.0, |s| s.state.velocity_body_m_s.norm());
             if height > altitude_m - 0.3 && climbing < 0.2 {
                 return Ok(());
             }

@@ -9,7 +9,7 @@ use mavlink::dialects::common::{MavMessage, MavModeFlag};
 
 use super::{Source, Transition};
 use crate::link::Decoder;
-use crate::telemetry::{GridPoint, Resampler, Sample};
+use crate::telemetry::{GRID_HZ, GridPoint, Intake, Sample};
 
 pub mod ulog;
 
@@ -45,11 +45,11 @@ pub(super) struct Builder {
 }
 
 impl Builder {
-    pub(super) fn new(grid_hz: f64, first_segment: u32) -> Self {
+    pub(super) fn new(first_segment: u32) -> Self {
         Self {
             pending: None,
             segment: first_segment,
-            period_s: 1.0 / grid_hz,
+            period_s: 1.0 / GRID_HZ,
             out: Vec::new(),
             report: ImportReport::default(),
         }
@@ -110,7 +110,6 @@ impl Builder {
 /// [`ImportError::Io`] if the file cannot be read.
 pub fn tlog(
     path: &Path,
-    grid_hz: f64,
     first_segment: u32,
 ) -> Result<(Vec<Transition>, ImportReport), ImportError> {
     let bytes = std::fs::read(path).map_err(|source| ImportError::Io {
@@ -121,8 +120,8 @@ pub fn tlog(
     // counts them as garbage); the vehicle's own clock comes from the messages.
     let mut decoder = Decoder::new(false);
     decoder.push(&bytes);
-    let mut resampler = Resampler::new(grid_hz);
-    let mut builder = Builder::new(grid_hz, first_segment);
+    let mut intake = Intake::new();
+    let mut builder = Builder::new(first_segment);
     let mut autopilot: Option<(u32, u8)> = None;
     let mut armed = false;
     let mut seen = BTreeMap::new();
@@ -149,7 +148,7 @@ pub fn tlog(
         *seen
             .entry(mavlink::Message::message_name(&frame.message))
             .or_insert(0usize) += 1;
-        for point in resampler.push(&frame.message) {
+        for point in intake.message(&frame.message) {
             match point {
                 GridPoint::Sample(_) if !armed => builder.skip("disarmed"),
                 point => builder.point(point),
@@ -185,7 +184,6 @@ pub fn tlog(
 /// [`ImportError`] for unreadable files, unknown kinds, or a `.ulg` that is not a ULog.
 pub fn import(
     path: &Path,
-    grid_hz: f64,
     first_segment: u32,
 ) -> Result<(Vec<Transition>, ImportReport), ImportError> {
     match path
@@ -194,8 +192,8 @@ pub fn import(
         .map(str::to_ascii_lowercase)
         .as_deref()
     {
-        Some("tlog") => tlog(path, grid_hz, first_segment),
-        Some("ulg") => ulog::import(path, grid_hz, first_segment),
+        Some("tlog") => tlog(path, first_segment),
+        Some("ulg") => ulog::import(path, first_segment),
         _ => Err(ImportError::Kind(path.display().to_string())),
     }
 }

@@ -9,14 +9,11 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use mavlink::dialects::common::{
-    ATTITUDE_QUATERNION_DATA, ATTITUDE_TARGET_DATA, AttitudeTargetTypemask,
-    LOCAL_POSITION_NED_DATA, MavMessage,
-};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use super::{Builder, ImportError, ImportReport};
 use crate::replay::Transition;
-use crate::telemetry::{GridPoint, Resampler};
+use crate::telemetry::{Action, GridPoint, Intake, Observation, Rank};
 
 const MAGIC: [u8; 7] = [0x55, 0x4c, 0x6f, 0x67, 0x01, 0x12, 0x35];
 
@@ -145,16 +142,16 @@ const TOPICS: [&str; 7] = [
 /// State carried between rows while converting to telemetry messages.
 #[derive(Default)]
 struct Converter {
-    q: Option<[f32; 4]>,
+    q: Option<[f64; 4]>,
     has_angular_velocity: bool,
-    thrust_from_topic: Option<f32>,
+    thrust_from_topic: Option<f64>,
     armed: Option<bool>,
 }
 
 impl Converter {
-    /// The telemetry messages a row stands for.
-    fn messages(&mut self, row: &Row, time_boot_ms: u32) -> Vec<MavMessage> {
-        let f = |name: &str| row.get(name).map(|v| v as f32);
+    /// The observations a row stands for.
+    fn observations(&mut self, row: &Row, time_s: f64) -> Vec<Observation> {
+        let f = |name: &str| row.get(name);
         match row.topic {
             "vehicle_attitude" => {
                 let Some(q) = (|| Some([f("q[0]")?, f("q[1]")?, f("q[2]")?, f("q[3]")?]))() else {
@@ -164,7 +161,7 @@ impl Converter {
                 // The old schema carries the rates too; the new one has its own topic.
                 match (f("rollspeed"), f("pitchspeed"), f("yawspeed")) {
                     (Some(p), Some(r), Some(y)) if !self.has_angular_velocity => {
-                        vec![attitude(time_boot_ms, q, [p, r, y])]
+                        vec![attitude(time_s, q, [p, r, y])]
                     }
                     _ => Vec::new(),
                 }
@@ -173,22 +170,19 @@ impl Converter {
                 self.has_angular_velocity = true;
                 match (self.q, f("xyz[0]"), f("xyz[1]"), f("xyz[2]")) {
                     (Some(q), Some(p), Some(r), Some(y)) => {
-                        vec![attitude(time_boot_ms, q, [p, r, y])]
+                        vec![attitude(time_s, q, [p, r, y])]
                     }
                     _ => Vec::new(),
                 }
             }
             "vehicle_local_position" => match (f("x"), f("y"), f("z"), f("vx"), f("vy"), f("vz")) {
                 (Some(x), Some(y), Some(z), Some(vx), Some(vy), Some(vz)) => {
-                    vec![MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                        time_boot_ms,
-                        x,
-                        y,
-                        z,
-                        vx,
-                        vy,
-                        vz,
-                    })]
+                    vec![Observation::Position {
+                        time_s,
+                        position_ned_m: Vector3::new(x, y, z),
+                        velocity_ned_m_s: Vector3::new(vx, vy, vz),
+                        rank: Rank::Best,
+                    }]
                 }
                 _ => Vec::new(),
             },
@@ -204,18 +198,13 @@ impl Converter {
                     .or_else(|| f("thrust_body[2]").map(|z| -z))
                     .or(self.thrust_from_topic);
                 match (f("roll"), f("pitch"), f("yaw"), thrust) {
-                    (Some(p), Some(q), Some(r), Some(thrust)) => {
-                        vec![MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
-                            time_boot_ms,
-                            q: [1.0, 0.0, 0.0, 0.0],
-                            body_roll_rate: p,
-                            body_pitch_rate: q,
-                            body_yaw_rate: r,
+                    (Some(p), Some(q), Some(r), Some(thrust)) => vec![Observation::Applied {
+                        time_s,
+                        action: Action {
+                            rates_rad_s: Vector3::new(p, q, r),
                             thrust,
-                            type_mask:
-                                AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
-                        })]
-                    }
+                        },
+                    }],
                     _ => Vec::new(),
                 }
             }
@@ -237,17 +226,13 @@ impl Converter {
     }
 }
 
-fn attitude(time_boot_ms: u32, q: [f32; 4], rates: [f32; 3]) -> MavMessage {
-    MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-        time_boot_ms,
-        q1: q[0],
-        q2: q[1],
-        q3: q[2],
-        q4: q[3],
-        rollspeed: rates[0],
-        pitchspeed: rates[1],
-        yawspeed: rates[2],
-    })
+fn attitude(time_s: f64, q: [f64; 4], rates: [f64; 3]) -> Observation {
+    Observation::Attitude {
+        time_s,
+        attitude: UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+        rates_rad_s: Vector3::from(rates),
+        rank: Rank::Best,
+    }
 }
 
 /// Reads a ULog into transitions.
@@ -256,7 +241,6 @@ fn attitude(time_boot_ms: u32, q: [f32; 4], rates: [f32; 3]) -> MavMessage {
 /// [`ImportError`] if the file cannot be read or is not a ULog.
 pub fn import(
     path: &Path,
-    grid_hz: f64,
     first_segment: u32,
 ) -> Result<(Vec<Transition>, ImportReport), ImportError> {
     let name = path.display().to_string();
@@ -274,8 +258,8 @@ pub fn import(
     let mut layouts: HashMap<String, Layout> = HashMap::new();
     let mut subscriptions: HashMap<u16, String> = HashMap::new();
     let mut converter = Converter::default();
-    let mut resampler = Resampler::new(grid_hz);
-    let mut builder = Builder::new(grid_hz, first_segment);
+    let mut intake = Intake::new();
+    let mut builder = Builder::new(first_segment);
     let mut rows_seen: HashMap<&'static str, usize> = HashMap::new();
     let mut truncated = false;
     // Timestamps count from the log's start (SITL logs use the Unix epoch, which does not
@@ -329,9 +313,10 @@ pub fn import(
                     .find(|t| **t == topic.as_str())
                     .expect("subscribed topics are known");
                 *rows_seen.entry(topic_name).or_insert(0) += 1;
-                let time_boot_ms = ((timestamp_us as u64).saturating_sub(start_us) / 1000) as u32;
-                for message in converter.messages(&row, time_boot_ms) {
-                    for point in resampler.push(&message) {
+                // Milliseconds, as the autopilot's own telemetry would carry them.
+                let time_boot_ms = (timestamp_us as u64).saturating_sub(start_us) / 1000;
+                for observation in converter.observations(&row, time_boot_ms as f64 * 1e-3) {
+                    for point in intake.observation(observation) {
                         match point {
                             GridPoint::Sample(_) if converter.armed == Some(false) => {
                                 builder.skip("disarmed")

@@ -1,0 +1,121 @@
+//! The intake: the one owner of decode -> resample -> grid, for a live link and for the
+//! importers of other people's logs alike. It keeps the newest grid sample, the vehicle's
+//! clock (the newest time any telemetry carried) and the count of autopilot reboots, and,
+//! when asked, every sample for the recorder.
+
+use mavlink::dialects::common::MavMessage;
+
+use super::GRID_HZ;
+use super::grid::{GridPoint, Resampler, Sample};
+use super::observe::{Observation, observe};
+
+/// Telemetry in, grid samples out.
+#[derive(Debug, Clone)]
+pub struct Intake {
+    resampler: Resampler,
+    latest: Option<Sample>,
+    /// Every sample since [`Intake::keep_samples`], until taken.
+    kept: Option<Vec<Sample>>,
+    vehicle_time_ms: u32,
+    reboots: u64,
+}
+
+impl Default for Intake {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Intake {
+    /// An intake on the model grid ([`GRID_HZ`]).
+    pub fn new() -> Self {
+        Self {
+            resampler: Resampler::new(GRID_HZ),
+            latest: None,
+            kept: None,
+            vehicle_time_ms: 0,
+            reboots: 0,
+        }
+    }
+
+    /// Takes a message from the autopilot; returns the grid points it completed (a
+    /// [`GridPoint::ClockReset`] among them when the autopilot rebooted).
+    pub fn message(&mut self, message: &MavMessage) -> Vec<GridPoint> {
+        let mut points = Vec::new();
+        for observation in observe(message) {
+            points.extend(self.observation(observation));
+        }
+        if let Some(ms) = message_time_ms(message) {
+            self.vehicle_time_ms = self.vehicle_time_ms.max(ms);
+        }
+        points
+    }
+
+    /// Takes one observation (from a message, or a row of a log); returns the grid points
+    /// it completed.
+    pub fn observation(&mut self, observation: Observation) -> Vec<GridPoint> {
+        let points = self.resampler.push(observation);
+        for point in &points {
+            match *point {
+                GridPoint::Sample(sample) => {
+                    self.vehicle_time_ms =
+                        self.vehicle_time_ms.max((sample.time_s * 1000.0) as u32);
+                    self.latest = Some(sample);
+                    if let Some(kept) = &mut self.kept {
+                        kept.push(sample);
+                    }
+                }
+                GridPoint::ClockReset { time_s } => {
+                    self.reboots += 1;
+                    self.vehicle_time_ms = (time_s * 1000.0) as u32;
+                }
+                GridPoint::Gap { .. } => {}
+            }
+        }
+        points
+    }
+
+    pub fn resampler(&self) -> &Resampler {
+        &self.resampler
+    }
+
+    /// The newest grid sample.
+    pub fn latest(&self) -> Option<&Sample> {
+        self.latest.as_ref()
+    }
+
+    /// Keep every grid sample from now on (for recording and tests), or stop.
+    pub fn keep_samples(&mut self, keep: bool) {
+        match (keep, &self.kept) {
+            (true, None) => self.kept = Some(Vec::new()),
+            (false, _) => self.kept = None,
+            (true, Some(_)) => {}
+        }
+    }
+
+    /// The samples kept since the last call.
+    pub fn take_samples(&mut self) -> Vec<Sample> {
+        self.kept.as_mut().map(std::mem::take).unwrap_or_default()
+    }
+
+    /// Vehicle time of the newest telemetry [ms].
+    pub fn vehicle_time_ms(&self) -> u32 {
+        self.vehicle_time_ms
+    }
+
+    pub fn reboots(&self) -> u64 {
+        self.reboots
+    }
+}
+
+/// The vehicle time a message carries, for messages that carry one but no observation.
+fn message_time_ms(message: &MavMessage) -> Option<u32> {
+    match message {
+        MavMessage::ATTITUDE(m) => Some(m.time_boot_ms),
+        MavMessage::ATTITUDE_QUATERNION(m) => Some(m.time_boot_ms),
+        MavMessage::LOCAL_POSITION_NED(m) => Some(m.time_boot_ms),
+        MavMessage::ATTITUDE_TARGET(m) => Some(m.time_boot_ms),
+        MavMessage::SYSTEM_TIME(m) => Some(m.time_boot_ms),
+        _ => None,
+    }
+}

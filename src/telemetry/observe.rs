@@ -1,0 +1,132 @@
+//! What a message says about the vehicle: the decode step before the grid. A MAVLink
+//! message (or a row of someone else's log) becomes [`Observation`]s in the paper's frames;
+//! the resampler takes nothing else, so an importer never has to invent a message.
+
+use mavlink::dialects::common::MavMessage;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use super::grid::Action;
+
+/// Which carrier of a quantity the grid prefers when the autopilot streams several:
+/// ATTITUDE_QUATERNION over ODOMETRY over ATTITUDE for attitude, LOCAL_POSITION_NED over
+/// ODOMETRY for position. Mixing them would interleave two sample grids of one quantity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
+pub enum Rank {
+    /// ATTITUDE (Euler angles).
+    #[default]
+    Fallback,
+    /// ODOMETRY.
+    Second,
+    /// ATTITUDE_QUATERNION, LOCAL_POSITION_NED, or a log's own estimate.
+    Best,
+}
+
+/// One reading of the vehicle at a time of its clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Observation {
+    /// Attitude (body to NED) and body rates [rad/s].
+    Attitude {
+        time_s: f64,
+        attitude: UnitQuaternion<f64>,
+        rates_rad_s: Vector3<f64>,
+        rank: Rank,
+    },
+    /// Position [m] and velocity [m/s], both NED.
+    Position {
+        time_s: f64,
+        position_ned_m: Vector3<f64>,
+        velocity_ned_m_s: Vector3<f64>,
+        rank: Rank,
+    },
+    /// The body rates and thrust the autopilot applied (ATTITUDE_TARGET).
+    Applied { time_s: f64, action: Action },
+}
+
+impl Observation {
+    pub fn time_s(&self) -> f64 {
+        match self {
+            Self::Attitude { time_s, .. }
+            | Self::Position { time_s, .. }
+            | Self::Applied { time_s, .. } => *time_s,
+        }
+    }
+}
+
+fn ms(time_boot_ms: u32) -> f64 {
+    f64::from(time_boot_ms) * 1e-3
+}
+
+/// The observations `message` carries (none for messages the grid does not use).
+pub fn observe(message: &MavMessage) -> impl Iterator<Item = Observation> {
+    let observations: [Option<Observation>; 2] = match message {
+        MavMessage::ATTITUDE_QUATERNION(a) => [
+            Some(Observation::Attitude {
+                time_s: ms(a.time_boot_ms),
+                attitude: UnitQuaternion::from_quaternion(Quaternion::new(
+                    f64::from(a.q1),
+                    f64::from(a.q2),
+                    f64::from(a.q3),
+                    f64::from(a.q4),
+                )),
+                rates_rad_s: Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast(),
+                rank: Rank::Best,
+            }),
+            None,
+        ],
+        MavMessage::ATTITUDE(a) => [
+            Some(Observation::Attitude {
+                time_s: ms(a.time_boot_ms),
+                attitude: UnitQuaternion::from_euler_angles(
+                    f64::from(a.roll),
+                    f64::from(a.pitch),
+                    f64::from(a.yaw),
+                ),
+                rates_rad_s: Vector3::new(a.rollspeed, a.pitchspeed, a.yawspeed).cast(),
+                rank: Rank::Fallback,
+            }),
+            None,
+        ],
+        MavMessage::LOCAL_POSITION_NED(p) => [
+            Some(Observation::Position {
+                time_s: ms(p.time_boot_ms),
+                position_ned_m: Vector3::new(p.x, p.y, p.z).cast(),
+                velocity_ned_m_s: Vector3::new(p.vx, p.vy, p.vz).cast(),
+                rank: Rank::Best,
+            }),
+            None,
+        ],
+        MavMessage::ODOMETRY(o) => {
+            let time_s = o.time_usec as f64 * 1e-6;
+            let [w, x, y, z] = o.q.map(f64::from);
+            let attitude = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+            [
+                Some(Observation::Attitude {
+                    time_s,
+                    attitude,
+                    rates_rad_s: Vector3::new(o.rollspeed, o.pitchspeed, o.yawspeed).cast(),
+                    rank: Rank::Second,
+                }),
+                Some(Observation::Position {
+                    time_s,
+                    position_ned_m: Vector3::new(o.x, o.y, o.z).cast(),
+                    // PX4 sends ODOMETRY velocity in the child (body) frame.
+                    velocity_ned_m_s: attitude * Vector3::new(o.vx, o.vy, o.vz).cast(),
+                    rank: Rank::Second,
+                }),
+            ]
+        }
+        MavMessage::ATTITUDE_TARGET(a) => [
+            Some(Observation::Applied {
+                time_s: ms(a.time_boot_ms),
+                action: Action {
+                    rates_rad_s: Vector3::new(a.body_roll_rate, a.body_pitch_rate, a.body_yaw_rate)
+                        .cast(),
+                    thrust: f64::from(a.thrust),
+                },
+            }),
+            None,
+        ],
+        _ => [None, None],
+    };
+    observations.into_iter().flatten()
+}
