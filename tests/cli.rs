@@ -148,8 +148,9 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn replay_info_and_export_read_what_was_recorded() {
-    use falcon_companion::replay::store::{Interrupt, ReplayWriter};
+    use falcon_companion::replay::store::ReplayWriter;
     use falcon_companion::replay::{Source, Transition};
+    use falcon_companion::safety::supervisor::{Cause, Interrupt};
     let dir = temp_dir("replay");
     {
         let (mut writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
@@ -176,7 +177,7 @@ fn replay_info_and_export_read_what_was_recorded() {
         writer
             .append_interrupt(&Interrupt {
                 time_s: 1.5,
-                cause: "roll limit".into(),
+                cause: Cause::Tilt { degrees: 40.0 },
             })
             .unwrap();
     }
@@ -209,6 +210,9 @@ fn replay_info_and_export_read_what_was_recorded() {
     let text = std::fs::read_to_string(&csv).unwrap();
     assert_eq!(text.lines().count(), 41);
     assert!(text.starts_with("time_s,n,e,d,"));
+    // The source as Parquet (and replay info) name it.
+    assert_eq!(text.matches(",chirp,").count(), 30, "{text}");
+    assert!(!text.contains("Chirp"));
     let parquet = dir.join("out.parquet");
     let output = falcon(&[
         "--data-dir",

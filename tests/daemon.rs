@@ -10,7 +10,7 @@ use falcon_companion::autopilot::{Flavour, Mode};
 use falcon_companion::dynamics::EulerState;
 use falcon_companion::link::transport::Transport;
 use falcon_companion::link::{Address, Link, LinkConfig};
-use falcon_companion::safety::{Command, Limits, Supervisor, Verdict};
+use falcon_companion::safety::{Limits, RateCommand, Supervisor, Verdict};
 use falcon_companion::sim::SimConfig;
 use falcon_companion::sim::endpoint::server::{Pacing, ServeOptions, Truth, serve};
 use falcon_companion::sim::endpoint::{Faults, Sitl, SitlConfig};
@@ -36,7 +36,7 @@ fn hover(thrust: f64, roll_rate: f64) -> falcon_companion::safety::Approved {
         },
     };
     let mut supervisor = Supervisor::new(Limits::default(), hovering.state.position_ned_m);
-    let command = Command {
+    let command = RateCommand {
         rates_rad_s: Vector3::new(roll_rate, 0.0, 0.0),
         thrust,
     };

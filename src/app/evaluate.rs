@@ -4,7 +4,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use burn::tensor::Device;
 
 use super::Failure;
 use crate::eval::{self, ID_STEPS, OOD_STEPS, RmseTable, ood};
@@ -98,7 +97,7 @@ pub fn evaluate_checkpoint(
     rollouts: usize,
     seed: u64,
 ) -> anyhow::Result<EvalReport> {
-    let device = Device::flex();
+    let device = crate::model::device();
     let (model, meta) = checkpoint::load(dir, &device)?;
     let history = meta.model.history;
     let buffer = ReplayBuffer::holding(crate::replay::read_recorded(data_dir)?);

@@ -9,7 +9,7 @@ use anyhow::Context;
 
 use super::Failure;
 use crate::replay::store::{Loaded, ReplayWriter, load};
-use crate::replay::{Coverage, ReplayBuffer, Source};
+use crate::replay::{Coverage, ReplayBuffer};
 
 pub use crate::replay::store::REPLAY_FILE;
 
@@ -114,12 +114,7 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
             }
             let mut sources = BTreeMap::new();
             for t in &loaded.transitions {
-                let name = match t.source {
-                    Source::Chirp => "chirp",
-                    Source::Policy => "policy",
-                    Source::Autopilot => "autopilot",
-                };
-                *sources.entry(name).or_insert(0) += 1;
+                *sources.entry(t.source.name()).or_insert(0) += 1;
             }
             let info = Info {
                 path,
@@ -179,24 +174,7 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                 ),
                 None => Box::new(std::io::stdout().lock()),
             };
-            let write = |out: &mut dyn Write| -> std::io::Result<()> {
-                writeln!(
-                    out,
-                    "time_s,n,e,d,u,v,w,roll,pitch,yaw,p,q,r,p_sp,q_sp,r_sp,thrust,dt_s,source,segment"
-                )?;
-                for t in &loaded.transitions {
-                    let values: Vec<String> = [t.time_s]
-                        .iter()
-                        .chain(&t.state)
-                        .chain(&t.action)
-                        .chain([t.dt_s].iter())
-                        .map(|v| v.to_string())
-                        .collect();
-                    writeln!(out, "{},{:?},{}", values.join(","), t.source, t.segment)?;
-                }
-                out.flush()
-            };
-            write(&mut out)
+            crate::replay::csv::write(&mut out, &loaded.transitions)
                 .context("cannot write the CSV")
                 .map_err(Failure::runtime)?;
         }

@@ -9,7 +9,7 @@ use serde::Serialize;
 use super::param_file::ParamFile;
 use super::session::{Session, SessionError, TELEMETRY_HZ};
 use super::{Flavour, VehicleStatus};
-use crate::telemetry::Source;
+use crate::telemetry::Stream;
 
 /// How long telemetry rates are measured for [s of vehicle time].
 const MEASURE_S: f64 = 3.0;
@@ -201,9 +201,9 @@ pub async fn check(
         }
     }
     let rates = [
-        ("attitude", Source::Attitude),
-        ("local_position", Source::Position),
-        ("attitude_target", Source::Action),
+        ("attitude", Stream::Attitude),
+        ("local_position", Stream::Position),
+        ("attitude_target", Stream::Action),
     ]
     .into_iter()
     .map(|(name, source)| (name, session.resampler().stats(source).rate_hz))

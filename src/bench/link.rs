@@ -15,7 +15,7 @@ use serde::Serialize;
 use super::quantile;
 use crate::autopilot::session::{Session, SessionError};
 use crate::link::{Address, Decoder, Link, LinkConfig, encode};
-use crate::safety::{Command as RateCommand, Limits, Supervisor, Verdict};
+use crate::safety::{Limits, RateCommand, Supervisor, Verdict};
 
 pub const TARGET_P99_US: f64 = 200.0;
 pub const TARGET_CPU_PERCENT: f64 = 5.0;
@@ -272,7 +272,7 @@ async fn flying(seconds: f64) -> Result<Option<Flying>, BenchError> {
         session.hand_back().await?;
         let telemetry_hz = session
             .resampler()
-            .stats(crate::telemetry::Source::Attitude)
+            .stats(crate::telemetry::Stream::Attitude)
             .rate_hz;
         Ok(Some(Flying {
             seconds,

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Tensor;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -132,7 +132,7 @@ fn time_baseline(
     updates: usize,
     rollout: impl Fn(&crate::model::PhysicsModel, &Window) -> Tensor<3>,
 ) -> f64 {
-    let device = Device::flex().autodiff();
+    let device = crate::model::training_device();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut model = crate::model::PhysicsModel::new(model_config, scaling, &mut rng, &device);
     let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
@@ -153,7 +153,7 @@ mod naive {
     use burn::module::Module;
     use burn::nn::{Lstm, LstmConfig, LstmState};
     use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-    use burn::tensor::{Device, Tensor};
+    use burn::tensor::Tensor;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -232,7 +232,7 @@ mod naive {
         model_config: &ModelConfig,
         updates: usize,
     ) -> f64 {
-        let device = Device::flex().autodiff();
+        let device = crate::model::training_device();
         let h = model_config.hidden;
         let history = model_config.history;
         let mut model = BaselineRnn {

@@ -1,4 +1,4 @@
-//! Command producers: each tick they turn (state, time, seed) into a [`Demand`] of body
+//! RateCommand producers: each tick they turn (state, time, seed) into a [`Demand`] of body
 //! rates and thrust. Pure functions; they never send anything: the safety supervisor
 //! decides what reaches the vehicle.
 
@@ -10,7 +10,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::dynamics::EulerState;
 use crate::replay::Source;
-use crate::safety::Command;
+use crate::safety::RateCommand;
 use excitation::Chirp;
 use schedule::{Phase, Schedule, Scheduler};
 use trim::{TrimGains, excite, hold_velocity};
@@ -19,10 +19,10 @@ use trim::{TrimGains, excite, hold_velocity};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Demand {
     /// Body rates and thrust, flown as they are.
-    Rates(Command),
+    Rates(RateCommand),
     /// The autopilot's own position controller holds the origin. `vetted` is the command a
     /// velocity hold would give from here: the supervisor checks it in the hold's place.
-    HoldOrigin { vetted: Command },
+    HoldOrigin { vetted: RateCommand },
 }
 
 /// What produces the setpoints while the daemon has the vehicle: one variant per kind, so

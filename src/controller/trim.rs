@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::excitation::Chirp;
 use crate::dynamics::{EulerState, STANDARD_GRAVITY_M_S2, wrap_pi};
-use crate::safety::Command;
+use crate::safety::RateCommand;
 
 /// The box trims are drawn from: each component uniform in ±limit [m/s], NED.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -85,7 +85,7 @@ pub fn hold_velocity(
     state: &EulerState,
     velocity_ned_m_s: &Vector3<f64>,
     yaw_rad: f64,
-) -> Command {
+) -> RateCommand {
     let [roll, pitch, yaw] = [state.euler_rad.x, state.euler_rad.y, state.euler_rad.z];
     let attitude = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
     let velocity = attitude * state.velocity_body_m_s;
@@ -106,7 +106,7 @@ pub fn hold_velocity(
     let level = (roll.cos() * pitch.cos()).max(0.5);
     let thrust =
         gains.hover_thrust * (STANDARD_GRAVITY_M_S2 - accel.z) / STANDARD_GRAVITY_M_S2 / level;
-    Command {
+    RateCommand {
         rates_rad_s: rates,
         thrust: thrust.clamp(0.0, 1.0),
     }
@@ -121,9 +121,9 @@ pub fn excite(
     trim_ned_m_s: &Vector3<f64>,
     yaw_rad: f64,
     t_s: f64,
-) -> Command {
+) -> RateCommand {
     let hold = hold_velocity(gains, state, trim_ned_m_s, yaw_rad);
-    Command {
+    RateCommand {
         rates_rad_s: hold.rates_rad_s + Vector3::from(chirp.rates_rad_s(t_s)),
         thrust: hold.thrust,
     }
@@ -141,7 +141,7 @@ mod tests {
     fn fly(
         sim: &mut Sim,
         seconds: f64,
-        mut command: impl FnMut(&EulerState, f64) -> Command,
+        mut command: impl FnMut(&EulerState, f64) -> RateCommand,
     ) -> Vec<EulerState> {
         let mut unwrapper = YawUnwrapper::default();
         let mut states = Vec::new();

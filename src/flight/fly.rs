@@ -13,7 +13,7 @@ use crate::config::Config;
 use crate::controller::schedule::Phase;
 use crate::replay::Source;
 use crate::replay::recorder::{Recorded, Recorder};
-use crate::replay::store::{Interrupt as StoredInterrupt, StoreError};
+use crate::replay::store::StoreError;
 use crate::safety::supervisor::Interrupt;
 
 /// What a flight does.
@@ -201,10 +201,7 @@ async fn carry_out(
         Decision::HandBack(interrupt) => {
             let cause = &interrupt.cause;
             tracing::warn!(%cause, "envelope left: handing the vehicle back to the autopilot");
-            recorder.interrupt(&StoredInterrupt {
-                time_s: interrupt.time_s,
-                cause: cause.to_string(),
-            })?;
+            recorder.interrupt(&interrupt)?;
             session.announce(
                 MavSeverity::MAV_SEVERITY_WARNING,
                 &format!("fallback: {cause}"),

@@ -232,7 +232,7 @@ pub fn load(dir: &Path, device: &Device) -> Result<(WorldModel, Meta), Checkpoin
 /// # Errors
 /// As [`load`].
 pub fn resume(dir: &Path, updates: Option<u64>) -> Result<Trainer, CheckpointError> {
-    let device = Device::flex().autodiff();
+    let device = crate::model::training_device();
     let (model, meta) = load(dir, &device)?;
     let bytes = fs::read(dir.join(OPTIMIZER)).map_err(|e| read_err(dir, e))?;
     let mut train = meta.train.clone();
@@ -307,7 +307,7 @@ mod tests {
             let (trainer, buffer) = trained(kind);
             let saved = save(&dir, &trainer).unwrap();
             assert_eq!(newest(&dir, Some(kind)).unwrap(), saved);
-            let device = Device::flex();
+            let device = crate::model::device();
             let (loaded, meta) = load(&saved, &device).unwrap();
             assert_eq!(meta.updates, 3);
             let (original, _) = load(&saved, &device).unwrap();
@@ -369,13 +369,13 @@ mod tests {
         let (trainer, _) = trained(ModelKind::Rnn);
         let saved = save(&dir, &trainer).unwrap();
         fs::write(saved.join(WEIGHTS), b"not a burnpack").unwrap();
-        let error = load(&saved, &Device::flex()).unwrap_err();
+        let error = load(&saved, &crate::model::device()).unwrap_err();
         assert!(
             error.to_string().contains(&saved.display().to_string()),
             "{error}"
         );
         fs::write(saved.join(META), b"{").unwrap();
-        let error = load(&saved, &Device::flex()).unwrap_err();
+        let error = load(&saved, &crate::model::device()).unwrap_err();
         assert!(error.to_string().contains("train again"), "{error}");
         fs::remove_dir_all(&dir).unwrap();
     }

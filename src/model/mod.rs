@@ -27,6 +27,17 @@ pub use physics::PhysicsModel;
 pub use rigid_body::RigidBodyTensors;
 pub use rnn::RnnModel;
 
+/// The device every model runs on: burn's CPU backend (flex). The one place the backend
+/// is chosen; burn 0.22 carries it in the `Device`, so model code names no backend type.
+pub fn device() -> Device {
+    Device::flex()
+}
+
+/// [`device`] with gradients recorded, for training.
+pub fn training_device() -> Device {
+    device().autodiff()
+}
+
 /// State (12) and action (4) widths.
 pub const STATE: usize = 12;
 pub const ACTION: usize = 4;

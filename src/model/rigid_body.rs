@@ -315,7 +315,7 @@ mod tests {
 
     #[test]
     fn the_burn_derivative_matches_the_nalgebra_dynamics() {
-        let device = Device::flex();
+        let device = crate::model::device();
         let body = body();
         let tensors = RigidBodyTensors::new(body.mass_kg(), body.inertia_kg_m2(), &device);
         let (states, wrenches, expected) = cases(256);
@@ -338,7 +338,7 @@ mod tests {
 
     #[test]
     fn an_rk4_step_matches_the_nalgebra_integrator() {
-        let device = Device::flex();
+        let device = crate::model::device();
         let body = body();
         let tensors = RigidBodyTensors::new(body.mass_kg(), body.inertia_kg_m2(), &device);
         let (states, wrenches, _) = cases(64);

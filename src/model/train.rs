@@ -181,7 +181,7 @@ pub(super) fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
 impl Trainer {
     /// A fresh model on the CPU.
     pub fn new(model_config: ModelConfig, config: TrainConfig, scaling: Scaling) -> Self {
-        let device = Device::flex().autodiff();
+        let device = crate::model::training_device();
         let model = WorldModel::new(&model_config, &scaling, &device);
         Self::from_parts(
             model,

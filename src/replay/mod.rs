@@ -6,6 +6,7 @@
 //! The buffer is pure; only [`store`] touches files.
 
 mod buffer;
+pub mod csv;
 pub mod import;
 pub mod parquet;
 pub mod recorder;
@@ -35,6 +36,15 @@ pub enum Source {
 }
 
 impl Source {
+    /// As the exports and `replay info` write it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Chirp => "chirp",
+            Self::Policy => "policy",
+            Self::Autopilot => "autopilot",
+        }
+    }
+
     fn code(self) -> u8 {
         match self {
             Self::Chirp => 0,
@@ -52,6 +62,13 @@ impl Source {
         }
     }
 }
+
+/// The exports' numeric columns, in order: vehicle time, the 12-D state, the 4-D action,
+/// dt ([`Transition::values`]); `source` and `segment` follow them.
+pub const VALUE_COLUMNS: [&str; 18] = [
+    "time_s", "n", "e", "d", "u", "v", "w", "roll", "pitch", "yaw", "p", "q", "r", "p_sp", "q_sp",
+    "r_sp", "thrust", "dt_s",
+];
 
 /// One step of recorded flight: the state, the action applied from it, and the time to the
 /// next state.
@@ -73,6 +90,16 @@ pub struct Transition {
 }
 
 impl Transition {
+    /// The numbers of [`VALUE_COLUMNS`], in that order.
+    pub fn values(&self) -> [f64; 18] {
+        let mut values = [0.0; 18];
+        values[0] = self.time_s;
+        values[1..13].copy_from_slice(&self.state);
+        values[13..17].copy_from_slice(&self.action);
+        values[17] = self.dt_s;
+        values
+    }
+
     /// From a grid sample.
     pub fn from_sample(sample: &Sample, dt_s: f64, source: Source, segment: u32) -> Self {
         let Action {

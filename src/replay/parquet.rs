@@ -10,27 +10,13 @@ use parquet::file::properties::WriterProperties;
 use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::parser::parse_message_type;
 
-use super::{Source, Transition};
-
-/// Column names, in order: vehicle time, the 12-D state, the 4-D action, dt.
-pub const DOUBLE_COLUMNS: [&str; 18] = [
-    "time_s", "n", "e", "d", "u", "v", "w", "roll", "pitch", "yaw", "p", "q", "r", "p_sp", "q_sp",
-    "r_sp", "thrust", "dt_s",
-];
+use super::{Transition, VALUE_COLUMNS};
 
 #[derive(Debug, thiserror::Error)]
 #[error("cannot write the Parquet file {path}: {reason}")]
 pub struct ParquetError {
     pub path: String,
     pub reason: String,
-}
-
-fn source_name(source: Source) -> &'static str {
-    match source {
-        Source::Chirp => "chirp",
-        Source::Policy => "policy",
-        Source::Autopilot => "autopilot",
-    }
 }
 
 /// Writes `transitions` to `path` as one row group.
@@ -43,7 +29,7 @@ pub fn write(path: &Path, transitions: &[Transition]) -> Result<(), ParquetError
         reason,
     };
     let mut schema = String::from("message transition {\n");
-    for name in DOUBLE_COLUMNS {
+    for name in VALUE_COLUMNS {
         schema.push_str(&format!("  REQUIRED DOUBLE {name};\n"));
     }
     schema.push_str("  REQUIRED BYTE_ARRAY source (UTF8);\n  REQUIRED INT32 segment;\n}\n");
@@ -55,23 +41,15 @@ pub fn write(path: &Path, transitions: &[Transition]) -> Result<(), ParquetError
     let mut group = writer.next_row_group().map_err(|e| fail(e.to_string()))?;
     let mut index = 0;
     while let Some(mut column) = group.next_column().map_err(|e| fail(e.to_string()))? {
-        let written = if index < DOUBLE_COLUMNS.len() {
-            let values: Vec<f64> = transitions
-                .iter()
-                .map(|t| match index {
-                    0 => t.time_s,
-                    1..=12 => t.state[index - 1],
-                    13..=16 => t.action[index - 13],
-                    _ => t.dt_s,
-                })
-                .collect();
+        let written = if index < VALUE_COLUMNS.len() {
+            let values: Vec<f64> = transitions.iter().map(|t| t.values()[index]).collect();
             column
                 .typed::<DoubleType>()
                 .write_batch(&values, None, None)
-        } else if index == DOUBLE_COLUMNS.len() {
+        } else if index == VALUE_COLUMNS.len() {
             let values: Vec<ByteArray> = transitions
                 .iter()
-                .map(|t| ByteArray::from(source_name(t.source)))
+                .map(|t| ByteArray::from(t.source.name()))
                 .collect();
             column
                 .typed::<ByteArrayType>()
@@ -92,6 +70,7 @@ pub fn write(path: &Path, transitions: &[Transition]) -> Result<(), ParquetError
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::replay::Source;
     use parquet::file::reader::{FileReader, SerializedFileReader};
 
     #[test]

@@ -4,8 +4,9 @@
 
 use std::sync::mpsc::{SyncSender, TrySendError};
 
-use super::store::{Interrupt, ReplayWriter, StoreError};
+use super::store::{ReplayWriter, StoreError};
 use super::{Source, Transition};
+use crate::safety::supervisor::Interrupt;
 use crate::telemetry::{GRID_HZ, Sample};
 
 /// What has been recorded so far.

@@ -8,6 +8,7 @@
 //! stops at the first record that is short or fails its checksum; that tail is reported
 //! and cut before anything is appended, so it is never read as data.
 
+use crate::safety::supervisor::{Cause, Interrupt};
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
@@ -16,23 +17,23 @@ use std::time::{Duration, Instant};
 use super::{Source, Transition};
 
 const FILE_MAGIC: &[u8; 8] = b"FALCONRB";
-const FORMAT_VERSION: u32 = 1;
+/// Version 2 added typed interrupts (record kind 3). A version-1 file is read as it is and
+/// marked version 2 before anything is appended to it, so that a first release refuses
+/// the file (naming the version) instead of reading a kind it does not know as a torn
+/// tail and cutting it off.
+const FORMAT_VERSION: u32 = 2;
 const RECORD_MAGIC: u32 = 0xFA1C_0DE5;
 const KIND_TRANSITION: u8 = 1;
-const KIND_INTERRUPT: u8 = 2;
+/// An interrupt whose cause is text (what the first releases wrote); read, never written.
+const KIND_INTERRUPT_TEXT: u8 = 2;
+/// An interrupt: vehicle time, then its typed cause as JSON (`{"cause": "tilt", ...}`).
+const KIND_INTERRUPT: u8 = 3;
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
 /// No record is anywhere near this long; a longer length field is corruption.
 const MAX_PAYLOAD: u32 = 4096;
 
-/// A fallback recorded in the replay: when and why the daemon handed the vehicle back.
 /// The replay file inside a data directory.
 pub const REPLAY_FILE: &str = "replay.bin";
-
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Interrupt {
-    pub time_s: f64,
-    pub cause: String,
-}
 
 /// Everything a replay file held.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -66,7 +67,9 @@ pub enum StoreError {
         "{path} is not a falcon-companion replay file (its first bytes are not {magic:?}); point --data-dir at the daemon's data directory"
     )]
     NotAReplay { path: PathBuf, magic: &'static str },
-    #[error("{path} is replay format {found}; this build reads format {FORMAT_VERSION}")]
+    #[error(
+        "{path} is replay format {found}; this build reads formats 1 to {FORMAT_VERSION} (a newer falcon-companion wrote it: upgrade to read it)"
+    )]
     Version { path: PathBuf, found: u32 },
 }
 
@@ -146,7 +149,7 @@ pub fn load(path: &Path) -> Result<Loaded, StoreError> {
         });
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version != FORMAT_VERSION {
+    if !(1..=FORMAT_VERSION).contains(&version) {
         return Err(StoreError::Version {
             path: path.to_owned(),
             found: version,
@@ -176,10 +179,18 @@ pub fn load(path: &Path) -> Result<Loaded, StoreError> {
                 Some(t) => loaded.transitions.push(t),
                 None => break,
             },
-            KIND_INTERRUPT if payload.len() >= 8 => loaded.interrupts.push(Interrupt {
-                time_s: f64::from_le_bytes(payload[..8].try_into().expect("8 bytes")),
-                cause: String::from_utf8_lossy(&payload[8..]).into_owned(),
-            }),
+            KIND_INTERRUPT | KIND_INTERRUPT_TEXT if payload.len() >= 8 => {
+                let time_s = f64::from_le_bytes(payload[..8].try_into().expect("8 bytes"));
+                let text = String::from_utf8_lossy(&payload[8..]).into_owned();
+                let cause = match kind {
+                    KIND_INTERRUPT => match serde_json::from_str(&text) {
+                        Ok(cause) => cause,
+                        Err(_) => break,
+                    },
+                    _ => Cause::Described { text },
+                };
+                loaded.interrupts.push(Interrupt { time_s, cause });
+            }
             _ => break,
         }
         at = end + 8;
@@ -233,6 +244,10 @@ impl ReplayWriter {
             tracing::warn!(path = %path.display(), bytes = loaded.corrupt_tail_bytes, "replay had a torn tail (a write cut short); cutting it off");
         }
         file.set_len(loaded.valid_bytes).map_err(io_error)?;
+        std::io::Seek::seek(&mut &file, io::SeekFrom::Start(8)).map_err(io_error)?;
+        (&file)
+            .write_all(&FORMAT_VERSION.to_le_bytes())
+            .map_err(io_error)?;
         let mut out = BufWriter::new(file);
         std::io::Seek::seek(out.get_mut(), io::SeekFrom::End(0)).map_err(io_error)?;
         Ok((
@@ -266,7 +281,8 @@ impl ReplayWriter {
     /// [`StoreError::Io`] if the write fails.
     pub fn append_interrupt(&mut self, interrupt: &Interrupt) -> Result<(), StoreError> {
         let mut payload = interrupt.time_s.to_le_bytes().to_vec();
-        payload.extend_from_slice(interrupt.cause.as_bytes());
+        let cause = serde_json::to_vec(&interrupt.cause).expect("a cause serialises to JSON");
+        payload.extend_from_slice(&cause);
         self.write(&record(KIND_INTERRUPT, &payload))
     }
 
@@ -324,7 +340,7 @@ mod tests {
             writer
                 .append_interrupt(&Interrupt {
                     time_s: 1.2,
-                    cause: "roll 52 deg > 45 deg".into(),
+                    cause: Cause::Tilt { degrees: 52.0 },
                 })
                 .unwrap();
         }
@@ -333,8 +349,50 @@ mod tests {
             loaded.transitions,
             (0..25).map(transition).collect::<Vec<_>>()
         );
-        assert_eq!(loaded.interrupts[0].cause, "roll 52 deg > 45 deg");
+        assert_eq!(loaded.interrupts[0].cause, Cause::Tilt { degrees: 52.0 });
         assert_eq!(loaded.corrupt_tail_bytes, 0);
+    }
+
+    #[test]
+    fn a_format_1_file_is_read_and_marked_format_2_before_anything_is_appended() {
+        let path = dir("format-1").join("replay.bin");
+        let mut bytes = FILE_MAGIC.to_vec();
+        bytes.extend_from_slice(&1u32.to_le_bytes());
+        bytes.extend_from_slice(&record(KIND_TRANSITION, &encode_transition(&transition(0))));
+        std::fs::write(&path, &bytes).unwrap();
+        let (mut writer, loaded) = ReplayWriter::open(&path).unwrap();
+        assert_eq!(loaded.transitions, vec![transition(0)]);
+        writer.append(&transition(1)).unwrap();
+        writer.flush().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(bytes[8..12], 2u32.to_le_bytes());
+        assert_eq!(load(&path).unwrap().transitions.len(), 2);
+    }
+
+    #[test]
+    fn an_interrupt_stored_as_text_by_a_first_release_still_loads() {
+        let path = dir("text-interrupt").join("replay.bin");
+        {
+            let (mut writer, _) = ReplayWriter::open(&path).unwrap();
+            writer.append(&transition(0)).unwrap();
+            let mut payload = 3.5f64.to_le_bytes().to_vec();
+            payload.extend_from_slice(b"tilt 38 deg");
+            writer
+                .write(&record(KIND_INTERRUPT_TEXT, &payload))
+                .unwrap();
+            writer.append(&transition(1)).unwrap();
+        }
+        let loaded = load(&path).unwrap();
+        assert_eq!(loaded.transitions.len(), 2, "the records after it are read");
+        assert_eq!(
+            loaded.interrupts,
+            vec![Interrupt {
+                time_s: 3.5,
+                cause: Cause::Described {
+                    text: "tilt 38 deg".to_owned()
+                },
+            }]
+        );
     }
 
     #[test]

@@ -7,8 +7,8 @@
 //! directly; both of these fail to compile:
 //!
 //! ```compile_fail
-//! use falcon_companion::safety::{Approved, Command, Envelope};
-//! let hover = Command { rates_rad_s: nalgebra::Vector3::zeros(), thrust: 0.5 };
+//! use falcon_companion::safety::{Approved, RateCommand, Envelope};
+//! let hover = RateCommand { rates_rad_s: nalgebra::Vector3::zeros(), thrust: 0.5 };
 //! let approved: Approved = Envelope::default().approve(hover).unwrap();
 //! ```
 //!
@@ -21,7 +21,7 @@
 //!
 //! ```
 //! use falcon_companion::dynamics::EulerState;
-//! use falcon_companion::safety::{Command, Limits, Supervisor, Verdict};
+//! use falcon_companion::safety::{RateCommand, Limits, Supervisor, Verdict};
 //! use falcon_companion::telemetry::{Action, Sample};
 //! use nalgebra::Vector3;
 //!
@@ -36,7 +36,7 @@
 //!     action: Action { rates_rad_s: Vector3::zeros(), thrust: 0.5 },
 //! };
 //! let mut supervisor = Supervisor::new(Limits::default(), hovering.state.position_ned_m);
-//! let hover = Command { rates_rad_s: Vector3::zeros(), thrust: 0.5 };
+//! let hover = RateCommand { rates_rad_s: Vector3::zeros(), thrust: 0.5 };
 //! let Verdict::Fly(approved) = supervisor.check(10.0, Some(&hovering), true, hover) else {
 //!     panic!("a level hover at 5 m is inside the envelope");
 //! };
@@ -56,7 +56,7 @@ use crate::protocol::{BODY_RATES_MASK, POSITION_ONLY_MASK};
 
 /// What a controller asks for: body rates [rad/s] and collective thrust (0..1).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Command {
+pub struct RateCommand {
     pub rates_rad_s: Vector3<f64>,
     pub thrust: f64,
 }
@@ -102,7 +102,7 @@ pub struct Approved {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Approval {
     /// Body rates and thrust inside the envelope.
-    Rates(Command),
+    Rates(RateCommand),
     /// Hold a position through the autopilot's own position controller (used between
     /// chirps to bring the vehicle back to where excitation started).
     Position { ned_m: Vector3<f64>, yaw_rad: f64 },
@@ -110,7 +110,7 @@ enum Approval {
 
 impl Approved {
     /// The rate command, if this is one.
-    pub fn command(&self) -> Option<Command> {
+    pub fn command(&self) -> Option<RateCommand> {
         match self.setpoint {
             Approval::Rates(command) => Some(command),
             Approval::Position { .. } => None,
@@ -164,7 +164,7 @@ impl Envelope {
     ///
     /// # Errors
     /// [`Refusal`] for a non-finite command or one outside the envelope.
-    fn approve(&self, command: Command) -> Result<Approved, Refusal> {
+    fn approve(&self, command: RateCommand) -> Result<Approved, Refusal> {
         let r = command.rates_rad_s;
         if !(r.iter().all(|v| v.is_finite()) && command.thrust.is_finite()) {
             return Err(Refusal::NonFinite {
@@ -199,27 +199,27 @@ mod tests {
     #[test]
     fn refuses_nan_fast_and_out_of_range_commands() {
         let envelope = Envelope::default();
-        let ok = Command {
+        let ok = RateCommand {
             rates_rad_s: Vector3::new(0.5, -0.2, 0.0),
             thrust: 0.5,
         };
         assert!(envelope.approve(ok).is_ok());
         assert!(matches!(
-            envelope.approve(Command {
+            envelope.approve(RateCommand {
                 thrust: f64::NAN,
                 ..ok
             }),
             Err(Refusal::NonFinite { .. })
         ));
         assert!(matches!(
-            envelope.approve(Command {
+            envelope.approve(RateCommand {
                 rates_rad_s: Vector3::new(4.0, 0.0, 0.0),
                 ..ok
             }),
             Err(Refusal::Rate { .. })
         ));
         assert!(matches!(
-            envelope.approve(Command { thrust: 0.0, ..ok }),
+            envelope.approve(RateCommand { thrust: 0.0, ..ok }),
             Err(Refusal::Thrust { .. })
         ));
     }
@@ -227,7 +227,7 @@ mod tests {
     #[test]
     fn approved_commands_become_body_rate_setpoints() {
         let approved = Envelope::default()
-            .approve(Command {
+            .approve(RateCommand {
                 rates_rad_s: Vector3::new(0.3, 0.0, 0.0),
                 thrust: 0.45,
             })

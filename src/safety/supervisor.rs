@@ -7,7 +7,7 @@
 
 use nalgebra::UnitQuaternion;
 
-use super::{Approved, Command, Envelope, Refusal};
+use super::{Approved, Envelope, RateCommand, Refusal};
 use crate::telemetry::Sample;
 
 /// The flight envelope, relative to where excitation started (the origin).
@@ -50,18 +50,37 @@ impl Default for Limits {
     }
 }
 
-/// Why the supervisor let go.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+/// Why the supervisor let go. Stored in the replay as JSON (`{"cause": "tilt",
+/// "degrees": 36.2}`), as `--json` prints it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "cause", rename_all = "snake_case")]
 pub enum Cause {
-    Tilt { degrees: f64 },
-    Rate { rad_s: f64 },
-    Height { metres: f64 },
-    Distance { metres: f64 },
-    Speed { m_s: f64 },
-    StaleTelemetry { age_s: f64 },
+    Tilt {
+        degrees: f64,
+    },
+    Rate {
+        rad_s: f64,
+    },
+    Height {
+        metres: f64,
+    },
+    Distance {
+        metres: f64,
+    },
+    Speed {
+        m_s: f64,
+    },
+    StaleTelemetry {
+        age_s: f64,
+    },
     LinkLost,
-    Command { refusal: String },
+    Command {
+        refusal: String,
+    },
+    /// An interrupt a first release recorded with its cause as text only.
+    Described {
+        text: String,
+    },
 }
 
 impl std::fmt::Display for Cause {
@@ -75,6 +94,7 @@ impl std::fmt::Display for Cause {
             Self::StaleTelemetry { age_s } => write!(f, "telemetry {age_s:.2} s old"),
             Self::LinkLost => write!(f, "autopilot heartbeat lost"),
             Self::Command { refusal } => write!(f, "command refused: {refusal}"),
+            Self::Described { text } => f.write_str(text),
         }
     }
 }
@@ -90,7 +110,8 @@ pub enum Verdict {
     Wait,
 }
 
-/// An interrupt, as counted.
+/// An interrupt: when (vehicle time [s]) and why the vehicle was handed back; counted by
+/// the supervisor, stored in the replay.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Interrupt {
     pub time_s: f64,
@@ -190,7 +211,7 @@ impl Supervisor {
         now_s: f64,
         sample: Option<&Sample>,
         link_alive: bool,
-        command: Command,
+        command: RateCommand,
     ) -> Verdict {
         let cause = if !link_alive {
             Some(Cause::LinkLost)
@@ -279,8 +300,8 @@ mod tests {
         }
     }
 
-    fn hover() -> Command {
-        Command {
+    fn hover() -> RateCommand {
+        RateCommand {
             rates_rad_s: Vector3::zeros(),
             thrust: 0.5,
         }
@@ -349,7 +370,7 @@ mod tests {
             Verdict::HandBack(Cause::LinkLost)
         ));
         let mut s = supervisor();
-        let nan = Command {
+        let nan = RateCommand {
             thrust: f64::NAN,
             ..hover()
         };

@@ -5,13 +5,13 @@ use std::collections::VecDeque;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::observe::{Observation, Rank};
-use super::stats::SourceStats;
+use super::stats::StreamStats;
 use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
 /// The three streams a grid point needs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Source {
+pub enum Stream {
     /// Attitude and body rates: ATTITUDE_QUATERNION, ATTITUDE or ODOMETRY.
     Attitude,
     /// Position and velocity: LOCAL_POSITION_NED or ODOMETRY.
@@ -42,7 +42,7 @@ pub enum GridPoint {
     /// No sample at `time_s`: `missing` had nothing close enough on both sides.
     Gap {
         time_s: f64,
-        missing: Source,
+        missing: Stream,
     },
     /// The vehicle's clock jumped back (the autopilot rebooted); the grid restarts.
     ClockReset {
@@ -81,7 +81,7 @@ pub struct Resampler {
     action: VecDeque<Timed<Action>>,
     next_s: Option<f64>,
     unwrapper: YawUnwrapper,
-    stats: [SourceStats; 3],
+    stats: [StreamStats; 3],
     /// The best message seen so far for each source.
     ranks: [Rank; 3],
     gaps: u64,
@@ -101,15 +101,15 @@ impl Resampler {
             action: VecDeque::new(),
             next_s: None,
             unwrapper: YawUnwrapper::default(),
-            stats: [SourceStats::default(); 3],
+            stats: [StreamStats::default(); 3],
             ranks: [Rank::Fallback; 3],
             gaps: 0,
             resets: 0,
         }
     }
 
-    pub fn stats(&self, source: Source) -> SourceStats {
-        self.stats[source as usize]
+    pub fn stats(&self, stream: Stream) -> StreamStats {
+        self.stats[stream as usize]
     }
 
     pub fn gaps(&self) -> u64 {
@@ -156,7 +156,7 @@ impl Resampler {
                 self.check_clock(time_s, &mut out);
                 insert(
                     &mut self.action,
-                    &mut self.stats[Source::Action as usize],
+                    &mut self.stats[Stream::Action as usize],
                     time_s,
                     action,
                 );
@@ -168,13 +168,13 @@ impl Resampler {
 
     fn insert_attitude(&mut self, t: f64, value: Attitude, rank: Rank, out: &mut Vec<GridPoint>) {
         self.check_clock(t, out);
-        if rank < self.ranks[Source::Attitude as usize] {
+        if rank < self.ranks[Stream::Attitude as usize] {
             return;
         }
-        self.ranks[Source::Attitude as usize] = rank;
+        self.ranks[Stream::Attitude as usize] = rank;
         insert(
             &mut self.attitude,
-            &mut self.stats[Source::Attitude as usize],
+            &mut self.stats[Stream::Attitude as usize],
             t,
             value,
         );
@@ -182,13 +182,13 @@ impl Resampler {
 
     fn insert_position(&mut self, t: f64, value: Position, rank: Rank, out: &mut Vec<GridPoint>) {
         self.check_clock(t, out);
-        if rank < self.ranks[Source::Position as usize] {
+        if rank < self.ranks[Stream::Position as usize] {
             return;
         }
-        self.ranks[Source::Position as usize] = rank;
+        self.ranks[Stream::Position as usize] = rank;
         insert(
             &mut self.position,
-            &mut self.stats[Source::Position as usize],
+            &mut self.stats[Stream::Position as usize],
             t,
             value,
         );
@@ -249,7 +249,7 @@ impl Resampler {
             let attitude = bracket(&self.attitude, t, self.max_gap_s);
             let position = bracket(&self.position, t, self.max_gap_s);
             let action = hold(&self.action, t, self.max_gap_s);
-            let sources = [Source::Attitude, Source::Position, Source::Action];
+            let sources = [Stream::Attitude, Stream::Position, Stream::Action];
             match (attitude, position, action) {
                 (Lookup::Found(attitude), Lookup::Found(position), Lookup::Found(action)) => {
                     let rigid = RigidBodyState {
@@ -295,7 +295,7 @@ impl Resampler {
 }
 
 /// Appends a sample; repeats and reordered samples of the same source are dropped.
-fn insert<T>(history: &mut VecDeque<Timed<T>>, stats: &mut SourceStats, t: f64, value: T) {
+fn insert<T>(history: &mut VecDeque<Timed<T>>, stats: &mut StreamStats, t: f64, value: T) {
     match history.back() {
         Some(last) if t <= last.t => {}
         Some(last) => {

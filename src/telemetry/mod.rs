@@ -10,10 +10,10 @@ mod intake;
 mod observe;
 mod stats;
 
-pub use grid::{Action, GridPoint, Resampler, Sample, Source};
+pub use grid::{Action, GridPoint, Resampler, Sample, Stream};
 pub use intake::Intake;
 pub use observe::{Observation, Rank, observe};
-pub use stats::SourceStats;
+pub use stats::StreamStats;
 
 /// The model grid's rate [Hz] (the paper's 20 Hz).
 pub const GRID_HZ: f64 = 20.0;

@@ -2,7 +2,7 @@
 
 /// Running statistics of the intervals between a source's samples.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-pub struct SourceStats {
+pub struct StreamStats {
     pub samples: u64,
     /// Mean rate [Hz] over the intervals seen.
     pub rate_hz: f64,
@@ -18,7 +18,7 @@ pub struct SourceStats {
     intervals: u64,
 }
 
-impl SourceStats {
+impl StreamStats {
     pub fn record_interval(&mut self, interval_s: f64) {
         self.samples += 1;
         if interval_s <= 0.0 {
@@ -50,7 +50,7 @@ mod tests {
 
     #[test]
     fn steady_fifty_hertz_has_no_jitter_and_a_gap_counts_as_a_dropout() {
-        let mut stats = SourceStats::default();
+        let mut stats = StreamStats::default();
         stats.record_first();
         for _ in 0..20 {
             stats.record_interval(0.02);

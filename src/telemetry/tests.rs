@@ -100,7 +100,7 @@ fn samples_land_on_the_grid_and_interpolate_position() {
         // NED velocity north seen from a rolled body: still 2 m/s forward.
         assert!((s.state.velocity_body_m_s.x - 2.0).abs() < 1e-3);
     }
-    let stats = resampler.stats(Source::Position);
+    let stats = resampler.stats(Stream::Position);
     assert!((stats.rate_hz - 1000.0 / 33.0).abs() < 0.5, "{stats:?}");
 }
 
@@ -117,7 +117,7 @@ fn missing_samples_become_explicit_gaps_not_interpolation() {
             matches!(
                 p,
                 GridPoint::Gap {
-                    missing: Source::Position,
+                    missing: Stream::Position,
                     ..
                 }
             )
@@ -127,7 +127,7 @@ fn missing_samples_become_explicit_gaps_not_interpolation() {
         !gaps.is_empty(),
         "a 0.6 s hole in position must show as gaps"
     );
-    assert!(resampler.stats(Source::Position).dropouts >= 1);
+    assert!(resampler.stats(Stream::Position).dropouts >= 1);
     // And the grid goes on afterwards.
     assert!(samples(&points).iter().any(|s| s.time_s > 2.0));
 }
@@ -148,7 +148,7 @@ fn a_source_that_goes_quiet_does_not_stall_the_grid() {
             .filter(|p| matches!(
                 p,
                 GridPoint::Gap {
-                    missing: Source::Action,
+                    missing: Stream::Action,
                     ..
                 }
             ))
@@ -218,7 +218,7 @@ fn attitude_quaternion_wins_over_attitude_when_both_stream() {
             ..Default::default()
         }));
     }
-    let stats = resampler.stats(Source::Attitude);
+    let stats = resampler.stats(Stream::Attitude);
     assert!(
         (stats.rate_hz - 50.0).abs() < 1.0,
         "one grid of samples, not two interleaved: {stats:?}"

@@ -31,9 +31,12 @@ pub const HEARTBEAT_LOSS: Duration = Duration::from_secs(3);
 pub const STREAM_HZ: f64 = 50.0;
 /// Rate at which the streams behind the model grid are requested [Hz].
 pub const TELEMETRY_HZ: f64 = 50.0;
-const ATTITUDE_QUATERNION: u32 = 31;
-const LOCAL_POSITION_NED: u32 = 32;
-const ATTITUDE_TARGET: u32 = 83;
+const ATTITUDE_QUATERNION: u32 =
+    <mavlink::dialects::common::ATTITUDE_QUATERNION_DATA as mavlink::MessageData>::ID;
+const LOCAL_POSITION_NED: u32 =
+    <mavlink::dialects::common::LOCAL_POSITION_NED_DATA as mavlink::MessageData>::ID;
+const ATTITUDE_TARGET: u32 =
+    <mavlink::dialects::common::ATTITUDE_TARGET_DATA as mavlink::MessageData>::ID;
 
 /// What the daemon tells a ground station as itself, besides STATUSTEXT
 /// ([`Session::announce`]): a closed set, so that nothing else reaches the link through

@@ -7,19 +7,23 @@ use nalgebra::Vector3;
 use super::Sitl;
 use crate::protocol::Flavour;
 
-/// Message ids the SITL can stream or send on request.
+/// Message ids the SITL can stream or send on request, from the mavlink crate's own
+/// message definitions (`MessageData::ID`).
 pub mod id {
-    pub const HEARTBEAT: u32 = 0;
-    pub const SYS_STATUS: u32 = 1;
-    pub const SYSTEM_TIME: u32 = 2;
-    pub const ATTITUDE: u32 = 30;
-    pub const ATTITUDE_QUATERNION: u32 = 31;
-    pub const LOCAL_POSITION_NED: u32 = 32;
-    pub const ATTITUDE_TARGET: u32 = 83;
-    pub const HIGHRES_IMU: u32 = 105;
-    pub const AUTOPILOT_VERSION: u32 = 148;
-    pub const EXTENDED_SYS_STATE: u32 = 245;
-    pub const ODOMETRY: u32 = 331;
+    use mavlink::MessageData;
+    use mavlink::dialects::common::*;
+
+    pub const HEARTBEAT: u32 = HEARTBEAT_DATA::ID;
+    pub const SYS_STATUS: u32 = SYS_STATUS_DATA::ID;
+    pub const SYSTEM_TIME: u32 = SYSTEM_TIME_DATA::ID;
+    pub const ATTITUDE: u32 = ATTITUDE_DATA::ID;
+    pub const ATTITUDE_QUATERNION: u32 = ATTITUDE_QUATERNION_DATA::ID;
+    pub const LOCAL_POSITION_NED: u32 = LOCAL_POSITION_NED_DATA::ID;
+    pub const ATTITUDE_TARGET: u32 = ATTITUDE_TARGET_DATA::ID;
+    pub const HIGHRES_IMU: u32 = HIGHRES_IMU_DATA::ID;
+    pub const AUTOPILOT_VERSION: u32 = AUTOPILOT_VERSION_DATA::ID;
+    pub const EXTENDED_SYS_STATE: u32 = EXTENDED_SYS_STATE_DATA::ID;
+    pub const ODOMETRY: u32 = ODOMETRY_DATA::ID;
 }
 
 const STREAMABLE: [u32; 10] = [
