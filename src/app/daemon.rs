@@ -16,26 +16,20 @@ use std::time::Instant;
 
 use anyhow::anyhow;
 use mavlink::dialects::common::MavSeverity;
-use tokio_util::sync::CancellationToken;
 
+use super::Failure;
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
 use super::train::print_summary;
-use super::{Failure, Shutdown};
+use super::trainers::{Trainers, training_failed};
 use crate::autopilot::session::{Report, Session};
 use crate::config::Config;
 use crate::flight::ground::named_value;
-use crate::flight::{FlightOptions, FlightSummary, Gauge, fly};
+use crate::flight::{FlightOptions, FlightSummary, fly};
 use crate::link::Address;
-use crate::model::train::{TrainConfig, TrainError};
-use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
-use crate::model::{ModelConfig, ModelKind};
+use crate::model::ModelKind;
+use crate::model::worker::TrainSummary;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
-use crate::telemetry::GRID_HZ;
-
-/// Transitions a trainer's feed holds before the recorder drops (and counts) the newest:
-/// 200 s of flight, far more than an update takes.
-const FEED_CAPACITY: usize = 4096;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -94,15 +88,15 @@ pub struct RunReport {
 
 /// `run`'s settings once flags and the config are merged (flags win).
 #[derive(Debug, Clone)]
-struct Plan {
-    fill: f64,
-    updates: u64,
-    models: Vec<ModelKind>,
-    checkpoint_every: u64,
-    seed: u64,
-    speed: Option<f64>,
-    ood: Option<PathBuf>,
-    json: bool,
+pub(super) struct Plan {
+    pub(super) fill: f64,
+    pub(super) updates: u64,
+    pub(super) models: Vec<ModelKind>,
+    pub(super) checkpoint_every: u64,
+    pub(super) seed: u64,
+    pub(super) speed: Option<f64>,
+    pub(super) ood: Option<PathBuf>,
+    pub(super) json: bool,
 }
 
 impl Plan {
@@ -144,112 +138,6 @@ fn check_args(address: &Address, args: &Plan) -> Result<(), Failure> {
         )));
     }
     Ok(())
-}
-
-/// The trainer threads of a run, and what the flight shows of them.
-struct Trainers {
-    handles: Vec<(
-        ModelKind,
-        std::thread::JoinHandle<Result<TrainSummary, TrainFailure>>,
-    )>,
-    gauges: Vec<Gauge>,
-    /// Cancelled once every trainer is done (or on shutdown): the flight hands back.
-    flight_stop: CancellationToken,
-}
-
-impl Trainers {
-    /// One thread per model, fed by `recorder`, stopped by `shutdown`.
-    fn start(
-        plan: &Plan,
-        data_dir: &std::path::Path,
-        recorder: &mut Recorder,
-        shutdown: &Shutdown,
-    ) -> anyhow::Result<Self> {
-        let fill_transitions = (plan.fill * GRID_HZ * 0.95) as usize;
-        let flight_stop = shutdown.token.child_token();
-        // Every trainer holds a sender; the last one dropped says they are all done.
-        let (done, mut all_done) = tokio::sync::mpsc::channel::<()>(1);
-        let mut trainers = Self {
-            handles: Vec::new(),
-            gauges: Vec::new(),
-            flight_stop: flight_stop.clone(),
-        };
-        for &kind in &plan.models {
-            let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
-            recorder.tap(feed);
-            let (loss, value) = tokio::sync::watch::channel(f64::NAN);
-            trainers.gauges.push(Gauge {
-                name: loss_gauge(kind),
-                value,
-            });
-            let worker_plan = WorkerPlan {
-                model: ModelConfig {
-                    seed: plan.seed,
-                    ..ModelConfig::new(kind)
-                },
-                train: TrainConfig {
-                    updates: plan.updates,
-                    seed: plan.seed,
-                    ..TrainConfig::default()
-                },
-                data_dir: data_dir.to_owned(),
-                checkpoint_every: plan.checkpoint_every,
-                fill_transitions,
-            };
-            let links = WorkerLinks {
-                incoming,
-                loss,
-                stop: shutdown.token.clone(),
-                done: done.clone(),
-            };
-            let handle = worker::spawn(worker_plan, links)
-                .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;
-            trainers.handles.push((kind, handle));
-        }
-        drop(done);
-        shutdown.tasks.spawn(async move {
-            if all_done.recv().await.is_none() && !flight_stop.is_cancelled() {
-                tracing::info!("every model has trained; handing the vehicle back");
-            }
-            flight_stop.cancel();
-        });
-        Ok(trainers)
-    }
-
-    /// Waits for every trainer: their summaries, or each failure.
-    fn join(self) -> Result<Vec<TrainSummary>, Vec<(ModelKind, TrainFailure)>> {
-        let mut training = Vec::new();
-        let mut failures = Vec::new();
-        for (kind, handle) in self.handles {
-            match handle.join() {
-                Ok(Ok(summary)) => training.push(summary),
-                Ok(Err(error)) => failures.push((kind, error)),
-                Err(_panic) => failures.push((kind, TrainFailure::Panicked)),
-            }
-        }
-        if failures.is_empty() {
-            Ok(training)
-        } else {
-            Err(failures)
-        }
-    }
-}
-
-/// The one-line account of failed trainers, with what to do when the replay was too short.
-fn training_failed(failures: &[(ModelKind, TrainFailure)]) -> String {
-    let listed: Vec<String> = failures
-        .iter()
-        .map(|(kind, error)| format!("{kind}: {error}"))
-        .collect();
-    let short = failures
-        .iter()
-        .any(|(_, error)| matches!(error, TrainFailure::Train(TrainError::NotEnoughData { .. })));
-    let hint = if short {
-        " (interrupts cut the replay short: see `replay info`)"
-    } else {
-        ""
-    };
-    format!("training failed: {}{hint}", listed.join("; "))
 }
 
 pub(super) fn run_daemon(
@@ -345,7 +233,7 @@ pub(super) fn run_daemon(
 }
 
 /// The NAMED_VALUE_FLOAT name of a model's training loss (10 characters at most).
-fn loss_gauge(kind: ModelKind) -> &'static str {
+pub(super) fn loss_gauge(kind: ModelKind) -> &'static str {
     match kind {
         ModelKind::Physics => "loss_phys",
         ModelKind::Rnn => "loss_rnn",

@@ -18,6 +18,7 @@ mod preflight;
 mod replay;
 mod sim;
 mod train;
+mod trainers;
 mod vehicle;
 
 pub use benchmark::{BenchArgs, BenchTarget};

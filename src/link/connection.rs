@@ -407,29 +407,3 @@ struct Reconnect {
     next_try: Instant,
     backoff: Duration,
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use mavlink::dialects::common::{SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA};
-
-    #[test]
-    fn a_setpoint_offered_as_a_plain_message_is_refused_and_never_sent() {
-        let (mut vehicle, ours) = Transport::in_process_pair();
-        let mut link = Link::over(LinkConfig::new(Address::Sim), ours, None).unwrap();
-        for setpoint in [
-            MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA::default()),
-            MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA::default()),
-        ] {
-            assert!(matches!(
-                link.send(&setpoint),
-                Err(LinkError::Unapproved(_))
-            ));
-        }
-        assert!(vehicle.try_recv().is_none(), "nothing reached the vehicle");
-        assert_eq!(link.stats().frames_out, 0);
-        link.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()))
-            .unwrap();
-        assert!(vehicle.try_recv().is_some(), "other messages go out");
-    }
-}

@@ -10,3 +10,6 @@ pub mod transport;
 pub use address::{Address, AddressError};
 pub use connection::{Link, LinkConfig, LinkError, LinkStats};
 pub use frame::{DecodeStats, Decoder, Frame, Signer, encode};
+
+#[cfg(test)]
+mod tests;

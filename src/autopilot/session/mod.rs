@@ -7,11 +7,11 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use mavlink::dialects::common::{
-    COMMAND_LONG_DATA, MavCmd, MavMessage, MavSeverity, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA,
-    STATUSTEXT_DATA,
+    MavMessage, MavSeverity, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA,
 };
 use tokio::time::Instant;
 
+mod inbound;
 mod procedures;
 mod requests;
 
@@ -20,7 +20,7 @@ use super::{IdentifyError, Mode, VehicleStatus};
 
 use crate::link::{Link, LinkError};
 use crate::safety::Approved;
-use crate::telemetry::{GridPoint, Intake, Resampler, Sample};
+use crate::telemetry::{Intake, Resampler, Sample};
 
 /// How long a wait for the vehicle may take, on the wall clock.
 const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
@@ -138,20 +138,6 @@ impl Session {
             pumps: std::sync::Arc::default(),
             ground_requests: Vec::new(),
         }
-    }
-
-    /// Whether `message` from (`system_id`, `component_id`) asks this daemon something: a
-    /// ground station's parameter request to our component (or to every component), not
-    /// our own frame heard back.
-    fn addressed_to_us(&self, system_id: u8, component_id: u8, message: &MavMessage) -> bool {
-        use mavlink::Message;
-        let (own_system, own_component) = self.link.own_ids();
-        if (system_id, component_id) == (own_system, own_component) {
-            return false;
-        }
-        let system = message.target_system_id().unwrap_or(0);
-        let component = message.target_component_id().unwrap_or(0);
-        (system == own_system || system == 0) && (component == own_component || component == 0)
     }
 
     /// Parameter requests from a ground station to this daemon since the last call, with
@@ -313,118 +299,5 @@ impl Session {
         }
         self.link.handled().await?;
         Ok(())
-    }
-
-    fn handle(&mut self, system_id: u8, component_id: u8, message: &MavMessage) {
-        let from_target = self
-            .status
-            .is_none_or(|s| s.system_id == system_id && s.component_id == component_id);
-        match message {
-            MavMessage::HEARTBEAT(hb) => {
-                match VehicleStatus::from_heartbeat(system_id, component_id, hb) {
-                    Ok(status) if from_target => {
-                        if self.status.is_none() {
-                            tracing::info!(flavour = %status.flavour, system_id, mode = status.mode_name, "autopilot found");
-                            self.link.set_system_id(system_id);
-                        } else if self.status.is_some_and(|old| {
-                            old.custom_mode != status.custom_mode || old.armed != status.armed
-                        }) {
-                            tracing::info!(
-                                mode = status.mode_name,
-                                armed = status.armed,
-                                "vehicle state changed"
-                            );
-                        }
-                        self.status = Some(status);
-                        self.last_heartbeat = Some(Instant::now());
-                    }
-                    _ => {}
-                }
-            }
-            MavMessage::PARAM_REQUEST_LIST(_)
-            | MavMessage::PARAM_REQUEST_READ(_)
-            | MavMessage::PARAM_SET(_)
-                if self.addressed_to_us(system_id, component_id, message) =>
-            {
-                self.ground_requests
-                    .push((system_id, component_id, message.clone()));
-            }
-            _ if !from_target => {}
-            MavMessage::COMMAND_ACK(ack) => {
-                if let Some(result) = self.tracker.on_ack(ack, self.now().into_std()) {
-                    if let Err(error) = &result {
-                        tracing::debug!(%error, "command refused");
-                    }
-                    self.command_result = Some(result);
-                }
-            }
-            MavMessage::PARAM_VALUE(p) => {
-                self.params.insert(
-                    p.param_id
-                        .to_str()
-                        .unwrap_or("")
-                        .trim_end_matches('\0')
-                        .to_owned(),
-                    p.param_value,
-                );
-            }
-            MavMessage::STATUSTEXT(t) => {
-                let text = t
-                    .text
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_owned();
-                tracing::info!(severity = ?t.severity, "autopilot: {text}");
-                self.statustexts.push(text);
-            }
-            other => {
-                let points = self.intake.message(other);
-                if points
-                    .iter()
-                    .any(|p| matches!(p, GridPoint::ClockReset { .. }))
-                {
-                    self.on_reboot();
-                }
-            }
-        }
-    }
-
-    /// The autopilot rebooted: its clock restarted and its stream settings are gone.
-    fn on_reboot(&mut self) {
-        self.last_setpoint_ms = None;
-        tracing::warn!(
-            reboots = self.reboots(),
-            "autopilot rebooted; requesting the message intervals again"
-        );
-        if self.stream.take().is_some() {
-            // The setpoints were for a vehicle state that no longer exists.
-            tracing::warn!("setpoint stream stopped: the autopilot rebooted");
-        }
-        let intervals = self.intervals.clone();
-        for (message_id, hz) in intervals {
-            let (system, component) = self.target();
-            let command = interval_command(system, component, message_id, hz);
-            if let Err(error) = self.link.send(&MavMessage::COMMAND_LONG(command)) {
-                tracing::error!(%error, "cannot re-request a message interval");
-            }
-        }
-    }
-}
-
-fn interval_command(
-    target_system: u8,
-    target_component: u8,
-    message_id: u32,
-    hz: f64,
-) -> COMMAND_LONG_DATA {
-    let interval_us = if hz > 0.0 { (1e6 / hz) as f32 } else { -1.0 };
-    COMMAND_LONG_DATA {
-        param1: message_id as f32,
-        param2: interval_us,
-        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        target_system,
-        target_component,
-        ..Default::default()
     }
 }

@@ -7,9 +7,9 @@ use mavlink::dialects::common::{
     COMMAND_LONG_DATA, MavCmd, MavMessage, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
 };
 
+use super::inbound::interval_command;
 use super::{
     ATTITUDE_QUATERNION, ATTITUDE_TARGET, LOCAL_POSITION_NED, Session, SessionError, TELEMETRY_HZ,
-    interval_command,
 };
 use crate::autopilot::VehicleStatus;
 use crate::autopilot::command::Outcome;

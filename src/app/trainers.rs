@@ -1,0 +1,125 @@
+//! The trainer threads of `run`: one `model::worker` per world model, each fed by the
+//! recorder through a bounded channel and stopped by the command's shutdown; a tracked
+//! task stops the flight once the last of them is done.
+
+use anyhow::anyhow;
+use tokio_util::sync::CancellationToken;
+
+use super::Shutdown;
+use super::daemon::{Plan, loss_gauge};
+use crate::flight::Gauge;
+use crate::model::train::{TrainConfig, TrainError};
+use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
+use crate::model::{ModelConfig, ModelKind};
+use crate::replay::recorder::Recorder;
+use crate::telemetry::GRID_HZ;
+
+/// Transitions a trainer's feed holds before the recorder drops (and counts) the newest:
+/// 200 s of flight, far more than an update takes.
+const FEED_CAPACITY: usize = 4096;
+
+/// The trainer threads of a run, and what the flight shows of them.
+pub(super) struct Trainers {
+    handles: Vec<(
+        ModelKind,
+        std::thread::JoinHandle<Result<TrainSummary, TrainFailure>>,
+    )>,
+    pub gauges: Vec<Gauge>,
+    /// Cancelled once every trainer is done (or on shutdown): the flight hands back.
+    pub flight_stop: CancellationToken,
+}
+
+impl Trainers {
+    /// One thread per model, fed by `recorder`, stopped by `shutdown`.
+    pub fn start(
+        plan: &Plan,
+        data_dir: &std::path::Path,
+        recorder: &mut Recorder,
+        shutdown: &Shutdown,
+    ) -> anyhow::Result<Self> {
+        let fill_transitions = (plan.fill * GRID_HZ * 0.95) as usize;
+        let flight_stop = shutdown.token.child_token();
+        // Every trainer holds a sender; the last one dropped says they are all done.
+        let (done, mut all_done) = tokio::sync::mpsc::channel::<()>(1);
+        let mut trainers = Self {
+            handles: Vec::new(),
+            gauges: Vec::new(),
+            flight_stop: flight_stop.clone(),
+        };
+        for &kind in &plan.models {
+            let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
+            recorder.tap(feed);
+            let (loss, value) = tokio::sync::watch::channel(f64::NAN);
+            trainers.gauges.push(Gauge {
+                name: loss_gauge(kind),
+                value,
+            });
+            let worker_plan = WorkerPlan {
+                model: ModelConfig {
+                    seed: plan.seed,
+                    ..ModelConfig::new(kind)
+                },
+                train: TrainConfig {
+                    updates: plan.updates,
+                    seed: plan.seed,
+                    ..TrainConfig::default()
+                },
+                data_dir: data_dir.to_owned(),
+                checkpoint_every: plan.checkpoint_every,
+                fill_transitions,
+            };
+            let links = WorkerLinks {
+                incoming,
+                loss,
+                stop: shutdown.token.clone(),
+                done: done.clone(),
+            };
+            let handle = worker::spawn(worker_plan, links)
+                .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;
+            trainers.handles.push((kind, handle));
+        }
+        drop(done);
+        shutdown.tasks.spawn(async move {
+            if all_done.recv().await.is_none() && !flight_stop.is_cancelled() {
+                tracing::info!("every model has trained; handing the vehicle back");
+            }
+            flight_stop.cancel();
+        });
+        Ok(trainers)
+    }
+
+    /// Waits for every trainer: their summaries, or each failure.
+    pub fn join(self) -> Result<Vec<TrainSummary>, Vec<(ModelKind, TrainFailure)>> {
+        let mut training = Vec::new();
+        let mut failures = Vec::new();
+        for (kind, handle) in self.handles {
+            match handle.join() {
+                Ok(Ok(summary)) => training.push(summary),
+                Ok(Err(error)) => failures.push((kind, error)),
+                Err(_panic) => failures.push((kind, TrainFailure::Panicked)),
+            }
+        }
+        if failures.is_empty() {
+            Ok(training)
+        } else {
+            Err(failures)
+        }
+    }
+}
+
+/// The one-line account of failed trainers, with what to do when the replay was too short.
+pub(super) fn training_failed(failures: &[(ModelKind, TrainFailure)]) -> String {
+    let listed: Vec<String> = failures
+        .iter()
+        .map(|(kind, error)| format!("{kind}: {error}"))
+        .collect();
+    let short = failures
+        .iter()
+        .any(|(_, error)| matches!(error, TrainFailure::Train(TrainError::NotEnoughData { .. })));
+    let hint = if short {
+        " (interrupts cut the replay short: see `replay info`)"
+    } else {
+        ""
+    };
+    format!("training failed: {}{hint}", listed.join("; "))
+}

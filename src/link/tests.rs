@@ -1,0 +1,92 @@
+use super::connection::*;
+use super::*;
+use crate::link::transport::Transport;
+use mavlink::dialects::common::{HEARTBEAT_DATA, MavMessage};
+use mavlink::dialects::common::{SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA};
+
+#[test]
+fn a_setpoint_offered_as_a_plain_message_is_refused_and_never_sent() {
+    let (mut vehicle, ours) = Transport::in_process_pair();
+    let mut link = Link::over(LinkConfig::new(Address::Sim), ours, None).unwrap();
+    for setpoint in [
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA::default()),
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA::default()),
+    ] {
+        assert!(matches!(
+            link.send(&setpoint),
+            Err(LinkError::Unapproved(_))
+        ));
+    }
+    assert!(vehicle.try_recv().is_none(), "nothing reached the vehicle");
+    assert_eq!(link.stats().frames_out, 0);
+    link.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()))
+        .unwrap();
+    assert!(vehicle.try_recv().is_some(), "other messages go out");
+}
+
+/// The transports on real sockets.
+mod transport {
+    use crate::link::transport::*;
+    use std::time::Duration;
+    use tokio::time::timeout;
+
+    const WAIT: Duration = Duration::from_secs(2);
+
+    #[tokio::test]
+    async fn udpin_answers_whoever_sent_to_it() {
+        let mut server = Transport::open(&"udpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = server.local_addr().unwrap().port();
+        let mut client = Transport::open(&format!("udpout:127.0.0.1:{port}").parse().unwrap())
+            .await
+            .unwrap();
+        assert!(client.try_send(b"hello".to_vec()));
+        let chunk = timeout(WAIT, server.recv()).await.unwrap().unwrap();
+        assert_eq!(chunk.bytes, b"hello");
+        assert!(chunk.datagram);
+        assert!(server.try_send(b"back".to_vec()));
+        assert_eq!(
+            timeout(WAIT, client.recv()).await.unwrap().unwrap().bytes,
+            b"back"
+        );
+    }
+
+    #[tokio::test]
+    async fn tcp_carries_a_byte_stream_both_ways() {
+        let mut server = Transport::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let port = server.local_addr().unwrap().port();
+        let mut client = Transport::open(&format!("tcpout:127.0.0.1:{port}").parse().unwrap())
+            .await
+            .unwrap();
+        assert!(client.try_send(b"ping".to_vec()));
+        let chunk = timeout(WAIT, server.recv()).await.unwrap().unwrap();
+        assert_eq!(chunk.bytes, b"ping");
+        assert!(!chunk.datagram);
+        assert!(server.try_send(b"pong".to_vec()));
+        assert_eq!(
+            timeout(WAIT, client.recv()).await.unwrap().unwrap().bytes,
+            b"pong"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_missing_serial_port_is_named_in_the_error() {
+        let error = Transport::open(&"serial:/dev/does-not-exist:57600".parse().unwrap())
+            .await
+            .unwrap_err();
+        assert!(error.to_string().contains("/dev/does-not-exist"), "{error}");
+    }
+
+    #[tokio::test]
+    async fn in_process_pair_is_back_to_back() {
+        let (a, mut b) = Transport::in_process_pair();
+        assert!(a.try_send(vec![1, 2, 3]));
+        assert_eq!(
+            timeout(WAIT, b.recv()).await.unwrap().unwrap().bytes,
+            vec![1, 2, 3]
+        );
+    }
+}
