@@ -32,6 +32,29 @@ mod transport {
 
     const WAIT: Duration = Duration::from_secs(2);
 
+    /// A dropped UDP transport lets its socket go even if nothing ever arrives again, so a
+    /// reopened link (or the next command) can bind the port.
+    #[tokio::test]
+    async fn a_dropped_udp_transport_frees_its_port() {
+        let address: crate::link::Address = "udpin:127.0.0.1:0".parse().unwrap();
+        let transport = Transport::open(&address).await.unwrap();
+        let port = transport.local_addr().unwrap().port();
+        drop(transport);
+        let rebound = timeout(WAIT, async {
+            loop {
+                if let Ok(socket) = tokio::net::UdpSocket::bind(("127.0.0.1", port)).await {
+                    return socket;
+                }
+                tokio::task::yield_now().await;
+            }
+        })
+        .await;
+        assert!(
+            rebound.is_ok(),
+            "port {port} still held after the transport was dropped"
+        );
+    }
+
     #[tokio::test]
     async fn udpin_answers_whoever_sent_to_it() {
         let mut server = Transport::open(&"udpin:127.0.0.1:0".parse().unwrap())

@@ -209,7 +209,12 @@ fn spawn_udp(
     tokio::spawn(async move {
         let mut buffer = vec![0u8; 65_536];
         loop {
-            match reader.recv_from(&mut buffer).await {
+            // The reader ends with its Transport, not at the first datagram after it.
+            let received = tokio::select! {
+                received = reader.recv_from(&mut buffer) => received,
+                () = in_tx.closed() => break,
+            };
+            match received {
                 Ok((n, from)) => {
                     if remote.is_none() {
                         let mut known = reader_peers.lock().expect("peer list lock");
@@ -363,7 +368,13 @@ fn spawn_serial(
                         break;
                     }
                 }
-                Err(error) if error.kind() == std::io::ErrorKind::TimedOut => {}
+                // The timeout is when the reader notices that its Transport is gone, so the
+                // port is not held open after it.
+                Err(error) if error.kind() == std::io::ErrorKind::TimedOut => {
+                    if in_tx.is_closed() {
+                        break;
+                    }
+                }
                 Err(error) => {
                     tracing::error!(%error, "serial read failed; the device may have been unplugged");
                     break;
