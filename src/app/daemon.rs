@@ -15,16 +15,13 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::anyhow;
-use mavlink::dialects::common::MavSeverity;
 
 use super::Failure;
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
 use super::train::print_summary;
 use super::trainers::{Trainers, training_failed};
-use crate::autopilot::session::{Report, Session};
 use crate::config::Config;
-use crate::flight::ground::named_value;
-use crate::flight::{FlightOptions, FlightSummary, fly};
+use crate::flight::{FlightOptions, FlightSummary, fly, report};
 use crate::link::Address;
 use crate::model::ModelKind;
 use crate::model::worker::TrainSummary;
@@ -204,7 +201,7 @@ pub(super) fn run_daemon(
             let collected = match flown {
                 Ok(collected) => collected,
                 Err(error) => {
-                    tell_ground_error(session, &format!("error: {error}"));
+                    report::error(session, &format!("error: {error}"));
                     return Err(error.into());
                 }
             };
@@ -212,12 +209,12 @@ pub(super) fn run_daemon(
                 Ok(training) => training,
                 Err(failures) => {
                     let (kind, first) = &failures[0];
-                    tell_ground_error(session, &format!("training failed: {kind}: {first}"));
+                    report::error(session, &format!("training failed: {kind}: {first}"));
                     return Err(anyhow!(training_failed(&failures)));
                 }
             };
             let eval = evaluate_all(&training, &data_dir, &plan, built_in_vehicle)?;
-            report_to_ground(session, &eval).await;
+            report::results(session, &ground_results(&eval)).await;
             Ok((collected, training, eval))
         },
     )?;
@@ -255,47 +252,32 @@ fn evaluate_all(
         .collect()
 }
 
-/// The models' in-distribution RMSE to the ground station, as NAMED_VALUE_FLOAT (for its
-/// graphs) and one STATUSTEXT each; a second of pumping lets them go out.
-async fn report_to_ground(session: &mut Session, eval: &[EvalReport]) {
-    let time_boot_ms = (session.vehicle_time_s() * 1e3) as u32;
-    for report in eval {
-        let prefix = match report.model {
-            ModelKind::Physics => "phys",
-            ModelKind::Rnn => "rnn",
-        };
-        let [position, velocity, attitude, rates] = report.id.overall();
-        let mut sent = Ok(());
-        for (what, value) in [
-            ("pos", position),
-            ("vel", velocity),
-            ("att", attitude),
-            ("rate", rates),
-        ] {
-            sent = sent.and(session.report(Report::NamedValue(named_value(
-                time_boot_ms,
-                &format!("{prefix}_{what}"),
-                value,
-            ))));
-        }
-        let text = format!(
-            "{} RMSE pos {position:.2} vel {velocity:.2} att {attitude:.3}",
-            report.model
-        );
-        if let Err(error) = sent.and(session.announce(MavSeverity::MAV_SEVERITY_INFO, &text)) {
-            tracing::warn!(%error, "could not tell the ground station the model RMSE");
-        }
-    }
-    if let Err(error) = session.run_for(1.0).await {
-        tracing::debug!(%error, "the link ended before the report went out");
-    }
-}
-
-/// An error for the ground station (best effort: the link may be what failed).
-fn tell_ground_error(session: &mut Session, text: &str) {
-    if let Err(error) = session.announce(MavSeverity::MAV_SEVERITY_ERROR, text) {
-        tracing::debug!(%error, "could not tell the ground station: {text}");
-    }
+/// The models' in-distribution RMSE as the ground station is shown it.
+fn ground_results(eval: &[EvalReport]) -> Vec<crate::flight::report::Summary> {
+    eval.iter()
+        .map(|report| {
+            let prefix = match report.model {
+                ModelKind::Physics => "phys",
+                ModelKind::Rnn => "rnn",
+            };
+            let [position, velocity, attitude, rates] = report.id.overall();
+            crate::flight::report::Summary {
+                figures: [
+                    ("pos", position),
+                    ("vel", velocity),
+                    ("att", attitude),
+                    ("rate", rates),
+                ]
+                .into_iter()
+                .map(|(what, value)| (format!("{prefix}_{what}"), value))
+                .collect(),
+                line: format!(
+                    "{} RMSE pos {position:.2} vel {velocity:.2} att {attitude:.3}",
+                    report.model
+                ),
+            }
+        })
+        .collect()
 }
 
 fn names(models: &[ModelKind]) -> String {

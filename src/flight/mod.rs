@@ -11,6 +11,7 @@
 mod fly;
 pub mod ground;
 pub mod machine;
+pub mod report;
 
 pub use fly::{FlightError, FlightOptions, FlightSummary, Gauge, fly};
 pub use machine::{Decision, Flight};
