@@ -2,6 +2,7 @@
 
 use clap::ValueEnum;
 
+use super::say;
 use super::{Failure, runtime};
 use crate::bench;
 
@@ -54,18 +55,18 @@ pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
         BenchTarget::Sim => {
             let result = bench::sim(args.seconds.unwrap_or(300.0), args.runs.unwrap_or(5))
                 .map_err(|e| Failure::runtime(e.into()))?;
-            super::report(&result, args.json, |r| println!("{r}"));
+            super::report(&result, args.json, |r, out| say!(out, "{r}"))?;
         }
         BenchTarget::Train => {
             let result = bench::train::train(args.model, args.runs.unwrap_or(20));
-            super::report(&result, args.json, |r| println!("{r}"));
+            super::report(&result, args.json, |r, out| say!(out, "{r}"))?;
         }
         BenchTarget::Link => {
             let seconds = args.seconds.unwrap_or(10.0);
             let result = runtime()?
                 .block_on(bench::link::link(seconds, args.flying_seconds))
                 .map_err(|e| Failure::runtime(e.into()))?;
-            super::report(&result, args.json, |r| println!("{r}"));
+            super::report(&result, args.json, |r, out| say!(out, "{r}"))?;
         }
     }
     Ok(())

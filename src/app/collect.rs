@@ -1,6 +1,7 @@
 //! `falcon-companion collect`: the paper's data collection, made safe to run on a vehicle
 //! (the flight subsystem, recording into the replay in --data-dir).
 
+use super::say;
 use crate::flight::{FlightOptions, FlightSummary, fly};
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
@@ -74,15 +75,15 @@ pub(super) fn run_collect(
             Ok(fly(session, &mut recorder, &options, &[], &shutdown.token).await?)
         },
     )?;
-    super::report(&summary, args.json, |summary| {
-        print_summary("collected", summary)
-    });
-    Ok(())
+    super::report(&summary, args.json, |summary, out| {
+        print_summary("collected", summary, out)
+    })
 }
 
 /// The collection's line (and its interrupts) for people.
-pub(super) fn print_summary(verb: &str, summary: &FlightSummary) {
-    println!(
+pub(super) fn print_summary(verb: &str, summary: &FlightSummary, out: &mut String) {
+    say!(
+        out,
         "{verb} {:.1} s: {} transitions ({} during chirps) in {} segments, {} chirps, {} interrupts -> {}",
         summary.vehicle_time_s,
         summary.recorded.transitions,
@@ -93,9 +94,11 @@ pub(super) fn print_summary(verb: &str, summary: &FlightSummary) {
         summary.replay.display()
     );
     for interrupt in &summary.interrupts {
-        println!(
+        say!(
+            out,
             "  interrupt at t = {:.1} s: {}",
-            interrupt.time_s, interrupt.cause
+            interrupt.time_s,
+            interrupt.cause
         );
     }
 }

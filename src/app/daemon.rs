@@ -18,6 +18,7 @@ use anyhow::anyhow;
 
 use super::Failure;
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
+use super::say;
 use super::train::print_summary;
 use super::trainers::{Trainers, training_failed};
 use crate::config::Config;
@@ -159,7 +160,7 @@ pub(super) fn run_daemon(
     if plan.json {
         tracing::info!("{notice}");
     } else {
-        println!("{notice}");
+        super::emit(&format!("{notice}\n"))?;
     }
     let wall = Instant::now();
     let config = super::link_config(address.clone(), Some(data_dir.clone()), settings)?;
@@ -225,8 +226,7 @@ pub(super) fn run_daemon(
         wall_s: wall.elapsed().as_secs_f64(),
     };
     notifier.stopping();
-    super::report(&report, plan.json, print_run);
-    Ok(())
+    super::report(&report, plan.json, print_run)
 }
 
 /// The NAMED_VALUE_FLOAT name of a model's training loss (10 characters at most).
@@ -288,14 +288,14 @@ fn names(models: &[ModelKind]) -> String {
         .join(" and ")
 }
 
-fn print_run(report: &RunReport) {
-    super::collect::print_summary("flew", &report.collect);
+fn print_run(report: &RunReport, out: &mut String) {
+    super::collect::print_summary("flew", &report.collect, out);
     for summary in &report.training {
-        print_summary(summary);
+        print_summary(summary, out);
     }
     for eval in &report.eval {
-        println!();
-        print_report(eval);
+        say!(out);
+        print_report(eval, out);
     }
-    println!("\ndone in {:.0} s", report.wall_s);
+    say!(out, "\ndone in {:.0} s", report.wall_s);
 }

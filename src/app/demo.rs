@@ -5,6 +5,7 @@ use std::time::Instant;
 use anyhow::Context;
 
 use super::Failure;
+use super::say;
 use crate::sim::mission::{DemoPlan, FlightReport, fly_demo};
 use crate::sim::{Sim, SimConfig};
 
@@ -16,7 +17,7 @@ pub(super) fn run_demo(seed: u64, json: bool) -> Result<(), Failure> {
     if json {
         tracing::info!("{notice}");
     } else {
-        println!("{notice}");
+        super::emit(&format!("{notice}\n"))?;
     }
     let mut sim = Sim::new(SimConfig {
         seed,
@@ -28,12 +29,14 @@ pub(super) fn run_demo(seed: u64, json: bool) -> Result<(), Failure> {
         .context("the demo flight failed")
         .map_err(Failure::runtime)?;
     let wall_s = wall.elapsed().as_secs_f64();
+    let mut out = String::new();
     if json {
         let json = serde_json::json!({ "flight": report, "wall_s": wall_s });
-        println!("{json}");
+        say!(out, "{json}");
     } else {
-        print_flight(&report, wall_s);
+        print_flight(&report, wall_s, &mut out);
     }
+    super::emit(&out)?;
     if report.landed {
         Ok(())
     } else {
@@ -43,13 +46,20 @@ pub(super) fn run_demo(seed: u64, json: bool) -> Result<(), Failure> {
     }
 }
 
-fn print_flight(report: &FlightReport, wall_s: f64) {
-    println!(
+fn print_flight(report: &FlightReport, wall_s: f64, out: &mut String) {
+    say!(
+        out,
         "{:<8} {:>9} {:>9} {:>11} {:>12} {:>11}",
-        "phase", "time [s]", "pos RMS", "vel RMS", "max pos err", "peak speed"
+        "phase",
+        "time [s]",
+        "pos RMS",
+        "vel RMS",
+        "max pos err",
+        "peak speed"
     );
     for p in &report.phases {
-        println!(
+        say!(
+            out,
             "{:<8} {:>9.1} {:>7.3} m {:>7.3} m/s {:>10.3} m {:>7.2} m/s",
             p.name,
             p.duration_s,
@@ -60,7 +70,8 @@ fn print_flight(report: &FlightReport, wall_s: f64) {
         );
     }
     let [n, e, d] = report.landing_position_ned_m;
-    println!(
+    say!(
+        out,
         "landed: {} at N {n:.2} E {e:.2} D {d:.2} m after {:.1} s of flight (simulated in {wall_s:.2} s, {:.0}x real time)",
         if report.landed { "yes" } else { "NO" },
         report.flight_time_s,

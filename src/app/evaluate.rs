@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use super::Failure;
+use super::say;
 use crate::eval::{self, ID_STEPS, OOD_STEPS, RmseTable, ood};
 use crate::model::ModelKind;
 use crate::model::checkpoint;
@@ -170,26 +171,34 @@ pub fn evaluate_checkpoint(
     })
 }
 
-pub(super) fn print_report(report: &EvalReport) {
-    println!(
+pub(super) fn print_report(report: &EvalReport, out: &mut String) {
+    say!(
+        out,
         "{} model, {} updates ({}):",
         report.model,
         report.updates,
         report.checkpoint.display()
     );
-    println!(
+    say!(
+        out,
         "In-distribution: {} rollouts of {} steps from the replay",
-        report.id_rollouts, report.id_steps
+        report.id_rollouts,
+        report.id_steps
     );
-    print!("{}", report.id.render());
+    out.push_str(&report.id.render());
     let paper = PAPER_ID
         .iter()
         .find(|(kind, _)| *kind == report.model)
         .map(|(_, v)| v)
         .expect("both models are in the paper");
-    println!(
+    say!(
+        out,
         "  the paper's {} (Gazebo): position {:.3}, velocity {:.3}, attitude {:.3}, rates {:.3}",
-        report.model, paper[0], paper[1], paper[2], paper[3]
+        report.model,
+        paper[0],
+        paper[1],
+        paper[2],
+        paper[3]
     );
     if report.model == ModelKind::Physics {
         let names = ["position", "velocity", "attitude", "rates"];
@@ -206,26 +215,31 @@ pub(super) fn print_report(report: &EvalReport) {
                 )
             })
             .collect();
-        println!("  against the paper's best: {}", verdicts.join(", "));
+        say!(out, "  against the paper's best: {}", verdicts.join(", "));
     }
     match (&report.ood, &report.ood_flight) {
         (Some(table), Some(flight)) => {
-            println!(
+            say!(
+                out,
                 "Out-of-distribution: {} steps of {flight} (peak {:.1} m/s)",
                 report.ood_steps,
                 report.ood_peak_speed_m_s.unwrap_or(f64::NAN)
             );
-            print!("{}", table.render());
+            out.push_str(&table.render());
         }
-        _ => println!(
+        _ => say!(
+            out,
             "Out-of-distribution: skipped (no test flight: record a hover-to-forward transition and pass --ood FILE)"
         ),
     }
     if !report.finite {
-        println!("  (some predictions were not finite numbers: the model diverged)");
+        say!(
+            out,
+            "  (some predictions were not finite numbers: the model diverged)"
+        );
     }
     for plot in &report.plots {
-        println!("  plot: {}", plot.display());
+        say!(out, "  plot: {}", plot.display());
     }
 }
 
@@ -243,6 +257,5 @@ pub(super) fn run_eval(data_dir: &Path, args: &EvalArgs) -> Result<(), Failure> 
     let test_flight = TestFlight::choose(args.ood.as_deref(), true);
     let report = evaluate_checkpoint(&dir, data_dir, test_flight, args.rollouts, args.seed)
         .map_err(Failure::usage)?;
-    super::report(&report, args.json, print_report);
-    Ok(())
+    super::report(&report, args.json, print_report)
 }

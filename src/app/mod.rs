@@ -167,25 +167,58 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
                 )));
             }
             if args.json {
-                report(&config, true, |_| {});
+                report(&config, true, |_, _| {})
             } else {
-                print!("{}", config.to_toml());
+                emit(&config.to_toml())
             }
-            Ok(())
         }
     }
 }
 
+/// A line of a command's output for people, into a `String` (which cannot fail to take
+/// it); [`emit`] writes it out.
+macro_rules! say {
+    ($out:expr) => {
+        $out.push('\n')
+    };
+    ($out:expr, $($arg:tt)*) => {{
+        use std::fmt::Write as _;
+        writeln!($out, $($arg)*).expect("writing to a String cannot fail");
+    }};
+}
+pub(crate) use say;
+
+/// Writes `text` to stdout. A closed pipe (`| head -1`) or a full disk is a runtime
+/// failure with a one-line message, never a panic.
+///
+/// # Errors
+/// [`Failure`] (exit code 1) naming the write error.
+fn emit(text: &str) -> Result<(), Failure> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+        .map_err(|e| Failure::runtime(anyhow::anyhow!("cannot write the output: {e}")))
+}
+
 /// Prints `value` as one JSON object on stdout (for scripts), or as `human` writes it.
-fn report<T: serde::Serialize>(value: &T, json: bool, human: impl FnOnce(&T)) {
+///
+/// # Errors
+/// [`Failure`] if stdout cannot be written.
+fn report<T: serde::Serialize>(
+    value: &T,
+    json: bool,
+    human: impl FnOnce(&T, &mut String),
+) -> Result<(), Failure> {
+    let mut text = String::new();
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(value).expect("reports serialise to JSON")
-        );
+        text = serde_json::to_string(value).expect("reports serialise to JSON");
+        text.push('\n');
     } else {
-        human(value);
+        human(value, &mut text);
     }
+    emit(&text)
 }
 
 /// One shutdown for a command: the token every task and thread is handed (a signal
@@ -258,6 +291,24 @@ pub(super) fn runtime() -> Result<tokio::runtime::Runtime, Failure> {
         .map_err(Failure::runtime)
 }
 
+/// Makes sure the data directory exists and can be written, before any work starts (a
+/// training run must not find out at its first checkpoint).
+///
+/// # Errors
+/// A usage [`Failure`] (exit code 2) naming the directory and the error.
+pub(super) fn writable_data_dir(dir: &std::path::Path) -> Result<(), Failure> {
+    let refuse = |error: std::io::Error| {
+        Failure::usage(anyhow::anyhow!(
+            "the data directory {} cannot be written ({error}); pick another with --data-dir or fix its permissions",
+            dir.display()
+        ))
+    };
+    std::fs::create_dir_all(dir).map_err(refuse)?;
+    let probe = dir.join(format!(".falcon-write-probe-{}", std::process::id()));
+    std::fs::File::create(&probe).map_err(refuse)?;
+    std::fs::remove_file(&probe).map_err(refuse)
+}
+
 pub(super) fn link_config(
     address: Address,
     data_dir: Option<PathBuf>,
@@ -271,10 +322,11 @@ pub(super) fn link_config(
         .signing_key()
         .map_err(|e| Failure::usage(e.into()))?;
     if let Some(dir) = data_dir {
-        std::fs::create_dir_all(&dir)
-            .with_context(|| format!("cannot create the data directory {}", dir.display()))
-            .map_err(Failure::usage)?;
-        config.tlog = Some(dir.join("link.tlog"));
+        writable_data_dir(&dir)?;
+        config.tlog = Some(crate::link::tlog::fresh_path(
+            &dir,
+            std::time::SystemTime::now(),
+        ));
     }
     Ok(config)
 }

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use super::say;
 use super::{Failure, link_config, with_vehicle};
 use crate::autopilot::check::{CheckReport, Severity, check};
 use crate::link::Address;
@@ -45,7 +46,7 @@ pub(super) fn run_check(
         "stopping the check",
         async |session, _| Ok(check(session, timeout, param_file.as_ref()).await?),
     )?;
-    super::report(&report, args.json, print_check);
+    super::report(&report, args.json, print_check)?;
     if report.ready {
         Ok(())
     } else {
@@ -55,8 +56,9 @@ pub(super) fn run_check(
     }
 }
 
-fn print_check(report: &CheckReport) {
-    println!(
+fn print_check(report: &CheckReport, out: &mut String) {
+    say!(
+        out,
         "autopilot: {} (system {}, component {}), mode {}, {}",
         report.autopilot,
         report.system_id,
@@ -65,16 +67,17 @@ fn print_check(report: &CheckReport) {
         if report.armed { "armed" } else { "disarmed" }
     );
     for (name, rate) in &report.message_rates_hz {
-        println!("  {name:<16} {rate:>6.1} Hz");
+        say!(out, "  {name:<16} {rate:>6.1} Hz");
     }
     for (name, value) in &report.params {
-        println!("  {name:<16} {value}");
+        say!(out, "  {name:<16} {value}");
     }
     if report.findings.is_empty() {
-        println!("ready: yes");
+        say!(out, "ready: yes");
     } else {
         for finding in &report.findings {
-            println!(
+            say!(
+                out,
                 "{}: {}",
                 if finding.severity == Severity::Error {
                     "ERROR"
@@ -84,6 +87,6 @@ fn print_check(report: &CheckReport) {
                 finding.text
             );
         }
-        println!("ready: {}", if report.ready { "yes" } else { "NO" });
+        say!(out, "ready: {}", if report.ready { "yes" } else { "NO" });
     }
 }

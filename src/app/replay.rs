@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use super::Failure;
-use crate::replay::store::{Loaded, ReplayWriter, load};
+use super::say;
+use crate::replay::store::{Damage, Loaded, ReplayWriter, load};
 use crate::replay::{Coverage, ReplayBuffer};
 
 pub use crate::replay::store::REPLAY_FILE;
@@ -58,12 +59,39 @@ struct Info {
     sources: BTreeMap<&'static str, usize>,
     coverage: Coverage,
     corrupt_tail_bytes: u64,
+    /// The tail is one record a write cut short, not damage.
+    torn_tail: bool,
+    /// Stretches between good records that hold none (skipped, left in the file).
+    damaged: Vec<Damage>,
+    /// The link's tlogs beside the replay, one per start (and its rotations), oldest first.
+    tlogs: Vec<Tlog>,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Tlog {
+    name: String,
+    bytes: u64,
+}
+
+/// The `.tlog` files in `data_dir`, by name (which is by start time).
+fn tlogs(data_dir: &Path) -> Vec<Tlog> {
+    let Ok(entries) = std::fs::read_dir(data_dir) else {
+        return Vec::new();
+    };
+    let mut tlogs: Vec<Tlog> = entries
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "tlog"))
+        .map(|e| Tlog {
+            name: e.file_name().to_string_lossy().into_owned(),
+            bytes: e.metadata().map_or(0, |m| m.len()),
+        })
+        .collect();
+    tlogs.sort_by(|a, b| a.name.cmp(&b.name));
+    tlogs
 }
 
 fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
-    std::fs::create_dir_all(data_dir)
-        .with_context(|| format!("cannot create {}", data_dir.display()))
-        .map_err(Failure::usage)?;
+    super::writable_data_dir(data_dir)?;
     let path = data_dir.join(REPLAY_FILE);
     let (mut writer, loaded) = ReplayWriter::open(&path).map_err(|e| Failure::usage(e.into()))?;
     let first_segment = loaded.next_segment();
@@ -73,8 +101,9 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
         writer.append(t).map_err(|e| Failure::runtime(e.into()))?;
     }
     writer.flush().map_err(|e| Failure::runtime(e.into()))?;
-    super::report(&report, json, |report| {
-        println!(
+    super::report(&report, json, |report, out| {
+        say!(
+            out,
             "{}: imported {} transitions in {} segments into {}",
             file.display(),
             report.transitions,
@@ -82,12 +111,12 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
             path.display()
         );
         for (why, count) in &report.skipped {
-            println!("  skipped {count} grid points: {why}");
+            say!(out, "  skipped {count} grid points: {why}");
         }
         for note in &report.notes {
-            println!("  note: {note}");
+            say!(out, "  note: {note}");
         }
-    });
+    })?;
     Ok(())
 }
 
@@ -100,6 +129,7 @@ fn read(data_dir: &Path) -> Result<(PathBuf, Loaded), Failure> {
         )));
     }
     let loaded = load(&path).map_err(|e| Failure::usage(e.into()))?;
+    crate::replay::warn_of_damage(&path, &loaded);
     Ok((path, loaded))
 }
 
@@ -125,9 +155,13 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                 sources,
                 coverage: Coverage::of(&loaded.transitions),
                 corrupt_tail_bytes: loaded.corrupt_tail_bytes,
+                torn_tail: loaded.torn_tail,
+                damaged: loaded.damaged.clone(),
+                tlogs: tlogs(data_dir),
             };
-            super::report(&info, *json, |info| {
-                println!(
+            super::report(&info, *json, |info, out| {
+                say!(
+                    out,
                     "{}: {} transitions ({:.1} s) in {} segments, {} interrupts",
                     info.path.display(),
                     info.transitions,
@@ -136,25 +170,50 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                     info.interrupts
                 );
                 for (name, count) in &info.sources {
-                    println!("  {name:<10} {count}");
+                    say!(out, "  {name:<10} {count}");
                 }
                 let [p, q, r] = info.coverage.rates_rad_s;
-                println!(
+                say!(
+                    out,
                     "  rates p {:.2}..{:.2}  q {:.2}..{:.2}  r {:.2}..{:.2} rad/s",
-                    p[0], p[1], q[0], q[1], r[0], r[1]
+                    p[0],
+                    p[1],
+                    q[0],
+                    q[1],
+                    r[0],
+                    r[1]
                 );
                 let [u, v, w] = info.coverage.velocity_m_s;
-                println!(
+                say!(
+                    out,
                     "  velocity u {:.2}..{:.2}  v {:.2}..{:.2}  w {:.2}..{:.2} m/s",
-                    u[0], u[1], v[0], v[1], w[0], w[1]
+                    u[0],
+                    u[1],
+                    v[0],
+                    v[1],
+                    w[0],
+                    w[1]
                 );
-                if info.corrupt_tail_bytes > 0 {
-                    println!(
+                for tlog in &info.tlogs {
+                    say!(out, "  tlog {} ({} bytes)", tlog.name, tlog.bytes);
+                }
+                for damage in &info.damaged {
+                    say!(out, "  {damage}; the records around it were read");
+                }
+                if info.corrupt_tail_bytes > 0 && info.torn_tail {
+                    say!(
+                        out,
                         "  a torn tail of {} bytes was ignored (a write cut short)",
                         info.corrupt_tail_bytes
                     );
+                } else if info.corrupt_tail_bytes > 0 {
+                    say!(
+                        out,
+                        "  {} damaged bytes after the last good record were ignored (the next collect copies them aside)",
+                        info.corrupt_tail_bytes
+                    );
                 }
-            });
+            })?;
         }
         ReplayAction::Export {
             parquet: Some(file),

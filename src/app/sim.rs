@@ -1,10 +1,10 @@
 //! `falcon-companion sim`: the built-in SITL on a socket or serial port.
 
-use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
 
+use super::say;
 use super::{Failure, runtime};
 use crate::link::Address;
 use crate::link::transport::Transport;
@@ -156,12 +156,11 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
             (Address::TcpIn(_), Some(local)) => Address::TcpIn(local).to_string(),
             _ => address.to_string(),
         };
-        println!("falcon-companion sim: {} SITL listening on {shown} (system {}, speed {}x, seed {})", args.autopilot, config.system_id, args.speed, args.seed);
-        std::io::stdout().flush().context("stdout").map_err(Failure::runtime)?;
+        super::emit(&format!("falcon-companion sim: {} SITL listening on {shown} (system {}, speed {}x, seed {})\n", args.autopilot, config.system_id, args.speed, args.seed))?;
         let options = ServeOptions { pacing: Pacing::RealTime { speed: args.speed }, record: args.record.clone(), duration_s: args.duration, seed: args.seed, truth: None, signing_key };
         let summary = serve(sitl, transport, options, shutdown_signal()).await.map_err(|e| Failure::runtime(e.into()))?;
-        super::report(&summary, args.json, |summary| {
-            println!(
+        super::report(&summary, args.json, |summary, out| {
+            say!(out,
                 "sim stopped at t = {:.1} s: {} frames in, {} out, {} forwarded, {} dropped by fault injection, {} undecodable, {} rejected unsigned",
                 summary.vehicle_time_s,
                 summary.frames_in,
@@ -171,7 +170,7 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
                 summary.decode.bad_crc + summary.decode.unknown_message + summary.decode.malformed,
                 summary.rejected_unsigned
             );
-        });
+        })?;
         Ok(())
     })
 }

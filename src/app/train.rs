@@ -2,10 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Context;
 use tokio_util::sync::CancellationToken;
 
 use super::Failure;
+use super::say;
 use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError, Trainer};
 use crate::model::worker::{TrainFailure, TrainSummary, progress_reporter, train_loop};
@@ -48,6 +48,8 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
             "--updates must be at least 1"
         )));
     }
+    // Checkpoints go there: refuse a directory that cannot take one before any work.
+    super::writable_data_dir(data_dir)?;
     let source = args.from.clone().unwrap_or_else(|| data_dir.to_owned());
     let transitions = crate::replay::read_recorded(&source).map_err(Failure::usage)?;
     let mut buffer = ReplayBuffer::holding(transitions);
@@ -73,9 +75,6 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
         };
         Trainer::new(model, train, Scaling::from_normaliser(buffer.normaliser()))
     };
-    std::fs::create_dir_all(data_dir)
-        .with_context(|| format!("cannot create the data directory {}", data_dir.display()))
-        .map_err(Failure::usage)?;
     // Nothing stops an offline run early but the process ending.
     let stop = CancellationToken::new();
     let summary = train_loop(
@@ -91,12 +90,12 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
         TrainFailure::Train(TrainError::NotEnoughData { .. }) => Failure::usage(e.into()),
         _ => Failure::runtime(e.into()),
     })?;
-    super::report(&summary, args.json, print_summary);
-    Ok(())
+    super::report(&summary, args.json, print_summary)
 }
 
-pub(super) fn print_summary(summary: &TrainSummary) {
-    println!(
+pub(super) fn print_summary(summary: &TrainSummary, out: &mut String) {
+    say!(
+        out,
         "trained the {} model to {} updates on {} transitions in {:.1} s ({:.1} ms/update), loss {:.4} -> {:.4}{}",
         summary.model,
         summary.updates,

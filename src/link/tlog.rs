@@ -1,10 +1,47 @@
 //! `.tlog` recording, the format QGroundControl and MAVProxy write: each frame preceded by
 //! its receive time as a big-endian u64 of microseconds since the Unix epoch.
 
-use std::fs::File;
+use std::fs::{File, OpenOptions};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// A name for the tlog of a link opened at `now`, as QGroundControl and MAVProxy name
+/// theirs by time: `link-2026-12-15_16-55-03.tlog` (UTC) in `dir`, or with `-2`, `-3`,
+/// ... when a file of that name exists (two starts in one second).
+pub fn fresh_path(dir: &Path, now: SystemTime) -> PathBuf {
+    let seconds = now.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (days, of_day) = (seconds / 86_400, seconds % 86_400);
+    let (year, month, day) = civil_from_days(days as i64);
+    let stem = format!(
+        "link-{year:04}-{month:02}-{day:02}_{:02}-{:02}-{:02}",
+        of_day / 3600,
+        of_day / 60 % 60,
+        of_day % 60
+    );
+    let mut path = dir.join(format!("{stem}.tlog"));
+    let mut n = 1;
+    while path.exists() {
+        n += 1;
+        path = dir.join(format!("{stem}-{n}.tlog"));
+    }
+    path
+}
+
+/// The proleptic Gregorian (year, month, day) of `days` since 1970-01-01 (Howard Hinnant's
+/// `civil_from_days`).
+fn civil_from_days(days: i64) -> (i64, u32, u32) {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    (year, month, day)
+}
 
 /// Appends frames to a tlog, flushing at least once a second so a crash loses at most the
 /// last second.
@@ -38,14 +75,22 @@ impl TlogWriter {
         })
     }
 
-    /// Like [`TlogWriter::create`], rotating the file once it passes `max_bytes`.
+    /// Creates `path`, which must not exist yet (nothing recorded is ever truncated), and
+    /// rotates it once it passes `max_bytes`: the full file becomes `NAME.1.tlog`,
+    /// `NAME.2.tlog`, ... (the next number no file has), and recording goes on at `path`.
     ///
     /// # Errors
-    /// The I/O error from creating the file.
+    /// The I/O error from creating the file ([`io::ErrorKind::AlreadyExists`] if it exists).
     pub fn create_rotating(path: &Path, max_bytes: u64) -> io::Result<Self> {
-        let mut writer = Self::create(path)?;
-        writer.max_bytes = Some(max_bytes);
-        Ok(writer)
+        let file = OpenOptions::new().write(true).create_new(true).open(path)?;
+        Ok(Self {
+            path: path.to_owned(),
+            out: BufWriter::new(file),
+            last_flush: Instant::now(),
+            max_bytes: Some(max_bytes),
+            written: 0,
+            rotations: 0,
+        })
     }
 
     /// Where the `n`th rotated file goes.
@@ -61,8 +106,16 @@ impl TlogWriter {
     fn rotate(&mut self) -> io::Result<()> {
         self.out.flush()?;
         self.rotations += 1;
+        while self.rotated_path(self.rotations).exists() {
+            self.rotations += 1;
+        }
         std::fs::rename(&self.path, self.rotated_path(self.rotations))?;
-        self.out = BufWriter::new(File::create(&self.path)?);
+        self.out = BufWriter::new(
+            OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&self.path)?,
+        );
         self.written = 0;
         tracing::info!(path = %self.path.display(), rotated = self.rotations, "tlog rotated");
         Ok(())
@@ -114,6 +167,29 @@ impl Drop for TlogWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_follow_the_utc_start_time_and_never_reuse_one() {
+        assert_eq!(civil_from_days(0), (1970, 1, 1));
+        assert_eq!(civil_from_days(20_802), (2026, 12, 15));
+        assert_eq!(civil_from_days(11_016), (2000, 2, 29));
+        let dir = std::env::temp_dir().join(format!("falcon-tlog-names-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let at = UNIX_EPOCH + Duration::from_secs(20_802 * 86_400 + 16 * 3600 + 55 * 60 + 3);
+        let first = fresh_path(&dir, at);
+        assert_eq!(first.file_name().unwrap(), "link-2026-12-15_16-55-03.tlog");
+        drop(TlogWriter::create_rotating(&first, 1 << 20).unwrap());
+        let second = fresh_path(&dir, at);
+        assert_eq!(
+            second.file_name().unwrap(),
+            "link-2026-12-15_16-55-03-2.tlog"
+        );
+        assert!(
+            TlogWriter::create_rotating(&first, 1 << 20).is_err(),
+            "never truncated"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn rotates_by_size_and_keeps_every_record() {

@@ -155,11 +155,25 @@ pub fn read_recorded(source: &Path) -> anyhow::Result<Vec<Transition>> {
     }
     let loaded =
         store::load(&file).with_context(|| format!("cannot read the replay {}", file.display()))?;
+    warn_of_damage(&file, &loaded);
+    Ok(loaded.transitions)
+}
+
+/// Says what of the replay at `path` could not be read (on stderr, as a warning).
+pub fn warn_of_damage(path: &Path, loaded: &store::Loaded) {
+    for damage in &loaded.damaged {
+        tracing::warn!(path = %path.display(), "{damage}; the records around it were read");
+    }
     if loaded.corrupt_tail_bytes > 0 {
+        let what = if loaded.torn_tail {
+            "a torn record (a write cut short)"
+        } else {
+            "damaged bytes"
+        };
         tracing::warn!(
+            path = %path.display(),
             bytes = loaded.corrupt_tail_bytes,
-            "the replay ends in a torn record; it is ignored"
+            "the replay ends in {what}; it is ignored"
         );
     }
-    Ok(loaded.transitions)
 }

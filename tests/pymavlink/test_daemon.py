@@ -37,7 +37,9 @@ def test_check_tells_ardupilot_users_to_set_guid_options(ardupilot):
 def test_daemon_tlog_replays_in_pymavlink_with_every_message_intact(px4, tmp_path):
     code, _, err = falcon("--connect", f"udpout:127.0.0.1:{px4.port}", "--data-dir", str(tmp_path), "check")
     assert code == 0, err
-    replay = mavutil.mavlink_connection(str(tmp_path / "link.tlog"))
+    tlogs = sorted(tmp_path.glob("link-*.tlog"))
+    assert len(tlogs) == 1, tlogs
+    replay = mavutil.mavlink_connection(str(tlogs[0]))
     counts = {}
     ours = 0
     last_stamp = 0

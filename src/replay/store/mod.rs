@@ -4,9 +4,11 @@
 //! of the link (the truth of what was said), but a transition also carries what only the
 //! daemon knows (the grid, the source, the segment and interrupt boundaries). Records are
 //! `magic | kind | length | payload | FNV-1a 64 of kind+length+payload`, flushed to the OS
-//! at least once a second, so a `kill -9` loses at most the last second. On open, reading
-//! stops at the first record that is short or fails its checksum; that tail is reported
-//! and cut before anything is appended, so it is never read as data.
+//! at least once a second, so a `kill -9` loses at most the last second. A record that
+//! fails its checksum is skipped and reported, and reading resumes at the next good one,
+//! so one bad sector costs only the records on it. Only what follows the last good record
+//! is cut before anything is appended, and then only after it was copied aside unless it
+//! is plainly one record a write cut short: nothing good is ever destroyed.
 
 use crate::safety::supervisor::{Cause, Interrupt};
 use std::fs::{File, OpenOptions};
@@ -40,10 +42,53 @@ pub const REPLAY_FILE: &str = "replay.bin";
 pub struct Loaded {
     pub transitions: Vec<Transition>,
     pub interrupts: Vec<Interrupt>,
-    /// Bytes of the file that held good records.
+    /// Where the good records end: the file up to here is kept.
     pub valid_bytes: u64,
-    /// Bytes after the last good record (a write cut short); 0 for a clean file.
+    /// Bytes after the last good record; 0 for a clean file.
     pub corrupt_tail_bytes: u64,
+    /// The tail is one record a write cut short (a crash, a `kill -9`), not damage.
+    pub torn_tail: bool,
+    /// Stretches between good records that hold none: skipped, left in the file.
+    pub damaged: Vec<Damage>,
+}
+
+/// Bytes between good records that hold no good record: a bad sector, a flipped bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Damage {
+    /// Where it starts in the file [bytes].
+    pub offset: u64,
+    pub bytes: u64,
+    /// Records that began in it (by their start marker; at least one).
+    pub records: u64,
+}
+
+impl Damage {
+    fn of(bytes: &[u8], from: usize, to: usize) -> Self {
+        let marker = RECORD_MAGIC.to_le_bytes();
+        let records = bytes[from..to]
+            .windows(4)
+            .filter(|w| *w == marker)
+            .count()
+            .max(1);
+        Self {
+            offset: from as u64,
+            bytes: (to - from) as u64,
+            records: records as u64,
+        }
+    }
+}
+
+impl std::fmt::Display for Damage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} damaged bytes at offset {} ({} record{} skipped)",
+            self.bytes,
+            self.offset,
+            self.records,
+            if self.records == 1 { "" } else { "s" }
+        )
+    }
 }
 
 impl Loaded {
@@ -129,7 +174,64 @@ fn record(kind: u8, payload: &[u8]) -> Vec<u8> {
     out
 }
 
-/// Reads `path`, stopping at the first bad record.
+/// A complete record at `at` whose checksum holds: its kind, payload and where the next
+/// record starts.
+fn parse(bytes: &[u8], at: usize) -> Option<(u8, &[u8], usize)> {
+    let head = bytes.get(at..at + 9)?;
+    if u32::from_le_bytes(head[..4].try_into().expect("4 bytes")) != RECORD_MAGIC {
+        return None;
+    }
+    let len = u32::from_le_bytes(head[5..9].try_into().expect("4 bytes"));
+    if len > MAX_PAYLOAD {
+        return None;
+    }
+    let end = at + 9 + len as usize;
+    let sum = bytes.get(end..end + 8)?;
+    (fnv1a(&bytes[at + 4..end]) == u64::from_le_bytes(sum.try_into().expect("8 bytes")))
+        .then(|| (head[4], &bytes[at + 9..end], end + 8))
+}
+
+enum Record {
+    Transition(Transition),
+    Interrupt(Interrupt),
+}
+
+/// A checksummed record's content (`None` for one that holds nothing this build reads).
+fn decode(kind: u8, payload: &[u8]) -> Option<Record> {
+    match kind {
+        KIND_TRANSITION => decode_transition(payload).map(Record::Transition),
+        KIND_INTERRUPT | KIND_INTERRUPT_TEXT if payload.len() >= 8 => {
+            let time_s = f64::from_le_bytes(payload[..8].try_into().expect("8 bytes"));
+            let text = String::from_utf8_lossy(&payload[8..]).into_owned();
+            let cause = match kind {
+                KIND_INTERRUPT => serde_json::from_str(&text).ok()?,
+                _ => Cause::Described { text },
+            };
+            Some(Record::Interrupt(Interrupt { time_s, cause }))
+        }
+        _ => None,
+    }
+}
+
+/// Whether `tail` (what follows the last good record) is the start of one record that a
+/// write cut short, rather than damage: it is shorter than the record its header declares.
+fn is_torn(tail: &[u8]) -> bool {
+    if tail.is_empty() {
+        return false;
+    }
+    if tail.len() < 9 {
+        return RECORD_MAGIC
+            .to_le_bytes()
+            .starts_with(&tail[..tail.len().min(4)]);
+    }
+    let magic = u32::from_le_bytes(tail[..4].try_into().expect("4 bytes")) == RECORD_MAGIC;
+    let len = u32::from_le_bytes(tail[5..9].try_into().expect("4 bytes"));
+    magic && len <= MAX_PAYLOAD && tail.len() < 9 + len as usize + 8
+}
+
+/// Reads `path`. A stretch that holds no good record between good ones is damage: it is
+/// skipped and reported ([`Loaded::damaged`]), and reading goes on at the next record
+/// whose checksum holds. Only what follows the last good record is a tail.
 ///
 /// # Errors
 /// [`StoreError`] if the file cannot be read or is not a replay of this format.
@@ -157,46 +259,33 @@ pub fn load(path: &Path) -> Result<Loaded, StoreError> {
     }
     let mut loaded = Loaded::default();
     let mut at = 12;
-    while let Some(head) = bytes.get(at..at + 9) {
-        if u32::from_le_bytes(head[..4].try_into().expect("4 bytes")) != RECORD_MAGIC {
-            break;
-        }
-        let kind = head[4];
-        let len = u32::from_le_bytes(head[5..9].try_into().expect("4 bytes"));
-        if len > MAX_PAYLOAD {
-            break;
-        }
-        let end = at + 9 + len as usize;
-        let Some(sum) = bytes.get(end..end + 8) else {
-            break;
-        };
-        if fnv1a(&bytes[at + 4..end]) != u64::from_le_bytes(sum.try_into().expect("8 bytes")) {
-            break;
-        }
-        let payload = &bytes[at + 9..end];
-        match kind {
-            KIND_TRANSITION => match decode_transition(payload) {
-                Some(t) => loaded.transitions.push(t),
-                None => break,
-            },
-            KIND_INTERRUPT | KIND_INTERRUPT_TEXT if payload.len() >= 8 => {
-                let time_s = f64::from_le_bytes(payload[..8].try_into().expect("8 bytes"));
-                let text = String::from_utf8_lossy(&payload[8..]).into_owned();
-                let cause = match kind {
-                    KIND_INTERRUPT => match serde_json::from_str(&text) {
-                        Ok(cause) => cause,
-                        Err(_) => break,
-                    },
-                    _ => Cause::Described { text },
-                };
-                loaded.interrupts.push(Interrupt { time_s, cause });
+    // Where the bytes that are no record began, while reading through them.
+    let mut bad_from: Option<usize> = None;
+    while at < bytes.len() {
+        match parse(&bytes, at)
+            .and_then(|(kind, payload, next)| Some((decode(kind, payload)?, next)))
+        {
+            Some((record, next)) => {
+                if let Some(from) = bad_from.take() {
+                    loaded.damaged.push(Damage::of(&bytes, from, at));
+                }
+                match record {
+                    Record::Transition(t) => loaded.transitions.push(t),
+                    Record::Interrupt(i) => loaded.interrupts.push(i),
+                }
+                at = next;
             }
-            _ => break,
+            // Resynchronise: the next good record may start at any byte.
+            None => {
+                bad_from.get_or_insert(at);
+                at += 1;
+            }
         }
-        at = end + 8;
     }
-    loaded.valid_bytes = at as u64;
-    loaded.corrupt_tail_bytes = (bytes.len() - at) as u64;
+    let end = bad_from.unwrap_or(bytes.len());
+    loaded.valid_bytes = end as u64;
+    loaded.corrupt_tail_bytes = (bytes.len() - end) as u64;
+    loaded.torn_tail = is_torn(&bytes[end..]);
     Ok(loaded)
 }
 
@@ -208,6 +297,33 @@ pub struct ReplayWriter {
     last_flush: Instant,
 }
 
+/// Copies the bytes of `path` from `from` on to `path.damaged-<unix seconds>` (a new file;
+/// `-2`, `-3`, ... if that name is taken) and returns its path.
+fn set_aside(path: &Path, from: u64) -> io::Result<PathBuf> {
+    let mut source = File::open(path)?;
+    io::Seek::seek(&mut source, io::SeekFrom::Start(from))?;
+    let seconds = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let base = format!("{}.damaged-{seconds}", path.display());
+    for attempt in 1.. {
+        let aside = match attempt {
+            1 => PathBuf::from(&base),
+            n => PathBuf::from(format!("{base}-{n}")),
+        };
+        match OpenOptions::new().write(true).create_new(true).open(&aside) {
+            Ok(mut copy) => {
+                io::copy(&mut source, &mut copy)?;
+                copy.sync_all()?;
+                return Ok(aside);
+            }
+            Err(error) if error.kind() == io::ErrorKind::AlreadyExists => {}
+            Err(error) => return Err(error),
+        }
+    }
+    unreachable!("some name is free")
+}
+
 impl ReplayWriter {
     /// The file written.
     pub fn path(&self) -> &Path {
@@ -215,7 +331,9 @@ impl ReplayWriter {
     }
 
     /// Opens `path` for appending, creating it if needed. What it already holds is loaded
-    /// and returned; a corrupt tail is cut off first (and reported in the returned value).
+    /// and returned; damage between good records stays where it is (and is reported); a
+    /// tail after the last good record is cut off first, copied aside first unless it is
+    /// one record a write cut short (both reported in the returned value).
     ///
     /// # Errors
     /// [`StoreError`] for I/O failures or a file that is not a replay.
@@ -240,8 +358,16 @@ impl ReplayWriter {
             .write(true)
             .open(path)
             .map_err(io_error)?;
+        for damage in &loaded.damaged {
+            tracing::warn!(path = %path.display(), "replay: {damage}; the records around it are kept");
+        }
         if loaded.corrupt_tail_bytes > 0 {
-            tracing::warn!(path = %path.display(), bytes = loaded.corrupt_tail_bytes, "replay had a torn tail (a write cut short); cutting it off");
+            if loaded.torn_tail {
+                tracing::warn!(path = %path.display(), bytes = loaded.corrupt_tail_bytes, "replay had a torn tail (a write cut short); cutting it off");
+            } else {
+                let aside = set_aside(path, loaded.valid_bytes).map_err(io_error)?;
+                tracing::warn!(path = %path.display(), bytes = loaded.corrupt_tail_bytes, copy = %aside.display(), "replay ended in damaged bytes; copied them aside before cutting them off");
+            }
         }
         file.set_len(loaded.valid_bytes).map_err(io_error)?;
         std::io::Seek::seek(&mut &file, io::SeekFrom::Start(8)).map_err(io_error)?;

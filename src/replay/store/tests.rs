@@ -84,9 +84,9 @@ fn an_interrupt_stored_as_text_by_a_first_release_still_loads() {
     );
 }
 
-#[test]
-fn a_torn_or_corrupted_tail_is_cut_and_never_read_as_data() {
-    let path = dir("torn").join("replay.bin");
+/// Ten transitions on disk, and the length of one record.
+fn ten(name: &str) -> (PathBuf, Vec<u8>, usize) {
+    let path = dir(name).join("replay.bin");
     {
         let (mut writer, _) = ReplayWriter::open(&path).unwrap();
         for i in 0..10 {
@@ -94,28 +94,105 @@ fn a_torn_or_corrupted_tail_is_cut_and_never_read_as_data() {
         }
     }
     let full = std::fs::read(&path).unwrap();
+    let record_len = (full.len() - 12) / 10;
+    (path, full, record_len)
+}
+
+#[test]
+fn a_tail_torn_mid_record_is_cut_and_every_record_before_it_reads_back_bit_identical() {
+    let (path, full, _) = ten("torn");
     // A write cut short in the middle of the last record.
     std::fs::write(&path, &full[..full.len() - 40]).unwrap();
     let loaded = load(&path).unwrap();
-    assert_eq!(loaded.transitions.len(), 9);
-    assert!(loaded.corrupt_tail_bytes > 0);
-    // A flipped byte inside record 5: records from there on are not trusted.
-    let mut flipped = full.clone();
-    let record_len = (full.len() - 12) / 10;
-    flipped[12 + 5 * record_len + 30] ^= 0x40;
-    std::fs::write(&path, &flipped).unwrap();
-    let (mut writer, loaded) = ReplayWriter::open(&path).unwrap();
-    assert_eq!(loaded.transitions.len(), 5);
+    assert_eq!(
+        loaded.transitions,
+        (0..9).map(transition).collect::<Vec<_>>()
+    );
+    assert!(loaded.corrupt_tail_bytes > 0 && loaded.torn_tail);
+    assert!(loaded.damaged.is_empty());
+    let (mut writer, _) = ReplayWriter::open(&path).unwrap();
     writer.append(&transition(99)).unwrap();
     drop(writer);
     let reloaded = load(&path).unwrap();
-    assert_eq!(
-        reloaded.transitions.len(),
-        6,
-        "the cut tail is gone and the new record follows the good ones"
-    );
-    assert_eq!(reloaded.transitions[5], transition(99));
+    assert_eq!(reloaded.transitions.len(), 10);
+    assert_eq!(reloaded.transitions[9], transition(99));
     assert_eq!(reloaded.corrupt_tail_bytes, 0);
+    let asides = std::fs::read_dir(path.parent().unwrap())
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .contains("damaged")
+        })
+        .count();
+    assert_eq!(
+        asides, 0,
+        "a torn record is not damage: nothing is set aside"
+    );
+}
+
+#[test]
+fn a_flipped_byte_costs_only_its_own_record_and_the_damage_is_kept_and_reported() {
+    for (name, record) in [("flip-middle", 5), ("flip-first", 0)] {
+        let (path, full, record_len) = ten(name);
+        let mut flipped = full.clone();
+        let at = 12 + record * record_len + 30;
+        flipped[at] ^= 0x40;
+        std::fs::write(&path, &flipped).unwrap();
+        let loaded = load(&path).unwrap();
+        let survivors: Vec<Transition> = (0..10)
+            .filter(|&i| i != record as u32)
+            .map(transition)
+            .collect();
+        assert_eq!(loaded.transitions, survivors, "{name}");
+        assert_eq!(
+            loaded.damaged,
+            vec![Damage {
+                offset: (12 + record * record_len) as u64,
+                bytes: record_len as u64,
+                records: 1
+            }],
+            "{name}"
+        );
+        assert_eq!(loaded.corrupt_tail_bytes, 0);
+        // The next collection appends after everything; the damaged record stays on disk.
+        let (mut writer, _) = ReplayWriter::open(&path).unwrap();
+        writer.append(&transition(99)).unwrap();
+        drop(writer);
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(
+            bytes[12..full.len()],
+            flipped[12..],
+            "{name}: nothing was cut"
+        );
+        let reloaded = load(&path).unwrap();
+        assert_eq!(reloaded.transitions.len(), 10, "{name}");
+        assert_eq!(reloaded.damaged.len(), 1, "{name}");
+    }
+}
+
+#[test]
+fn damaged_bytes_at_the_end_are_copied_aside_before_they_are_cut() {
+    let (path, full, record_len) = ten("damaged-tail");
+    let mut flipped = full.clone();
+    let last = 12 + 9 * record_len;
+    flipped[last + 30] ^= 0x40;
+    std::fs::write(&path, &flipped).unwrap();
+    let (_writer, loaded) = ReplayWriter::open(&path).unwrap();
+    assert_eq!(loaded.transitions.len(), 9);
+    assert!(
+        !loaded.torn_tail,
+        "a whole record that fails its checksum is damage"
+    );
+    let aside: Vec<PathBuf> = std::fs::read_dir(path.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().contains("replay.bin.damaged-"))
+        .collect();
+    assert_eq!(aside.len(), 1, "{aside:?}");
+    assert_eq!(std::fs::read(&aside[0]).unwrap(), flipped[last..]);
 }
 
 #[test]
