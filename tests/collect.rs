@@ -239,6 +239,8 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
             "100",
         ])
         .env("FALCON_LOG", "warn")
+        // A SITL over UDP is a real link to the daemon: it would wait for a pilot.
+        .env("FALCON_FLIGHT_ENGAGE", "auto")
         .spawn()
         .unwrap();
     // Wait for data on disk (an event, not a guess), then pull the plug.

@@ -45,6 +45,7 @@ pub(super) fn run_collect(
             "--speed paces the built-in SITL; a real vehicle ({address}) flies in real time"
         )));
     }
+    let engage = settings.engage(&address);
     let config = super::link_config(address, Some(data_dir.clone()), settings)?;
     let mut built_in = super::vehicle::BuiltIn {
         speed: args.speed,
@@ -64,6 +65,7 @@ pub(super) fn run_collect(
     let options = FlightOptions {
         duration_s: args.duration,
         settings: settings.clone(),
+        engage,
         seed: args.seed,
         ..FlightOptions::default()
     };

@@ -175,6 +175,7 @@ pub(super) fn run_daemon(
     let options = FlightOptions {
         duration_s: f64::INFINITY,
         settings: settings.clone(),
+        engage: settings.engage(&address),
         seed: plan.seed,
         fill_s: Some(plan.fill),
         realtime_after_fill: address == Address::Sim && plan.speed.is_none(),

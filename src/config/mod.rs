@@ -20,7 +20,7 @@ use crate::model::ModelKind;
 use crate::safety::Limits;
 
 /// The file's sections, as `FALCON_<SECTION>_<KEY>` names them.
-const SECTIONS: [&str; 5] = ["link", "chirp", "schedule", "envelope", "run"];
+const SECTIONS: [&str; 6] = ["link", "chirp", "schedule", "envelope", "run", "flight"];
 
 /// Variables that are the process's, not configuration keys.
 const NOT_KEYS: [&str; 3] = ["FALCON_LOG", "FALCON_CONFIG", "FALCON_BIN"];
@@ -37,6 +37,39 @@ pub struct Config {
     pub schedule: ScheduleSection,
     pub envelope: EnvelopeSection,
     pub run: RunSection,
+    pub flight: FlightSection,
+}
+
+/// Who hands the vehicle to the daemon.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engage {
+    /// The daemon takes off and takes the vehicle itself: the built-in SITL's default, so
+    /// the main job runs unattended.
+    Auto,
+    /// The pilot (Offboard/GUIDED on the transmitter) or the ground station (`FC_ENGAGE`)
+    /// hands it over; the daemon never arms or takes off. Any real link's default.
+    Pilot,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct FlightSection {
+    /// Left out: "auto" for the built-in SITL, "pilot" for any real link.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub engage: Option<Engage>,
+    /// A roll, pitch or yaw stick this far from where it was at hand-over [µs] gives the
+    /// vehicle back to the pilot.
+    pub rc_deadband_us: f64,
+}
+
+impl Default for FlightSection {
+    fn default() -> Self {
+        Self {
+            engage: None,
+            rc_deadband_us: 100.0,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -108,6 +141,7 @@ impl Default for Config {
             schedule: ScheduleSection::default(),
             envelope: EnvelopeSection::default(),
             run: RunSection::default(),
+            flight: FlightSection::default(),
         }
     }
 }
@@ -368,6 +402,18 @@ impl Config {
             recover_after_s: e.recover_after_s,
             hysteresis: e.hysteresis,
         }
+    }
+
+    /// Who engages the daemon on `address`: the configured choice, else "auto" for the
+    /// built-in SITL and "pilot" for anything real.
+    pub fn engage(&self, address: &crate::link::Address) -> Engage {
+        self.flight
+            .engage
+            .unwrap_or(if *address == crate::link::Address::Sim {
+                Engage::Auto
+            } else {
+                Engage::Pilot
+            })
     }
 
     /// The signing key, read from `link.signing_key_file` (none when it is empty).

@@ -89,9 +89,15 @@ pub struct Hold {
 }
 
 impl Hold {
+    /// The rates and thrust a velocity hold at zero would give from `state`: what the
+    /// supervisor vets in the position hold's place.
+    pub fn command(&self, state: &EulerState) -> RateCommand {
+        hold_velocity(&self.gains, state, &Vector3::zeros(), self.yaw_rad)
+    }
+
     pub fn demand(&self, state: &EulerState) -> Demand {
         Demand::HoldOrigin {
-            vetted: hold_velocity(&self.gains, state, &Vector3::zeros(), self.yaw_rad),
+            vetted: self.command(state),
         }
     }
 }

@@ -1,87 +1,30 @@
-//! The flight loop around [`Flight`]: the session's pump, the recorder, the ground
-//! station, and the mode changes each decision needs.
+//! The flight loop: the session's pump, the recorder, the ground station, and the mode
+//! changes each decision needs. It stands by until the vehicle is handed over (at once
+//! with `engage = "auto"`), flies [`Flight`] while the daemon has the vehicle, and stands
+//! by again when the pilot takes it back.
 
 use std::time::Duration;
 
 use mavlink::dialects::common::MavSeverity;
 use tokio_util::sync::CancellationToken;
 
-use super::ground::named_value;
-use super::machine::{Decision, Flight};
-use crate::autopilot::session::{Report, Session, SessionError};
-use crate::config::Config;
+use super::ground::{OwnParams, named_value};
+use super::machine::{Decision, Flight, standby_hold};
+use super::options::{FlightError, FlightOptions, FlightSummary, Gauge};
+use crate::autopilot::Mode;
+use crate::autopilot::session::{Report, Session};
+use crate::config::Engage;
 use crate::controller::schedule::Phase;
 use crate::replay::Source;
-use crate::replay::recorder::{Recorded, Recorder};
-use crate::replay::store::StoreError;
+use crate::replay::recorder::Recorder;
 use crate::safety::supervisor::Interrupt;
 
-/// What a flight does.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FlightOptions {
-    /// Vehicle seconds of flight after takeoff. Default 100 (the paper's collection).
-    pub duration_s: f64,
-    /// The chirp, the schedule and the envelope (which a ground station may retune), and
-    /// the ground stations allowed to (`link.ground_system_ids`).
-    pub settings: Config,
-    /// Seeds the trims.
-    pub seed: u64,
-    /// Takeoff height when starting on the ground [m]. Default 5.
-    pub takeoff_m: f64,
-    /// Seconds that fill the replay before training (`run`): announced to the ground
-    /// station when reached.
-    pub fill_s: Option<f64>,
-    /// With a lockstep SITL: fly at real time once filled (training shares the CPU).
-    pub realtime_after_fill: bool,
-}
-
-impl Default for FlightOptions {
-    fn default() -> Self {
-        Self {
-            duration_s: 100.0,
-            settings: Config::default(),
-            seed: 0,
-            takeoff_m: 5.0,
-            fill_s: None,
-            realtime_after_fill: false,
-        }
-    }
-}
-
-/// A figure shown in the ground station's graphs once a second as NAMED_VALUE_FLOAT
-/// (name at most 10 characters; NaN is not sent).
-#[derive(Debug, Clone)]
-pub struct Gauge {
-    pub name: &'static str,
-    pub value: tokio::sync::watch::Receiver<f64>,
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum FlightError {
-    #[error(transparent)]
-    Session(#[from] SessionError),
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    #[error(
-        "no telemetry from the vehicle after it took off; check that it streams attitude and position"
-    )]
-    NoTelemetry,
-}
-
-/// What a flight did.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
-pub struct FlightSummary {
-    #[serde(flatten)]
-    pub recorded: Recorded,
-    pub chirps: u32,
-    pub interrupts: Vec<Interrupt>,
-    pub vehicle_time_s: f64,
-    pub replay: std::path::PathBuf,
-}
-
-/// Flies for `options.duration_s` of vehicle time (or until `stop` is cancelled), recording every grid
-/// sample with `recorder`: takes off if the vehicle is on the ground, takes it into
-/// offboard, and hands it back at the end.
+/// Flies for `options.duration_s` of vehicle time from the first hand-over (or until
+/// `stop` is cancelled), recording every grid sample with `recorder`. With
+/// `engage = "auto"` it takes off if the vehicle is on the ground and takes the vehicle
+/// itself; with `"pilot"` it never arms or takes off, streams a hold while the vehicle is
+/// ready to be taken, and flies once the pilot switches to Offboard/GUIDED or the ground
+/// station sets `FC_ENGAGE`. At the end the vehicle is handed back.
 ///
 /// # Errors
 /// [`FlightError`] if the vehicle cannot be flown or the replay cannot be written. Once
@@ -97,96 +40,338 @@ pub async fn fly(
     session.identify(Duration::from_secs(10)).await?;
     session.configure_streams().await?;
     session.run_for(0.5).await?;
-    if session
+    let on_ground = session
         .latest()
-        .is_none_or(|s| -s.state.position_ned_m.z < options.settings.envelope.min_height_m)
-    {
+        .is_none_or(|s| -s.state.position_ned_m.z < options.settings.envelope.min_height_m);
+    if options.engage == Engage::Auto && on_ground {
         session.takeoff(options.takeoff_m).await?;
+    }
+    if options.engage == Engage::Pilot {
+        // Before anything streams: the pilot may switch to GUIDED at any moment.
+        session.check_rates_fly().await?;
     }
     session.keep_samples(true);
     session.take_samples();
-    let result = fly_engaged(session, recorder, options, gauges, stop).await;
-    if session.streaming() {
+    let mut flying = Flying {
+        params: OwnParams::new(&options.settings),
+        flight: None,
+        started_s: None,
+        interrupts: Vec::new(),
+        chirps: 0,
+        seen_outside_offboard: false,
+        quiet_until_s: f64::NEG_INFINITY,
+    };
+    let result = flying.fly(session, recorder, options, gauges, stop).await;
+    let flying_us = session
+        .status()
+        .and_then(|s| s.mode)
+        .is_some_and(Mode::follows_external_setpoints);
+    if session.streaming() && flying_us {
         // Whatever happened, the autopilot gets the vehicle back before we return.
         if let Err(error) = session.hand_back().await {
             tracing::error!(%error, "could not hand the vehicle back at the end of the flight");
         }
     }
+    // A standby hold while the pilot flies just stops: the pilot's mode is the pilot's.
+    session.stop_stream();
     recorder.flush()?;
     result
 }
 
-async fn fly_engaged(
-    session: &mut Session,
-    recorder: &mut Recorder,
-    options: &FlightOptions,
-    gauges: &[Gauge],
-    stop: &CancellationToken,
-) -> Result<FlightSummary, FlightError> {
-    let first = *session.latest().ok_or(FlightError::NoTelemetry)?;
-    let mut flight = Flight::new(
-        &options.settings,
-        options.seed,
-        &first,
-        session.vehicle_time_s(),
-    );
-    session.stream(flight.hold_origin());
-    session.enter_offboard().await?;
-    let start = session.vehicle_time_s();
-    flight.resume(start);
-    let mut next_report_s = start;
-    let mut filled = false;
-    tracing::info!(duration_s = options.duration_s, "flight started");
-    session.announce(MavSeverity::MAV_SEVERITY_INFO, "collection started")?;
-    let mut pace: Option<(f64, std::time::Instant)> = None;
-    while session.vehicle_time_s() - start < options.duration_s {
-        if stop.is_cancelled() {
-            tracing::info!("stop requested: handing the vehicle back");
-            break;
+/// The loop's state across hand-overs.
+#[derive(Debug)]
+struct Flying {
+    params: OwnParams,
+    /// While the daemon has (or has just handed back) the vehicle.
+    flight: Option<Flight>,
+    /// Vehicle time of the first hand-over.
+    started_s: Option<f64>,
+    interrupts: Vec<Interrupt>,
+    chirps: u32,
+    /// Seen outside offboard while standing by: only a switch *into* it is a hand-over,
+    /// so a vehicle left in GUIDED by a run that crashed is not taken again on restart.
+    seen_outside_offboard: bool,
+    /// After a take-over nothing streams until then (vehicle time): the pilot has the
+    /// vehicle, and the standby hold that makes a new hand-over possible waits out the
+    /// supervisor's recovery time.
+    quiet_until_s: f64,
+}
+
+impl Flying {
+    async fn fly(
+        &mut self,
+        session: &mut Session,
+        recorder: &mut Recorder,
+        options: &FlightOptions,
+        gauges: &[Gauge],
+        stop: &CancellationToken,
+    ) -> Result<FlightSummary, FlightError> {
+        let offboard = session
+            .status()
+            .map_or(Mode::Offboard, |s| s.flavour.offboard_mode());
+        // The duration runs from the first hand-over; a run that is never handed the
+        // vehicle ends after waiting that long.
+        let waiting_since = session.vehicle_time_s();
+        let mut next_report_s = waiting_since;
+        let mut filled = false;
+        let mut pace: Option<(f64, std::time::Instant)> = None;
+        if options.engage == Engage::Pilot {
+            tracing::info!("waiting for the pilot: switch to {offboard} (or set FC_ENGAGE to 1)");
+            session.announce(
+                MavSeverity::MAV_SEVERITY_NOTICE,
+                &format!("ready: switch to {offboard} to engage"),
+            )?;
         }
-        let elapsed = session.vehicle_time_s() - start;
-        let past_fill = options.fill_s.is_some_and(|fill| elapsed >= fill);
-        if options.realtime_after_fill && past_fill {
-            // Lockstep SITL only (never a real vehicle): hold vehicle time to wall time.
-            let (vehicle0, wall0) = *pace.get_or_insert((elapsed, std::time::Instant::now()));
-            let due = wall0 + Duration::from_secs_f64(elapsed - vehicle0);
-            tokio::time::sleep_until(due.into()).await;
+        loop {
+            let now = session.vehicle_time_s();
+            if now - self.started_s.unwrap_or(waiting_since) >= options.duration_s {
+                break;
+            }
+            let elapsed = self.started_s.map_or(0.0, |start| now - start);
+            if stop.is_cancelled() {
+                tracing::info!("stop requested: handing the vehicle back");
+                break;
+            }
+            let past_fill = options.fill_s.is_some_and(|fill| elapsed >= fill);
+            if options.realtime_after_fill && past_fill {
+                // Lockstep SITL only (never a real vehicle): hold vehicle time to wall time.
+                let (vehicle0, wall0) = *pace.get_or_insert((elapsed, std::time::Instant::now()));
+                let due = wall0 + Duration::from_secs_f64(elapsed - vehicle0);
+                tokio::time::sleep_until(due.into()).await;
+            }
+            session.pump().await?;
+            let released_by_ground = self.answer_ground(session)?;
+            if past_fill && !filled {
+                filled = true;
+                tracing::info!("replay filled; training while flying on");
+                session.announce(MavSeverity::MAV_SEVERITY_INFO, "replay filled, training")?;
+            }
+            let now = session.vehicle_time_s();
+            if now >= next_report_s {
+                next_report_s = now + 1.0;
+                self.report_gauges(session, gauges, now)?;
+            }
+            let source = match &self.flight {
+                Some(flight) => flight.source(),
+                None if options.engage == Engage::Pilot => Source::Pilot,
+                None => Source::Autopilot,
+            };
+            for sample in session.take_samples() {
+                recorder.record(sample, source)?;
+            }
+            let Some(latest) = session.latest().copied() else {
+                continue;
+            };
+            if self.flight.is_none() {
+                self.stand_by(session, options, offboard, &latest).await?;
+                continue;
+            }
+            let status = session.status().copied();
+            let flight = self.flight.as_mut().expect("flying");
+            let taken = if released_by_ground {
+                Some(flight.release_to_ground(now))
+            } else {
+                flight.taken_over(
+                    now,
+                    status.and_then(|s| s.mode),
+                    offboard,
+                    session.rc_sticks(),
+                )
+            };
+            if let Some(interrupt) = taken {
+                self.let_go(session, recorder, &interrupt, released_by_ground)
+                    .await?;
+                continue;
+            }
+            let before = flight.phase();
+            let decision = flight.step(now, &latest, session.link_alive());
+            log_phase_change(before, flight.phase());
+            carry_out(session, recorder, flight, decision).await?;
+            self.params.set_engaged(flight.engaged());
         }
-        session.pump().await?;
-        answer_ground(session, &mut flight)?;
-        if past_fill && !filled {
-            filled = true;
-            tracing::info!("replay filled; training while flying on");
-            session.announce(MavSeverity::MAV_SEVERITY_INFO, "replay filled, training")?;
+        if let Some(flight) = self.flight.take() {
+            session.hand_back().await?;
+            self.keep(flight);
+        }
+        for sample in session.take_samples() {
+            recorder.record(sample, Source::Autopilot)?;
+        }
+        Ok(FlightSummary {
+            recorded: recorder.recorded(),
+            chirps: self.chirps,
+            interrupts: std::mem::take(&mut self.interrupts),
+            vehicle_time_s: self
+                .started_s
+                .map_or(0.0, |start| session.vehicle_time_s() - start),
+            replay: recorder.writer().path().to_owned(),
+        })
+    }
+
+    /// Not flying: stream a hold while the vehicle could be taken, and take it when it is
+    /// handed over.
+    async fn stand_by(
+        &mut self,
+        session: &mut Session,
+        options: &FlightOptions,
+        offboard: Mode,
+        latest: &crate::telemetry::Sample,
+    ) -> Result<(), FlightError> {
+        let now = session.vehicle_time_s();
+        let status = session.status().copied();
+        let armed = status.is_some_and(|s| s.armed);
+        let limits = self.params.settings().limits();
+        let hold = (armed && now >= self.quiet_until_s)
+            .then(|| standby_hold(limits, latest, now, session.link_alive()))
+            .flatten();
+        match hold {
+            Some(hold) => session.stream(hold),
+            None => session.stop_stream(),
+        }
+        let in_offboard = status.and_then(|s| s.mode) == Some(offboard);
+        self.seen_outside_offboard |= !in_offboard;
+        let by_pilot = in_offboard && self.seen_outside_offboard;
+        let handed = match options.engage {
+            Engage::Auto => hold.is_some(),
+            Engage::Pilot => hold.is_some() && (by_pilot || self.params.engage_requested()),
+        };
+        if !handed {
+            return Ok(());
+        }
+        if !by_pilot {
+            // The daemon was asked (auto, or the ground station): it switches itself.
+            if let Err(error) = session.enter_offboard().await {
+                if options.engage == Engage::Auto {
+                    return Err(error.into());
+                }
+                tracing::warn!(%error, "could not take the vehicle");
+                session.announce(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("not engaged: {error}"),
+                )?;
+                self.params.withdraw_engage();
+                session.stop_stream();
+                return Ok(());
+            }
         }
         let now = session.vehicle_time_s();
-        if now >= next_report_s {
-            next_report_s = now + 1.0;
-            report_gauges(session, &flight, gauges, now)?;
-        }
-        let source = flight.source();
-        for sample in session.take_samples() {
-            recorder.record(sample, source)?;
-        }
-        let Some(latest) = session.latest().copied() else {
-            continue;
-        };
-        let before = flight.phase();
-        let decision = flight.step(now, &latest, session.link_alive());
-        log_phase_change(before, flight.phase());
-        carry_out(session, recorder, &mut flight, decision).await?;
+        let here = *session.latest().unwrap_or(latest);
+        let mut flight = Flight::new(
+            self.params.settings(),
+            options.seed,
+            &here,
+            session.rc_sticks(),
+            now,
+        );
+        session.stream(flight.hold_origin());
+        flight.resume(now);
+        self.started_s.get_or_insert(now);
+        self.params.set_engaged(true);
+        tracing::info!(by_pilot, "engaged: flying the excitation");
+        session.announce(MavSeverity::MAV_SEVERITY_INFO, "collection started")?;
+        self.flight = Some(flight);
+        Ok(())
     }
-    session.hand_back().await?;
-    for sample in session.take_samples() {
-        recorder.record(sample, Source::Autopilot)?;
+
+    /// The pilot or the ground station took the vehicle: stop streaming at once (to Position
+    /// first when a stick moved or the ground station asked, so the vehicle is not left
+    /// in offboard), count it, and stand by for a new hand-over.
+    async fn let_go(
+        &mut self,
+        session: &mut Session,
+        recorder: &mut Recorder,
+        interrupt: &Interrupt,
+        by_ground: bool,
+    ) -> Result<(), FlightError> {
+        let cause = &interrupt.cause;
+        tracing::warn!(%cause, "the vehicle was taken back; standing by");
+        recorder.interrupt(interrupt)?;
+        let still_ours = session
+            .status()
+            .and_then(|s| s.mode)
+            .is_some_and(|m| m.follows_external_setpoints());
+        if still_ours {
+            let mode = if by_ground {
+                Mode::Hold
+            } else {
+                Mode::Position
+            };
+            if let Err(error) = session.set_mode(mode).await {
+                tracing::error!(%error, "could not switch to {mode} after the take-over");
+            }
+        }
+        session.stop_stream();
+        session.announce(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("released: {cause}"),
+        )?;
+        self.params.withdraw_engage();
+        self.params.set_engaged(false);
+        if let Some(flight) = self.flight.take() {
+            self.keep(flight);
+        }
+        self.seen_outside_offboard = false;
+        self.quiet_until_s =
+            session.vehicle_time_s() + self.params.settings().envelope.recover_after_s;
+        Ok(())
     }
-    Ok(FlightSummary {
-        recorded: recorder.recorded(),
-        chirps: flight.chirps_started(),
-        interrupts: flight.interrupts().to_vec(),
-        vehicle_time_s: session.vehicle_time_s() - start,
-        replay: recorder.writer().path().to_owned(),
-    })
+
+    /// What a finished flight counted.
+    fn keep(&mut self, flight: Flight) {
+        self.interrupts.extend_from_slice(flight.interrupts());
+        self.chirps += flight.chirps_started();
+    }
+
+    /// Answers the ground station's parameter requests that arrived with the last pump;
+    /// true when it set FC_ENGAGE to 0 while the daemon flies.
+    fn answer_ground(&mut self, session: &mut Session) -> Result<bool, FlightError> {
+        let mut released = false;
+        for (system, _, request) in session.take_ground_requests() {
+            let answer = self.params.answer_from(system, &request);
+            for reply in answer.replies {
+                session.report(Report::ParamValue(reply))?;
+            }
+            if let Some(why) = &answer.refused {
+                tracing::warn!("ground station: {why}");
+                session.announce(MavSeverity::MAV_SEVERITY_WARNING, why)?;
+            }
+            if answer.changed {
+                tracing::info!("ground station changed a parameter; the chirp and envelope follow");
+                if let Some(flight) = &mut self.flight {
+                    flight.retune(self.params.settings());
+                }
+            }
+            released |= answer.engage == Some(false) && self.flight.is_some();
+        }
+        Ok(released)
+    }
+
+    /// The interrupt count and every gauge, as NAMED_VALUE_FLOAT.
+    fn report_gauges(
+        &self,
+        session: &mut Session,
+        gauges: &[Gauge],
+        now_s: f64,
+    ) -> Result<(), FlightError> {
+        let time_boot_ms = (now_s * 1e3) as u32;
+        let counted =
+            self.interrupts.len() + self.flight.as_ref().map_or(0, |f| f.interrupts().len());
+        session.report(Report::NamedValue(named_value(
+            time_boot_ms,
+            "interrupts",
+            counted as f64,
+        )))?;
+        for gauge in gauges {
+            let value = *gauge.value.borrow();
+            if value.is_finite() {
+                session.report(Report::NamedValue(named_value(
+                    time_boot_ms,
+                    gauge.name,
+                    value,
+                )))?;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Does what the state machine decided.
@@ -220,51 +405,6 @@ async fn carry_out(
             recorder.cut();
         }
         Decision::Idle => {}
-    }
-    Ok(())
-}
-
-/// Answers the ground station's parameter requests that arrived with the last pump.
-fn answer_ground(session: &mut Session, flight: &mut Flight) -> Result<(), FlightError> {
-    for (system, _, request) in session.take_ground_requests() {
-        let answer = flight.answer(system, &request);
-        for reply in answer.replies {
-            session.report(Report::ParamValue(reply))?;
-        }
-        if let Some(why) = &answer.refused {
-            tracing::warn!("ground station: {why}");
-            session.announce(MavSeverity::MAV_SEVERITY_WARNING, why)?;
-        }
-        if answer.changed {
-            tracing::info!("ground station changed a parameter; the chirp and envelope follow");
-        }
-    }
-    Ok(())
-}
-
-/// The interrupt count and every gauge, as NAMED_VALUE_FLOAT.
-fn report_gauges(
-    session: &mut Session,
-    flight: &Flight,
-    gauges: &[Gauge],
-    now_s: f64,
-) -> Result<(), FlightError> {
-    let time_boot_ms = (now_s * 1e3) as u32;
-    let interrupts = flight.interrupts().len() as f64;
-    session.report(Report::NamedValue(named_value(
-        time_boot_ms,
-        "interrupts",
-        interrupts,
-    )))?;
-    for gauge in gauges {
-        let value = *gauge.value.borrow();
-        if value.is_finite() {
-            session.report(Report::NamedValue(named_value(
-                time_boot_ms,
-                gauge.name,
-                value,
-            )))?;
-        }
     }
     Ok(())
 }

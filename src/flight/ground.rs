@@ -17,6 +17,11 @@ use crate::config::tunables::{self, Tunable};
 /// 1 while the supervisor lets the controller fly, 0 while the autopilot has the vehicle.
 /// Read-only, and not a tunable: it is the flight's state.
 const ENGAGED: &str = "FC_ENGAGED";
+/// The ground station's hand-over: set to 1 to hand the vehicle to the daemon (it enters
+/// Offboard/GUIDED itself once the vehicle is ready), to 0 to take it back.
+const ENGAGE: &str = "FC_ENGAGE";
+/// The parameters before the tunables.
+const OWN: usize = 2;
 
 /// The daemon's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,6 +29,8 @@ pub struct OwnParams {
     /// The settings in force, as the ground station has tuned them.
     settings: Config,
     engaged: bool,
+    /// The ground station's FC_ENGAGE.
+    engage: bool,
     /// PARAM_SETs refused because the sender is not a configured ground station.
     pub refused_senders: u64,
 }
@@ -37,31 +44,37 @@ pub struct Answer {
     pub refused: Option<String>,
     /// A value changed: the schedule and limits should be read again.
     pub changed: bool,
+    /// FC_ENGAGE was set: hand the vehicle over (`true`) or take it back.
+    pub engage: Option<bool>,
 }
 
-/// The parameters in index order: `FC_ENGAGED`, then the table's.
+/// The parameters in index order: `FC_ENGAGED`, `FC_ENGAGE`, then the table's.
 fn count() -> usize {
-    1 + tunables::params().count()
+    OWN + tunables::params().count()
 }
 
 fn tunable_at(index: usize) -> Option<&'static Tunable> {
-    index.checked_sub(1).and_then(|i| tunables::params().nth(i))
+    index
+        .checked_sub(OWN)
+        .and_then(|i| tunables::params().nth(i))
 }
 
 fn index_of(name: &str) -> Option<usize> {
-    if name == ENGAGED {
-        return Some(0);
+    match name {
+        ENGAGED => Some(0),
+        ENGAGE => Some(1),
+        _ => tunables::params()
+            .position(|t| t.param == Some(name))
+            .map(|i| i + OWN),
     }
-    tunables::params()
-        .position(|t| t.param == Some(name))
-        .map(|i| i + 1)
 }
 
 impl OwnParams {
     pub fn new(settings: &Config) -> Self {
         Self {
             settings: settings.clone(),
-            engaged: true,
+            engaged: false,
+            engage: false,
             refused_senders: 0,
         }
     }
@@ -75,12 +88,23 @@ impl OwnParams {
         self.engaged = engaged;
     }
 
+    /// Whether the ground station has handed the vehicle over (FC_ENGAGE = 1).
+    pub fn engage_requested(&self) -> bool {
+        self.engage
+    }
+
+    /// The hand-over is void (the pilot took the vehicle): FC_ENGAGE reads 0 again.
+    pub fn withdraw_engage(&mut self) {
+        self.engage = false;
+    }
+
     fn value_message(&self, index: usize) -> PARAM_VALUE_DATA {
         let (name, value) = match tunable_at(index) {
             Some(t) => (
                 t.param.expect("params() name one"),
                 t.get(&self.settings) as f32,
             ),
+            None if index == 1 => (ENGAGE, f32::from(u8::from(self.engage))),
             None => (ENGAGED, f32::from(u8::from(self.engaged))),
         };
         PARAM_VALUE_DATA {
@@ -90,6 +114,13 @@ impl OwnParams {
             param_id: name.into(),
             param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
         }
+    }
+
+    /// Answers `request` from `system`: anyone may read, only the configured ground
+    /// stations (`link.ground_system_ids`) may set.
+    pub fn answer_from(&mut self, system: u8, request: &MavMessage) -> Answer {
+        let allowed = self.settings.link.ground_system_ids.contains(&system);
+        self.answer(request, allowed.then_some(()).ok_or(system))
     }
 
     /// Answers a PARAM_REQUEST_LIST, PARAM_REQUEST_READ or PARAM_SET; `may_set` is
@@ -121,6 +152,7 @@ impl OwnParams {
                         Some(format!("{name}: system {system} may not set parameters"));
                 } else {
                     match tunable_at(index) {
+                        None if index == 1 => self.set_engage(set.param_value, &mut answer),
                         None => answer.refused = Some(format!("{name} is read-only")),
                         Some(tunable) => self.set(tunable, &name, set.param_value, &mut answer),
                     }
@@ -131,6 +163,15 @@ impl OwnParams {
             _ => {}
         }
         answer
+    }
+
+    fn set_engage(&mut self, value: f32, answer: &mut Answer) {
+        if value == 0.0 || value == 1.0 {
+            self.engage = value == 1.0;
+            answer.engage = Some(self.engage);
+        } else {
+            answer.refused = Some(format!("{ENGAGE} {value} refused: 0 or 1"));
+        }
     }
 
     /// Sets `tunable` to `value` if the table's range (and its relation to other keys)

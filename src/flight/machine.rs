@@ -3,17 +3,16 @@
 //! and says what to do. Ground-station requests retune the chirp and the envelope. Pure:
 //! nothing is sent from here.
 
-use mavlink::dialects::common::MavMessage;
 use nalgebra::Vector3;
 
-use super::ground::{Answer, OwnParams};
 use crate::config::Config;
 use crate::controller::schedule::Phase;
 use crate::controller::trim::TrimGains;
 use crate::controller::{Controller, Demand, Excitation, Hold};
+use crate::protocol::Mode;
 use crate::replay::Source;
-use crate::safety::supervisor::Interrupt;
-use crate::safety::{Approved, Supervisor, Verdict};
+use crate::safety::supervisor::{Cause, Interrupt};
+use crate::safety::{Approved, Limits, Supervisor, Verdict};
 use crate::telemetry::Sample;
 
 /// What to do this tick.
@@ -35,14 +34,21 @@ pub struct Flight {
     supervisor: Supervisor,
     controller: Controller,
     hold: Hold,
-    /// The settings in force, as the ground station has tuned them.
-    params: OwnParams,
+    /// The sticks when the vehicle was handed over (RC_CHANNELS 1 to 4 [µs]).
+    sticks: Option<[u16; 4]>,
+    rc_deadband_us: f64,
 }
 
 impl Flight {
     /// A flight with `settings` (trims drawn with `seed`) starting at vehicle time `now_s`
-    /// around `first`'s position and heading.
-    pub fn new(settings: &Config, seed: u64, first: &Sample, now_s: f64) -> Self {
+    /// around `first`'s position and heading, the transmitter's sticks where `sticks` says.
+    pub fn new(
+        settings: &Config,
+        seed: u64,
+        first: &Sample,
+        sticks: Option<[u16; 4]>,
+        now_s: f64,
+    ) -> Self {
         let hold = Hold {
             origin_ned_m: first.state.position_ned_m,
             yaw_rad: first.state.euler_rad.z,
@@ -56,7 +62,8 @@ impl Flight {
                 hold,
             )),
             hold,
-            params: OwnParams::new(settings),
+            sticks,
+            rc_deadband_us: settings.flight.rc_deadband_us,
         }
     }
 
@@ -99,14 +106,13 @@ impl Flight {
         if !self.engaged() {
             let calm = self.hold.demand(&sample.state);
             let verdict = self.check(now_s, sample, link_alive, calm);
-            self.params.set_engaged(self.engaged());
             return match verdict {
                 Verdict::Fly(_) => Decision::Engage(self.hold_origin()),
                 Verdict::HandBack(_) | Verdict::Wait => Decision::Idle,
             };
         }
         let demand = self.controller.demand(now_s, &sample.state);
-        let decision = match self.check(now_s, sample, link_alive, demand) {
+        match self.check(now_s, sample, link_alive, demand) {
             Verdict::Fly(approved) => Decision::Stream(match demand {
                 Demand::Rates(_) => approved,
                 Demand::HoldOrigin { .. } => self.hold_origin(),
@@ -118,9 +124,7 @@ impl Flight {
                     .clone(),
             ),
             Verdict::Wait => Decision::Idle,
-        };
-        self.params.set_engaged(self.engaged());
-        decision
+        }
     }
 
     fn check(&mut self, now_s: f64, sample: &Sample, link_alive: bool, demand: Demand) -> Verdict {
@@ -136,23 +140,77 @@ impl Flight {
         self.controller.restart(now_s);
     }
 
-    /// Answers a ground station's parameter request from `system`; a set that changes a
-    /// value retunes the chirp and the envelope at once.
-    pub fn answer(&mut self, system: u8, request: &MavMessage) -> Answer {
-        let allowed = self
-            .params
-            .settings()
-            .link
-            .ground_system_ids
-            .contains(&system);
-        let answer = self
-            .params
-            .answer(request, allowed.then_some(()).ok_or(system));
-        if answer.changed {
-            let settings = self.params.settings();
-            self.controller.retune(settings.chirp());
-            self.supervisor.set_limits(settings.limits());
-        }
-        answer
+    /// Takes up retuned `settings` (a ground station's PARAM_SET) from the next tick on.
+    pub fn retune(&mut self, settings: &Config) {
+        self.controller.retune(settings.chirp());
+        self.supervisor.set_limits(settings.limits());
+        self.rc_deadband_us = settings.flight.rc_deadband_us;
+    }
+
+    /// The ground station took the vehicle back (FC_ENGAGE set to 0): counted like a pilot.
+    pub fn release_to_ground(&mut self, now_s: f64) -> Interrupt {
+        self.supervisor.release(
+            now_s,
+            Cause::Pilot {
+                what: "the ground station set FC_ENGAGE to 0".to_owned(),
+            },
+        )
+    }
+
+    /// Whether the pilot (or a ground station, or a failsafe) has taken the vehicle: the
+    /// autopilot is in `mode` (`offboard` is the mode that flies us), which is neither
+    /// ours nor the hand-back's, or a roll, pitch or yaw stick moved past the deadband
+    /// from where it was at hand-over. The interrupt is counted; the authorisation is void.
+    pub fn taken_over(
+        &mut self,
+        now_s: f64,
+        mode: Option<Mode>,
+        offboard: Mode,
+        sticks: Option<[u16; 4]>,
+    ) -> Option<Interrupt> {
+        let expected = if self.engaged() {
+            mode.is_some_and(|m| {
+                m == offboard || m == Mode::GuidedNoGps && offboard == Mode::Guided
+            })
+        } else {
+            mode == Some(Mode::Hold)
+        };
+        let what = if expected {
+            let moved = match (self.sticks, sticks) {
+                (Some(then), Some(now)) => [0, 1, 3]
+                    .into_iter()
+                    .map(|i| (f64::from(now[i]) - f64::from(then[i])).abs())
+                    .fold(0.0, f64::max),
+                _ => 0.0,
+            };
+            (moved > self.rc_deadband_us).then(|| format!("stick moved {moved:.0} us"))
+        } else {
+            Some(format!(
+                "mode switched to {}",
+                mode.map_or("unknown", Mode::name)
+            ))
+        }?;
+        Some(self.supervisor.release(now_s, Cause::Pilot { what }))
+    }
+}
+
+/// While the daemon waits to be handed the vehicle: the hold to stream so that the pilot
+/// may switch to Offboard, if the vehicle is ready to be taken (armed, inside the envelope
+/// at `limits`, above the minimum height), else `None`.
+pub fn standby_hold(
+    limits: Limits,
+    sample: &Sample,
+    now_s: f64,
+    link_alive: bool,
+) -> Option<Approved> {
+    let hold = Hold {
+        origin_ned_m: sample.state.position_ned_m,
+        yaw_rad: sample.state.euler_rad.z,
+        gains: TrimGains::default(),
+    };
+    let mut probe = Supervisor::new(limits, hold.origin_ned_m);
+    match probe.check(now_s, Some(sample), link_alive, hold.command(&sample.state)) {
+        Verdict::Fly(_) => Some(probe.hold_origin(hold.yaw_rad)),
+        Verdict::HandBack(_) | Verdict::Wait => None,
     }
 }

@@ -11,7 +11,9 @@
 mod fly;
 pub mod ground;
 pub mod machine;
+mod options;
 pub mod report;
 
-pub use fly::{FlightError, FlightOptions, FlightSummary, Gauge, fly};
+pub use fly::fly;
 pub use machine::{Decision, Flight};
+pub use options::{FlightError, FlightOptions, FlightSummary, Gauge};

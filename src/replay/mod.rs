@@ -33,6 +33,8 @@ pub enum Source {
     Policy,
     /// The autopilot's own controller (between chirps, after a fallback).
     Autopilot,
+    /// The pilot, before handing the vehicle to the daemon (training data too).
+    Pilot,
 }
 
 impl Source {
@@ -42,6 +44,7 @@ impl Source {
             Self::Chirp => "chirp",
             Self::Policy => "policy",
             Self::Autopilot => "autopilot",
+            Self::Pilot => "pilot",
         }
     }
 
@@ -50,6 +53,7 @@ impl Source {
             Self::Chirp => 0,
             Self::Policy => 1,
             Self::Autopilot => 2,
+            Self::Pilot => 3,
         }
     }
 
@@ -58,6 +62,7 @@ impl Source {
             0 => Some(Self::Chirp),
             1 => Some(Self::Policy),
             2 => Some(Self::Autopilot),
+            3 => Some(Self::Pilot),
             _ => None,
         }
     }

@@ -77,6 +77,11 @@ pub enum Cause {
     Command {
         refusal: String,
     },
+    /// The pilot (or the ground station) took the vehicle: a mode the daemon did not ask
+    /// for, or a stick moved past the deadband.
+    Pilot {
+        what: String,
+    },
     /// An interrupt a first release recorded with its cause as text only.
     Described {
         text: String,
@@ -94,6 +99,7 @@ impl std::fmt::Display for Cause {
             Self::StaleTelemetry { age_s } => write!(f, "telemetry {age_s:.2} s old"),
             Self::LinkLost => write!(f, "autopilot heartbeat lost"),
             Self::Command { refusal } => write!(f, "command refused: {refusal}"),
+            Self::Pilot { what } => write!(f, "pilot took over: {what}"),
             Self::Described { text } => f.write_str(text),
         }
     }
@@ -147,6 +153,19 @@ impl Supervisor {
     /// New limits (a ground station retuned the envelope); the next check uses them.
     pub fn set_limits(&mut self, limits: Limits) {
         self.limits = limits;
+    }
+
+    /// Lets go at `now_s` for `cause` that the supervisor did not see (the pilot took the
+    /// vehicle): counted as an interrupt like its own.
+    pub fn release(&mut self, now_s: f64, cause: Cause) -> Interrupt {
+        let interrupt = Interrupt {
+            time_s: now_s,
+            cause,
+        };
+        self.engaged = false;
+        self.calm_since_s = None;
+        self.interrupts.push(interrupt.clone());
+        interrupt
     }
 
     pub fn interrupts(&self) -> &[Interrupt] {

@@ -78,6 +78,9 @@ impl Session {
                     p.param_value,
                 );
             }
+            MavMessage::RC_CHANNELS(rc) => {
+                self.rc_sticks = Some([rc.chan1_raw, rc.chan2_raw, rc.chan3_raw, rc.chan4_raw]);
+            }
             MavMessage::STATUSTEXT(t) => {
                 let text = t
                     .text

@@ -113,6 +113,8 @@ pub struct Session {
     turnarounds: Vec<Duration>,
     /// A ground station's parameter requests to us, waiting for the app.
     ground_requests: Vec<(u8, u8, MavMessage)>,
+    /// Roll, pitch, throttle, yaw of the newest RC_CHANNELS [µs], where the autopilot sends it.
+    rc_sticks: Option<[u16; 4]>,
     /// Counts pumps: what a watchdog reads to know the loop is turning.
     pumps: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
@@ -137,6 +139,7 @@ impl Session {
             turnarounds: Vec::new(),
             pumps: std::sync::Arc::default(),
             ground_requests: Vec::new(),
+            rc_sticks: None,
         }
     }
 
@@ -200,6 +203,12 @@ impl Session {
 
     pub fn reboots(&self) -> u64 {
         self.intake.reboots()
+    }
+
+    /// Roll, pitch, throttle and yaw of the transmitter as the autopilot last reported them
+    /// (RC_CHANNELS channels 1 to 4 [µs]); `None` before any report.
+    pub fn rc_sticks(&self) -> Option<[u16; 4]> {
+        self.rc_sticks
     }
 
     pub fn statustexts(&self) -> &[String] {

@@ -147,6 +147,21 @@ impl Session {
         }
     }
 
+    /// Whether body-rate setpoints fly as meant on this autopilot: ArduCopter reads
+    /// SET_ATTITUDE_TARGET thrust as a climb rate unless GUID_OPTIONS has bit 3.
+    ///
+    /// # Errors
+    /// [`SessionError::GuidedThrustIsClimbRate`], or the parameter read's error.
+    pub async fn check_rates_fly(&mut self) -> Result<(), SessionError> {
+        if self.status.is_some_and(|s| s.flavour == Flavour::Ardupilot) {
+            let options = self.read_param("GUID_OPTIONS").await? as u32;
+            if options & GUID_OPTIONS_THRUST_IS_THRUST == 0 {
+                return Err(SessionError::GuidedThrustIsClimbRate(options));
+            }
+        }
+        Ok(())
+    }
+
     /// Hands control to the companion: PX4 OFFBOARD once the stream has run for over a
     /// second; ArduCopter GUIDED once GUID_OPTIONS says thrust is thrust.
     ///
@@ -160,12 +175,7 @@ impl Session {
         if self.stream.is_none() {
             return Err(SessionError::NoStream(mode));
         }
-        if flavour == Flavour::Ardupilot {
-            let options = self.read_param("GUID_OPTIONS").await? as u32;
-            if options & GUID_OPTIONS_THRUST_IS_THRUST == 0 {
-                return Err(SessionError::GuidedThrustIsClimbRate(options));
-            }
-        }
+        self.check_rates_fly().await?;
         // PX4 answers TEMPORARILY_REJECTED while it has not yet seen the stream for long
         // enough (a busy link, a loaded companion computer): stream on and ask again.
         let mut attempts = 0;

@@ -14,6 +14,8 @@ use super::{
 use crate::autopilot::VehicleStatus;
 use crate::autopilot::command::Outcome;
 
+/// Rate at which the pilot's sticks are asked for [Hz].
+const RC_HZ: f64 = 10.0;
 /// Tries of a parameter read or write before giving up.
 const PARAM_ATTEMPTS: usize = 5;
 
@@ -101,6 +103,12 @@ impl Session {
     pub async fn configure_streams(&mut self) -> Result<(), SessionError> {
         for message_id in [ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET] {
             self.set_message_interval(message_id, TELEMETRY_HZ).await?;
+        }
+        // The pilot's sticks, for handing the vehicle back when they move. Not every link
+        // carries RC (a vehicle flown from a ground station has none): best effort.
+        let rc = <mavlink::dialects::common::RC_CHANNELS_DATA as mavlink::MessageData>::ID;
+        if let Err(error) = self.set_message_interval(rc, RC_HZ).await {
+            tracing::info!(%error, "RC_CHANNELS not streamed: stick override is off");
         }
         Ok(())
     }

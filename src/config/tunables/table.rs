@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 27] = [
+pub static TUNABLES: [Tunable; 28] = [
     tunable!(
         "link.system_id",
         None,
@@ -263,5 +263,13 @@ pub static TUNABLES: [Tunable; 27] = [
         Range::whole(0.0, EVERY),
         "Save a checkpoint every this many updates (0: only at the end)",
         field!(run.checkpoint_every as u64)
+    ),
+    tunable!(
+        "flight.rc_deadband_us",
+        None,
+        "us",
+        Range::closed(10.0, 500.0),
+        "A stick this far from where it was at hand-over gives the vehicle back",
+        field!(flight.rc_deadband_us)
     ),
 ];

@@ -95,7 +95,7 @@ impl Sitl {
         result
     }
 
-    fn arm(&mut self) -> MavResult {
+    pub(super) fn arm(&mut self) -> MavResult {
         let now = self.sim.time_s();
         let px4 = self.config.personality == Flavour::Px4;
         if self.armed {
@@ -183,7 +183,7 @@ impl Sitl {
 
     /// PX4 reads param7 as an altitude above mean sea level (home is at 0 m here), NaN for
     /// MIS_TAKEOFF_ALT; ArduCopter reads it as metres above home and needs GUIDED.
-    fn takeoff(&mut self, param7: f32) -> MavResult {
+    pub(super) fn takeoff(&mut self, param7: f32) -> MavResult {
         if !self.armed {
             return self.refuse(
                 MavResult::MAV_RESULT_TEMPORARILY_REJECTED,

@@ -31,6 +31,8 @@ pub struct Faults {
     pub motor_failure: Option<MotorFailure>,
     /// Vehicle time at which the autopilot reboots, once [s].
     pub reboot_at_s: Option<f64>,
+    /// A pilot on the transmitter (`[pilot]` in a faults file).
+    pub pilot: super::pilot::PilotScript,
 }
 
 /// The tipping gust: a roll moment beyond the motors' authority, briefly.
@@ -64,6 +66,7 @@ impl Faults {
         }
         if let Some(t) = [self.tip_at_s, self.reboot_at_s]
             .into_iter()
+            .chain(self.pilot.times())
             .flatten()
             .find(|t| !t.is_finite())
         {

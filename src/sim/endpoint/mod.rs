@@ -10,6 +10,7 @@ mod behaviour;
 mod commands;
 pub mod faults;
 pub mod params;
+pub mod pilot;
 pub mod server;
 mod setpoints;
 pub mod telemetry;
@@ -95,6 +96,7 @@ pub struct Sitl {
     reboot_fault_fired: bool,
     /// While booting the autopilot says nothing and hears nothing.
     booting_until_s: Option<f64>,
+    pilot: pilot::PilotState,
 }
 
 /// How often the autopilot's mode logic runs [s] (PX4's commander and navigator).
@@ -131,6 +133,7 @@ impl Sitl {
             reboot_pending: false,
             reboot_fault_fired: false,
             booting_until_s: None,
+            pilot: pilot::PilotState::default(),
             sim,
             config,
         })

@@ -256,6 +256,7 @@ impl Sitl {
     pub(super) fn apply_faults(&mut self) {
         let faults = self.config.faults;
         faults.apply(&mut self.sim);
+        self.fly_pilot();
         if faults.reboot_at_s.is_some_and(|t| self.sim.time_s() >= t) && !self.reboot_fault_fired {
             self.reboot_fault_fired = true;
             self.reboot_pending = true;

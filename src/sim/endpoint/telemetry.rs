@@ -24,9 +24,10 @@ pub mod id {
     pub const AUTOPILOT_VERSION: u32 = AUTOPILOT_VERSION_DATA::ID;
     pub const EXTENDED_SYS_STATE: u32 = EXTENDED_SYS_STATE_DATA::ID;
     pub const ODOMETRY: u32 = ODOMETRY_DATA::ID;
+    pub const RC_CHANNELS: u32 = RC_CHANNELS_DATA::ID;
 }
 
-const STREAMABLE: [u32; 10] = [
+const STREAMABLE: [u32; 11] = [
     id::HEARTBEAT,
     id::SYS_STATUS,
     id::SYSTEM_TIME,
@@ -37,6 +38,7 @@ const STREAMABLE: [u32; 10] = [
     id::HIGHRES_IMU,
     id::EXTENDED_SYS_STATE,
     id::ODOMETRY,
+    id::RC_CHANNELS,
 ];
 
 /// Default rates [Hz]: PX4's onboard-link set, and ArduCopter's modest SRn_ defaults
@@ -44,6 +46,8 @@ const STREAMABLE: [u32; 10] = [
 fn default_rate_hz(personality: Flavour, message_id: u32) -> f64 {
     match (personality, message_id) {
         (_, id::HEARTBEAT) => 1.0,
+        // Sent only while a (scripted) pilot's transmitter is linked.
+        (_, id::RC_CHANNELS) => 10.0,
         (Flavour::Px4, id::SYS_STATUS | id::SYSTEM_TIME | id::EXTENDED_SYS_STATE) => 1.0,
         (
             Flavour::Px4,
@@ -141,7 +145,7 @@ fn f32s(v: &Vector3<f64>) -> [f32; 3] {
 }
 
 impl Sitl {
-    fn time_boot_ms(&self) -> u32 {
+    pub(super) fn time_boot_ms(&self) -> u32 {
         (self.sim.time_us() / 1000) as u32
     }
 
@@ -154,6 +158,7 @@ impl Sitl {
         let q_wxyz = [q.w as f32, q.i as f32, q.j as f32, q.k as f32];
         Some(match message_id {
             id::HEARTBEAT => self.heartbeat(),
+            id::RC_CHANNELS => return self.rc_channels(),
             id::SYS_STATUS => {
                 let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
                     | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL

@@ -1,0 +1,75 @@
+//! What a flight is asked to do, and what it reports.
+
+use crate::autopilot::session::SessionError;
+use crate::config::{Config, Engage};
+use crate::replay::recorder::Recorded;
+use crate::replay::store::StoreError;
+use crate::safety::supervisor::Interrupt;
+
+/// What a flight does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlightOptions {
+    /// Vehicle seconds of flight from the first hand-over (a run that is never handed the
+    /// vehicle waits this long). Default 100 (the paper's collection).
+    pub duration_s: f64,
+    /// The chirp, the schedule and the envelope (which a ground station may retune), and
+    /// the ground stations allowed to (`link.ground_system_ids`).
+    pub settings: Config,
+    /// Seeds the trims.
+    pub seed: u64,
+    /// Takeoff height when starting on the ground [m]. Default 5.
+    pub takeoff_m: f64,
+    /// Seconds that fill the replay before training (`run`): announced to the ground
+    /// station when reached.
+    pub fill_s: Option<f64>,
+    /// With a lockstep SITL: fly at real time once filled (training shares the CPU).
+    pub realtime_after_fill: bool,
+    /// Who hands the vehicle over: the daemon itself (`Auto`), or the pilot or ground
+    /// station (`Pilot`: it never arms or takes off, and waits to be handed the vehicle).
+    pub engage: Engage,
+}
+
+impl Default for FlightOptions {
+    fn default() -> Self {
+        Self {
+            duration_s: 100.0,
+            settings: Config::default(),
+            seed: 0,
+            takeoff_m: 5.0,
+            fill_s: None,
+            realtime_after_fill: false,
+            engage: Engage::Auto,
+        }
+    }
+}
+
+/// A figure shown in the ground station's graphs once a second as NAMED_VALUE_FLOAT
+/// (name at most 10 characters; NaN is not sent).
+#[derive(Debug, Clone)]
+pub struct Gauge {
+    pub name: &'static str,
+    pub value: tokio::sync::watch::Receiver<f64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum FlightError {
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(
+        "no telemetry from the vehicle after it took off; check that it streams attitude and position"
+    )]
+    NoTelemetry,
+}
+
+/// What a flight did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct FlightSummary {
+    #[serde(flatten)]
+    pub recorded: Recorded,
+    pub chirps: u32,
+    pub interrupts: Vec<Interrupt>,
+    pub vehicle_time_s: f64,
+    pub replay: std::path::PathBuf,
+}
