@@ -18,6 +18,7 @@ use anyhow::anyhow;
 
 use super::Failure;
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
+use super::notify::Liveness;
 use super::say;
 use super::train::print_summary;
 use super::trainers::{Trainers, training_failed};
@@ -188,12 +189,16 @@ pub(super) fn run_daemon(
         built_in,
         "checkpointing the models and handing the vehicle back",
         async |session, shutdown| {
-            let trainers = Trainers::start(&plan, &data_dir, &mut recorder, shutdown)?;
-            notifier.watch(session.liveness(), shutdown);
+            let liveness = Liveness::default();
+            liveness.watch("flight", &session.liveness());
+            let trainers = Trainers::start(&plan, &data_dir, &mut recorder, shutdown, &liveness)?;
+            notifier.watch(liveness.clone(), shutdown);
             notifier.ready(&format!("flying {address}: filling the replay"));
             let gauges = trainers.gauges.clone();
             let flight_stop = trainers.flight_stop.clone();
             let flown = fly(session, &mut recorder, &options, &gauges, &flight_stop).await;
+            // The session lives on (for the report) but its loop is done.
+            liveness.forget("flight");
             notifier.status("vehicle handed back; finishing training and evaluating");
             if flown.is_err() {
                 // Whatever the flight did, the trainers stop and keep their checkpoints.
@@ -215,7 +220,11 @@ pub(super) fn run_daemon(
                     return Err(anyhow!(training_failed(&failures)));
                 }
             };
-            let eval = evaluate_all(&training, &data_dir, &plan, built_in_vehicle)?;
+            let evaluating = std::sync::Arc::default();
+            liveness.watch("evaluation", &evaluating);
+            let eval = evaluate_all(&training, &data_dir, &plan, built_in_vehicle, &evaluating)?;
+            drop(evaluating);
+            notifier.status("evaluated; reporting to the ground station");
             report::results(session, &ground_results(&eval)).await;
             Ok((collected, training, eval))
         },
@@ -244,12 +253,16 @@ fn evaluate_all(
     data_dir: &std::path::Path,
     plan: &Plan,
     built_in: bool,
+    turns: &std::sync::atomic::AtomicU64,
 ) -> anyhow::Result<Vec<EvalReport>> {
     let test_flight = TestFlight::choose(plan.ood.as_deref(), built_in);
     training
         .iter()
         .filter_map(|summary| summary.checkpoint.as_ref())
-        .map(|dir| evaluate_checkpoint(dir, data_dir, test_flight, 64, plan.seed))
+        .map(|dir| {
+            turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            evaluate_checkpoint(dir, data_dir, test_flight, 64, plan.seed)
+        })
         .collect()
 }
 

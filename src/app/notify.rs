@@ -2,9 +2,10 @@
 //! `systemctl status`, and WATCHDOG pings while the flight loop turns, so a loop that
 //! stalls gets the service restarted. A no-op outside systemd (no `$NOTIFY_SOCKET`).
 
+use std::collections::HashMap;
 use std::os::unix::net::{SocketAddr, UnixDatagram};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, Weak};
 use std::time::Duration;
 
 /// A handle on the notify socket; cheap to clone.
@@ -53,10 +54,12 @@ impl Notifier {
         self.send("STOPPING=1");
     }
 
-    /// Pings the watchdog at half its interval (`$WATCHDOG_USEC`) for as long as `turns`
-    /// keeps going up between pings; a loop that stops turning stops the pings. The task
-    /// is `shutdown`'s and ends with it.
-    pub(super) fn watch(&self, turns: Arc<AtomicU64>, shutdown: &super::Shutdown) {
+    /// Pings the watchdog at half its interval (`$WATCHDOG_USEC`) for as long as every loop
+    /// `liveness` watches keeps turning: in every phase (waiting, flying, handed back,
+    /// training, evaluating), since a phase without a watched loop stalls nothing. A loop
+    /// that stops turning stops the pings, and is named in the log. The task is
+    /// `shutdown`'s and ends with it.
+    pub(super) fn watch(&self, liveness: Liveness, shutdown: &super::Shutdown) {
         let Some(interval) = std::env::var("WATCHDOG_USEC")
             .ok()
             .and_then(|v| v.parse::<u64>().ok())
@@ -67,23 +70,69 @@ impl Notifier {
         let notifier = self.clone();
         let token = shutdown.token.clone();
         shutdown.tasks.spawn(async move {
-            let mut last = turns.load(Ordering::Relaxed);
+            let mut last = HashMap::new();
+            liveness.stalled(&mut last);
             loop {
                 tokio::select! {
                     () = tokio::time::sleep(interval) => {}
                     () = token.cancelled() => return,
                 }
-                let now = turns.load(Ordering::Relaxed);
-                if now != last {
+                let stalled = liveness.stalled(&mut last);
+                if stalled.is_empty() {
                     notifier.send("WATCHDOG=1");
                 } else {
                     tracing::error!(
-                        "the flight loop has not turned for {interval:?}; not pinging the watchdog"
+                        stalled = %stalled.join(", "),
+                        "a loop has not turned for {interval:?}; not pinging the watchdog"
                     );
                 }
-                last = now;
             }
         });
+    }
+}
+
+/// The loops the watchdog watches: each counts its turns on a shared counter. A loop that
+/// has ended drops its counter and so leaves the watch by itself (the registry holds only
+/// a weak reference); one that lives on past its work is [`Liveness::forget`]ten.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Liveness {
+    loops: Arc<Mutex<Vec<Watched>>>,
+}
+
+/// A watched loop: its name and its turn counter (weakly held).
+type Watched = (String, Weak<AtomicU64>);
+
+impl Liveness {
+    /// Watches the loop `name` by `turns`.
+    pub fn watch(&self, name: impl Into<String>, turns: &Arc<AtomicU64>) {
+        let mut loops = self.loops.lock().expect("liveness lock");
+        loops.push((name.into(), Arc::downgrade(turns)));
+    }
+
+    /// Stops watching `name` (its work is done, though its counter lives on).
+    pub fn forget(&self, name: &str) {
+        self.loops
+            .lock()
+            .expect("liveness lock")
+            .retain(|(n, _)| n != name);
+    }
+
+    /// The loops that have not turned since `last` (which is brought up to date); ended
+    /// loops drop out.
+    fn stalled(&self, last: &mut HashMap<String, u64>) -> Vec<String> {
+        let mut loops = self.loops.lock().expect("liveness lock");
+        loops.retain(|(_, turns)| turns.strong_count() > 0);
+        let mut stalled = Vec::new();
+        for (name, turns) in loops.iter() {
+            let Some(turns) = turns.upgrade() else {
+                continue;
+            };
+            let now = turns.load(Ordering::Relaxed);
+            if last.insert(name.clone(), now) == Some(now) {
+                stalled.push(name.clone());
+            }
+        }
+        stalled
     }
 }
 
@@ -113,5 +162,36 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         // Outside systemd it does nothing, and says nothing.
         Notifier { socket: None }.ready("ignored");
+    }
+
+    #[test]
+    fn a_stalled_loop_is_named_and_an_ended_or_forgotten_one_is_not_watched() {
+        let liveness = Liveness::default();
+        let flight = Arc::new(AtomicU64::new(0));
+        let trainer = Arc::new(AtomicU64::new(0));
+        liveness.watch("flight", &flight);
+        liveness.watch("train-physics", &trainer);
+        let mut last = HashMap::new();
+        liveness.stalled(&mut last);
+        flight.fetch_add(1, Ordering::Relaxed);
+        trainer.fetch_add(1, Ordering::Relaxed);
+        assert!(liveness.stalled(&mut last).is_empty(), "both turned");
+        flight.fetch_add(1, Ordering::Relaxed);
+        assert_eq!(
+            liveness.stalled(&mut last),
+            vec!["train-physics"],
+            "a stalled trainer"
+        );
+        drop(trainer);
+        flight.fetch_add(1, Ordering::Relaxed);
+        assert!(
+            liveness.stalled(&mut last).is_empty(),
+            "an ended trainer is not watched"
+        );
+        liveness.forget("flight");
+        assert!(
+            liveness.stalled(&mut last).is_empty(),
+            "nor is a forgotten loop"
+        );
     }
 }

@@ -7,6 +7,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::Shutdown;
 use super::daemon::{Plan, loss_gauge};
+use super::notify::Liveness;
 use crate::flight::Gauge;
 use crate::model::train::{TrainConfig, TrainError};
 use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
@@ -30,12 +31,13 @@ pub(super) struct Trainers {
 }
 
 impl Trainers {
-    /// One thread per model, fed by `recorder`, stopped by `shutdown`.
+    /// One thread per model, fed by `recorder`, stopped by `shutdown`, watched by `liveness`.
     pub fn start(
         plan: &Plan,
         data_dir: &std::path::Path,
         recorder: &mut Recorder,
         shutdown: &Shutdown,
+        liveness: &Liveness,
     ) -> anyhow::Result<Self> {
         let fill_transitions = (plan.fill * GRID_HZ * 0.95) as usize;
         let flight_stop = shutdown.token.child_token();
@@ -68,11 +70,14 @@ impl Trainers {
                 checkpoint_every: plan.checkpoint_every,
                 fill_transitions,
             };
+            let turns = std::sync::Arc::default();
+            liveness.watch(format!("train-{kind}"), &turns);
             let links = WorkerLinks {
                 incoming,
                 loss,
                 stop: shutdown.token.clone(),
                 done: done.clone(),
+                turns,
             };
             let handle = worker::spawn(worker_plan, links)
                 .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;

@@ -24,6 +24,41 @@ fn a_setpoint_offered_as_a_plain_message_is_refused_and_never_sent() {
     assert!(vehicle.try_recv().is_some(), "other messages go out");
 }
 
+/// With a key, the daemon drops and counts every frame that is not signed with it.
+#[tokio::test]
+async fn with_signing_unsigned_frames_are_dropped_and_counted() {
+    use crate::link::{Signer, encode};
+    use mavlink::{MavHeader, MavlinkVersion};
+    let key = [7u8; 32];
+    let (vehicle, ours) = Transport::in_process_pair();
+    let mut config = LinkConfig::new(Address::Sim);
+    config.signing_key = Some(key);
+    let mut link = Link::over(config, ours, None).unwrap();
+    let header = MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence: 0,
+    };
+    let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+    let wait = std::time::Duration::from_millis(200);
+    let now = tokio::time::Instant::now();
+    assert!(vehicle.try_send(encode(MavlinkVersion::V2, header, &heartbeat)));
+    assert!(link.recv(wait, now).await.unwrap().is_empty());
+    assert!(vehicle.try_send(Signer::new([8u8; 32], 0, false).encode(header, &heartbeat)));
+    assert!(
+        link.recv(wait, now).await.unwrap().is_empty(),
+        "another key is no key"
+    );
+    assert_eq!(link.stats().unsigned_dropped, 2);
+    assert!(vehicle.try_send(Signer::new(key, 0, false).encode(header, &heartbeat)));
+    assert_eq!(
+        link.recv(wait, now).await.unwrap().len(),
+        1,
+        "a signed frame gets in"
+    );
+    assert_eq!(link.stats().unsigned_dropped, 2);
+}
+
 /// The transports on real sockets.
 mod transport {
     use crate::link::transport::*;

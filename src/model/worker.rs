@@ -156,6 +156,9 @@ pub struct WorkerLinks {
     /// Dropped when the worker ends, however it ends: once every worker's is, the owner's
     /// receiver says they are all done.
     pub done: tokio::sync::mpsc::Sender<()>,
+    /// Counts the worker's turns (each look for data while filling, each update), for a
+    /// watchdog; dropped when it ends.
+    pub turns: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
 /// Starts a trainer thread: it waits for `plan.fill_transitions`, then trains to the end.
@@ -177,7 +180,13 @@ const FILL_POLL: Duration = Duration::from_millis(100);
 fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummary, TrainFailure> {
     let kind = plan.model.kind;
     let mut buffer = ReplayBuffer::new(1 << 16);
+    let turn = || {
+        links
+            .turns
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    };
     while buffer.len() < plan.fill_transitions && !links.stop.is_cancelled() {
+        turn();
         match links.incoming.recv_timeout(FILL_POLL) {
             Ok(transition) => take(&mut buffer, transition),
             Err(RecvTimeoutError::Timeout) => {}
@@ -198,6 +207,7 @@ fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummar
         Some(&links.incoming),
         &links.stop,
         |t: &Trainer| {
+            turn();
             // The flight loop shows it to the ground station.
             links.loss.send_replace(t.last_loss().unwrap_or(f64::NAN));
             progress(t);
