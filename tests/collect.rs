@@ -315,3 +315,98 @@ async fn fallbacks_are_announced_to_the_ground_station() {
     );
     assert!(texts.iter().any(|t| t.contains("resuming")), "{texts:?}");
 }
+
+/// From the tlog, after vehicle time `after_s`: when the first raw attitude sample left the
+/// envelope (tilt past `max_tilt_deg` or a body rate past `max_rate_rad_s`), and when the
+/// daemon first switched to Hold.
+fn violation_and_hand_back(
+    path: &Path,
+    after_s: f64,
+    max_tilt_deg: f64,
+    max_rate_rad_s: f64,
+) -> (f64, f64) {
+    let mut clock = 0.0;
+    let (mut violation, mut hand_back) = (None, None);
+    for (component, message) in tlog_frames(path) {
+        match &message {
+            MavMessage::ATTITUDE_QUATERNION(a) if component != 191 => {
+                clock = f64::from(a.time_boot_ms) / 1000.0;
+                let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    f64::from(a.q1),
+                    f64::from(a.q2),
+                    f64::from(a.q3),
+                    f64::from(a.q4),
+                ));
+                let (roll, pitch, _) = q.euler_angles();
+                let rate = [a.rollspeed, a.pitchspeed, a.yawspeed]
+                    .iter()
+                    .fold(0.0f64, |m, r| m.max(f64::from(*r).abs()));
+                let out = roll.abs().max(pitch.abs()).to_degrees() > max_tilt_deg
+                    || rate > max_rate_rad_s;
+                if clock >= after_s && out {
+                    violation.get_or_insert(clock);
+                }
+            }
+            MavMessage::COMMAND_LONG(l)
+                if component == 191
+                    && clock >= after_s
+                    && l.command == MavCmd::MAV_CMD_DO_SET_MODE
+                    && (l.param2, l.param3) == (4.0, 3.0) =>
+            {
+                hand_back.get_or_insert(clock);
+            }
+            _ => {}
+        }
+    }
+    (
+        violation.expect("the fault took the vehicle out of the envelope"),
+        hand_back.expect("the daemon handed the vehicle back"),
+    )
+}
+
+/// The supervisor acts on the freshest telemetry: the switch to Hold goes out no later
+/// than one telemetry period (50 Hz) after the first sample out of the envelope (sooner
+/// when another limit, speed or height, went first).
+#[tokio::test]
+async fn the_hand_back_follows_the_first_sample_out_of_the_envelope_within_one_telemetry_period() {
+    use falcon_companion::sim::endpoint::faults::MotorFailure;
+    const FAULT_S: f64 = 20.0;
+    for (name, faults) in [
+        (
+            "gust",
+            Faults {
+                tip_at_s: Some(FAULT_S),
+                ..Default::default()
+            },
+        ),
+        (
+            "motor",
+            Faults {
+                motor_failure: Some(MotorFailure {
+                    at_s: FAULT_S,
+                    motor: 1,
+                    thrust_fraction: 0.2,
+                }),
+                ..Default::default()
+            },
+        ),
+    ] {
+        let dir = temp_dir(&format!("latency-{name}"));
+        let sitl = SitlConfig {
+            faults,
+            ..Default::default()
+        };
+        run(&dir, sitl, 30.0, false).await;
+        let limits = falcon_companion::safety::Limits::default();
+        let (violation, hand_back) = violation_and_hand_back(
+            &dir.join("link.tlog"),
+            FAULT_S,
+            limits.max_tilt_rad.to_degrees(),
+            limits.max_measured_rate_rad_s,
+        );
+        assert!(
+            hand_back <= violation + 0.02 + 1e-6,
+            "{name}: out of the envelope at {violation:.3} s, Hold asked for at {hand_back:.3} s"
+        );
+    }
+}

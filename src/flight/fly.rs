@@ -159,7 +159,8 @@ impl Flying {
             for sample in session.take_samples() {
                 recorder.record(sample, source)?;
             }
-            let Some(latest) = session.latest().copied() else {
+            // Safety and control act on the freshest telemetry, not the grid behind it.
+            let Some(latest) = session.freshest().copied() else {
                 continue;
             };
             if self.flight.is_none() {
@@ -254,7 +255,7 @@ impl Flying {
             }
         }
         let now = session.vehicle_time_s();
-        let here = *session.latest().unwrap_or(latest);
+        let here = *session.freshest().unwrap_or(latest);
         let mut flight = Flight::new(
             self.params.settings(),
             options.seed,

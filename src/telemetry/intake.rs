@@ -6,14 +6,20 @@
 use mavlink::dialects::common::MavMessage;
 
 use super::GRID_HZ;
-use super::grid::{GridPoint, Resampler, Sample};
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::grid::{Action, GridPoint, Resampler, Sample};
 use super::observe::{Observation, observe};
+use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
 /// Telemetry in, grid samples out.
 #[derive(Debug, Clone)]
 pub struct Intake {
     resampler: Resampler,
     latest: Option<Sample>,
+    /// The newest of each quantity as it arrived, and the state they make, uninterpolated:
+    /// what safety checks and control act on, a grid period sooner than the grid.
+    newest: Newest,
     /// Every sample since [`Intake::keep_samples`], until taken.
     kept: Option<Vec<Sample>>,
     vehicle_time_ms: u32,
@@ -32,6 +38,7 @@ impl Intake {
         Self {
             resampler: Resampler::new(GRID_HZ),
             latest: None,
+            newest: Newest::default(),
             kept: None,
             vehicle_time_ms: 0,
             reboots: 0,
@@ -54,6 +61,7 @@ impl Intake {
     /// Takes one observation (from a message, or a row of a log); returns the grid points
     /// it completed.
     pub fn observation(&mut self, observation: Observation) -> Vec<GridPoint> {
+        self.newest.take(observation);
         let points = self.resampler.push(observation);
         for point in &points {
             match *point {
@@ -84,6 +92,13 @@ impl Intake {
         self.latest.as_ref()
     }
 
+    /// The vehicle as the newest telemetry shows it, uninterpolated, at the time of the
+    /// newest attitude: the grid lags it by up to a grid period (the grid point waits for
+    /// the telemetry after it).
+    pub fn freshest(&self) -> Option<&Sample> {
+        self.newest.sample.as_ref()
+    }
+
     /// Keep every grid sample from now on (for recording and tests), or stop.
     pub fn keep_samples(&mut self, keep: bool) {
         match (keep, &self.kept) {
@@ -105,6 +120,50 @@ impl Intake {
 
     pub fn reboots(&self) -> u64 {
         self.reboots
+    }
+}
+
+/// The newest observation of each quantity.
+#[derive(Debug, Clone, Default)]
+struct Newest {
+    attitude: Option<(f64, UnitQuaternion<f64>, Vector3<f64>)>,
+    position: Option<(Vector3<f64>, Vector3<f64>)>,
+    action: Option<Action>,
+    unwrap: YawUnwrapper,
+    sample: Option<Sample>,
+}
+
+impl Newest {
+    fn take(&mut self, observation: Observation) {
+        match observation {
+            Observation::Attitude {
+                time_s,
+                attitude,
+                rates_rad_s,
+                ..
+            } => self.attitude = Some((time_s, attitude, rates_rad_s)),
+            Observation::Position {
+                position_ned_m,
+                velocity_ned_m_s,
+                ..
+            } => self.position = Some((position_ned_m, velocity_ned_m_s)),
+            Observation::Applied { action, .. } => self.action = Some(action),
+        }
+        if let (Some((time_s, q, rates)), Some((position, velocity)), Some(action)) =
+            (self.attitude, self.position, self.action)
+        {
+            let rigid = RigidBodyState {
+                position_ned_m: position,
+                velocity_body_m_s: q.inverse_transform_vector(&velocity),
+                attitude: *q.quaternion(),
+                rates_body_rad_s: rates,
+            };
+            self.sample = Some(Sample {
+                time_s,
+                state: EulerState::from_rigid_body(&rigid, &mut self.unwrap),
+                action,
+            });
+        }
     }
 }
 

@@ -183,6 +183,12 @@ impl Session {
         self.intake.latest()
     }
 
+    /// The vehicle as the newest telemetry shows it, uninterpolated (what safety and control
+    /// act on; the grid sample lags it).
+    pub fn freshest(&self) -> Option<&Sample> {
+        self.intake.freshest()
+    }
+
     /// Keep every grid sample from now on (for recording and tests).
     pub fn keep_samples(&mut self, keep: bool) {
         self.intake.keep_samples(keep);
