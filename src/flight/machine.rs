@@ -3,7 +3,6 @@
 //! and says what to do. Ground-station requests retune the chirp and the envelope. Pure:
 //! nothing is sent from here.
 
-use nalgebra::Vector3;
 
 use crate::config::Config;
 use crate::controller::schedule::Phase;
@@ -70,10 +69,6 @@ impl Flight {
     /// The setpoint that holds the origin: what streams before the vehicle is taken.
     pub fn hold_origin(&self) -> Approved {
         self.supervisor.hold_origin(self.hold.yaw_rad)
-    }
-
-    pub fn origin_ned_m(&self) -> Vector3<f64> {
-        self.hold.origin_ned_m
     }
 
     pub fn engaged(&self) -> bool {

@@ -172,10 +172,6 @@ impl Supervisor {
         &self.interrupts
     }
 
-    pub fn origin_ned_m(&self) -> nalgebra::Vector3<f64> {
-        self.origin_ned_m
-    }
-
     /// A position hold at the origin, flown by the autopilot's position controller: inside
     /// the envelope by construction.
     pub fn hold_origin(&self, yaw_rad: f64) -> Approved {
