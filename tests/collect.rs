@@ -7,15 +7,12 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use falcon_companion::autopilot::Flavour;
-use falcon_companion::autopilot::session::Session;
-use falcon_companion::flight::{FlightOptions, FlightSummary, fly};
-use falcon_companion::link::{Address, Decoder, LinkConfig};
+use falcon_companion::flight::{FlightOptions, FlightSummary};
+use falcon_companion::link::Decoder;
 use falcon_companion::replay::Source;
-use falcon_companion::replay::recorder::Recorder;
 use falcon_companion::replay::store::{ReplayWriter, load};
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
 use mavlink::dialects::common::{MavCmd, MavMessage};
-use tokio_util::sync::CancellationToken;
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("falcon-collect-{name}-{}", std::process::id()));
@@ -25,35 +22,11 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) -> FlightSummary {
-    let mut config = LinkConfig::new(Address::Sim);
-    config.tlog = Some(dir.join("link.tlog"));
-    let mut session = Session::new(common::in_process_link(config, sitl));
-    if guid_options {
-        session.identify(Duration::from_secs(10)).await.unwrap();
-        session
-            .set_param(
-                "GUID_OPTIONS",
-                8.0,
-                mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_INT32,
-            )
-            .await
-            .unwrap();
-    }
-    let (writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
-    let mut recorder = Recorder::new(writer, 0);
     let options = FlightOptions {
         duration_s,
         ..Default::default()
     };
-    fly(
-        &mut session,
-        &mut recorder,
-        &options,
-        &[],
-        &CancellationToken::new(),
-    )
-    .await
-    .unwrap()
+    common::fly_in_process(dir, sitl, &options, guid_options).await
 }
 
 #[tokio::test]

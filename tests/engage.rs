@@ -8,19 +8,16 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use falcon_companion::autopilot::session::Session;
 use falcon_companion::config::Engage;
-use falcon_companion::flight::{FlightOptions, FlightSummary, fly};
-use falcon_companion::link::{Address, Decoder, LinkConfig};
+use falcon_companion::flight::{FlightOptions, FlightSummary};
+use falcon_companion::link::Decoder;
 use falcon_companion::protocol::{COMPANION_COMPONENT_ID, Flavour, Mode};
 use falcon_companion::replay::Source;
-use falcon_companion::replay::recorder::Recorder;
-use falcon_companion::replay::store::{ReplayWriter, load};
+use falcon_companion::replay::store::load;
 use falcon_companion::safety::supervisor::Cause;
 use falcon_companion::sim::endpoint::pilot::PilotScript;
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
 use mavlink::dialects::common::{MavCmd, MavMessage};
-use tokio_util::sync::CancellationToken;
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("falcon-engage-{name}-{}", std::process::id()));
@@ -36,8 +33,6 @@ async fn fly_with(
     pilot: PilotScript,
     duration_s: f64,
 ) -> FlightSummary {
-    let mut config = LinkConfig::new(Address::Sim);
-    config.tlog = Some(dir.join("link.tlog"));
     let sitl = SitlConfig {
         personality,
         faults: Faults {
@@ -46,37 +41,12 @@ async fn fly_with(
         },
         ..Default::default()
     };
-    let mut session = Session::new(common::in_process_link(config, sitl));
-    if personality == Flavour::Ardupilot {
-        session
-            .identify(std::time::Duration::from_secs(10))
-            .await
-            .unwrap();
-        session
-            .set_param(
-                "GUID_OPTIONS",
-                8.0,
-                mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_INT32,
-            )
-            .await
-            .unwrap();
-    }
-    let (writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
-    let mut recorder = Recorder::new(writer, 0);
     let options = FlightOptions {
         duration_s,
         engage: Engage::Pilot,
         ..Default::default()
     };
-    fly(
-        &mut session,
-        &mut recorder,
-        &options,
-        &[],
-        &CancellationToken::new(),
-    )
-    .await
-    .unwrap()
+    common::fly_in_process(dir, sitl, &options, personality == Flavour::Ardupilot).await
 }
 
 /// What the tlog says, in order: (vehicle time [s], from us?, message).

@@ -3,7 +3,6 @@
 //! and says what to do. Ground-station requests retune the chirp and the envelope. Pure:
 //! nothing is sent from here.
 
-
 use crate::config::Config;
 use crate::controller::schedule::Phase;
 use crate::controller::trim::TrimGains;

@@ -89,3 +89,41 @@ pub fn spawn_sim_process(speed: &str, extra: &[&str]) -> SimProcess {
         stdout,
     }
 }
+
+/// Flies `options` against `sitl` started in this process, recording into `dir` (its
+/// replay and `link.tlog`); with `guid_options`, ArduCopter's GUID_OPTIONS is set to 8
+/// first, as the firmware parameter file sets it.
+#[allow(dead_code)]
+pub async fn fly_in_process(
+    dir: &std::path::Path,
+    sitl: SitlConfig,
+    options: &falcon_companion::flight::FlightOptions,
+    guid_options: bool,
+) -> falcon_companion::flight::FlightSummary {
+    use falcon_companion::autopilot::session::Session;
+    use falcon_companion::replay::recorder::Recorder;
+    use falcon_companion::replay::store::ReplayWriter;
+    let mut config = LinkConfig::new(falcon_companion::link::Address::Sim);
+    config.tlog = Some(dir.join("link.tlog"));
+    let mut session = Session::new(in_process_link(config, sitl));
+    if guid_options {
+        session
+            .identify(std::time::Duration::from_secs(10))
+            .await
+            .unwrap();
+        session
+            .set_param(
+                "GUID_OPTIONS",
+                8.0,
+                mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_INT32,
+            )
+            .await
+            .unwrap();
+    }
+    let (writer, _) = ReplayWriter::open(&dir.join("replay.bin")).unwrap();
+    let mut recorder = Recorder::new(writer, 0);
+    let stop = tokio_util::sync::CancellationToken::new();
+    falcon_companion::flight::fly(&mut session, &mut recorder, options, &[], &stop)
+        .await
+        .unwrap()
+}
