@@ -1,12 +1,15 @@
-//! The flight: take the vehicle, fly the controller's setpoints under the safety
-//! supervisor, hand the vehicle back to the autopilot on any violation, and take it again
-//! once it has settled; the ground station reads and retunes it through its parameters.
+//! The flight: be handed the vehicle (by the pilot or the ground station, or, on the
+//! built-in SITL, take it), fly the controller's setpoints under the safety supervisor,
+//! hand the vehicle back to the autopilot on any violation and take it again once it has
+//! settled, and let go the moment the pilot takes it back; the ground station reads and
+//! retunes it through its parameters.
 //!
-//! [`machine`] is the pure state machine (sample, vehicle time, link health and ground
-//! requests in; what to do out). [`fly`] is its edge: it pumps the autopilot session,
-//! records every grid sample, and carries the decisions out. Nothing here builds a
-//! setpoint: what streams is what the supervisor approved. The flight never leaves the
-//! vehicle in offboard without a stream: every way out hands it back first.
+//! [`machine`] is the pure state machine (freshest sample, vehicle time, link health, the
+//! autopilot's mode and the pilot's sticks in; what to do out). [`fly`] is its edge: it
+//! pumps the autopilot session, records every grid sample, answers the ground station and
+//! carries the decisions out. Nothing here builds a setpoint: what streams is what the
+//! supervisor approved. It must never leave the vehicle in offboard without a stream, nor
+//! take a vehicle it was not handed: every way out hands it back first.
 
 mod fly;
 pub mod ground;
