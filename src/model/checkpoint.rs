@@ -379,4 +379,54 @@ mod tests {
         assert!(error.to_string().contains("train again"), "{error}");
         fs::remove_dir_all(&dir).unwrap();
     }
+
+    #[test]
+    fn pruning_keeps_exactly_the_newest_three_of_five() {
+        let dir = temp("prune");
+        let buffer = synthetic_buffer(300);
+        let (model, train) = crate::model::train::tests::small(ModelKind::Physics);
+        let train = TrainConfig {
+            updates: 5,
+            batch: 4,
+            horizon: 6,
+            horizon_start: 6,
+            ..train
+        };
+        let mut trainer = Trainer::new(model, train, Scaling::from_normaliser(buffer.normaliser()));
+        for _ in 0..5 {
+            trainer.step(&buffer).unwrap();
+            save(&dir, &trainer).unwrap();
+        }
+        let left: Vec<u64> = list(&dir.join(MODELS_DIR), Some(ModelKind::Physics))
+            .into_iter()
+            .map(|(updates, _)| updates)
+            .collect();
+        assert_eq!(left, vec![3, 4, 5]);
+        let entries = fs::read_dir(dir.join(MODELS_DIR)).unwrap().count();
+        assert_eq!(entries, 3, "nothing else is left behind");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A crash between writing a checkpoint's files and renaming its directory into place
+    /// leaves a `.partial` directory, here with a newer update count and its weights cut
+    /// short: it is never taken for the newest, and the checkpoint before it still loads.
+    #[test]
+    fn a_save_cut_short_before_its_rename_leaves_the_previous_checkpoint_in_force() {
+        let dir = temp("crash");
+        let (trainer, _) = trained(ModelKind::Physics);
+        let good = save(&dir, &trainer).unwrap();
+        let partial = dir.join(MODELS_DIR).join(".physics-u0000099.partial");
+        fs::create_dir(&partial).unwrap();
+        for file in [META, WEIGHTS, OPTIMIZER] {
+            fs::copy(good.join(file), partial.join(file)).unwrap();
+        }
+        let weights = fs::read(partial.join(WEIGHTS)).unwrap();
+        fs::write(partial.join(WEIGHTS), &weights[..weights.len() / 2]).unwrap();
+        assert_eq!(newest(&dir, Some(ModelKind::Physics)).unwrap(), good);
+        assert_eq!(newest(&dir, None).unwrap(), good);
+        load(&good, &crate::model::device()).unwrap();
+        // Resuming from the checkpoint in force works too.
+        assert_eq!(resume(&good, None).unwrap().updates(), trainer.updates());
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }
