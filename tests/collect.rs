@@ -196,10 +196,11 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
     use std::process::Command;
     let dir = temp_dir("kill");
     let bin = env!("CARGO_BIN_EXE_falcon-companion");
+    const SPEED: f64 = 4.0;
     let common::SimProcess {
         child: mut sim,
         port,
-        stdout: _sim_stdout,
+        stdout: mut sim_stdout,
     } = common::spawn_sim_process("4", &[]);
     let mut daemon = Command::new(bin)
         .args([
@@ -230,14 +231,41 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
     }
     daemon.kill().unwrap();
     daemon.wait().unwrap();
-    sim.kill().unwrap();
+    // The vehicle's clock at the kill: stop the SITL at once (SIGTERM) and read the time
+    // its summary gives.
+    let terminated = Command::new("kill")
+        .args(["-TERM", &sim.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(terminated.success());
     sim.wait().unwrap();
+    let mut summary = String::new();
+    std::io::Read::read_to_string(&mut sim_stdout, &mut summary).unwrap();
+    let killed_at_s: f64 = summary
+        .split("stopped at t = ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("no stop time in {summary:?}"));
 
+    // What was durable at the kill, before anything reopens the file.
     let loaded = load(&replay).unwrap();
     assert!(
         loaded.transitions.len() >= seen,
         "what was on disk before the kill is still there"
     );
+    let last_s = loaded.transitions.last().unwrap().time_s;
+    // Flushed every second of wall time: at most a second (x speed) of vehicle time is
+    // lost, and a little more passes on the SITL between the two kills.
+    assert!(
+        last_s >= killed_at_s - SPEED * 1.0 - 0.5,
+        "the last durable record is at {last_s:.2} s, the kill at {killed_at_s:.2} s"
+    );
+    assert!(
+        loaded.corrupt_tail_bytes == 0 || loaded.torn_tail,
+        "a kill can tear the last record, never damage one"
+    );
+    assert!(loaded.damaged.is_empty());
     assert!(loaded.transitions.iter().all(|t| t.is_finite()));
     assert!(
         loaded
@@ -248,7 +276,10 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
     );
     // Restarting appends after the good records (a torn tail, if any, is cut).
     let (_writer, reopened) = ReplayWriter::open(&replay).unwrap();
-    assert_eq!(reopened.transitions.len(), loaded.transitions.len());
+    assert_eq!(
+        reopened.transitions, loaded.transitions,
+        "bit-identical after the cut"
+    );
     assert_eq!(load(&replay).unwrap().corrupt_tail_bytes, 0);
 }
 
