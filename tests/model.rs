@@ -55,14 +55,14 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
     let dir = temp_dir("run");
     let report = json(&falcon(
         &dir,
-        &["run", "--fill", "30", "--updates", "30", "--json"],
+        &["run", "--fill", "30", "--updates", "300", "--json"],
     ));
     let collected = report["collect"]["transitions"].as_u64().unwrap();
     assert!(collected >= 570, "30 s at 20 Hz: {collected}");
     let training = report["training"].as_array().unwrap();
     assert_eq!(training.len(), 2);
     for t in training {
-        assert_eq!(t["updates"], 30);
+        assert_eq!(t["updates"], 300);
         assert!(
             Path::new(t["checkpoint"].as_str().unwrap())
                 .join("checkpoint.json")
@@ -75,6 +75,14 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
     for e in eval {
         assert_table(&e["id"]);
         assert_table(&e["ood"]);
+        // Bounds a model that has learnt something meets and an untrained one misses: after
+        // 300 updates the physics model measured 0.34 m/s, 0.026 rad, 0.14 rad/s, the rnn
+        // 0.61, 0.037, 0.32; after 30 (no better than untrained: their loss had not come
+        // down yet) 3.9 / 1.0 m/s, 0.29 / 0.13 rad, 0.46 / 0.51 rad/s.
+        for (group, bound) in [("velocity", 0.8), ("attitude", 0.08), ("rates", 0.4)] {
+            let overall = e["id"][group]["overall"].as_f64().unwrap();
+            assert!(overall < bound, "{} {group} RMSE {overall} >= {bound}", e["model"]);
+        }
         assert_eq!(e["id_steps"], 128);
         assert_eq!(e["ood_steps"], 50);
         for plot in e["plots"].as_array().unwrap() {
