@@ -81,7 +81,11 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
         // down yet) 3.9 / 1.0 m/s, 0.29 / 0.13 rad, 0.46 / 0.51 rad/s.
         for (group, bound) in [("velocity", 0.8), ("attitude", 0.08), ("rates", 0.4)] {
             let overall = e["id"][group]["overall"].as_f64().unwrap();
-            assert!(overall < bound, "{} {group} RMSE {overall} >= {bound}", e["model"]);
+            assert!(
+                overall < bound,
+                "{} {group} RMSE {overall} >= {bound}",
+                e["model"]
+            );
         }
         assert_eq!(e["id_steps"], 128);
         assert_eq!(e["ood_steps"], 50);

@@ -131,7 +131,8 @@ pub async fn serve(
     let mut summary = ServeSummary::default();
     let mut sequence: u8 = 0;
     let mut peer_version = MavlinkVersion::V2;
-    let started = Instant::now();
+    // Where vehicle time 0 sits on the wall clock; it moves on when the machine stalls.
+    let mut origin = Instant::now();
     let (speed, mut handled) = match options.pacing {
         Pacing::RealTime { speed } => (Some(speed), None),
         Pacing::Lockstep { handled } => (None, Some(handled)),
@@ -260,7 +261,8 @@ pub async fn serve(
                 }
             }
             (Some(speed), None) => {
-                let due = started + Duration::from_secs_f64(sitl.time_s() / speed);
+                let due;
+                (origin, due) = pace(origin, sitl.time_s(), speed, Instant::now());
                 tokio::select! {
                     () = tokio::time::sleep_until(due) => {}
                     () = &mut shutdown => break,
@@ -275,6 +277,30 @@ pub async fn serve(
     summary.vehicle_time_s = sitl.time_s();
     summary.decode = decoder.stats();
     Ok(summary)
+}
+
+/// How far behind its schedule the paced vehicle may fall before it gives up catching up
+/// [wall time].
+const MAX_LAG: Duration = Duration::from_millis(20);
+
+/// When the slice that ends at vehicle time `vehicle_s` is due, with vehicle time 0 at
+/// `origin` on the wall clock; returns the origin to use from now on and the due time.
+///
+/// A machine that stalls (a loaded CI runner, a paused process) must not make the vehicle
+/// rush through the time it missed in a burst its peers cannot keep up with: PX4's
+/// COM_OF_LOSS_T of 1 s is 200 ms of wall time at speed 5. So when the vehicle is more than
+/// [`MAX_LAG`] behind, the origin moves on: the vehicle's clock falls behind the wall clock
+/// (as a simulator below real-time factor 1 does) and every peer judges time by it.
+fn pace(origin: Instant, vehicle_s: f64, speed: f64, now: Instant) -> (Instant, Instant) {
+    let schedule = Duration::from_secs_f64(vehicle_s / speed);
+    let due = origin + schedule;
+    match now.checked_duration_since(due) {
+        Some(late) if late > MAX_LAG => {
+            let origin = origin + (late - MAX_LAG);
+            (origin, origin + schedule)
+        }
+        _ => (origin, due),
+    }
 }
 
 fn decode_errors(stats: &DecodeStats) -> u64 {
@@ -362,5 +388,32 @@ pub fn in_process(sitl: Sitl, record: Option<PathBuf>, seed: u64) -> InProcess {
         transport: client_end,
         handled: Some(handled),
         task,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stalled_machine_makes_the_vehicle_fall_behind_not_rush_to_catch_up() {
+        let origin = Instant::now();
+        // On schedule: 1 s of vehicle time at speed 5 is due 200 ms after the origin.
+        let (same, due) = pace(origin, 1.0, 5.0, origin);
+        assert_eq!((same, due), (origin, origin + Duration::from_millis(200)));
+        // A little late: catch up.
+        let late = origin + Duration::from_millis(210);
+        assert_eq!(pace(origin, 1.0, 5.0, late).0, origin);
+        // Stalled for half a second: the next slice is due just MAX_LAG ago, so the vehicle
+        // goes on at its pace from here instead of running 2.5 s in one burst.
+        let stalled = origin + Duration::from_millis(700);
+        let (moved, due) = pace(origin, 1.0, 5.0, stalled);
+        assert_eq!(due, stalled - MAX_LAG);
+        assert_eq!(moved, origin + Duration::from_millis(480));
+        let (_, next) = pace(moved, 1.004, 5.0, stalled);
+        assert!(
+            next > stalled - MAX_LAG,
+            "the following slice waits its turn"
+        );
     }
 }
