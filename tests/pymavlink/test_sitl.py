@@ -40,6 +40,18 @@ def stream_rates(link, seconds, roll_rate=0.0, thrust=0.5, mask=RATES_ONLY):
         link.recv(timeout=0.02)
 
 
+def stream_until(link, condition, seconds=5.0, roll_rate=0.0, thrust=0.5):
+    """Keeps the rate stream going while waiting for a message (vehicle time): PX4 leaves
+    Offboard when its setpoints stop for COM_OF_LOSS_T, whatever the script is waiting on."""
+    start = link.vehicle_time_s()
+    while link.vehicle_time_s() - start < seconds:
+        link.mav.mav.set_attitude_target_send(0, 1, 1, RATES_ONLY, [1, 0, 0, 0], roll_rate, 0, 0, thrust)
+        msg = link.recv(timeout=0.02, condition=condition)
+        if msg is not None:
+            return msg
+    return None
+
+
 def test_px4_flow_arm_takeoff_offboard_and_failsafe(px4):
     link, hb = connect(px4)
     assert hb.autopilot == M.MAV_AUTOPILOT_PX4
@@ -49,16 +61,19 @@ def test_px4_flow_arm_takeoff_offboard_and_failsafe(px4):
     assert link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0) == M.MAV_RESULT_ACCEPTED
     climb_to(link, 5.0)
 
-    # OFFBOARD needs a setpoint stream first.
+    # OFFBOARD needs a setpoint stream first, and the stream goes on while the switch is
+    # acknowledged and confirmed.
     stream_rates(link, 1.5)
-    assert link.command(M.MAV_CMD_DO_SET_MODE, 1, PX4_OFFBOARD) == M.MAV_RESULT_ACCEPTED
-    hb = link.recv("HEARTBEAT", condition=lambda m: px4_main_mode(m) == PX4_OFFBOARD)
+    link.mav.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, PX4_OFFBOARD, 0, 0, 0, 0, 0)
+    ack = stream_until(link, lambda m: m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_DO_SET_MODE)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, ack
+    hb = stream_until(link, lambda m: m.get_type() == "HEARTBEAT" and px4_main_mode(m) == PX4_OFFBOARD)
     assert hb is not None, "heartbeat never showed OFFBOARD"
 
     # The attitude follows the commanded roll rate.
     stream_rates(link, 0.6, roll_rate=0.3)
-    att = link.recv("ATTITUDE")
-    assert att.roll > 0.08, f"roll {att.roll} after rolling at 0.3 rad/s"
+    att = stream_until(link, lambda m: m.get_type() == "ATTITUDE", roll_rate=0.3)
+    assert att is not None and att.roll > 0.08, f"roll {att and att.roll} after rolling at 0.3 rad/s"
     stream_rates(link, 0.3)
 
     # Stop streaming: PX4 takes over after COM_OF_LOSS_T.
