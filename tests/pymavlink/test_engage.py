@@ -50,46 +50,45 @@ def finish(proc):
     return json.loads(out)
 
 
-def test_the_daemon_waits_and_engages_only_when_the_vehicle_is_switched_to_offboard(sitl_factory, tmp_path):
+def engaged_by(sitl_factory, tmp_path, hand_over):
+    """The daemon on a flying SITL says what it waits for; `hand_over(gcs)` gives it the
+    vehicle; then it flies chirps and finishes cleanly."""
     sitl = flying_sitl(sitl_factory, tmp_path)
     proc = daemon(sitl, tmp_path)
     try:
         gcs = Link(sitl.port)
         gcs.heartbeat()
         daemon_says(gcs, "switch to OFFBOARD")
-        # Offboard is refused until the vehicle is up and the daemon streams its hold.
-        switched = False
-        for _ in range(60):
-            gcs.heartbeat()
-            gcs.mav.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-            hb = gcs.recv("HEARTBEAT", timeout=1, condition=lambda m: m.get_srcComponent() == 1 and m.custom_mode == OFFBOARD)
-            if hb is not None:
-                switched = True
-                break
-        assert switched, "the SITL never accepted Offboard"
+        hand_over(gcs)
         daemon_says(gcs, "collection started")
         summary = finish(proc)
         assert summary["chirps"] >= 1, summary
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def switch_to_offboard(gcs):
+    # Offboard is refused until the vehicle is up and the daemon streams its hold.
+    for _ in range(60):
+        gcs.heartbeat()
+        gcs.mav.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+        if gcs.recv("HEARTBEAT", timeout=1, condition=lambda m: m.get_srcComponent() == 1 and m.custom_mode == OFFBOARD):
+            return
+    raise AssertionError("the SITL never accepted Offboard")
+
+
+def set_fc_engage(gcs):
+    # Once the vehicle is up; the daemon enters Offboard itself.
+    gcs.recv("LOCAL_POSITION_NED", timeout=60, condition=lambda m: m.z < -3.0)
+    gcs.mav.mav.param_set_send(1, DAEMON, b"FC_ENGAGE", 1.0, M.MAV_PARAM_TYPE_REAL32)
+    echo = gcs.recv("PARAM_VALUE", timeout=20, condition=lambda m: m.get_srcComponent() == DAEMON and m.param_id == "FC_ENGAGE")
+    assert echo is not None and echo.param_value == 1.0
+
+
+def test_the_daemon_waits_and_engages_only_when_the_vehicle_is_switched_to_offboard(sitl_factory, tmp_path):
+    engaged_by(sitl_factory, tmp_path, switch_to_offboard)
 
 
 def test_the_ground_station_engages_the_daemon_with_fc_engage(sitl_factory, tmp_path):
-    sitl = flying_sitl(sitl_factory, tmp_path)
-    proc = daemon(sitl, tmp_path)
-    try:
-        gcs = Link(sitl.port)
-        gcs.heartbeat()
-        daemon_says(gcs, "switch to OFFBOARD")
-        # Once the vehicle is up; the daemon enters Offboard itself.
-        gcs.recv("LOCAL_POSITION_NED", timeout=60, condition=lambda m: m.z < -3.0)
-        gcs.mav.mav.param_set_send(1, DAEMON, b"FC_ENGAGE", 1.0, M.MAV_PARAM_TYPE_REAL32)
-        echo = gcs.recv("PARAM_VALUE", timeout=20, condition=lambda m: m.get_srcComponent() == DAEMON and m.param_id == "FC_ENGAGE")
-        assert echo is not None and echo.param_value == 1.0
-        daemon_says(gcs, "collection started")
-        summary = finish(proc)
-        assert summary["chirps"] >= 1, summary
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    engaged_by(sitl_factory, tmp_path, set_fc_engage)
