@@ -197,15 +197,11 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
     let dir = temp_dir("kill");
     let bin = env!("CARGO_BIN_EXE_falcon-companion");
     const SPEED: f64 = 4.0;
-    let common::SimProcess {
-        child: mut sim,
-        port,
-        stdout: mut sim_stdout,
-    } = common::spawn_sim_process("4", &[]);
+    let mut sim = common::spawn_sim_process("4", &[]);
     let mut daemon = Command::new(bin)
         .args([
             "--connect",
-            &format!("udpout:127.0.0.1:{port}"),
+            &format!("udpout:127.0.0.1:{}", sim.port),
             "--data-dir",
             dir.to_str().unwrap(),
             "collect",
@@ -234,13 +230,13 @@ fn a_sigkill_mid_collection_loses_at_most_the_last_second_and_nothing_is_corrupt
     // The vehicle's clock at the kill: stop the SITL at once (SIGTERM) and read the time
     // its summary gives.
     let terminated = Command::new("kill")
-        .args(["-TERM", &sim.id().to_string()])
+        .args(["-TERM", &sim.child.id().to_string()])
         .status()
         .unwrap();
     assert!(terminated.success());
-    sim.wait().unwrap();
+    sim.child.wait().unwrap();
     let mut summary = String::new();
-    std::io::Read::read_to_string(&mut sim_stdout, &mut summary).unwrap();
+    std::io::Read::read_to_string(&mut sim.stdout, &mut summary).unwrap();
     let killed_at_s: f64 = summary
         .split("stopped at t = ")
         .nth(1)

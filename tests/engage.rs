@@ -207,9 +207,10 @@ async fn a_stick_moved_past_the_deadband_gives_the_vehicle_back_in_position_mode
 }
 
 /// ArduCopter boots in GUIDED here: a vehicle already in GUIDED (as one left so by a run
-/// that crashed) is not a hand-over; only a switch into it is.
+/// that crashed) is not a hand-over; only a switch into it is. Nor does it get a standby
+/// hold: that would keep it in GUIDED under this daemon without anyone handing it over.
 #[tokio::test]
-async fn a_vehicle_already_in_guided_is_not_taken_without_a_switch_into_it() {
+async fn a_vehicle_already_in_guided_is_neither_taken_nor_streamed_to_without_a_switch_into_it() {
     let dir = temp_dir("restart");
     let pilot = PilotScript {
         takeoff_at_s: Some(3.0),
@@ -219,8 +220,7 @@ async fn a_vehicle_already_in_guided_is_not_taken_without_a_switch_into_it() {
     assert_eq!(summary.chirps, 0, "{summary:?}");
     let frames = tlog(&dir);
     assert!(
-        !frames
-            .iter()
-            .any(|(_, ours, m)| *ours && matches!(m, MavMessage::SET_ATTITUDE_TARGET(_)))
+        !frames.iter().any(|(_, ours, m)| *ours && is_setpoint(m)),
+        "a setpoint to a vehicle nobody handed over"
     );
 }

@@ -196,12 +196,8 @@ fn eval_without_a_checkpoint_and_train_without_data_are_bad_usage() {
 #[test]
 fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
     let dir = temp_dir("udp");
-    let common::SimProcess {
-        child: mut sim,
-        port,
-        stdout: _sim_stdout,
-    } = common::spawn_sim_process("4", &[]);
-    let address = format!("udpout:127.0.0.1:{port}");
+    let sim = common::spawn_sim_process("4", &[]);
+    let address = format!("udpout:127.0.0.1:{}", sim.port);
     let output = falcon(
         &dir,
         &[
@@ -217,8 +213,7 @@ fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
             "--json",
         ],
     );
-    sim.kill().unwrap();
-    sim.wait().unwrap();
+    drop(sim);
     let report = json(&output);
     assert!(report["collect"]["transitions"].as_u64().unwrap() >= 380);
     let eval = &report["eval"][0];

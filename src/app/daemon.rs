@@ -11,24 +11,27 @@
 //! cancellation token stops everything on SIGINT/SIGTERM (the trainers checkpoint, the
 //! flight hands back); a child of it stops the flight once the last trainer is done.
 
-use std::path::PathBuf;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::anyhow;
 
 use super::Failure;
 use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
 use super::notify::Liveness;
+use super::run_state::{self, Phase, REPORT_FILE, RunState};
 use super::say;
 use super::train::print_summary;
-use super::trainers::{Trainers, training_failed};
-use crate::config::Config;
+use super::trainers::{Resumed, Trainers, training_failed};
+use crate::config::{Config, Engage};
 use crate::flight::{FlightOptions, FlightSummary, fly, report};
 use crate::link::Address;
+use crate::link::tlog::utc_text;
 use crate::model::ModelKind;
 use crate::model::worker::TrainSummary;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
+use crate::telemetry::GRID_HZ;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -62,6 +65,11 @@ pub struct RunArgs {
     /// Print one JSON object on stdout instead of the tables.
     #[arg(long)]
     pub json: bool,
+    /// Start a new run although the data directory holds one, finished or not (a
+    /// restarted run otherwise resumes, and a finished one is not redone). The replay and
+    /// checkpoints are kept; the new run trains on what it records itself.
+    #[arg(long)]
+    pub new: bool,
 }
 
 impl RunArgs {
@@ -79,6 +87,9 @@ impl RunArgs {
 /// What `run` did.
 #[derive(Debug, serde::Serialize)]
 pub struct RunReport {
+    /// The phase a run restarted in the middle was resumed from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resumed: Option<&'static str>,
     pub collect: FlightSummary,
     pub training: Vec<TrainSummary>,
     pub eval: Vec<EvalReport>,
@@ -147,16 +158,63 @@ pub(super) fn run_daemon(
     let data_dir = settings.data_dir.clone();
     let plan = Plan::new(args, settings);
     check_args(&address, &plan)?;
-    let notice = if address == Address::Sim {
-        format!(
+    super::writable_data_dir(&data_dir)?;
+    let replay = data_dir.join(super::replay::REPLAY_FILE);
+    let (writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
+    let built_in_vehicle = address == Address::Sim;
+    let earlier = if args.new {
+        None
+    } else {
+        run_state::load(&data_dir).map_err(|e| Failure::usage(e.into()))?
+    };
+    let (mut state, resumed) = match earlier {
+        Some(state) if matches!(state.phase, Phase::Done { .. }) && !built_in_vehicle => {
+            return show_finished(&data_dir, &state, plan.json);
+        }
+        Some(state) if !matches!(state.phase, Phase::Done { .. }) => {
+            let resumed = Resumed {
+                transitions: loaded
+                    .transitions
+                    .iter()
+                    .filter(|t| t.segment >= state.first_segment)
+                    .cloned()
+                    .collect(),
+                started: state.started(),
+            };
+            (state, Some(resumed))
+        }
+        // No run yet, `--new`, or a finished run on the built-in SITL, whose vehicle is
+        // born with this process: the main job stays one command that can be run again.
+        _ => {
+            let mut state = RunState::begin(loaded.next_segment());
+            state
+                .enter(Phase::Flying, &data_dir)
+                .map_err(|e| Failure::usage(e.into()))?;
+            (state, None)
+        }
+    };
+    let resumed_phase = resumed.as_ref().map(|_| state.phase.name());
+    let notice = match (&resumed, built_in_vehicle) {
+        (Some(resumed), _) => format!(
+            "falcon-companion: resuming the run begun {} in {} (phase {}): training on from its {} recorded transitions and its checkpoints{}",
+            utc_text(resumed.started),
+            data_dir.display(),
+            state.phase.name(),
+            resumed.transitions.len(),
+            if built_in_vehicle {
+                ""
+            } else {
+                "; the vehicle is flown only once it is handed over again"
+            }
+        ),
+        (None, true) => format!(
             "falcon-companion: no vehicle given, flying the built-in SITL (PX4, quad-X, seed {}): {} s of chirps, then {} updates of {} while it flies on",
             plan.seed,
             plan.fill,
             plan.updates,
             names(&plan.models)
-        )
-    } else {
-        format!("falcon-companion: flying {address}")
+        ),
+        (None, false) => format!("falcon-companion: flying {address}"),
     };
     if plan.json {
         tracing::info!("{notice}");
@@ -170,56 +228,83 @@ pub(super) fn run_daemon(
         ..Default::default()
     };
     built_in.config.sim.seed = plan.seed;
-    let replay = data_dir.join(super::replay::REPLAY_FILE);
-    let (writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
     let mut recorder = Recorder::new(writer, loaded.next_segment());
+    let recorded_before = resumed.as_ref().map_or(0, |r| r.transitions.len());
     let options = FlightOptions {
         duration_s: f64::INFINITY,
         settings: settings.clone(),
-        engage: settings.engage(&address),
+        engage: engagement(settings, &address, resumed.is_some()),
         seed: plan.seed,
-        fill_s: Some(plan.fill),
-        realtime_after_fill: address == Address::Sim && plan.speed.is_none(),
+        fill_s: Some((plan.fill - recorded_before as f64 / GRID_HZ).max(0.0)),
+        realtime_after_fill: built_in_vehicle && plan.speed.is_none(),
         ..FlightOptions::default()
     };
     let notifier = super::notify::Notifier::from_env();
-    let built_in_vehicle = address == Address::Sim;
     let (collect, training, eval) = super::with_vehicle(
         config,
         built_in,
         "checkpointing the models and handing the vehicle back",
         async |session, shutdown| {
             let liveness = Liveness::default();
-            liveness.watch("flight", &session.liveness());
-            let trainers = Trainers::start(&plan, &data_dir, &mut recorder, shutdown, &liveness)?;
             notifier.watch(liveness.clone(), shutdown);
-            notifier.ready(&format!("flying {address}: filling the replay"));
-            let gauges = trainers.gauges.clone();
-            let flight_stop = trainers.flight_stop.clone();
-            let flown = fly(session, &mut recorder, &options, &gauges, &flight_stop).await;
-            // The session lives on (for the report) but its loop is done.
-            liveness.forget("flight");
-            notifier.status("vehicle handed back; finishing training and evaluating");
-            if flown.is_err() {
-                // Whatever the flight did, the trainers stop and keep their checkpoints.
-                shutdown.token.cancel();
+            let (collected, training) = match &state.phase {
+                Phase::Evaluating { training } => {
+                    notifier.ready("resumed: evaluating the trained models");
+                    let collected = FlightSummary {
+                        replay: replay.clone(),
+                        ..FlightSummary::default()
+                    };
+                    (collected, training.clone())
+                }
+                _ => {
+                    liveness.watch("flight", &session.liveness());
+                    let trainers = Trainers::start(
+                        &plan,
+                        &data_dir,
+                        &mut recorder,
+                        shutdown,
+                        &liveness,
+                        resumed.as_ref(),
+                    )?;
+                    notifier.ready(&format!("flying {address}: filling the replay"));
+                    let gauges = trainers.gauges.clone();
+                    let flight_stop = trainers.flight_stop.clone();
+                    let flown = fly(session, &mut recorder, &options, &gauges, &flight_stop).await;
+                    // The session lives on (for the report) but its loop is done.
+                    liveness.forget("flight");
+                    notifier.status("vehicle handed back; finishing training and evaluating");
+                    state.enter(Phase::Training, &data_dir)?;
+                    if flown.is_err() {
+                        // Whatever the flight did, the trainers stop and keep their checkpoints.
+                        shutdown.token.cancel();
+                    }
+                    let training = trainers.join();
+                    let collected = match flown {
+                        Ok(collected) => collected,
+                        Err(error) => {
+                            report::error(session, &format!("error: {error}"));
+                            return Err(error.into());
+                        }
+                    };
+                    match training {
+                        Ok(training) => (collected, training),
+                        Err(failures) => {
+                            let (kind, first) = &failures[0];
+                            report::error(session, &format!("training failed: {kind}: {first}"));
+                            return Err(anyhow!(training_failed(&failures)));
+                        }
+                    }
+                }
+            };
+            // A run stopped before its trainers finished resumes training at its next start.
+            if training.iter().all(|t| t.updates >= plan.updates) {
+                state.enter(
+                    Phase::Evaluating {
+                        training: training.clone(),
+                    },
+                    &data_dir,
+                )?;
             }
-            let training = trainers.join();
-            let collected = match flown {
-                Ok(collected) => collected,
-                Err(error) => {
-                    report::error(session, &format!("error: {error}"));
-                    return Err(error.into());
-                }
-            };
-            let training = match training {
-                Ok(training) => training,
-                Err(failures) => {
-                    let (kind, first) = &failures[0];
-                    report::error(session, &format!("training failed: {kind}: {first}"));
-                    return Err(anyhow!(training_failed(&failures)));
-                }
-            };
             let evaluating = std::sync::Arc::default();
             liveness.watch("evaluation", &evaluating);
             let eval = evaluate_all(&training, &data_dir, &plan, built_in_vehicle, &evaluating)?;
@@ -230,13 +315,74 @@ pub(super) fn run_daemon(
         },
     )?;
     let report = RunReport {
+        resumed: resumed_phase,
         collect,
         training,
         eval,
         wall_s: wall.elapsed().as_secs_f64(),
     };
+    if matches!(state.phase, Phase::Evaluating { .. }) {
+        finish(&mut state, &report, &data_dir)?;
+    }
     notifier.stopping();
     super::report(&report, plan.json, print_run)
+}
+
+/// Who hands the vehicle over. A resumed run is never handed it by itself: whatever it
+/// was doing before the restart, the vehicle is the pilot's until handed over anew (only
+/// the built-in SITL's vehicle, which is new with every start, is flown unattended).
+fn engagement(settings: &Config, address: &Address, resumed: bool) -> Engage {
+    let configured = settings.engage(address);
+    if resumed && configured == Engage::Auto && *address != Address::Sim {
+        tracing::warn!(
+            "engage = \"auto\", but this run is resumed after a restart: waiting for the pilot or ground station to hand the vehicle over"
+        );
+        return Engage::Pilot;
+    }
+    configured
+}
+
+/// Keeps the finished run's report and marks the run done, in that order: a crash in
+/// between evaluates again rather than leaving a done run without its report.
+fn finish(state: &mut RunState, report: &RunReport, data_dir: &Path) -> Result<(), Failure> {
+    let json = serde_json::to_vec_pretty(report).expect("reports serialise to JSON");
+    run_state::write_atomically(&data_dir.join(REPORT_FILE), &json)
+        .and_then(|()| {
+            state.enter(
+                Phase::Done {
+                    finished_unix_s: run_state::unix_s(SystemTime::now()),
+                },
+                data_dir,
+            )
+        })
+        .map_err(|e| Failure::runtime(e.into()))
+}
+
+/// A finished run is not redone: its report again (the kept JSON with `--json`).
+fn show_finished(data_dir: &Path, state: &RunState, json: bool) -> Result<(), Failure> {
+    let report_path = data_dir.join(REPORT_FILE);
+    let finished = match state.phase {
+        Phase::Done { finished_unix_s } => {
+            utc_text(UNIX_EPOCH + std::time::Duration::from_secs_f64(finished_unix_s.max(0.0)))
+        }
+        _ => "earlier".into(),
+    };
+    if json {
+        let text = std::fs::read_to_string(&report_path).map_err(|e| {
+            Failure::runtime(anyhow!(
+                "the run in {} finished at {finished}, but its report {} cannot be read: {e}",
+                data_dir.display(),
+                report_path.display()
+            ))
+        })?;
+        return super::emit(&format!("{}\n", text.trim_end()));
+    }
+    super::emit(&format!(
+        "falcon-companion: the run in {} finished at {finished}; it is not flown again \
+         (its report: {}). `falcon-companion run --new` starts another run.\n",
+        data_dir.display(),
+        report_path.display()
+    ))
 }
 
 /// The NAMED_VALUE_FLOAT name of a model's training loss (10 characters at most).

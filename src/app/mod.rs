@@ -16,6 +16,7 @@ mod evaluate;
 mod notify;
 mod preflight;
 mod replay;
+mod run_state;
 mod sim;
 mod train;
 mod trainers;

@@ -96,9 +96,14 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
 pub(super) fn print_summary(summary: &TrainSummary, out: &mut String) {
     say!(
         out,
-        "trained the {} model to {} updates on {} transitions in {:.1} s ({:.1} ms/update), loss {:.4} -> {:.4}{}",
+        "trained the {} model to {} updates{} on {} transitions in {:.1} s ({:.1} ms/update), loss {:.4} -> {:.4}{}",
         summary.model,
         summary.updates,
+        if summary.from_update > 0 {
+            format!(" (on from {})", summary.from_update)
+        } else {
+            String::new()
+        },
         summary.transitions,
         summary.wall_s,
         summary.ms_per_update,

@@ -9,15 +9,26 @@ use super::Shutdown;
 use super::daemon::{Plan, loss_gauge};
 use super::notify::Liveness;
 use crate::flight::Gauge;
+use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError};
 use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
 use crate::model::{ModelConfig, ModelKind};
+use crate::replay::Transition;
 use crate::replay::recorder::Recorder;
 use crate::telemetry::GRID_HZ;
 
 /// Transitions a trainer's feed holds before the recorder drops (and counts) the newest:
 /// 200 s of flight, far more than an update takes.
 const FEED_CAPACITY: usize = 4096;
+
+/// What a run restarted in the middle had done before.
+#[derive(Debug)]
+pub(super) struct Resumed {
+    /// Every transition it recorded.
+    pub transitions: Vec<Transition>,
+    /// When it began: checkpoints saved since are its own.
+    pub started: std::time::SystemTime,
+}
 
 /// The trainer threads of a run, and what the flight shows of them.
 pub(super) struct Trainers {
@@ -31,13 +42,15 @@ pub(super) struct Trainers {
 }
 
 impl Trainers {
-    /// One thread per model, fed by `recorder`, stopped by `shutdown`, watched by `liveness`.
+    /// One thread per model, fed by `recorder`, stopped by `shutdown`, watched by `liveness`;
+    /// a `resumed` run's trainers start from what it had recorded and its checkpoints.
     pub fn start(
         plan: &Plan,
         data_dir: &std::path::Path,
         recorder: &mut Recorder,
         shutdown: &Shutdown,
         liveness: &Liveness,
+        resumed: Option<&Resumed>,
     ) -> anyhow::Result<Self> {
         let fill_transitions = (plan.fill * GRID_HZ * 0.95) as usize;
         let flight_stop = shutdown.token.child_token();
@@ -69,6 +82,9 @@ impl Trainers {
                 data_dir: data_dir.to_owned(),
                 checkpoint_every: plan.checkpoint_every,
                 fill_transitions,
+                earlier: resumed.map(|r| r.transitions.clone()).unwrap_or_default(),
+                resume_from: resumed
+                    .and_then(|r| checkpoint::newest_since(data_dir, kind, r.started)),
             };
             let turns = std::sync::Arc::default();
             liveness.watch(format!("train-{kind}"), &turns);

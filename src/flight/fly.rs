@@ -220,17 +220,23 @@ impl Flying {
         let now = session.vehicle_time_s();
         let status = session.status().copied();
         let armed = status.is_some_and(|s| s.armed);
+        let in_offboard = status.and_then(|s| s.mode) == Some(offboard);
+        self.seen_outside_offboard |= !in_offboard;
+        let by_pilot = in_offboard && self.seen_outside_offboard;
+        // A vehicle found in offboard that nobody handed over (left there by a daemon that
+        // died) gets no setpoints from a pilot-engaged daemon: streaming would keep it in
+        // offboard under this daemon without a hand-over, where silence lets the
+        // autopilot's own offboard-loss failsafe take it.
+        let orphaned = in_offboard && !self.seen_outside_offboard;
+        let may_stream = !(orphaned && options.engage == Engage::Pilot);
         let limits = self.params.settings().limits();
-        let hold = (armed && now >= self.quiet_until_s)
+        let hold = (armed && may_stream && now >= self.quiet_until_s)
             .then(|| standby_hold(limits, latest, now, session.link_alive()))
             .flatten();
         match hold {
             Some(hold) => session.stream(hold),
             None => session.stop_stream(),
         }
-        let in_offboard = status.and_then(|s| s.mode) == Some(offboard);
-        self.seen_outside_offboard |= !in_offboard;
-        let by_pilot = in_offboard && self.seen_outside_offboard;
         let handed = match options.engage {
             Engage::Auto => hold.is_some(),
             Engage::Pilot => hold.is_some() && (by_pilot || self.params.engage_requested()),

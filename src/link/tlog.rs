@@ -10,15 +10,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 /// theirs by time: `link-2026-12-15_16-55-03.tlog` (UTC) in `dir`, or with `-2`, `-3`,
 /// ... when a file of that name exists (two starts in one second).
 pub fn fresh_path(dir: &Path, now: SystemTime) -> PathBuf {
-    let seconds = now.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let (days, of_day) = (seconds / 86_400, seconds % 86_400);
-    let (year, month, day) = civil_from_days(days as i64);
-    let stem = format!(
-        "link-{year:04}-{month:02}-{day:02}_{:02}-{:02}-{:02}",
-        of_day / 3600,
-        of_day / 60 % 60,
-        of_day % 60
-    );
+    let (year, month, day, hour, minute, second) = utc(now);
+    let stem = format!("link-{year:04}-{month:02}-{day:02}_{hour:02}-{minute:02}-{second:02}");
     let mut path = dir.join(format!("{stem}.tlog"));
     let mut n = 1;
     while path.exists() {
@@ -26,6 +19,27 @@ pub fn fresh_path(dir: &Path, now: SystemTime) -> PathBuf {
         path = dir.join(format!("{stem}-{n}.tlog"));
     }
     path
+}
+
+/// `now` as people read it: `2026-12-15 16:55:03 UTC`.
+pub fn utc_text(now: SystemTime) -> String {
+    let (year, month, day, hour, minute, second) = utc(now);
+    format!("{year:04}-{month:02}-{day:02} {hour:02}:{minute:02}:{second:02} UTC")
+}
+
+/// Year, month, day, hour, minute, second of `now` in UTC.
+fn utc(now: SystemTime) -> (i64, u32, u32, u64, u64, u64) {
+    let seconds = now.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (days, of_day) = (seconds / 86_400, seconds % 86_400);
+    let (year, month, day) = civil_from_days(days as i64);
+    (
+        year,
+        month,
+        day,
+        of_day / 3600,
+        of_day / 60 % 60,
+        of_day % 60,
+    )
 }
 
 /// The proleptic Gregorian (year, month, day) of `days` since 1970-01-01 (Howard Hinnant's

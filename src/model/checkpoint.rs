@@ -135,8 +135,8 @@ pub fn save(data_dir: &Path, trainer: &Trainer) -> Result<PathBuf, CheckpointErr
     Ok(target)
 }
 
-/// Complete checkpoints of `kind` under `root`, oldest first.
-fn list(root: &Path, kind: Option<ModelKind>) -> Vec<(u64, PathBuf)> {
+/// Complete checkpoints of `kind` under `root`, oldest first: updates, when saved, where.
+fn list(root: &Path, kind: Option<ModelKind>) -> Vec<(u64, std::time::SystemTime, PathBuf)> {
     let Ok(entries) = fs::read_dir(root) else {
         return Vec::new();
     };
@@ -155,12 +155,12 @@ fn list(root: &Path, kind: Option<ModelKind>) -> Vec<(u64, PathBuf)> {
         })
         .collect();
     found.sort_by_key(|(updates, modified, _)| (*modified, *updates));
-    found.into_iter().map(|(u, _, p)| (u, p)).collect()
+    found
 }
 
 fn prune(root: &Path, kind: ModelKind) {
     let all = list(root, Some(kind));
-    for (_, old) in all.iter().take(all.len().saturating_sub(KEEP)) {
+    for (_, _, old) in all.iter().take(all.len().saturating_sub(KEEP)) {
         if let Err(error) = fs::remove_dir_all(old) {
             tracing::warn!(%error, path = %old.display(), "could not remove an old checkpoint");
         }
@@ -175,8 +175,21 @@ pub fn newest(data_dir: &Path, kind: Option<ModelKind>) -> Result<PathBuf, Check
     let root = data_dir.join(MODELS_DIR);
     list(&root, kind)
         .pop()
-        .map(|(_, path)| path)
+        .map(|(_, _, path)| path)
         .ok_or(CheckpointError::None(root, kind))
+}
+
+/// The newest checkpoint of `kind` saved at `since` or later (a run's own, when `since`
+/// is when it began), if there is one.
+pub fn newest_since(
+    data_dir: &Path,
+    kind: ModelKind,
+    since: std::time::SystemTime,
+) -> Option<PathBuf> {
+    list(&data_dir.join(MODELS_DIR), Some(kind))
+        .pop()
+        .filter(|(_, saved, _)| *saved >= since)
+        .map(|(_, _, path)| path)
 }
 
 fn read_err(path: &Path, why: impl ToString) -> CheckpointError {
@@ -399,7 +412,7 @@ mod tests {
         }
         let left: Vec<u64> = list(&dir.join(MODELS_DIR), Some(ModelKind::Physics))
             .into_iter()
-            .map(|(updates, _)| updates)
+            .map(|(updates, _, _)| updates)
             .collect();
         assert_eq!(left, vec![3, 4, 5]);
         let entries = fs::read_dir(dir.join(MODELS_DIR)).unwrap().count();

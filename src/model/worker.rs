@@ -17,9 +17,11 @@ use super::{ModelConfig, ModelKind, Scaling};
 use crate::replay::{ReplayBuffer, Transition};
 
 /// What a training run did.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainSummary {
     pub model: ModelKind,
+    /// The update count training began at: above 0 when it carried on from a checkpoint.
+    pub from_update: u64,
     pub updates: u64,
     pub first_loss: Option<f64>,
     pub final_loss: Option<f64>,
@@ -81,6 +83,7 @@ pub fn train_loop(
     let wall_s = start.elapsed().as_secs_f64();
     Ok(TrainSummary {
         model: trainer.model_config.kind,
+        from_update: first_update,
         updates: trainer.updates(),
         first_loss,
         final_loss: trainer.last_loss(),
@@ -142,6 +145,12 @@ pub struct WorkerPlan {
     pub checkpoint_every: u64,
     /// Train once this many transitions have arrived.
     pub fill_transitions: usize,
+    /// What this run recorded before a restart: trained on as if it had just arrived.
+    pub earlier: Vec<Transition>,
+    /// The checkpoint this run's trainer had reached before a restart: training carries
+    /// on from it (its normalisation, optimizer state and update count) instead of
+    /// starting over.
+    pub resume_from: Option<PathBuf>,
 }
 
 /// A trainer thread's ends of its channels.
@@ -180,6 +189,9 @@ const FILL_POLL: Duration = Duration::from_millis(100);
 fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummary, TrainFailure> {
     let kind = plan.model.kind;
     let mut buffer = ReplayBuffer::new(1 << 16);
+    for transition in plan.earlier {
+        take(&mut buffer, transition);
+    }
     let turn = || {
         links
             .turns
@@ -195,11 +207,21 @@ fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummar
         }
     }
     tracing::info!(model = %kind, transitions = buffer.len(), "replay filled, training");
-    let scaling = Scaling::from_normaliser(buffer.normaliser());
-    let mut trainer = Trainer::new(plan.model, plan.train, scaling);
+    let mut trainer = match &plan.resume_from {
+        Some(dir) => {
+            let trainer = checkpoint::resume(dir, Some(plan.train.updates))?;
+            tracing::info!(model = %kind, updates = trainer.updates(), checkpoint = %dir.display(), "resuming training");
+            trainer
+        }
+        None => Trainer::new(
+            plan.model,
+            plan.train,
+            Scaling::from_normaliser(buffer.normaliser()),
+        ),
+    };
     // Two trainers share the terminal: log lines, not bars.
     let mut progress = progress_reporter(trainer.config.updates, false);
-    train_loop(
+    let mut summary = train_loop(
         &mut trainer,
         &mut buffer,
         &plan.data_dir,
@@ -212,5 +234,10 @@ fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummar
             links.loss.send_replace(t.last_loss().unwrap_or(f64::NAN));
             progress(t);
         },
-    )
+    )?;
+    // A trainer that had already finished before the restart ends with that checkpoint.
+    if summary.checkpoint.is_none() {
+        summary.checkpoint = plan.resume_from;
+    }
+    Ok(summary)
 }

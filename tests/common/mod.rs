@@ -52,13 +52,22 @@ pub async fn serve_sitl(listen: &str, speed: f64) -> Served {
     Served { port, stop, task }
 }
 
-/// `falcon-companion sim` in a process of its own.
+/// `falcon-companion sim` in a process of its own, killed when dropped (so a failed test
+/// leaves no SITL behind holding the test's output open).
 #[allow(dead_code)]
 pub struct SimProcess {
     pub child: std::process::Child,
     pub port: String,
     /// The rest of its stdout (the closing summary), kept open so it can print it.
     pub stdout: std::io::BufReader<std::process::ChildStdout>,
+}
+
+impl Drop for SimProcess {
+    fn drop(&mut self) {
+        // Already ended, in a test that stopped it itself: nothing to do.
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 /// `falcon-companion sim` on a free UDP port at `speed` x real time with `extra` flags;
