@@ -1,11 +1,11 @@
 //! systemd's view of `run`: READY once the link is up, watchdog pings while flying and on
-//! after the hand-back, STATUS lines for each phase, STOPPING at the end. (That a stalled
-//! loop stops the pings, and names itself, is app::notify's unit test: a stall cannot be
-//! provoked from outside without a hook in the daemon.)
+//! after the hand-back, STATUS lines for each phase, STOPPING at the end; and a trainer
+//! that stalls (a debug build's fault injection) stops the pings and is named.
 
+use std::io::BufRead;
 use std::os::unix::net::UnixDatagram;
-use std::process::Command;
-use std::time::Duration;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 #[test]
 fn systemd_hears_ready_then_pings_before_and_after_the_hand_back_then_stopping() {
@@ -71,5 +71,77 @@ fn systemd_hears_ready_then_pings_before_and_after_the_hand_back_then_stopping()
     );
     assert!(evaluated > handed_back, "{messages:?}");
     assert_eq!(messages.last().unwrap(), "STOPPING=1");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A trainer stuck after the fill (`FALCON_DEBUG_STALL_TRAINER`, compiled into debug
+/// builds only): the pings that came while everything turned stop, and the log says
+/// which loop stalled at every look until the daemon is stopped.
+#[test]
+fn a_stalled_trainer_stops_the_pings_and_is_named_at_every_look() {
+    let dir = std::env::temp_dir().join(format!("falcon-watchdog-stall-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let socket_path = dir.join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    let mut daemon = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .args(["--data-dir", dir.join("data").to_str().unwrap()])
+        .args(["run", "--fill", "10", "--speed", "2", "--models", "physics"])
+        .env("FALCON_LOG", "warn")
+        .env("FALCON_DEBUG_STALL_TRAINER", "physics")
+        .env("NOTIFY_SOCKET", &socket_path)
+        // A look every 0.5 s.
+        .env("WATCHDOG_USEC", "1000000")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // What systemd would hear and what the log says, as they come.
+    let (events, heard) = std::sync::mpsc::channel();
+    let stderr = std::io::BufReader::new(daemon.stderr.take().unwrap());
+    let log = events.clone();
+    std::thread::spawn(move || {
+        for line in stderr.lines().map_while(Result::ok) {
+            if log.send(Some(line)).is_err() {
+                break;
+            }
+        }
+    });
+    std::thread::spawn(move || {
+        let mut buffer = [0u8; 512];
+        while let Ok(n) = socket.recv(&mut buffer) {
+            if &buffer[..n] == b"WATCHDOG=1" && events.send(None).is_err() {
+                break;
+            }
+        }
+    });
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let mut stalls = 0;
+    let mut pinged_before = 0;
+    let mut pinged_after = 0;
+    // Pings counted between the second and the fourth look that found the stall: two
+    // looks, half a second apart, well clear of any ping still on its way from before.
+    while stalls < 4 {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match heard
+            .recv_timeout(left)
+            .expect("the stalled trainer was never named")
+        {
+            None if stalls < 2 => pinged_before += 1,
+            None => pinged_after += 1,
+            Some(line) if line.contains("not pinging the watchdog") => {
+                assert!(line.contains("stalled=train-physics"), "{line}");
+                stalls += 1;
+            }
+            Some(_) => {}
+        }
+    }
+    Command::new("kill")
+        .args(["-TERM", &daemon.id().to_string()])
+        .status()
+        .unwrap();
+    daemon.wait().unwrap();
+    assert!(pinged_before > 0, "pinged while every loop turned");
+    assert_eq!(pinged_after, 0, "no ping while the trainer is stalled");
     std::fs::remove_dir_all(&dir).unwrap();
 }

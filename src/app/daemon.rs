@@ -246,6 +246,9 @@ pub(super) fn run_daemon(
         "checkpointing the models and handing the vehicle back",
         async |session, shutdown| {
             let liveness = Liveness::default();
+            if let Some(reader) = session.link().reader_turns() {
+                liveness.watch("link", &reader);
+            }
             notifier.watch(liveness.clone(), shutdown);
             let (collected, training) = match &state.phase {
                 Phase::Evaluating { training } => {
@@ -278,7 +281,8 @@ pub(super) fn run_daemon(
                         // Whatever the flight did, the trainers stop and keep their checkpoints.
                         shutdown.token.cancel();
                     }
-                    let training = trainers.join();
+                    let joined = tokio::task::spawn_blocking(move || trainers.join());
+                    let training = session.idle_until(joined).await?;
                     let collected = match flown {
                         Ok(collected) => collected,
                         Err(error) => {
@@ -307,8 +311,13 @@ pub(super) fn run_daemon(
             }
             let evaluating = std::sync::Arc::default();
             liveness.watch("evaluation", &evaluating);
-            let eval = evaluate_all(&training, &data_dir, &plan, built_in_vehicle, &evaluating)?;
-            drop(evaluating);
+            let evaluation = {
+                let (training, data_dir, plan) = (training.clone(), data_dir.clone(), plan.clone());
+                tokio::task::spawn_blocking(move || {
+                    evaluate_all(&training, &data_dir, &plan, built_in_vehicle, &evaluating)
+                })
+            };
+            let eval = session.idle_until(evaluation).await??;
             notifier.status("evaluated; reporting to the ground station");
             report::results(session, &ground_results(&eval)).await;
             Ok((collected, training, eval))
@@ -406,8 +415,10 @@ fn evaluate_all(
         .iter()
         .filter_map(|summary| summary.checkpoint.as_ref())
         .map(|dir| {
-            turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            evaluate_checkpoint(dir, data_dir, test_flight, 64, plan.seed)
+            let turn = || {
+                turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            };
+            evaluate_checkpoint(dir, data_dir, test_flight, 64, plan.seed, &turn)
         })
         .collect()
 }

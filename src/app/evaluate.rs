@@ -87,7 +87,8 @@ impl<'a> TestFlight<'a> {
     }
 }
 
-/// Evaluates the checkpoint in `dir` on the replay in `data_dir`.
+/// Evaluates the checkpoint in `dir` on the replay in `data_dir`, calling `progress`
+/// between its steps (for a watchdog).
 ///
 /// # Errors
 /// A message naming what is missing (replay, checkpoint, enough data).
@@ -97,13 +98,16 @@ pub fn evaluate_checkpoint(
     test_flight: TestFlight<'_>,
     rollouts: usize,
     seed: u64,
+    progress: &dyn Fn(),
 ) -> anyhow::Result<EvalReport> {
     let device = crate::model::device();
     let (model, meta) = checkpoint::load(dir, &device)?;
     let history = meta.model.history;
     let buffer = ReplayBuffer::holding(crate::replay::read_recorded(data_dir)?);
+    progress();
     let windows = eval::id_windows(&buffer, history, ID_STEPS, rollouts.max(1), seed)?;
     let id = eval::evaluate(&model, &windows, history, &device);
+    progress();
     let test = match test_flight {
         TestFlight::Recorded(path) => Some((
             ood::from_log(path, history, OOD_STEPS)?,
@@ -120,9 +124,11 @@ pub fn evaluate_checkpoint(
         )),
         TestFlight::Skip => None,
     };
+    progress();
     let ood = test.as_ref().map(|(sequence, _)| {
         eval::evaluate(&model, std::slice::from_ref(sequence), history, &device)
     });
+    progress();
     let plots_dir = data_dir.join("plots");
     std::fs::create_dir_all(&plots_dir)
         .with_context(|| format!("cannot create {}", plots_dir.display()))?;
@@ -255,7 +261,14 @@ pub(super) fn run_eval(data_dir: &Path, args: &EvalArgs) -> Result<(), Failure> 
     };
     // The built-in SITL flies the test transition unless a recorded one is given.
     let test_flight = TestFlight::choose(args.ood.as_deref(), true);
-    let report = evaluate_checkpoint(&dir, data_dir, test_flight, args.rollouts, args.seed)
-        .map_err(Failure::usage)?;
+    let report = evaluate_checkpoint(
+        &dir,
+        data_dir,
+        test_flight,
+        args.rollouts,
+        args.seed,
+        &|| {},
+    )
+    .map_err(Failure::usage)?;
     super::report(&report, args.json, print_report)
 }

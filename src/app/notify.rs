@@ -1,6 +1,7 @@
 //! systemd's notify protocol (`Type=notify`): READY once the link is up, STATUS lines for
-//! `systemctl status`, and WATCHDOG pings while the flight loop turns, so a loop that
-//! stalls gets the service restarted. A no-op outside systemd (no `$NOTIFY_SOCKET`).
+//! `systemctl status`, and WATCHDOG pings while every watched loop turns (the flight loop,
+//! each trainer, the evaluation, the link's reader), so a loop that stalls gets the service
+//! restarted. A no-op outside systemd (no `$NOTIFY_SOCKET`).
 
 use std::collections::HashMap;
 use std::os::unix::net::{SocketAddr, UnixDatagram};
@@ -29,6 +30,9 @@ impl Notifier {
                 None => SocketAddr::from_pathname(&path).ok()?,
             };
             let socket = UnixDatagram::unbound().ok()?;
+            // Sent from async tasks: a listener that does not read drops a message (with a
+            // warning) instead of blocking a runtime thread.
+            socket.set_nonblocking(true).ok()?;
             Some(Arc::new((socket, address)))
         });
         Self { socket }

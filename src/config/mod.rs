@@ -22,8 +22,14 @@ use crate::safety::Limits;
 /// The file's sections, as `FALCON_<SECTION>_<KEY>` names them.
 const SECTIONS: [&str; 6] = ["link", "chirp", "schedule", "envelope", "run", "flight"];
 
-/// Variables that are the process's, not configuration keys.
-const NOT_KEYS: [&str; 3] = ["FALCON_LOG", "FALCON_CONFIG", "FALCON_BIN"];
+/// Variables that are the process's, not configuration keys (the last is a debug
+/// build's fault injection for the watchdog's test).
+const NOT_KEYS: [&str; 4] = [
+    "FALCON_LOG",
+    "FALCON_CONFIG",
+    "FALCON_BIN",
+    "FALCON_DEBUG_STALL_TRAINER",
+];
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]

@@ -371,12 +371,17 @@ impl Link {
     /// loop (and its safety checks) keeps turning while the link is down.
     async fn try_reconnect(&mut self, wait: Duration) {
         let Some(state) = self.down else { return };
+        let turns = self.transport.reader_turns();
+        // Waiting to reconnect is the reader's turn: the link is being looked after.
+        if let Some(turns) = &turns {
+            turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
         let now = Instant::now();
         if now < state.next_try {
             tokio::time::sleep(wait.min(state.next_try - now)).await;
             return;
         }
-        match Transport::open(&self.config.address).await {
+        match Transport::open_counted(&self.config.address, turns.unwrap_or_default()).await {
             Ok(transport) => {
                 self.transport = transport;
                 self.decoder = Decoder::new(self.tlog.is_some() || self.signer.is_some());
@@ -393,6 +398,12 @@ impl Link {
                 });
             }
         }
+    }
+
+    /// What the link's reader counts its turns on, for a watchdog: one counter for the
+    /// link's life, across reconnections (none for an in-process peer, which has no reader).
+    pub fn reader_turns(&self) -> Option<std::sync::Arc<std::sync::atomic::AtomicU64>> {
+        self.transport.reader_turns()
     }
 
     /// True while a dropped link waits to be reopened.

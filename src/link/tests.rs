@@ -130,6 +130,53 @@ mod transport {
         );
     }
 
+    /// The reader's turns, which the watchdog watches: they go on while it waits for
+    /// bytes, stop while nobody drains what it read, and go on once someone does.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_reader_turns_while_it_waits_and_stalls_while_nobody_drains_it() {
+        use std::sync::atomic::Ordering;
+        let mut server = Transport::open(&"tcpin:127.0.0.1:0".parse().unwrap())
+            .await
+            .unwrap();
+        let turns = server.reader_turns().unwrap();
+        let turned_past = |n: u64| {
+            let turns = turns.clone();
+            timeout(WAIT, async move {
+                while turns.load(Ordering::Relaxed) <= n {
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+            })
+        };
+        assert!(turned_past(2).await.is_ok(), "no client yet: still turning");
+        // A client sends far more than the queue holds (TCP loses nothing, so the reader
+        // must end up waiting on the full queue).
+        let port = server.local_addr().unwrap().port();
+        std::thread::spawn(move || {
+            let mut client = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+            let block = vec![0u8; 4096];
+            while std::io::Write::write_all(&mut client, &block).is_ok() {}
+        });
+        let stalled_at = timeout(Duration::from_secs(20), async {
+            loop {
+                let before = turns.load(Ordering::Relaxed);
+                // Three reader ticks: a reader that can turn, does.
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                if turns.load(Ordering::Relaxed) == before {
+                    return before;
+                }
+            }
+        })
+        .await
+        .expect("the reader kept turning with its queue full");
+        for _ in 0..CHANNEL_CAPACITY {
+            server.recv().await.unwrap();
+        }
+        assert!(
+            turned_past(stalled_at).await.is_ok(),
+            "drained: turning again"
+        );
+    }
+
     #[tokio::test]
     async fn a_missing_serial_port_is_named_in_the_error() {
         let error = Transport::open(&"serial:/dev/does-not-exist:57600".parse().unwrap())

@@ -3,6 +3,7 @@
 //! owner of a `Transport` never blocks on I/O.
 
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -15,6 +16,9 @@ use super::Address;
 /// Chunks buffered each way before the sender has to wait (or drop, for `try_send`).
 pub const CHANNEL_CAPACITY: usize = 1024;
 const READ_BUFFER: usize = 4096;
+/// How often a reader with nothing to read still counts a turn. A watchdog reading the
+/// turns must look less often (systemd's looks every WatchdogSec/2, seconds).
+const READER_TICK: Duration = Duration::from_millis(100);
 
 /// Bytes that arrived.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -58,6 +62,44 @@ pub struct Transport {
     incoming: mpsc::Receiver<Chunk>,
     outgoing: mpsc::Sender<Chunk>,
     local: Option<SocketAddr>,
+    /// The turns of the task or thread that reads the socket (none in process).
+    reader_turns: Option<Arc<AtomicU64>>,
+}
+
+/// A reader's end of the incoming queue: hands chunks over and counts its turns, so a
+/// reader stuck handing over (nobody drains the queue) or in a read that never returns is
+/// seen to stall.
+#[derive(Debug, Clone)]
+struct Inbound {
+    tx: mpsc::Sender<Chunk>,
+    turns: Arc<AtomicU64>,
+}
+
+impl Inbound {
+    /// Hands `chunk` over, waiting for room; false once the transport is gone.
+    async fn deliver(&self, chunk: Chunk) -> bool {
+        let delivered = self.tx.send(chunk).await.is_ok();
+        self.turn();
+        delivered
+    }
+
+    fn deliver_blocking(&self, chunk: Chunk) -> bool {
+        let delivered = self.tx.blocking_send(chunk).is_ok();
+        self.turn();
+        delivered
+    }
+
+    fn turn(&self) {
+        self.turns.fetch_add(1, Ordering::Relaxed);
+    }
+
+    async fn closed(&self) {
+        self.tx.closed().await;
+    }
+
+    fn is_closed(&self) -> bool {
+        self.tx.is_closed()
+    }
 }
 
 impl Transport {
@@ -67,7 +109,23 @@ impl Transport {
     /// # Errors
     /// [`TransportError`] saying what could not be bound, connected or opened.
     pub async fn open(address: &Address) -> Result<Self, TransportError> {
-        let (in_tx, incoming) = mpsc::channel(CHANNEL_CAPACITY);
+        Self::open_counted(address, Arc::default()).await
+    }
+
+    /// As [`Transport::open`], its reader counting its turns on `reader_turns` (a link
+    /// that reopens its transport keeps one counter across them).
+    ///
+    /// # Errors
+    /// As [`Transport::open`].
+    pub async fn open_counted(
+        address: &Address,
+        reader_turns: Arc<AtomicU64>,
+    ) -> Result<Self, TransportError> {
+        let (tx, incoming) = mpsc::channel(CHANNEL_CAPACITY);
+        let in_tx = Inbound {
+            tx,
+            turns: reader_turns.clone(),
+        };
         let (outgoing, out_rx) = mpsc::channel(CHANNEL_CAPACITY);
         let local = match address {
             Address::UdpIn(bind) => {
@@ -140,6 +198,7 @@ impl Transport {
             incoming,
             outgoing,
             local,
+            reader_turns: Some(reader_turns),
         })
     }
 
@@ -154,13 +213,20 @@ impl Transport {
                 incoming: a_rx,
                 outgoing: b_tx,
                 local: None,
+                reader_turns: None,
             },
             Self {
                 incoming: b_rx,
                 outgoing: a_tx,
                 local: None,
+                reader_turns: None,
             },
         )
+    }
+
+    /// What the socket's reader counts its turns on (none for an in-process pair).
+    pub fn reader_turns(&self) -> Option<Arc<AtomicU64>> {
+        self.reader_turns.clone()
     }
 
     /// The bound local address of a socket transport.
@@ -200,7 +266,7 @@ impl Transport {
 fn spawn_udp(
     socket: UdpSocket,
     remote: Option<SocketAddr>,
-    in_tx: mpsc::Sender<Chunk>,
+    in_tx: Inbound,
     mut out_rx: mpsc::Receiver<Chunk>,
 ) {
     let socket = Arc::new(socket);
@@ -213,6 +279,10 @@ fn spawn_udp(
             let received = tokio::select! {
                 received = reader.recv_from(&mut buffer) => received,
                 () = in_tx.closed() => break,
+                () = tokio::time::sleep(READER_TICK) => {
+                    in_tx.turn();
+                    continue;
+                }
             };
             match received {
                 Ok((n, from)) => {
@@ -223,15 +293,12 @@ fn spawn_udp(
                             known.push(from);
                         }
                     }
-                    if in_tx
-                        .send(Chunk {
-                            bytes: buffer[..n].to_vec(),
-                            datagram: true,
-                            peer: Some(from),
-                        })
-                        .await
-                        .is_err()
-                    {
+                    let chunk = Chunk {
+                        bytes: buffer[..n].to_vec(),
+                        datagram: true,
+                        peer: Some(from),
+                    };
+                    if !in_tx.deliver(chunk).await {
                         break;
                     }
                 }
@@ -261,7 +328,7 @@ fn spawn_udp(
 /// no client is connected, or faster than the client reads, are dropped.
 async fn serve_tcp_clients(
     listener: TcpListener,
-    in_tx: mpsc::Sender<Chunk>,
+    in_tx: Inbound,
     mut out_rx: mpsc::Receiver<Chunk>,
 ) {
     let mut client: Option<(mpsc::Sender<Chunk>, tokio::task::JoinHandle<()>)> = None;
@@ -290,31 +357,34 @@ async fn serve_tcp_clients(
                 (Some(_), None) => {}
                 (None, _) => return,
             },
+            // Waiting for a client is a turn; a client's reader counts its own.
+            () = tokio::time::sleep(READER_TICK),
+                if client.as_ref().is_none_or(|(_, task)| task.is_finished()) => in_tx.turn(),
         }
     }
 }
 
-async fn serve_tcp_stream(
-    stream: TcpStream,
-    in_tx: mpsc::Sender<Chunk>,
-    mut out_rx: mpsc::Receiver<Chunk>,
-) {
+async fn serve_tcp_stream(stream: TcpStream, in_tx: Inbound, mut out_rx: mpsc::Receiver<Chunk>) {
     let (mut read, mut write) = stream.into_split();
     let reader = async {
         let mut buffer = vec![0u8; READ_BUFFER];
         loop {
-            match read.read(&mut buffer).await {
+            let read = tokio::select! {
+                read = read.read(&mut buffer) => read,
+                () = tokio::time::sleep(READER_TICK) => {
+                    in_tx.turn();
+                    continue;
+                }
+            };
+            match read {
                 Ok(0) => break,
                 Ok(n) => {
-                    if in_tx
-                        .send(Chunk {
-                            bytes: buffer[..n].to_vec(),
-                            datagram: false,
-                            peer: None,
-                        })
-                        .await
-                        .is_err()
-                    {
+                    let chunk = Chunk {
+                        bytes: buffer[..n].to_vec(),
+                        datagram: false,
+                        peer: None,
+                    };
+                    if !in_tx.deliver(chunk).await {
                         break;
                     }
                 }
@@ -340,7 +410,7 @@ async fn serve_tcp_stream(
 /// Serial ports are blocking: one thread reads, one writes.
 fn spawn_serial(
     port: Box<dyn serialport::SerialPort>,
-    in_tx: mpsc::Sender<Chunk>,
+    in_tx: Inbound,
     mut out_rx: mpsc::Receiver<Chunk>,
 ) {
     let mut writer = match port.try_clone() {
@@ -355,22 +425,21 @@ fn spawn_serial(
         let mut buffer = vec![0u8; READ_BUFFER];
         loop {
             match reader.read(&mut buffer) {
-                Ok(0) => {}
+                Ok(0) => in_tx.turn(),
                 Ok(n) => {
-                    if in_tx
-                        .blocking_send(Chunk {
-                            bytes: buffer[..n].to_vec(),
-                            datagram: false,
-                            peer: None,
-                        })
-                        .is_err()
-                    {
+                    let chunk = Chunk {
+                        bytes: buffer[..n].to_vec(),
+                        datagram: false,
+                        peer: None,
+                    };
+                    if !in_tx.deliver_blocking(chunk) {
                         break;
                     }
                 }
                 // The timeout is when the reader notices that its Transport is gone, so the
                 // port is not held open after it.
                 Err(error) if error.kind() == std::io::ErrorKind::TimedOut => {
+                    in_tx.turn();
                     if in_tx.is_closed() {
                         break;
                     }

@@ -207,6 +207,15 @@ fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummar
         }
     }
     tracing::info!(model = %kind, transitions = buffer.len(), "replay filled, training");
+    // Fault injection for the watchdog's test, in debug builds only: this trainer stops
+    // turning (as one caught in a deadlock or a stuck device would) until told to stop.
+    #[cfg(debug_assertions)]
+    if std::env::var("FALCON_DEBUG_STALL_TRAINER").is_ok_and(|name| name == kind.name()) {
+        tracing::warn!(model = %kind, "FALCON_DEBUG_STALL_TRAINER: this trainer stalls");
+        while !links.stop.is_cancelled() {
+            std::thread::sleep(FILL_POLL);
+        }
+    }
     let mut trainer = match &plan.resume_from {
         Some(dir) => {
             let trainer = checkpoint::resume(dir, Some(plan.train.updates))?;

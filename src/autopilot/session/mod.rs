@@ -198,6 +198,32 @@ impl Session {
         self.intake.take_samples()
     }
 
+    /// Keeps reading a socket or serial link until `work` (running elsewhere) is finished,
+    /// then gives its result. After the hand-back nothing else reads the link, and an
+    /// unread link fills its queue and stalls its reader while the vehicle's state goes
+    /// stale. Telemetry is not kept and requests to this daemon go unanswered meanwhile;
+    /// a link that fails is left alone. An in-process peer has no reader to stall, and in
+    /// lockstep every pump would step it as fast as the CPU allows: it is left to wait.
+    ///
+    /// # Errors
+    /// The [`tokio::task::JoinError`] of a `work` that panicked.
+    pub async fn idle_until<T>(
+        &mut self,
+        work: tokio::task::JoinHandle<T>,
+    ) -> Result<T, tokio::task::JoinError> {
+        if self.link.reader_turns().is_some() {
+            self.keep_samples(false);
+            while !work.is_finished() {
+                if let Err(error) = self.pump().await {
+                    tracing::warn!(%error, "the link failed after the hand-back; no longer reading it");
+                    break;
+                }
+                self.ground_requests.clear();
+            }
+        }
+        work.await
+    }
+
     fn vehicle_time_ms(&self) -> u32 {
         self.intake.vehicle_time_ms()
     }
