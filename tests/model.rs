@@ -224,3 +224,50 @@ fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The nominal model's least squares, on a hundred seconds of chirps from the built-in
+/// SITL: the thrust, the rotor drag and the rate loop's tracking of the airframe it flies.
+#[tokio::test]
+async fn the_nominal_model_identified_from_sitl_chirps_recovers_the_airframe() {
+    use falcon_companion::sim::airframe::Airframe;
+    let dir = temp_dir("identify");
+    let options = falcon_companion::flight::FlightOptions {
+        duration_s: 100.0,
+        ..Default::default()
+    };
+    let sitl = falcon_companion::sim::endpoint::SitlConfig::default();
+    common::fly_in_process(&dir, sitl, &options, false).await;
+    let recorded = falcon_companion::replay::read_recorded(&dir).unwrap();
+    let airframe = Airframe::default();
+    let found = falcon_companion::model::identify::identify(&recorded, airframe.mass_kg).unwrap();
+    let within = |got: f64, want: f64, what: &str| {
+        assert!(
+            (got - want).abs() <= 0.10 * want.abs(),
+            "{what}: identified {got:.4}, the airframe's {want:.4}\n{found}"
+        );
+    };
+    // Thrust is linear in the command: all rotors at full speed is one unit.
+    let full_thrust = 4.0 * airframe.thrust_coefficient * airframe.max_rotor_speed_rad_s.powi(2);
+    within(found.thrust_n, full_thrust, "thrust per unit command");
+    // Rotor drag k_d (sum of rotor speeds) v, the rotors near their hover speed.
+    let hover_speed = airframe.max_rotor_speed_rad_s * (found.hover_thrust).sqrt();
+    let rotor_drag = airframe.rotor_drag_coefficient * 4.0 * hover_speed;
+    within(
+        found.drag_linear_n_s_m[0],
+        rotor_drag,
+        "forward linear drag",
+    );
+    within(found.drag_linear_n_s_m[1], rotor_drag, "right linear drag");
+    // The rate loop tracks its setpoint (an integrator), lagging by the motors' 20 ms and
+    // its own dynamics.
+    within(found.rate_gain[0], 1.0, "roll rate loop gain");
+    within(found.rate_gain[1], 1.0, "pitch rate loop gain");
+    for axis in 0..2 {
+        let tau = found.rate_time_constant_s[axis];
+        assert!(
+            (airframe.motor_time_constant_s..0.1).contains(&tau),
+            "rate loop time constant {tau:.3} s\n{found}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

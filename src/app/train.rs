@@ -73,7 +73,11 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
             seed: args.seed,
             ..TrainConfig::default()
         };
-        Trainer::new(model, train, Scaling::from_normaliser(buffer.normaliser()))
+        Trainer::new(
+            model.identified(&buffer),
+            train,
+            Scaling::from_normaliser(buffer.normaliser()),
+        )
     };
     // Nothing stops an offline run early but the process ending.
     let stop = CancellationToken::new();

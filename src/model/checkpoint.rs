@@ -25,7 +25,9 @@ const WEIGHTS: &str = "model.bpk";
 const OPTIMIZER: &str = "optimizer.bpk";
 /// Checkpoints kept per model kind (the newest ones).
 const KEEP: usize = 3;
-const FORMAT: u32 = 1;
+/// 2: the physics model is a nominal model plus a bounded residual (a format-1 network
+/// predicted the whole wrench, so its weights mean something else).
+const FORMAT: u32 = 2;
 
 /// `checkpoint.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

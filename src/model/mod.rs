@@ -8,6 +8,7 @@
 //! in are [`checkpoint`]'s business.
 
 pub mod checkpoint;
+pub mod identify;
 mod layers;
 pub mod physics;
 mod rigid_body;
@@ -88,6 +89,10 @@ pub struct ModelConfig {
     /// Vehicle mass [kg] and inertia [kg m^2], body FRD: the physics model's known part.
     pub mass_kg: f64,
     pub inertia_kg_m2: [[f64; 3]; 3],
+    /// The physics model's nominal part, identified from the replay before training
+    /// ([`identify::identify`]); without one it holds only the weight.
+    #[serde(default)]
+    pub nominal: Option<identify::Nominal>,
     /// Seed of the initial weights.
     pub seed: u64,
 }
@@ -102,8 +107,28 @@ impl ModelConfig {
             action_memory: 2,
             mass_kg: 2.0,
             inertia_kg_m2: [[0.0217, 0.0, 0.0], [0.0, 0.0217, 0.0], [0.0, 0.0, 0.040]],
+            nominal: None,
             seed: 0,
         }
+    }
+
+    /// With the nominal model identified from what `buffer` holds (the physics model's
+    /// prior); where it cannot be identified, the prior holds only the weight, and the log
+    /// says why.
+    pub fn identified(mut self, buffer: &crate::replay::ReplayBuffer) -> Self {
+        if self.kind == ModelKind::Physics {
+            let transitions: Vec<_> = buffer.iter().copied().collect();
+            match identify::identify(&transitions, self.mass_kg) {
+                Ok(nominal) => {
+                    tracing::info!("nominal model (least squares): {nominal}");
+                    self.nominal = Some(nominal);
+                }
+                Err(error) => {
+                    tracing::warn!(%error, "no nominal model: the prior holds only the weight")
+                }
+            }
+        }
+        self
     }
 
     /// # Errors

@@ -1,17 +1,23 @@
-//! The physics-informed world model: an MLP predicts the net body force and moment from the
-//! state and action; the known 6-DOF equations and an RK4 step turn them into the next
-//! state, all in tensor ops, so the rollout loss trains the MLP through the integrator.
+//! The physics-informed world model: a nominal model (thrust, drag and the rate loop's
+//! first-order response, identified by least squares from the replay: `model::identify`)
+//! gives the net body force and moment, an MLP adds a bounded residual to them, and the
+//! known 6-DOF equations and an RK4 step turn them into the next state, all in tensor
+//! ops, so the rollout loss trains the MLP through the integrator (NeuroBEM and KNODE's
+//! structure). With the residual at zero it is the nominal model.
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
+use super::identify::Nominal;
 use super::layers::Dense;
 use super::{ACTION, ModelConfig, RigidBodyTensors, STATE, Scaling, Window};
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
 
-/// Angular acceleration one unit of the network's moment output stands for [rad/s^2].
+/// Angular acceleration the residual moment may add at most [rad/s^2].
 const MOMENT_UNIT_RAD_S2: f64 = 20.0;
+/// Force the residual may add at most, per axis, as a share of the weight.
+const FORCE_UNIT_WEIGHTS: f64 = 0.5;
 
 /// Mass properties, the model's known physics.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +33,8 @@ pub struct PhysicsModel {
     scaling: Scaling,
     #[module(skip)]
     body: Body,
+    #[module(skip)]
+    nominal: Nominal,
     action_memory: usize,
 }
 
@@ -38,9 +46,7 @@ impl PhysicsModel {
         device: &Device,
     ) -> Self {
         let h = config.hidden;
-        // The last layer starts small with a bias of one weight of thrust up the body:
-        // an untrained model hovers instead of falling, which keeps early rollouts in the
-        // range the data covers.
+        // The last layer starts small: an untrained model is nearly the nominal one.
         let layers = vec![
             Dense::new(
                 STATE + ACTION * (1 + config.action_memory),
@@ -51,7 +57,7 @@ impl PhysicsModel {
                 device,
             ),
             Dense::new(h, h, 1.0, &[], rng, device),
-            Dense::new(h, 6, 0.1, &[0.0, 0.0, -1.0, 0.0, 0.0, 0.0], rng, device),
+            Dense::new(h, 6, 0.1, &[], rng, device),
         ];
         Self {
             layers,
@@ -61,13 +67,22 @@ impl PhysicsModel {
                 mass_kg: config.mass_kg,
                 inertia_kg_m2: nalgebra::Matrix3::from_fn(|r, c| config.inertia_kg_m2[r][c]),
             },
+            nominal: config
+                .nominal
+                .clone()
+                .unwrap_or_else(|| Nominal::hover_only(config.mass_kg, scaling)),
         }
     }
 
+    /// The nominal model under the residual.
+    pub fn nominal(&self) -> &Nominal {
+        &self.nominal
+    }
+
     /// The network's layers for one rollout, as (weight, bias) with the input
-    /// normalisation folded into the first and the output units into the last, so each
-    /// step pays for neither. Position and yaw are masked out of the input: the forces on
-    /// a multirotor in still air do not depend on where it is or which way it points.
+    /// normalisation folded into the first, so each step pays nothing for it. Position and
+    /// yaw are masked out of the input: the forces on a multirotor in still air do not
+    /// depend on where it is or which way it points.
     fn folded_layers(&self, device: &Device) -> Vec<(Tensor<2>, Option<Tensor<2>>)> {
         let mut scale: Vec<f32> = self
             .scaling
@@ -82,9 +97,30 @@ impl PhysicsModel {
             mean.extend_from_slice(&self.scaling.mean[STATE..STATE + ACTION]);
         }
         let offset: Vec<f32> = mean.iter().zip(&scale).map(|(m, s)| m * s).collect();
-        let weight = self.body.mass_kg * STANDARD_GRAVITY_M_S2;
+        self.layers
+            .iter()
+            .enumerate()
+            .map(|(i, layer)| {
+                let (w, b) = layer.parts();
+                if i == 0 {
+                    // x W + b on normalised x = (raw - mean) / std; the bias rides on a
+                    // column of ones in the input.
+                    let column: Tensor<2> = Scaling::row(&scale, device).reshape([scale.len(), 1]);
+                    let b = b - Scaling::row(&offset, device).matmul(w.clone());
+                    (Tensor::cat(vec![w * column, b], 0), None)
+                } else {
+                    (w, Some(b))
+                }
+            })
+            .collect()
+    }
+
+    /// The most the residual adds: a share of the weight on each force axis, an angular
+    /// acceleration's worth of moment on each moment axis.
+    fn residual_bound(&self, device: &Device) -> Tensor<2> {
+        let weight = self.body.mass_kg * STANDARD_GRAVITY_M_S2 * FORCE_UNIT_WEIGHTS;
         let j = self.body.inertia_kg_m2;
-        let units = [
+        let bound = [
             weight,
             weight,
             weight,
@@ -93,31 +129,7 @@ impl PhysicsModel {
             j[(2, 2)] * MOMENT_UNIT_RAD_S2,
         ]
         .map(|v| v as f32);
-        let last = self.layers.len() - 1;
-        self.layers
-            .iter()
-            .enumerate()
-            .map(|(i, layer)| {
-                let (mut w, mut b) = layer.parts();
-                if i == 0 {
-                    // x W + b on normalised x = (raw - mean) / std.
-                    let column: Tensor<2> = Scaling::row(&scale, device).reshape([scale.len(), 1]);
-                    b = b - Scaling::row(&offset, device).matmul(w.clone());
-                    w = w * column;
-                }
-                if i == last {
-                    let units = Scaling::row(&units, device);
-                    w = w * units.clone();
-                    b = b * units;
-                }
-                if i == 0 {
-                    // The first layer's bias rides on a column of ones in its input.
-                    (Tensor::cat(vec![w, b], 0), None)
-                } else {
-                    (w, Some(b))
-                }
-            })
-            .collect()
+        Scaling::row(&bound, device)
     }
 
     pub fn body(&self) -> &Body {
@@ -143,6 +155,8 @@ impl PhysicsModel {
         let device = window.start.device();
         let (b, t) = (window.batch(), window.horizon());
         let layers = self.folded_layers(&device);
+        let bound = self.residual_bound(&device);
+        let nominal = NominalTensors::new(&self.nominal, &self.body, &device);
         let one = Tensor::ones([b, 1], &device);
         let last = layers.len() - 1;
         let actions = window.actions.clone().split(1, 1);
@@ -164,6 +178,7 @@ impl PhysicsModel {
         for (action, dt) in actions.into_iter().zip(dts) {
             let action: Tensor<2> = action.reshape([b, ACTION]);
             let dt: Tensor<2> = dt.reshape([b, 1]);
+            let prior = nominal.wrench(&x, &action, &dt);
             let mut parts = vec![x.clone(), action.clone()];
             parts.extend(previous.iter().cloned());
             parts.push(one.clone());
@@ -172,16 +187,203 @@ impl PhysicsModel {
                 previous.push_front(action);
             }
             let input = Tensor::cat(parts, 1);
-            let wrench = layers.iter().enumerate().fold(input, |h, (i, (w, bias))| {
+            let residual = layers.iter().enumerate().fold(input, |h, (i, (w, bias))| {
                 let y = match bias {
                     Some(bias) => h.matmul(w.clone()) + bias.clone(),
                     None => h.matmul(w.clone()),
                 };
-                if i == last { y } else { y.clamp(-1.0, 1.0) }
+                if i == last {
+                    y.tanh()
+                } else {
+                    y.clamp(-1.0, 1.0)
+                }
             });
+            let wrench = prior + residual * bound.clone();
             x = step(x, &wrench, &dt, &self.body);
             states.push(x.clone());
         }
         Tensor::stack(states, 1)
+    }
+}
+
+/// The nominal model as row tensors, for a batch of states at once.
+struct NominalTensors {
+    /// `[0, 0, -k]`: the thrust command's body force.
+    thrust: Tensor<2>,
+    drag_linear: Tensor<2>,
+    drag_quadratic: Tensor<2>,
+    rate_gain: Tensor<2>,
+    /// `1 / tau` per axis.
+    rate_bandwidth: Tensor<2>,
+    /// The inertia, transposed, so a row of angular accelerations times it is the moment.
+    inertia_t: Tensor<2>,
+}
+
+impl NominalTensors {
+    fn new(nominal: &Nominal, body: &Body, device: &Device) -> Self {
+        let row = |v: [f64; 3]| Scaling::row(&v.map(|x| x as f32), device);
+        let j = body.inertia_kg_m2.transpose();
+        let inertia: Vec<f32> = (0..3)
+            .flat_map(|r| (0..3).map(move |c| j[(r, c)] as f32))
+            .collect();
+        Self {
+            thrust: row([0.0, 0.0, -nominal.thrust_n]),
+            drag_linear: row(nominal.drag_linear_n_s_m),
+            drag_quadratic: row(nominal.drag_quadratic_n_s2_m2),
+            rate_gain: row(nominal.rate_gain),
+            rate_bandwidth: row(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
+            inertia_t: Scaling::row(&inertia, device).reshape([3, 3]),
+        }
+    }
+
+    /// The nominal force and moment `[B, 6]` at `x` under `action`, held over `dt`. The
+    /// moment is the one that brings each rate exactly where its first-order response
+    /// would be at the end of the step: a moment from the rate at the step's start alone
+    /// would overshoot whenever the grid period is longer than the loop's time constant.
+    fn wrench(&self, x: &Tensor<2>, action: &Tensor<2>, dt: &Tensor<2>) -> Tensor<2> {
+        let v = x.clone().narrow(1, 3, 3);
+        let rates = x.clone().narrow(1, 9, 3);
+        let setpoint = action.clone().narrow(1, 0, 3);
+        let thrust = action.clone().narrow(1, 3, 1);
+        let force = thrust.matmul(self.thrust.clone())
+            - v.clone() * self.drag_linear.clone()
+            - v.clone() * v.abs() * self.drag_quadratic.clone();
+        let settled = (dt
+            .clone()
+            .matmul(self.rate_bandwidth.clone())
+            .neg()
+            .exp()
+            .neg()
+            + 1.0)
+            / dt.clone();
+        let acceleration = (setpoint * self.rate_gain.clone() - rates) * settled;
+        let moment = acceleration.matmul(self.inertia_t.clone());
+        Tensor::cat(vec![force, moment], 1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::{EulerState, Integrator, RigidBody, Wrench, YawUnwrapper};
+    use burn::module::{ModuleMapper, Param};
+    use burn::tensor::TensorData;
+    use nalgebra::Vector3;
+    use rand::SeedableRng;
+
+    struct Zero;
+
+    impl ModuleMapper for Zero {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            param.map(|t| t * 0.0)
+        }
+    }
+
+    /// A 0.5 kg vehicle with inertia five times below the reference airframe's.
+    fn small_vehicle() -> ModelConfig {
+        ModelConfig {
+            mass_kg: 0.5,
+            inertia_kg_m2: [[0.0043, 0.0, 0.0], [0.0, 0.0043, 0.0], [0.0, 0.0, 0.008]],
+            nominal: Some(Nominal {
+                thrust_n: 10.0,
+                hover_thrust: 0.49,
+                drag_linear_n_s_m: [0.1, 0.12, 0.05],
+                drag_quadratic_n_s2_m2: [0.01, 0.01, 0.02],
+                rate_time_constant_s: [0.03, 0.04, 0.2],
+                rate_gain: [1.0, 0.95, 1.1],
+                fit_r2: [1.0; 6],
+                samples: 0,
+            }),
+            ..ModelConfig::new(super::super::ModelKind::Physics)
+        }
+    }
+
+    /// The nominal wrench in f64, the way `NominalTensors::wrench` means it.
+    fn nominal_wrench(
+        n: &Nominal,
+        j: &nalgebra::Matrix3<f64>,
+        x: &[f64; 12],
+        a: &[f64; 4],
+        dt: f64,
+    ) -> Wrench {
+        let mut force = Vector3::zeros();
+        let mut accel = Vector3::zeros();
+        for i in 0..3 {
+            let v = x[3 + i];
+            force[i] = -n.drag_linear_n_s_m[i] * v - n.drag_quadratic_n_s2_m2[i] * v * v.abs();
+            let settled = (1.0 - (-dt / n.rate_time_constant_s[i]).exp()) / dt;
+            accel[i] = (n.rate_gain[i] * a[i] - x[9 + i]) * settled;
+        }
+        force.z -= n.thrust_n * a[3];
+        Wrench {
+            force_body_n: force,
+            moment_body_nm: j * accel,
+        }
+    }
+
+    #[test]
+    fn with_the_residual_at_zero_the_model_is_the_nominal_model() {
+        let device = crate::model::device();
+        let config = small_vehicle();
+        let scaling = Scaling {
+            mean: vec![0.0; STATE + ACTION],
+            std: vec![1.0; STATE + ACTION],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let model = PhysicsModel::new(&config, &scaling, &mut rng, &device).map(&mut Zero);
+        let start = [
+            0.0, 0.0, -5.0, 1.0, -0.5, 0.2, 0.1, -0.05, 0.3, 0.2, -0.1, 0.05,
+        ];
+        let actions: Vec<[f64; 4]> = (0..6)
+            .map(|k| [0.3 - 0.1 * k as f64, 0.2, -0.1, 0.45 + 0.02 * k as f64])
+            .collect();
+        let dt = 0.05;
+        let history = 10;
+        let tensor3 = |values: Vec<f32>, shape: [usize; 3]| {
+            Tensor::<3>::from_data(TensorData::new(values, shape), &device)
+        };
+        let t = actions.len();
+        let window = Window {
+            history: tensor3(
+                vec![0.0; history * (STATE + ACTION)],
+                [1, history, STATE + ACTION],
+            ),
+            start: Tensor::from_data(
+                TensorData::new(start.map(|v| v as f32).to_vec(), [1, STATE]),
+                &device,
+            ),
+            actions: tensor3(
+                actions.iter().flatten().map(|&v| v as f32).collect(),
+                [1, t, ACTION],
+            ),
+            dt: tensor3(vec![dt as f32; t], [1, t, 1]),
+            targets: tensor3(vec![0.0; t * STATE], [1, t, STATE]),
+        };
+        let got = model.rollout(&window).into_data().try_to_vec::<f32>().unwrap();
+
+        let inertia = nalgebra::Matrix3::from_fn(|r, c| config.inertia_kg_m2[r][c]);
+        let body = RigidBody::new(config.mass_kg, inertia).unwrap();
+        let nominal = config.nominal.as_ref().unwrap();
+        let v3 = |i: usize| Vector3::new(start[i], start[i + 1], start[i + 2]);
+        let mut x = EulerState {
+            position_ned_m: v3(0),
+            velocity_body_m_s: v3(3),
+            euler_rad: v3(6),
+            rates_body_rad_s: v3(9),
+        };
+        let mut unwrap = YawUnwrapper::default();
+        unwrap.unwrap(start[8]);
+        for (k, a) in actions.iter().enumerate() {
+            let wrench = nominal_wrench(nominal, &inertia, &x.to_array(), a, dt);
+            let next = body.step(&x.to_rigid_body(), &wrench, dt, Integrator::Rk4);
+            x = EulerState::from_rigid_body(&next, &mut unwrap);
+            for (i, want) in x.to_array().iter().enumerate() {
+                let have = f64::from(got[k * STATE + i]);
+                assert!(
+                    (have - want).abs() <= 1e-4 * want.abs().max(1.0),
+                    "step {k} component {i}: model {have} vs nominal {want}"
+                );
+            }
+        }
     }
 }

@@ -223,7 +223,7 @@ fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummar
             trainer
         }
         None => Trainer::new(
-            plan.model,
+            plan.model.identified(&buffer),
             plan.train,
             Scaling::from_normaliser(buffer.normaliser()),
         ),

@@ -1,0 +1,367 @@
+//! The nominal model, identified by least squares from recorded flight before anything is
+//! trained: thrust per unit of the thrust command, linear and quadratic drag per body
+//! axis, and a first-order response of each body rate to its setpoint. These are what a
+//! physics prior needs besides the mass and inertia, which come from the configuration.
+//!
+//! The equations, in body FRD with still air (state velocity `v`, rates `w`, thrust
+//! command `T`, gravity in the body `g_b = R^T g e_z`):
+//! - translation: `m (dv/dt + w x v - g_b) = -k T e_z - d1 . v - d2 . v|v|`, per axis;
+//! - rates: `dw_i/dt = (K_i w_sp,i - w_i) / tau_i`, fitted step to step on the grid.
+//!
+//! Derivatives are central differences inside a segment, so a gap or an interrupt never
+//! makes a derivative of two flights; the action they are regressed on is the mean of the
+//! two held over that span.
+
+use nalgebra::{DMatrix, DVector, Vector3};
+
+use crate::dynamics::STANDARD_GRAVITY_M_S2;
+use crate::replay::Transition;
+
+/// What was identified.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Nominal {
+    /// Body-up force per unit of the thrust command [N].
+    pub thrust_n: f64,
+    /// The thrust command that holds the vehicle's weight (`m g / k`).
+    pub hover_thrust: f64,
+    /// Linear drag per body axis (F, R, D) [N/(m/s)].
+    pub drag_linear_n_s_m: [f64; 3],
+    /// Quadratic drag per body axis [N/(m/s)^2].
+    pub drag_quadratic_n_s2_m2: [f64; 3],
+    /// First-order time constant of each body rate's response to its setpoint [s].
+    pub rate_time_constant_s: [f64; 3],
+    /// Steady-state gain of each body rate on its setpoint (1 for a loop that tracks).
+    pub rate_gain: [f64; 3],
+    /// Share of the variance each fit explains (R^2): translation F, R, D; rates p, q, r.
+    pub fit_r2: [f64; 6],
+    /// Transitions the fits used.
+    pub samples: usize,
+}
+
+impl Nominal {
+    /// The prior when nothing could be identified: thrust that holds the weight at the
+    /// data's mean thrust command, and nothing else (no drag, no rate response).
+    pub fn hover_only(mass_kg: f64, scaling: &super::Scaling) -> Self {
+        let mean_thrust = f64::from(scaling.mean[super::STATE + 3]).max(0.05);
+        let thrust_n = mass_kg * STANDARD_GRAVITY_M_S2 / mean_thrust;
+        Self {
+            thrust_n,
+            hover_thrust: mean_thrust,
+            drag_linear_n_s_m: [0.0; 3],
+            drag_quadratic_n_s2_m2: [0.0; 3],
+            rate_time_constant_s: [f64::INFINITY; 3],
+            rate_gain: [0.0; 3],
+            fit_r2: [0.0; 6],
+            samples: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IdentifyError {
+    #[error(
+        "{found} usable transitions (three in a row of one segment each); the nominal model \
+         needs {needed}: record more flight"
+    )]
+    TooFew { found: usize, needed: usize },
+    #[error(
+        "the recorded flight does not excite {what}, so it cannot be identified; record \
+         chirps (`falcon-companion collect`)"
+    )]
+    NotExcited { what: &'static str },
+}
+
+/// Fewest transitions the fits are asked to work from.
+pub const MIN_SAMPLES: usize = 200;
+
+/// Identifies the nominal model of a vehicle of `mass_kg` from `transitions` (in recorded
+/// order).
+///
+/// # Errors
+/// [`IdentifyError`] when there is too little flight, or a fit has nothing to fit.
+pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, IdentifyError> {
+    let windows: Vec<&[Transition]> = transitions
+        .windows(3)
+        .filter(|w| {
+            w[0].segment == w[1].segment
+                && w[1].segment == w[2].segment
+                && w[0].dt_s > 0.0
+                && w[1].dt_s > 0.0
+        })
+        .collect();
+    if windows.len() < MIN_SAMPLES {
+        return Err(IdentifyError::TooFew {
+            found: windows.len(),
+            needed: MIN_SAMPLES,
+        });
+    }
+    let n = windows.len();
+    let period_s = windows.iter().map(|w| w[1].dt_s).sum::<f64>() / n as f64;
+    // Translation: one regression per axis; z also carries the thrust.
+    let mut force = [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
+    let mut thrust = DVector::zeros(n);
+    let mut velocity = [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
+    let mut rate_next = [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
+    let mut rate = [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
+    let mut setpoint = [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
+    let mut previous_setpoint = [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
+    for (row, w) in windows.iter().enumerate() {
+        let (before, here, after) = (&w[0], &w[1], &w[2]);
+        let span = before.dt_s + here.dt_s;
+        let v = Vector3::new(here.state[3], here.state[4], here.state[5]);
+        let rates = Vector3::new(here.state[9], here.state[10], here.state[11]);
+        let (roll, pitch) = (here.state[6], here.state[7]);
+        let gravity_body = STANDARD_GRAVITY_M_S2
+            * Vector3::new(
+                -pitch.sin(),
+                roll.sin() * pitch.cos(),
+                roll.cos() * pitch.cos(),
+            );
+        let coriolis = rates.cross(&v);
+        // An action holds from its sample to the next, so the central difference spans
+        // the one before and this one.
+        let applied = |i: usize| 0.5 * (before.action[i] + here.action[i]);
+        for axis in 0..3 {
+            let dv = (after.state[3 + axis] - before.state[3 + axis]) / span;
+            force[axis][row] = mass_kg * (dv + coriolis[axis] - gravity_body[axis]);
+            velocity[axis][row] = v[axis];
+            rate_next[axis][row] = after.state[9 + axis];
+            rate[axis][row] = rates[axis];
+            setpoint[axis][row] = here.action[axis];
+            previous_setpoint[axis][row] = before.action[axis];
+        }
+        thrust[row] = applied(3);
+    }
+    let mut drag_linear = [0.0; 3];
+    let mut drag_quadratic = [0.0; 3];
+    let mut fit_r2 = [0.0; 6];
+    let mut thrust_n = 0.0;
+    for axis in 0..3 {
+        let v = &velocity[axis];
+        let mut columns = vec![-v.clone(), -v.component_mul(&v.abs())];
+        if axis == 2 {
+            columns.insert(0, -thrust.clone());
+        }
+        let (fit, r2) = least_squares(&columns, &force[axis], "the velocities")?;
+        let drag = if axis == 2 {
+            thrust_n = fit[0];
+            &fit[1..]
+        } else {
+            &fit[..]
+        };
+        drag_linear[axis] = drag[0];
+        drag_quadratic[axis] = drag[1];
+        fit_r2[axis] = r2;
+    }
+    if thrust_n <= 0.0 {
+        return Err(IdentifyError::NotExcited { what: "the thrust" });
+    }
+    let mut rate_time_constant_s = [0.0; 3];
+    let mut rate_gain = [0.0; 3];
+    for axis in 0..3 {
+        // A discrete first-order fit, step to step: exact for a held setpoint however
+        // short the loop's time constant is beside the grid period, where a derivative
+        // would not be. The setpoint before enters too: the loop's lag (motors, the
+        // autopilot's filters) would otherwise be pushed into the gain.
+        let columns = [
+            setpoint[axis].clone(),
+            previous_setpoint[axis].clone(),
+            rate[axis].clone(),
+            DVector::from_element(n, 1.0),
+        ];
+        let (fit, r2) = least_squares(&columns, &rate_next[axis], "the body rates")?;
+        // w' = a0 w_sp + a1 w_sp,before + alpha w + c: alpha = exp(-dt/tau), and at rest
+        // w = (a0 + a1) w_sp / (1 - alpha).
+        let alpha = fit[2];
+        if !(alpha > 0.0 && alpha < 1.0) {
+            return Err(IdentifyError::NotExcited {
+                what: "the body rates",
+            });
+        }
+        rate_time_constant_s[axis] = -period_s / alpha.ln();
+        rate_gain[axis] = (fit[0] + fit[1]) / (1.0 - alpha);
+        fit_r2[3 + axis] = r2;
+    }
+    Ok(Nominal {
+        thrust_n,
+        hover_thrust: mass_kg * STANDARD_GRAVITY_M_S2 / thrust_n,
+        drag_linear_n_s_m: drag_linear,
+        drag_quadratic_n_s2_m2: drag_quadratic,
+        rate_time_constant_s,
+        rate_gain,
+        fit_r2,
+        samples: n,
+    })
+}
+
+/// `y ~ X beta` for the columns of X, with the share of y's variance it explains.
+fn least_squares(
+    columns: &[DVector<f64>],
+    y: &DVector<f64>,
+    what: &'static str,
+) -> Result<(Vec<f64>, f64), IdentifyError> {
+    let x = DMatrix::from_columns(columns);
+    let beta = x
+        .clone()
+        .svd(true, true)
+        .solve(y, 1e-12)
+        .map_err(|_| IdentifyError::NotExcited { what })?;
+    let residual = y - &x * &beta;
+    let mean = y.mean();
+    let total: f64 = y.iter().map(|v| (v - mean).powi(2)).sum();
+    let r2 = if total > 0.0 {
+        1.0 - residual.norm_squared() / total
+    } else {
+        0.0
+    };
+    Ok((beta.iter().copied().collect(), r2))
+}
+
+impl std::fmt::Display for Nominal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let axes = |v: [f64; 3], digits: usize| v.map(|x| format!("{x:.digits$}")).join(" / ");
+        writeln!(
+            f,
+            "thrust {:.2} N per unit command (hover at {:.3}); R^2 F/R/D {}",
+            self.thrust_n,
+            self.hover_thrust,
+            axes([self.fit_r2[0], self.fit_r2[1], self.fit_r2[2]], 2)
+        )?;
+        writeln!(
+            f,
+            "drag F/R/D linear {} N/(m/s), quadratic {} N/(m/s)^2",
+            axes(self.drag_linear_n_s_m, 3),
+            axes(self.drag_quadratic_n_s2_m2, 4)
+        )?;
+        write!(
+            f,
+            "rate loop p/q/r time constant {} s, gain {}; R^2 {} ({} transitions)",
+            axes(self.rate_time_constant_s, 3),
+            axes(self.rate_gain, 2),
+            axes([self.fit_r2[3], self.fit_r2[4], self.fit_r2[5]], 2),
+            self.samples
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::Source;
+
+    /// A vehicle that obeys the identified equations exactly, on a grid of `dt`.
+    fn flown(nominal: &Nominal, mass_kg: f64, steps: usize, dt: f64) -> Vec<Transition> {
+        let mut state = [0.0; 12];
+        let mut out = Vec::with_capacity(steps);
+        for k in 0..steps {
+            let t = k as f64 * dt;
+            // Several sines per channel, so every regressor moves.
+            let wave = |f: f64, phase: f64| (2.0 * std::f64::consts::PI * f * t + phase).sin();
+            let action = [
+                0.6 * wave(0.7, 0.0) + 0.3 * wave(2.3, 1.0),
+                0.5 * wave(0.9, 2.0) + 0.3 * wave(1.7, 0.5),
+                0.4 * wave(0.5, 1.0) + 0.2 * wave(2.9, 0.2),
+                nominal.hover_thrust * (1.0 + 0.2 * wave(0.4, 0.3) + 0.1 * wave(1.3, 0.0)),
+            ];
+            out.push(Transition {
+                time_s: t,
+                state,
+                action,
+                dt_s: dt,
+                source: Source::Chirp,
+                segment: 0,
+            });
+            // Semi-implicit small steps between grid points.
+            let sub = 50;
+            let h = dt / f64::from(sub);
+            for _ in 0..sub {
+                let v = Vector3::new(state[3], state[4], state[5]);
+                let w = Vector3::new(state[9], state[10], state[11]);
+                let (roll, pitch) = (state[6], state[7]);
+                let g = STANDARD_GRAVITY_M_S2
+                    * Vector3::new(
+                        -pitch.sin(),
+                        roll.sin() * pitch.cos(),
+                        roll.cos() * pitch.cos(),
+                    );
+                let coriolis = w.cross(&v);
+                for axis in 0..3 {
+                    let mut f = -nominal.drag_linear_n_s_m[axis] * v[axis]
+                        - nominal.drag_quadratic_n_s2_m2[axis] * v[axis] * v[axis].abs();
+                    if axis == 2 {
+                        f -= nominal.thrust_n * action[3];
+                    }
+                    state[3 + axis] += h * (f / mass_kg - coriolis[axis] + g[axis]);
+                    let tau = nominal.rate_time_constant_s[axis];
+                    state[9 + axis] +=
+                        h * (nominal.rate_gain[axis] * action[axis] - state[9 + axis]) / tau;
+                }
+                // Roll and pitch follow the rates (small angles are enough here).
+                state[6] += h * state[9];
+                state[7] += h * state[10];
+                state[8] += h * state[11];
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_vehicle_that_obeys_the_equations_is_identified_to_its_parameters() {
+        let truth = Nominal {
+            thrust_n: 12.0,
+            hover_thrust: 0.5 * STANDARD_GRAVITY_M_S2 / 12.0,
+            drag_linear_n_s_m: [0.20, 0.25, 0.10],
+            drag_quadratic_n_s2_m2: [0.02, 0.03, 0.05],
+            rate_time_constant_s: [0.08, 0.10, 0.20],
+            rate_gain: [1.0, 0.9, 1.1],
+            fit_r2: [1.0; 6],
+            samples: 0,
+        };
+        // A 0.5 kg vehicle: nothing assumes the reference airframe.
+        let found = identify(&flown(&truth, 0.5, 3000, 0.01), 0.5).unwrap();
+        let close = |got: f64, want: f64, what: &str| {
+            assert!(
+                (got - want).abs() <= 0.05 * want.abs(),
+                "{what}: identified {got}, true {want}\n{found}"
+            );
+        };
+        close(found.thrust_n, truth.thrust_n, "thrust");
+        close(found.hover_thrust, truth.hover_thrust, "hover thrust");
+        for axis in 0..3 {
+            close(
+                found.drag_linear_n_s_m[axis],
+                truth.drag_linear_n_s_m[axis],
+                "linear drag",
+            );
+            close(
+                found.rate_time_constant_s[axis],
+                truth.rate_time_constant_s[axis],
+                "time constant",
+            );
+            close(found.rate_gain[axis], truth.rate_gain[axis], "rate gain");
+        }
+    }
+
+    #[test]
+    fn too_little_flight_or_none_across_a_segment_is_refused() {
+        let mut few = vec![
+            Transition {
+                time_s: 0.0,
+                state: [0.0; 12],
+                action: [0.0; 4],
+                dt_s: 0.05,
+                source: Source::Chirp,
+                segment: 0,
+            };
+            400
+        ];
+        // Every transition its own segment: no derivative can be taken.
+        for (k, t) in few.iter_mut().enumerate() {
+            t.segment = k as u32;
+        }
+        assert!(matches!(
+            identify(&few, 2.0),
+            Err(IdentifyError::TooFew { found: 0, .. })
+        ));
+    }
+}
