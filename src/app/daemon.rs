@@ -107,6 +107,7 @@ pub(super) struct Plan {
     pub(super) speed: Option<f64>,
     pub(super) ood: Option<PathBuf>,
     pub(super) json: bool,
+    pub(super) vehicle: crate::config::VehicleSection,
 }
 
 impl Plan {
@@ -124,6 +125,7 @@ impl Plan {
             speed: args.speed,
             ood: args.ood.clone(),
             json: args.json,
+            vehicle: config.vehicle.clone(),
         }
     }
 }
@@ -359,7 +361,7 @@ fn finish(state: &mut RunState, report: &RunReport, data_dir: &Path) -> Result<(
         .and_then(|()| {
             state.enter(
                 Phase::Done {
-                    finished_unix_s: run_state::unix_s(SystemTime::now()),
+                    finished_unix_ms: run_state::unix_ms(SystemTime::now()),
                 },
                 data_dir,
             )
@@ -371,8 +373,8 @@ fn finish(state: &mut RunState, report: &RunReport, data_dir: &Path) -> Result<(
 fn show_finished(data_dir: &Path, state: &RunState, json: bool) -> Result<(), Failure> {
     let report_path = data_dir.join(REPORT_FILE);
     let finished = match state.phase {
-        Phase::Done { finished_unix_s } => {
-            utc_text(UNIX_EPOCH + std::time::Duration::from_secs_f64(finished_unix_s.max(0.0)))
+        Phase::Done { finished_unix_ms } => {
+            utc_text(UNIX_EPOCH + std::time::Duration::from_millis(finished_unix_ms))
         }
         _ => "earlier".into(),
     };

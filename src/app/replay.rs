@@ -9,6 +9,7 @@ use anyhow::Context;
 
 use super::Failure;
 use super::say;
+use crate::model::identify::{Nominal, identify};
 use crate::replay::store::{Damage, Loaded, ReplayWriter, load};
 use crate::replay::{Coverage, ReplayBuffer};
 
@@ -65,6 +66,11 @@ struct Info {
     damaged: Vec<Damage>,
     /// The link's tlogs beside the replay, one per start (and its rotations), oldest first.
     tlogs: Vec<Tlog>,
+    /// The nominal model the recorded flight identifies (for `[vehicle]`'s mass)...
+    nominal: Option<Nominal>,
+    /// ...or why it identifies none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    nominal_missing: Option<String>,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -133,7 +139,11 @@ fn read(data_dir: &Path) -> Result<(PathBuf, Loaded), Failure> {
     Ok((path, loaded))
 }
 
-pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failure> {
+pub(super) fn run_replay(
+    data_dir: &Path,
+    vehicle: &crate::config::VehicleSection,
+    args: &ReplayArgs,
+) -> Result<(), Failure> {
     match &args.action {
         ReplayAction::Import { file, json } => import(data_dir, file, *json)?,
         ReplayAction::Info { json } => {
@@ -146,6 +156,7 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
             for t in &loaded.transitions {
                 *sources.entry(t.source.name()).or_insert(0) += 1;
             }
+            let identified = identify(&loaded.transitions, vehicle.mass_kg);
             let info = Info {
                 path,
                 transitions: loaded.transitions.len(),
@@ -158,6 +169,8 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                 torn_tail: loaded.torn_tail,
                 damaged: loaded.damaged.clone(),
                 tlogs: tlogs(data_dir),
+                nominal: identified.as_ref().ok().cloned(),
+                nominal_missing: identified.err().map(|e| e.to_string()),
             };
             super::report(&info, *json, |info, out| {
                 say!(
@@ -194,6 +207,19 @@ pub(super) fn run_replay(data_dir: &Path, args: &ReplayArgs) -> Result<(), Failu
                     w[0],
                     w[1]
                 );
+                if let Some(nominal) = &info.nominal {
+                    say!(
+                        out,
+                        "  nominal model (least squares, {} kg):",
+                        vehicle.mass_kg
+                    );
+                    for line in nominal.to_string().lines() {
+                        say!(out, "    {line}");
+                    }
+                }
+                if let Some(why) = &info.nominal_missing {
+                    say!(out, "  nominal model: none ({why})");
+                }
                 for tlog in &info.tlogs {
                     say!(out, "  tlog {} ({} bytes)", tlog.name, tlog.bytes);
                 }

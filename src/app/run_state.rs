@@ -25,8 +25,8 @@ const FORMAT: u32 = 1;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub(super) struct RunState {
     format: u32,
-    /// When the run began [Unix s]: checkpoints written since are its own.
-    pub started_unix_s: f64,
+    /// When the run began [Unix ms, rounded down]: checkpoints written since are its own.
+    pub started_unix_ms: u64,
     /// The first replay segment this run recorded: its data is that segment and later.
     pub first_segment: u32,
     #[serde(flatten)]
@@ -45,7 +45,7 @@ pub(super) enum Phase {
     /// Every trainer has finished with these checkpoints; evaluating them.
     Evaluating { training: Vec<TrainSummary> },
     /// Finished; the report is in `run-report.json`.
-    Done { finished_unix_s: f64 },
+    Done { finished_unix_ms: u64 },
 }
 
 impl Phase {
@@ -107,7 +107,7 @@ impl RunState {
     pub fn begin(first_segment: u32) -> Self {
         Self {
             format: FORMAT,
-            started_unix_s: unix_s(SystemTime::now()),
+            started_unix_ms: unix_ms(SystemTime::now()),
             first_segment,
             phase: Phase::Flying,
         }
@@ -115,7 +115,7 @@ impl RunState {
 
     /// When the run began.
     pub fn started(&self) -> SystemTime {
-        UNIX_EPOCH + std::time::Duration::from_secs_f64(self.started_unix_s.max(0.0))
+        UNIX_EPOCH + std::time::Duration::from_millis(self.started_unix_ms)
     }
 
     /// Moves to `phase` and keeps it in `data_dir`.
@@ -154,9 +154,10 @@ pub(super) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), StateErr
     Ok(())
 }
 
-pub(super) fn unix_s(time: SystemTime) -> f64 {
+/// Milliseconds since the Unix epoch, rounded down (integers survive JSON exactly).
+pub(super) fn unix_ms(time: SystemTime) -> u64 {
     time.duration_since(UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
+        .map_or(0, |d| d.as_millis() as u64)
 }
 
 #[cfg(test)]
@@ -182,7 +183,7 @@ mod tests {
                 training: Vec::new(),
             },
             Phase::Done {
-                finished_unix_s: 12.5,
+                finished_unix_ms: 12_500,
             },
         ] {
             state.enter(phase, &dir).unwrap();

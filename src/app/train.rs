@@ -6,6 +6,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::Failure;
 use super::say;
+use crate::config::VehicleSection;
 use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError, Trainer};
 use crate::model::worker::{TrainFailure, TrainSummary, progress_reporter, train_loop};
@@ -42,7 +43,11 @@ pub struct TrainArgs {
     pub json: bool,
 }
 
-pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure> {
+pub(super) fn run_train(
+    data_dir: &Path,
+    vehicle: &VehicleSection,
+    args: &TrainArgs,
+) -> Result<(), Failure> {
     if args.updates == 0 {
         return Err(Failure::usage(anyhow::anyhow!(
             "--updates must be at least 1"
@@ -59,7 +64,7 @@ pub(super) fn run_train(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure
         tracing::info!(checkpoint = %dir.display(), "resuming");
         checkpoint::resume(&dir, Some(args.updates)).map_err(|e| Failure::usage(e.into()))?
     } else {
-        let defaults = ModelConfig::new(args.model);
+        let defaults = vehicle.model(ModelConfig::new(args.model));
         let model = ModelConfig {
             seed: args.seed,
             hidden: args.hidden.unwrap_or(defaults.hidden),

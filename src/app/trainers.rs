@@ -70,10 +70,10 @@ impl Trainers {
                 value,
             });
             let worker_plan = WorkerPlan {
-                model: ModelConfig {
+                model: plan.vehicle.model(ModelConfig {
                     seed: plan.seed,
                     ..ModelConfig::new(kind)
-                },
+                }),
                 train: TrainConfig {
                     updates: plan.updates,
                     seed: plan.seed,

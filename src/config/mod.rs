@@ -16,11 +16,13 @@ use std::path::{Path, PathBuf};
 
 use crate::controller::excitation::Chirp;
 use crate::controller::schedule::Schedule;
-use crate::model::ModelKind;
+use crate::model::{ModelConfig, ModelKind};
 use crate::safety::Limits;
 
 /// The file's sections, as `FALCON_<SECTION>_<KEY>` names them.
-const SECTIONS: [&str; 6] = ["link", "chirp", "schedule", "envelope", "run", "flight"];
+const SECTIONS: [&str; 7] = [
+    "link", "chirp", "schedule", "envelope", "run", "flight", "vehicle",
+];
 
 /// Variables that are the process's, not configuration keys (the last is a debug
 /// build's fault injection for the watchdog's test).
@@ -44,6 +46,40 @@ pub struct Config {
     pub envelope: EnvelopeSection,
     pub run: RunSection,
     pub flight: FlightSection,
+    pub vehicle: VehicleSection,
+}
+
+/// The vehicle's mass properties: the physics model's known part (the rest, thrust, drag
+/// and the rate loop, is identified from the replay).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct VehicleSection {
+    /// Take-off mass [kg].
+    pub mass_kg: f64,
+    /// Inertia about the centre of mass, body FRD, row-major [kg m^2].
+    pub inertia_kg_m2: [[f64; 3]; 3],
+}
+
+impl Default for VehicleSection {
+    /// The reference airframe (the built-in SITL's).
+    fn default() -> Self {
+        let reference = ModelConfig::new(ModelKind::Physics);
+        Self {
+            mass_kg: reference.mass_kg,
+            inertia_kg_m2: reference.inertia_kg_m2,
+        }
+    }
+}
+
+impl VehicleSection {
+    /// `model` for this vehicle.
+    pub fn model(&self, model: ModelConfig) -> ModelConfig {
+        ModelConfig {
+            mass_kg: self.mass_kg,
+            inertia_kg_m2: self.inertia_kg_m2,
+            ..model
+        }
+    }
 }
 
 /// Who hands the vehicle to the daemon.
@@ -148,6 +184,7 @@ impl Default for Config {
             envelope: EnvelopeSection::default(),
             run: RunSection::default(),
             flight: FlightSection::default(),
+            vehicle: VehicleSection::default(),
         }
     }
 }
@@ -240,6 +277,8 @@ pub enum ConfigError {
     NoModels,
     #[error("link.signing_key_file {path}: {why}")]
     SigningKey { path: PathBuf, why: String },
+    #[error("[vehicle]: {0}")]
+    Vehicle(String),
 }
 
 impl Config {
@@ -357,6 +396,9 @@ impl Config {
                 message: e.to_string(),
             })?;
         self.signing_key()?;
+        let inertia = nalgebra::Matrix3::from_fn(|r, c| self.vehicle.inertia_kg_m2[r][c]);
+        crate::dynamics::RigidBody::new(self.vehicle.mass_kg, inertia)
+            .map_err(|e| ConfigError::Vehicle(e.to_string()))?;
         Ok(())
     }
 

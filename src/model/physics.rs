@@ -79,17 +79,24 @@ impl PhysicsModel {
         &self.nominal
     }
 
-    /// The network's layers for one rollout, as (weight, bias) with the input
-    /// normalisation folded into the first, so each step pays nothing for it. Position and
-    /// yaw are masked out of the input: the forces on a multirotor in still air do not
-    /// depend on where it is or which way it points.
-    fn folded_layers(&self, device: &Device) -> Vec<(Tensor<2>, Option<Tensor<2>>)> {
+    /// The network's input normalisation as rows (`(raw - mean) / std` is
+    /// `raw * scale - offset`) for the state, the action and the remembered actions.
+    ///
+    /// The residual sees the body rates and the commands only; position, velocity and
+    /// attitude are masked out (scale 0). The body wrench of a multirotor in still air
+    /// does not depend on where it is or how it is tilted (gravity is the equations'),
+    /// and its dependence on airspeed is the nominal model's drag: a residual that sees
+    /// the velocity learns correlations of the hover-heavy replay that it then
+    /// extrapolates in forward flight. Measured on the main job's replay (1500 updates):
+    /// with velocity and attitude seen, out-of-distribution position/velocity RMSE was
+    /// 1.21/1.33 (the nominal model alone: 0.71/0.61); masked, 0.61/0.68.
+    fn input_normalisation(&self, device: &Device) -> (Tensor<2>, Tensor<2>) {
         let mut scale: Vec<f32> = self
             .scaling
             .std
             .iter()
             .enumerate()
-            .map(|(i, s)| if i < 3 || i == 8 { 0.0 } else { 1.0 / s })
+            .map(|(i, s)| if i < 9 { 0.0 } else { 1.0 / s })
             .collect();
         let mut mean = self.scaling.mean.clone();
         for _ in 0..self.action_memory {
@@ -97,22 +104,7 @@ impl PhysicsModel {
             mean.extend_from_slice(&self.scaling.mean[STATE..STATE + ACTION]);
         }
         let offset: Vec<f32> = mean.iter().zip(&scale).map(|(m, s)| m * s).collect();
-        self.layers
-            .iter()
-            .enumerate()
-            .map(|(i, layer)| {
-                let (w, b) = layer.parts();
-                if i == 0 {
-                    // x W + b on normalised x = (raw - mean) / std; the bias rides on a
-                    // column of ones in the input.
-                    let column: Tensor<2> = Scaling::row(&scale, device).reshape([scale.len(), 1]);
-                    let b = b - Scaling::row(&offset, device).matmul(w.clone());
-                    (Tensor::cat(vec![w * column, b], 0), None)
-                } else {
-                    (w, Some(b))
-                }
-            })
-            .collect()
+        (Scaling::row(&scale, device), Scaling::row(&offset, device))
     }
 
     /// The most the residual adds: a share of the weight on each force axis, an angular
@@ -154,10 +146,10 @@ impl PhysicsModel {
     ) -> Tensor<3> {
         let device = window.start.device();
         let (b, t) = (window.batch(), window.horizon());
-        let layers = self.folded_layers(&device);
+        let layers: Vec<(Tensor<2>, Tensor<2>)> = self.layers.iter().map(Dense::parts).collect();
+        let (scale, offset) = self.input_normalisation(&device);
         let bound = self.residual_bound(&device);
         let nominal = NominalTensors::new(&self.nominal, &self.body, &device);
-        let one = Tensor::ones([b, 1], &device);
         let last = layers.len() - 1;
         let actions = window.actions.clone().split(1, 1);
         let dts = window.dt.clone().split(1, 1);
@@ -181,17 +173,13 @@ impl PhysicsModel {
             let prior = nominal.wrench(&x, &action, &dt);
             let mut parts = vec![x.clone(), action.clone()];
             parts.extend(previous.iter().cloned());
-            parts.push(one.clone());
             if self.action_memory > 0 {
                 previous.pop_back();
                 previous.push_front(action);
             }
-            let input = Tensor::cat(parts, 1);
+            let input = Tensor::cat(parts, 1) * scale.clone() - offset.clone();
             let residual = layers.iter().enumerate().fold(input, |h, (i, (w, bias))| {
-                let y = match bias {
-                    Some(bias) => h.matmul(w.clone()) + bias.clone(),
-                    None => h.matmul(w.clone()),
-                };
+                let y = h.matmul(w.clone()) + bias.clone();
                 if i == last {
                     y.tanh()
                 } else {
@@ -359,7 +347,11 @@ mod tests {
             dt: tensor3(vec![dt as f32; t], [1, t, 1]),
             targets: tensor3(vec![0.0; t * STATE], [1, t, STATE]),
         };
-        let got = model.rollout(&window).into_data().try_to_vec::<f32>().unwrap();
+        let got = model
+            .rollout(&window)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
 
         let inertia = nalgebra::Matrix3::from_fn(|r, c| config.inertia_kg_m2[r][c]);
         let body = RigidBody::new(config.mass_kg, inertia).unwrap();
