@@ -177,7 +177,42 @@ fn train_checkpoints_resumes_and_eval_reads_the_newest() {
     assert_eq!(report["model"], "rnn");
     assert_eq!(report["updates"], 30);
     assert_table(&report["id"]);
+    assert_table(&report["id_short"]);
+    assert_eq!(report["id_short_steps"], 15);
     assert_table(&report["ood"]);
+    assert!(report["held_out"].is_null());
+
+    // A second flight the model never saw: held out, and a recorded test flight whose
+    // scored window is said.
+    let other = temp_dir("train-held-out");
+    let flown = falcon(&other, &["collect", "--duration", "30", "--seed", "1"]);
+    assert!(flown.status.success());
+    let flight = other.join("replay.bin");
+    let flight = flight.to_str().unwrap();
+    let args = [
+        "eval",
+        "--json",
+        "--rollouts",
+        "8",
+        "--test",
+        flight,
+        "--ood",
+        flight,
+    ];
+    let report = json(&falcon(&dir, &args));
+    assert_table(&report["held_out"]["id"]);
+    assert_table(&report["held_out"]["id_short"]);
+    assert_eq!(report["held_out"]["flight"], flight);
+    let window = report["ood_window_s"].as_array().unwrap();
+    assert!(window[1].as_f64().unwrap() > window[0].as_f64().unwrap());
+    let late = (window[0].as_f64().unwrap() + 3.0).to_string();
+    let args = ["eval", "--rollouts", "8", "--ood", flight, "--from", &late];
+    let report = json(&falcon(&dir, &[&args[..], &["--json"]].concat()));
+    let window = report["ood_window_s"].as_array().unwrap();
+    assert!(window[0].as_f64().unwrap() >= late.parse::<f64>().unwrap());
+    let said = String::from_utf8_lossy(&falcon(&dir, &args).stdout).into_owned();
+    assert!(said.contains("scored from"), "{said}");
+    std::fs::remove_dir_all(&other).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -420,7 +420,13 @@ fn evaluate_all(
             let turn = || {
                 turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             };
-            evaluate_checkpoint(dir, data_dir, test_flight, 64, plan.seed, &turn)
+            let inputs = super::evaluate::EvalInputs {
+                test_flight,
+                held_out: None,
+                rollouts: 64,
+                seed: plan.seed,
+            };
+            evaluate_checkpoint(dir, data_dir, &inputs, &turn)
         })
         .collect()
 }

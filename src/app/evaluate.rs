@@ -22,9 +22,21 @@ pub struct EvalArgs {
     #[arg(long, value_enum)]
     pub model: Option<ModelKind>,
     /// The out-of-distribution test flight (.tlog, .ulg or a replay file): a
-    /// hover-to-forward transition. Default: flown now on the built-in SITL.
+    /// hover-to-forward transition. Default: flown now on the built-in SITL. The window
+    /// scored is the manoeuvre found in it (where the speed changes most), or the first
+    /// one inside --from/--to; the output says which.
     #[arg(long, value_name = "FILE")]
     pub ood: Option<PathBuf>,
+    /// With --ood: score the first window that starts at or after this vehicle time [s].
+    #[arg(long, value_name = "S", requires = "ood")]
+    pub from: Option<f64>,
+    /// With --ood: ... and ends by this vehicle time [s].
+    #[arg(long, value_name = "S", requires = "ood")]
+    pub to: Option<f64>,
+    /// A held-out flight the model never saw (.tlog, .ulg or a replay file): the
+    /// in-distribution tables again, sampled from it instead of the replay.
+    #[arg(long, value_name = "FILE")]
+    pub test: Option<PathBuf>,
     /// In-distribution rollouts sampled from the replay.
     #[arg(long, default_value_t = 64)]
     pub rollouts: usize,
@@ -52,24 +64,40 @@ pub struct EvalReport {
     pub checkpoint: PathBuf,
     pub updates: u64,
     pub id: RmseTable,
+    /// The same rollouts at the horizon a policy imagines ([`SHORT_STEPS`]).
+    pub id_short: RmseTable,
     /// None when there was no test flight (a real vehicle and no --ood).
     pub ood: Option<RmseTable>,
     pub id_rollouts: usize,
     pub id_steps: usize,
+    pub id_short_steps: usize,
     pub ood_steps: usize,
     /// Where the test flight came from.
     pub ood_flight: Option<String>,
+    /// The vehicle time [s] the scored out-of-distribution window spans, from and to.
+    pub ood_window_s: Option<[f64; 2]>,
+    /// The in-distribution tables on a held-out flight (`--test`), both horizons.
+    pub held_out: Option<HeldOut>,
     pub ood_peak_speed_m_s: Option<f64>,
     /// Whether every prediction was finite (a model that diverges reports infinities).
     pub finite: bool,
     pub plots: Vec<PathBuf>,
 }
 
+/// `eval --test FILE`'s tables.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct HeldOut {
+    pub flight: PathBuf,
+    pub id: RmseTable,
+    pub id_short: RmseTable,
+    pub rollouts: usize,
+}
+
 /// The out-of-distribution test flight.
 #[derive(Debug, Clone, Copy)]
 pub enum TestFlight<'a> {
-    /// A recorded one (`--ood FILE`).
-    Recorded(&'a Path),
+    /// A recorded one (`--ood FILE`), scored inside a window of vehicle time if given.
+    Recorded(&'a Path, Option<[f64; 2]>),
     /// Flown now on the built-in SITL.
     BuiltIn,
     /// None (a real vehicle and no recording): the OOD table is left out.
@@ -80,12 +108,26 @@ impl<'a> TestFlight<'a> {
     /// The recording when there is one, else the built-in flight if `built_in` is there.
     pub fn choose(recorded: Option<&'a Path>, built_in: bool) -> Self {
         match (recorded, built_in) {
-            (Some(path), _) => Self::Recorded(path),
+            (Some(path), _) => Self::Recorded(path, None),
             (None, true) => Self::BuiltIn,
             (None, false) => Self::Skip,
         }
     }
 }
+
+/// What an evaluation scores besides the replay.
+#[derive(Debug, Clone, Copy)]
+pub struct EvalInputs<'a> {
+    pub test_flight: TestFlight<'a>,
+    /// A held-out flight (`--test`).
+    pub held_out: Option<&'a Path>,
+    /// In-distribution rollouts sampled (from the replay, and from the held-out flight).
+    pub rollouts: usize,
+    pub seed: u64,
+}
+
+/// Rollout steps a policy imagines ahead: the short horizon scored beside the paper's.
+pub const SHORT_STEPS: usize = 15;
 
 /// Evaluates the checkpoint in `dir` on the replay in `data_dir`, calling `progress`
 /// between its steps (for a watchdog).
@@ -95,24 +137,46 @@ impl<'a> TestFlight<'a> {
 pub fn evaluate_checkpoint(
     dir: &Path,
     data_dir: &Path,
-    test_flight: TestFlight<'_>,
-    rollouts: usize,
-    seed: u64,
+    inputs: &EvalInputs<'_>,
     progress: &dyn Fn(),
 ) -> anyhow::Result<EvalReport> {
     let device = crate::model::device();
     let (model, meta) = checkpoint::load(dir, &device)?;
     let history = meta.model.history;
+    let (rollouts, seed) = (inputs.rollouts.max(1), inputs.seed);
     let buffer = ReplayBuffer::holding(crate::replay::read_recorded(data_dir)?);
     progress();
-    let windows = eval::id_windows(&buffer, history, ID_STEPS, rollouts.max(1), seed)?;
-    let id = eval::evaluate(&model, &windows, history, &device);
-    progress();
-    let test = match test_flight {
-        TestFlight::Recorded(path) => Some((
-            ood::from_log(path, history, OOD_STEPS)?,
-            path.display().to_string(),
-        )),
+    let both_horizons = |buffer: &ReplayBuffer| -> anyhow::Result<_> {
+        let windows = eval::id_windows(buffer, history, ID_STEPS, rollouts, seed)?;
+        let long = eval::evaluate(&model, &windows, history, &device);
+        progress();
+        let windows = eval::id_windows(buffer, history, SHORT_STEPS, rollouts, seed)?;
+        let short = eval::evaluate(&model, &windows, history, &device);
+        progress();
+        Ok((long, short))
+    };
+    let (id, id_short) = both_horizons(&buffer)?;
+    let held_out = match inputs.held_out {
+        Some(path) => {
+            let flight = ReplayBuffer::holding(
+                crate::replay::read_recorded(path).context("the held-out flight (--test)")?,
+            );
+            let (long, short) = both_horizons(&flight)
+                .with_context(|| format!("the held-out flight {}", path.display()))?;
+            Some(HeldOut {
+                flight: path.to_owned(),
+                id: long.table,
+                id_short: short.table,
+                rollouts: long.rollouts,
+            })
+        }
+        None => None,
+    };
+    let test = match inputs.test_flight {
+        TestFlight::Recorded(path, within) => {
+            let (sequence, span) = ood::from_log(path, history, OOD_STEPS, within)?;
+            Some((sequence, path.display().to_string(), Some(span)))
+        }
         TestFlight::BuiltIn => Some((
             ood::sequence(
                 crate::sim::transition::hover_to_forward(history, OOD_STEPS, ood::PERIOD_S, seed)
@@ -121,11 +185,12 @@ pub fn evaluate_checkpoint(
                     .map(|f| (f.time_s, f.state, f.action)),
             ),
             "built-in SITL: hover at 5 m, velocity step to 5 m/s north".to_owned(),
+            None,
         )),
         TestFlight::Skip => None,
     };
     progress();
-    let ood = test.as_ref().map(|(sequence, _)| {
+    let ood = test.as_ref().map(|(sequence, _, _)| {
         eval::evaluate(&model, std::slice::from_ref(sequence), history, &device)
     });
     progress();
@@ -166,13 +231,17 @@ pub fn evaluate_checkpoint(
         checkpoint: dir.to_owned(),
         updates: meta.updates,
         id: id.table,
+        id_short: id_short.table,
         ood: ood.as_ref().map(|o| o.table),
         id_rollouts: id.rollouts,
         id_steps: id.steps,
+        id_short_steps: id_short.steps,
         ood_steps: ood.as_ref().map_or(0, |o| o.steps),
-        ood_flight: test.as_ref().map(|(_, from)| from.clone()),
-        ood_peak_speed_m_s: test.as_ref().map(|(s, _)| ood::peak_speed_m_s(s)),
-        finite: id.finite && ood.as_ref().is_none_or(|o| o.finite),
+        ood_flight: test.as_ref().map(|(_, from, _)| from.clone()),
+        ood_window_s: test.as_ref().and_then(|(_, _, span)| *span),
+        held_out,
+        ood_peak_speed_m_s: test.as_ref().map(|(s, _, _)| ood::peak_speed_m_s(s)),
+        finite: id.finite && id_short.finite && ood.as_ref().is_none_or(|o| o.finite),
         plots,
     })
 }
@@ -192,6 +261,12 @@ pub(super) fn print_report(report: &EvalReport, out: &mut String) {
         report.id_steps
     );
     out.push_str(&report.id.render());
+    say!(
+        out,
+        "  at {} steps: {}",
+        report.id_short_steps,
+        overall_line(&report.id_short)
+    );
     let paper = PAPER_ID
         .iter()
         .find(|(kind, _)| *kind == report.model)
@@ -223,11 +298,31 @@ pub(super) fn print_report(report: &EvalReport, out: &mut String) {
             .collect();
         say!(out, "  against the paper's best: {}", verdicts.join(", "));
     }
+    if let Some(held_out) = &report.held_out {
+        say!(
+            out,
+            "Held-out flight {}: {} rollouts of {} steps",
+            held_out.flight.display(),
+            held_out.rollouts,
+            report.id_steps
+        );
+        out.push_str(&held_out.id.render());
+        say!(
+            out,
+            "  at {} steps: {}",
+            report.id_short_steps,
+            overall_line(&held_out.id_short)
+        );
+    }
     match (&report.ood, &report.ood_flight) {
         (Some(table), Some(flight)) => {
+            let window = report
+                .ood_window_s
+                .map(|[from, to]| format!(", scored from {from:.2} s to {to:.2} s"))
+                .unwrap_or_default();
             say!(
                 out,
-                "Out-of-distribution: {} steps of {flight} (peak {:.1} m/s)",
+                "Out-of-distribution: {} steps of {flight}{window} (peak {:.1} m/s)",
                 report.ood_steps,
                 report.ood_peak_speed_m_s.unwrap_or(f64::NAN)
             );
@@ -249,6 +344,14 @@ pub(super) fn print_report(report: &EvalReport, out: &mut String) {
     }
 }
 
+/// A table's four overall figures on one line.
+fn overall_line(table: &RmseTable) -> String {
+    let [position, velocity, attitude, rates] = table.overall();
+    format!(
+        "position {position:.3} m, velocity {velocity:.3} m/s, attitude {attitude:.3} rad, rates {rates:.3} rad/s"
+    )
+}
+
 pub(super) fn run_eval(data_dir: &Path, args: &EvalArgs) -> Result<(), Failure> {
     if args.rollouts == 0 {
         return Err(Failure::usage(anyhow::anyhow!(
@@ -259,16 +362,32 @@ pub(super) fn run_eval(data_dir: &Path, args: &EvalArgs) -> Result<(), Failure> 
         Some(dir) => dir.clone(),
         None => checkpoint::newest(data_dir, args.model).map_err(|e| Failure::usage(e.into()))?,
     };
+    let within = match (args.from, args.to) {
+        (None, None) => None,
+        (from, to) => {
+            let [from, to] = [
+                from.unwrap_or(f64::NEG_INFINITY),
+                to.unwrap_or(f64::INFINITY),
+            ];
+            if from.is_nan() || to.is_nan() || from >= to {
+                return Err(Failure::usage(anyhow::anyhow!(
+                    "--from ({from} s) must come before --to ({to} s)"
+                )));
+            }
+            Some([from, to])
+        }
+    };
     // The built-in SITL flies the test transition unless a recorded one is given.
-    let test_flight = TestFlight::choose(args.ood.as_deref(), true);
-    let report = evaluate_checkpoint(
-        &dir,
-        data_dir,
+    let test_flight = match args.ood.as_deref() {
+        Some(path) => TestFlight::Recorded(path, within),
+        None => TestFlight::BuiltIn,
+    };
+    let inputs = EvalInputs {
         test_flight,
-        args.rollouts,
-        args.seed,
-        &|| {},
-    )
-    .map_err(Failure::usage)?;
+        held_out: args.test.as_deref(),
+        rollouts: args.rollouts,
+        seed: args.seed,
+    };
+    let report = evaluate_checkpoint(&dir, data_dir, &inputs, &|| {}).map_err(Failure::usage)?;
     super::report(&report, args.json, print_report)
 }

@@ -128,7 +128,19 @@ impl ReplayBuffer {
     /// The earliest window of `length` consecutive transitions, if any.
     pub fn first_window(&self, length: usize) -> Option<Sequence> {
         let start = *self.valid_starts(length).first()?;
-        Some(self.ring.range(start..start + length).copied().collect())
+        Some(self.window_at(start, length))
+    }
+
+    /// Every window of `length` consecutive transitions (none crossing a segment or a
+    /// hole), oldest first.
+    pub fn windows(&self, length: usize) -> impl Iterator<Item = Sequence> + '_ {
+        self.valid_starts(length)
+            .into_iter()
+            .map(move |start| self.window_at(start, length))
+    }
+
+    fn window_at(&self, start: usize, length: usize) -> Sequence {
+        self.ring.range(start..start + length).copied().collect()
     }
 
     /// `batch` sequences of `length`, half uniform over all the data and half from the
