@@ -180,6 +180,7 @@ fn train_checkpoints_resumes_and_eval_reads_the_newest() {
     assert_table(&report["id_short"]);
     assert_eq!(report["id_short_steps"], 15);
     assert_table(&report["ood"]);
+    assert_table(&report["unseen"]["table"]);
     assert!(report["held_out"].is_null());
 
     // A second flight the model never saw: held out, and a recorded test flight whose

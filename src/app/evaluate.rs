@@ -11,6 +11,7 @@ use crate::eval::{self, ID_STEPS, OOD_STEPS, RmseTable, ood};
 use crate::model::ModelKind;
 use crate::model::checkpoint;
 use crate::replay::ReplayBuffer;
+use crate::sim::transition::{self, Manoeuvre};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
@@ -78,10 +79,19 @@ pub struct EvalReport {
     pub ood_window_s: Option<[f64; 2]>,
     /// The in-distribution tables on a held-out flight (`--test`), both horizons.
     pub held_out: Option<HeldOut>,
+    /// With the built-in SITL: a second manoeuvre, one no excitation flies.
+    pub unseen: Option<Unseen>,
     pub ood_peak_speed_m_s: Option<f64>,
     /// Whether every prediction was finite (a model that diverges reports infinities).
     pub finite: bool,
     pub plots: Vec<PathBuf>,
+}
+
+/// The table of a manoeuvre outside everything the excitation flies.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Unseen {
+    pub manoeuvre: String,
+    pub table: RmseTable,
 }
 
 /// `eval --test FILE`'s tables.
@@ -172,27 +182,35 @@ pub fn evaluate_checkpoint(
         }
         None => None,
     };
+    let built_in = |manoeuvre: Manoeuvre| -> anyhow::Result<crate::replay::Sequence> {
+        let flown = transition::fly(manoeuvre, history, OOD_STEPS, ood::PERIOD_S, seed)
+            .with_context(|| format!("the built-in SITL could not fly {}", manoeuvre.describe()))?;
+        Ok(ood::sequence(
+            flown.into_iter().map(|f| (f.time_s, f.state, f.action)),
+        ))
+    };
     let test = match inputs.test_flight {
         TestFlight::Recorded(path, within) => {
             let (sequence, span) = ood::from_log(path, history, OOD_STEPS, within)?;
             Some((sequence, path.display().to_string(), Some(span)))
         }
         TestFlight::BuiltIn => Some((
-            ood::sequence(
-                crate::sim::transition::hover_to_forward(history, OOD_STEPS, ood::PERIOD_S, seed)
-                    .context("the built-in SITL could not fly the test transition")?
-                    .into_iter()
-                    .map(|f| (f.time_s, f.state, f.action)),
-            ),
-            "built-in SITL: hover at 5 m, velocity step to 5 m/s north".to_owned(),
+            built_in(Manoeuvre::HoverToForward)?,
+            Manoeuvre::HoverToForward.describe().to_owned(),
             None,
         )),
         TestFlight::Skip => None,
     };
     progress();
-    let ood = test.as_ref().map(|(sequence, _, _)| {
+    let score = |sequence: &crate::replay::Sequence| {
         eval::evaluate(&model, std::slice::from_ref(sequence), history, &device)
-    });
+    };
+    let ood = test.as_ref().map(|(sequence, _, _)| score(sequence));
+    // Where the SITL flies the paper's test, it flies one no excitation does as well.
+    let unseen = match inputs.test_flight {
+        TestFlight::BuiltIn => Some(score(&built_in(Manoeuvre::ClimbingTurn)?)),
+        _ => None,
+    };
     progress();
     let plots_dir = data_dir.join("plots");
     std::fs::create_dir_all(&plots_dir)
@@ -239,9 +257,16 @@ pub fn evaluate_checkpoint(
         ood_steps: ood.as_ref().map_or(0, |o| o.steps),
         ood_flight: test.as_ref().map(|(_, from, _)| from.clone()),
         ood_window_s: test.as_ref().and_then(|(_, _, span)| *span),
+        unseen: unseen.as_ref().map(|u| Unseen {
+            manoeuvre: Manoeuvre::ClimbingTurn.describe().to_owned(),
+            table: u.table,
+        }),
         held_out,
         ood_peak_speed_m_s: test.as_ref().map(|(s, _, _)| ood::peak_speed_m_s(s)),
-        finite: id.finite && id_short.finite && ood.as_ref().is_none_or(|o| o.finite),
+        finite: id.finite
+            && id_short.finite
+            && ood.as_ref().is_none_or(|o| o.finite)
+            && unseen.as_ref().is_none_or(|u| u.finite),
         plots,
     })
 }
@@ -327,6 +352,15 @@ pub(super) fn print_report(report: &EvalReport, out: &mut String) {
                 report.ood_peak_speed_m_s.unwrap_or(f64::NAN)
             );
             out.push_str(&table.render());
+            if let Some(unseen) = &report.unseen {
+                say!(
+                    out,
+                    "Unseen manoeuvre, {} steps of {}:",
+                    report.ood_steps,
+                    unseen.manoeuvre
+                );
+                out.push_str(&unseen.table.render());
+            }
         }
         _ => say!(
             out,

@@ -1,16 +1,88 @@
-//! The out-of-distribution test manoeuvre on the simulated vehicle: a hover-to-forward
-//! transition flown by the autopilot's velocity controller (a velocity step from hover to
-//! cruise), sampled as the SITL's telemetry reports it: the estimate, and the rate setpoint
-//! and thrust the autopilot applied as the action. No chirp collection contains it.
+//! The out-of-distribution test manoeuvres on the simulated vehicle, flown by the
+//! autopilot's velocity controller and sampled as the SITL's telemetry reports them (the
+//! estimate, and the rate setpoint and thrust the autopilot applied as the action): the
+//! paper's hover-to-forward transition (a velocity step from hover to cruise), and a
+//! climbing turn at cruise that no excitation flies.
 
 use super::control::{Setpoint, TrajectorySetpoint};
 use super::{Sim, SimConfig, SimError, Start};
 use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
-/// The manoeuvre: hover at 5 m, then a step to 5 m/s north.
+/// Hover at 5 m, then a step to 5 m/s north.
 const ALTITUDE_M: f64 = 5.0;
 const CRUISE_M_S: f64 = 5.0;
 const HOVER_S: f64 = 4.0;
+/// The climbing turn: 4 m/s north until settled, then turning right at 0.5 rad/s while
+/// climbing at 1 m/s.
+const TURN_SPEED_M_S: f64 = 4.0;
+const TURN_RATE_RAD_S: f64 = 0.5;
+const CLIMB_M_S: f64 = 1.0;
+const CRUISE_S: f64 = 8.0;
+
+/// A test manoeuvre.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Manoeuvre {
+    /// The paper's: hover at 5 m, then a velocity step to 5 m/s north.
+    HoverToForward,
+    /// Cruise at 4 m/s, then a right turn at 0.5 rad/s climbing at 1 m/s.
+    ClimbingTurn,
+}
+
+impl Manoeuvre {
+    pub fn describe(self) -> &'static str {
+        match self {
+            Self::HoverToForward => "built-in SITL: hover at 5 m, velocity step to 5 m/s north",
+            Self::ClimbingTurn => {
+                "built-in SITL: at 4 m/s, a right turn at 0.5 rad/s climbing at 1 m/s"
+            }
+        }
+    }
+
+    /// When the manoeuvre proper begins [s of simulation].
+    fn begins_s(self) -> f64 {
+        match self {
+            Self::HoverToForward => HOVER_S,
+            Self::ClimbingTurn => CRUISE_S,
+        }
+    }
+
+    /// What the velocity controller is told `t` seconds into the simulation.
+    fn setpoint(self, t: f64) -> TrajectorySetpoint {
+        let into = t - self.begins_s();
+        match self {
+            Self::HoverToForward if into < 0.0 => {
+                TrajectorySetpoint::hold([0.0, 0.0, -ALTITUDE_M], 0.0)
+            }
+            Self::HoverToForward => TrajectorySetpoint {
+                position_ned_m: [None, None, Some(-ALTITUDE_M)],
+                velocity_ned_m_s: [Some(CRUISE_M_S), Some(0.0), None],
+                acceleration_ned_m_s2: [0.0; 3],
+                yaw_rad: 0.0,
+            },
+            Self::ClimbingTurn if into < 0.0 => TrajectorySetpoint {
+                position_ned_m: [None, None, Some(-ALTITUDE_M)],
+                velocity_ned_m_s: [Some(TURN_SPEED_M_S), Some(0.0), None],
+                acceleration_ned_m_s2: [0.0; 3],
+                yaw_rad: 0.0,
+            },
+            Self::ClimbingTurn => {
+                let heading = TURN_RATE_RAD_S * into;
+                let (sin, cos) = heading.sin_cos();
+                let centripetal = TURN_SPEED_M_S * TURN_RATE_RAD_S;
+                TrajectorySetpoint {
+                    position_ned_m: [None; 3],
+                    velocity_ned_m_s: [
+                        Some(TURN_SPEED_M_S * cos),
+                        Some(TURN_SPEED_M_S * sin),
+                        Some(-CLIMB_M_S),
+                    ],
+                    acceleration_ned_m_s2: [-centripetal * sin, centripetal * cos, 0.0],
+                    yaw_rad: heading,
+                }
+            }
+        }
+    }
+}
 
 /// One sample of the flight, as the telemetry reports it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -21,13 +93,14 @@ pub struct Flown {
     pub action: [f64; 4],
 }
 
-/// `history` hover samples before the step, then `steps` samples of the transition (plus
-/// the final state), one every `period_s` (the model grid's), from the simulated vehicle
+/// `history` samples before `manoeuvre` begins, then `steps` samples of it (plus the
+/// final state), one every `period_s` (the model grid's), from the simulated vehicle
 /// flown with `seed`.
 ///
 /// # Errors
 /// [`SimError`] if the simulation diverges.
-pub fn hover_to_forward(
+pub fn fly(
+    manoeuvre: Manoeuvre,
     history: usize,
     steps: usize,
     period_s: f64,
@@ -40,28 +113,15 @@ pub fn hover_to_forward(
         },
         ..SimConfig::default()
     })?;
-    let hold = TrajectorySetpoint::hold([0.0, 0.0, -ALTITUDE_M], 0.0);
-    sim.set_setpoint(Setpoint::Trajectory(hold))
-        .expect("a hold setpoint is valid");
-    let step_at_s = HOVER_S;
-    let record_from_s = step_at_s - history as f64 * period_s;
+    let record_from_s = manoeuvre.begins_s() - history as f64 * period_s;
     let samples = history + steps + 1;
     let mut unwrap = YawUnwrapper::default();
     let mut flown = Vec::with_capacity(samples);
-    let mut stepped = false;
     let mut next_sample_s = record_from_s;
     while flown.len() < samples {
         let now = sim.time_s();
-        if !stepped && now >= step_at_s - 1e-9 {
-            sim.set_setpoint(Setpoint::Trajectory(TrajectorySetpoint {
-                position_ned_m: [None, None, Some(-ALTITUDE_M)],
-                velocity_ned_m_s: [Some(CRUISE_M_S), Some(0.0), None],
-                acceleration_ned_m_s2: [0.0; 3],
-                yaw_rad: 0.0,
-            }))
-            .expect("a velocity setpoint is valid");
-            stepped = true;
-        }
+        sim.set_setpoint(Setpoint::Trajectory(manoeuvre.setpoint(now)))
+            .expect("the manoeuvre's setpoints are valid");
         if now >= next_sample_s - 1e-9 {
             let estimate = sim.estimate();
             let x = RigidBodyState {
@@ -91,7 +151,7 @@ mod tests {
 
     #[test]
     fn the_transition_starts_in_hover_and_ends_fast() {
-        let s = hover_to_forward(10, 50, 0.05, 0).unwrap();
+        let s = fly(Manoeuvre::HoverToForward, 10, 50, 0.05, 0).unwrap();
         assert_eq!(s.len(), 61);
         let speed = |f: &Flown| f.state.velocity_body_m_s.norm();
         assert!(speed(&s[0]) < 0.3, "hovering first: {}", speed(&s[0]));
@@ -101,5 +161,32 @@ mod tests {
         }
         // The vehicle pitches forward (nose down, negative pitch) to accelerate.
         assert!(s.iter().any(|f| f.state.euler_rad.y < -0.2));
+    }
+
+    #[test]
+    fn the_climbing_turn_starts_straight_at_cruise_then_turns_and_climbs() {
+        let s = fly(Manoeuvre::ClimbingTurn, 10, 50, 0.05, 0).unwrap();
+        assert_eq!(s.len(), 61);
+        let speed = |f: &Flown| f.state.velocity_body_m_s.norm();
+        assert!(
+            (speed(&s[0]) - 4.0).abs() < 0.5,
+            "at cruise: {}",
+            speed(&s[0])
+        );
+        assert!(s[0].state.euler_rad.z.abs() < 0.05, "heading north first");
+        let last = &s[60];
+        assert!(
+            last.state.euler_rad.z > 0.8,
+            "turned right: {}",
+            last.state.euler_rad.z
+        );
+        assert!(
+            last.state.position_ned_m.z < s[10].state.position_ned_m.z - 1.0,
+            "climbed"
+        );
+        assert!(
+            s.iter().any(|f| f.state.euler_rad.x > 0.1),
+            "banked into the turn"
+        );
     }
 }
