@@ -126,6 +126,24 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
     Ok(())
 }
 
+/// Seconds flown per speed (rows) and tilt (columns) bin.
+fn print_speed_tilt(coverage: &Coverage, out: &mut String) {
+    use crate::replay::{SPEED_BINS_M_S, TILT_BINS_DEG};
+    let edge = |edges: &[f64; 6], i: usize| match edges.get(i + 1) {
+        Some(next) => format!("{}-{}", edges[i], next),
+        None => format!("{}+", edges[i]),
+    };
+    let columns: Vec<String> = (0..6)
+        .map(|j| format!("{:>7}", edge(&TILT_BINS_DEG, j)))
+        .collect();
+    say!(out, "  seconds by speed [m/s] x tilt [deg]:");
+    say!(out, "    {:>8}{}", "", columns.join(""));
+    for (i, row) in coverage.speed_tilt_s.iter().enumerate() {
+        let cells: Vec<String> = row.iter().map(|s| format!("{s:>7.1}")).collect();
+        say!(out, "    {:>8}{}", edge(&SPEED_BINS_M_S, i), cells.join(""));
+    }
+}
+
 fn read(data_dir: &Path) -> Result<(PathBuf, Loaded), Failure> {
     let path = data_dir.join(REPLAY_FILE);
     if !path.exists() {
@@ -207,6 +225,9 @@ pub(super) fn run_replay(
                     w[0],
                     w[1]
                 );
+                let [low, high] = info.coverage.thrust;
+                say!(out, "  thrust {low:.2}..{high:.2}");
+                print_speed_tilt(&info.coverage, out);
                 if let Some(nominal) = &info.nominal {
                     say!(
                         out,

@@ -14,7 +14,7 @@ mod stats;
 pub mod store;
 
 pub use buffer::{ReplayBuffer, Sequence};
-pub use stats::{Coverage, Normaliser};
+pub use stats::{Coverage, Normaliser, SPEED_BINS_M_S, TILT_BINS_DEG};
 
 use std::path::Path;
 

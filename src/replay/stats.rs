@@ -34,6 +34,11 @@ impl Normaliser {
     }
 }
 
+/// Lower edges of the speed bins of [`Coverage::speed_tilt_s`] [m/s] (the last is open).
+pub const SPEED_BINS_M_S: [f64; 6] = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0];
+/// Lower edges of its tilt bins [deg] (the last is open).
+pub const TILT_BINS_DEG: [f64; 6] = [0.0, 5.0, 10.0, 15.0, 20.0, 30.0];
+
 /// The ranges a collection covered: what a reader checks before trusting a model.
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
 pub struct Coverage {
@@ -41,15 +46,36 @@ pub struct Coverage {
     pub rates_rad_s: [[f64; 2]; 3],
     /// Body velocity u, v, w: [min, max] [m/s].
     pub velocity_m_s: [[f64; 2]; 3],
+    /// Thrust command: [min, max].
+    pub thrust: [f64; 2],
+    /// Seconds flown per speed bin (rows, [`SPEED_BINS_M_S`]) and tilt bin (columns,
+    /// [`TILT_BINS_DEG`]): where in the flight envelope the data lies.
+    pub speed_tilt_s: [[f64; 6]; 6],
+}
+
+/// The bin of `value` among lower `edges`.
+fn bin(edges: &[f64; 6], value: f64) -> usize {
+    edges.iter().rposition(|&edge| value >= edge).unwrap_or(0)
 }
 
 impl Coverage {
     pub fn of<'a>(transitions: impl IntoIterator<Item = &'a Transition>) -> Self {
         let mut rates = [[f64::INFINITY, f64::NEG_INFINITY]; 3];
         let mut velocity = [[f64::INFINITY, f64::NEG_INFINITY]; 3];
+        let mut thrust = [f64::INFINITY, f64::NEG_INFINITY];
+        let mut speed_tilt_s = [[0.0; 6]; 6];
         let mut any = false;
         for t in transitions {
             any = true;
+            let [u, v, w] = [t.state[3], t.state[4], t.state[5]];
+            let speed = (u * u + v * v + w * w).sqrt();
+            // The angle between the body's down axis and the vertical.
+            let tilt = (t.state[6].cos() * t.state[7].cos())
+                .clamp(-1.0, 1.0)
+                .acos();
+            speed_tilt_s[bin(&SPEED_BINS_M_S, speed)][bin(&TILT_BINS_DEG, tilt.to_degrees())] +=
+                t.dt_s;
+            thrust = [thrust[0].min(t.action[3]), thrust[1].max(t.action[3])];
             for axis in 0..3 {
                 let v = t.state[3 + axis];
                 velocity[axis] = [velocity[axis][0].min(v), velocity[axis][1].max(v)];
@@ -61,6 +87,8 @@ impl Coverage {
             Self {
                 rates_rad_s: rates,
                 velocity_m_s: velocity,
+                thrust,
+                speed_tilt_s,
             }
         } else {
             Self::default()
@@ -85,5 +113,44 @@ mod tests {
             1e-6,
             "a constant dimension is floored, not zero"
         );
+    }
+
+    #[test]
+    fn coverage_bins_each_second_by_speed_and_tilt() {
+        let at = |u: f64, roll_deg: f64| Transition {
+            time_s: 0.0,
+            state: [
+                0.0,
+                0.0,
+                0.0,
+                u,
+                0.0,
+                0.0,
+                roll_deg.to_radians(),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
+            action: [0.0, 0.0, 0.0, 0.5],
+            dt_s: 0.05,
+            source: super::super::Source::Chirp,
+            segment: 0,
+        };
+        let flown = [at(0.2, 2.0), at(0.2, 2.0), at(2.5, 12.0), at(9.0, 40.0)];
+        let coverage = Coverage::of(&flown);
+        assert!((coverage.speed_tilt_s[0][0] - 0.10).abs() < 1e-12, "hover");
+        assert!(
+            (coverage.speed_tilt_s[2][2] - 0.05).abs() < 1e-12,
+            "2-3 m/s, 10-15 deg"
+        );
+        assert!(
+            (coverage.speed_tilt_s[5][5] - 0.05).abs() < 1e-12,
+            "the open bins"
+        );
+        let total: f64 = coverage.speed_tilt_s.iter().flatten().sum();
+        assert!((total - 0.20).abs() < 1e-12);
+        assert_eq!(coverage.thrust, [0.5, 0.5]);
     }
 }
