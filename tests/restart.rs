@@ -147,13 +147,29 @@ fn a_run_killed_mid_training_resumes_from_its_checkpoint_without_taking_the_vehi
     // A third start does not fly or train again: it shows the finished run's report.
     let output = daemon(&dir, &address, true).output().unwrap();
     assert_eq!(json(&output), report);
-    let output = daemon(&dir, &address, false).output().unwrap();
+    // Under systemd it says READY before it stops: a Type=notify service that exits
+    // before READY has failed, and Restart=on-failure would start it again and again.
+    let socket_path = dir.join("notify.sock");
+    let socket = std::os::unix::net::UnixDatagram::bind(&socket_path).unwrap();
+    socket.set_nonblocking(true).unwrap();
+    let output = daemon(&dir, &address, false)
+        .env("NOTIFY_SOCKET", &socket_path)
+        .output()
+        .unwrap();
     let said = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{said}");
     assert!(
         said.contains("finished") && said.contains("run --new"),
         "{said}"
     );
+    let mut buffer = [0u8; 512];
+    let heard: Vec<String> = std::iter::from_fn(|| {
+        let n = socket.recv(&mut buffer).ok()?;
+        Some(String::from_utf8_lossy(&buffer[..n]).into_owned())
+    })
+    .collect();
+    assert!(heard[0].starts_with("READY=1"), "{heard:?}");
+    assert_eq!(heard.last().unwrap(), "STOPPING=1");
     assert_eq!(
         tlogs(&dir).len(),
         2,

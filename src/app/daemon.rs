@@ -369,7 +369,9 @@ fn finish(state: &mut RunState, report: &RunReport, data_dir: &Path) -> Result<(
         .map_err(|e| Failure::runtime(e.into()))
 }
 
-/// A finished run is not redone: its report again (the kept JSON with `--json`).
+/// A finished run is not redone: its report again (the kept JSON with `--json`). Under
+/// systemd it still says READY before it stops: a `Type=notify` service that exits before
+/// READY has failed, and `Restart=on-failure` would start it again and again.
 fn show_finished(data_dir: &Path, state: &RunState, json: bool) -> Result<(), Failure> {
     let report_path = data_dir.join(REPORT_FILE);
     let finished = match state.phase {
@@ -378,6 +380,9 @@ fn show_finished(data_dir: &Path, state: &RunState, json: bool) -> Result<(), Fa
         }
         _ => "earlier".into(),
     };
+    let notifier = super::notify::Notifier::from_env();
+    notifier.ready(&format!("the run finished at {finished}; nothing to do"));
+    notifier.stopping();
     if json {
         let text = std::fs::read_to_string(&report_path).map_err(|e| {
             Failure::runtime(anyhow!(
