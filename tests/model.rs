@@ -262,24 +262,41 @@ fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
 }
 
 /// The nominal model's least squares, on a hundred seconds of chirps from the built-in
-/// SITL: the thrust, the rotor drag and the rate loop's tracking of the airframe it flies.
+/// SITL: the thrust, the rotor drag and the rate loop's tracking of the airframe it flies,
+/// for the reference airframe and for one of a quarter its mass and a fifth its inertia
+/// (nothing assumes the reference).
 #[tokio::test]
 async fn the_nominal_model_identified_from_sitl_chirps_recovers_the_airframe() {
     use falcon_companion::sim::airframe::Airframe;
-    let dir = temp_dir("identify");
+    let reference = Airframe::default();
+    let small = Airframe {
+        mass_kg: 0.5,
+        inertia_kg_m2: reference.inertia_kg_m2.map(|row| row.map(|v| v / 5.0)),
+        // The same thrust-to-weight ratio of 2.
+        thrust_coefficient: reference.thrust_coefficient / 4.0,
+        torque_coefficient: reference.torque_coefficient / 4.0,
+        ..reference
+    };
+    for (name, airframe) in [("reference", reference), ("small", small)] {
+        identifies(name, airframe).await;
+    }
+}
+
+async fn identifies(name: &str, airframe: falcon_companion::sim::airframe::Airframe) {
+    let dir = temp_dir(&format!("identify-{name}"));
     let options = falcon_companion::flight::FlightOptions {
         duration_s: 100.0,
         ..Default::default()
     };
-    let sitl = falcon_companion::sim::endpoint::SitlConfig::default();
+    let mut sitl = falcon_companion::sim::endpoint::SitlConfig::default();
+    sitl.sim.airframe = airframe;
     common::fly_in_process(&dir, sitl, &options, false).await;
     let recorded = falcon_companion::replay::read_recorded(&dir).unwrap();
-    let airframe = Airframe::default();
     let found = falcon_companion::model::identify::identify(&recorded, airframe.mass_kg).unwrap();
     let within = |got: f64, want: f64, what: &str| {
         assert!(
             (got - want).abs() <= 0.10 * want.abs(),
-            "{what}: identified {got:.4}, the airframe's {want:.4}\n{found}"
+            "{name}: {what}: identified {got:.4}, the airframe's {want:.4}\n{found}"
         );
     };
     // Thrust is linear in the command: all rotors at full speed is one unit.
@@ -302,7 +319,7 @@ async fn the_nominal_model_identified_from_sitl_chirps_recovers_the_airframe() {
         let tau = found.rate_time_constant_s[axis];
         assert!(
             (airframe.motor_time_constant_s..0.1).contains(&tau),
-            "rate loop time constant {tau:.3} s\n{found}"
+            "{name}: rate loop time constant {tau:.3} s\n{found}"
         );
     }
     std::fs::remove_dir_all(&dir).unwrap();
