@@ -75,11 +75,20 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
     for e in eval {
         assert_table(&e["id"]);
         assert_table(&e["ood"]);
-        // Bounds a model that has learnt something meets and an untrained one misses: after
-        // 300 updates the physics model measured 0.34 m/s, 0.026 rad, 0.14 rad/s, the rnn
-        // 0.61, 0.037, 0.32; after 30 (no better than untrained: their loss had not come
-        // down yet) 3.9 / 1.0 m/s, 0.29 / 0.13 rad, 0.46 / 0.51 rad/s.
-        for (group, bound) in [("velocity", 0.8), ("attitude", 0.08), ("rates", 0.4)] {
+        // The chirps flown after training, which no model saw.
+        assert_table(&e["held_out"]["id"]);
+        // Bounds a model that has learnt something meets and an untrained one misses,
+        // measured three times each on this machine: after 300 updates the physics model
+        // 0.47-0.50 m/s and 0.029 rad, the rnn 0.64-0.69 m/s, 0.038-0.040 rad and
+        // 0.35-0.38 rad/s; after 30 (their loss not yet down) the physics model 0.72 m/s
+        // and 0.041 rad, the rnn 1.01 m/s, 0.13 rad and 0.55 rad/s. The physics model's
+        // rates are its nominal rate loop's from the start (0.135 trained, 0.137 not), so
+        // they bound nothing learnt.
+        let bounds: &[(&str, f64)] = match e["model"].as_str().unwrap() {
+            "physics" => &[("velocity", 0.62), ("attitude", 0.035)],
+            _ => &[("velocity", 0.85), ("attitude", 0.08), ("rates", 0.45)],
+        };
+        for &(group, bound) in bounds {
             let overall = e["id"][group]["overall"].as_f64().unwrap();
             assert!(
                 overall < bound,

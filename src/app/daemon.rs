@@ -302,8 +302,14 @@ pub(super) fn run_daemon(
                     }
                 }
             };
+            let held_out = data_dir.join(HELD_OUT_FILE);
+            let trained = training.iter().all(|t| t.updates >= plan.updates);
+            if built_in_vehicle && trained && matches!(state.phase, Phase::Training) {
+                fly_held_out(session, &held_out, &options, &shutdown.token).await?;
+            }
+            let held_out = (built_in_vehicle && held_out.exists()).then_some(held_out);
             // A run stopped before its trainers finished resumes training at its next start.
-            if training.iter().all(|t| t.updates >= plan.updates) {
+            if trained {
                 state.enter(
                     Phase::Evaluating {
                         training: training.clone(),
@@ -316,7 +322,11 @@ pub(super) fn run_daemon(
             let evaluation = {
                 let (training, data_dir, plan) = (training.clone(), data_dir.clone(), plan.clone());
                 tokio::task::spawn_blocking(move || {
-                    evaluate_all(&training, &data_dir, &plan, built_in_vehicle, &evaluating)
+                    let flights = Flights {
+                        built_in: built_in_vehicle,
+                        held_out: held_out.as_deref(),
+                    };
+                    evaluate_all(&training, &data_dir, &plan, flights, &evaluating)
                 })
             };
             let eval = session.idle_until(evaluation).await??;
@@ -409,15 +419,54 @@ pub(super) fn loss_gauge(kind: ModelKind) -> &'static str {
     }
 }
 
+/// Where the built-in SITL's held-out flight is recorded: chirps flown after training,
+/// which no model has seen (appended to, run after run).
+const HELD_OUT_FILE: &str = "held-out.bin";
+/// Vehicle seconds of it per run.
+const HELD_OUT_S: f64 = 30.0;
+
+/// With the built-in SITL, once the models have trained: the vehicle flies
+/// [`HELD_OUT_S`] more of chirps, in lockstep, into [`HELD_OUT_FILE`], which no trainer
+/// is fed, so the evaluation has a flight the models never saw.
+async fn fly_held_out(
+    session: &mut crate::autopilot::session::Session,
+    path: &Path,
+    options: &FlightOptions,
+    stop: &tokio_util::sync::CancellationToken,
+) -> anyhow::Result<()> {
+    let (writer, loaded) = ReplayWriter::open(path)?;
+    let mut recorder = Recorder::new(writer, loaded.next_segment());
+    let options = FlightOptions {
+        duration_s: HELD_OUT_S,
+        fill_s: None,
+        realtime_after_fill: false,
+        ..options.clone()
+    };
+    tracing::info!(
+        "flying {HELD_OUT_S} s of held-out chirps into {}",
+        path.display()
+    );
+    fly(session, &mut recorder, &options, &[], stop).await?;
+    Ok(())
+}
+
+/// The flights an evaluation scores besides the replay.
+#[derive(Debug, Clone, Copy)]
+struct Flights<'a> {
+    /// The built-in SITL flies the test manoeuvres.
+    built_in: bool,
+    held_out: Option<&'a Path>,
+}
+
 /// Both tables for every trained checkpoint.
 fn evaluate_all(
     training: &[TrainSummary],
     data_dir: &std::path::Path,
     plan: &Plan,
-    built_in: bool,
+    flights: Flights<'_>,
     turns: &std::sync::atomic::AtomicU64,
 ) -> anyhow::Result<Vec<EvalReport>> {
-    let test_flight = TestFlight::choose(plan.ood.as_deref(), built_in);
+    let test_flight = TestFlight::choose(plan.ood.as_deref(), flights.built_in);
     training
         .iter()
         .filter_map(|summary| summary.checkpoint.as_ref())
@@ -427,7 +476,7 @@ fn evaluate_all(
             };
             let inputs = super::evaluate::EvalInputs {
                 test_flight,
-                held_out: None,
+                held_out: flights.held_out,
                 rollouts: 64,
                 seed: plan.seed,
             };
