@@ -11,19 +11,25 @@
 //! cancellation token stops everything on SIGINT/SIGTERM (the trainers checkpoint, the
 //! flight hands back); a child of it stops the flight once the last trainer is done.
 
-use std::path::{Path, PathBuf};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::path::PathBuf;
+use std::time::Instant;
 
 use anyhow::anyhow;
 
+mod evaluation;
+mod restart;
+
+use evaluation::{Flights, HELD_OUT_FILE, evaluate_all, fly_held_out, ground_results};
+use restart::{engagement, finish, show_finished};
+
 use super::Failure;
-use super::evaluate::{EvalReport, TestFlight, evaluate_checkpoint, print_report};
+use super::evaluate::{EvalReport, print_report};
 use super::notify::Liveness;
-use super::run_state::{self, Phase, REPORT_FILE, RunState};
+use super::run_state::{self, Phase, RunState};
 use super::say;
 use super::train::print_summary;
 use super::trainers::{Resumed, Trainers, training_failed};
-use crate::config::{Config, Engage};
+use crate::config::Config;
 use crate::flight::{FlightOptions, FlightSummary, fly, report};
 use crate::link::Address;
 use crate::link::tlog::utc_text;
@@ -349,168 +355,12 @@ pub(super) fn run_daemon(
     super::report(&report, plan.json, print_run)
 }
 
-/// Who hands the vehicle over. A resumed run is never handed it by itself: whatever it
-/// was doing before the restart, the vehicle is the pilot's until handed over anew (only
-/// the built-in SITL's vehicle, which is new with every start, is flown unattended).
-fn engagement(settings: &Config, address: &Address, resumed: bool) -> Engage {
-    let configured = settings.engage(address);
-    if resumed && configured == Engage::Auto && *address != Address::Sim {
-        tracing::warn!(
-            "engage = \"auto\", but this run is resumed after a restart: waiting for the pilot or ground station to hand the vehicle over"
-        );
-        return Engage::Pilot;
-    }
-    configured
-}
-
-/// Keeps the finished run's report and marks the run done, in that order: a crash in
-/// between evaluates again rather than leaving a done run without its report.
-fn finish(state: &mut RunState, report: &RunReport, data_dir: &Path) -> Result<(), Failure> {
-    let json = serde_json::to_vec_pretty(report).expect("reports serialise to JSON");
-    run_state::write_atomically(&data_dir.join(REPORT_FILE), &json)
-        .and_then(|()| {
-            state.enter(
-                Phase::Done {
-                    finished_unix_ms: run_state::unix_ms(SystemTime::now()),
-                },
-                data_dir,
-            )
-        })
-        .map_err(|e| Failure::runtime(e.into()))
-}
-
-/// A finished run is not redone: its report again (the kept JSON with `--json`). Under
-/// systemd it still says READY before it stops: a `Type=notify` service that exits before
-/// READY has failed, and `Restart=on-failure` would start it again and again.
-fn show_finished(data_dir: &Path, state: &RunState, json: bool) -> Result<(), Failure> {
-    let report_path = data_dir.join(REPORT_FILE);
-    let finished = match state.phase {
-        Phase::Done { finished_unix_ms } => {
-            utc_text(UNIX_EPOCH + std::time::Duration::from_millis(finished_unix_ms))
-        }
-        _ => "earlier".into(),
-    };
-    let notifier = super::notify::Notifier::from_env();
-    notifier.ready(&format!("the run finished at {finished}; nothing to do"));
-    notifier.stopping();
-    if json {
-        let text = std::fs::read_to_string(&report_path).map_err(|e| {
-            Failure::runtime(anyhow!(
-                "the run in {} finished at {finished}, but its report {} cannot be read: {e}",
-                data_dir.display(),
-                report_path.display()
-            ))
-        })?;
-        return super::emit(&format!("{}\n", text.trim_end()));
-    }
-    super::emit(&format!(
-        "falcon-companion: the run in {} finished at {finished}; it is not flown again \
-         (its report: {}). `falcon-companion run --new` starts another run.\n",
-        data_dir.display(),
-        report_path.display()
-    ))
-}
-
 /// The NAMED_VALUE_FLOAT name of a model's training loss (10 characters at most).
 pub(super) fn loss_gauge(kind: ModelKind) -> &'static str {
     match kind {
         ModelKind::Physics => "loss_phys",
         ModelKind::Rnn => "loss_rnn",
     }
-}
-
-/// Where the built-in SITL's held-out flight is recorded: chirps flown after training,
-/// which no model has seen (appended to, run after run).
-const HELD_OUT_FILE: &str = "held-out.bin";
-/// Vehicle seconds of it per run.
-const HELD_OUT_S: f64 = 30.0;
-
-/// With the built-in SITL, once the models have trained: the vehicle flies
-/// [`HELD_OUT_S`] more of chirps, in lockstep, into [`HELD_OUT_FILE`], which no trainer
-/// is fed, so the evaluation has a flight the models never saw.
-async fn fly_held_out(
-    session: &mut crate::autopilot::session::Session,
-    path: &Path,
-    options: &FlightOptions,
-    stop: &tokio_util::sync::CancellationToken,
-) -> anyhow::Result<()> {
-    let (writer, loaded) = ReplayWriter::open(path)?;
-    let mut recorder = Recorder::new(writer, loaded.next_segment());
-    let options = FlightOptions {
-        duration_s: HELD_OUT_S,
-        fill_s: None,
-        realtime_after_fill: false,
-        ..options.clone()
-    };
-    tracing::info!(
-        "flying {HELD_OUT_S} s of held-out chirps into {}",
-        path.display()
-    );
-    fly(session, &mut recorder, &options, &[], stop).await?;
-    Ok(())
-}
-
-/// The flights an evaluation scores besides the replay.
-#[derive(Debug, Clone, Copy)]
-struct Flights<'a> {
-    /// The built-in SITL flies the test manoeuvres.
-    built_in: bool,
-    held_out: Option<&'a Path>,
-}
-
-/// Both tables for every trained checkpoint.
-fn evaluate_all(
-    training: &[TrainSummary],
-    data_dir: &std::path::Path,
-    plan: &Plan,
-    flights: Flights<'_>,
-    turns: &std::sync::atomic::AtomicU64,
-) -> anyhow::Result<Vec<EvalReport>> {
-    let test_flight = TestFlight::choose(plan.ood.as_deref(), flights.built_in);
-    training
-        .iter()
-        .filter_map(|summary| summary.checkpoint.as_ref())
-        .map(|dir| {
-            let turn = || {
-                turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            };
-            let inputs = super::evaluate::EvalInputs {
-                test_flight,
-                held_out: flights.held_out,
-                rollouts: 64,
-                seed: plan.seed,
-            };
-            evaluate_checkpoint(dir, data_dir, &inputs, &turn)
-        })
-        .collect()
-}
-
-/// The models' in-distribution RMSE as the ground station is shown it.
-fn ground_results(eval: &[EvalReport]) -> Vec<crate::flight::report::Summary> {
-    eval.iter()
-        .map(|report| {
-            let prefix = match report.model {
-                ModelKind::Physics => "phys",
-                ModelKind::Rnn => "rnn",
-            };
-            let [position, velocity, attitude, rates] = report.id.overall();
-            crate::flight::report::Summary {
-                figures: [
-                    ("pos", position),
-                    ("vel", velocity),
-                    ("att", attitude),
-                    ("rate", rates),
-                ]
-                .into_iter()
-                .map(|(what, value)| (format!("{prefix}_{what}"), value))
-                .collect(),
-                line: format!(
-                    "{} RMSE pos {position:.2} vel {velocity:.2} att {attitude:.3}",
-                    report.model
-                ),
-            }
-        })
-        .collect()
 }
 
 fn names(models: &[ModelKind]) -> String {
