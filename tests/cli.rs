@@ -197,6 +197,19 @@ fn replay_info_and_export_read_what_was_recorded() {
         info["coverage"]["rates_rad_s"][0],
         serde_json::json!([-0.3, 0.4])
     );
+    let seconds: f64 = info["coverage"]["speed_tilt_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|row| row.as_array().unwrap().iter().map(|s| s.as_f64().unwrap()))
+        .sum();
+    let recorded: f64 = info["duration_s"].as_f64().unwrap();
+    assert!(
+        (seconds - recorded).abs() < 1e-9,
+        "every second is in a bin"
+    );
+    let plot = info["coverage_plot"].as_str().unwrap();
+    assert!(std::path::Path::new(plot).is_file(), "{plot}");
     let csv = dir.join("out.csv");
     let output = falcon(&[
         "--data-dir",

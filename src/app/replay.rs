@@ -11,7 +11,7 @@ use super::Failure;
 use super::say;
 use crate::model::identify::{Nominal, identify};
 use crate::replay::store::{Damage, Loaded, ReplayWriter, load};
-use crate::replay::{Coverage, ReplayBuffer};
+use crate::replay::{Coverage, ReplayBuffer, SPEED_BINS_M_S, TILT_BINS_DEG};
 
 pub use crate::replay::store::REPLAY_FILE;
 
@@ -71,6 +71,8 @@ struct Info {
     /// ...or why it identifies none.
     #[serde(skip_serializing_if = "Option::is_none")]
     nominal_missing: Option<String>,
+    /// The speed x tilt coverage as a PNG heat map, where it could be written.
+    coverage_plot: Option<PathBuf>,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -126,6 +128,43 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
     Ok(())
 }
 
+/// The speed and tilt bins' names, as the table and the plot label them.
+fn bin_names() -> (Vec<String>, Vec<String>) {
+    let names = |edges: &[f64; 6]| -> Vec<String> {
+        (0..6)
+            .map(|i| match edges.get(i + 1) {
+                Some(next) => format!("{}-{}", edges[i], next),
+                None => format!("{}+", edges[i]),
+            })
+            .collect()
+    };
+    (names(&SPEED_BINS_M_S), names(&TILT_BINS_DEG))
+}
+
+/// `DATA/plots/coverage.png`; a data directory that cannot take it (read-only) costs only
+/// the plot, with a warning: `info` is a reading command.
+fn coverage_plot(data_dir: &Path, coverage: &Coverage) -> Option<PathBuf> {
+    let (speeds, tilts) = bin_names();
+    let cells: Vec<Vec<f64>> = coverage.speed_tilt_s.iter().map(|r| r.to_vec()).collect();
+    let path = data_dir.join("plots").join("coverage.png");
+    let written = std::fs::create_dir_all(data_dir.join("plots")).and_then(|()| {
+        crate::eval::plot::heat_map(
+            &path,
+            "SECONDS FLOWN BY SPEED AND TILT",
+            ("M/S", &speeds),
+            ("TILT [DEG]", &tilts),
+            &cells,
+        )
+    });
+    match written {
+        Ok(()) => Some(path),
+        Err(error) => {
+            tracing::warn!(%error, path = %path.display(), "could not write the coverage plot");
+            None
+        }
+    }
+}
+
 /// Seconds flown per speed (rows) and tilt (columns) bin.
 fn print_speed_tilt(coverage: &Coverage, out: &mut String) {
     use crate::replay::{SPEED_BINS_M_S, TILT_BINS_DEG};
@@ -175,6 +214,7 @@ pub(super) fn run_replay(
                 *sources.entry(t.source.name()).or_insert(0) += 1;
             }
             let identified = identify(&loaded.transitions, vehicle.mass_kg);
+            let coverage = Coverage::of(&loaded.transitions);
             let info = Info {
                 path,
                 transitions: loaded.transitions.len(),
@@ -182,13 +222,14 @@ pub(super) fn run_replay(
                 interrupts: loaded.interrupts.len(),
                 duration_s: loaded.transitions.iter().map(|t| t.dt_s).sum(),
                 sources,
-                coverage: Coverage::of(&loaded.transitions),
+                coverage: coverage.clone(),
                 corrupt_tail_bytes: loaded.corrupt_tail_bytes,
                 torn_tail: loaded.torn_tail,
                 damaged: loaded.damaged.clone(),
                 tlogs: tlogs(data_dir),
                 nominal: identified.as_ref().ok().cloned(),
                 nominal_missing: identified.err().map(|e| e.to_string()),
+                coverage_plot: coverage_plot(data_dir, &coverage),
             };
             super::report(&info, *json, |info, out| {
                 say!(
@@ -240,6 +281,9 @@ pub(super) fn run_replay(
                 }
                 if let Some(why) = &info.nominal_missing {
                     say!(out, "  nominal model: none ({why})");
+                }
+                if let Some(plot) = &info.coverage_plot {
+                    say!(out, "  coverage plot: {}", plot.display());
                 }
                 for tlog in &info.tlogs {
                     say!(out, "  tlog {} ({} bytes)", tlog.name, tlog.bytes);

@@ -1,5 +1,6 @@
 //! Error-over-time plots like the paper's Figures 4-5, as PNG: four panels (position,
-//! velocity, attitude, rates), three components each.
+//! velocity, attitude, rates), three components each; and heat maps (the replay's
+//! coverage).
 //!
 //! Drawn here on a plain RGB raster with a built-in 5x7 pixel font and encoded with the
 //! `png` crate. A plotting library would need a font from the system (fontconfig) or one
@@ -170,6 +171,56 @@ pub fn error_over_time(
     write_png(path, &canvas)
 }
 
+/// A grid of `cells[row][column]` (seconds flown) as a heat map into a PNG at `path`:
+/// white for none, darker blue for more (on a square-root scale, so a sparse cell still
+/// shows), each cell's figure written in it.
+///
+/// # Errors
+/// When the file cannot be written.
+pub fn heat_map(
+    path: &Path,
+    title: &str,
+    (rows_label, rows): (&str, &[String]),
+    (columns_label, columns): (&str, &[String]),
+    cells: &[Vec<f64>],
+) -> std::io::Result<()> {
+    const CELL_W: usize = 90;
+    const CELL_H: usize = 50;
+    let (left, top) = (MARGIN_LEFT + 40, MARGIN_TOP + 40);
+    let width = left + columns.len() * CELL_W + 40;
+    let height = top + rows.len() * CELL_H + 50;
+    let mut canvas = Canvas::new(width, height);
+    canvas.text(MARGIN_LEFT, 10, title, BLACK);
+    let most = cells
+        .iter()
+        .flatten()
+        .copied()
+        .fold(0.0f64, f64::max)
+        .max(1e-9);
+    for (r, row) in cells.iter().enumerate() {
+        for (c, &value) in row.iter().enumerate() {
+            let share = (value / most).sqrt();
+            let shade = |full: u8| (255.0 - share * (255.0 - f64::from(full))) as u8;
+            let colour = [shade(31), shade(119), shade(180)];
+            let (x0, y0) = (left + c * CELL_W, top + r * CELL_H);
+            for y in y0..y0 + CELL_H {
+                for x in x0..x0 + CELL_W {
+                    canvas.set(x as i64, y as i64, colour);
+                }
+            }
+            let ink = if share > 0.6 { [255; 3] } else { BLACK };
+            canvas.text(x0 + 8, y0 + 18, &format!("{value:.1}"), ink);
+        }
+        canvas.text(8, top + r * CELL_H + 18, &rows[r], BLACK);
+    }
+    for (c, label) in columns.iter().enumerate() {
+        canvas.text(left + c * CELL_W + 8, top - 22, label, BLACK);
+    }
+    canvas.text(8, top - 22, rows_label, BLACK);
+    canvas.text(left, height - 28, columns_label, BLACK);
+    write_png(path, &canvas)
+}
+
 fn write_png(path: &Path, canvas: &Canvas) -> std::io::Result<()> {
     let temporary = path.with_extension("png.partial");
     {
@@ -245,6 +296,32 @@ fn glyph(c: char) -> [u8; 7] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_heat_map_is_a_readable_png_with_its_fullest_cell_darkest() {
+        let dir = std::env::temp_dir().join(format!("falcon-heat-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("coverage.png");
+        let labels = |n: usize| (0..n).map(|i| i.to_string()).collect::<Vec<_>>();
+        let cells = vec![vec![0.0, 1.0, 4.0], vec![9.0, 0.0, 0.0]];
+        heat_map(&path, "T", ("R", &labels(2)), ("C", &labels(3)), &cells).unwrap();
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut pixels = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut pixels).unwrap();
+        let width = info.width as usize;
+        // A corner of each cell, clear of its figure.
+        let at = |r: usize, c: usize| {
+            let (x, y) = (MARGIN_LEFT + 40 + c * 90 + 2, MARGIN_TOP + 40 + r * 50 + 2);
+            let i = (y * width + x) * 3;
+            [pixels[i], pixels[i + 1], pixels[i + 2]]
+        };
+        assert_eq!(at(0, 0), [255; 3], "no seconds: white");
+        assert_eq!(at(1, 0), [31, 119, 180], "the fullest cell: full colour");
+        assert!(at(0, 2)[0] < at(0, 1)[0], "more seconds, darker");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_plot_is_a_readable_png_of_the_expected_size() {
