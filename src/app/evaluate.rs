@@ -7,7 +7,7 @@ use anyhow::Context;
 
 use super::Failure;
 use super::say;
-use crate::eval::{self, ID_STEPS, OOD_STEPS, RmseTable, ood};
+use crate::eval::{self, Calibration, ID_STEPS, OOD_STEPS, RmseTable, ood};
 use crate::model::ModelKind;
 use crate::model::checkpoint;
 use crate::replay::ReplayBuffer;
@@ -64,6 +64,8 @@ pub struct EvalReport {
     pub model: ModelKind,
     pub checkpoint: PathBuf,
     pub updates: u64,
+    /// Members of the ensemble (1: a single model).
+    pub members: usize,
     pub id: RmseTable,
     /// The same rollouts at the horizon a policy imagines ([`SHORT_STEPS`]).
     pub id_short: RmseTable,
@@ -84,7 +86,19 @@ pub struct EvalReport {
     pub ood_peak_speed_m_s: Option<f64>,
     /// Whether every prediction was finite (a model that diverges reports infinities).
     pub finite: bool,
+    /// An ensemble's spread against its error on each test; `None` for a single model.
+    pub calibration: Option<Calibrations>,
     pub plots: Vec<PathBuf>,
+}
+
+/// [`Calibration`] on each of `eval`'s tests.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Calibrations {
+    pub id: Calibration,
+    pub id_short: Calibration,
+    pub held_out: Option<Calibration>,
+    pub ood: Option<Calibration>,
+    pub unseen: Option<Calibration>,
 }
 
 /// The table of a manoeuvre outside everything the excitation flies.
@@ -173,15 +187,19 @@ pub fn evaluate_checkpoint(
             );
             let (long, short) = both_horizons(&flight)
                 .with_context(|| format!("the held-out flight {}", path.display()))?;
-            Some(HeldOut {
-                flight: path.to_owned(),
-                id: long.table,
-                id_short: short.table,
-                rollouts: long.rollouts,
-            })
+            Some((
+                HeldOut {
+                    flight: path.to_owned(),
+                    id: long.table,
+                    id_short: short.table,
+                    rollouts: long.rollouts,
+                },
+                long.calibration,
+            ))
         }
         None => None,
     };
+    let (held_out, held_out_calibration) = held_out.unzip();
     let built_in = |manoeuvre: Manoeuvre| -> anyhow::Result<crate::replay::Sequence> {
         let flown = transition::fly(manoeuvre, history, OOD_STEPS, ood::PERIOD_S, seed)
             .with_context(|| format!("the built-in SITL could not fly {}", manoeuvre.describe()))?;
@@ -244,10 +262,21 @@ pub fn evaluate_checkpoint(
         )?;
         plots.push(ood_plot);
     }
+    let calibration = id
+        .calibration
+        .zip(id_short.calibration)
+        .map(|(long, short)| Calibrations {
+            id: long,
+            id_short: short,
+            held_out: held_out_calibration.flatten(),
+            ood: ood.as_ref().and_then(|o| o.calibration),
+            unseen: unseen.as_ref().and_then(|u| u.calibration),
+        });
     Ok(EvalReport {
         model: meta.model.kind,
         checkpoint: dir.to_owned(),
         updates: meta.updates,
+        members: meta.model.members,
         id: id.table,
         id_short: id_short.table,
         ood: ood.as_ref().map(|o| o.table),
@@ -267,6 +296,7 @@ pub fn evaluate_checkpoint(
             && id_short.finite
             && ood.as_ref().is_none_or(|o| o.finite)
             && unseen.as_ref().is_none_or(|u| u.finite),
+        calibration,
         plots,
     })
 }
@@ -366,6 +396,34 @@ pub(super) fn print_report(report: &EvalReport, out: &mut String) {
             out,
             "Out-of-distribution: skipped (no test flight: record a hover-to-forward transition and pass --ood FILE)"
         ),
+    }
+    if let Some(c) = &report.calibration {
+        say!(
+            out,
+            "Ensemble of {}: errors inside 2 sigma (spread-error correlation)",
+            report.members
+        );
+        let tests = [
+            ("in distribution", Some(&c.id)),
+            ("in distribution, short", Some(&c.id_short)),
+            ("held-out flight", c.held_out.as_ref()),
+            ("out of distribution", c.ood.as_ref()),
+            ("unseen manoeuvre", c.unseen.as_ref()),
+        ];
+        for (name, calibration) in tests {
+            if let Some(c) = calibration {
+                say!(
+                    out,
+                    "  {name:<24}{:>5.0} % (r = {:.2}), mean spread: position {:.3} m, velocity {:.3} m/s, attitude {:.3} rad, rates {:.3} rad/s",
+                    100.0 * c.within_2_sigma,
+                    c.spread_error_correlation,
+                    c.mean_spread[0],
+                    c.mean_spread[1],
+                    c.mean_spread[2],
+                    c.mean_spread[3]
+                );
+            }
+        }
     }
     if !report.finite {
         say!(

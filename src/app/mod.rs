@@ -159,7 +159,9 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench(args) => benchmark::run_bench(&args),
         Command::Collect(args) => collect::run_collect(address, &config, &args),
         Command::Replay(args) => replay::run_replay(&data_dir, &config.vehicle, &args),
-        Command::Train(args) => train::run_train(&data_dir, &config.vehicle, &args),
+        Command::Train(args) => {
+            train::run_train(&data_dir, &config.vehicle, config.run.ensemble, &args)
+        }
         Command::Eval(args) => evaluate::run_eval(&data_dir, &args),
         Command::Config(args) => {
             if !args.print && !args.json {

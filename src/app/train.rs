@@ -35,6 +35,10 @@ pub struct TrainArgs {
     /// Width of the hidden layers (and of the LSTM's state). Default 64.
     #[arg(long)]
     pub hidden: Option<usize>,
+    /// Members of the physics model's ensemble (config run.ensemble, default 5; the rnn
+    /// is one model).
+    #[arg(long)]
+    pub ensemble: Option<usize>,
     /// Save a checkpoint every this many updates (and at the end).
     #[arg(long, default_value_t = 500)]
     pub checkpoint_every: u64,
@@ -46,6 +50,7 @@ pub struct TrainArgs {
 pub(super) fn run_train(
     data_dir: &Path,
     vehicle: &VehicleSection,
+    ensemble: usize,
     args: &TrainArgs,
 ) -> Result<(), Failure> {
     if args.updates == 0 {
@@ -68,11 +73,15 @@ pub(super) fn run_train(
         let model = ModelConfig {
             seed: args.seed,
             hidden: args.hidden.unwrap_or(defaults.hidden),
+            members: match args.model {
+                ModelKind::Physics => args.ensemble.unwrap_or(ensemble),
+                ModelKind::Rnn => args.ensemble.unwrap_or(1),
+            },
             ..defaults
         };
         model
             .validate()
-            .map_err(|e| Failure::usage(anyhow::anyhow!("--hidden: {e}")))?;
+            .map_err(|e| Failure::usage(anyhow::anyhow!("{e}")))?;
         let train = TrainConfig {
             updates: args.updates,
             seed: args.seed,

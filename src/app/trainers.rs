@@ -72,6 +72,10 @@ impl Trainers {
             let worker_plan = WorkerPlan {
                 model: plan.vehicle.model(ModelConfig {
                     seed: plan.seed,
+                    members: match kind {
+                        ModelKind::Physics => plan.ensemble,
+                        ModelKind::Rnn => 1,
+                    },
                     ..ModelConfig::new(kind)
                 }),
                 train: TrainConfig {

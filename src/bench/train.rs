@@ -17,6 +17,9 @@ use crate::replay::ReplayBuffer;
 /// The targets [ms per update].
 pub const PHYSICS_TARGET_MS: f64 = 30.0;
 pub const RNN_TARGET_MS: f64 = 10.0;
+/// A five-member physics ensemble's update.
+pub const ENSEMBLE_TARGET_MS: f64 = 60.0;
+const ENSEMBLE_MEMBERS: usize = 5;
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct TrainBench {
@@ -30,6 +33,24 @@ pub struct TrainBench {
     pub baseline_ms_per_update: f64,
     pub speedup: f64,
     pub updates_timed: usize,
+    /// The physics model as an ensemble (one batched model) beside its members trained
+    /// one after another.
+    pub ensemble: Option<EnsembleBench>,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EnsembleBench {
+    pub members: usize,
+    pub ms_per_update: f64,
+    pub target_ms_per_update: f64,
+    pub baseline: &'static str,
+    pub baseline_ms_per_update: f64,
+    pub speedup: f64,
+    /// One state's one-step query of the trained ensemble (mean, spread, disagreement) on
+    /// one core [us], against the same through burn (a one-window, one-step `predict`).
+    pub query_us: f64,
+    pub target_query_us: f64,
+    pub query_baseline_us: f64,
 }
 
 impl std::fmt::Display for TrainBench {
@@ -54,7 +75,37 @@ impl std::fmt::Display for TrainBench {
             f,
             "  baseline           {:>8.1} ms/update  ({}), {:.1}x faster",
             self.baseline_ms_per_update, self.baseline, self.speedup
-        )
+        )?;
+        if let Some(e) = &self.ensemble {
+            write!(
+                f,
+                "\n{}-member ensemble, the same batch per member:\n  falcon-companion   {:>8.1} ms/update  (target <= {:.0} ms: {})\n  baseline           {:>8.1} ms/update  ({}), {:.1}x faster",
+                e.members,
+                e.ms_per_update,
+                e.target_ms_per_update,
+                if e.ms_per_update <= e.target_ms_per_update {
+                    "met"
+                } else {
+                    "NOT met"
+                },
+                e.baseline_ms_per_update,
+                e.baseline,
+                e.speedup
+            )?;
+            write!(
+                f,
+                "\none state, one step, every member (the control loop's query):\n  falcon-companion   {:>8.1} us/state   (target <= {:.0} us: {})\n  baseline           {:>8.1} us/state   (the batched model's predict on one window)",
+                e.query_us,
+                e.target_query_us,
+                if e.query_us <= e.target_query_us {
+                    "met"
+                } else {
+                    "NOT met"
+                },
+                e.query_baseline_us
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -84,11 +135,53 @@ pub fn train(kind: ModelKind, updates: usize) -> TrainBench {
         horizon_start: 64,
         ..TrainConfig::default()
     };
-    let model_config = ModelConfig::new(kind);
+    let model_config = ModelConfig {
+        members: 1,
+        ..ModelConfig::new(kind)
+    };
     let scaling = Scaling::from_normaliser(buffer.normaliser());
     let mut trainer = Trainer::new(model_config.clone(), config.clone(), scaling.clone());
     let ms = time_updates(updates, || {
         trainer.step(&buffer).expect("synthetic data trains");
+    });
+    let ensemble = (kind == ModelKind::Physics).then(|| {
+        let mut ensemble = Trainer::new(
+            ModelConfig {
+                members: ENSEMBLE_MEMBERS,
+                ..model_config.clone()
+            },
+            config.clone(),
+            scaling.clone(),
+        );
+        let ms = time_updates(updates, || {
+            ensemble.step(&buffer).expect("synthetic data trains");
+        });
+        let mut one_by_one: Vec<Trainer> = (0..ENSEMBLE_MEMBERS as u64)
+            .map(|seed| {
+                let member = ModelConfig {
+                    seed,
+                    ..model_config.clone()
+                };
+                Trainer::new(member, config.clone(), scaling.clone())
+            })
+            .collect();
+        let baseline_ms = time_updates(updates, || {
+            for member in &mut one_by_one {
+                member.step(&buffer).expect("synthetic data trains");
+            }
+        });
+        let (query_us, query_baseline_us) = time_query(ensemble.model(), &buffer, updates);
+        EnsembleBench {
+            query_us,
+            target_query_us: QUERY_TARGET_US,
+            query_baseline_us,
+            members: ENSEMBLE_MEMBERS,
+            ms_per_update: ms,
+            target_ms_per_update: ENSEMBLE_TARGET_MS,
+            baseline: "the members as single models, one update each in turn",
+            baseline_ms_per_update: baseline_ms,
+            speedup: baseline_ms / ms,
+        }
     });
     let (baseline, baseline_ms) = match kind {
         ModelKind::Physics => (
@@ -120,7 +213,40 @@ pub fn train(kind: ModelKind, updates: usize) -> TrainBench {
         baseline_ms_per_update: baseline_ms,
         speedup: baseline_ms / ms,
         updates_timed: updates,
+        ensemble,
     }
+}
+
+/// The per-state query's target [us].
+const QUERY_TARGET_US: f64 = 1000.0;
+
+/// Microseconds per one-state query of `model`: [`crate::model::query::Query`], then the
+/// batched model's `predict` on a one-step window; medians of `runs` x 100 calls.
+fn time_query(model: &crate::model::WorldModel, buffer: &ReplayBuffer, runs: usize) -> (f64, f64) {
+    let query = model.query().expect("the physics model has a query");
+    let history = ModelConfig::new(ModelKind::Physics).history;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let sequence = buffer
+        .sample_uniform(Window::length(history, 1), 1, &mut rng)
+        .remove(0);
+    let now = &sequence[history];
+    let previous = [sequence[history - 1].action, sequence[history - 2].action];
+    let per_call = |mut call: Box<dyn FnMut() + '_>| {
+        time_updates(runs, || {
+            for _ in 0..100 {
+                call();
+            }
+        }) * 10.0
+    };
+    let ours = per_call(Box::new(|| {
+        std::hint::black_box(query.step(&now.state, &now.action, &previous, now.dt_s));
+    }));
+    let device = crate::model::device();
+    let window = Window::from_sequences(std::slice::from_ref(&sequence), history, &device);
+    let batched = per_call(Box::new(|| {
+        std::hint::black_box(model.predict(&window).mean.into_data());
+    }));
+    (ours, batched)
 }
 
 /// One Adam update of a physics model whose rollout is `rollout`.

@@ -171,6 +171,7 @@ pub struct RunSection {
     pub updates: u64,
     pub models: Vec<ModelKind>,
     pub checkpoint_every: u64,
+    pub ensemble: usize,
 }
 
 impl Default for Config {
@@ -249,6 +250,7 @@ impl Default for RunSection {
             updates: 5000,
             models: ModelKind::ALL.to_vec(),
             checkpoint_every: 500,
+            ensemble: ModelConfig::new(ModelKind::Physics).members,
         }
     }
 }

@@ -43,6 +43,17 @@ impl EulerState {
         }
     }
 
+    /// From [`EulerState::to_array`]'s layout.
+    pub fn from_array(x: &[f64; Self::LEN]) -> Self {
+        let v = |i: usize| Vector3::new(x[i], x[i + 1], x[i + 2]);
+        Self {
+            position_ned_m: v(0),
+            velocity_body_m_s: v(3),
+            euler_rad: v(6),
+            rates_body_rad_s: v(9),
+        }
+    }
+
     /// `[n, e, d, u, v, w, roll, pitch, yaw, p, q, r]`, the order of the paper's tables.
     pub fn to_array(&self) -> [f64; Self::LEN] {
         let mut out = [0.0; Self::LEN];

@@ -171,6 +171,75 @@ pub struct Evaluation {
     pub steps: usize,
     /// Whether every prediction was a finite number.
     pub finite: bool,
+    /// How well an ensemble's spread tells its error; `None` for a single model.
+    pub calibration: Option<Calibration>,
+}
+
+/// Whether an ensemble knows when it does not know: its spread against its error.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Calibration {
+    /// Share of the errors (every component of every step of every rollout) inside twice
+    /// the members' spread: about 0.95 for a spread that is the error's true deviation.
+    pub within_2_sigma: f64,
+    /// Pearson correlation, over every step of every rollout, of the error's size with the
+    /// spread's (each component in units of its RMSE, so that all twelve count alike).
+    pub spread_error_correlation: f64,
+    /// The mean spread, per group (position, velocity, attitude, rates), RMS of the
+    /// group's three components.
+    pub mean_spread: [f64; 4],
+}
+
+impl Calibration {
+    /// From `errors` and `spreads` `[rollout * step][12]` and the per-component RMSE.
+    fn new(errors: &[[f64; STATE]], spreads: &[[f64; STATE]], rmse: &[f64; STATE]) -> Self {
+        let points = errors.len().max(1) as f64;
+        let inside = errors
+            .iter()
+            .zip(spreads)
+            .flat_map(|(e, s)| e.iter().zip(s))
+            .filter(|(e, s)| e.abs() <= 2.0 * **s)
+            .count();
+        let size = |row: &[f64; STATE]| {
+            (row.iter()
+                .zip(rmse)
+                .map(|(v, r)| (v / r.max(1e-12)).powi(2))
+                .sum::<f64>()
+                / STATE as f64)
+                .sqrt()
+        };
+        let e: Vec<f64> = errors.iter().map(size).collect();
+        let s: Vec<f64> = spreads.iter().map(size).collect();
+        let mut mean_spread = [0.0; 4];
+        for row in spreads {
+            for (c, v) in row.iter().enumerate() {
+                mean_spread[c / 3] += v * v;
+            }
+        }
+        Self {
+            within_2_sigma: inside as f64 / (points * STATE as f64),
+            spread_error_correlation: pearson(&e, &s),
+            mean_spread: mean_spread.map(|v| (v / (3.0 * points)).sqrt()),
+        }
+    }
+}
+
+/// Pearson's correlation of `x` and `y` (0 where either does not vary).
+fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len().min(y.len()) as f64;
+    if n < 2.0 {
+        return 0.0;
+    }
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx).powi(2);
+        syy += (b - my).powi(2);
+    }
+    if sxx <= 0.0 || syy <= 0.0 || !(sxx * syy).is_finite() {
+        return 0.0;
+    }
+    sxy / (sxx * syy).sqrt()
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -196,11 +265,10 @@ pub fn evaluate(
 ) -> Evaluation {
     let window = Window::from_sequences(sequences, history, device);
     let (b, t) = (window.batch(), window.horizon());
-    let predicted = model
-        .rollout(&window)
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap_or_default();
+    let prediction = model.predict(&window);
+    let values = |t: burn::tensor::Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+    let predicted = values(prediction.mean);
+    let spread = prediction.spread.map(values);
     let truth = window
         .targets
         .into_data()
@@ -210,6 +278,7 @@ pub fn evaluate(
     let mut sum = vec![[0.0f64; STATE]; t];
     let mut first = vec![[0.0f64; STATE]; t];
     let mut total = [0.0f64; STATE];
+    let mut errors = vec![[0.0f64; STATE]; b * t];
     for i in 0..b {
         for k in 0..t {
             for c in 0..STATE {
@@ -223,6 +292,7 @@ pub fn evaluate(
                 }
                 sum[k][c] += error * error;
                 total[c] += error * error;
+                errors[i * t + k][c] = error;
                 if i == 0 {
                     first[k][c] = error;
                 }
@@ -230,6 +300,13 @@ pub fn evaluate(
         }
     }
     let components = total.map(|s| (s / (b * t) as f64).sqrt());
+    let calibration = spread.map(|spread| {
+        let spreads: Vec<[f64; STATE]> = spread
+            .chunks_exact(STATE)
+            .map(|row| std::array::from_fn(|c| f64::from(row[c])))
+            .collect();
+        Calibration::new(&errors, &spreads, &components)
+    });
     Evaluation {
         table: RmseTable::from_components(&components),
         rmse_over_time: sum
@@ -240,6 +317,7 @@ pub fn evaluate(
         rollouts: b,
         steps: t,
         finite,
+        calibration,
     }
 }
 

@@ -25,9 +25,10 @@ const WEIGHTS: &str = "model.bpk";
 const OPTIMIZER: &str = "optimizer.bpk";
 /// Checkpoints kept per model kind (the newest ones).
 const KEEP: usize = 3;
-/// 2: the physics model is a nominal model plus a bounded residual (a format-1 network
+/// 3: the physics model is an ensemble (its layers have a member dimension). 2: the physics
+/// model is a nominal model plus a bounded residual (a format-1 network
 /// predicted the whole wrench, so its weights mean something else).
-const FORMAT: u32 = 2;
+const FORMAT: u32 = 3;
 
 /// `checkpoint.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -309,7 +310,8 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         let sequences = buffer.sample_uniform(Window::length(4, 20), 4, &mut rng);
         model
-            .rollout(&Window::from_sequences(&sequences, 4, device))
+            .predict(&Window::from_sequences(&sequences, 4, device))
+            .mean
             .into_data()
             .try_to_vec::<f32>()
             .unwrap()

@@ -55,6 +55,31 @@ impl Nominal {
             samples: 0,
         }
     }
+
+    /// The nominal force and moment at Euler state `x` under `action` held over `dt`, for
+    /// a body of `inertia` (what the physics model's tensors compute for a batch).
+    pub fn wrench(
+        &self,
+        inertia: &nalgebra::Matrix3<f64>,
+        x: &[f64; super::STATE],
+        action: &[f64; super::ACTION],
+        dt: f64,
+    ) -> crate::dynamics::Wrench {
+        let mut force = Vector3::zeros();
+        let mut acceleration = Vector3::zeros();
+        for i in 0..3 {
+            let v = x[3 + i];
+            force[i] =
+                -self.drag_linear_n_s_m[i] * v - self.drag_quadratic_n_s2_m2[i] * v * v.abs();
+            let settled = (1.0 - (-dt / self.rate_time_constant_s[i]).exp()) / dt;
+            acceleration[i] = (self.rate_gain[i] * action[i] - x[9 + i]) * settled;
+        }
+        force.z -= self.thrust_n * action[3];
+        crate::dynamics::Wrench {
+            force_body_n: force,
+            moment_body_nm: inertia * acceleration,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -49,3 +49,43 @@ impl Dense {
         x.matmul(self.weight.val()) + self.bias.val().unsqueeze()
     }
 }
+
+/// `N` independent layers applied as one: `y[m] = x[m] W[m] + b[m]` for each member `m` of
+/// an ensemble, a batched matmul over `[N, B, in]` rather than `N` small ones.
+#[derive(Module, Debug)]
+pub struct EnsembleDense {
+    /// `[N, in, out]`.
+    weight: Param<Tensor<3>>,
+    /// `[N, 1, out]`.
+    bias: Param<Tensor<3>>,
+}
+
+impl EnsembleDense {
+    /// `members` layers initialised as [`Dense::new`] would, one after another from `rng`
+    /// (so a one-member ensemble is exactly the plain layer), each from its own draws.
+    pub fn new(
+        members: usize,
+        inputs: usize,
+        outputs: usize,
+        gain: f64,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
+        let bound = gain / (inputs as f64).sqrt();
+        let weights: Vec<f32> = (0..members * inputs * outputs)
+            .map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32)
+            .collect();
+        Self {
+            weight: Param::from_tensor(Tensor::from_data(
+                TensorData::new(weights, [members, inputs, outputs]),
+                device,
+            )),
+            bias: Param::from_tensor(Tensor::zeros([members, 1, outputs], device)),
+        }
+    }
+
+    /// The weights `[N, in, out]` and bias `[N, 1, out]`.
+    pub fn parts(&self) -> (Tensor<3>, Tensor<3>) {
+        (self.weight.val(), self.bias.val())
+    }
+}

@@ -11,6 +11,7 @@ pub mod checkpoint;
 pub mod identify;
 mod layers;
 pub mod physics;
+pub mod query;
 mod rigid_body;
 pub mod rnn;
 pub mod synthetic;
@@ -93,8 +94,16 @@ pub struct ModelConfig {
     /// ([`identify::identify`]); without one it holds only the weight.
     #[serde(default)]
     pub nominal: Option<identify::Nominal>,
+    /// Members of the physics model's ensemble ([`PhysicsModel`]): their mean is the
+    /// prediction and their spread the model's own doubt. The baseline has one.
+    #[serde(default = "one")]
+    pub members: usize,
     /// Seed of the initial weights.
     pub seed: u64,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl ModelConfig {
@@ -108,6 +117,10 @@ impl ModelConfig {
             mass_kg: 2.0,
             inertia_kg_m2: [[0.0217, 0.0, 0.0], [0.0, 0.0217, 0.0], [0.0, 0.0, 0.040]],
             nominal: None,
+            members: match kind {
+                ModelKind::Physics => 5,
+                ModelKind::Rnn => 1,
+            },
             seed: 0,
         }
     }
@@ -142,6 +155,18 @@ impl ModelConfig {
                 "history must be 1..=200 steps for the rnn, got {}",
                 self.history
             ));
+        }
+        match (self.kind, self.members) {
+            (_, 0) | (_, 33..) => {
+                return Err(format!("members must be 1..=32, got {}", self.members));
+            }
+            (ModelKind::Rnn, 2..) => {
+                return Err(format!(
+                    "the rnn is a single model (members 1), got {}; the ensemble is the physics model's",
+                    self.members
+                ));
+            }
+            _ => {}
         }
         if self.action_memory > self.history {
             return Err(format!(
@@ -260,6 +285,21 @@ impl Window {
         self.start.dims()[0]
     }
 
+    /// The same windows `n` times over, one block after another (each member of an
+    /// ensemble flies every window).
+    pub fn repeat(&self, n: usize) -> Self {
+        fn times<const D: usize>(t: &Tensor<D>, n: usize) -> Tensor<D> {
+            Tensor::cat(vec![t.clone(); n], 0)
+        }
+        Self {
+            history: times(&self.history, n),
+            start: times(&self.start, n),
+            actions: times(&self.actions, n),
+            dt: times(&self.dt, n),
+            targets: times(&self.targets, n),
+        }
+    }
+
     pub fn horizon(&self) -> usize {
         self.actions.dims()[1]
     }
@@ -293,11 +333,57 @@ impl WorldModel {
         }
     }
 
-    /// Predicted states after each step of `window` `[B, T, 12]`, raw units.
+    /// Members of the ensemble (1: a single model).
+    pub fn members(&self) -> usize {
+        match self {
+            Self::Physics(model) => model.members(),
+            Self::Rnn(_) => 1,
+        }
+    }
+
+    /// Predicted states after each step of `window` `[B, T, 12]`, raw units. An ensemble's
+    /// members fly a block of the batch each (see [`PhysicsModel`]): this is training's
+    /// rollout; [`WorldModel::predict`] is the ensemble's prediction.
     pub fn rollout(&self, window: &Window) -> Tensor<3> {
         match self {
             Self::Physics(model) => model.rollout(window),
             Self::Rnn(model) => model.rollout(window),
         }
     }
+
+    /// A snapshot to query state by state (the physics model's; the baseline has none).
+    pub fn query(&self) -> Option<query::Query> {
+        match self {
+            Self::Physics(model) => Some(query::Query::new(model)),
+            Self::Rnn(_) => None,
+        }
+    }
+
+    /// Every member flies every window of `window`: the members' mean and, for an
+    /// ensemble, their spread (standard deviation) at each step, `[B, T, 12]` each.
+    pub fn predict(&self, window: &Window) -> Prediction {
+        let n = self.members();
+        if n == 1 {
+            return Prediction {
+                mean: self.rollout(window),
+                spread: None,
+            };
+        }
+        let [b, t] = [window.batch(), window.horizon()];
+        let all: Tensor<4> = self.rollout(&window.repeat(n)).reshape([n, b, t, STATE]);
+        let mean = all.clone().mean_dim(0);
+        let spread = (all - mean.clone()).square().mean_dim(0).sqrt();
+        Prediction {
+            mean: mean.reshape([b, t, STATE]),
+            spread: Some(spread.reshape([b, t, STATE])),
+        }
+    }
+}
+
+/// What [`WorldModel::predict`] says.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    pub mean: Tensor<3>,
+    /// The ensemble's spread; `None` for a single model.
+    pub spread: Option<Tensor<3>>,
 }

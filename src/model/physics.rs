@@ -10,7 +10,7 @@ use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
 use super::identify::Nominal;
-use super::layers::Dense;
+use super::layers::EnsembleDense;
 use super::{ACTION, ModelConfig, RigidBodyTensors, STATE, Scaling, Window};
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
 
@@ -26,9 +26,13 @@ pub struct Body {
     pub inertia_kg_m2: nalgebra::Matrix3<f64>,
 }
 
+/// An ensemble of `members` such models that share the nominal part and differ in their
+/// residual networks (weights drawn apart, each trained on its own batches): one batched
+/// network with a member dimension. A rollout's batch is member-major, `members` blocks
+/// of equal size, block `m` flown by member `m`.
 #[derive(Module, Debug)]
 pub struct PhysicsModel {
-    layers: Vec<Dense>,
+    layers: Vec<EnsembleDense>,
     #[module(skip)]
     scaling: Scaling,
     #[module(skip)]
@@ -36,6 +40,7 @@ pub struct PhysicsModel {
     #[module(skip)]
     nominal: Nominal,
     action_memory: usize,
+    members: usize,
 }
 
 impl PhysicsModel {
@@ -47,20 +52,22 @@ impl PhysicsModel {
     ) -> Self {
         let h = config.hidden;
         // The last layer starts small: an untrained model is nearly the nominal one.
+        let n = config.members;
         let layers = vec![
-            Dense::new(
+            EnsembleDense::new(
+                n,
                 STATE + ACTION * (1 + config.action_memory),
                 h,
                 1.0,
-                &[],
                 rng,
                 device,
             ),
-            Dense::new(h, h, 1.0, &[], rng, device),
-            Dense::new(h, 6, 0.1, &[], rng, device),
+            EnsembleDense::new(n, h, h, 1.0, rng, device),
+            EnsembleDense::new(n, h, 6, 0.1, rng, device),
         ];
         Self {
             layers,
+            members: n,
             action_memory: config.action_memory,
             scaling: scaling.clone(),
             body: Body {
@@ -72,6 +79,11 @@ impl PhysicsModel {
                 .clone()
                 .unwrap_or_else(|| Nominal::hover_only(config.mass_kg, scaling)),
         }
+    }
+
+    /// Members of the ensemble (1: a single model).
+    pub fn members(&self) -> usize {
+        self.members
     }
 
     /// The nominal model under the residual.
@@ -91,6 +103,12 @@ impl PhysicsModel {
     /// with velocity and attitude seen, out-of-distribution position/velocity RMSE was
     /// 1.21/1.33 (the nominal model alone: 0.71/0.61); masked, 0.61/0.68.
     fn input_normalisation(&self, device: &Device) -> (Tensor<2>, Tensor<2>) {
+        let (scale, offset) = self.input_normalisation_values();
+        (Scaling::row(&scale, device), Scaling::row(&offset, device))
+    }
+
+    /// [`PhysicsModel::input_normalisation`]'s rows as numbers: the scale, the offset.
+    pub(super) fn input_normalisation_values(&self) -> (Vec<f32>, Vec<f32>) {
         let mut scale: Vec<f32> = self
             .scaling
             .std
@@ -104,15 +122,20 @@ impl PhysicsModel {
             mean.extend_from_slice(&self.scaling.mean[STATE..STATE + ACTION]);
         }
         let offset: Vec<f32> = mean.iter().zip(&scale).map(|(m, s)| m * s).collect();
-        (Scaling::row(&scale, device), Scaling::row(&offset, device))
+        (scale, offset)
     }
 
     /// The most the residual adds: a share of the weight on each force axis, an angular
     /// acceleration's worth of moment on each moment axis.
     fn residual_bound(&self, device: &Device) -> Tensor<2> {
+        Scaling::row(&self.residual_bound_values().map(|v| v as f32), device)
+    }
+
+    /// [`PhysicsModel::residual_bound`] per axis: force F, R, D [N], moment [N m].
+    pub(super) fn residual_bound_values(&self) -> [f64; 6] {
         let weight = self.body.mass_kg * STANDARD_GRAVITY_M_S2 * FORCE_UNIT_WEIGHTS;
         let j = self.body.inertia_kg_m2;
-        let bound = [
+        [
             weight,
             weight,
             weight,
@@ -120,8 +143,39 @@ impl PhysicsModel {
             j[(1, 1)] * MOMENT_UNIT_RAD_S2,
             j[(2, 2)] * MOMENT_UNIT_RAD_S2,
         ]
-        .map(|v| v as f32);
-        Scaling::row(&bound, device)
+    }
+
+    /// The residual network's layers, each member's weights `[in, out]` and bias `[out]`
+    /// as numbers, `[member][layer]`.
+    pub(super) fn layer_values(&self) -> Vec<Vec<(Vec<f32>, Vec<f32>)>> {
+        let layers: Vec<(Vec<f32>, Vec<f32>, [usize; 3])> = self
+            .layers
+            .iter()
+            .map(|layer| {
+                let (w, b) = layer.parts();
+                let dims = w.dims();
+                let values = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
+                (values(w), values(b), dims)
+            })
+            .collect();
+        (0..self.members)
+            .map(|m| {
+                layers
+                    .iter()
+                    .map(|(w, b, [_, inputs, outputs])| {
+                        let n = inputs * outputs;
+                        (
+                            w[m * n..(m + 1) * n].to_vec(),
+                            b[m * outputs..(m + 1) * outputs].to_vec(),
+                        )
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    pub fn action_memory(&self) -> usize {
+        self.action_memory
     }
 
     pub fn body(&self) -> &Body {
@@ -146,7 +200,13 @@ impl PhysicsModel {
     ) -> Tensor<3> {
         let device = window.start.device();
         let (b, t) = (window.batch(), window.horizon());
-        let layers: Vec<(Tensor<2>, Tensor<2>)> = self.layers.iter().map(Dense::parts).collect();
+        assert!(
+            b.is_multiple_of(self.members),
+            "a rollout's batch ({b}) is {} members' blocks",
+            self.members
+        );
+        let layers: Vec<(Tensor<3>, Tensor<3>)> =
+            self.layers.iter().map(EnsembleDense::parts).collect();
         let (scale, offset) = self.input_normalisation(&device);
         let bound = self.residual_bound(&device);
         let nominal = NominalTensors::new(&self.nominal, &self.body, &device);
@@ -178,6 +238,8 @@ impl PhysicsModel {
                 previous.push_front(action);
             }
             let input = Tensor::cat(parts, 1) * scale.clone() - offset.clone();
+            let width = input.dims()[1];
+            let input: Tensor<3> = input.reshape([self.members, b / self.members, width]);
             let residual = layers.iter().enumerate().fold(input, |h, (i, (w, bias))| {
                 let y = h.matmul(w.clone()) + bias.clone();
                 if i == last {
@@ -186,6 +248,7 @@ impl PhysicsModel {
                     y.clamp(-1.0, 1.0)
                 }
             });
+            let residual: Tensor<2> = residual.reshape([b, 6]);
             let wrench = prior + residual * bound.clone();
             x = step(x, &wrench, &dt, &self.body);
             states.push(x.clone());
@@ -253,7 +316,7 @@ impl NominalTensors {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dynamics::{EulerState, Integrator, RigidBody, Wrench, YawUnwrapper};
+    use crate::dynamics::{EulerState, Integrator, RigidBody, YawUnwrapper};
     use burn::module::{ModuleMapper, Param};
     use burn::tensor::TensorData;
     use nalgebra::Vector3;
@@ -283,29 +346,6 @@ mod tests {
                 samples: 0,
             }),
             ..ModelConfig::new(super::super::ModelKind::Physics)
-        }
-    }
-
-    /// The nominal wrench in f64, the way `NominalTensors::wrench` means it.
-    fn nominal_wrench(
-        n: &Nominal,
-        j: &nalgebra::Matrix3<f64>,
-        x: &[f64; 12],
-        a: &[f64; 4],
-        dt: f64,
-    ) -> Wrench {
-        let mut force = Vector3::zeros();
-        let mut accel = Vector3::zeros();
-        for i in 0..3 {
-            let v = x[3 + i];
-            force[i] = -n.drag_linear_n_s_m[i] * v - n.drag_quadratic_n_s2_m2[i] * v * v.abs();
-            let settled = (1.0 - (-dt / n.rate_time_constant_s[i]).exp()) / dt;
-            accel[i] = (n.rate_gain[i] * a[i] - x[9 + i]) * settled;
-        }
-        force.z -= n.thrust_n * a[3];
-        Wrench {
-            force_body_n: force,
-            moment_body_nm: j * accel,
         }
     }
 
@@ -347,8 +387,11 @@ mod tests {
             dt: tensor3(vec![dt as f32; t], [1, t, 1]),
             targets: tensor3(vec![0.0; t * STATE], [1, t, STATE]),
         };
+        // Every member flies the window: with no residual, each is the nominal model.
+        let members = model.members();
+        assert_eq!(members, 5);
         let got = model
-            .rollout(&window)
+            .rollout(&window.repeat(members))
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();
@@ -366,15 +409,17 @@ mod tests {
         let mut unwrap = YawUnwrapper::default();
         unwrap.unwrap(start[8]);
         for (k, a) in actions.iter().enumerate() {
-            let wrench = nominal_wrench(nominal, &inertia, &x.to_array(), a, dt);
+            let wrench = nominal.wrench(&inertia, &x.to_array(), a, dt);
             let next = body.step(&x.to_rigid_body(), &wrench, dt, Integrator::Rk4);
             x = EulerState::from_rigid_body(&next, &mut unwrap);
             for (i, want) in x.to_array().iter().enumerate() {
-                let have = f64::from(got[k * STATE + i]);
-                assert!(
-                    (have - want).abs() <= 1e-4 * want.abs().max(1.0),
-                    "step {k} component {i}: model {have} vs nominal {want}"
-                );
+                for m in 0..members {
+                    let have = f64::from(got[(m * t + k) * STATE + i]);
+                    assert!(
+                        (have - want).abs() <= 1e-4 * want.abs().max(1.0),
+                        "member {m} step {k} component {i}: model {have} vs nominal {want}"
+                    );
+                }
             }
         }
     }

@@ -15,7 +15,7 @@
 //! instead of ~100, identical maths. The term table is built once from mass and inertia (the full
 //! tensor, products of inertia included).
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 use nalgebra::Matrix3;
 
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
@@ -36,7 +36,6 @@ mod feature {
     pub const RATES: usize = STATE + 9;
     pub const FORCE: usize = 22;
     pub const MOMENT: usize = 25;
-    pub const COUNT: usize = 28;
     pub const SEC_PITCH: usize = SEC + 1;
 }
 
@@ -150,13 +149,13 @@ fn terms(mass_kg: f64, inertia: &Matrix3<f64>) -> Vec<Term> {
 /// The equations of motion as constant tensors on one device.
 #[derive(Debug, Clone)]
 pub struct RigidBodyTensors {
-    /// One-hot factor pickers `[F, 2K]`: factors 1 and 3 of every term side by side, and
-    /// factors 2 and 4.
-    pick: [Tensor<2>; 2],
-    /// Coefficients `[K, 12]`.
+    /// Feature columns `[2K]` to gather: factors 1 and 3 of every term side by side, and
+    /// factors 2 and 4. A gather, not a one-hot matmul: at an ensemble's batch (hundreds
+    /// of rows) the matmul's arithmetic was most of a rollout's time (measured: a 5-member
+    /// ensemble's update 86 ms with the matmuls).
+    pick: [Tensor<1, Int>; 2],
+    /// Coefficients `[12, K]`.
     sum: Tensor<2>,
-    /// RK4's weights of the four stages `[48, 12]`: (k1 + 2 k2 + 2 k3 + k4) / 6.
-    combine: Tensor<2>,
     terms: usize,
 }
 
@@ -165,28 +164,19 @@ impl RigidBodyTensors {
         let terms = terms(mass_kg, inertia);
         let k = terms.len();
         let pick = [[0, 2], [1, 3]].map(|slots| {
-            let mut data = vec![0.0f32; feature::COUNT * 2 * k];
-            for (half, slot) in slots.into_iter().enumerate() {
-                for (t, term) in terms.iter().enumerate() {
-                    data[term.factors[slot] * 2 * k + half * k + t] = 1.0;
-                }
-            }
-            Tensor::from_data(TensorData::new(data, [feature::COUNT, 2 * k]), device)
+            let columns: Vec<i64> = slots
+                .into_iter()
+                .flat_map(|slot| terms.iter().map(move |term| term.factors[slot] as i64))
+                .collect();
+            Tensor::from_data(TensorData::new(columns, [2 * k]), device)
         });
-        let mut sum = vec![0.0f32; k * 12];
+        let mut sum = vec![0.0f32; 12 * k];
         for (t, term) in terms.iter().enumerate() {
-            sum[t * 12 + term.output] += term.coefficient as f32;
-        }
-        let mut combine = vec![0.0f32; 48 * 12];
-        for (stage, weight) in [1.0f32, 2.0, 2.0, 1.0].iter().enumerate() {
-            for i in 0..12 {
-                combine[(stage * 12 + i) * 12 + i] = weight / 6.0;
-            }
+            sum[term.output * k + t] += term.coefficient as f32;
         }
         Self {
             pick,
-            sum: Tensor::from_data(TensorData::new(sum, [k, 12]), device),
-            combine: Tensor::from_data(TensorData::new(combine, [48, 12]), device),
+            sum: Tensor::from_data(TensorData::new(sum, [12, k]), device),
             terms: k,
         }
     }
@@ -194,25 +184,41 @@ impl RigidBodyTensors {
     /// `dx/dt` of states `x` `[B, 12]` under the body wrench `[B, 6]` (force then moment);
     /// `one` is a `[B, 1]` column of ones.
     pub fn derivative(&self, x: &Tensor<2>, wrench: &Tensor<2>, one: &Tensor<2>) -> Tensor<2> {
-        let angles = x.clone().narrow(1, 6, 3);
+        self.derivative_t(
+            &x.clone().transpose(),
+            &wrench.clone().transpose(),
+            &one.clone().transpose(),
+        )
+        .transpose()
+    }
+
+    /// [`RigidBodyTensors::derivative`] feature-major: states `[12, B]`, wrench `[6, B]`,
+    /// ones `[1, B]`, derivative `[12, B]`. The features are rows, so that building them
+    /// and gathering each term's factors copy whole rows.
+    fn derivative_t(&self, x: &Tensor<2>, wrench: &Tensor<2>, one: &Tensor<2>) -> Tensor<2> {
+        let angles = x.clone().narrow(0, 6, 3);
         let sin = angles.clone().sin();
         let cos = angles.cos();
         let sec = cos.clone().recip();
         let features = Tensor::cat(
             vec![one.clone(), sin, cos, sec, x.clone(), wrench.clone()],
-            1,
+            0,
         );
         let k = self.terms;
-        let [odd, even] = self.pick.clone().map(|pick| features.clone().matmul(pick));
+        let [odd, even] = self
+            .pick
+            .clone()
+            .map(|pick| features.clone().select(0, pick));
         // (f1 f2 | f3 f4), then (f1 f2) (f3 f4).
         let pairs = odd * even;
-        let products = pairs.clone().narrow(1, 0, k) * pairs.narrow(1, k, k);
-        products.matmul(self.sum.clone())
+        let products = pairs.clone().narrow(0, 0, k) * pairs.narrow(0, k, k);
+        self.sum.clone().matmul(products)
     }
 
     /// One RK4 step of `dt` `[B, 1]` seconds with the wrench held over the step (the
     /// actions are held between grid samples, and one network call per step is what the
-    /// speed target allows).
+    /// speed target allows). The stages run feature-major: two transposes a step rather
+    /// than two a stage.
     pub fn rk4_step(
         &self,
         x: Tensor<2>,
@@ -220,12 +226,17 @@ impl RigidBodyTensors {
         dt: &Tensor<2>,
         one: &Tensor<2>,
     ) -> Tensor<2> {
+        let xt = x.clone().transpose();
+        let wrench = wrench.clone().transpose();
+        let one = one.clone().transpose();
+        let dt = dt.clone().transpose();
         let half = dt.clone() * 0.5;
-        let k1 = self.derivative(&x, wrench, one);
-        let k2 = self.derivative(&(x.clone() + k1.clone() * half.clone()), wrench, one);
-        let k3 = self.derivative(&(x.clone() + k2.clone() * half), wrench, one);
-        let k4 = self.derivative(&(x.clone() + k3.clone() * dt.clone()), wrench, one);
-        x + Tensor::cat(vec![k1, k2, k3, k4], 1).matmul(self.combine.clone()) * dt.clone()
+        let k1 = self.derivative_t(&xt, &wrench, &one);
+        let k2 = self.derivative_t(&(xt.clone() + k1.clone() * half.clone()), &wrench, &one);
+        let k3 = self.derivative_t(&(xt.clone() + k2.clone() * half), &wrench, &one);
+        let k4 = self.derivative_t(&(xt + k3.clone() * dt.clone()), &wrench, &one);
+        let step = (k1 + (k2 + k3) * 2.0 + k4) * (dt / 6.0);
+        x + step.transpose()
     }
 }
 

@@ -243,7 +243,8 @@ impl Trainer {
     }
 
     /// The loss of `model` on `window`: mean over batch and steps of the weighted squared
-    /// error of the normalised states.
+    /// error of the normalised states, summed over an ensemble's members (each member's
+    /// gradient is what it would be trained alone).
     pub fn loss(&self, model: &WorldModel, window: &Window) -> Tensor<1> {
         let weights = self.config.weights.per_dimension();
         let factor: Vec<f32> = (0..STATE)
@@ -254,9 +255,13 @@ impl Trainer {
             .square()
             .sum_dim(2)
             .mean()
+            * model.members() as f32
     }
 
-    /// One update on a batch drawn from `buffer`; returns the loss before the update.
+    /// One update on a batch drawn from `buffer`; returns the loss before the update (per
+    /// member). Each member of an ensemble draws a batch of its own: over the updates,
+    /// each sees its own resampling of the replay (the bootstrap, drawn as it goes rather
+    /// than fixed up front, so that transitions recorded while training reach them all).
     ///
     /// # Errors
     /// [`TrainError::NotEnoughData`] when no window fits; [`TrainError::NonFinite`] when
@@ -268,7 +273,8 @@ impl Trainer {
         let history = self.model_config.history;
         let horizon = self.config.horizon_at(self.updates);
         let length = Window::length(history, horizon);
-        let sequences = buffer.sample(length, self.config.batch, &mut self.rng);
+        let members = self.model.members();
+        let sequences = buffer.sample(length, self.config.batch * members, &mut self.rng);
         if sequences.is_empty() {
             return Err(TrainError::NotEnoughData {
                 steps: length,
@@ -277,7 +283,7 @@ impl Trainer {
         }
         let window = Window::from_sequences(&sequences, history, &self.device);
         let loss = self.loss(&self.model, &window);
-        let value = f64::from(loss.clone().into_scalar::<f32>());
+        let value = f64::from(loss.clone().into_scalar::<f32>()) / members as f64;
         if !value.is_finite() {
             return Err(TrainError::NonFinite {
                 update: self.updates,

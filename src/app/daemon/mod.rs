@@ -109,6 +109,8 @@ pub(super) struct Plan {
     pub(super) updates: u64,
     pub(super) models: Vec<ModelKind>,
     pub(super) checkpoint_every: u64,
+    /// Members of the physics model's ensemble.
+    pub(super) ensemble: usize,
     pub(super) seed: u64,
     pub(super) speed: Option<f64>,
     pub(super) ood: Option<PathBuf>,
@@ -127,6 +129,7 @@ impl Plan {
                 args.models.clone()
             },
             checkpoint_every: args.checkpoint_every.unwrap_or(config.run.checkpoint_every),
+            ensemble: config.run.ensemble,
             seed: args.seed,
             speed: args.speed,
             ood: args.ood.clone(),

@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 28] = [
+pub static TUNABLES: [Tunable; 29] = [
     tunable!(
         "link.system_id",
         None,
@@ -263,6 +263,14 @@ pub static TUNABLES: [Tunable; 28] = [
         Range::whole(0.0, EVERY),
         "Save a checkpoint every this many updates (0: only at the end)",
         field!(run.checkpoint_every as u64)
+    ),
+    tunable!(
+        "run.ensemble",
+        None,
+        "",
+        Range::whole(1.0, 32.0),
+        "Members of the physics model's ensemble (the rnn is one model)",
+        field!(run.ensemble as usize)
     ),
     tunable!(
         "flight.rc_deadband_us",
