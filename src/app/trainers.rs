@@ -8,7 +8,7 @@ use tokio_util::sync::CancellationToken;
 use super::Shutdown;
 use super::daemon::{Plan, loss_gauge};
 use super::notify::Liveness;
-use crate::flight::Gauge;
+use crate::flight::{Gauge, ModelFeed};
 use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError};
 use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
@@ -39,6 +39,8 @@ pub(super) struct Trainers {
     pub gauges: Vec<Gauge>,
     /// Cancelled once every trainer is done (or on shutdown): the flight hands back.
     pub flight_stop: CancellationToken,
+    /// The physics trainer's snapshots, for the supervisor.
+    pub model: Option<ModelFeed>,
 }
 
 impl Trainers {
@@ -60,6 +62,7 @@ impl Trainers {
             handles: Vec::new(),
             gauges: Vec::new(),
             flight_stop: flight_stop.clone(),
+            model: None,
         };
         for &kind in &plan.models {
             let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
@@ -98,6 +101,11 @@ impl Trainers {
                 stop: shutdown.token.clone(),
                 done: done.clone(),
                 turns,
+                model: (kind == ModelKind::Physics).then(|| {
+                    let (publish, feed) = tokio::sync::watch::channel(None);
+                    trainers.model = Some(feed);
+                    publish
+                }),
             };
             let handle = worker::spawn(worker_plan, links)
                 .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;

@@ -162,6 +162,7 @@ pub struct EnvelopeSection {
     pub max_telemetry_age_s: f64,
     pub recover_after_s: f64,
     pub hysteresis: f64,
+    pub max_model_disagreement: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -239,6 +240,7 @@ impl Default for EnvelopeSection {
             max_telemetry_age_s: l.max_telemetry_age_s,
             recover_after_s: l.recover_after_s,
             hysteresis: l.hysteresis,
+            max_model_disagreement: l.max_model_disagreement,
         }
     }
 }
@@ -451,6 +453,7 @@ impl Config {
             max_telemetry_age_s: e.max_telemetry_age_s,
             recover_after_s: e.recover_after_s,
             hysteresis: e.hysteresis,
+            max_model_disagreement: e.max_model_disagreement,
         }
     }
 

@@ -184,6 +184,13 @@ impl Flying {
                     .await?;
                 continue;
             }
+            if let Some(query) = options
+                .model
+                .as_ref()
+                .and_then(|feed| feed.borrow().clone())
+            {
+                flight.set_model(query);
+            }
             let before = flight.phase();
             let decision = flight.step(now, &latest, session.link_alive());
             log_phase_change(before, flight.phase());

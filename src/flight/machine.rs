@@ -3,10 +3,15 @@
 //! and says what to do. Ground-station requests retune the chirp and the envelope. Pure:
 //! nothing is sent from here.
 
+use std::collections::VecDeque;
+use std::sync::Arc;
+
 use crate::config::Config;
 use crate::controller::schedule::Phase;
 use crate::controller::trim::TrimGains;
 use crate::controller::{Controller, Demand, Excitation, Hold};
+use crate::model::query::Query;
+use crate::model::{ACTION, STATE};
 use crate::protocol::Mode;
 use crate::replay::Source;
 use crate::safety::supervisor::{Cause, Interrupt};
@@ -35,6 +40,37 @@ pub struct Flight {
     /// The sticks when the vehicle was handed over (RC_CHANNELS 1 to 4 [µs]).
     sticks: Option<[u16; 4]>,
     rc_deadband_us: f64,
+    /// The world model the supervisor consults, while one is given and its limit is on.
+    monitor: Option<Monitor>,
+    model_limit: f64,
+}
+
+/// The world model's view of the commands: the model, and what was commanded at its last
+/// grid periods (the actions it reads beside the current one).
+#[derive(Debug, Clone)]
+struct Monitor {
+    query: Arc<Query>,
+    /// Commands at the last grid periods, newest first.
+    previous: VecDeque<[f64; ACTION]>,
+    next_grid_s: f64,
+}
+
+impl Monitor {
+    /// The members' disagreement about one grid period from `state` under `command`.
+    fn disagreement(&mut self, now_s: f64, state: &[f64; STATE], command: [f64; ACTION]) -> f64 {
+        let period = 1.0 / crate::telemetry::GRID_HZ;
+        let previous: Vec<[f64; ACTION]> = self.previous.iter().copied().collect();
+        let disagreement = self
+            .query
+            .step(state, &command, &previous, period)
+            .disagreement;
+        if now_s >= self.next_grid_s {
+            self.previous.push_front(command);
+            self.previous.truncate(self.query.action_memory());
+            self.next_grid_s = now_s + period;
+        }
+        disagreement
+    }
 }
 
 impl Flight {
@@ -62,7 +98,27 @@ impl Flight {
             hold,
             sticks,
             rc_deadband_us: settings.flight.rc_deadband_us,
+            monitor: None,
+            model_limit: settings.limits().max_model_disagreement,
         }
+    }
+
+    /// The world model the supervisor consults from the next tick on (a newer snapshot
+    /// replaces the last), where `envelope.max_model_disagreement` is on.
+    pub fn set_model(&mut self, query: Arc<Query>) {
+        if self
+            .monitor
+            .as_ref()
+            .is_some_and(|m| Arc::ptr_eq(&m.query, &query))
+        {
+            return;
+        }
+        let previous = self.monitor.take().map(|m| m.previous).unwrap_or_default();
+        self.monitor = Some(Monitor {
+            query,
+            previous,
+            next_grid_s: f64::NEG_INFINITY,
+        });
     }
 
     /// The setpoint that holds the origin: what streams before the vehicle is taken.
@@ -106,6 +162,19 @@ impl Flight {
             };
         }
         let demand = self.controller.demand(now_s, &sample.state);
+        // The autopilot's position controller flies a hold: only our rates are the model's.
+        let disagreement = match (&mut self.monitor, demand) {
+            (Some(monitor), Demand::Rates(c)) if self.model_limit > 0.0 => {
+                let r = c.rates_rad_s;
+                Some(monitor.disagreement(
+                    now_s,
+                    &sample.state.to_array(),
+                    [r.x, r.y, r.z, c.thrust],
+                ))
+            }
+            _ => None,
+        };
+        self.supervisor.consider_model(disagreement);
         match self.check(now_s, sample, link_alive, demand) {
             Verdict::Fly(approved) => Decision::Stream(match demand {
                 Demand::Rates(_) => approved,
@@ -138,6 +207,7 @@ impl Flight {
     pub fn retune(&mut self, settings: &Config) {
         self.controller.retune(settings.chirp());
         self.supervisor.set_limits(settings.limits());
+        self.model_limit = settings.limits().max_model_disagreement;
         self.rc_deadband_us = settings.flight.rc_deadband_us;
     }
 
@@ -206,5 +276,63 @@ pub fn standby_hold(
     match probe.check(now_s, Some(sample), link_alive, hold.command(&sample.state)) {
         Verdict::Fly(_) => Some(probe.hold_origin(hold.yaw_rad)),
         Verdict::HandBack(_) | Verdict::Wait => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::EulerState;
+    use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
+    use crate::telemetry::Action;
+    use nalgebra::Vector3;
+
+    fn hovering(time_s: f64) -> Sample {
+        Sample {
+            time_s,
+            state: EulerState {
+                position_ned_m: Vector3::new(0.0, 0.0, -5.0),
+                velocity_body_m_s: Vector3::zeros(),
+                euler_rad: Vector3::zeros(),
+                rates_body_rad_s: Vector3::zeros(),
+            },
+            action: Action {
+                rates_rad_s: Vector3::zeros(),
+                thrust: 0.5,
+            },
+        }
+    }
+
+    /// Ticks a flight at 50 Hz for 5 s of hover with an untrained five-member ensemble to
+    /// consult; the first hand-back's cause, if any.
+    fn fly_with_model(limit: f64) -> Option<Cause> {
+        let mut settings = Config::default();
+        settings.envelope.max_model_disagreement = limit;
+        let mut flight = Flight::new(&settings, 1, &hovering(0.0), None, 0.0);
+        let buffer = crate::model::synthetic::synthetic_buffer(200);
+        let model = WorldModel::new(
+            &ModelConfig::new(ModelKind::Physics),
+            &Scaling::from_normaliser(buffer.normaliser()),
+            &crate::model::device(),
+        );
+        flight.set_model(Arc::new(model.query().unwrap()));
+        (1..250).find_map(|k| {
+            let now = 0.02 * f64::from(k);
+            match flight.step(now, &hovering(now), true) {
+                Decision::HandBack(interrupt) => Some(interrupt.cause),
+                _ => None,
+            }
+        })
+    }
+
+    #[test]
+    fn the_supervisor_hands_back_when_the_model_is_unsure_of_the_command_if_asked_to() {
+        // The members of an untrained ensemble differ by about a hundredth of the bound.
+        assert!(matches!(
+            fly_with_model(1e-4),
+            Some(Cause::ModelUncertain { disagreement }) if disagreement > 1e-4
+        ));
+        assert_eq!(fly_with_model(0.0), None);
+        assert_eq!(fly_with_model(0.5), None);
     }
 }

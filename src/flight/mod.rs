@@ -19,4 +19,4 @@ pub mod report;
 
 pub use fly::fly;
 pub use machine::{Decision, Flight};
-pub use options::{FlightError, FlightOptions, FlightSummary, Gauge};
+pub use options::{FlightError, FlightOptions, FlightSummary, Gauge, ModelFeed};

@@ -2,12 +2,16 @@
 
 use crate::autopilot::session::SessionError;
 use crate::config::{Config, Engage};
+use crate::model::query::Query;
 use crate::replay::recorder::Recorded;
 use crate::replay::store::StoreError;
 use crate::safety::supervisor::Interrupt;
 
+/// The newest snapshot of the world model, as the trainer publishes it.
+pub type ModelFeed = tokio::sync::watch::Receiver<Option<std::sync::Arc<Query>>>;
+
 /// What a flight does.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct FlightOptions {
     /// Vehicle seconds of flight from the first hand-over (a run that is never handed the
     /// vehicle waits this long). Default 100 (the paper's collection).
@@ -27,6 +31,8 @@ pub struct FlightOptions {
     /// Who hands the vehicle over: the daemon itself (`Auto`), or the pilot or ground
     /// station (`Pilot`: it never arms or takes off, and waits to be handed the vehicle).
     pub engage: Engage,
+    /// The world model the supervisor may consult (`envelope.max_model_disagreement`).
+    pub model: Option<ModelFeed>,
 }
 
 impl Default for FlightOptions {
@@ -39,6 +45,7 @@ impl Default for FlightOptions {
             fill_s: None,
             realtime_after_fill: false,
             engage: Engage::Auto,
+            model: None,
         }
     }
 }

@@ -168,7 +168,14 @@ pub struct WorkerLinks {
     /// Counts the worker's turns (each look for data while filling, each update), for a
     /// watchdog; dropped when it ends.
     pub turns: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    /// Where the worker publishes a snapshot of its model to query state by state (the
+    /// supervisor's "model uncertain"), every [`PUBLISH_EVERY`] updates.
+    pub model: Option<tokio::sync::watch::Sender<Option<std::sync::Arc<super::query::Query>>>>,
 }
+
+/// Updates between the snapshots a worker publishes (at 20 to 70 ms an update, a few
+/// seconds; a snapshot costs a copy of the weights).
+pub const PUBLISH_EVERY: u64 = 100;
 
 /// Starts a trainer thread: it waits for `plan.fill_transitions`, then trains to the end.
 ///
@@ -241,6 +248,11 @@ fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummar
             turn();
             // The flight loop shows it to the ground station.
             links.loss.send_replace(t.last_loss().unwrap_or(f64::NAN));
+            if let Some(model) = &links.model
+                && t.updates().is_multiple_of(PUBLISH_EVERY)
+            {
+                model.send_replace(t.model().query().map(std::sync::Arc::new));
+            }
             progress(t);
         },
     )?;

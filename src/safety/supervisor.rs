@@ -31,6 +31,11 @@ pub struct Limits {
     pub recover_after_s: f64,
     /// The tighter envelope for re-engaging, as a fraction of each limit. Default 0.6.
     pub hysteresis: f64,
+    /// Hand back when the world model's members disagree more than this about the next
+    /// step under the controller's command ([`crate::model::query::OneStep`]'s
+    /// disagreement, a share of the residual's bound). 0, the default: off. While only
+    /// chirps fly it stays off: excitation is *meant* to go where the model does not know.
+    pub max_model_disagreement: f64,
 }
 
 impl Default for Limits {
@@ -46,6 +51,7 @@ impl Default for Limits {
             max_telemetry_age_s: 0.3,
             recover_after_s: 2.0,
             hysteresis: 0.6,
+            max_model_disagreement: 0.0,
         }
     }
 }
@@ -74,6 +80,11 @@ pub enum Cause {
         age_s: f64,
     },
     LinkLost,
+    /// The world model's members disagreed about the next step past
+    /// [`Limits::max_model_disagreement`].
+    ModelUncertain {
+        disagreement: f64,
+    },
     Command {
         refusal: String,
     },
@@ -98,6 +109,9 @@ impl std::fmt::Display for Cause {
             Self::Speed { m_s } => write!(f, "speed {m_s:.1} m/s"),
             Self::StaleTelemetry { age_s } => write!(f, "telemetry {age_s:.2} s old"),
             Self::LinkLost => write!(f, "autopilot heartbeat lost"),
+            Self::ModelUncertain { disagreement } => {
+                write!(f, "world model uncertain (disagreement {disagreement:.3})")
+            }
             Self::Command { refusal } => write!(f, "command refused: {refusal}"),
             Self::Pilot { what } => write!(f, "pilot took over: {what}"),
             Self::Described { text } => f.write_str(text),
@@ -132,6 +146,8 @@ pub struct Supervisor {
     engaged: bool,
     calm_since_s: Option<f64>,
     interrupts: Vec<Interrupt>,
+    /// The world model's disagreement about this tick's command, when one was asked.
+    disagreement: Option<f64>,
 }
 
 impl Supervisor {
@@ -143,6 +159,7 @@ impl Supervisor {
             engaged: true,
             calm_since_s: None,
             interrupts: Vec::new(),
+            disagreement: None,
         }
     }
 
@@ -166,6 +183,12 @@ impl Supervisor {
         self.calm_since_s = None;
         self.interrupts.push(interrupt.clone());
         interrupt
+    }
+
+    /// What the world model says of the command the next [`Supervisor::check`] judges
+    /// (its members' disagreement), or `None` where none was asked.
+    pub fn consider_model(&mut self, disagreement: Option<f64>) {
+        self.disagreement = disagreement;
     }
 
     pub fn interrupts(&self) -> &[Interrupt] {
@@ -250,7 +273,16 @@ impl Supervisor {
                 ),
             }
         };
+        let limit = self.limits.max_model_disagreement;
+        let disagreement = self.disagreement.take();
         if self.engaged {
+            // NaN counts as past the limit: a model that cannot say is not a model that
+            // agrees.
+            let cause = cause.or_else(|| {
+                disagreement
+                    .filter(|d| limit > 0.0 && (d.is_nan() || *d > limit))
+                    .map(|disagreement| Cause::ModelUncertain { disagreement })
+            });
             let verdict = match cause {
                 Some(cause) => Err(cause),
                 None => {

@@ -83,6 +83,56 @@ mod supervisor {
     }
 
     #[test]
+    fn a_model_that_disagrees_past_its_limit_hands_back_and_only_when_the_limit_is_on() {
+        let calm = sample(0.0, 0.1);
+        // Off (the default): any disagreement flies.
+        let mut off = supervisor();
+        off.consider_model(Some(0.9));
+        assert!(matches!(
+            off.check(0.0, Some(&calm), true, hover()),
+            Verdict::Fly(_)
+        ));
+        let mut on = Supervisor::new(
+            Limits {
+                max_model_disagreement: 0.2,
+                ..Limits::default()
+            },
+            Vector3::new(0.0, 0.0, -5.0),
+        );
+        on.consider_model(Some(0.15));
+        assert!(matches!(
+            on.check(0.0, Some(&calm), true, hover()),
+            Verdict::Fly(_)
+        ));
+        // Nothing asked this tick: nothing held over from the last.
+        assert!(matches!(
+            on.check(0.05, Some(&calm), true, hover()),
+            Verdict::Fly(_)
+        ));
+        on.consider_model(Some(f64::NAN));
+        assert!(matches!(
+            on.check(0.1, Some(&calm), true, hover()),
+            Verdict::HandBack(Cause::ModelUncertain { .. })
+        ));
+        let mut past = Supervisor::new(
+            Limits {
+                max_model_disagreement: 0.2,
+                ..Limits::default()
+            },
+            Vector3::new(0.0, 0.0, -5.0),
+        );
+        past.consider_model(Some(0.25));
+        let Verdict::HandBack(cause) = past.check(0.0, Some(&calm), true, hover()) else {
+            panic!("0.25 is past the 0.2 limit");
+        };
+        assert_eq!(cause, Cause::ModelUncertain { disagreement: 0.25 });
+        assert_eq!(
+            serde_json::to_value(&cause).unwrap(),
+            serde_json::json!({"cause": "model_uncertain", "disagreement": 0.25})
+        );
+    }
+
+    #[test]
     fn falls_back_when_roll_exceeds_the_limit_and_counts_it_once() {
         let mut s = supervisor();
         assert!(matches!(

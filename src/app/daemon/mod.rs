@@ -283,6 +283,10 @@ pub(super) fn run_daemon(
                     notifier.ready(&format!("flying {address}: filling the replay"));
                     let gauges = trainers.gauges.clone();
                     let flight_stop = trainers.flight_stop.clone();
+                    let options = FlightOptions {
+                        model: trainers.model.clone(),
+                        ..options.clone()
+                    };
                     let flown = fly(session, &mut recorder, &options, &gauges, &flight_stop).await;
                     // The session lives on (for the report) but its loop is done.
                     liveness.forget("flight");

@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 29] = [
+pub static TUNABLES: [Tunable; 30] = [
     tunable!(
         "link.system_id",
         None,
@@ -239,6 +239,14 @@ pub static TUNABLES: [Tunable; 29] = [
         Range::above(0.0, 1.0),
         "The tighter envelope for re-engaging, as a share of each limit",
         field!(envelope.hysteresis)
+    ),
+    tunable!(
+        "envelope.max_model_disagreement",
+        None,
+        "",
+        Range::closed(0.0, 1.0),
+        "Hand back when the world model's members disagree more than this (0: off)",
+        field!(envelope.max_model_disagreement)
     ),
     tunable!(
         "run.fill_s",
