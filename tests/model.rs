@@ -96,6 +96,19 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
                 e["model"]
             );
         }
+        // The physics model is a five-member ensemble whose spread is calibrated on the
+        // replay when training ends (raw, its members' spread holds under half the errors
+        // inside two sigma); the rnn is one model.
+        if e["model"] == "physics" {
+            assert_eq!(e["members"], 5);
+            let within = e["calibration"]["held_out"]["within_2_sigma"]
+                .as_f64()
+                .unwrap();
+            assert!(within >= 0.8, "held-out errors inside 2 sigma: {within}");
+        } else {
+            assert_eq!(e["members"], 1);
+            assert!(e["calibration"].is_null());
+        }
         assert_eq!(e["id_steps"], 128);
         assert_eq!(e["ood_steps"], 50);
         for plot in e["plots"].as_array().unwrap() {

@@ -98,12 +98,21 @@ pub struct ModelConfig {
     /// prediction and their spread the model's own doubt. The baseline has one.
     #[serde(default = "one")]
     pub members: usize,
+    /// What the members' spread is multiplied by to be the prediction's standard
+    /// deviation, fitted on the replay once training ends ([`train::Trainer::calibrate`]):
+    /// members trained on the same data agree more than their error warrants.
+    #[serde(default = "unit")]
+    pub spread_scale: f64,
     /// Seed of the initial weights.
     pub seed: u64,
 }
 
 fn one() -> usize {
     1
+}
+
+fn unit() -> f64 {
+    1.0
 }
 
 impl ModelConfig {
@@ -121,6 +130,7 @@ impl ModelConfig {
                 ModelKind::Physics => 5,
                 ModelKind::Rnn => 1,
             },
+            spread_scale: 1.0,
             seed: 0,
         }
     }
@@ -341,6 +351,14 @@ impl WorldModel {
         }
     }
 
+    /// [`ModelConfig::spread_scale`].
+    pub fn spread_scale(&self) -> f64 {
+        match self {
+            Self::Physics(model) => model.spread_scale(),
+            Self::Rnn(_) => 1.0,
+        }
+    }
+
     /// Predicted states after each step of `window` `[B, T, 12]`, raw units. An ensemble's
     /// members fly a block of the batch each (see [`PhysicsModel`]): this is training's
     /// rollout; [`WorldModel::predict`] is the ensemble's prediction.
@@ -372,7 +390,7 @@ impl WorldModel {
         let [b, t] = [window.batch(), window.horizon()];
         let all: Tensor<4> = self.rollout(&window.repeat(n)).reshape([n, b, t, STATE]);
         let mean = all.clone().mean_dim(0);
-        let spread = (all - mean.clone()).square().mean_dim(0).sqrt();
+        let spread = (all - mean.clone()).square().mean_dim(0).sqrt() * self.spread_scale();
         Prediction {
             mean: mean.reshape([b, t, STATE]),
             spread: Some(spread.reshape([b, t, STATE])),

@@ -41,6 +41,8 @@ pub struct PhysicsModel {
     nominal: Nominal,
     action_memory: usize,
     members: usize,
+    #[module(skip)]
+    spread_scale: f64,
 }
 
 impl PhysicsModel {
@@ -68,6 +70,7 @@ impl PhysicsModel {
         Self {
             layers,
             members: n,
+            spread_scale: config.spread_scale,
             action_memory: config.action_memory,
             scaling: scaling.clone(),
             body: Body {
@@ -84,6 +87,15 @@ impl PhysicsModel {
     /// Members of the ensemble (1: a single model).
     pub fn members(&self) -> usize {
         self.members
+    }
+
+    /// What the members' spread is multiplied by ([`ModelConfig::spread_scale`]).
+    pub fn spread_scale(&self) -> f64 {
+        self.spread_scale
+    }
+
+    pub(super) fn set_spread_scale(&mut self, scale: f64) {
+        self.spread_scale = scale;
     }
 
     /// The nominal model under the residual.

@@ -46,6 +46,7 @@ pub struct Query {
     nominal: Nominal,
     body: RigidBody,
     action_memory: usize,
+    spread_scale: f64,
 }
 
 /// What the ensemble says one step ahead.
@@ -53,7 +54,8 @@ pub struct Query {
 pub struct OneStep {
     /// The members' mean next state.
     pub mean: [f64; STATE],
-    /// Their spread (standard deviation) per component.
+    /// Their spread (standard deviation, times the model's calibrated
+    /// [`super::ModelConfig::spread_scale`]) per component.
     pub spread: [f64; STATE],
     /// How far the members' residual wrenches disagree: the RMS over the six axes of their
     /// standard deviation, as a share of the most a residual may add (0: one mind; the
@@ -90,6 +92,7 @@ impl Query {
             body: RigidBody::new(body.mass_kg, body.inertia_kg_m2)
                 .expect("a validated model's body"),
             action_memory: model.action_memory(),
+            spread_scale: model.spread_scale(),
         }
     }
 
@@ -168,7 +171,7 @@ impl Query {
             .sqrt();
         OneStep {
             mean: sum.map(|s| s / n),
-            spread: std::array::from_fn(|c| deviation(sum[c], square[c])),
+            spread: std::array::from_fn(|c| deviation(sum[c], square[c]) * self.spread_scale),
             disagreement,
         }
     }

@@ -77,6 +77,11 @@ pub fn train_loop(
         }
     }
     if trainer.updates() > first_update {
+        if trainer.done()
+            && let Some(scale) = trainer.calibrate(buffer)
+        {
+            tracing::info!(scale, "calibrated the ensemble's spread on the replay");
+        }
         checkpoint = Some(checkpoint::save(data_dir, trainer)?);
     }
     let done = trainer.updates() - first_update;
