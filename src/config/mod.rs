@@ -145,6 +145,8 @@ pub struct ScheduleSection {
     pub trim_m_s: [f64; 3],
     pub settle_s: f64,
     pub max_return_s: f64,
+    /// Chirps in a sortie, each on its own trim.
+    pub legs: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -222,6 +224,7 @@ impl Default for ScheduleSection {
             trim_m_s: [s.trims.north_m_s, s.trims.east_m_s, s.trims.down_m_s],
             settle_s: s.settle_s,
             max_return_s: s.max_return_s,
+            legs: s.legs,
         }
     }
 }
@@ -430,6 +433,11 @@ impl Config {
             },
             settle_s: self.schedule.settle_s,
             max_return_s: self.schedule.max_return_s,
+            legs: self.schedule.legs,
+            max_tilt_rad: self.envelope.max_tilt_deg.to_radians(),
+            max_distance_m: self.envelope.max_distance_m,
+            min_height_m: self.envelope.min_height_m,
+            max_height_m: self.envelope.max_height_m,
             seed,
             ..d
         }

@@ -72,6 +72,28 @@ pub enum ChirpError {
 /// Sines in a multisine.
 const MULTISINE_TONES: usize = 8;
 
+/// Which rate axes a chirp excites.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Axes {
+    /// One axis (0 roll, 1 pitch, 2 yaw), with the chirp's own shape.
+    One(usize),
+    /// All three at once, each a multisine on its own tones: the harmonics of the chirp's
+    /// length inside the band, dealt out to the axes in turn, so that over a chirp the
+    /// three inputs are orthogonal and each response can be told apart (Morelli's
+    /// orthogonal multisines). The same sweep on every axis, in phase, could not be.
+    All,
+}
+
+impl Axes {
+    /// The axes of chirp number `index`: roll, pitch, yaw alone, then all three at once.
+    pub fn of_chirp(index: u32) -> Self {
+        match index % 4 {
+            3 => Self::All,
+            axis => Self::One(axis as usize),
+        }
+    }
+}
+
 impl Chirp {
     /// # Errors
     /// [`ChirpError`] naming the setting out of range.
@@ -195,6 +217,58 @@ impl Chirp {
         let value = self.window(t_s) * self.waveform(t_s);
         self.amplitude_rad_s.map(|a| a * value)
     }
+
+    /// The tones of `axis` [rad/s]: harmonics `k / duration` inside the band with
+    /// `k` = the band's first harmonic + `axis`, then every third (at least one per axis).
+    fn axis_tones(&self, axis: usize) -> Vec<f64> {
+        let t = self.duration_s;
+        let first = (self.frequency_min_hz * t).ceil().max(1.0) as usize;
+        let last = ((self.frequency_max_hz * t).floor() as usize).max(first + 2);
+        (first + axis..=last)
+            .step_by(3)
+            .map(|k| TAU * k as f64 / t)
+            .collect()
+    }
+
+    /// The unit multisine of `axis` (peak 1) on its tones, Schroeder-phased.
+    fn axis_multisine(&self, axis: usize, t_s: f64) -> f64 {
+        let tones = self.axis_tones(axis);
+        let n = tones.len();
+        let sum: f64 = tones
+            .iter()
+            .enumerate()
+            .map(|(j, w)| {
+                let schroeder = -PI * (j * (j + 1)) as f64 / n as f64;
+                (w * t_s + schroeder).sin()
+            })
+            .sum();
+        (sum / (n as f64).sqrt() / std::f64::consts::SQRT_2).clamp(-1.0, 1.0)
+    }
+
+    /// The rates to add [rad/s] at `t_s` on `axes`, each axis's amplitude at most
+    /// `limit_rad_s` (where an axis must swing less than the chirp asks); zero outside it.
+    pub fn rates_on(&self, axes: Axes, t_s: f64, limit_rad_s: [f64; 3]) -> [f64; 3] {
+        let window = self.window(t_s);
+        std::array::from_fn(|axis| {
+            let amplitude = self.amplitude_rad_s[axis].min(limit_rad_s[axis].max(0.0));
+            let unit = match axes {
+                Axes::One(one) if one == axis => self.waveform(t_s),
+                Axes::One(_) => 0.0,
+                Axes::All => self.axis_multisine(axis, t_s),
+            };
+            amplitude * window * unit
+        })
+    }
+
+    /// The lowest frequency in play on `axis` at `t_s` [Hz]: what sets how far an axis's
+    /// attitude swings (a rate sine of amplitude `a` at `f` swings it `a / (2 pi f)`).
+    pub fn lowest_hz(&self, axes: Axes, axis: usize, t_s: f64) -> f64 {
+        match axes {
+            Axes::All => self.axis_tones(axis)[0] / TAU,
+            Axes::One(_) if self.shape == Shape::Multisine => self.frequency_min_hz,
+            Axes::One(_) => self.frequency_hz(t_s),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -225,6 +299,45 @@ mod tests {
             assert_eq!(chirp.rates_rad_s(-0.1), [0.0; 3]);
             assert_eq!(chirp.rates_rad_s(chirp.duration_s + 0.1), [0.0; 3]);
         }
+    }
+
+    #[test]
+    fn one_axis_at_a_time_then_all_three_on_tones_of_their_own() {
+        let chirp = Chirp::default();
+        let free = [f64::INFINITY; 3];
+        let series = |axes: Axes| -> Vec<[f64; 3]> {
+            (0..2500)
+                .map(|k| chirp.rates_on(axes, 1e-3 * f64::from(k), free))
+                .collect()
+        };
+        for axis in 0..3 {
+            let one = series(Axes::One(axis));
+            assert!(one.iter().all(|r| (0..3).all(|i| i == axis || r[i] == 0.0)));
+            let peak = one.iter().fold(0.0f64, |m, r| m.max(r[axis].abs()));
+            assert!(
+                peak > 0.5 * chirp.amplitude_rad_s[axis],
+                "axis {axis}: {peak}"
+            );
+        }
+        let all = series(Axes::All);
+        let correlation = |a: usize, b: usize| {
+            let dot = |i: usize, j: usize| all.iter().map(|r| r[i] * r[j]).sum::<f64>();
+            dot(a, b) / (dot(a, a) * dot(b, b)).sqrt()
+        };
+        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+            let r = correlation(a, b);
+            assert!(r.abs() < 0.2, "axes {a} and {b} correlate {r:.2}");
+        }
+        for (axis, amplitude) in chirp.amplitude_rad_s.iter().enumerate() {
+            assert!(all.iter().all(|r| r[axis].abs() <= amplitude + 1e-12));
+        }
+        assert_eq!(
+            (0..4).map(Axes::of_chirp).collect::<Vec<_>>(),
+            [Axes::One(0), Axes::One(1), Axes::One(2), Axes::All]
+        );
+        // A limit caps the amplitude.
+        let capped = chirp.rates_on(Axes::One(0), 1.0, [0.1, 0.0, 0.0]);
+        assert!(capped[0].abs() <= 0.1);
     }
 
     #[test]

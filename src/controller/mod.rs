@@ -11,19 +11,30 @@ use nalgebra::{UnitQuaternion, Vector3};
 use crate::dynamics::EulerState;
 use crate::replay::Source;
 use crate::safety::RateCommand;
+use excitation::Axes;
 use excitation::Chirp;
 use schedule::{Phase, Schedule, Scheduler};
-use trim::{TrimGains, excite, hold_velocity};
+use trim::{Leg, TrimGains, excite, hold_velocity};
 
 /// What a controller wants flown this tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Demand {
     /// Body rates and thrust, flown as they are.
     Rates(RateCommand),
-    /// The autopilot's own position controller holds the origin. `vetted` is the command a
-    /// velocity hold would give from here: the supervisor checks it in the hold's place.
-    HoldOrigin { vetted: RateCommand },
+    /// The autopilot's own position controller holds a point on the way to the origin.
+    /// `vetted` is the command a velocity hold would give from here: the supervisor
+    /// checks it in the hold's place.
+    Hold {
+        at_ned_m: Vector3<f64>,
+        vetted: RateCommand,
+    },
 }
+
+/// How fast the point a return holds moves toward the origin [m/s]. A position setpoint
+/// metres away is a step the autopilot's position controller answers at full tilt (PX4
+/// flies an offboard position-only setpoint without its trajectory smoothing); a point
+/// that walks there asks it for a gentle return.
+pub const RETURN_SPEED_M_S: f64 = 2.5;
 
 /// What produces the setpoints while the daemon has the vehicle: one variant per kind, so
 /// the learned policy is one more variant, not new wiring in the flight loop.
@@ -44,7 +55,10 @@ impl Controller {
     /// Starts over after the vehicle was handed back and taken again at `now_s`.
     pub fn restart(&mut self, now_s: f64) {
         match self {
-            Self::Excitation(excitation) => excitation.scheduler.restart(now_s),
+            Self::Excitation(excitation) => {
+                excitation.return_from = None;
+                excitation.scheduler.restart(now_s);
+            }
         }
     }
 
@@ -73,7 +87,7 @@ impl Controller {
     pub fn source(&self) -> Source {
         match self {
             Self::Excitation(excitation) => match excitation.scheduler.phase() {
-                Phase::Chirp { .. } => Source::Chirp,
+                Phase::Chirp { .. } | Phase::Brake { .. } => Source::Chirp,
                 Phase::Return { .. } => Source::Autopilot,
             },
         }
@@ -95,8 +109,10 @@ impl Hold {
         hold_velocity(&self.gains, state, &Vector3::zeros(), self.yaw_rad)
     }
 
-    pub fn demand(&self, state: &EulerState) -> Demand {
-        Demand::HoldOrigin {
+    /// Hold `at_ned_m` (the origin, or a point on the way there).
+    pub fn demand(&self, state: &EulerState, at_ned_m: Vector3<f64>) -> Demand {
+        Demand::Hold {
+            at_ned_m,
             vetted: self.command(state),
         }
     }
@@ -109,6 +125,8 @@ pub struct Excitation {
     /// The chirp flown (a ground station may retune its amplitudes in flight).
     chirp: Chirp,
     hold: Hold,
+    /// Where and when the current return began.
+    return_from: Option<(f64, Vector3<f64>)>,
 }
 
 impl Excitation {
@@ -118,27 +136,56 @@ impl Excitation {
             scheduler: Scheduler::new(schedule, now_s),
             chirp: schedule.chirp,
             hold,
+            return_from: None,
         }
+    }
+
+    /// The point a return holds at `now_s`: walking from where it began to the origin at
+    /// [`RETURN_SPEED_M_S`].
+    fn return_point(&mut self, now_s: f64, position_ned_m: Vector3<f64>) -> Vector3<f64> {
+        let (since_s, from) = *self.return_from.get_or_insert((now_s, position_ned_m));
+        let way = self.hold.origin_ned_m - from;
+        let share = (RETURN_SPEED_M_S * (now_s - since_s) / way.norm().max(1e-9)).min(1.0);
+        from + way * share
     }
 
     fn demand(&mut self, now_s: f64, state: &EulerState) -> Demand {
         let e = state.euler_rad;
         let velocity = UnitQuaternion::from_euler_angles(e.x, e.y, e.z) * state.velocity_body_m_s;
-        let distance = (state.position_ned_m - self.hold.origin_ned_m).xy().norm();
-        match self.scheduler.update(now_s, distance, velocity.norm()) {
+        let offset = (state.position_ned_m - self.hold.origin_ned_m).xy();
+        let height = -state.position_ned_m.z;
+        let phase = self
+            .scheduler
+            .update(now_s, offset, height, velocity.norm());
+        if !matches!(phase, Phase::Return { .. }) {
+            self.return_from = None;
+        }
+        match phase {
             Phase::Chirp {
+                index,
                 trim_ned_m_s,
                 start_s,
                 ..
-            } => Demand::Rates(excite(
+            } => {
+                let leg = Leg {
+                    chirp: &self.chirp,
+                    axes: Axes::of_chirp(index),
+                    trim_ned_m_s,
+                    yaw_rad: self.hold.yaw_rad,
+                    max_tilt_rad: self.scheduler.schedule().max_tilt_rad,
+                };
+                Demand::Rates(excite(&self.hold.gains, &leg, state, now_s - start_s))
+            }
+            Phase::Brake { .. } => Demand::Rates(hold_velocity(
                 &self.hold.gains,
-                &self.chirp,
                 state,
-                &trim_ned_m_s,
+                &Vector3::zeros(),
                 self.hold.yaw_rad,
-                now_s - start_s,
             )),
-            Phase::Return { .. } => self.hold.demand(state),
+            Phase::Return { .. } => {
+                let at = self.return_point(now_s, state.position_ned_m);
+                self.hold.demand(state, at)
+            }
         }
     }
 }

@@ -6,28 +6,32 @@ use nalgebra::Vector3;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
-use super::excitation::Chirp;
+use std::f64::consts::TAU;
+
+use super::excitation::{Axes, Chirp};
 use crate::dynamics::{EulerState, STANDARD_GRAVITY_M_S2, wrap_pi};
 use crate::safety::RateCommand;
 
-/// The box trims are drawn from: each component uniform in ±limit [m/s], NED.
+/// The box trims are drawn from: each component uniform in ±limit [m/s], NED. The
+/// default reaches 4.9 m/s horizontally, most of the envelope's 6 m/s (the paper's
+/// collection stayed near hover, where its models then failed in forward flight).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrimBox {
-    /// Default 2.0.
+    /// Default 3.5.
     pub north_m_s: f64,
-    /// Default 2.0.
+    /// Default 3.5.
     pub east_m_s: f64,
-    /// Default 0.5.
+    /// Default 0.8.
     pub down_m_s: f64,
 }
 
 impl Default for TrimBox {
     fn default() -> Self {
         Self {
-            north_m_s: 2.0,
-            east_m_s: 2.0,
-            down_m_s: 0.5,
+            north_m_s: 3.5,
+            east_m_s: 3.5,
+            down_m_s: 0.8,
         }
     }
 }
@@ -86,6 +90,16 @@ pub fn hold_velocity(
     velocity_ned_m_s: &Vector3<f64>,
     yaw_rad: f64,
 ) -> RateCommand {
+    hold(gains, state, velocity_ned_m_s, yaw_rad).0
+}
+
+/// [`hold_velocity`], and the roll and pitch it steers to [rad].
+fn hold(
+    gains: &TrimGains,
+    state: &EulerState,
+    velocity_ned_m_s: &Vector3<f64>,
+    yaw_rad: f64,
+) -> (RateCommand, [f64; 2]) {
     let [roll, pitch, yaw] = [state.euler_rad.x, state.euler_rad.y, state.euler_rad.z];
     let attitude = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
     let velocity = attitude * state.velocity_body_m_s;
@@ -106,25 +120,46 @@ pub fn hold_velocity(
     let level = (roll.cos() * pitch.cos()).max(0.5);
     let thrust =
         gains.hover_thrust * (STANDARD_GRAVITY_M_S2 - accel.z) / STANDARD_GRAVITY_M_S2 / level;
-    RateCommand {
-        rates_rad_s: rates,
-        thrust: thrust.clamp(0.0, 1.0),
-    }
+    (
+        RateCommand {
+            rates_rad_s: rates,
+            thrust: thrust.clamp(0.0, 1.0),
+        },
+        [roll_sp, pitch_sp],
+    )
 }
 
-/// The excitation command `t_s` seconds into `chirp`: the trim hold plus the chirp on the
-/// rate axes.
-pub fn excite(
-    gains: &TrimGains,
-    chirp: &Chirp,
-    state: &EulerState,
-    trim_ned_m_s: &Vector3<f64>,
-    yaw_rad: f64,
-    t_s: f64,
-) -> RateCommand {
-    let hold = hold_velocity(gains, state, trim_ned_m_s, yaw_rad);
+/// Share of the envelope's tilt that the trim's tilt and a chirp's swing may use together.
+const TILT_BUDGET: f64 = 0.75;
+
+/// A chirp flown on a trim.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leg<'a> {
+    pub chirp: &'a Chirp,
+    pub axes: Axes,
+    pub trim_ned_m_s: Vector3<f64>,
+    pub yaw_rad: f64,
+    /// The envelope's tilt limit [rad].
+    pub max_tilt_rad: f64,
+}
+
+/// The excitation command `t_s` seconds into `leg`: the trim hold plus the chirp on the
+/// rate axes. Roll and pitch get at most the amplitude whose swing (`a / (2 pi f)` at the
+/// lowest frequency in play) fits in what the trim's tilt leaves of [`TILT_BUDGET`] of
+/// the envelope's: a chirp's slow start on a steep trim was what tripped the tilt limit
+/// (an hour of collection: 79 interrupts, every one of them tilt).
+pub fn excite(gains: &TrimGains, leg: &Leg<'_>, state: &EulerState, t_s: f64) -> RateCommand {
+    let (hold, tilt_sp) = hold(gains, state, &leg.trim_ned_m_s, leg.yaw_rad);
+    let budget = TILT_BUDGET * leg.max_tilt_rad;
+    let limit: [f64; 3] = std::array::from_fn(|axis| match axis {
+        2 => f64::INFINITY,
+        _ => {
+            let swing = (budget - tilt_sp[axis].abs()).max(0.0);
+            TAU * leg.chirp.lowest_hz(leg.axes, axis, t_s) * swing
+        }
+    });
     RateCommand {
-        rates_rad_s: hold.rates_rad_s + Vector3::from(chirp.rates_rad_s(t_s)),
+        rates_rad_s: hold.rates_rad_s + Vector3::from(leg.chirp.rates_on(leg.axes, t_s, limit)),
         thrust: hold.thrust,
     }
 }
@@ -195,9 +230,15 @@ mod tests {
         })
         .unwrap();
         let chirp = Chirp::default();
-        let trim = Vector3::new(1.0, 0.0, 0.0);
+        let leg = Leg {
+            chirp: &chirp,
+            axes: Axes::One(0),
+            trim_ned_m_s: Vector3::new(1.0, 0.0, 0.0),
+            yaw_rad: 0.0,
+            max_tilt_rad: 35f64.to_radians(),
+        };
         let states = fly(&mut sim, chirp.duration_s, |s, t| {
-            excite(&TrimGains::default(), &chirp, s, &trim, 0.0, t)
+            excite(&TrimGains::default(), &leg, s, t)
         });
         let roll_rate_peak = states
             .iter()
@@ -209,6 +250,42 @@ mod tests {
         let altitude_change =
             (states.last().unwrap().position_ned_m.z - states[0].position_ned_m.z).abs();
         assert!(altitude_change < 1.0, "altitude moved {altitude_change} m");
+    }
+
+    #[test]
+    fn a_steep_trim_leaves_the_chirp_only_the_swing_the_tilt_budget_allows() {
+        let chirp = Chirp::default();
+        let level = EulerState {
+            position_ned_m: Vector3::new(0.0, 0.0, -5.0),
+            velocity_body_m_s: Vector3::zeros(),
+            euler_rad: Vector3::zeros(),
+            rates_body_rad_s: Vector3::zeros(),
+        };
+        let leg = |trim: Vector3<f64>| Leg {
+            chirp: &chirp,
+            axes: Axes::One(0),
+            trim_ned_m_s: trim,
+            yaw_rad: 0.0,
+            max_tilt_rad: 35f64.to_radians(),
+        };
+        let gains = TrimGains::default();
+        // Peak roll rate added over the slow start (0.5 Hz) of the sweep.
+        let peak = |trim: Vector3<f64>| {
+            let hold = hold_velocity(&gains, &level, &trim, 0.0);
+            (0..100)
+                .map(|k| {
+                    let t = 0.3 + 0.005 * f64::from(k);
+                    (excite(&gains, &leg(trim), &level, t).rates_rad_s.x - hold.rates_rad_s.x).abs()
+                })
+                .fold(0.0, f64::max)
+        };
+        // At hover the whole 0.6 rad/s; steering 25 deg of roll to reach 8 m/s east, the
+        // 26 deg budget leaves 1.25 deg of swing: by 0.8 s the sweep is at 0.88 Hz, so
+        // 2 pi 0.88 Hz x 0.022 rad = 0.12 rad/s at most.
+        let level_peak = peak(Vector3::zeros());
+        assert!(level_peak > 0.5, "at hover: {level_peak}");
+        let steep = peak(Vector3::new(0.0, 8.0, 0.0));
+        assert!(steep < 0.13, "on the steep trim: {steep}");
     }
 
     #[test]
@@ -224,10 +301,10 @@ mod tests {
         assert_ne!(a, trims(2));
         assert!(
             a.iter()
-                .all(|v| v.x.abs() <= 2.0 && v.y.abs() <= 2.0 && v.z.abs() <= 0.5)
+                .all(|v| v.x.abs() <= 3.5 && v.y.abs() <= 3.5 && v.z.abs() <= 0.8)
         );
         assert!(
-            a.iter().any(|v| v.x > 1.0) && a.iter().any(|v| v.x < -1.0),
+            a.iter().any(|v| v.x > 1.75) && a.iter().any(|v| v.x < -1.75),
             "spans the box"
         );
     }

@@ -427,21 +427,30 @@ fn log_phase_change(before: Option<Phase>, after: Option<Phase>) {
     let (Some(before), Some(after)) = (before, after) else {
         return;
     };
-    if std::mem::discriminant(&before) == std::mem::discriminant(&after) {
+    let same = match (before, after) {
+        (Phase::Chirp { index: a, .. }, Phase::Chirp { index: b, .. }) => a == b,
+        (Phase::Return { .. }, Phase::Return { .. })
+        | (Phase::Brake { .. }, Phase::Brake { .. }) => true,
+        _ => false,
+    };
+    if same {
         return;
     }
     match after {
         Phase::Chirp {
             index,
+            leg,
             trim_ned_m_s,
             ..
         } => tracing::info!(
             index,
+            leg,
             trim_n = trim_ned_m_s.x,
             trim_e = trim_ned_m_s.y,
             trim_d = trim_ned_m_s.z,
             "chirp"
         ),
+        Phase::Brake { .. } => tracing::debug!("braking to a stop"),
         Phase::Return { .. } => tracing::debug!("returning to the origin"),
     }
 }

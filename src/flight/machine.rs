@@ -154,10 +154,14 @@ impl Flight {
     /// One tick at vehicle time `now_s` with the newest `sample`.
     pub fn step(&mut self, now_s: f64, sample: &Sample, link_alive: bool) -> Decision {
         if !self.engaged() {
-            let calm = self.hold.demand(&sample.state);
+            let calm = self.hold.demand(&sample.state, sample.state.position_ned_m);
             let verdict = self.check(now_s, sample, link_alive, calm);
             return match verdict {
-                Verdict::Fly(_) => Decision::Engage(self.hold_origin()),
+                // Held where it is: the return walks from there to the origin.
+                Verdict::Fly(_) => Decision::Engage(
+                    self.supervisor
+                        .hold_at(sample.state.position_ned_m, self.hold.yaw_rad),
+                ),
                 Verdict::HandBack(_) | Verdict::Wait => Decision::Idle,
             };
         }
@@ -178,7 +182,9 @@ impl Flight {
         match self.check(now_s, sample, link_alive, demand) {
             Verdict::Fly(approved) => Decision::Stream(match demand {
                 Demand::Rates(_) => approved,
-                Demand::HoldOrigin { .. } => self.hold_origin(),
+                Demand::Hold { at_ned_m, .. } => {
+                    self.supervisor.hold_at(at_ned_m, self.hold.yaw_rad)
+                }
             }),
             Verdict::HandBack(_) => Decision::HandBack(
                 self.interrupts()
@@ -192,7 +198,10 @@ impl Flight {
 
     fn check(&mut self, now_s: f64, sample: &Sample, link_alive: bool, demand: Demand) -> Verdict {
         let command = match demand {
-            Demand::Rates(command) | Demand::HoldOrigin { vetted: command } => command,
+            Demand::Rates(command)
+            | Demand::Hold {
+                vetted: command, ..
+            } => command,
         };
         self.supervisor
             .check(now_s, Some(sample), link_alive, command)

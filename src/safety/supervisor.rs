@@ -206,6 +206,23 @@ impl Supervisor {
         }
     }
 
+    /// A position hold at `at_ned_m` (a point on the way back to the origin), flown by the
+    /// autopilot's position controller; the origin instead where the point is outside the
+    /// envelope's distance or height band.
+    pub fn hold_at(&self, at_ned_m: nalgebra::Vector3<f64>, yaw_rad: f64) -> Approved {
+        let l = &self.limits;
+        let height = -at_ned_m.z;
+        let inside = at_ned_m.iter().all(|v| v.is_finite())
+            && (at_ned_m - self.origin_ned_m).xy().norm() <= l.max_distance_m
+            && (l.min_height_m..=l.max_height_m).contains(&height);
+        Approved {
+            setpoint: super::Approval::Position {
+                ned_m: if inside { at_ned_m } else { self.origin_ned_m },
+                yaw_rad,
+            },
+        }
+    }
+
     /// The first limit `sample` breaks, with limits scaled by `scale` (1 = the envelope,
     /// below 1 = the tighter re-engage envelope).
     fn violation(&self, sample: &Sample, scale: f64) -> Option<Cause> {

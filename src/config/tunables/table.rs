@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 30] = [
+pub static TUNABLES: [Tunable; 31] = [
     tunable!(
         "link.system_id",
         None,
@@ -159,6 +159,14 @@ pub static TUNABLES: [Tunable; 30] = [
         Range::closed(1.0, 120.0),
         "Longest a return to the origin may take before the next chirp starts anyway",
         field!(schedule.max_return_s)
+    ),
+    tunable!(
+        "schedule.legs",
+        None,
+        "",
+        Range::whole(1.0, 8.0),
+        "Chirps in a sortie, each on its own trim (1: one chirp per trim, the paper's)",
+        field!(schedule.legs as u32)
     ),
     tunable!(
         "envelope.max_tilt_deg",
