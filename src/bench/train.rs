@@ -60,16 +60,11 @@ impl std::fmt::Display for TrainBench {
             "{} model, batch {}, {}-step rollout, f32, forward + backward + Adam ({} timed updates, median):",
             self.model, self.batch, self.horizon, self.updates_timed
         )?;
-        writeln!(
+        ours(
             f,
-            "  falcon-companion   {:>8.1} ms/update  (target <= {:.0} ms: {})",
             self.ms_per_update,
+            "ms/update",
             self.target_ms_per_update,
-            if self.ms_per_update <= self.target_ms_per_update {
-                "met"
-            } else {
-                "NOT met"
-            }
         )?;
         write!(
             f,
@@ -77,36 +72,40 @@ impl std::fmt::Display for TrainBench {
             self.baseline_ms_per_update, self.baseline, self.speedup
         )?;
         if let Some(e) = &self.ensemble {
-            write!(
+            writeln!(
                 f,
-                "\n{}-member ensemble, the same batch per member:\n  falcon-companion   {:>8.1} ms/update  (target <= {:.0} ms: {})\n  baseline           {:>8.1} ms/update  ({}), {:.1}x faster",
-                e.members,
-                e.ms_per_update,
-                e.target_ms_per_update,
-                if e.ms_per_update <= e.target_ms_per_update {
-                    "met"
-                } else {
-                    "NOT met"
-                },
-                e.baseline_ms_per_update,
-                e.baseline,
-                e.speedup
+                "\n{}-member ensemble, the same batch per member:",
+                e.members
             )?;
+            ours(f, e.ms_per_update, "ms/update", e.target_ms_per_update)?;
+            writeln!(
+                f,
+                "  baseline           {:>8.1} ms/update  ({}), {:.1}x faster",
+                e.baseline_ms_per_update, e.baseline, e.speedup
+            )?;
+            writeln!(
+                f,
+                "one state, one step, every member (the control loop's query):"
+            )?;
+            ours(f, e.query_us, "us/state ", e.target_query_us)?;
             write!(
                 f,
-                "\none state, one step, every member (the control loop's query):\n  falcon-companion   {:>8.1} us/state   (target <= {:.0} us: {})\n  baseline           {:>8.1} us/state   (the batched model's predict on one window)",
-                e.query_us,
-                e.target_query_us,
-                if e.query_us <= e.target_query_us {
-                    "met"
-                } else {
-                    "NOT met"
-                },
+                "  baseline           {:>8.1} us/state   (the batched model's predict on one window)",
                 e.query_baseline_us
             )?;
         }
         Ok(())
     }
+}
+
+/// Our figure's line, with its target and whether it is met.
+fn ours(f: &mut std::fmt::Formatter<'_>, value: f64, unit: &str, target: f64) -> std::fmt::Result {
+    writeln!(
+        f,
+        "  falcon-companion   {value:>8.1} {unit}  (target <= {target:.0} {}: {})",
+        unit.split('/').next().unwrap_or(unit),
+        if value <= target { "met" } else { "NOT met" }
+    )
 }
 
 fn median(mut values: Vec<f64>) -> f64 {

@@ -296,15 +296,13 @@ mod tests {
     use crate::telemetry::Action;
     use nalgebra::Vector3;
 
+    /// Level and still at 5 m, the thrust command at hover.
     fn hovering(time_s: f64) -> Sample {
+        let mut state = [0.0; STATE];
+        state[2] = -5.0;
         Sample {
             time_s,
-            state: EulerState {
-                position_ned_m: Vector3::new(0.0, 0.0, -5.0),
-                velocity_body_m_s: Vector3::zeros(),
-                euler_rad: Vector3::zeros(),
-                rates_body_rad_s: Vector3::zeros(),
-            },
+            state: EulerState::from_array(&state),
             action: Action {
                 rates_rad_s: Vector3::zeros(),
                 thrust: 0.5,

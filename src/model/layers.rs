@@ -7,6 +7,14 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
+/// `count` weights uniform in +-`gain`/sqrt(`inputs`), drawn in turn from `rng`.
+fn uniform(count: usize, inputs: usize, gain: f64, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let bound = gain / (inputs as f64).sqrt();
+    (0..count)
+        .map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32)
+        .collect()
+}
+
 /// `y = x W + b`.
 #[derive(Module, Debug)]
 pub struct Dense {
@@ -24,10 +32,7 @@ impl Dense {
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Self {
-        let bound = gain / (inputs as f64).sqrt();
-        let weights: Vec<f32> = (0..inputs * outputs)
-            .map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32)
-            .collect();
+        let weights = uniform(inputs * outputs, inputs, gain, rng);
         let bias: Vec<f32> = (0..outputs)
             .map(|i| bias.get(i).copied().unwrap_or(0.0))
             .collect();
@@ -71,10 +76,7 @@ impl EnsembleDense {
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Self {
-        let bound = gain / (inputs as f64).sqrt();
-        let weights: Vec<f32> = (0..members * inputs * outputs)
-            .map(|_| (bound * (2.0 * rng.random::<f64>() - 1.0)) as f32)
-            .collect();
+        let weights = uniform(members * inputs * outputs, inputs, gain, rng);
         Self {
             weight: Param::from_tensor(Tensor::from_data(
                 TensorData::new(weights, [members, inputs, outputs]),

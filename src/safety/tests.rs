@@ -92,13 +92,16 @@ mod supervisor {
             off.check(0.0, Some(&calm), true, hover()),
             Verdict::Fly(_)
         ));
-        let mut on = Supervisor::new(
-            Limits {
-                max_model_disagreement: 0.2,
-                ..Limits::default()
-            },
-            Vector3::new(0.0, 0.0, -5.0),
-        );
+        let cautious = || {
+            Supervisor::new(
+                Limits {
+                    max_model_disagreement: 0.2,
+                    ..Limits::default()
+                },
+                Vector3::new(0.0, 0.0, -5.0),
+            )
+        };
+        let mut on = cautious();
         on.consider_model(Some(0.15));
         assert!(matches!(
             on.check(0.0, Some(&calm), true, hover()),
@@ -114,13 +117,7 @@ mod supervisor {
             on.check(0.1, Some(&calm), true, hover()),
             Verdict::HandBack(Cause::ModelUncertain { .. })
         ));
-        let mut past = Supervisor::new(
-            Limits {
-                max_model_disagreement: 0.2,
-                ..Limits::default()
-            },
-            Vector3::new(0.0, 0.0, -5.0),
-        );
+        let mut past = cautious();
         past.consider_model(Some(0.25));
         let Verdict::HandBack(cause) = past.check(0.0, Some(&calm), true, hover()) else {
             panic!("0.25 is past the 0.2 limit");
