@@ -147,6 +147,28 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 }
 
 #[test]
+fn an_airframe_file_that_is_wrong_or_cannot_hover_is_bad_usage_that_says_why() {
+    let dir = temp_dir("airframe");
+    let typo = dir.join("typo.toml");
+    std::fs::write(&typo, "mass_kgs = 0.5\n").unwrap();
+    let heavy = dir.join("heavy.toml");
+    std::fs::write(&heavy, "mass_kg = 20.0\n").unwrap();
+    for (file, says) in [(&typo, "mass_kgs"), (&heavy, "cannot hover")] {
+        let output = falcon(&[
+            "sim",
+            "--airframe",
+            file.to_str().unwrap(),
+            "--duration",
+            "1",
+        ]);
+        assert_eq!(output.status.code(), Some(2));
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(says), "{stderr}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn replay_info_and_export_read_what_was_recorded() {
     use falcon_companion::replay::store::ReplayWriter;
     use falcon_companion::replay::{Source, Transition};

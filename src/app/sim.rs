@@ -37,6 +37,12 @@ pub struct SimArgs {
     /// Stop after this many seconds of vehicle time (default: run until SIGINT/SIGTERM).
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
+    /// The airframe to fly instead of the reference quad, as a TOML file of its keys
+    /// (mass_kg, inertia_kg_m2, arm_length_m, thrust_coefficient, torque_coefficient,
+    /// motor_time_constant_s, max_rotor_speed_rad_s, rotor_drag_coefficient, drag_area_m2,
+    /// air_density_kg_m3; those left out are the reference's).
+    #[arg(long, value_name = "FILE.toml")]
+    pub airframe: Option<PathBuf>,
     /// Faults to inject, as a TOML file with keys packet_loss, latency_ms,
     /// refuse_mode_changes, tip_at_s, [motor_failure] at_s/motor/thrust_fraction, and a
     /// scripted pilot: [pilot] takeoff_at_s/takeoff_m/offboard_at_s/release_at_s/stick_at_s.
@@ -137,6 +143,14 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
         seed: args.seed,
         ..Default::default()
     };
+    if let Some(path) = &args.airframe {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the airframe file {}", path.display()))
+            .map_err(Failure::usage)?;
+        sim.airframe = toml::from_str(&text)
+            .with_context(|| format!("{} is not a valid airframe file", path.display()))
+            .map_err(Failure::usage)?;
+    }
     if let Some(wind) = args.wind {
         sim.wind = WindConfig {
             steady_ned_m_s: wind,

@@ -10,7 +10,8 @@ use crate::dynamics::{DynamicsError, RigidBody, STANDARD_GRAVITY_M_S2};
 ///
 /// Motors are numbered as PX4's quad-X: 1 front-right (CCW), 2 rear-left (CCW),
 /// 3 front-left (CW), 4 rear-right (CW), spin directions seen from above.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct Airframe {
     /// Take-off mass [kg], > 0. Default 2.0.
     pub mass_kg: f64,
