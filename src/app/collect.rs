@@ -67,6 +67,7 @@ pub(super) fn run_collect(
         settings: settings.clone(),
         engage,
         seed: args.seed,
+        flown_s: crate::replay::Coverage::of(&loaded.transitions).speed_s(),
         ..FlightOptions::default()
     };
     let summary = super::with_vehicle(

@@ -16,7 +16,7 @@ use crate::replay::ReplayBuffer;
 
 /// The targets [ms per update].
 pub const PHYSICS_TARGET_MS: f64 = 30.0;
-pub const RNN_TARGET_MS: f64 = 10.0;
+pub const RNN_TARGET_MS: f64 = 8.0;
 /// A five-member physics ensemble's update.
 pub const ENSEMBLE_TARGET_MS: f64 = 60.0;
 const ENSEMBLE_MEMBERS: usize = 5;

@@ -41,6 +41,9 @@ pub struct Schedule {
     /// [`HEIGHT_MARGIN_M`] inside it.
     pub min_height_m: f64,
     pub max_height_m: f64,
+    /// Seconds already flown in each speed bin ([`crate::replay::SPEED_BINS_M_S`]): the
+    /// replay's, so that a collection goes where the earlier ones did not.
+    pub flown_s: [f64; crate::replay::SPEED_BINS_M_S.len()],
     pub seed: u64,
 }
 
@@ -58,6 +61,7 @@ impl Default for Schedule {
             max_distance_m: 25.0,
             min_height_m: 1.5,
             max_height_m: 30.0,
+            flown_s: [0.0; crate::replay::SPEED_BINS_M_S.len()],
             seed: 0,
         }
     }
@@ -142,7 +146,10 @@ impl Scheduler {
             },
             chirps: 0,
             rng: ChaCha8Rng::seed_from_u64(schedule.seed),
-            flown: SpeedTime::default(),
+            flown: SpeedTime {
+                seconds: schedule.flown_s,
+                last_s: None,
+            },
         }
     }
 
@@ -363,10 +370,17 @@ mod tests {
 
     #[test]
     fn each_leg_takes_the_least_flown_speed_among_its_draws() {
-        let mut scheduler = Scheduler::new(Schedule::default(), 0.0);
-        // An hour at hover: a trim near hover speed is the last one wanted.
-        scheduler.flown.add(0.0, 0.2);
-        scheduler.flown.add(3600.0, 0.2);
+        // A replay that holds an hour at hover: a trim near hover speed is the last one
+        // wanted.
+        let mut flown_s = [0.0; crate::replay::SPEED_BINS_M_S.len()];
+        flown_s[0] = 3600.0;
+        let mut scheduler = Scheduler::new(
+            Schedule {
+                flown_s,
+                ..Schedule::default()
+            },
+            0.0,
+        );
         let slow = (0..40)
             .filter(|_| scheduler.next_trim(Vector2::zeros(), 10.0).norm() < 1.0)
             .count();

@@ -272,6 +272,7 @@ impl Flying {
         let mut flight = Flight::new(
             self.params.settings(),
             options.seed,
+            options.flown_s,
             &here,
             session.rc_sticks(),
             now,

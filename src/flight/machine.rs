@@ -74,11 +74,13 @@ impl Monitor {
 }
 
 impl Flight {
-    /// A flight with `settings` (trims drawn with `seed`) starting at vehicle time `now_s`
-    /// around `first`'s position and heading, the transmitter's sticks where `sticks` says.
+    /// A flight with `settings` (trims drawn with `seed`, toward the speeds least in
+    /// `flown_s`) starting at vehicle time `now_s` around `first`'s position and heading,
+    /// the transmitter's sticks where `sticks` says.
     pub fn new(
         settings: &Config,
         seed: u64,
+        flown_s: [f64; crate::replay::SPEED_BINS_M_S.len()],
         first: &Sample,
         sticks: Option<[u16; 4]>,
         now_s: f64,
@@ -91,7 +93,10 @@ impl Flight {
         Self {
             supervisor: Supervisor::new(settings.limits(), hold.origin_ned_m),
             controller: Controller::Excitation(Excitation::new(
-                settings.schedule(seed),
+                crate::controller::schedule::Schedule {
+                    flown_s,
+                    ..settings.schedule(seed)
+                },
                 now_s,
                 hold,
             )),
@@ -315,7 +320,7 @@ mod tests {
     fn fly_with_model(limit: f64) -> Option<Cause> {
         let mut settings = Config::default();
         settings.envelope.max_model_disagreement = limit;
-        let mut flight = Flight::new(&settings, 1, &hovering(0.0), None, 0.0);
+        let mut flight = Flight::new(&settings, 1, [0.0; 6], &hovering(0.0), None, 0.0);
         let buffer = crate::model::synthetic::synthetic_buffer(200);
         let model = WorldModel::new(
             &ModelConfig::new(ModelKind::Physics),
@@ -341,5 +346,48 @@ mod tests {
         ));
         assert_eq!(fly_with_model(0.0), None);
         assert_eq!(fly_with_model(0.5), None);
+    }
+}
+
+#[cfg(test)]
+mod coverage_tests {
+    use super::*;
+    use crate::controller::schedule::Phase;
+
+    /// The first trim a flight chirps on when the replay already holds `flown_s`.
+    fn first_trim(flown_s: [f64; 6]) -> f64 {
+        let mut state = [0.0; STATE];
+        state[2] = -5.0;
+        let still = |time_s| Sample {
+            time_s,
+            state: crate::dynamics::EulerState::from_array(&state),
+            action: crate::telemetry::Action {
+                rates_rad_s: nalgebra::Vector3::zeros(),
+                thrust: 0.5,
+            },
+        };
+        let mut flight = Flight::new(&Config::default(), 3, flown_s, &still(0.0), None, 0.0);
+        (1..200)
+            .find_map(|k| {
+                let now = 0.02 * f64::from(k);
+                flight.step(now, &still(now), true);
+                match flight.phase() {
+                    Some(Phase::Chirp { trim_ned_m_s, .. }) => Some(trim_ned_m_s.norm()),
+                    _ => None,
+                }
+            })
+            .expect("a chirp within 4 s")
+    }
+
+    #[test]
+    fn the_first_trim_goes_to_the_speed_the_replay_holds_least_of() {
+        let mut flown_s = [3600.0; 6];
+        flown_s[2] = 0.0;
+        let speed = first_trim(flown_s);
+        assert!((2.0..3.0).contains(&speed), "{speed} m/s");
+        flown_s = [3600.0; 6];
+        flown_s[3] = 0.0;
+        let speed = first_trim(flown_s);
+        assert!((3.0..4.0).contains(&speed), "{speed} m/s");
     }
 }

@@ -33,6 +33,9 @@ pub struct FlightOptions {
     pub engage: Engage,
     /// The world model the supervisor may consult (`envelope.max_model_disagreement`).
     pub model: Option<ModelFeed>,
+    /// Seconds the replay already holds in each speed bin: the schedule's trims go where
+    /// they are fewest.
+    pub flown_s: [f64; crate::replay::SPEED_BINS_M_S.len()],
 }
 
 impl Default for FlightOptions {
@@ -46,6 +49,7 @@ impl Default for FlightOptions {
             realtime_after_fill: false,
             engage: Engage::Auto,
             model: None,
+            flown_s: [0.0; crate::replay::SPEED_BINS_M_S.len()],
         }
     }
 }

@@ -59,6 +59,11 @@ fn bin(edges: &[f64; 6], value: f64) -> usize {
 }
 
 impl Coverage {
+    /// Seconds in each speed bin, over every tilt.
+    pub fn speed_s(&self) -> [f64; SPEED_BINS_M_S.len()] {
+        self.speed_tilt_s.map(|row| row.iter().sum())
+    }
+
     pub fn of<'a>(transitions: impl IntoIterator<Item = &'a Transition>) -> Self {
         let mut rates = [[f64::INFINITY, f64::NEG_INFINITY]; 3];
         let mut velocity = [[f64::INFINITY, f64::NEG_INFINITY]; 3];

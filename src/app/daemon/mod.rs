@@ -248,6 +248,11 @@ pub(super) fn run_daemon(
         seed: plan.seed,
         fill_s: Some((plan.fill - recorded_before as f64 / GRID_HZ).max(0.0)),
         realtime_after_fill: built_in_vehicle && plan.speed.is_none(),
+        // What this run trains on: a resumed run's trims go where its own data is thin.
+        flown_s: resumed
+            .as_ref()
+            .map(|r| crate::replay::Coverage::of(&r.transitions).speed_s())
+            .unwrap_or_default(),
         ..FlightOptions::default()
     };
     let notifier = super::notify::Notifier::from_env();
