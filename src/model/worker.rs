@@ -77,9 +77,8 @@ pub fn train_loop(
         }
     }
     if trainer.updates() > first_update {
-        if trainer.done()
-            && let Some(scale) = trainer.calibrate(buffer)
-        {
+        // Stopped early or not, the checkpoint's spread is calibrated to its weights.
+        if let Some(scale) = trainer.calibrate(buffer) {
             tracing::info!(scale, "calibrated the ensemble's spread on the replay");
         }
         checkpoint = Some(checkpoint::save(data_dir, trainer)?);
