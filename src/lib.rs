@@ -14,6 +14,7 @@ pub mod eval;
 pub mod flight;
 pub mod link;
 pub mod model;
+pub mod policy;
 pub mod protocol;
 pub mod replay;
 pub mod safety;

@@ -88,33 +88,17 @@ pub fn save(data_dir: &Path, trainer: &Trainer) -> Result<PathBuf, CheckpointErr
         });
     }
     let root = data_dir.join(MODELS_DIR);
-    fs::create_dir_all(&root).map_err(write_err(&root))?;
-    let name = format!("{kind}-u{:07}", trainer.updates());
-    let partial = root.join(format!(".{name}.partial"));
-    let target = root.join(&name);
-    if partial.exists() {
-        fs::remove_dir_all(&partial).map_err(write_err(&partial))?;
-    }
-    fs::create_dir(&partial).map_err(write_err(&partial))?;
-    let record_err = |path: &Path| {
-        let path = path.to_owned();
-        move |e: burn::store::RecordError| CheckpointError::Write {
-            path,
-            source: std::io::Error::other(e.to_string()),
-        }
+    let record_err = |e: burn::store::RecordError| CheckpointError::Write {
+        path: root.clone(),
+        source: std::io::Error::other(e.to_string()),
     };
     let weights = trainer
         .model()
         .clone()
         .into_record()
         .into_bytes()
-        .map_err(record_err(&partial))?;
-    write_synced(&partial.join(WEIGHTS), &weights)?;
-    let optimizer = trainer
-        .optimizer()
-        .into_bytes()
-        .map_err(record_err(&partial))?;
-    write_synced(&partial.join(OPTIMIZER), &optimizer)?;
+        .map_err(record_err)?;
+    let optimizer = trainer.optimizer().into_bytes().map_err(record_err)?;
     let meta = Meta {
         format: FORMAT,
         model: trainer.model_config.clone(),
@@ -124,17 +108,49 @@ pub fn save(data_dir: &Path, trainer: &Trainer) -> Result<PathBuf, CheckpointErr
         loss: trainer.last_loss(),
     };
     let json = serde_json::to_vec_pretty(&meta).expect("checkpoint metadata serialises");
-    write_synced(&partial.join(META), &json)?;
+    let name = format!("{kind}-u{:07}", trainer.updates());
+    let target = write_dir(
+        &root,
+        &name,
+        &[
+            (WEIGHTS, &weights[..]),
+            (OPTIMIZER, &optimizer[..]),
+            (META, &json[..]),
+        ],
+    )?;
+    prune(&root, kind);
+    Ok(target)
+}
+
+/// Writes `files` into `root/name/` all or nothing: into a hidden `.partial` directory,
+/// each file synced, then renamed into place (replacing an older one of the name).
+///
+/// # Errors
+/// The I/O failure, naming the path.
+pub(crate) fn write_dir(
+    root: &Path,
+    name: &str,
+    files: &[(&str, &[u8])],
+) -> Result<PathBuf, CheckpointError> {
+    fs::create_dir_all(root).map_err(write_err(root))?;
+    let partial = root.join(format!(".{name}.partial"));
+    let target = root.join(name);
+    if partial.exists() {
+        fs::remove_dir_all(&partial).map_err(write_err(&partial))?;
+    }
+    fs::create_dir(&partial).map_err(write_err(&partial))?;
+    for (file, bytes) in files {
+        write_synced(&partial.join(file), bytes)?;
+    }
     if target.exists() {
         fs::remove_dir_all(&target).map_err(write_err(&target))?;
     }
     fs::rename(&partial, &target).map_err(write_err(&target))?;
-    if let Ok(dir) = fs::File::open(&root) {
+    if let Ok(dir) = fs::File::open(root) {
         // Makes the rename itself durable; a filesystem that cannot sync a directory
         // still has the data synced.
         let _ = dir.sync_all();
     }
-    prune(&root, kind);
     Ok(target)
 }
 
@@ -195,7 +211,7 @@ pub fn newest_since(
         .map(|(_, _, path)| path)
 }
 
-fn read_err(path: &Path, why: impl ToString) -> CheckpointError {
+pub(crate) fn read_err(path: &Path, why: impl ToString) -> CheckpointError {
     CheckpointError::Read {
         path: path.to_owned(),
         why: why.to_string(),

@@ -53,6 +53,21 @@ impl Dense {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         x.matmul(self.weight.val()) + self.bias.val().unsqueeze()
     }
+
+    /// `self` moved toward `other` by `rate`: `(1 - rate) self + rate other`, outside any
+    /// gradient (a slow copy of a network, updated by a moving average).
+    pub fn toward(&self, other: &Self, rate: f64) -> Self {
+        let mix =
+            |mine: Tensor<2>, theirs: Tensor<2>| (mine * (1.0 - rate) + theirs * rate).detach();
+        let (w, b) = (mix(self.weight.val(), other.weight.val()), {
+            let b: Tensor<2> = self.bias.val().unsqueeze();
+            mix(b, other.bias.val().unsqueeze())
+        });
+        Self {
+            weight: Param::from_tensor(w),
+            bias: Param::from_tensor(b.squeeze_dim(0)),
+        }
+    }
 }
 
 /// `N` independent layers applied as one: `y[m] = x[m] W[m] + b[m]` for each member `m` of

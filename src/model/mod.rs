@@ -10,7 +10,7 @@
 mod calibrate;
 pub mod checkpoint;
 pub mod identify;
-mod layers;
+pub(crate) mod layers;
 pub mod physics;
 pub mod query;
 mod rigid_body;

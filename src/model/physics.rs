@@ -217,12 +217,7 @@ impl PhysicsModel {
             "a rollout's batch ({b}) is {} members' blocks",
             self.members
         );
-        let layers: Vec<(Tensor<3>, Tensor<3>)> =
-            self.layers.iter().map(EnsembleDense::parts).collect();
-        let (scale, offset) = self.input_normalisation(&device);
-        let bound = self.residual_bound(&device);
-        let nominal = NominalTensors::new(&self.nominal, &self.body, &device);
-        let last = layers.len() - 1;
+        let net = self.prepare(&device);
         let actions = window.actions.clone().split(1, 1);
         let dts = window.dt.clone().split(1, 1);
         // The previous actions, newest first, from the window's history.
@@ -242,30 +237,128 @@ impl PhysicsModel {
         for (action, dt) in actions.into_iter().zip(dts) {
             let action: Tensor<2> = action.reshape([b, ACTION]);
             let dt: Tensor<2> = dt.reshape([b, 1]);
-            let prior = nominal.wrench(&x, &action, &dt);
-            let mut parts = vec![x.clone(), action.clone()];
-            parts.extend(previous.iter().cloned());
+            let prior = net.nominal.wrench(&x, &action, &dt);
+            let input = net.input(&x, &action, previous.iter());
             if self.action_memory > 0 {
                 previous.pop_back();
                 previous.push_front(action);
             }
-            let input = Tensor::cat(parts, 1) * scale.clone() - offset.clone();
             let width = input.dims()[1];
             let input: Tensor<3> = input.reshape([self.members, b / self.members, width]);
-            let residual = layers.iter().enumerate().fold(input, |h, (i, (w, bias))| {
+            let residual: Tensor<2> = net.residual(input).reshape([b, 6]);
+            let wrench = prior + residual * net.bound.clone();
+            x = step(x, &wrench, &dt, &self.body);
+            states.push(x.clone());
+        }
+        Tensor::stack(states, 1)
+    }
+}
+
+impl PhysicsModel {
+    /// The network's parts as tensors on `device`, once per rollout.
+    fn prepare(&self, device: &Device) -> Net {
+        let (scale, offset) = self.input_normalisation(device);
+        Net {
+            layers: self.layers.iter().map(EnsembleDense::parts).collect(),
+            scale,
+            offset,
+            bound: self.residual_bound(device),
+            nominal: NominalTensors::new(&self.nominal, &self.body, device),
+        }
+    }
+
+    /// The model as a step function for imagination: every member answers every state,
+    /// the step applies their mean residual, and their disagreement comes with it (see
+    /// [`Imagination`]).
+    pub fn imagination(&self, device: &Device) -> Imagination<'_> {
+        Imagination {
+            model: self,
+            net: self.prepare(device),
+            rigid: RigidBodyTensors::new(self.body.mass_kg, &self.body.inertia_kg_m2, device),
+        }
+    }
+}
+
+/// The residual network and the nominal model as tensors.
+struct Net {
+    layers: Vec<(Tensor<3>, Tensor<3>)>,
+    scale: Tensor<2>,
+    offset: Tensor<2>,
+    bound: Tensor<2>,
+    nominal: NominalTensors,
+}
+
+impl Net {
+    /// The normalised input `[B, in]`: the state, the action, then the previous actions.
+    fn input<'a>(
+        &self,
+        x: &Tensor<2>,
+        action: &Tensor<2>,
+        previous: impl Iterator<Item = &'a Tensor<2>>,
+    ) -> Tensor<2> {
+        let mut parts = vec![x.clone(), action.clone()];
+        parts.extend(previous.cloned());
+        Tensor::cat(parts, 1) * self.scale.clone() - self.offset.clone()
+    }
+
+    /// Each member's residual in `[-1, 1]` `[N, rows, 6]` from its inputs `[N, rows, in]`.
+    fn residual(&self, input: Tensor<3>) -> Tensor<3> {
+        let last = self.layers.len() - 1;
+        self.layers
+            .iter()
+            .enumerate()
+            .fold(input, |h, (i, (w, bias))| {
                 let y = h.matmul(w.clone()) + bias.clone();
                 if i == last {
                     y.tanh()
                 } else {
                     y.clamp(-1.0, 1.0)
                 }
-            });
-            let residual: Tensor<2> = residual.reshape([b, 6]);
-            let wrench = prior + residual * bound.clone();
-            x = step(x, &wrench, &dt, &self.body);
-            states.push(x.clone());
-        }
-        Tensor::stack(states, 1)
+            })
+    }
+}
+
+/// The physics ensemble as a differentiable step for a policy's imagination. All members
+/// see the same state and action; the step applies the members' mean residual wrench (one
+/// RK4 step for the batch rather than one per member: the networks are cheap, the
+/// integrator is most of a step), and reports how far the members disagree, measured as
+/// [`super::query::OneStep::disagreement`] is, so that the penalty a policy learns under
+/// is the quantity the supervisor hands back on.
+pub struct Imagination<'a> {
+    model: &'a PhysicsModel,
+    net: Net,
+    rigid: RigidBodyTensors,
+}
+
+impl Imagination<'_> {
+    /// Previous actions a step reads beside the current one.
+    pub fn action_memory(&self) -> usize {
+        self.model.action_memory
+    }
+
+    /// The next states `[B, 12]` after `dt` `[B, 1]` seconds from `x` `[B, 12]` under
+    /// `action` `[B, 4]`, `previous` the actions before it (newest first, exactly
+    /// [`Imagination::action_memory`] of them); and the members' disagreement `[B, 1]`.
+    pub fn step(
+        &self,
+        x: Tensor<2>,
+        action: &Tensor<2>,
+        previous: &[Tensor<2>],
+        dt: &Tensor<2>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let [b, _] = x.dims();
+        let n = self.model.members;
+        let prior = self.net.nominal.wrench(&x, action, dt);
+        let input: Tensor<3> = self.net.input(&x, action, previous.iter()).unsqueeze();
+        let residual = self.net.residual(input.repeat_dim(0, n));
+        let mean = residual.clone().mean_dim(0);
+        let variance = (residual - mean.clone()).square().mean_dim(0);
+        // The square root's gradient is unbounded at zero: one member, or members in
+        // perfect agreement, would make it NaN.
+        let disagreement: Tensor<2> = (variance.mean_dim(2) + 1e-12).sqrt().reshape([b, 1]);
+        let wrench = prior + mean.reshape([b, 6]) * self.net.bound.clone();
+        let one = Tensor::ones([b, 1], &x.device());
+        (self.rigid.rk4_step(x, &wrench, dt, &one), disagreement)
     }
 }
 

@@ -255,6 +255,54 @@ mod tests {
         }
     }
 
+    #[test]
+    fn imagination_steps_on_the_mean_residual_and_disagrees_as_the_query_does() {
+        let buffer = synthetic_buffer(400);
+        let mut trainer = ensemble(&buffer, 30);
+        for _ in 0..30 {
+            trainer.step(&buffer).unwrap();
+        }
+        let device = trainer.device().clone();
+        let WorldModel::Physics(model) = trainer.model() else {
+            unreachable!("a physics trainer")
+        };
+        let query = query(trainer.model());
+        let row = |v: &[f64]| {
+            let values: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+            burn::tensor::Tensor::<2>::from_data(
+                burn::tensor::TensorData::new(values, [1, v.len()]),
+                &device,
+            )
+        };
+        let imagination = model.imagination(&device);
+        for t in buffer.iter().step_by(97) {
+            let previous = [[0.1, -0.2, 0.05, 0.5], [0.0, 0.1, 0.0, 0.48]];
+            let one = query.step(&t.state, &t.action, &previous, 0.05);
+            let (next, disagreement) = imagination.step(
+                row(&t.state),
+                &row(&t.action),
+                &previous.map(|p| row(&p)),
+                &row(&[0.05]),
+            );
+            let next = values(next.unsqueeze());
+            let disagreement = f64::from(values(disagreement.unsqueeze())[0]);
+            assert!(
+                (disagreement - one.disagreement).abs() <= 1e-4 + 1e-3 * one.disagreement,
+                "imagined {disagreement} vs queried {}",
+                one.disagreement
+            );
+            // The mean residual's step is near the members' mean step (not equal: the
+            // members each integrate their own wrench).
+            for (c, (&have, &want)) in next.iter().zip(&one.mean).enumerate() {
+                let have = f64::from(have);
+                assert!(
+                    (have - want).abs() <= 1e-3 * want.abs().max(1.0),
+                    "component {c}: imagined {have} vs queried {want}"
+                );
+            }
+        }
+    }
+
     /// The claim a supervisor leans on: trained, the members agree where the data was and
     /// part ways where it was not. (The residual's last layer starts small, so that an
     /// untrained model is the nominal one: an untrained ensemble agrees everywhere, and

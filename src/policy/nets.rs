@@ -1,0 +1,229 @@
+//! The actor and the critic: small MLPs (SiLU, as DreamerV3's), the actor's head a bounded
+//! normal over the four outputs in `[-1, 1]` (mean tanh-squashed, standard deviation in
+//! `[0.1, 1]`, DreamerV3's), and the actor as plain `f64` for the control loop.
+
+use burn::module::Module;
+use burn::tensor::activation::{sigmoid, silu};
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+
+use super::task::OBSERVATION;
+use crate::model::ACTION;
+use crate::model::layers::Dense;
+
+/// The bounds of the actor's standard deviation (DreamerV3's `minstd`, `maxstd`).
+const MIN_STD: f64 = 0.1;
+const MAX_STD: f64 = 1.0;
+
+/// `hidden` layers of `width` with SiLU, then a linear head of `outputs`.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    layers: Vec<Dense>,
+}
+
+impl Mlp {
+    fn new(
+        inputs: usize,
+        width: usize,
+        hidden: usize,
+        outputs: usize,
+        head_gain: f64,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
+        let mut layers = Vec::with_capacity(hidden + 1);
+        let mut from = inputs;
+        for _ in 0..hidden {
+            layers.push(Dense::new(from, width, 1.0, &[], rng, device));
+            from = width;
+        }
+        layers.push(Dense::new(from, outputs, head_gain, &[], rng, device));
+        Self { layers }
+    }
+
+    fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        self.layers.iter().enumerate().fold(x, |h, (i, layer)| {
+            let y = layer.forward(h);
+            if i == last { y } else { silu(y) }
+        })
+    }
+
+    /// Each layer's weights `[in][out]` row-major and bias, as numbers.
+    fn values(&self) -> Vec<(Vec<f64>, Vec<f64>)> {
+        let numbers = |t: Tensor<2>| -> Vec<f64> {
+            t.into_data()
+                .try_to_vec::<f32>()
+                .unwrap_or_default()
+                .into_iter()
+                .map(f64::from)
+                .collect()
+        };
+        self.layers
+            .iter()
+            .map(|layer| {
+                let (w, b) = layer.parts();
+                (numbers(w), numbers(b))
+            })
+            .collect()
+    }
+
+    /// `self` moved toward `other` by `rate` (an exponential moving average of weights).
+    fn toward(self, other: &Self, rate: f64) -> Self {
+        Self {
+            layers: self
+                .layers
+                .into_iter()
+                .zip(&other.layers)
+                .map(|(mine, theirs)| mine.toward(theirs, rate))
+                .collect(),
+        }
+    }
+}
+
+/// The actor's distribution over the outputs for a batch of observations.
+#[derive(Debug, Clone)]
+pub struct Bounded {
+    /// `[B, 4]`, in `(-1, 1)`.
+    pub mean: Tensor<2>,
+    /// `[B, 4]`, in `[0.1, 1]`.
+    pub std: Tensor<2>,
+}
+
+impl Bounded {
+    /// A sample `mean + std * noise`, clipped to `[-1, 1]` (reparameterised: the gradient
+    /// reaches the mean and the spread).
+    pub fn sample(&self, noise: Tensor<2>) -> Tensor<2> {
+        (self.mean.clone() + self.std.clone() * noise).clamp(-1.0, 1.0)
+    }
+
+    /// The normal's entropy summed over the outputs `[B, 1]` (nats).
+    pub fn entropy(&self) -> Tensor<2> {
+        let constant = 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln();
+        (self.std.clone().log() + constant).sum_dim(1)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Actor {
+    net: Mlp,
+}
+
+impl Actor {
+    /// Weights from `rng`; the head starts small (DreamerV3 zero-initialises its output
+    /// layers), so an untrained actor asks for little.
+    pub fn new(width: usize, hidden: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        Self {
+            net: Mlp::new(OBSERVATION, width, hidden, 2 * ACTION, 0.01, rng, device),
+        }
+    }
+
+    pub fn forward(&self, observation: Tensor<2>) -> Bounded {
+        let out = self.net.forward(observation);
+        let mean = out.clone().narrow(1, 0, ACTION).tanh();
+        let std = sigmoid(out.narrow(1, ACTION, ACTION) + 2.0) * (MAX_STD - MIN_STD) + MIN_STD;
+        Bounded { mean, std }
+    }
+
+    /// The actor as numbers, for the control loop.
+    pub fn snapshot(&self) -> ActorSnapshot {
+        ActorSnapshot {
+            layers: self.net.values(),
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Critic {
+    net: Mlp,
+}
+
+impl Critic {
+    pub fn new(width: usize, hidden: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        Self {
+            net: Mlp::new(OBSERVATION, width, hidden, 1, 0.01, rng, device),
+        }
+    }
+
+    /// Values `[B, 1]`.
+    pub fn forward(&self, observation: Tensor<2>) -> Tensor<2> {
+        self.net.forward(observation)
+    }
+
+    /// `self` (a slow copy) moved toward `fast` by `rate`.
+    pub fn toward(self, fast: &Self, rate: f64) -> Self {
+        Self {
+            net: self.net.toward(&fast.net, rate),
+        }
+    }
+}
+
+/// The actor's mean in plain `f64`: what the flight asks each control period (a handful
+/// of microseconds, where burn's per-op bookkeeping would cost more than the arithmetic).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActorSnapshot {
+    layers: Vec<(Vec<f64>, Vec<f64>)>,
+}
+
+/// What the actor says for one observation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Act {
+    /// The mean outputs in `(-1, 1)`.
+    pub outputs: [f64; ACTION],
+    /// Before the tanh: how hard the actor pushes against each bound.
+    pub raw: [f64; ACTION],
+}
+
+impl ActorSnapshot {
+    pub fn act(&self, observation: &[f64; OBSERVATION]) -> Act {
+        let mut h: Vec<f64> = observation.to_vec();
+        let last = self.layers.len() - 1;
+        for (i, (weight, bias)) in self.layers.iter().enumerate() {
+            let width = bias.len();
+            let mut next = bias.clone();
+            for (k, x) in h.iter().enumerate() {
+                for (o, w) in next.iter_mut().zip(&weight[k * width..(k + 1) * width]) {
+                    *o += x * w;
+                }
+            }
+            if i != last {
+                for v in &mut next {
+                    *v /= 1.0 + (-*v).exp();
+                }
+            }
+            h = next;
+        }
+        let raw: [f64; ACTION] = std::array::from_fn(|k| h.get(k).copied().unwrap_or(f64::NAN));
+        Act {
+            outputs: raw.map(f64::tanh),
+            raw,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+    use rand::SeedableRng;
+
+    #[test]
+    fn the_snapshot_is_the_actor_s_mean() {
+        let device = crate::model::device();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let actor = Actor::new(32, 2, &mut rng, &device);
+        let observation: [f64; OBSERVATION] = std::array::from_fn(|i| (i as f64 * 0.37).sin());
+        let tensor = Tensor::<2>::from_data(
+            TensorData::new(observation.map(|v| v as f32).to_vec(), [1, OBSERVATION]),
+            &device,
+        );
+        let Bounded { mean, std } = actor.forward(tensor);
+        let mean = mean.into_data().try_to_vec::<f32>().unwrap();
+        let std = std.into_data().try_to_vec::<f32>().unwrap();
+        let act = actor.snapshot().act(&observation);
+        for k in 0..ACTION {
+            assert!((act.outputs[k] - f64::from(mean[k])).abs() < 1e-5);
+            assert!((MIN_STD..=MAX_STD).contains(&f64::from(std[k])));
+        }
+    }
+}

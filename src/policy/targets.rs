@@ -1,0 +1,228 @@
+//! The command schedule the policy flies, and the autopilot's velocity controller beside it
+//! for comparison: hover at the origin, the hover -> forward transition, then random
+//! velocity steps that keep the vehicle inside the envelope. Pure: (time, position) in,
+//! command out, the steps drawn from a seed.
+
+use nalgebra::{Vector2, Vector3};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::task::Command;
+
+/// Gain of the pull toward the origin [1/s] that the hover and the steps' vertical command
+/// carry (a position loop outside the velocity task, as an autopilot's position P is).
+const HOME_GAIN_PER_S: f64 = 1.0;
+/// Fastest the hover's pull commands [m/s].
+const HOVER_MAX_M_S: f64 = 1.0;
+/// How much of a step's velocity points home: the further out, the more.
+const STEP_HOME_GAIN_PER_S: f64 = 0.25;
+
+/// The schedule's parts, which the report keeps apart.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Part {
+    Hover,
+    Transition,
+    Steps,
+}
+
+impl Part {
+    pub const ALL: [Self; 3] = [Self::Hover, Self::Transition, Self::Steps];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Hover => "hover",
+            Self::Transition => "transition",
+            Self::Steps => "steps",
+        }
+    }
+}
+
+/// The schedule's shape (`[policy]`'s `hover_s` .. `step_speed_m_s`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Targets {
+    pub hover_s: f64,
+    pub forward_speed_m_s: f64,
+    pub forward_s: f64,
+    pub steps: u32,
+    pub step_s: f64,
+    pub step_speed_m_s: f64,
+    pub seed: u64,
+}
+
+impl Targets {
+    /// One pass of the schedule [s].
+    pub fn duration_s(&self) -> f64 {
+        self.hover_s + self.forward_s + f64::from(self.steps) * self.step_s
+    }
+
+    /// The part at `t` seconds into a pass.
+    pub fn part_at(&self, t: f64) -> Part {
+        if t < self.hover_s {
+            Part::Hover
+        } else if t < self.hover_s + self.forward_s {
+            Part::Transition
+        } else {
+            Part::Steps
+        }
+    }
+}
+
+/// The schedule flown from a start time around an origin and a heading; passes repeat.
+#[derive(Debug, Clone)]
+pub struct Schedule {
+    targets: Targets,
+    origin_ned_m: Vector3<f64>,
+    yaw_rad: f64,
+    start_s: f64,
+    /// The step being flown: (pass, index) and its horizontal velocity.
+    step: Option<((u64, u32), Vector2<f64>)>,
+}
+
+impl Schedule {
+    pub fn new(targets: Targets, origin_ned_m: Vector3<f64>, yaw_rad: f64, start_s: f64) -> Self {
+        Self {
+            targets,
+            origin_ned_m,
+            yaw_rad,
+            start_s,
+            step: None,
+        }
+    }
+
+    pub fn targets(&self) -> &Targets {
+        &self.targets
+    }
+
+    /// Starts the schedule over at `now_s` (after a hand-back and recovery).
+    pub fn restart(&mut self, now_s: f64) {
+        self.start_s = now_s;
+        self.step = None;
+    }
+
+    /// What to fly at `now_s` from `position_ned_m`, and which part of the schedule it is.
+    pub fn command(&mut self, now_s: f64, position_ned_m: &Vector3<f64>) -> (Part, Command) {
+        let pass_s = self.targets.duration_s().max(1e-3);
+        let since = (now_s - self.start_s).max(0.0);
+        let pass = (since / pass_s).floor();
+        let t = since - pass * pass_s;
+        let home = self.origin_ned_m - position_ned_m;
+        let climb = (HOME_GAIN_PER_S * home.z).clamp(-HOVER_MAX_M_S, HOVER_MAX_M_S);
+        let part = self.targets.part_at(t);
+        let horizontal = match part {
+            Part::Hover => {
+                let pull = home.xy() * HOME_GAIN_PER_S;
+                pull * (HOVER_MAX_M_S / pull.norm().max(HOVER_MAX_M_S))
+            }
+            Part::Transition => {
+                Vector2::new(self.yaw_rad.cos(), self.yaw_rad.sin())
+                    * self.targets.forward_speed_m_s
+            }
+            Part::Steps => {
+                let index = ((t - self.targets.hover_s - self.targets.forward_s)
+                    / self.targets.step_s.max(1e-3))
+                .floor() as u32;
+                let key = (pass as u64, index);
+                match self.step {
+                    Some((at, v)) if at == key => v,
+                    _ => {
+                        let v = self.draw_step(key, &home.xy());
+                        self.step = Some((key, v));
+                        v
+                    }
+                }
+            }
+        };
+        (
+            part,
+            Command {
+                velocity_ned_m_s: Vector3::new(horizontal.x, horizontal.y, climb),
+                yaw_rad: self.yaw_rad,
+            },
+        )
+    }
+
+    /// A step's velocity: a random direction and speed, bent toward the origin the further
+    /// out the vehicle is, never faster than `step_speed_m_s`.
+    fn draw_step(&self, (pass, index): (u64, u32), home: &Vector2<f64>) -> Vector2<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.targets.seed);
+        rng.set_stream(pass << 32 | u64::from(index));
+        let angle = rng.random_range(0.0..std::f64::consts::TAU);
+        let speed = self.targets.step_speed_m_s * rng.random_range(0.3..1.0);
+        let v = Vector2::new(angle.cos(), angle.sin()) * speed
+            + home * (STEP_HOME_GAIN_PER_S * home.norm().max(1.0));
+        v * (self.targets.step_speed_m_s / v.norm().max(self.targets.step_speed_m_s))
+    }
+}
+
+/// A command for an imagined rollout from a state at heading `yaw_rad`: what the schedule
+/// asks for, drawn at random (a hover's slow pull a quarter of the time, the forward
+/// transition's speed a quarter, a step the rest), held over the rollout.
+pub fn imagined_command(targets: &Targets, yaw_rad: f64, rng: &mut ChaCha8Rng) -> Command {
+    let kind = rng.random_range(0.0..1.0);
+    let direction = rng.random_range(0.0..std::f64::consts::TAU);
+    let speed = if kind < 0.25 {
+        rng.random_range(0.0..HOVER_MAX_M_S)
+    } else if kind < 0.5 {
+        targets.forward_speed_m_s * rng.random_range(0.5..1.0)
+    } else {
+        targets.step_speed_m_s * rng.random_range(0.0..1.0)
+    };
+    let direction = if (0.25..0.5).contains(&kind) {
+        yaw_rad + rng.random_range(-0.3..0.3)
+    } else {
+        direction
+    };
+    Command {
+        velocity_ned_m_s: Vector3::new(
+            speed * direction.cos(),
+            speed * direction.sin(),
+            rng.random_range(-HOVER_MAX_M_S..HOVER_MAX_M_S) * 0.5,
+        ),
+        yaw_rad: yaw_rad + rng.random_range(-0.2..0.2),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn targets() -> Targets {
+        crate::policy::PolicyConfig::default().targets()
+    }
+
+    #[test]
+    fn the_schedule_hovers_then_flies_forward_then_steps() {
+        let t = targets();
+        let mut schedule = Schedule::new(t, Vector3::new(0.0, 0.0, -5.0), 0.5, 100.0);
+        let (part, hover) = schedule.command(101.0, &Vector3::new(0.2, 0.0, -5.0));
+        assert_eq!(part, Part::Hover);
+        assert!(
+            (hover.velocity_ned_m_s.x + 0.2).abs() < 1e-12,
+            "pulled home"
+        );
+        let (part, forward) = schedule.command(100.0 + t.hover_s + 1.0, &Vector3::zeros());
+        assert_eq!(part, Part::Transition);
+        let v = forward.velocity_ned_m_s;
+        assert!((v.xy().norm() - 5.0).abs() < 1e-12 && (v.y / v.x - 0.5f64.tan()).abs() < 1e-9);
+        let at = 100.0 + t.hover_s + t.forward_s + 0.5;
+        let (part, step) = schedule.command(at, &Vector3::new(15.0, 0.0, -5.0));
+        assert_eq!(part, Part::Steps);
+        let v = step.velocity_ned_m_s.xy();
+        assert!(v.norm() <= t.step_speed_m_s + 1e-9);
+        assert!(v.x < 0.0, "15 m out, a step heads home: {v:?}");
+        // Within a step the command holds; the same seed draws the same steps.
+        assert_eq!(
+            schedule
+                .command(at + 1.0, &Vector3::zeros())
+                .1
+                .velocity_ned_m_s
+                .xy(),
+            v
+        );
+        let mut again = Schedule::new(t, Vector3::new(0.0, 0.0, -5.0), 0.5, 100.0);
+        assert_eq!(again.command(at, &Vector3::new(15.0, 0.0, -5.0)).1, step);
+    }
+}

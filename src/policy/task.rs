@@ -1,0 +1,287 @@
+//! The task the policy learns and flies: follow a commanded velocity (NED) and heading. What
+//! it sees ([`observe`]) is the same in the world model's imagination (tensors, a batch at
+//! once) and on the vehicle (one state in `f64`): a test holds the two together.
+//!
+//! The observation is in the heading frame (the NED frame turned by the vehicle's yaw), so
+//! that a policy that learnt to fly north flies east as well.
+
+use burn::tensor::Tensor;
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::dynamics::EulerState;
+use crate::model::{ACTION, STATE};
+
+/// Width of an observation.
+pub const OBSERVATION: usize = 17;
+
+/// Fixed scales that bring each part of an observation near unit size.
+const VELOCITY_ERROR_M_S: f64 = 2.0;
+const COMMAND_M_S: f64 = 5.0;
+const RATE_RAD_S: f64 = 2.0;
+
+/// What the policy is asked to fly.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub velocity_ned_m_s: Vector3<f64>,
+    pub yaw_rad: f64,
+}
+
+/// How the actor's outputs in `[-1, 1]` become a body-rate and thrust command: the rates
+/// span the envelope's command limit, the thrust the envelope's range, split at hover.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ActionScale {
+    pub max_rate_rad_s: f64,
+    pub min_thrust: f64,
+    pub hover_thrust: f64,
+    pub max_thrust: f64,
+}
+
+impl ActionScale {
+    /// The command `[p, q, r, thrust]` for outputs `u` in `[-1, 1]`.
+    pub fn command(&self, u: &[f64; ACTION]) -> [f64; ACTION] {
+        let thrust = if u[3] >= 0.0 {
+            self.hover_thrust + u[3] * (self.max_thrust - self.hover_thrust)
+        } else {
+            self.hover_thrust + u[3] * (self.hover_thrust - self.min_thrust)
+        };
+        [
+            u[0] * self.max_rate_rad_s,
+            u[1] * self.max_rate_rad_s,
+            u[2] * self.max_rate_rad_s,
+            thrust,
+        ]
+    }
+
+    /// [`ActionScale::command`] for a batch `[B, 4]`.
+    pub fn command_t(&self, u: &Tensor<2>) -> Tensor<2> {
+        let rates = u.clone().narrow(1, 0, 3) * self.max_rate_rad_s;
+        let t = u.clone().narrow(1, 3, 1);
+        let up = t.clone().clamp_min(0.0) * (self.max_thrust - self.hover_thrust);
+        let down = t.clamp_max(0.0) * (self.hover_thrust - self.min_thrust);
+        Tensor::cat(vec![rates, up + down + self.hover_thrust], 1)
+    }
+
+    /// The outputs in `[-1, 1]` that give `command` (the inverse of [`ActionScale::command`]).
+    pub fn outputs(&self, command: &[f64; ACTION]) -> [f64; ACTION] {
+        let t = command[3] - self.hover_thrust;
+        let thrust = if t >= 0.0 {
+            t / (self.max_thrust - self.hover_thrust)
+        } else {
+            t / (self.hover_thrust - self.min_thrust)
+        };
+        [
+            command[0] / self.max_rate_rad_s,
+            command[1] / self.max_rate_rad_s,
+            command[2] / self.max_rate_rad_s,
+            thrust,
+        ]
+        .map(|v| v.clamp(-1.0, 1.0))
+    }
+}
+
+/// What the policy sees of `state` while asked for `command`, its previous outputs
+/// `previous` (in `[-1, 1]`): the velocity error and the command in the heading frame,
+/// roll and pitch, the heading error as sine and cosine, the body rates, the previous
+/// outputs.
+pub fn observe(
+    state: &EulerState,
+    command: &Command,
+    previous: &[f64; ACTION],
+) -> [f64; OBSERVATION] {
+    let e = state.euler_rad;
+    let level = UnitQuaternion::from_euler_angles(e.x, e.y, 0.0);
+    let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -e.z);
+    let velocity = level * state.velocity_body_m_s;
+    let wanted = heading * command.velocity_ned_m_s;
+    let error = (velocity - wanted) / VELOCITY_ERROR_M_S;
+    let wanted = wanted / COMMAND_M_S;
+    let rates = state.rates_body_rad_s / RATE_RAD_S;
+    let yaw_error = e.z - command.yaw_rad;
+    let mut out = [0.0; OBSERVATION];
+    out[..3].copy_from_slice(error.as_slice());
+    out[3..6].copy_from_slice(wanted.as_slice());
+    out[6] = e.x;
+    out[7] = e.y;
+    out[8] = yaw_error.sin();
+    out[9] = yaw_error.cos();
+    out[10..13].copy_from_slice(rates.as_slice());
+    out[13..].copy_from_slice(previous);
+    out
+}
+
+/// The velocity of states `x` `[B, 12]` in the frame turned by roll and pitch only (the
+/// heading frame) `[B, 3]`: `Ry(pitch) Rx(roll) v_body`.
+fn heading_velocity(x: &Tensor<2>) -> Tensor<2> {
+    let v = |i: usize| x.clone().narrow(1, 3 + i, 1);
+    let (vx, vy, vz) = (v(0), v(1), v(2));
+    let roll = x.clone().narrow(1, 6, 1);
+    let pitch = x.clone().narrow(1, 7, 1);
+    let (sr, cr) = (roll.clone().sin(), roll.cos());
+    let (sp, cp) = (pitch.clone().sin(), pitch.cos());
+    // Rx(roll): (vx, cr vy - sr vz, sr vy + cr vz); then Ry(pitch).
+    let uy = cr.clone() * vy.clone() - sr.clone() * vz.clone();
+    let uz = sr * vy + cr * vz;
+    let hx = cp.clone() * vx.clone() + sp.clone() * uz.clone();
+    let hz = cp * uz - sp * vx;
+    Tensor::cat(vec![hx, uy, hz], 1)
+}
+
+/// Commands as a batch: NED velocity then yaw `[B, 4]`, held over an imagined rollout.
+pub fn command_rows(commands: &[Command]) -> Vec<f32> {
+    commands
+        .iter()
+        .flat_map(|c| {
+            let v = c.velocity_ned_m_s;
+            [v.x, v.y, v.z, c.yaw_rad].map(|x| x as f32)
+        })
+        .collect()
+}
+
+/// [`observe`] for a batch: states `[B, 12]`, commands `[B, 4]` (NED velocity, yaw),
+/// previous outputs `[B, 4]`.
+pub fn observe_t(x: &Tensor<2>, command: &Tensor<2>, previous: &Tensor<2>) -> Tensor<2> {
+    let yaw = x.clone().narrow(1, 8, 1);
+    let (s, c) = (yaw.clone().sin(), yaw.clone().cos());
+    let cn = command.clone().narrow(1, 0, 1);
+    let ce = command.clone().narrow(1, 1, 1);
+    let cd = command.clone().narrow(1, 2, 1);
+    // Rz(-yaw) of the command.
+    let wanted = Tensor::cat(
+        vec![
+            c.clone() * cn.clone() + s.clone() * ce.clone(),
+            c * ce - s * cn,
+            cd,
+        ],
+        1,
+    );
+    let error = (heading_velocity(x) - wanted.clone()) / VELOCITY_ERROR_M_S;
+    let yaw_error = yaw - command.clone().narrow(1, 3, 1);
+    Tensor::cat(
+        vec![
+            error,
+            wanted / COMMAND_M_S,
+            x.clone().narrow(1, 6, 2),
+            yaw_error.clone().sin(),
+            yaw_error.cos(),
+            x.clone().narrow(1, 9, 3) / RATE_RAD_S,
+            previous.clone(),
+        ],
+        1,
+    )
+}
+
+/// What the task costs, term by term; the reward is minus their weighted sum.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CostWeights {
+    /// Per (m/s)^2 of velocity error.
+    pub velocity: f64,
+    /// Per unit of `1 - cos(heading error)`.
+    pub heading: f64,
+    /// Per unit of squared output (the outputs are in `[-1, 1]`): control effort.
+    pub effort: f64,
+    /// Per unit of squared change of the outputs from one step to the next: roughness.
+    pub roughness: f64,
+    /// Per unit of the world model's disagreement (0..1): what keeps the actor where the
+    /// model knows the vehicle.
+    pub disagreement: f64,
+}
+
+/// The reward `[B, 1]` of stepping to `next` `[B, 12]` under `command` `[B, 4]` with
+/// outputs `u` `[B, 4]` after `previous` `[B, 4]`, the model disagreeing by
+/// `disagreement` `[B, 1]`.
+pub fn reward_t(
+    weights: &CostWeights,
+    next: &Tensor<2>,
+    command: &Tensor<2>,
+    u: &Tensor<2>,
+    previous: &Tensor<2>,
+    disagreement: &Tensor<2>,
+) -> Tensor<2> {
+    let observed = observe_t(next, command, previous);
+    let error = observed.clone().narrow(1, 0, 3) * VELOCITY_ERROR_M_S;
+    let heading = observed.narrow(1, 9, 1).neg() + 1.0;
+    let cost = error.square().sum_dim(1) * weights.velocity
+        + heading * weights.heading
+        + u.clone().square().sum_dim(1) * weights.effort
+        + (u.clone() - previous.clone()).square().sum_dim(1) * weights.roughness
+        + disagreement.clone() * weights.disagreement;
+    cost.neg()
+}
+
+/// The NED velocity of `state`.
+pub fn velocity_ned(state: &EulerState) -> Vector3<f64> {
+    let e = state.euler_rad;
+    UnitQuaternion::from_euler_angles(e.x, e.y, e.z) * state.velocity_body_m_s
+}
+
+/// A state as the row the world model reads.
+pub fn state_row(state: &EulerState) -> [f32; STATE] {
+    state.to_array().map(|v| v as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    fn row(values: &[f32]) -> Tensor<2> {
+        Tensor::from_data(
+            TensorData::new(values.to_vec(), [1, values.len()]),
+            &crate::model::device(),
+        )
+    }
+
+    #[test]
+    fn the_imagined_observation_is_the_flown_one() {
+        let state = EulerState::from_array(&[
+            1.0, -2.0, -5.0, 3.0, -0.5, 0.4, 0.2, -0.15, 2.5, 0.3, -0.2, 0.1,
+        ]);
+        let command = Command {
+            velocity_ned_m_s: Vector3::new(-1.0, 4.0, 0.5),
+            yaw_rad: 2.0,
+        };
+        let previous = [0.1, -0.2, 0.3, -0.4];
+        let flown = observe(&state, &command, &previous);
+        let imagined = observe_t(
+            &row(&state_row(&state)),
+            &row(&command_rows(&[command])),
+            &row(&previous.map(|v| v as f32)),
+        )
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+        for (i, (f, m)) in flown.iter().zip(&imagined).enumerate() {
+            assert!((f - f64::from(*m)).abs() < 1e-5, "{i}: {f} vs {m}");
+        }
+        // The error is the NED velocity's, turned: its length is the same.
+        let error = (velocity_ned(&state) - command.velocity_ned_m_s).norm();
+        let seen = Vector3::new(flown[0], flown[1], flown[2]).norm() * VELOCITY_ERROR_M_S;
+        assert!((error - seen).abs() < 1e-9);
+    }
+
+    #[test]
+    fn outputs_map_to_the_envelope_and_back() {
+        let scale = ActionScale {
+            max_rate_rad_s: 3.0,
+            min_thrust: 0.1,
+            hover_thrust: 0.5,
+            max_thrust: 0.9,
+        };
+        assert_eq!(scale.command(&[1.0, -1.0, 0.0, 1.0]), [3.0, -3.0, 0.0, 0.9]);
+        assert!((scale.command(&[0.0, 0.0, 0.0, -1.0])[3] - 0.1).abs() < 1e-12);
+        let u = [0.2, -0.7, 0.9, -0.25];
+        let back = scale.outputs(&scale.command(&u));
+        for (a, b) in u.iter().zip(back) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        let batch = scale
+            .command_t(&row(&u.map(|v| v as f32)))
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        for (a, b) in scale.command(&u).iter().zip(batch) {
+            assert!((a - f64::from(b)).abs() < 1e-6);
+        }
+    }
+}

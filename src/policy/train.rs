@@ -1,0 +1,506 @@
+//! One actor-critic update in imagination: from every start of a replay batch, the actor
+//! flies `horizon` steps through the physics ensemble (the mean residual, the members'
+//! disagreement a cost); lambda-returns bootstrapped by the critic, normalised by their
+//! percentile range; the actor's gradient is backpropagated through the world model (the
+//! physics-informed model is a deterministic tensor program); the critic regresses the
+//! returns in symlog space (DreamerV3's squashing; a plain regression, not its two-hot
+//! bins) with a pull toward its slow copy.
+
+use std::collections::VecDeque;
+
+use burn::optim::{
+    AdamConfig, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig,
+};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::PolicyConfig;
+use super::nets::{Actor, ActorSnapshot, Critic};
+use super::returns::{ReturnScale, lambda_returns};
+use super::targets::imagined_command;
+use super::task::{ActionScale, command_rows, observe_t, reward_t};
+use crate::model::{ACTION, PhysicsModel, STATE};
+use crate::replay::ReplayBuffer;
+use crate::telemetry::GRID_HZ;
+
+/// Where imagined rollouts begin: replay states, the commands before them, and what each
+/// is asked to fly.
+#[derive(Debug, Clone)]
+pub struct Starts {
+    /// `[B, 12]`.
+    pub states: Tensor<2>,
+    /// The commands before each start, newest first (the world model's action memory),
+    /// `[B, 4]` each; at least one.
+    pub previous: Vec<Tensor<2>>,
+    /// The newest of them as actor outputs `[B, 4]`.
+    pub previous_outputs: Tensor<2>,
+    /// NED velocity and yaw `[B, 4]`.
+    pub commands: Tensor<2>,
+}
+
+impl Starts {
+    /// `batch` starts drawn from `buffer` with `memory` previous commands each (at least
+    /// one: the actor sees its last output), commands drawn from `config`'s targets.
+    /// `None` if the replay holds no stretch that long.
+    pub fn sample(
+        buffer: &ReplayBuffer,
+        config: &PolicyConfig,
+        memory: usize,
+        scale: &ActionScale,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Option<Self> {
+        let memory = memory.max(1);
+        let sequences = buffer.sample(memory + 1, config.batch, rng);
+        if sequences.is_empty() {
+            return None;
+        }
+        let b = sequences.len();
+        let targets = config.targets();
+        let mut states = Vec::with_capacity(b * STATE);
+        let mut previous = vec![Vec::with_capacity(b * ACTION); memory];
+        let mut outputs = Vec::with_capacity(b * ACTION);
+        let mut commands = Vec::with_capacity(b);
+        for s in &sequences {
+            let start = &s[memory];
+            states.extend(start.state.iter().map(|&v| v as f32));
+            for (k, rows) in previous.iter_mut().enumerate() {
+                rows.extend(s[memory - 1 - k].action.iter().map(|&v| v as f32));
+            }
+            outputs.extend(
+                scale
+                    .outputs(&s[memory - 1].action)
+                    .iter()
+                    .map(|&v| v as f32),
+            );
+            commands.push(imagined_command(&targets, start.state[8], rng));
+        }
+        let rows = |values: Vec<f32>, width: usize| {
+            Tensor::from_data(TensorData::new(values, [b, width]), device)
+        };
+        Some(Self {
+            states: rows(states, STATE),
+            previous: previous.into_iter().map(|p| rows(p, ACTION)).collect(),
+            previous_outputs: rows(outputs, ACTION),
+            commands: rows(command_rows(&commands), 4),
+        })
+    }
+
+    pub fn batch(&self) -> usize {
+        self.states.dims()[0]
+    }
+}
+
+/// What an update did.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct UpdateStats {
+    /// Mean imagined reward per step (minus the task's cost).
+    pub reward: f64,
+    /// Mean lambda-return.
+    pub ret: f64,
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    /// Mean disagreement of the world model along the imagined rollouts.
+    pub disagreement: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PolicyError {
+    #[error("the replay holds no stretch of {0} steps to start imagination from; collect first")]
+    NotEnoughData(usize),
+    #[error(
+        "policy update {update} gave a non-finite {what} ({value}); the step was refused and \
+         the weights kept; lower the learning rates"
+    )]
+    NonFinite {
+        update: u64,
+        what: &'static str,
+        value: f64,
+    },
+}
+
+/// `sign(x) ln(1 + |x|)`, and its inverse.
+fn symlog(x: Tensor<2>) -> Tensor<2> {
+    x.clone().sign() * (x.abs() + 1.0).log()
+}
+
+fn symexp(x: Tensor<2>) -> Tensor<2> {
+    x.clone().sign() * (x.abs().exp() - 1.0)
+}
+
+fn optimizer(clip_norm: f64) -> ModuleOptimizer {
+    AdamConfig::new()
+        .with_grad_clipping(Some(GradientClippingConfig::Norm(clip_norm as f32)))
+        .init()
+}
+
+/// The actor, the critic, the slow critic, their optimizers and the returns' scale.
+pub struct PolicyTrainer {
+    pub(super) actor: Actor,
+    pub(super) critic: Critic,
+    pub(super) slow_critic: Critic,
+    pub(super) actor_optimizer: ModuleOptimizer,
+    pub(super) critic_optimizer: ModuleOptimizer,
+    pub(super) return_scale: ReturnScale,
+    pub config: PolicyConfig,
+    pub scale: ActionScale,
+    pub(super) updates: u64,
+    pub(super) last: Option<UpdateStats>,
+    rng: ChaCha8Rng,
+    device: Device,
+}
+
+impl PolicyTrainer {
+    /// Fresh networks (weights from `config.seed`) for commands scaled by `scale`.
+    pub fn new(config: PolicyConfig, scale: ActionScale) -> Self {
+        let device = crate::model::training_device();
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let actor = Actor::new(config.width, config.layers, &mut rng, &device);
+        let critic = Critic::new(config.width, config.layers, &mut rng, &device);
+        let slow_critic = critic.clone().toward(&critic, 1.0);
+        Self {
+            actor,
+            slow_critic,
+            critic,
+            actor_optimizer: optimizer(config.clip_norm),
+            critic_optimizer: optimizer(config.clip_norm),
+            return_scale: ReturnScale::new(config.return_rate),
+            scale,
+            updates: 0,
+            last: None,
+            rng: ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed),
+            config,
+            device,
+        }
+    }
+
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    pub fn last(&self) -> Option<UpdateStats> {
+        self.last
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    pub fn snapshot(&self) -> ActorSnapshot {
+        self.actor.snapshot()
+    }
+
+    /// Starts for the next update, drawn from `buffer` (seeded by the update count, so a
+    /// resumed trainer draws what the uninterrupted one would have).
+    pub fn starts(&mut self, buffer: &ReplayBuffer, memory: usize) -> Result<Starts, PolicyError> {
+        self.rng.set_word_pos(u128::from(self.updates) << 24);
+        Starts::sample(
+            buffer,
+            &self.config,
+            memory,
+            &self.scale,
+            &mut self.rng,
+            &self.device,
+        )
+        .ok_or(PolicyError::NotEnoughData(memory.max(1) + 1))
+    }
+
+    /// The imagined rollouts from `starts` under the actor in `world`: each step's
+    /// observation (and the last state's), reward, entropy and disagreement. `noise`
+    /// samples the actor; without it, the actor's mean flies.
+    fn imagine(&mut self, world: &PhysicsModel, starts: &Starts, noise: bool) -> Imagined {
+        let imagination = world.imagination(&self.device);
+        let b = starts.batch();
+        let dt = Tensor::full([b, 1], 1.0 / GRID_HZ, &self.device);
+        let costs = self.config.costs();
+        let mut x = starts.states.clone();
+        let mut previous: VecDeque<Tensor<2>> = starts
+            .previous
+            .iter()
+            .take(imagination.action_memory())
+            .cloned()
+            .collect();
+        let mut previous_u = starts.previous_outputs.clone();
+        let mut imagined = Imagined::default();
+        for _ in 0..self.config.horizon {
+            let observation = observe_t(&x, &starts.commands, &previous_u);
+            let distribution = self.actor.forward(observation.clone());
+            let u = if noise {
+                let values: Vec<f32> = (0..b * ACTION)
+                    .map(|_| StandardNormal.sample(&mut self.rng))
+                    .collect();
+                distribution.sample(Tensor::from_data(
+                    TensorData::new(values, [b, ACTION]),
+                    &self.device,
+                ))
+            } else {
+                distribution.mean.clone()
+            };
+            let command = self.scale.command_t(&u);
+            let memory: Vec<Tensor<2>> = previous.iter().cloned().collect();
+            let (next, disagreement) = imagination.step(x, &command, &memory, &dt);
+            imagined.rewards.push(reward_t(
+                &costs,
+                &next,
+                &starts.commands,
+                &u,
+                &previous_u,
+                &disagreement,
+            ));
+            imagined.entropy.push(distribution.entropy());
+            imagined.disagreement.push(disagreement);
+            imagined.observations.push(observation);
+            if !previous.is_empty() {
+                previous.pop_back();
+                previous.push_front(command);
+            }
+            previous_u = u;
+            x = next;
+        }
+        imagined
+            .observations
+            .push(observe_t(&x, &starts.commands, &previous_u));
+        imagined
+    }
+
+    /// Mean reward per step of the actor's mean flown from `starts` in `world`, without
+    /// learning anything: what a test compares before and after training.
+    pub fn imagined_reward(&mut self, world: &PhysicsModel, starts: &Starts) -> f64 {
+        let imagined = self.imagine(world, starts, false);
+        scalar(Tensor::cat(imagined.rewards, 1).mean())
+    }
+
+    /// One update of the actor and the critic in `world` from `starts`.
+    ///
+    /// # Errors
+    /// [`PolicyError::NonFinite`] when a loss is not finite (nothing is changed).
+    pub fn update(
+        &mut self,
+        world: &PhysicsModel,
+        starts: &Starts,
+    ) -> Result<UpdateStats, PolicyError> {
+        let imagined = self.imagine(world, starts, true);
+        let values: Vec<Tensor<2>> = imagined
+            .observations
+            .iter()
+            .map(|o| symexp(self.critic.forward(o.clone())))
+            .collect();
+        let returns = lambda_returns(
+            &imagined.rewards,
+            &values,
+            self.config.discount,
+            self.config.lambda,
+        );
+        let returned = returns
+            .clone()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default();
+        let mut return_scale = self.return_scale;
+        return_scale.update(&returned);
+        let entropy = Tensor::cat(imagined.entropy, 1).mean();
+        let actor_loss =
+            (returns.clone() / return_scale.divisor()).mean().neg() - entropy * self.config.entropy;
+        // The critic learns on what was imagined, not through it.
+        let horizon = self.config.horizon;
+        let seen = Tensor::cat(imagined.observations[..horizon].to_vec(), 0).detach();
+        let targets = symlog(
+            returns
+                .clone()
+                .detach()
+                .transpose()
+                .reshape([horizon * starts.batch(), 1]),
+        );
+        let predicted = self.critic.forward(seen.clone());
+        let slow = self.slow_critic.forward(seen).detach();
+        let critic_loss = (predicted.clone() - targets).square().mean()
+            + (predicted - slow).square().mean() * self.config.slow_critic_weight;
+        let stats = UpdateStats {
+            reward: scalar(Tensor::cat(imagined.rewards, 1).mean()),
+            ret: returned.iter().map(|&v| f64::from(v)).sum::<f64>() / returned.len().max(1) as f64,
+            actor_loss: scalar(actor_loss.clone()),
+            critic_loss: scalar(critic_loss.clone()),
+            disagreement: scalar(Tensor::cat(imagined.disagreement, 1).mean()),
+        };
+        for (what, value) in [
+            ("actor loss", stats.actor_loss),
+            ("critic loss", stats.critic_loss),
+        ] {
+            if !value.is_finite() {
+                return Err(PolicyError::NonFinite {
+                    update: self.updates,
+                    what,
+                    value,
+                });
+            }
+        }
+        let actor_grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+        self.actor = self.actor_optimizer.step(
+            self.config.actor_learning_rate,
+            self.actor.clone(),
+            actor_grads,
+        );
+        let critic_grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
+        self.critic = self.critic_optimizer.step(
+            self.config.critic_learning_rate,
+            self.critic.clone(),
+            critic_grads,
+        );
+        self.slow_critic = self
+            .slow_critic
+            .clone()
+            .toward(&self.critic, self.config.slow_critic_rate);
+        self.return_scale = return_scale;
+        self.updates += 1;
+        self.last = Some(stats);
+        Ok(stats)
+    }
+}
+
+/// What [`PolicyTrainer::imagine`] keeps of the rollouts, step by step.
+#[derive(Default)]
+struct Imagined {
+    /// `horizon + 1` of `[B, 17]`.
+    observations: Vec<Tensor<2>>,
+    /// `[B, 1]` each.
+    rewards: Vec<Tensor<2>>,
+    entropy: Vec<Tensor<2>>,
+    disagreement: Vec<Tensor<2>>,
+}
+
+fn scalar<const D: usize>(t: Tensor<D>) -> f64 {
+    f64::from(t.into_scalar::<f32>())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
+    use burn::module::Module;
+
+    /// States near a hover at 5 m: small velocities, tilts and rates, hover commands, as a
+    /// replay's would be between manoeuvres.
+    pub(crate) fn near_hover(transitions: usize) -> ReplayBuffer {
+        use rand::RngExt;
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut buffer = ReplayBuffer::new(transitions);
+        for i in 0..transitions {
+            let mut around = |spread: f64| spread * (2.0 * rng.random::<f64>() - 1.0);
+            let mut state = [0.0; STATE];
+            for (k, spread) in [1.0, 1.0, 0.5, 1.0, 1.0, 0.3, 0.1, 0.1, 0.3, 0.3, 0.3, 0.2]
+                .into_iter()
+                .enumerate()
+            {
+                state[k] = around(spread);
+            }
+            state[2] -= 5.0;
+            let action = [around(0.3), around(0.3), around(0.2), 0.5 + around(0.05)];
+            buffer
+                .push(crate::replay::Transition {
+                    time_s: i as f64 * 0.05,
+                    state,
+                    action,
+                    dt_s: 0.05,
+                    source: crate::replay::Source::Chirp,
+                    segment: 0,
+                })
+                .unwrap();
+        }
+        buffer
+    }
+
+    /// A small trainer and a fixed world model: the reference airframe's nominal model (as
+    /// identification finds it on the SITL) under an untrained, near-zero residual.
+    fn setup() -> (PolicyTrainer, PhysicsModel, ReplayBuffer) {
+        let buffer = near_hover(400);
+        let config = ModelConfig {
+            members: 3,
+            nominal: Some(crate::model::identify::Nominal {
+                thrust_n: 2.0 * crate::dynamics::STANDARD_GRAVITY_M_S2 / 0.5,
+                hover_thrust: 0.5,
+                drag_linear_n_s_m: [0.3, 0.3, 0.4],
+                drag_quadratic_n_s2_m2: [0.02, 0.02, 0.02],
+                rate_time_constant_s: [0.05, 0.05, 0.1],
+                rate_gain: [1.0; 3],
+                fit_r2: [1.0; 6],
+                samples: 0,
+            }),
+            ..ModelConfig::new(ModelKind::Physics)
+        };
+        let WorldModel::Physics(world) = WorldModel::new(
+            &config,
+            &Scaling::from_normaliser(buffer.normaliser()),
+            &crate::model::training_device(),
+        ) else {
+            unreachable!("a physics config")
+        };
+        let policy = PolicyConfig {
+            batch: 64,
+            width: 32,
+            horizon: 10,
+            actor_learning_rate: 3e-3,
+            critic_learning_rate: 3e-3,
+            seed: 4,
+            ..PolicyConfig::default()
+        };
+        let scale = ActionScale {
+            max_rate_rad_s: 3.0,
+            min_thrust: 0.1,
+            hover_thrust: 0.5,
+            max_thrust: 0.9,
+        };
+        (PolicyTrainer::new(policy, scale), world.no_grad(), buffer)
+    }
+
+    #[test]
+    fn the_actor_learns_to_cost_less_in_a_fixed_world_model() {
+        let (mut trainer, world, buffer) = setup();
+        let memory = world.action_memory();
+        let probe = trainer.starts(&buffer, memory).unwrap();
+        let before = trainer.imagined_reward(&world, &probe);
+        let actor_before = trainer.snapshot();
+        for _ in 0..40 {
+            let starts = trainer.starts(&buffer, memory).unwrap();
+            trainer.update(&world, &starts).unwrap();
+        }
+        assert_ne!(
+            trainer.snapshot(),
+            actor_before,
+            "the actor's gradient moved it"
+        );
+        let after = trainer.imagined_reward(&world, &probe);
+        assert!(
+            after > before + 0.3 * before.abs(),
+            "imagined reward per step {before:.3} -> {after:.3}"
+        );
+    }
+
+    #[test]
+    fn a_policy_checkpoint_round_trips() {
+        let (mut trainer, world, buffer) = setup();
+        for _ in 0..3 {
+            let starts = trainer.starts(&buffer, world.action_memory()).unwrap();
+            trainer.update(&world, &starts).unwrap();
+        }
+        let dir = std::env::temp_dir().join(format!("falcon-policy-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let saved = super::super::checkpoint::save(&dir, &trainer).unwrap();
+        assert_eq!(super::super::checkpoint::newest(&dir).unwrap(), saved);
+        let mut loaded = super::super::checkpoint::load(&saved).unwrap();
+        assert_eq!(loaded.updates(), 3);
+        assert_eq!(loaded.snapshot(), trainer.snapshot());
+        assert_eq!(loaded.return_scale, trainer.return_scale);
+        // It carries on as the original does: the same next update.
+        let next = |t: &mut PolicyTrainer| {
+            let starts = t.starts(&buffer, world.action_memory()).unwrap();
+            t.update(&world, &starts).unwrap()
+        };
+        assert_eq!(next(&mut loaded), next(&mut trainer));
+        std::fs::write(saved.join("actor.bpk"), b"not weights").unwrap();
+        let error = super::super::checkpoint::load(&saved).err().unwrap();
+        assert!(error.to_string().contains("actor.bpk"), "{error}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
