@@ -7,6 +7,8 @@ fn falcon(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
         .args(args)
         .env("FALCON_LOG", "warn")
+        // The policy has its own test; here only the world models train.
+        .env("FALCON_POLICY_UPDATES", "0")
         .output()
         .expect("the binary runs")
 }
@@ -284,6 +286,8 @@ fn config_print_shows_the_effective_config_with_overrides() {
         .args(["--connect", "udp:0.0.0.0:14540", "config", "--json"])
         .env("FALCON_ENVELOPE_MAX_TILT_DEG", "30")
         .env("FALCON_LOG", "warn")
+        // The policy has its own test; here only the world models train.
+        .env("FALCON_POLICY_UPDATES", "0")
         .output()
         .unwrap();
     assert!(
@@ -336,6 +340,8 @@ fn a_bad_config_stops_start_up_naming_the_key() {
         .arg("run")
         .env("FALCON_RUN_UPDATES", "0")
         .env("FALCON_LOG", "warn")
+        // The policy has its own test; here only the world models train.
+        .env("FALCON_POLICY_UPDATES", "0")
         .output()
         .unwrap();
     assert_eq!(output.status.code(), Some(2));

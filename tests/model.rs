@@ -12,6 +12,8 @@ fn falcon(dir: &Path, args: &[&str]) -> Output {
         .arg(dir)
         .args(args)
         .env("FALCON_LOG", "warn")
+        // The policy has its own test; here only the world models train.
+        .env("FALCON_POLICY_UPDATES", "0")
         // A SITL over UDP is a real link to the daemon: it would wait for a pilot.
         .env("FALCON_FLIGHT_ENGAGE", "auto")
         .output()

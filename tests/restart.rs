@@ -29,6 +29,8 @@ fn daemon(dir: &Path, address: &str, json: bool) -> Command {
         .args(["run", "--fill", "10", "--updates", "40"])
         .args(["--checkpoint-every", "10", "--models", "physics"])
         .env("FALCON_LOG", "warn")
+        // The policy has its own test; here only the world models train.
+        .env("FALCON_POLICY_UPDATES", "0")
         .env("FALCON_FLIGHT_ENGAGE", "auto");
     if json {
         command.arg("--json");

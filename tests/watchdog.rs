@@ -30,6 +30,8 @@ fn systemd_hears_ready_then_pings_before_and_after_the_hand_back_then_stopping()
             "--json",
         ])
         .env("FALCON_LOG", "warn")
+        // The policy has its own test; here only the world models train.
+        .env("FALCON_POLICY_UPDATES", "0")
         .env("NOTIFY_SOCKET", &socket_path)
         // A ping every 50 ms.
         .env("WATCHDOG_USEC", "100000")
@@ -88,6 +90,8 @@ fn a_stalled_trainer_stops_the_pings_and_is_named_at_every_look() {
         .args(["--data-dir", dir.join("data").to_str().unwrap()])
         .args(["run", "--fill", "10", "--speed", "2", "--models", "physics"])
         .env("FALCON_LOG", "warn")
+        // The policy has its own test; here only the world models train.
+        .env("FALCON_POLICY_UPDATES", "0")
         .env("FALCON_DEBUG_STALL_TRAINER", "physics")
         .env("NOTIFY_SOCKET", &socket_path)
         // A look every 0.5 s.

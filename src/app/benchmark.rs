@@ -22,7 +22,7 @@ pub struct BenchArgs {
     #[arg(long, value_enum, default_value_t = crate::model::ModelKind::Physics)]
     pub model: crate::model::ModelKind,
     /// Timed runs per figure, the median reported (sim: default 5; train: timed
-    /// updates, default 20).
+    /// updates, default 20; policy: timed updates, default 10).
     #[arg(long)]
     pub runs: Option<usize>,
     /// Print one JSON object on stdout instead of the table.
@@ -38,6 +38,9 @@ pub enum BenchTarget {
     Link,
     /// A world model's training update (forward + backward + Adam), batch 32, 64 steps.
     Train,
+    /// The policy's actor-critic update in imagination (1024 starts x 15 steps), and the
+    /// actor's inference for one state.
+    Policy,
 }
 
 pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
@@ -59,6 +62,10 @@ pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
         }
         BenchTarget::Train => {
             let result = bench::train::train(args.model, args.runs.unwrap_or(20));
+            super::report(&result, args.json, |r, out| say!(out, "{r}"))?;
+        }
+        BenchTarget::Policy => {
+            let result = bench::policy::policy(args.runs.unwrap_or(10));
             super::report(&result, args.json, |r, out| say!(out, "{r}"))?;
         }
         BenchTarget::Link => {

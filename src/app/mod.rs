@@ -162,7 +162,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Train(args) => {
             train::run_train(&data_dir, &config.vehicle, config.run.ensemble, &args)
         }
-        Command::Eval(args) => evaluate::run_eval(&data_dir, &args),
+        Command::Eval(args) => evaluate::run_eval(address, &config, &args),
         Command::Config(args) => {
             if !args.print && !args.json {
                 return Err(Failure::usage(anyhow::anyhow!(

@@ -8,11 +8,12 @@ use tokio_util::sync::CancellationToken;
 use super::Shutdown;
 use super::daemon::{Plan, loss_gauge};
 use super::notify::Liveness;
-use crate::flight::{Gauge, ModelFeed};
+use crate::flight::{Gauge, ModelFeed, PolicyFeed};
 use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError};
 use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
 use crate::model::{ModelConfig, ModelKind};
+use crate::policy::worker::{PolicyFailure, PolicyLinks, PolicyPlan, PolicySummary};
 use crate::replay::Transition;
 use crate::replay::recorder::Recorder;
 use crate::telemetry::GRID_HZ;
@@ -41,6 +42,14 @@ pub(super) struct Trainers {
     pub flight_stop: CancellationToken,
     /// The physics trainer's snapshots, for the supervisor.
     pub model: Option<ModelFeed>,
+    /// The policy's trainer, when `run` trains one.
+    pub policy: Option<PolicyThread>,
+}
+
+/// The policy's trainer thread and its actor feed.
+pub(super) struct PolicyThread {
+    pub handle: std::thread::JoinHandle<Result<PolicySummary, PolicyFailure>>,
+    pub actor: PolicyFeed,
 }
 
 impl Trainers {
@@ -63,6 +72,7 @@ impl Trainers {
             gauges: Vec::new(),
             flight_stop: flight_stop.clone(),
             model: None,
+            policy: None,
         };
         for &kind in &plan.models {
             let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
@@ -110,6 +120,43 @@ impl Trainers {
             let handle = worker::spawn(worker_plan, links)
                 .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;
             trainers.handles.push((kind, handle));
+        }
+        if plan.policy.updates > 0 && plan.models.contains(&ModelKind::Physics) {
+            let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
+            recorder.tap(feed);
+            let (reward, value) = tokio::sync::watch::channel(f64::NAN);
+            trainers.gauges.push(Gauge {
+                name: "reward_pol",
+                value,
+            });
+            let (publish, actor) = tokio::sync::watch::channel(None);
+            let turns = std::sync::Arc::default();
+            liveness.watch("train-policy", &turns);
+            let policy_plan = PolicyPlan {
+                config: crate::policy::PolicyConfig {
+                    seed: plan.seed,
+                    // A run of fewer world-model updates warms up on what it has.
+                    warmup_updates: plan.policy.warmup_updates.min(plan.updates),
+                    ..plan.policy.clone()
+                },
+                scale: plan.action_scale,
+                data_dir: data_dir.to_owned(),
+                checkpoint_every: plan.checkpoint_every,
+                earlier: resumed.map(|r| r.transitions.clone()).unwrap_or_default(),
+                resume_from: resumed.and_then(|_| crate::policy::checkpoint::newest(data_dir).ok()),
+                since: resumed.map_or(plan.began, |r| r.started),
+            };
+            let links = PolicyLinks {
+                incoming,
+                stop: shutdown.token.clone(),
+                done: done.clone(),
+                turns,
+                actor: publish,
+                reward,
+            };
+            let handle = crate::policy::worker::spawn(policy_plan, links)
+                .map_err(|e| anyhow!("cannot start the policy trainer's thread: {e}"))?;
+            trainers.policy = Some(PolicyThread { handle, actor });
         }
         drop(done);
         shutdown.tasks.spawn(async move {

@@ -2,6 +2,7 @@
 //! user can run them on their own companion computer and see the ratio.
 
 pub mod link;
+pub mod policy;
 pub mod sim;
 pub mod train;
 

@@ -20,8 +20,8 @@ use crate::model::{ModelConfig, ModelKind};
 use crate::safety::Limits;
 
 /// The file's sections, as `FALCON_<SECTION>_<KEY>` names them.
-const SECTIONS: [&str; 7] = [
-    "link", "chirp", "schedule", "envelope", "run", "flight", "vehicle",
+const SECTIONS: [&str; 8] = [
+    "link", "chirp", "schedule", "envelope", "run", "flight", "vehicle", "policy",
 ];
 
 /// Variables that are the process's, not configuration keys (the last is a debug
@@ -47,6 +47,7 @@ pub struct Config {
     pub run: RunSection,
     pub flight: FlightSection,
     pub vehicle: VehicleSection,
+    pub policy: crate::policy::PolicyConfig,
 }
 
 /// The vehicle's mass properties: the physics model's known part (the rest, thrust, drag
@@ -189,6 +190,7 @@ impl Default for Config {
             run: RunSection::default(),
             flight: FlightSection::default(),
             vehicle: VehicleSection::default(),
+            policy: crate::policy::PolicyConfig::default(),
         }
     }
 }

@@ -4,6 +4,7 @@
 
 pub mod excitation;
 pub mod schedule;
+pub mod track;
 pub mod trim;
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -11,13 +12,14 @@ use nalgebra::{UnitQuaternion, Vector3};
 use crate::dynamics::EulerState;
 use crate::replay::Source;
 use crate::safety::RateCommand;
+use crate::telemetry::Sample;
 use excitation::Axes;
 use excitation::Chirp;
 use schedule::{Phase, Schedule, Scheduler};
 use trim::{Leg, TrimGains, excite, hold_velocity};
 
 /// What a controller wants flown this tick.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Demand {
     /// Body rates and thrust, flown as they are.
     Rates(RateCommand),
@@ -28,6 +30,16 @@ pub enum Demand {
         at_ned_m: Vector3<f64>,
         vetted: RateCommand,
     },
+    /// The autopilot's own velocity controller flies this velocity and heading; `vetted`
+    /// as for a hold.
+    Velocity {
+        ned_m_s: Vector3<f64>,
+        yaw_rad: f64,
+        vetted: RateCommand,
+    },
+    /// The controller has nothing fit to fly (a policy whose output is not finite or
+    /// presses its bounds): the supervisor hands the vehicle back, counting `why`.
+    Refused { why: String },
 }
 
 /// How fast the point a return holds moves toward the origin [m/s]. A position setpoint
@@ -38,17 +50,22 @@ pub const RETURN_SPEED_M_S: f64 = 2.5;
 
 /// What produces the setpoints while the daemon has the vehicle: one variant per kind, so
 /// the learned policy is one more variant, not new wiring in the flight loop.
+// One per flight; boxing buys nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Controller {
     /// The paper's excitation: chirps over randomised trims, a return home between them.
     Excitation(Excitation),
+    /// The policy's command schedule, flown by the policy or the autopilot.
+    Track(track::Track),
 }
 
 impl Controller {
-    /// What to fly at `now_s` from `state`.
-    pub fn demand(&mut self, now_s: f64, state: &EulerState) -> Demand {
+    /// What to fly at `now_s` from `sample`.
+    pub fn demand(&mut self, now_s: f64, sample: &Sample) -> Demand {
         match self {
-            Self::Excitation(excitation) => excitation.demand(now_s, state),
+            Self::Excitation(excitation) => excitation.demand(now_s, &sample.state),
+            Self::Track(track) => track.demand(now_s, sample),
         }
     }
 
@@ -59,6 +76,7 @@ impl Controller {
                 excitation.return_from = None;
                 excitation.scheduler.restart(now_s);
             }
+            Self::Track(track) => track.restart(now_s),
         }
     }
 
@@ -66,6 +84,7 @@ impl Controller {
     pub fn retune(&mut self, chirp: Chirp) {
         match self {
             Self::Excitation(excitation) => excitation.chirp = chirp,
+            Self::Track(_) => {}
         }
     }
 
@@ -73,6 +92,7 @@ impl Controller {
     pub fn phase(&self) -> Option<Phase> {
         match self {
             Self::Excitation(excitation) => Some(excitation.scheduler.phase()),
+            Self::Track(_) => None,
         }
     }
 
@@ -80,6 +100,7 @@ impl Controller {
     pub fn chirps_started(&self) -> u32 {
         match self {
             Self::Excitation(excitation) => excitation.scheduler.chirps_started(),
+            Self::Track(_) => 0,
         }
     }
 
@@ -89,6 +110,10 @@ impl Controller {
             Self::Excitation(excitation) => match excitation.scheduler.phase() {
                 Phase::Chirp { .. } | Phase::Brake { .. } => Source::Chirp,
                 Phase::Return { .. } => Source::Autopilot,
+            },
+            Self::Track(track) => match track.pilot() {
+                track::Pilot::Policy(_) => Source::Policy,
+                track::Pilot::Autopilot => Source::Autopilot,
             },
         }
     }

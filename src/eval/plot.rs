@@ -102,17 +102,50 @@ pub fn error_over_time(
         ("ATTITUDE [RAD]", ["ROLL", "PITCH", "YAW"]),
         ("RATES [RAD/S]", ["P", "Q", "R"]),
     ];
-    let height = MARGIN_TOP + groups.len() * (PANEL_HEIGHT + GAP) + 30;
+    let panels: Vec<Panel<'_>> = groups
+        .iter()
+        .enumerate()
+        .map(|(g, (name, labels))| Panel {
+            name,
+            lines: labels
+                .iter()
+                .enumerate()
+                .map(|(c, label)| (*label, series.iter().map(|row| row[3 * g + c]).collect()))
+                .collect(),
+        })
+        .collect();
+    lines(path, title, &panels, period_s)
+}
+
+/// One panel of [`lines`]: its title and up to four labelled lines.
+pub struct Panel<'a> {
+    pub name: &'a str,
+    pub lines: Vec<(&'a str, Vec<f64>)>,
+}
+
+/// Plots each panel's lines against time (`period_s` apart) into a PNG at `path`, panels
+/// stacked; a non-finite value leaves a gap.
+///
+/// # Errors
+/// When the file cannot be written.
+pub fn lines(path: &Path, title: &str, panels: &[Panel<'_>], period_s: f64) -> std::io::Result<()> {
+    let height = MARGIN_TOP + panels.len() * (PANEL_HEIGHT + GAP) + 30;
     let mut canvas = Canvas::new(WIDTH, height);
     canvas.text(MARGIN_LEFT, 10, title, BLACK);
     let plot_width = (WIDTH - MARGIN_LEFT - MARGIN_RIGHT) as f64;
-    let duration = (series.len().max(2) - 1) as f64 * period_s;
-    for (g, (name, labels)) in groups.iter().enumerate() {
+    let steps = panels
+        .iter()
+        .flat_map(|p| p.lines.iter().map(|(_, v)| v.len()))
+        .max()
+        .unwrap_or(0);
+    let duration = (steps.max(2) - 1) as f64 * period_s;
+    for (g, panel) in panels.iter().enumerate() {
         let top = MARGIN_TOP + g * (PANEL_HEIGHT + GAP);
         let values = || {
-            series
+            panel
+                .lines
                 .iter()
-                .flat_map(move |row| row[3 * g..3 * g + 3].iter().copied())
+                .flat_map(|(_, v)| v.iter().copied())
                 .filter(|v| v.is_finite())
         };
         let low = values().fold(0.0f64, f64::min);
@@ -135,14 +168,14 @@ pub fn error_over_time(
         if low < 0.0 && high > 0.0 {
             canvas.line((left, to_y(0.0)), (right, to_y(0.0)), GREY, false);
         }
-        canvas.text(MARGIN_LEFT + 6, top + 6, name, BLACK);
+        canvas.text(MARGIN_LEFT + 6, top + 6, panel.name, BLACK);
         for value in [high, low] {
             let label = format!("{value:.2}");
             let x = MARGIN_LEFT.saturating_sub(Canvas::text_width(&label) + 6);
             canvas.text(x, (to_y(value) as usize).saturating_sub(7), &label, BLACK);
         }
-        for (c, label) in labels.iter().enumerate() {
-            let colour = COLOURS[c];
+        for (c, (label, series)) in panel.lines.iter().enumerate() {
+            let colour = COLOURS[c % COLOURS.len()];
             let y = top + 20 + c * 24;
             canvas.line(
                 (right + 10.0, y as f64 + 7.0),
@@ -152,8 +185,7 @@ pub fn error_over_time(
             );
             canvas.text(right as usize + 36, y, label, colour);
             let mut previous: Option<(f64, f64)> = None;
-            for (k, row) in series.iter().enumerate() {
-                let v = row[3 * g + c];
+            for (k, &v) in series.iter().enumerate() {
                 if !v.is_finite() {
                     previous = None;
                     continue;

@@ -10,11 +10,13 @@ use tokio_util::sync::CancellationToken;
 
 use super::ground::{OwnParams, named_value};
 use super::machine::{Decision, Flight, standby_hold};
-use super::options::{FlightError, FlightOptions, FlightSummary, Gauge};
+use super::options::{FlightError, FlightOptions, FlightSummary, Gauge, PilotFeed, TrackPlan};
 use crate::autopilot::Mode;
 use crate::autopilot::session::{Report, Session};
 use crate::config::Engage;
 use crate::controller::schedule::Phase;
+use crate::controller::track::Pilot;
+use crate::policy::report::{Tick, Tracking};
 use crate::replay::Source;
 use crate::replay::recorder::Recorder;
 use crate::safety::supervisor::Interrupt;
@@ -40,11 +42,16 @@ pub async fn fly(
     session.identify(Duration::from_secs(10)).await?;
     session.configure_streams().await?;
     session.run_for(0.5).await?;
-    let on_ground = session
-        .latest()
-        .is_none_or(|s| -s.state.position_ned_m.z < options.settings.envelope.min_height_m);
-    if options.engage == Engage::Auto && on_ground {
-        session.takeoff(options.takeoff_m).await?;
+    let height = session.latest().map(|s| -s.state.position_ned_m.z);
+    if options.engage == Engage::Auto {
+        match height {
+            None => session.takeoff(options.takeoff_m).await?,
+            Some(h) if h < ON_GROUND_M => session.takeoff(options.takeoff_m).await?,
+            Some(h) if h < options.settings.envelope.min_height_m => {
+                climb_back(session, options).await?;
+            }
+            Some(_) => {}
+        }
     }
     if options.engage == Engage::Pilot {
         // Before anything streams: the pilot may switch to GUIDED at any moment.
@@ -58,6 +65,7 @@ pub async fn fly(
         started_s: None,
         interrupts: Vec::new(),
         chirps: 0,
+        ticks: Vec::new(),
         seen_outside_offboard: false,
         quiet_until_s: f64::NEG_INFINITY,
     };
@@ -78,6 +86,47 @@ pub async fn fly(
     result
 }
 
+/// Below this height [m] a vehicle is on the ground (and takes off).
+const ON_GROUND_M: f64 = 0.5;
+/// The longest a climb back may take [s of vehicle time].
+const CLIMB_BACK_S: f64 = 30.0;
+
+/// A vehicle the daemon flies itself (engage "auto": the built-in SITL) found in the air
+/// below the envelope, as a flight handed back low leaves it (the autopilot holds where it
+/// was, and neither a takeoff nor a hand-over is possible there): the autopilot's own
+/// position controller climbs it to the takeoff height above where it is, through a
+/// position hold the supervisor approves, and takes it back.
+async fn climb_back(session: &mut Session, options: &FlightOptions) -> Result<(), FlightError> {
+    let Some(here) = session.latest().map(|s| s.state) else {
+        return Err(FlightError::NoTelemetry);
+    };
+    let above = nalgebra::Vector3::new(
+        here.position_ned_m.x,
+        here.position_ned_m.y,
+        -options.takeoff_m,
+    );
+    tracing::warn!(
+        height_m = -here.position_ned_m.z,
+        "in the air below the envelope: climbing back to {} m",
+        options.takeoff_m
+    );
+    let hold = crate::safety::Supervisor::new(options.settings.limits(), above)
+        .hold_origin(here.euler_rad.z);
+    session.stream(hold);
+    session.enter_offboard().await?;
+    let start = session.vehicle_time_s();
+    while session.vehicle_time_s() - start < CLIMB_BACK_S {
+        session.pump().await?;
+        let height = session.latest().map_or(0.0, |s| -s.state.position_ned_m.z);
+        if height > options.takeoff_m - 0.3 {
+            break;
+        }
+    }
+    session.hand_back().await?;
+    session.stop_stream();
+    Ok(())
+}
+
 /// The loop's state across hand-overs.
 #[derive(Debug)]
 struct Flying {
@@ -88,6 +137,8 @@ struct Flying {
     started_s: Option<f64>,
     interrupts: Vec<Interrupt>,
     chirps: u32,
+    /// The ticks the policy's schedule was followed on.
+    ticks: Vec<Tick>,
     /// Seen outside offboard while standing by: only a switch *into* it is a hand-over,
     /// so a vehicle left in GUIDED by a run that crashed is not taken again on restart.
     seen_outside_offboard: bool,
@@ -191,6 +242,9 @@ impl Flying {
             {
                 flight.set_model(query);
             }
+            if let Some(plan) = &options.track {
+                follow(session, flight, plan, now)?;
+            }
             let before = flight.phase();
             let decision = flight.step(now, &latest, session.link_alive());
             log_phase_change(before, flight.phase());
@@ -204,9 +258,21 @@ impl Flying {
         for sample in session.take_samples() {
             recorder.record(sample, Source::Autopilot)?;
         }
+        let ticks = std::mem::take(&mut self.ticks);
+        let tracking = ticks.first().map(|first| {
+            let during: Vec<Interrupt> = self
+                .interrupts
+                .iter()
+                .filter(|i| i.time_s >= first.time_s)
+                .cloned()
+                .collect();
+            Tracking::of(&ticks, &during, 1.0 / crate::telemetry::GRID_HZ)
+        });
         Ok(FlightSummary {
             recorded: recorder.recorded(),
             chirps: self.chirps,
+            tracking,
+            ticks,
             interrupts: std::mem::take(&mut self.interrupts),
             vehicle_time_s: self
                 .started_s
@@ -331,9 +397,12 @@ impl Flying {
     }
 
     /// What a finished flight counted.
-    fn keep(&mut self, flight: Flight) {
+    fn keep(&mut self, mut flight: Flight) {
         self.interrupts.extend_from_slice(flight.interrupts());
         self.chirps += flight.chirps_started();
+        if let Some(track) = flight.track_mut() {
+            self.ticks.extend(track.take_log());
+        }
     }
 
     /// Answers the ground station's parameter requests that arrived with the last pump;
@@ -387,6 +456,42 @@ impl Flying {
         }
         Ok(())
     }
+}
+
+/// Hands the flight to the policy's schedule as `plan` says: the autopilot's velocity
+/// controller at once; the policy once an actor is published and the excitation is between
+/// sorties (returning home), then each newer actor as it comes, without waiting on the
+/// trainer (the feed holds the newest, and reading it takes no lock the trainer holds
+/// while it trains).
+fn follow(
+    session: &mut Session,
+    flight: &mut Flight,
+    plan: &TrackPlan,
+    now_s: f64,
+) -> Result<(), FlightError> {
+    match (&plan.pilot, flight.track_mut()) {
+        (PilotFeed::Autopilot, None) => {
+            tracing::info!("following the schedule with the autopilot's velocity controller");
+            flight.follow(plan.targets, Pilot::Autopilot, now_s);
+        }
+        (PilotFeed::Policy(actor), None) => {
+            let between = matches!(flight.phase(), Some(Phase::Return { .. }));
+            let newest = actor.borrow().clone();
+            if let Some(actor) = newest.filter(|_| between) {
+                tracing::info!("the policy takes over from the excitation");
+                session.announce(MavSeverity::MAV_SEVERITY_INFO, "policy flying")?;
+                flight.follow(plan.targets, Pilot::Policy(actor), now_s);
+            }
+        }
+        (PilotFeed::Policy(actor), Some(track)) => {
+            let newest = actor.borrow().clone();
+            if let Some(newest) = newest {
+                track.set_actor(newest);
+            }
+        }
+        (PilotFeed::Autopilot, Some(_)) => {}
+    }
+    Ok(())
 }
 
 /// Does what the state machine decided.

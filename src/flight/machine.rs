@@ -8,14 +8,16 @@ use std::sync::Arc;
 
 use crate::config::Config;
 use crate::controller::schedule::Phase;
+use crate::controller::track::{Pilot, Track};
 use crate::controller::trim::TrimGains;
 use crate::controller::{Controller, Demand, Excitation, Hold};
 use crate::model::query::Query;
 use crate::model::{ACTION, STATE};
+use crate::policy::targets::{Schedule as TargetSchedule, Targets};
 use crate::protocol::Mode;
 use crate::replay::Source;
 use crate::safety::supervisor::{Cause, Interrupt};
-use crate::safety::{Approved, Limits, Supervisor, Verdict};
+use crate::safety::{Approved, Limits, RateCommand, Supervisor, Verdict};
 use crate::telemetry::Sample;
 
 /// What to do this tick.
@@ -126,6 +128,22 @@ impl Flight {
         });
     }
 
+    /// Follows the policy's schedule `targets` from `now_s` with `pilot` flying it, in
+    /// place of the excitation, from the next tick on.
+    pub fn follow(&mut self, targets: Targets, pilot: Pilot, now_s: f64) {
+        let schedule =
+            TargetSchedule::new(targets, self.hold.origin_ned_m, self.hold.yaw_rad, now_s);
+        self.controller = Controller::Track(Track::new(schedule, pilot));
+    }
+
+    /// The schedule being followed, if it is.
+    pub fn track_mut(&mut self) -> Option<&mut Track> {
+        match &mut self.controller {
+            Controller::Track(track) => Some(track),
+            Controller::Excitation(_) => None,
+        }
+    }
+
     /// The setpoint that holds the origin: what streams before the vehicle is taken.
     pub fn hold_origin(&self) -> Approved {
         self.supervisor.hold_origin(self.hold.yaw_rad)
@@ -159,7 +177,7 @@ impl Flight {
     /// One tick at vehicle time `now_s` with the newest `sample`.
     pub fn step(&mut self, now_s: f64, sample: &Sample, link_alive: bool) -> Decision {
         if !self.engaged() {
-            let calm = self.hold.demand(&sample.state, sample.state.position_ned_m);
+            let calm = self.hold.command(&sample.state);
             let verdict = self.check(now_s, sample, link_alive, calm);
             return match verdict {
                 // Held where it is: the return walks from there to the origin.
@@ -170,9 +188,25 @@ impl Flight {
                 Verdict::HandBack(_) | Verdict::Wait => Decision::Idle,
             };
         }
-        let demand = self.controller.demand(now_s, &sample.state);
+        let demand = self.controller.demand(now_s, sample);
+        let vetted = match &demand {
+            Demand::Rates(command)
+            | Demand::Hold {
+                vetted: command, ..
+            }
+            | Demand::Velocity {
+                vetted: command, ..
+            } => *command,
+            Demand::Refused { why } => {
+                // Nothing the controller has is fit to send: the autopilot takes over.
+                let refusal = why.clone();
+                return Decision::HandBack(
+                    self.supervisor.release(now_s, Cause::Command { refusal }),
+                );
+            }
+        };
         // The autopilot's position controller flies a hold: only our rates are the model's.
-        let disagreement = match (&mut self.monitor, demand) {
+        let disagreement = match (&mut self.monitor, &demand) {
             (Some(monitor), Demand::Rates(c)) if self.model_limit > 0.0 => {
                 let r = c.rates_rad_s;
                 Some(monitor.disagreement(
@@ -184,12 +218,15 @@ impl Flight {
             _ => None,
         };
         self.supervisor.consider_model(disagreement);
-        match self.check(now_s, sample, link_alive, demand) {
+        match self.check(now_s, sample, link_alive, vetted) {
             Verdict::Fly(approved) => Decision::Stream(match demand {
-                Demand::Rates(_) => approved,
+                Demand::Rates(_) | Demand::Refused { .. } => approved,
                 Demand::Hold { at_ned_m, .. } => {
                     self.supervisor.hold_at(at_ned_m, self.hold.yaw_rad)
                 }
+                Demand::Velocity {
+                    ned_m_s, yaw_rad, ..
+                } => self.supervisor.velocity(ned_m_s, yaw_rad),
             }),
             Verdict::HandBack(_) => Decision::HandBack(
                 self.interrupts()
@@ -201,13 +238,13 @@ impl Flight {
         }
     }
 
-    fn check(&mut self, now_s: f64, sample: &Sample, link_alive: bool, demand: Demand) -> Verdict {
-        let command = match demand {
-            Demand::Rates(command)
-            | Demand::Hold {
-                vetted: command, ..
-            } => command,
-        };
+    fn check(
+        &mut self,
+        now_s: f64,
+        sample: &Sample,
+        link_alive: bool,
+        command: RateCommand,
+    ) -> Verdict {
         self.supervisor
             .check(now_s, Some(sample), link_alive, command)
     }
@@ -346,6 +383,91 @@ mod tests {
         ));
         assert_eq!(fly_with_model(0.0), None);
         assert_eq!(fly_with_model(0.5), None);
+    }
+}
+
+#[cfg(test)]
+mod policy_tests {
+    use super::*;
+    use crate::policy::nets::ActorSnapshot;
+    use crate::policy::task::ActionScale;
+
+    fn hovering(time_s: f64) -> Sample {
+        let mut state = [0.0; STATE];
+        state[2] = -5.0;
+        Sample {
+            time_s,
+            state: crate::dynamics::EulerState::from_array(&state),
+            action: crate::telemetry::Action {
+                rates_rad_s: nalgebra::Vector3::zeros(),
+                thrust: 0.5,
+            },
+        }
+    }
+
+    /// Ticks a flight whose policy always says `raw` for 2 s at 50 Hz: what it streamed,
+    /// and the first hand-back.
+    fn fly_policy(raw: [f64; ACTION]) -> (Vec<Approved>, Option<Interrupt>) {
+        let settings = Config::default();
+        let mut flight = Flight::new(&settings, 1, [0.0; 6], &hovering(0.0), None, 0.0);
+        let scale = ActionScale {
+            max_rate_rad_s: 3.0,
+            min_thrust: 0.1,
+            hover_thrust: 0.5,
+            max_thrust: 0.9,
+        };
+        let actor = Arc::new(ActorSnapshot::constant(raw, scale));
+        flight.follow(settings.policy.targets(), Pilot::Policy(actor), 0.0);
+        let mut streamed = Vec::new();
+        for k in 1..100 {
+            let now = 0.02 * f64::from(k);
+            match flight.step(now, &hovering(now), true) {
+                Decision::Stream(approved) => streamed.push(approved),
+                Decision::HandBack(interrupt) => return (streamed, Some(interrupt)),
+                Decision::Engage(_) | Decision::Idle => {}
+            }
+        }
+        (streamed, None)
+    }
+
+    fn refusal(interrupt: Option<Interrupt>) -> String {
+        match interrupt.map(|i| i.cause) {
+            Some(Cause::Command { refusal }) => refusal,
+            other => panic!("expected a refused command, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_policy_whose_output_is_not_finite_is_handed_back_and_never_sent() {
+        let (streamed, interrupt) = fly_policy([f64::NAN, 0.0, 0.0, 0.0]);
+        assert!(streamed.is_empty(), "sent {streamed:?}");
+        assert!(refusal(interrupt).contains("not finite"));
+    }
+
+    #[test]
+    fn a_policy_that_presses_its_bounds_is_handed_back_within_half_a_second() {
+        let (streamed, interrupt) = fly_policy([6.0, 0.0, 0.0, 0.0]);
+        let why = refusal(interrupt);
+        assert!(why.contains("pressed its output bounds"), "{why}");
+        // Flown while it might be a moment's demand, never past the bound's half second.
+        assert!(
+            (20..=26).contains(&streamed.len()),
+            "{} ticks",
+            streamed.len()
+        );
+        assert!(
+            streamed
+                .iter()
+                .all(|a| a.command().is_some_and(|c| c.rates_rad_s.x <= 3.0))
+        );
+    }
+
+    #[test]
+    fn a_policy_inside_its_bounds_keeps_the_vehicle() {
+        let (streamed, interrupt) = fly_policy([0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(interrupt, None);
+        let command = streamed.last().and_then(Approved::command).unwrap();
+        assert!((command.thrust - 0.5).abs() < 1e-12);
     }
 }
 

@@ -19,4 +19,6 @@ pub mod report;
 
 pub use fly::fly;
 pub use machine::{Decision, Flight};
-pub use options::{FlightError, FlightOptions, FlightSummary, Gauge, ModelFeed};
+pub use options::{
+    FlightError, FlightOptions, FlightSummary, Gauge, ModelFeed, PilotFeed, PolicyFeed, TrackPlan,
+};

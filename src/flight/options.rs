@@ -3,12 +3,34 @@
 use crate::autopilot::session::SessionError;
 use crate::config::{Config, Engage};
 use crate::model::query::Query;
+use crate::policy::nets::ActorSnapshot;
+use crate::policy::report::{Tick, Tracking};
+use crate::policy::targets::Targets;
 use crate::replay::recorder::Recorded;
 use crate::replay::store::StoreError;
 use crate::safety::supervisor::Interrupt;
 
 /// The newest snapshot of the world model, as the trainer publishes it.
 pub type ModelFeed = tokio::sync::watch::Receiver<Option<std::sync::Arc<Query>>>;
+
+/// The newest actor, as the policy's trainer publishes it.
+pub type PolicyFeed = tokio::sync::watch::Receiver<Option<std::sync::Arc<ActorSnapshot>>>;
+
+/// The policy's command schedule, and who flies it.
+#[derive(Debug, Clone)]
+pub struct TrackPlan {
+    pub targets: Targets,
+    pub pilot: PilotFeed,
+}
+
+#[derive(Debug, Clone)]
+pub enum PilotFeed {
+    /// The policy, once its trainer has published an actor: it takes over from the
+    /// excitation between sorties, and newer actors are swapped in as they come.
+    Policy(PolicyFeed),
+    /// The autopilot's velocity controller, from the first tick.
+    Autopilot,
+}
 
 /// What a flight does.
 #[derive(Debug, Clone)]
@@ -36,6 +58,8 @@ pub struct FlightOptions {
     /// Seconds the replay already holds in each speed bin: the schedule's trims go where
     /// they are fewest.
     pub flown_s: [f64; crate::replay::SPEED_BINS_M_S.len()],
+    /// The policy's schedule in place of the excitation (`None`: excitation only).
+    pub track: Option<TrackPlan>,
 }
 
 impl Default for FlightOptions {
@@ -50,6 +74,7 @@ impl Default for FlightOptions {
             engage: Engage::Auto,
             model: None,
             flown_s: [0.0; crate::replay::SPEED_BINS_M_S.len()],
+            track: None,
         }
     }
 }
@@ -83,4 +108,10 @@ pub struct FlightSummary {
     pub interrupts: Vec<Interrupt>,
     pub vehicle_time_s: f64,
     pub replay: std::path::PathBuf,
+    /// How the schedule was followed, when it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<Tracking>,
+    /// The ticks it was followed on (for the plot).
+    #[serde(skip)]
+    pub ticks: Vec<Tick>,
 }

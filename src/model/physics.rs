@@ -360,6 +360,36 @@ impl Imagination<'_> {
         let one = Tensor::ones([b, 1], &x.device());
         (self.rigid.rk4_step(x, &wrench, dt, &one), disagreement)
     }
+
+    /// The straightforward ensemble rollout, for the benchmark's baseline: `x` is every
+    /// member's own copy of the batch, member-major `[N * B, 12]`, and each member
+    /// integrates its own wrench. The disagreement is [`Imagination::step`]'s, per row.
+    pub fn step_each_member(
+        &self,
+        x: Tensor<2>,
+        action: &Tensor<2>,
+        previous: &[Tensor<2>],
+        dt: &Tensor<2>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let [rows, _] = x.dims();
+        let n = self.model.members;
+        let prior = self.net.nominal.wrench(&x, action, dt);
+        let input = self.net.input(&x, action, previous.iter());
+        let width = input.dims()[1];
+        let residual = self.net.residual(input.reshape([n, rows / n, width]));
+        let mean = residual.clone().mean_dim(0);
+        let variance = (residual.clone() - mean).square().mean_dim(0);
+        let disagreement: Tensor<3> = (variance.mean_dim(2) + 1e-12).sqrt();
+        let disagreement = disagreement.repeat_dim(0, n).reshape([rows, 1]);
+        let wrench = prior + residual.reshape([rows, 6]) * self.net.bound.clone();
+        let one = Tensor::ones([rows, 1], &x.device());
+        (self.rigid.rk4_step(x, &wrench, dt, &one), disagreement)
+    }
+
+    /// Members of the ensemble.
+    pub fn members(&self) -> usize {
+        self.model.members
+    }
 }
 
 /// The nominal model as row tensors, for a batch of states at once.

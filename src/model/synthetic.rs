@@ -62,3 +62,35 @@ pub fn synthetic_buffer(transitions: usize) -> ReplayBuffer {
     }
     buffer
 }
+
+/// States near a hover at 5 m, drawn independently: small velocities, tilts and rates,
+/// hover commands, as a replay's are between manoeuvres. Starts for imagination (the
+/// synthetic flight above tumbles within seconds: its rates are not closed on attitude).
+pub fn near_hover(transitions: usize) -> ReplayBuffer {
+    use rand::RngExt;
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(9);
+    let mut buffer = ReplayBuffer::new(transitions);
+    for i in 0..transitions {
+        let mut around = |spread: f64| spread * (2.0 * rng.random::<f64>() - 1.0);
+        let mut state = [0.0; crate::model::STATE];
+        for (k, spread) in [1.0, 1.0, 0.5, 1.0, 1.0, 0.3, 0.1, 0.1, 0.3, 0.3, 0.3, 0.2]
+            .into_iter()
+            .enumerate()
+        {
+            state[k] = around(spread);
+        }
+        state[2] -= 5.0;
+        let action = [around(0.3), around(0.3), around(0.2), 0.5 + around(0.05)];
+        buffer
+            .push(Transition {
+                time_s: i as f64 * 0.05,
+                state,
+                action,
+                dt_s: 0.05,
+                source: Source::Chirp,
+                segment: 0,
+            })
+            .expect("the draws are finite");
+    }
+    buffer
+}

@@ -5,14 +5,17 @@
 //!
 //! [`task`] is what it is asked to do and sees, [`targets`] the command schedule it flies,
 //! [`returns`] the lambda-returns and their scale, [`nets`] the networks, [`train`] the
-//! update, [`checkpoint`] its files. Maths only, except [`checkpoint`].
+//! update, [`checkpoint`] its files, [`worker`] the trainer thread of `run`. Maths only,
+//! except [`checkpoint`] and [`worker`].
 
 pub mod checkpoint;
 pub mod nets;
+pub mod report;
 pub mod returns;
 pub mod targets;
 pub mod task;
 pub mod train;
+pub mod worker;
 
 use targets::Targets;
 use task::CostWeights;
@@ -49,9 +52,14 @@ pub struct PolicyConfig {
     pub critic_learning_rate: f64,
     /// Global gradient-norm clip, each network (DreamerV2/V3: 100).
     pub clip_norm: f64,
-    /// Imagined starts per update: every state of a sampled batch (DreamerV3: 16 x 64).
+    /// Imagined starts per update: every state of a sampled batch (DreamerV3: 16 x 64 =
+    /// 1024, what `bench policy` times; 128 here: an update at 1024 costs about half a
+    /// second on one core of this machine, and the main job's two cores also train both
+    /// world models and fly the vehicle; measured with 256 and 1000 updates, the world
+    /// models' updates slowed threefold and the main job passed 12 minutes).
     pub batch: usize,
-    /// Updates `run` trains the policy for.
+    /// Updates `run` trains the policy for (the main job's budget; the actor flies from a
+    /// half of them on).
     pub updates: u64,
     /// The physics model's updates before the policy starts training in it (the world
     /// model's warm-up: imagination in an untrained model teaches nothing).
@@ -65,7 +73,8 @@ pub struct PolicyConfig {
     pub disagreement_cost: f64,
     /// The command schedule (`targets`): hover this long at the origin [s],
     pub hover_s: f64,
-    /// then the hover -> forward transition the paper's models could not predict: this
+    /// then the hover -> forward transition the paper's models could not predict (a ramp at
+    /// 2.5 m/s^2): this
     /// speed along the heading [m/s] for `forward_s` [s],
     pub forward_speed_m_s: f64,
     pub forward_s: f64,
@@ -93,9 +102,9 @@ impl Default for PolicyConfig {
             actor_learning_rate: 3e-4,
             critic_learning_rate: 3e-4,
             clip_norm: 100.0,
-            batch: 1024,
-            updates: 1500,
-            warmup_updates: 2000,
+            batch: 128,
+            updates: 500,
+            warmup_updates: 2500,
             velocity_cost: 1.0,
             heading_cost: 1.0,
             effort_cost: 0.01,

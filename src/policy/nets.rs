@@ -7,7 +7,7 @@ use burn::tensor::activation::{sigmoid, silu};
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
-use super::task::OBSERVATION;
+use super::task::{ActionScale, OBSERVATION};
 use crate::model::ACTION;
 use crate::model::layers::Dense;
 
@@ -125,10 +125,11 @@ impl Actor {
         Bounded { mean, std }
     }
 
-    /// The actor as numbers, for the control loop.
-    pub fn snapshot(&self) -> ActorSnapshot {
+    /// The actor as numbers, for the control loop, its outputs scaled by `scale`.
+    pub fn snapshot(&self, scale: ActionScale) -> ActorSnapshot {
         ActorSnapshot {
             layers: self.net.values(),
+            scale,
         }
     }
 }
@@ -163,6 +164,8 @@ impl Critic {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActorSnapshot {
     layers: Vec<(Vec<f64>, Vec<f64>)>,
+    /// What its outputs mean as commands.
+    pub scale: ActionScale,
 }
 
 /// What the actor says for one observation.
@@ -175,6 +178,16 @@ pub struct Act {
 }
 
 impl ActorSnapshot {
+    /// An actor that says `raw` (before the tanh) whatever it sees: a test's stand-in for
+    /// one that diverged or saturates.
+    #[cfg(test)]
+    pub(crate) fn constant(raw: [f64; ACTION], scale: ActionScale) -> Self {
+        Self {
+            layers: vec![(vec![0.0; OBSERVATION * ACTION], raw.to_vec())],
+            scale,
+        }
+    }
+
     pub fn act(&self, observation: &[f64; OBSERVATION]) -> Act {
         let mut h: Vec<f64> = observation.to_vec();
         let last = self.layers.len() - 1;
@@ -220,7 +233,13 @@ mod tests {
         let Bounded { mean, std } = actor.forward(tensor);
         let mean = mean.into_data().try_to_vec::<f32>().unwrap();
         let std = std.into_data().try_to_vec::<f32>().unwrap();
-        let act = actor.snapshot().act(&observation);
+        let scale = ActionScale {
+            max_rate_rad_s: 3.0,
+            min_thrust: 0.1,
+            hover_thrust: 0.5,
+            max_thrust: 0.9,
+        };
+        let act = actor.snapshot(scale).act(&observation);
         for k in 0..ACTION {
             assert!((act.outputs[k] - f64::from(mean[k])).abs() < 1e-5);
             assert!((MIN_STD..=MAX_STD).contains(&f64::from(std[k])));

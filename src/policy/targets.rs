@@ -14,6 +14,12 @@ use super::task::Command;
 const HOME_GAIN_PER_S: f64 = 1.0;
 /// Fastest the hover's pull commands [m/s].
 const HOVER_MAX_M_S: f64 = 1.0;
+/// How fast the commanded velocity may change [m/s^2] (about 14 degrees of tilt), as an
+/// autopilot's setpoint smoothing limits it: a step to 5 m/s had the autopilot's own
+/// velocity controller tilt past the envelope's 35 degrees (measured on the SITL: three
+/// tilt hand-backs in 0.75 s), and a step from 5 m/s forward to 3 m/s back pitched it past
+/// the envelope's body rate.
+const COMMAND_ACCEL_M_S2: f64 = 2.5;
 /// How much of a step's velocity points home: the further out, the more.
 const STEP_HOME_GAIN_PER_S: f64 = 0.25;
 
@@ -79,6 +85,9 @@ pub struct Schedule {
     start_s: f64,
     /// The step being flown: (pass, index) and its horizontal velocity.
     step: Option<((u64, u32), Vector2<f64>)>,
+    /// The last command and when it was given: the next moves from it at most
+    /// [`COMMAND_ACCEL_M_S2`].
+    last: Option<(f64, Vector3<f64>)>,
 }
 
 impl Schedule {
@@ -89,6 +98,7 @@ impl Schedule {
             yaw_rad,
             start_s,
             step: None,
+            last: None,
         }
     }
 
@@ -96,10 +106,16 @@ impl Schedule {
         &self.targets
     }
 
+    /// Where the hover holds.
+    pub fn origin_ned_m(&self) -> Vector3<f64> {
+        self.origin_ned_m
+    }
+
     /// Starts the schedule over at `now_s` (after a hand-back and recovery).
     pub fn restart(&mut self, now_s: f64) {
         self.start_s = now_s;
         self.step = None;
+        self.last = None;
     }
 
     /// What to fly at `now_s` from `position_ned_m`, and which part of the schedule it is.
@@ -135,10 +151,20 @@ impl Schedule {
                 }
             }
         };
+        let wanted = Vector3::new(horizontal.x, horizontal.y, climb);
+        let velocity = match self.last {
+            Some((then, last)) => {
+                let change = wanted - last;
+                let most = COMMAND_ACCEL_M_S2 * (now_s - then).max(0.0);
+                last + change * (most / change.norm().max(most).max(1e-12))
+            }
+            None => wanted,
+        };
+        self.last = Some((now_s, velocity));
         (
             part,
             Command {
-                velocity_ned_m_s: Vector3::new(horizontal.x, horizontal.y, climb),
+                velocity_ned_m_s: velocity,
                 yaw_rad: self.yaw_rad,
             },
         )
@@ -203,26 +229,38 @@ mod tests {
             (hover.velocity_ned_m_s.x + 0.2).abs() < 1e-12,
             "pulled home"
         );
-        let (part, forward) = schedule.command(100.0 + t.hover_s + 1.0, &Vector3::zeros());
+        // From a still hover the transition ramps at 2.5 m/s^2.
+        let still = Vector3::new(0.0, 0.0, -5.0);
+        schedule.command(100.0 + t.hover_s - 0.01, &still);
+        let mut forward = None;
+        for k in 0..=100 {
+            forward = Some(schedule.command(100.0 + t.hover_s + 0.01 * f64::from(k), &still));
+        }
+        let (part, forward) = forward.unwrap();
         assert_eq!(part, Part::Transition);
+        assert!(
+            (forward.velocity_ned_m_s.norm() - 2.5).abs() < 0.03,
+            "{forward:?}"
+        );
+        let (_, forward) = schedule.command(100.0 + t.hover_s + 3.0, &still);
         let v = forward.velocity_ned_m_s;
         assert!((v.xy().norm() - 5.0).abs() < 1e-12 && (v.y / v.x - 0.5f64.tan()).abs() < 1e-9);
+        // A step, once the command has slewed to it: never faster than the steps' speed,
+        // heading home from 15 m out, held within the step.
+        let out = Vector3::new(15.0, 0.0, -5.0);
         let at = 100.0 + t.hover_s + t.forward_s + 0.5;
-        let (part, step) = schedule.command(at, &Vector3::new(15.0, 0.0, -5.0));
+        let (part, _) = schedule.command(at, &out);
         assert_eq!(part, Part::Steps);
+        let (_, step) = schedule.command(at + 3.0, &out);
         let v = step.velocity_ned_m_s.xy();
         assert!(v.norm() <= t.step_speed_m_s + 1e-9);
         assert!(v.x < 0.0, "15 m out, a step heads home: {v:?}");
-        // Within a step the command holds; the same seed draws the same steps.
-        assert_eq!(
-            schedule
-                .command(at + 1.0, &Vector3::zeros())
-                .1
-                .velocity_ned_m_s
-                .xy(),
-            v
-        );
+        let held = schedule.command(at + 3.4, &out).1.velocity_ned_m_s.xy();
+        assert!((held - v).norm() < 1e-9, "held within the step");
+        // The same seed draws the same steps.
         let mut again = Schedule::new(t, Vector3::new(0.0, 0.0, -5.0), 0.5, 100.0);
-        assert_eq!(again.command(at, &Vector3::new(15.0, 0.0, -5.0)).1, step);
+        again.command(at, &out);
+        let repeat = again.command(at + 3.0, &out).1.velocity_ned_m_s;
+        assert!((repeat - step.velocity_ned_m_s).norm() < 1e-9);
     }
 }

@@ -91,6 +91,28 @@ impl Starts {
     pub fn batch(&self) -> usize {
         self.states.dims()[0]
     }
+
+    /// The same starts `n` times over, one block after another.
+    fn repeat(&self, n: usize) -> Self {
+        let times = |t: &Tensor<2>| Tensor::cat(vec![t.clone(); n], 0);
+        Self {
+            states: times(&self.states),
+            previous: self.previous.iter().map(times).collect(),
+            previous_outputs: times(&self.previous_outputs),
+            commands: times(&self.commands),
+        }
+    }
+}
+
+/// How imagination steps an ensemble.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stepping {
+    /// All members on the same states, one step on their mean residual
+    /// ([`crate::model::physics::Imagination::step`]).
+    MeanResidual,
+    /// Each member flies its own copy of the batch (the straightforward ensemble rollout,
+    /// `members` times the rows): the benchmark's baseline.
+    EachMember,
 }
 
 /// What an update did.
@@ -189,7 +211,7 @@ impl PolicyTrainer {
     }
 
     pub fn snapshot(&self) -> ActorSnapshot {
-        self.actor.snapshot()
+        self.actor.snapshot(self.scale)
     }
 
     /// Starts for the next update, drawn from `buffer` (seeded by the update count, so a
@@ -210,8 +232,26 @@ impl PolicyTrainer {
     /// The imagined rollouts from `starts` under the actor in `world`: each step's
     /// observation (and the last state's), reward, entropy and disagreement. `noise`
     /// samples the actor; without it, the actor's mean flies.
-    fn imagine(&mut self, world: &PhysicsModel, starts: &Starts, noise: bool) -> Imagined {
+    fn imagine(
+        &mut self,
+        world: &PhysicsModel,
+        starts: &Starts,
+        noise: bool,
+        stepping: Stepping,
+    ) -> Imagined {
         let imagination = world.imagination(&self.device);
+        let repeated;
+        let starts = match stepping {
+            Stepping::MeanResidual => starts,
+            Stepping::EachMember => {
+                repeated = starts.repeat(imagination.members());
+                &repeated
+            }
+        };
+        let step = |x, command: &Tensor<2>, memory: &[Tensor<2>], dt: &Tensor<2>| match stepping {
+            Stepping::MeanResidual => imagination.step(x, command, memory, dt),
+            Stepping::EachMember => imagination.step_each_member(x, command, memory, dt),
+        };
         let b = starts.batch();
         let dt = Tensor::full([b, 1], 1.0 / GRID_HZ, &self.device);
         let costs = self.config.costs();
@@ -240,7 +280,7 @@ impl PolicyTrainer {
             };
             let command = self.scale.command_t(&u);
             let memory: Vec<Tensor<2>> = previous.iter().cloned().collect();
-            let (next, disagreement) = imagination.step(x, &command, &memory, &dt);
+            let (next, disagreement) = step(x, &command, &memory, &dt);
             imagined.rewards.push(reward_t(
                 &costs,
                 &next,
@@ -268,7 +308,7 @@ impl PolicyTrainer {
     /// Mean reward per step of the actor's mean flown from `starts` in `world`, without
     /// learning anything: what a test compares before and after training.
     pub fn imagined_reward(&mut self, world: &PhysicsModel, starts: &Starts) -> f64 {
-        let imagined = self.imagine(world, starts, false);
+        let imagined = self.imagine(world, starts, false, Stepping::MeanResidual);
         scalar(Tensor::cat(imagined.rewards, 1).mean())
     }
 
@@ -281,7 +321,21 @@ impl PolicyTrainer {
         world: &PhysicsModel,
         starts: &Starts,
     ) -> Result<UpdateStats, PolicyError> {
-        let imagined = self.imagine(world, starts, true);
+        self.update_with(world, starts, Stepping::MeanResidual)
+    }
+
+    /// [`PolicyTrainer::update`] with imagination stepped as `stepping` says.
+    ///
+    /// # Errors
+    /// As [`PolicyTrainer::update`].
+    pub fn update_with(
+        &mut self,
+        world: &PhysicsModel,
+        starts: &Starts,
+        stepping: Stepping,
+    ) -> Result<UpdateStats, PolicyError> {
+        let imagined = self.imagine(world, starts, true, stepping);
+        let rows = imagined.observations[0].dims()[0];
         let values: Vec<Tensor<2>> = imagined
             .observations
             .iter()
@@ -311,7 +365,7 @@ impl PolicyTrainer {
                 .clone()
                 .detach()
                 .transpose()
-                .reshape([horizon * starts.batch(), 1]),
+                .reshape([horizon * rows, 1]),
         );
         let predicted = self.critic.forward(seen.clone());
         let slow = self.slow_critic.forward(seen).detach();
@@ -380,41 +434,10 @@ mod tests {
     use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
     use burn::module::Module;
 
-    /// States near a hover at 5 m: small velocities, tilts and rates, hover commands, as a
-    /// replay's would be between manoeuvres.
-    pub(crate) fn near_hover(transitions: usize) -> ReplayBuffer {
-        use rand::RngExt;
-        let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let mut buffer = ReplayBuffer::new(transitions);
-        for i in 0..transitions {
-            let mut around = |spread: f64| spread * (2.0 * rng.random::<f64>() - 1.0);
-            let mut state = [0.0; STATE];
-            for (k, spread) in [1.0, 1.0, 0.5, 1.0, 1.0, 0.3, 0.1, 0.1, 0.3, 0.3, 0.3, 0.2]
-                .into_iter()
-                .enumerate()
-            {
-                state[k] = around(spread);
-            }
-            state[2] -= 5.0;
-            let action = [around(0.3), around(0.3), around(0.2), 0.5 + around(0.05)];
-            buffer
-                .push(crate::replay::Transition {
-                    time_s: i as f64 * 0.05,
-                    state,
-                    action,
-                    dt_s: 0.05,
-                    source: crate::replay::Source::Chirp,
-                    segment: 0,
-                })
-                .unwrap();
-        }
-        buffer
-    }
-
     /// A small trainer and a fixed world model: the reference airframe's nominal model (as
     /// identification finds it on the SITL) under an untrained, near-zero residual.
     fn setup() -> (PolicyTrainer, PhysicsModel, ReplayBuffer) {
-        let buffer = near_hover(400);
+        let buffer = crate::model::synthetic::near_hover(400);
         let config = ModelConfig {
             members: 3,
             nominal: Some(crate::model::identify::Nominal {

@@ -28,6 +28,11 @@ pub const BODY_RATES_MASK: AttitudeTargetTypemask =
 pub const POSITION_ONLY_MASK: PositionTargetTypemask =
     PositionTargetTypemask::from_bits_truncate(0b1001_1111_1000);
 
+/// SET_POSITION_TARGET_LOCAL_NED with a velocity and a heading only: position (1, 2, 4),
+/// acceleration (64, 128, 256) and yaw rate (2048) ignored.
+pub const VELOCITY_ONLY_MASK: PositionTargetTypemask =
+    PositionTargetTypemask::from_bits_truncate(0b1001_1100_0111);
+
 /// ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate.
 pub const GUID_OPTIONS_THRUST_IS_THRUST: u32 = 8;
 
@@ -42,6 +47,7 @@ mod tests {
             POSITION_ONLY_MASK.bits(),
             8 | 16 | 32 | 64 | 128 | 256 | 2048
         );
+        assert_eq!(VELOCITY_ONLY_MASK.bits(), 1 | 2 | 4 | 64 | 128 | 256 | 2048);
     }
 
     #[test]

@@ -52,7 +52,7 @@ use mavlink::dialects::common::{
 };
 use nalgebra::Vector3;
 
-use crate::protocol::{BODY_RATES_MASK, POSITION_ONLY_MASK};
+use crate::protocol::{BODY_RATES_MASK, POSITION_ONLY_MASK, VELOCITY_ONLY_MASK};
 
 /// What a controller asks for: body rates [rad/s] and collective thrust (0..1).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -106,6 +106,9 @@ enum Approval {
     /// Hold a position through the autopilot's own position controller (used between
     /// chirps to bring the vehicle back to where excitation started).
     Position { ned_m: Vector3<f64>, yaw_rad: f64 },
+    /// Fly a velocity through the autopilot's own velocity controller (the baseline the
+    /// policy is compared with).
+    Velocity { ned_m_s: Vector3<f64>, yaw_rad: f64 },
 }
 
 impl Approved {
@@ -113,12 +116,12 @@ impl Approved {
     pub fn command(&self) -> Option<RateCommand> {
         match self.setpoint {
             Approval::Rates(command) => Some(command),
-            Approval::Position { .. } => None,
+            Approval::Position { .. } | Approval::Velocity { .. } => None,
         }
     }
 
     /// SET_ATTITUDE_TARGET with body rates and thrust (type_mask 128: attitude ignored), or
-    /// SET_POSITION_TARGET_LOCAL_NED with a position and heading only.
+    /// SET_POSITION_TARGET_LOCAL_NED with a position (or a velocity) and heading only.
     pub(crate) fn to_message(
         self,
         target_system: u8,
@@ -148,6 +151,20 @@ impl Approved {
                     z: ned_m.z as f32,
                     yaw: yaw_rad as f32,
                     type_mask: POSITION_ONLY_MASK,
+                    target_system,
+                    target_component,
+                    coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                    ..Default::default()
+                })
+            }
+            Approval::Velocity { ned_m_s, yaw_rad } => {
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    time_boot_ms,
+                    vx: ned_m_s.x as f32,
+                    vy: ned_m_s.y as f32,
+                    vz: ned_m_s.z as f32,
+                    yaw: yaw_rad as f32,
+                    type_mask: VELOCITY_ONLY_MASK,
                     target_system,
                     target_component,
                     coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,

@@ -223,6 +223,20 @@ impl Supervisor {
         }
     }
 
+    /// A velocity for the autopilot's velocity controller, its speed capped at the
+    /// envelope's (zero if it is not finite).
+    pub fn velocity(&self, ned_m_s: nalgebra::Vector3<f64>, yaw_rad: f64) -> Approved {
+        let cap = self.limits.max_speed_m_s;
+        let ned_m_s = if ned_m_s.iter().all(|v| v.is_finite()) {
+            ned_m_s * (cap / ned_m_s.norm().max(cap))
+        } else {
+            nalgebra::Vector3::zeros()
+        };
+        Approved {
+            setpoint: super::Approval::Velocity { ned_m_s, yaw_rad },
+        }
+    }
+
     /// The first limit `sample` breaks, with limits scaled by `scale` (1 = the envelope,
     /// below 1 = the tighter re-engage envelope).
     fn violation(&self, sample: &Sample, scale: f64) -> Option<Cause> {

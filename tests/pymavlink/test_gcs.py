@@ -20,7 +20,7 @@ def from_daemon(msg):
 
 def test_a_ground_station_sees_the_daemon_and_steers_it_within_safe_ranges(px4, tmp_path):
     # A SITL over UDP is a real link to the daemon, which would wait for a pilot.
-    env = dict(os.environ, FALCON_LOG="warn", FALCON_FLIGHT_ENGAGE="auto")
+    env = dict(os.environ, FALCON_LOG="warn", FALCON_FLIGHT_ENGAGE="auto", FALCON_POLICY_UPDATES="0")
     daemon = subprocess.Popen(
         [BIN, "--connect", f"udpout:127.0.0.1:{px4.port}", "--data-dir", str(tmp_path), "run", "--fill", "20", "--updates", "60", "--models", "physics", "--json"],
         stdout=subprocess.PIPE,

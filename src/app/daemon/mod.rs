@@ -23,6 +23,7 @@ use evaluation::{Flights, HELD_OUT_FILE, evaluate_all, fly_held_out, ground_resu
 use restart::{engagement, finish, show_finished};
 
 use super::Failure;
+use super::evaluate::policy::{PolicyComparison, compare, print_comparison};
 use super::evaluate::{EvalReport, print_report};
 use super::notify::Liveness;
 use super::run_state::{self, Phase, RunState};
@@ -30,11 +31,12 @@ use super::say;
 use super::train::print_summary;
 use super::trainers::{Resumed, Trainers, training_failed};
 use crate::config::Config;
-use crate::flight::{FlightOptions, FlightSummary, fly, report};
+use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly, report};
 use crate::link::Address;
 use crate::link::tlog::utc_text;
 use crate::model::ModelKind;
 use crate::model::worker::TrainSummary;
+use crate::policy::worker::{PolicyFailure, PolicySummary};
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
 use crate::telemetry::GRID_HZ;
@@ -99,6 +101,13 @@ pub struct RunReport {
     pub collect: FlightSummary,
     pub training: Vec<TrainSummary>,
     pub eval: Vec<EvalReport>,
+    /// The policy's training, when it trained.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy_training: Option<PolicySummary>,
+    /// The policy against the autopilot's velocity controller on the same schedule (with
+    /// the built-in SITL, once the policy has trained): `policy` and `autopilot`.
+    #[serde(flatten)]
+    pub policy: Option<PolicyComparison>,
     pub wall_s: f64,
 }
 
@@ -116,6 +125,12 @@ pub(super) struct Plan {
     pub(super) ood: Option<PathBuf>,
     pub(super) json: bool,
     pub(super) vehicle: crate::config::VehicleSection,
+    /// The policy's hyperparameters and schedule (`updates` 0: no policy).
+    pub(super) policy: crate::policy::PolicyConfig,
+    /// The envelope's command limits, which the policy's outputs span.
+    pub(super) action_scale: crate::policy::task::ActionScale,
+    /// When this run began: checkpoints older than this are an earlier run's.
+    pub(super) began: std::time::SystemTime,
 }
 
 impl Plan {
@@ -135,6 +150,17 @@ impl Plan {
             ood: args.ood.clone(),
             json: args.json,
             vehicle: config.vehicle.clone(),
+            policy: config.policy.clone(),
+            action_scale: {
+                let envelope = config.limits().envelope;
+                crate::policy::task::ActionScale {
+                    max_rate_rad_s: envelope.max_rate_rad_s,
+                    min_thrust: envelope.min_thrust,
+                    hover_thrust: 0.5 * (envelope.min_thrust + envelope.max_thrust),
+                    max_thrust: envelope.max_thrust,
+                }
+            },
+            began: std::time::SystemTime::now(),
         }
     }
 }
@@ -256,7 +282,7 @@ pub(super) fn run_daemon(
         ..FlightOptions::default()
     };
     let notifier = super::notify::Notifier::from_env();
-    let (collect, training, eval) = super::with_vehicle(
+    let (collect, training, eval, policy_training, policy) = super::with_vehicle(
         config,
         built_in,
         "checkpointing the models and handing the vehicle back",
@@ -266,6 +292,7 @@ pub(super) fn run_daemon(
                 liveness.watch("link", &reader);
             }
             notifier.watch(liveness.clone(), shutdown);
+            let mut policy_training = None;
             let (collected, training) = match &state.phase {
                 Phase::Evaluating { training } => {
                     notifier.ready("resumed: evaluating the trained models");
@@ -277,7 +304,7 @@ pub(super) fn run_daemon(
                 }
                 _ => {
                     liveness.watch("flight", &session.liveness());
-                    let trainers = Trainers::start(
+                    let mut trainers = Trainers::start(
                         &plan,
                         &data_dir,
                         &mut recorder,
@@ -290,8 +317,13 @@ pub(super) fn run_daemon(
                     let flight_stop = trainers.flight_stop.clone();
                     let options = FlightOptions {
                         model: trainers.model.clone(),
+                        track: trainers.policy.as_ref().map(|p| TrackPlan {
+                            targets: plan.policy.targets(),
+                            pilot: PilotFeed::Policy(p.actor.clone()),
+                        }),
                         ..options.clone()
                     };
+                    let policy_thread = trainers.policy.take();
                     let flown = fly(session, &mut recorder, &options, &gauges, &flight_stop).await;
                     // The session lives on (for the report) but its loop is done.
                     liveness.forget("flight");
@@ -301,8 +333,22 @@ pub(super) fn run_daemon(
                         // Whatever the flight did, the trainers stop and keep their checkpoints.
                         shutdown.token.cancel();
                     }
-                    let joined = tokio::task::spawn_blocking(move || trainers.join());
-                    let training = session.idle_until(joined).await?;
+                    let joined = tokio::task::spawn_blocking(move || {
+                        let policy = policy_thread.map(|p| p.handle.join());
+                        (trainers.join(), policy)
+                    });
+                    let (training, policy) = session.idle_until(joined).await?;
+                    policy_training = match policy {
+                        None => None,
+                        Some(Ok(Ok(summary))) => Some(summary),
+                        Some(Ok(Err(error))) => {
+                            report::error(session, &format!("policy training failed: {error}"));
+                            return Err(anyhow!("policy training failed: {error}"));
+                        }
+                        Some(Err(_panic)) => {
+                            return Err(anyhow!("{}", PolicyFailure::Panicked));
+                        }
+                    };
                     let collected = match flown {
                         Ok(collected) => collected,
                         Err(error) => {
@@ -350,7 +396,26 @@ pub(super) fn run_daemon(
             let eval = session.idle_until(evaluation).await??;
             notifier.status("evaluated; reporting to the ground station");
             report::results(session, &ground_results(&eval)).await;
-            Ok((collected, training, eval))
+            let trained_policy = policy_training.as_ref().and_then(|p| p.checkpoint.clone());
+            let policy = match trained_policy {
+                Some(dir) if built_in_vehicle => {
+                    notifier.status("flying the policy and the autopilot on the schedule");
+                    let trainer = crate::policy::checkpoint::load(&dir)?;
+                    Some(
+                        compare(
+                            session,
+                            &data_dir,
+                            &options,
+                            trainer.snapshot(),
+                            (dir, trainer.updates()),
+                            &shutdown.token,
+                        )
+                        .await?,
+                    )
+                }
+                _ => None,
+            };
+            Ok((collected, training, eval, policy_training, policy))
         },
     )?;
     let report = RunReport {
@@ -358,6 +423,8 @@ pub(super) fn run_daemon(
         collect,
         training,
         eval,
+        policy_training,
+        policy,
         wall_s: wall.elapsed().as_secs_f64(),
     };
     if matches!(state.phase, Phase::Evaluating { .. }) {
@@ -391,6 +458,20 @@ fn print_run(report: &RunReport, out: &mut String) {
     for eval in &report.eval {
         say!(out);
         print_report(eval, out);
+    }
+    if let Some(p) = &report.policy_training {
+        say!(
+            out,
+            "\npolicy: {} updates in {:.0} s ({:.0} ms/update), imagined reward per step {:.3} -> {:.3}",
+            p.updates,
+            p.wall_s,
+            p.ms_per_update,
+            p.first_reward.unwrap_or(f64::NAN),
+            p.final_reward.unwrap_or(f64::NAN)
+        );
+    }
+    if let Some(comparison) = &report.policy {
+        print_comparison(comparison, out);
     }
     say!(out, "\ndone in {:.0} s", report.wall_s);
 }

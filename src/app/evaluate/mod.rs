@@ -8,6 +8,7 @@ use anyhow::Context;
 use super::Failure;
 use crate::eval::{self, Calibration, ID_STEPS, OOD_STEPS, RmseTable, ood};
 
+pub mod policy;
 mod report;
 use crate::model::ModelKind;
 use crate::model::checkpoint;
@@ -46,6 +47,11 @@ pub struct EvalArgs {
     /// Seed of the sampled rollouts (and of the SITL's test flight).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Fly the newest policy checkpoint (or --checkpoint DIR of one) and the autopilot's
+    /// velocity controller on the policy's command schedule, one pass each, and report
+    /// them side by side (on the built-in SITL unless --connect names a vehicle).
+    #[arg(long)]
+    pub policy: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -294,7 +300,58 @@ pub fn evaluate_checkpoint(
     })
 }
 
-pub(super) fn run_eval(data_dir: &Path, args: &EvalArgs) -> Result<(), Failure> {
+/// `eval --policy`: both pilots on the schedule.
+fn run_policy_eval(
+    address: crate::link::Address,
+    settings: &crate::config::Config,
+    args: &EvalArgs,
+) -> Result<(), Failure> {
+    let data_dir = settings.data_dir.clone();
+    let dir = match &args.checkpoint {
+        Some(dir) => dir.clone(),
+        None => {
+            crate::policy::checkpoint::newest(&data_dir).map_err(|e| Failure::usage(e.into()))?
+        }
+    };
+    let trainer = crate::policy::checkpoint::load(&dir).map_err(|e| Failure::usage(e.into()))?;
+    super::writable_data_dir(&data_dir)?;
+    let options = crate::flight::FlightOptions {
+        settings: settings.clone(),
+        engage: settings.engage(&address),
+        seed: args.seed,
+        ..crate::flight::FlightOptions::default()
+    };
+    let config = super::link_config(address, Some(data_dir.clone()), settings)?;
+    let mut built_in = super::vehicle::BuiltIn::default();
+    built_in.config.sim.seed = args.seed;
+    let comparison = super::with_vehicle(
+        config,
+        built_in,
+        "handing the vehicle back",
+        async |session, shutdown| {
+            policy::compare(
+                session,
+                &data_dir,
+                &options,
+                trainer.snapshot(),
+                (dir.clone(), trainer.updates()),
+                &shutdown.token,
+            )
+            .await
+        },
+    )?;
+    super::report(&comparison, args.json, policy::print_comparison)
+}
+
+pub(super) fn run_eval(
+    address: crate::link::Address,
+    settings: &crate::config::Config,
+    args: &EvalArgs,
+) -> Result<(), Failure> {
+    if args.policy {
+        return run_policy_eval(address, settings, args);
+    }
+    let data_dir = &settings.data_dir;
     if args.rollouts == 0 {
         return Err(Failure::usage(anyhow::anyhow!(
             "--rollouts must be at least 1"

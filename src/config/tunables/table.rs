@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 31] = [
+pub static TUNABLES: [Tunable; 57] = [
     tunable!(
         "link.system_id",
         None,
@@ -295,5 +295,213 @@ pub static TUNABLES: [Tunable; 31] = [
         Range::closed(10.0, 500.0),
         "A stick this far from where it was at hand-over gives the vehicle back",
         field!(flight.rc_deadband_us)
+    ),
+    tunable!(
+        "policy.width",
+        None,
+        "",
+        Range::whole(1.0, 4096.0),
+        "Width of the actor's and critic's hidden layers",
+        field!(policy.width as usize)
+    ),
+    tunable!(
+        "policy.layers",
+        None,
+        "",
+        Range::whole(1.0, 8.0),
+        "Hidden layers of the actor and of the critic",
+        field!(policy.layers as usize)
+    ),
+    tunable!(
+        "policy.horizon",
+        None,
+        "",
+        Range::whole(1.0, 200.0),
+        "Steps imagined from each start",
+        field!(policy.horizon as usize)
+    ),
+    tunable!(
+        "policy.lambda",
+        None,
+        "",
+        Range::closed(0.0, 1.0),
+        "Lambda of the lambda-returns",
+        field!(policy.lambda)
+    ),
+    tunable!(
+        "policy.discount",
+        None,
+        "",
+        Range::above(0.0, 1.0),
+        "Discount per 50 ms step",
+        field!(policy.discount)
+    ),
+    tunable!(
+        "policy.return_rate",
+        None,
+        "",
+        Range::above(0.0, 1.0),
+        "Weight of each batch in the returns' percentile averages",
+        field!(policy.return_rate)
+    ),
+    tunable!(
+        "policy.entropy",
+        None,
+        "",
+        Range::closed(0.0, 1.0),
+        "Entropy bonus on the actor, per nat",
+        field!(policy.entropy)
+    ),
+    tunable!(
+        "policy.slow_critic_rate",
+        None,
+        "",
+        Range::above(0.0, 1.0),
+        "How far the slow critic follows the critic per update",
+        field!(policy.slow_critic_rate)
+    ),
+    tunable!(
+        "policy.slow_critic_weight",
+        None,
+        "",
+        Range::closed(0.0, 100.0),
+        "Weight of the critic's pull toward the slow critic",
+        field!(policy.slow_critic_weight)
+    ),
+    tunable!(
+        "policy.actor_learning_rate",
+        None,
+        "",
+        Range::above(0.0, 1.0),
+        "Adam's learning rate for the actor",
+        field!(policy.actor_learning_rate)
+    ),
+    tunable!(
+        "policy.critic_learning_rate",
+        None,
+        "",
+        Range::above(0.0, 1.0),
+        "Adam's learning rate for the critic",
+        field!(policy.critic_learning_rate)
+    ),
+    tunable!(
+        "policy.clip_norm",
+        None,
+        "",
+        Range::above(0.0, EVERY),
+        "Gradient-norm clip of each network",
+        field!(policy.clip_norm)
+    ),
+    tunable!(
+        "policy.batch",
+        None,
+        "",
+        Range::whole(1.0, 65536.0),
+        "Imagined starts per update",
+        field!(policy.batch as usize)
+    ),
+    tunable!(
+        "policy.updates",
+        None,
+        "",
+        Range::whole(0.0, EVERY),
+        "Policy updates run trains (0: no policy)",
+        field!(policy.updates as u64)
+    ),
+    tunable!(
+        "policy.warmup_updates",
+        None,
+        "",
+        Range::whole(0.0, EVERY),
+        "Physics-model updates before the policy trains in it",
+        field!(policy.warmup_updates as u64)
+    ),
+    tunable!(
+        "policy.velocity_cost",
+        None,
+        "",
+        Range::closed(0.0, 1000.0),
+        "Cost per (m/s)^2 of velocity error",
+        field!(policy.velocity_cost)
+    ),
+    tunable!(
+        "policy.heading_cost",
+        None,
+        "",
+        Range::closed(0.0, 1000.0),
+        "Cost per unit of 1 - cos(heading error)",
+        field!(policy.heading_cost)
+    ),
+    tunable!(
+        "policy.effort_cost",
+        None,
+        "",
+        Range::closed(0.0, 1000.0),
+        "Cost per squared output (control effort)",
+        field!(policy.effort_cost)
+    ),
+    tunable!(
+        "policy.roughness_cost",
+        None,
+        "",
+        Range::closed(0.0, 1000.0),
+        "Cost per squared change of the outputs (roughness)",
+        field!(policy.roughness_cost)
+    ),
+    tunable!(
+        "policy.disagreement_cost",
+        None,
+        "",
+        Range::closed(0.0, 1000.0),
+        "Cost per unit of the world model's disagreement",
+        field!(policy.disagreement_cost)
+    ),
+    tunable!(
+        "policy.hover_s",
+        None,
+        "s",
+        Range::closed(0.0, 600.0),
+        "The schedule's hover at the origin",
+        field!(policy.hover_s)
+    ),
+    tunable!(
+        "policy.forward_speed_m_s",
+        None,
+        "m/s",
+        Range::closed(0.0, 30.0),
+        "The hover -> forward transition's speed",
+        field!(policy.forward_speed_m_s)
+    ),
+    tunable!(
+        "policy.forward_s",
+        None,
+        "s",
+        Range::closed(0.0, 600.0),
+        "How long the forward flight lasts",
+        field!(policy.forward_s)
+    ),
+    tunable!(
+        "policy.steps",
+        None,
+        "",
+        Range::whole(0.0, 1000.0),
+        "Random velocity steps after the transition",
+        field!(policy.steps as u32)
+    ),
+    tunable!(
+        "policy.step_s",
+        None,
+        "s",
+        Range::above(0.0, 600.0),
+        "Each step's length",
+        field!(policy.step_s)
+    ),
+    tunable!(
+        "policy.step_speed_m_s",
+        None,
+        "m/s",
+        Range::closed(0.0, 30.0),
+        "Fastest step",
+        field!(policy.step_speed_m_s)
     ),
 ];

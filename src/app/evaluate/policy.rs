@@ -1,0 +1,201 @@
+//! `eval --policy` and the end of `run`: the policy and the autopilot's own velocity
+//! controller each fly one pass of the command schedule on the same vehicle, and their
+//! reports are set side by side, with a plot of commanded against flown velocity.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use super::super::say;
+use crate::autopilot::session::Session;
+use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly};
+use crate::policy::nets::ActorSnapshot;
+use crate::policy::report::{Figures, Tick, Tracking};
+use crate::policy::targets::Part;
+use crate::replay::recorder::Recorder;
+use crate::replay::store::ReplayWriter;
+
+/// Where the comparison flights are recorded (appended to, run after run).
+pub const POLICY_FLIGHTS_FILE: &str = "policy-flights.bin";
+
+/// Both pilots on the same schedule.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PolicyComparison {
+    /// The policy checkpoint flown.
+    pub checkpoint: PathBuf,
+    pub updates: u64,
+    pub policy: Tracking,
+    pub autopilot: Tracking,
+    pub plot: Option<PathBuf>,
+}
+
+/// Flies the schedule of `options.settings.policy` once with the autopilot's velocity
+/// controller and once with `actor`, recording both into [`POLICY_FLIGHTS_FILE`].
+///
+/// # Errors
+/// When the vehicle cannot be flown or the recording cannot be written.
+pub async fn compare(
+    session: &mut Session,
+    data_dir: &Path,
+    options: &FlightOptions,
+    actor: ActorSnapshot,
+    (checkpoint, updates): (PathBuf, u64),
+    stop: &tokio_util::sync::CancellationToken,
+) -> anyhow::Result<PolicyComparison> {
+    let targets = options.settings.policy.targets();
+    let (writer, loaded) = ReplayWriter::open(&data_dir.join(POLICY_FLIGHTS_FILE))?;
+    let mut recorder = Recorder::new(writer, loaded.next_segment());
+    let (_publish, feed) = tokio::sync::watch::channel(Some(Arc::new(actor)));
+    let mut flown = Vec::new();
+    // The autopilot first: a policy that leaves the vehicle low (handed back, held where
+    // it was) must not leave the baseline a vehicle it cannot take.
+    for pilot in [PilotFeed::Autopilot, PilotFeed::Policy(feed)] {
+        let flight = FlightOptions {
+            duration_s: targets.duration_s(),
+            fill_s: None,
+            realtime_after_fill: false,
+            track: Some(TrackPlan { targets, pilot }),
+            ..options.clone()
+        };
+        tracing::info!(
+            "flying {:.0} s of the policy's schedule",
+            targets.duration_s()
+        );
+        let summary: FlightSummary = fly(session, &mut recorder, &flight, &[], stop).await?;
+        flown.push(summary);
+    }
+    let [autopilot, policy] = <[FlightSummary; 2]>::try_from(flown).expect("two flights");
+    let plot = data_dir.join("plots").join("policy-vs-autopilot.png");
+    let plotted = std::fs::create_dir_all(data_dir.join("plots"))
+        .and_then(|()| plot_tracking(&plot, &policy.ticks, &autopilot.ticks));
+    if let Err(error) = &plotted {
+        tracing::warn!(%error, "could not write {}", plot.display());
+    }
+    Ok(PolicyComparison {
+        checkpoint,
+        updates,
+        policy: policy.tracking.unwrap_or_default(),
+        autopilot: autopilot.tracking.unwrap_or_default(),
+        plot: plotted.ok().map(|()| plot),
+    })
+}
+
+fn plot_tracking(path: &Path, policy: &[Tick], autopilot: &[Tick]) -> std::io::Result<()> {
+    use crate::eval::plot::{Panel, lines};
+    let axis = |ticks: &[Tick], f: &dyn Fn(&Tick) -> f64| ticks.iter().map(f).collect::<Vec<f64>>();
+    let panels: Vec<Panel<'_>> = [
+        ("VELOCITY N [M/S]", 0),
+        ("VELOCITY E [M/S]", 1),
+        ("VELOCITY D [M/S]", 2),
+    ]
+    .into_iter()
+    .map(|(name, i)| Panel {
+        name,
+        lines: vec![
+            ("COMMAND", axis(policy, &|t| t.commanded_m_s[i])),
+            ("POLICY", axis(policy, &|t| t.flown_m_s[i])),
+            ("AUTOPILOT", axis(autopilot, &|t| t.flown_m_s[i])),
+        ],
+    })
+    .collect();
+    lines(
+        path,
+        "COMMANDED AND FLOWN VELOCITY: THE POLICY AND THE AUTOPILOT",
+        &panels,
+        1.0 / crate::telemetry::GRID_HZ,
+    )
+}
+
+/// The goals the issue sets, beside the figures.
+const HOVER_GOAL_M: f64 = 0.3;
+const TRANSITION_RMSE_GOAL: f64 = 1.2;
+
+/// The side-by-side table for people.
+pub fn print_comparison(c: &PolicyComparison, out: &mut String) {
+    say!(
+        out,
+        "policy ({} updates, {}) vs the autopilot's velocity controller, one pass of the schedule each:",
+        c.updates,
+        c.checkpoint.display()
+    );
+    say!(
+        out,
+        "  {:<11} {:>7} {:>22} {:>22} {:>22}",
+        "part",
+        "seconds",
+        "interrupts /min",
+        "velocity RMSE m/s",
+        "effort rad/s"
+    );
+    let row = |out: &mut String, name: &str, p: &Figures, a: &Figures| {
+        say!(
+            out,
+            "  {:<11} {:>7.1} {:>10.1} | {:<9.1} {:>10.3} | {:<9.3} {:>10.3} | {:<9.3}",
+            name,
+            p.seconds,
+            p.interrupts_per_minute,
+            a.interrupts_per_minute,
+            p.velocity_rmse_m_s,
+            a.velocity_rmse_m_s,
+            p.control_effort,
+            a.control_effort
+        );
+    };
+    for part in Part::ALL {
+        if let (Some(p), Some(a)) = (c.policy.parts.get(&part), c.autopilot.parts.get(&part)) {
+            row(out, part.name(), p, a);
+        }
+    }
+    row(out, "all", &c.policy.overall, &c.autopilot.overall);
+    say!(out, "  (each pair: policy | autopilot)");
+    for (name, tracking) in [("policy", &c.policy), ("autopilot", &c.autopilot)] {
+        let causes: Vec<String> = tracking
+            .overall
+            .interrupts
+            .by_cause
+            .iter()
+            .map(|(cause, n)| format!("{n} {cause}"))
+            .collect();
+        say!(
+            out,
+            "  {name}: {} interrupts{}",
+            tracking.overall.interrupts.total,
+            if causes.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", causes.join(", "))
+            }
+        );
+    }
+    let hover = c.policy.parts.get(&Part::Hover).map(|f| f.position_rms_m);
+    let transition = (
+        c.policy.parts.get(&Part::Transition),
+        c.autopilot.parts.get(&Part::Transition),
+    );
+    if let Some(hover) = hover {
+        say!(
+            out,
+            "  goal: hover within {HOVER_GOAL_M} m: {hover:.2} m RMS from the origin ({})",
+            if hover <= HOVER_GOAL_M {
+                "met"
+            } else {
+                "NOT met"
+            }
+        );
+    }
+    if let (Some(p), Some(a)) = transition {
+        let ratio = p.velocity_rmse_m_s / a.velocity_rmse_m_s.max(1e-9);
+        say!(
+            out,
+            "  goal: the transition with 0 interrupts and RMSE within {TRANSITION_RMSE_GOAL}x the autopilot's: {} interrupts, {ratio:.2}x ({})",
+            p.interrupts.total,
+            if p.interrupts.total == 0 && ratio <= TRANSITION_RMSE_GOAL {
+                "met"
+            } else {
+                "NOT met"
+            }
+        );
+    }
+    if let Some(plot) = &c.plot {
+        say!(out, "  plot: {}", plot.display());
+    }
+}

@@ -1,0 +1,128 @@
+//! The policy end to end: `run` trains it in the world model's imagination once the physics
+//! model has warmed up, flies it on the built-in SITL while everything trains on, and at
+//! the end flies it and the autopilot's velocity controller on the same schedule;
+//! `eval --policy` does that again from its checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn falcon(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .arg("--data-dir")
+        .arg(dir)
+        .args(args)
+        .env("FALCON_LOG", "warn")
+        // A short policy: what is checked is the loop, not how well it flies.
+        .env("FALCON_POLICY_UPDATES", "60")
+        .env("FALCON_POLICY_WARMUP_UPDATES", "100")
+        .env("FALCON_POLICY_BATCH", "64")
+        .output()
+        .expect("the binary runs")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("falcon-policy-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn json(output: &Output) -> serde_json::Value {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_str(String::from_utf8_lossy(&output.stdout).trim())
+        .expect("one JSON object on stdout")
+}
+
+/// A pilot's report has every figure, overall and for each part of the schedule it flew
+/// (`all_parts`: it flew them all; a policy handed back early has flown fewer).
+fn assert_tracking(report: &serde_json::Value, all_parts: bool) {
+    let parts = report["parts"].as_object().expect("parts");
+    assert!(parts.contains_key("hover"), "{report}");
+    if all_parts {
+        assert_eq!(parts.len(), 3, "{report}");
+    }
+    for part in std::iter::once(report).chain(parts.values()) {
+        for key in [
+            "velocity_rmse_m_s",
+            "control_effort",
+            "seconds",
+            "interrupts_per_minute",
+        ] {
+            assert!(
+                part[key]
+                    .as_f64()
+                    .is_some_and(|v| v.is_finite() && v >= 0.0),
+                "{key} in {part}"
+            );
+        }
+        assert!(part["interrupts"]["total"].as_u64().is_some(), "{part}");
+        assert!(part["interrupts"]["by_cause"].is_object(), "{part}");
+    }
+}
+
+#[test]
+fn run_trains_and_flies_the_policy_and_reports_it_beside_the_autopilot() {
+    let dir = temp_dir("run");
+    let report = json(&falcon(
+        &dir,
+        &[
+            "run",
+            "--fill",
+            "30",
+            "--updates",
+            "300",
+            "--models",
+            "physics",
+            "--json",
+        ],
+    ));
+    let training = &report["policy_training"];
+    assert_eq!(training["updates"], 60, "{training}");
+    assert!(
+        training["final_reward"]
+            .as_f64()
+            .is_some_and(f64::is_finite)
+    );
+    assert_tracking(&report["autopilot"], true);
+    assert_tracking(&report["policy"], false);
+    // The autopilot's velocity controller follows its commands: a velocity setpoint sent
+    // as anything else (or not at all) leaves a hover's error of metres per second on the
+    // 5 m/s transition.
+    let autopilot = &report["autopilot"];
+    assert_eq!(autopilot["interrupts"]["total"], 0, "{autopilot}");
+    let transition = autopilot["parts"]["transition"]["velocity_rmse_m_s"]
+        .as_f64()
+        .unwrap();
+    assert!(transition < 2.0, "autopilot transition RMSE {transition}");
+    let schedule = 10.0 + 4.0 + 6.0 * 4.0;
+    let flown = autopilot["seconds"].as_f64().unwrap();
+    assert!((flown - schedule).abs() < 1.5, "{flown} s of {schedule}");
+    assert!(dir.join("plots/policy-vs-autopilot.png").exists());
+    let checkpoint = PathBuf::from(training["checkpoint"].as_str().unwrap());
+    assert!(checkpoint.join("policy.json").exists());
+
+    // The checkpoint flies again from `eval --policy`.
+    let again = json(&falcon(&dir, &["eval", "--policy", "--json"]));
+    assert_eq!(again["updates"], 60);
+    assert_eq!(
+        PathBuf::from(again["checkpoint"].as_str().unwrap()),
+        checkpoint
+    );
+    assert_tracking(&again["autopilot"], true);
+    assert_tracking(&again["policy"], false);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn eval_policy_without_a_policy_checkpoint_is_bad_usage() {
+    let dir = temp_dir("none");
+    let output = falcon(&dir, &["eval", "--policy"]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("no policy checkpoint"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
