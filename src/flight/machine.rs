@@ -339,7 +339,7 @@ mod tests {
     use nalgebra::Vector3;
 
     /// Level and still at 5 m, the thrust command at hover.
-    fn hovering(time_s: f64) -> Sample {
+    pub(super) fn hovering(time_s: f64) -> Sample {
         let mut state = [0.0; STATE];
         state[2] = -5.0;
         Sample {
@@ -388,22 +388,10 @@ mod tests {
 
 #[cfg(test)]
 mod policy_tests {
+    use super::tests::hovering;
     use super::*;
     use crate::policy::nets::ActorSnapshot;
     use crate::policy::task::ActionScale;
-
-    fn hovering(time_s: f64) -> Sample {
-        let mut state = [0.0; STATE];
-        state[2] = -5.0;
-        Sample {
-            time_s,
-            state: crate::dynamics::EulerState::from_array(&state),
-            action: crate::telemetry::Action {
-                rates_rad_s: nalgebra::Vector3::zeros(),
-                thrust: 0.5,
-            },
-        }
-    }
 
     /// Ticks a flight whose policy always says `raw` for 2 s at 50 Hz: what it streamed,
     /// and the first hand-back.

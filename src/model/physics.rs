@@ -351,11 +351,8 @@ impl Imagination<'_> {
         let prior = self.net.nominal.wrench(&x, action, dt);
         let input: Tensor<3> = self.net.input(&x, action, previous.iter()).unsqueeze();
         let residual = self.net.residual(input.repeat_dim(0, n));
-        let mean = residual.clone().mean_dim(0);
-        let variance = (residual - mean.clone()).square().mean_dim(0);
-        // The square root's gradient is unbounded at zero: one member, or members in
-        // perfect agreement, would make it NaN.
-        let disagreement: Tensor<2> = (variance.mean_dim(2) + 1e-12).sqrt().reshape([b, 1]);
+        let (mean, disagreement) = spread(&residual);
+        let disagreement: Tensor<2> = disagreement.reshape([b, 1]);
         let wrench = prior + mean.reshape([b, 6]) * self.net.bound.clone();
         let one = Tensor::ones([b, 1], &x.device());
         (self.rigid.rk4_step(x, &wrench, dt, &one), disagreement)
@@ -377,9 +374,7 @@ impl Imagination<'_> {
         let input = self.net.input(&x, action, previous.iter());
         let width = input.dims()[1];
         let residual = self.net.residual(input.reshape([n, rows / n, width]));
-        let mean = residual.clone().mean_dim(0);
-        let variance = (residual.clone() - mean).square().mean_dim(0);
-        let disagreement: Tensor<3> = (variance.mean_dim(2) + 1e-12).sqrt();
+        let (_, disagreement) = spread(&residual);
         let disagreement = disagreement.repeat_dim(0, n).reshape([rows, 1]);
         let wrench = prior + residual.reshape([rows, 6]) * self.net.bound.clone();
         let one = Tensor::ones([rows, 1], &x.device());
@@ -390,6 +385,16 @@ impl Imagination<'_> {
     pub fn members(&self) -> usize {
         self.model.members
     }
+}
+
+/// The members' mean residual `[1, B, 6]` and their disagreement `[1, B, 1]` (the RMS over
+/// the axes of their standard deviation) from each member's `[N, B, 6]`.
+fn spread(residual: &Tensor<3>) -> (Tensor<3>, Tensor<3>) {
+    let mean = residual.clone().mean_dim(0);
+    let variance = (residual.clone() - mean.clone()).square().mean_dim(0);
+    // The square root's gradient is unbounded at zero: one member, or members in perfect
+    // agreement, would make it NaN.
+    (mean, (variance.mean_dim(2) + 1e-12).sqrt())
 }
 
 /// The nominal model as row tensors, for a batch of states at once.
