@@ -102,6 +102,8 @@ fn run_trains_and_flies_the_policy_and_reports_it_beside_the_autopilot() {
     let flown = autopilot["seconds"].as_f64().unwrap();
     assert!((flown - schedule).abs() < 1.5, "{flown} s of {schedule}");
     assert!(dir.join("plots/policy-vs-autopilot.png").exists());
+    let worst = report["worst_step_ms"].as_f64().unwrap();
+    assert!(worst > 0.0 && worst.is_finite(), "{worst}");
     let checkpoint = PathBuf::from(training["checkpoint"].as_str().unwrap());
     assert!(checkpoint.join("policy.json").exists());
 

@@ -87,13 +87,14 @@ pub(super) fn run_collect(
 pub(super) fn print_summary(verb: &str, summary: &FlightSummary, out: &mut String) {
     say!(
         out,
-        "{verb} {:.1} s: {} transitions ({} during chirps) in {} segments, {} chirps, {} interrupts -> {}",
+        "{verb} {:.1} s: {} transitions ({} during chirps) in {} segments, {} chirps, {} interrupts, worst control tick {:.3} ms -> {}",
         summary.vehicle_time_s,
         summary.recorded.transitions,
         summary.recorded.chirp_transitions,
         summary.recorded.segments,
         summary.chirps,
         summary.interrupts.len(),
+        summary.worst_step_ms,
         summary.replay.display()
     );
     for interrupt in &summary.interrupts {

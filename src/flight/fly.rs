@@ -66,6 +66,7 @@ pub async fn fly(
         interrupts: Vec::new(),
         chirps: 0,
         ticks: Vec::new(),
+        worst_step_s: 0.0,
         seen_outside_offboard: false,
         quiet_until_s: f64::NEG_INFINITY,
     };
@@ -139,6 +140,8 @@ struct Flying {
     chirps: u32,
     /// The ticks the policy's schedule was followed on.
     ticks: Vec<Tick>,
+    /// The longest a tick took to decide [s of wall time].
+    worst_step_s: f64,
     /// Seen outside offboard while standing by: only a switch *into* it is a hand-over,
     /// so a vehicle left in GUIDED by a run that crashed is not taken again on restart.
     seen_outside_offboard: bool,
@@ -242,11 +245,13 @@ impl Flying {
             {
                 flight.set_model(query);
             }
+            let deciding = std::time::Instant::now();
             if let Some(plan) = &options.track {
                 follow(session, flight, plan, now)?;
             }
             let before = flight.phase();
             let decision = flight.step(now, &latest, session.link_alive());
+            self.worst_step_s = self.worst_step_s.max(deciding.elapsed().as_secs_f64());
             log_phase_change(before, flight.phase());
             carry_out(session, recorder, flight, decision).await?;
             self.params.set_engaged(flight.engaged());
@@ -273,6 +278,7 @@ impl Flying {
             chirps: self.chirps,
             tracking,
             ticks,
+            worst_step_ms: self.worst_step_s * 1e3,
             interrupts: std::mem::take(&mut self.interrupts),
             vehicle_time_s: self
                 .started_s

@@ -114,4 +114,9 @@ pub struct FlightSummary {
     /// The ticks it was followed on (for the plot).
     #[serde(skip)]
     pub ticks: Vec<Tick>,
+    /// The longest a control tick took to decide [ms of wall time]: from the newest sample
+    /// to the approved setpoint, taking up the newest world model and actor, the
+    /// controller (the actor's inference) and the supervisor. The setpoint stream's period
+    /// (20 ms at 50 Hz) is the budget.
+    pub worst_step_ms: f64,
 }

@@ -25,6 +25,8 @@ pub struct PolicyComparison {
     pub updates: u64,
     pub policy: Tracking,
     pub autopilot: Tracking,
+    /// The longest control tick of the policy's flight [ms of wall time].
+    pub worst_step_ms: f64,
     pub plot: Option<PathBuf>,
 }
 
@@ -75,6 +77,7 @@ pub async fn compare(
         updates,
         policy: policy.tracking.unwrap_or_default(),
         autopilot: autopilot.tracking.unwrap_or_default(),
+        worst_step_ms: policy.worst_step_ms,
         plot: plotted.ok().map(|()| plot),
     })
 }
@@ -119,33 +122,42 @@ pub fn print_comparison(c: &PolicyComparison, out: &mut String) {
     );
     say!(
         out,
-        "  {:<11} {:>7} {:>22} {:>22} {:>22}",
+        "  {:<11} {:>17} {:>21} {:>21} {:>21}",
         "part",
         "seconds",
         "interrupts /min",
         "velocity RMSE m/s",
         "effort rad/s"
     );
-    let row = |out: &mut String, name: &str, p: &Figures, a: &Figures| {
+    // A pilot handed back before a part never flew it: a dash.
+    let row = |out: &mut String, name: &str, p: Option<&Figures>, a: Option<&Figures>| {
+        let pair = |f: &dyn Fn(&Figures) -> f64, digits: usize| {
+            let one =
+                |x: Option<&Figures>| x.map_or("-".to_owned(), |x| format!("{:.digits$}", f(x)));
+            format!("{:>9} | {:<9}", one(p), one(a))
+        };
         say!(
             out,
-            "  {:<11} {:>7.1} {:>10.1} | {:<9.1} {:>10.3} | {:<9.3} {:>10.3} | {:<9.3}",
+            "  {:<11} {} {} {} {}",
             name,
-            p.seconds,
-            p.interrupts_per_minute,
-            a.interrupts_per_minute,
-            p.velocity_rmse_m_s,
-            a.velocity_rmse_m_s,
-            p.control_effort,
-            a.control_effort
+            pair(&|f| f.seconds, 1),
+            pair(&|f| f.interrupts_per_minute, 1),
+            pair(&|f| f.velocity_rmse_m_s, 3),
+            pair(&|f| f.control_effort, 3)
         );
     };
     for part in Part::ALL {
-        if let (Some(p), Some(a)) = (c.policy.parts.get(&part), c.autopilot.parts.get(&part)) {
+        let (p, a) = (c.policy.parts.get(&part), c.autopilot.parts.get(&part));
+        if p.is_some() || a.is_some() {
             row(out, part.name(), p, a);
         }
     }
-    row(out, "all", &c.policy.overall, &c.autopilot.overall);
+    row(
+        out,
+        "all",
+        Some(&c.policy.overall),
+        Some(&c.autopilot.overall),
+    );
     say!(out, "  (each pair: policy | autopilot)");
     for (name, tracking) in [("policy", &c.policy), ("autopilot", &c.autopilot)] {
         let causes: Vec<String> = tracking
@@ -195,6 +207,11 @@ pub fn print_comparison(c: &PolicyComparison, out: &mut String) {
             }
         );
     }
+    say!(
+        out,
+        "  worst control tick while the policy flew: {:.3} ms (the 50 Hz stream's period: 20 ms)",
+        c.worst_step_ms
+    );
     if let Some(plot) = &c.plot {
         say!(out, "  plot: {}", plot.display());
     }
