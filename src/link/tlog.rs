@@ -1,5 +1,5 @@
-//! `.tlog` recording, the format QGroundControl and MAVProxy write: each frame preceded by
-//! its receive time as a big-endian u64 of microseconds since the Unix epoch.
+//! `.tlog` recording and reading, the format QGroundControl and MAVProxy write: each frame
+//! preceded by its receive time as a big-endian u64 of microseconds since the Unix epoch.
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufWriter, Write};
@@ -178,9 +178,118 @@ impl Drop for TlogWriter {
     }
 }
 
+/// One record of a tlog: the recorder's wall-clock stamp [us since the Unix epoch] and the
+/// bytes of the one frame it holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TlogRecord<'a> {
+    pub stamp_us: u64,
+    pub frame: &'a [u8],
+}
+
+/// A tlog's records, read by its own framing: an 8-byte stamp, then one MAVLink frame whose
+/// length its header gives. Scanning the whole file for start markers instead would try
+/// every 0xFD or 0xFE inside a stamp as a frame and report CRC failures a clean file does
+/// not have. Where the framing breaks (a cut-off or corrupt record), the reader moves on
+/// byte by byte to the next place a record can start and counts what it passed over.
+#[derive(Debug, Clone)]
+pub struct TlogRecords<'a> {
+    bytes: &'a [u8],
+    at: usize,
+    skipped_bytes: u64,
+}
+
+const STAMP: usize = 8;
+
+/// The length of the frame starting at `frame[0]`, if it starts with a MAVLink marker and
+/// its header is there.
+fn frame_len(frame: &[u8]) -> Option<usize> {
+    match *frame {
+        [0xFE, len, ..] => Some(6 + usize::from(len) + 2),
+        [0xFD, len, incompat, ..] => {
+            Some(10 + usize::from(len) + 2 + if incompat & 1 != 0 { 13 } else { 0 })
+        }
+        _ => None,
+    }
+}
+
+impl<'a> TlogRecords<'a> {
+    pub fn new(bytes: &'a [u8]) -> Self {
+        Self {
+            bytes,
+            at: 0,
+            skipped_bytes: 0,
+        }
+    }
+
+    /// Bytes that were not part of any whole record.
+    pub fn skipped_bytes(&self) -> u64 {
+        self.skipped_bytes
+    }
+}
+
+impl<'a> Iterator for TlogRecords<'a> {
+    type Item = TlogRecord<'a>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while self.at + STAMP < self.bytes.len() {
+            let rest = &self.bytes[self.at..];
+            let frame = &rest[STAMP..];
+            match frame_len(frame) {
+                Some(len) if len <= frame.len() => {
+                    let stamp = <[u8; STAMP]>::try_from(&rest[..STAMP]).expect("8 bytes");
+                    self.at += STAMP + len;
+                    return Some(TlogRecord {
+                        stamp_us: u64::from_be_bytes(stamp),
+                        frame: &frame[..len],
+                    });
+                }
+                _ => {
+                    self.at += 1;
+                    self.skipped_bytes += 1;
+                }
+            }
+        }
+        self.skipped_bytes += (self.bytes.len() - self.at.min(self.bytes.len())) as u64;
+        self.at = self.bytes.len();
+        None
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn records_are_read_by_their_framing_even_when_stamps_hold_markers() {
+        // Stamps full of 0xFD and 0xFE: a marker scan would try each as a frame.
+        let v2 = [0xFD, 2, 0, 0, 7, 1, 1, 0, 0, 0, 0xAA, 0xBB, 0x11, 0x22];
+        let v1 = [0xFE, 1, 3, 1, 1, 0, 0x55, 0x33, 0x44];
+        let mut file = Vec::new();
+        file.extend(0xFDFE_FDFE_FDFE_FDFEu64.to_be_bytes());
+        file.extend(v2);
+        file.extend(0xFEFE_FEFE_0000_0001u64.to_be_bytes());
+        file.extend(v1);
+        let mut records = TlogRecords::new(&file);
+        assert_eq!(
+            records.next(),
+            Some(TlogRecord {
+                stamp_us: 0xFDFE_FDFE_FDFE_FDFE,
+                frame: &v2
+            })
+        );
+        assert_eq!(records.next().unwrap().frame, &v1);
+        assert_eq!(records.next(), None);
+        assert_eq!(records.skipped_bytes(), 0);
+
+        // A record cut off at the end, and garbage between two records, are passed over
+        // and counted; the records around them survive.
+        let mut broken = vec![0x00, 0x01, 0x02];
+        broken.extend(&file);
+        broken.extend(&file[..12]);
+        let mut records = TlogRecords::new(&broken);
+        assert_eq!(records.by_ref().count(), 2);
+        assert_eq!(records.skipped_bytes(), 3 + 12);
+    }
 
     #[test]
     fn names_follow_the_utc_start_time_and_never_reuse_one() {

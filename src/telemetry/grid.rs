@@ -79,6 +79,8 @@ pub struct Resampler {
     attitude: VecDeque<Timed<Attitude>>,
     position: VecDeque<Timed<Position>>,
     action: VecDeque<Timed<Action>>,
+    /// The last ATTITUDE_TARGET's own stamp, before [`Resampler::action_time`] re-timed it.
+    action_stamp_s: Option<f64>,
     next_s: Option<f64>,
     unwrapper: YawUnwrapper,
     stats: [StreamStats; 3],
@@ -99,6 +101,7 @@ impl Resampler {
             attitude: VecDeque::new(),
             position: VecDeque::new(),
             action: VecDeque::new(),
+            action_stamp_s: None,
             next_s: None,
             unwrapper: YawUnwrapper::default(),
             stats: [StreamStats::default(); 3],
@@ -153,21 +156,47 @@ impl Resampler {
                 &mut out,
             ),
             Observation::Applied { time_s, action } => {
-                self.check_clock(time_s, &mut out);
-                insert(
-                    &mut self.action,
-                    &mut self.stats[Stream::Action as usize],
-                    time_s,
-                    action,
-                );
+                self.check_clock(time_s, self.action_stamp_s, &mut out);
+                self.action_stamp_s = Some(time_s);
+                if let Some(t) = self.action_time(time_s) {
+                    insert(
+                        &mut self.action,
+                        &mut self.stats[Stream::Action as usize],
+                        t,
+                        action,
+                    );
+                }
             }
         }
         self.emit(&mut out);
         out
     }
 
+    /// When an applied action took effect. PX4 stamps ATTITUDE_TARGET with its *attitude*
+    /// setpoint's time, which stands still while rates-only Offboard flies, though the
+    /// rates and thrust in it are fresh: a message that does not advance the action clock is
+    /// re-timed at the vehicle clock it arrived with (the newest attitude or position), so
+    /// the chirps flown that way are not lost. `None` when that clock has not moved on
+    /// either (a duplicate).
+    fn action_time(&self, t: f64) -> Option<f64> {
+        let Some(last) = self.action.back().map(|s| s.t) else {
+            return Some(t);
+        };
+        if t > last {
+            return Some(t);
+        }
+        let arrived = [
+            self.attitude.back().map(|s| s.t),
+            self.position.back().map(|s| s.t),
+        ]
+        .into_iter()
+        .flatten()
+        .fold(f64::NEG_INFINITY, f64::max);
+        (arrived > last).then_some(arrived)
+    }
+
     fn insert_attitude(&mut self, t: f64, value: Attitude, rank: Rank, out: &mut Vec<GridPoint>) {
-        self.check_clock(t, out);
+        self.check_clock(t, self.attitude.back().map(|s| s.t), out);
         if rank < self.ranks[Stream::Attitude as usize] {
             return;
         }
@@ -181,7 +210,7 @@ impl Resampler {
     }
 
     fn insert_position(&mut self, t: f64, value: Position, rank: Rank, out: &mut Vec<GridPoint>) {
-        self.check_clock(t, out);
+        self.check_clock(t, self.position.back().map(|s| s.t), out);
         if rank < self.ranks[Stream::Position as usize] {
             return;
         }
@@ -194,20 +223,16 @@ impl Resampler {
         );
     }
 
-    /// A reboot restarts the vehicle clock: drop the history and start a new grid.
-    fn check_clock(&mut self, t: f64, out: &mut Vec<GridPoint>) {
-        let latest = [
-            self.attitude.back().map(|s| s.t),
-            self.position.back().map(|s| s.t),
-            self.action.back().map(|s| s.t),
-        ]
-        .into_iter()
-        .flatten()
-        .fold(f64::NEG_INFINITY, f64::max);
-        if t < latest - REBOOT_JUMP_S {
+    /// A reboot restarts the vehicle clock: drop the history and start a new grid. Judged
+    /// by each stream against its own previous stamp (`latest`), which a reboot sends back:
+    /// one stream whose stamp stands still behind the others (PX4's ATTITUDE_TARGET in
+    /// rates-only Offboard) is not a reboot.
+    fn check_clock(&mut self, t: f64, latest: Option<f64>, out: &mut Vec<GridPoint>) {
+        if latest.is_some_and(|latest| t < latest - REBOOT_JUMP_S) {
             self.attitude.clear();
             self.position.clear();
             self.action.clear();
+            self.action_stamp_s = None;
             self.next_s = None;
             self.unwrapper = YawUnwrapper::default();
             self.resets += 1;

@@ -185,6 +185,48 @@ fn a_reboot_resets_the_grid() {
     assert!(samples(&points).iter().all(|s| s.time_s < 1.0));
 }
 
+/// PX4 in rates-only Offboard: ATTITUDE_TARGET's stamp is the last *attitude* setpoint's,
+/// frozen at 1 s, while its rates change and every other clock moves on.
+#[test]
+fn an_attitude_target_clock_that_stands_still_is_no_reboot_and_loses_no_rates() {
+    let mut resampler = Resampler::new(20.0);
+    let mut out = flight(&mut resampler, 0, 1000, |_| false);
+    for ms in (1000..6000u32).step_by(20) {
+        out.extend(resampler.feed(&attitude(ms, 0.1, 0.0)));
+        let rate = (ms as f32 / 1000.0).sin();
+        out.extend(
+            resampler.feed(&MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
+                time_boot_ms: 980,
+                thrust: 0.5,
+                body_roll_rate: rate,
+                ..Default::default()
+            })),
+        );
+        if ms % 40 == 0 {
+            out.extend(resampler.feed(&position(ms, 0.0, 0.0)));
+        }
+    }
+    assert_eq!(resampler.clock_resets(), 0);
+    assert!(
+        !out.iter().any(|p| !matches!(p, GridPoint::Sample(_))),
+        "no gap, no reset"
+    );
+    let grid = samples(&out);
+    assert!(
+        grid.len() >= 115,
+        "{} samples over 6 s at 20 Hz",
+        grid.len()
+    );
+    let late = grid.iter().find(|s| s.time_s > 4.0).unwrap();
+    let flown = (late.time_s as f32).sin();
+    assert!(
+        (late.action.rates_rad_s.x as f32 - flown).abs() < 0.05,
+        "the rates held at {} s are the ones sent then: {} vs {flown}",
+        late.time_s,
+        late.action.rates_rad_s.x
+    );
+}
+
 #[test]
 fn odometry_alone_provides_attitude_and_position() {
     let mut resampler = Resampler::new(20.0);

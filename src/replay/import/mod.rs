@@ -5,10 +5,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use mavlink::dialects::common::{MavMessage, MavModeFlag};
+use mavlink::dialects::common::{MavLandedState, MavMessage, MavModeFlag};
 
 use super::{Source, Transition};
 use crate::link::Decoder;
+use crate::link::tlog::TlogRecords;
 use crate::telemetry::{GRID_HZ, GridPoint, Intake, Sample};
 
 pub mod ulog;
@@ -116,16 +117,23 @@ pub fn tlog(
         path: path.display().to_string(),
         cause: source,
     })?;
-    // The 8-byte timestamps between frames are not frames: the decoder skips them (and
-    // counts them as garbage); the vehicle's own clock comes from the messages.
+    // Read by the tlog's framing, one frame per record; the vehicle's own clock comes from
+    // the messages, not from the recorder's stamps.
+    let mut records = TlogRecords::new(&bytes);
     let mut decoder = Decoder::new(false);
-    decoder.push(&bytes);
     let mut intake = Intake::new();
     let mut builder = Builder::new(first_segment);
     let mut autopilot: Option<(u32, u8)> = None;
     let mut armed = false;
+    let mut on_ground = false;
     let mut seen = BTreeMap::new();
-    while let Some(frame) = decoder.next_frame() {
+    let frames = records.by_ref().flat_map(|record| {
+        decoder.push(record.frame);
+        let frame = decoder.next_frame();
+        decoder.clear_partial();
+        frame
+    });
+    for frame in frames {
         let from = (frame.header.system_id, frame.header.component_id);
         if let MavMessage::HEARTBEAT(hb) = &frame.message {
             let is_autopilot = !matches!(
@@ -148,14 +156,20 @@ pub fn tlog(
         *seen
             .entry(mavlink::Message::message_name(&frame.message))
             .or_insert(0usize) += 1;
+        if let MavMessage::EXTENDED_SYS_STATE(state) = &frame.message {
+            on_ground = state.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+        }
         for point in intake.message(&frame.message) {
             match point {
                 GridPoint::Sample(_) if !armed => builder.skip("disarmed"),
+                // Armed on the ground (before takeoff, after touchdown) is not flight.
+                GridPoint::Sample(_) if on_ground => builder.skip("on the ground"),
                 point => builder.point(point),
             }
         }
     }
     let stats = decoder.stats();
+    let skipped_bytes = records.skipped_bytes();
     if autopilot.is_none() {
         builder
             .report
@@ -174,6 +188,9 @@ pub fn tlog(
     }
     if stats.bad_crc + stats.malformed + stats.unknown_message > 0 {
         builder.report.notes.push(format!("{} frames failed their CRC, {} did not parse and {} had unknown ids; they were skipped", stats.bad_crc, stats.malformed, stats.unknown_message));
+    }
+    if skipped_bytes > 0 {
+        builder.report.notes.push(format!("{skipped_bytes} bytes were not whole tlog records (a cut-off or corrupt stretch); the records around them were read"));
     }
     Ok(builder.finish())
 }
