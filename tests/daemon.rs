@@ -227,6 +227,7 @@ async fn a_refused_mode_is_reported_and_the_stream_keeps_the_vehicle_safe() {
     session.identify(IDENTIFY).await.unwrap();
     session.takeoff(3.0).await.unwrap();
     session.stream(hover(0.5, 0.0));
+    let before = session.status().unwrap().mode;
     let error = session.enter_offboard().await.unwrap_err();
     assert!(error.to_string().contains("DENIED"), "{error}");
     assert!(
@@ -234,7 +235,9 @@ async fn a_refused_mode_is_reported_and_the_stream_keeps_the_vehicle_safe() {
         "{:?}",
         session.statustexts()
     );
-    assert_eq!(session.status().unwrap().mode, Some(Mode::Hold));
+    let after = session.status().unwrap().mode;
+    assert_eq!(after, before, "the refused switch left the mode as it was");
+    assert_ne!(after, Some(Mode::Offboard));
 }
 
 /// Lockstep holds the daemon's frames until it has handled each batch, so even a lossy,

@@ -41,12 +41,17 @@ async fn fly_with(
         },
         ..Default::default()
     };
+    fly_sitl(dir, sitl, duration_s).await
+}
+
+async fn fly_sitl(dir: &Path, sitl: SitlConfig, duration_s: f64) -> FlightSummary {
     let options = FlightOptions {
         duration_s,
         engage: Engage::Pilot,
         ..Default::default()
     };
-    common::fly_in_process(dir, sitl, &options, personality == Flavour::Ardupilot).await
+    let ardupilot = sitl.personality == Flavour::Ardupilot;
+    common::fly_in_process(dir, sitl, &options, ardupilot).await
 }
 
 /// What the tlog says, in order: (vehicle time [s], from us?, message).
@@ -206,9 +211,10 @@ async fn a_stick_moved_past_the_deadband_gives_the_vehicle_back_in_position_mode
     );
 }
 
-/// ArduCopter boots in GUIDED here: a vehicle already in GUIDED (as one left so by a run
-/// that crashed) is not a hand-over; only a switch into it is. Nor does it get a standby
-/// hold: that would keep it in GUIDED under this daemon without anyone handing it over.
+/// A vehicle already in GUIDED when the daemon starts (as one left so by a run that
+/// crashed; here it boots in GUIDED) is not a hand-over; only a switch into it is. Nor does
+/// it get a standby hold: that would keep it in GUIDED under this daemon without anyone
+/// handing it over.
 #[tokio::test]
 async fn a_vehicle_already_in_guided_is_neither_taken_nor_streamed_to_without_a_switch_into_it() {
     let dir = temp_dir("restart");
@@ -216,7 +222,16 @@ async fn a_vehicle_already_in_guided_is_neither_taken_nor_streamed_to_without_a_
         takeoff_at_s: Some(3.0),
         ..Default::default()
     };
-    let summary = fly_with(&dir, Flavour::Ardupilot, pilot, 15.0).await;
+    let sitl = SitlConfig {
+        personality: Flavour::Ardupilot,
+        initial_mode: Some(Mode::Guided),
+        faults: Faults {
+            pilot,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let summary = fly_sitl(&dir, sitl, 15.0).await;
     assert_eq!(summary.chirps, 0, "{summary:?}");
     let frames = tlog(&dir);
     assert!(

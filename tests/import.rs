@@ -141,4 +141,24 @@ async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
         transitions.len(),
         summary.recorded.transitions
     );
+    // The SITL's PX4 stamps ATTITUDE_TARGET with its last attitude setpoint's time, which
+    // stands still while the chirps fly rates-only Offboard, as PX4 does: no reboot is read
+    // into that, and the flight is one unbroken segment.
+    assert_eq!(report.segments, 1, "{report:?}");
+    assert!(
+        !report.skipped.contains_key("autopilot reboot"),
+        "{report:?}"
+    );
+    // Read by its framing, a clean tlog has no CRC failures and no stray bytes.
+    assert!(
+        report
+            .notes
+            .iter()
+            .all(|n| !n.contains("CRC") && !n.contains("bytes")),
+        "{report:?}"
+    );
+    assert!(
+        report.skipped.contains_key("on the ground"),
+        "armed on the ground is not flight: {report:?}"
+    );
 }

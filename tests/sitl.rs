@@ -8,7 +8,7 @@ use falcon_companion::link::transport::Transport;
 use falcon_companion::link::{Decoder, encode};
 use falcon_companion::sim::SimConfig;
 use falcon_companion::sim::endpoint::server::in_process;
-use falcon_companion::sim::endpoint::{Sitl, SitlConfig};
+use falcon_companion::sim::endpoint::{Home, Sitl, SitlConfig};
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};
 use tokio::time::timeout;
@@ -80,7 +80,12 @@ async fn lockstep_flight(seed: u64) -> Vec<f32> {
                 send(
                     &vehicle.transport,
                     MavlinkVersion::V2,
-                    &command_long(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 5.0),
+                    // PX4 reads param7 above mean sea level.
+                    &command_long(
+                        MavCmd::MAV_CMD_NAV_TAKEOFF,
+                        0.0,
+                        Home::default().altitude_m as f32 + 5.0,
+                    ),
                 );
                 takeoff_sent = true;
             } else if t > 9.0 {

@@ -10,7 +10,7 @@ use crate::link::Address;
 use crate::link::transport::Transport;
 use crate::sim::SimConfig;
 use crate::sim::endpoint::server::{Pacing, ServeOptions, serve};
-use crate::sim::endpoint::{Faults, Flavour, Sitl, SitlConfig};
+use crate::sim::endpoint::{Faults, Flavour, Home, Sitl, SitlConfig};
 use crate::sim::environment::WindConfig;
 
 #[derive(Debug, clap::Args)]
@@ -31,6 +31,11 @@ pub struct SimArgs {
     /// Steady wind N,E,D [m/s], e.g. --wind 3,0,0.
     #[arg(long, value_name = "N,E,D", value_parser = parse_wind)]
     pub wind: Option<[f64; 3]>,
+    /// Home (where the local frame's origin is) as LAT,LON,ALT: degrees and metres above
+    /// mean sea level, e.g. --home -35.363261,149.165230,584 (ArduPilot SITL's CMAC).
+    /// Default: PX4 SITL's, 47.397742,8.545594,488.
+    #[arg(long, value_name = "LAT,LON,ALT", value_parser = parse_home)]
+    pub home: Option<Home>,
     /// Record every frame in and out to this .tlog.
     #[arg(long, value_name = "FILE.tlog")]
     pub record: Option<PathBuf>,
@@ -76,14 +81,31 @@ pub struct SimArgs {
     pub demo: bool,
 }
 
-fn parse_wind(text: &str) -> Result<[f64; 3], String> {
+fn three_numbers(text: &str, expected: &str) -> Result<[f64; 3], String> {
     let parts: Vec<f64> = text
         .split(',')
         .map(|p| p.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|e| format!("{e}: expected N,E,D in m/s, e.g. 3,0,0"))?;
-    <[f64; 3]>::try_from(parts)
-        .map_err(|_| "expected three numbers N,E,D in m/s, e.g. 3,0,0".to_owned())
+        .map_err(|e| format!("{e}: expected {expected}"))?;
+    <[f64; 3]>::try_from(parts).map_err(|_| format!("expected three numbers {expected}"))
+}
+
+fn parse_wind(text: &str) -> Result<[f64; 3], String> {
+    three_numbers(text, "N,E,D in m/s, e.g. 3,0,0")
+}
+
+fn parse_home(text: &str) -> Result<Home, String> {
+    let [latitude_deg, longitude_deg, altitude_m] = three_numbers(
+        text,
+        "LAT,LON,ALT in degrees and metres, e.g. 47.397742,8.545594,488",
+    )?;
+    let home = Home {
+        latitude_deg,
+        longitude_deg,
+        altitude_m,
+    };
+    home.validate()?;
+    Ok(home)
 }
 
 fn sim_faults(args: &SimArgs) -> anyhow::Result<Faults> {
@@ -161,6 +183,7 @@ pub(super) fn run_sim(args: &SimArgs) -> Result<(), Failure> {
         sim,
         personality: args.autopilot,
         faults,
+        home: args.home.unwrap_or_default(),
         ..Default::default()
     };
     let sitl = Sitl::new(config).map_err(|e| Failure::usage(e.into()))?;

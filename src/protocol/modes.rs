@@ -171,6 +171,9 @@ impl Flavour {
 }
 
 impl Mode {
+    /// ArduCopter's STABILIZE, the mode it boots in.
+    pub const STABILIZE: Mode = Mode::Manual(copter::STABILIZE);
+
     /// Modes in which the vehicle follows setpoints streamed by a companion computer.
     pub fn follows_external_setpoints(self) -> bool {
         matches!(self, Self::Offboard | Self::Guided | Self::GuidedNoGps)

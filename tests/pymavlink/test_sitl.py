@@ -9,7 +9,7 @@ from conftest import connect
 M = mavutil.mavlink
 PX4_OFFBOARD = 6
 PX4_AUTO, PX4_AUTO_LOITER = 4, 3
-COPTER_GUIDED = 4
+COPTER_STABILIZE, COPTER_GUIDED = 0, 4
 RATES_ONLY = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
 
@@ -58,7 +58,11 @@ def test_px4_flow_arm_takeoff_offboard_and_failsafe(px4):
     assert hb.type == M.MAV_TYPE_QUADROTOR
 
     wait_armable(link)
-    assert link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0) == M.MAV_RESULT_ACCEPTED
+    # PX4's param7 is above mean sea level: 5 m above home.
+    home = link.recv("HOME_POSITION", timeout=10)
+    assert home is not None, "PX4 streams HOME_POSITION"
+    amsl = home.altitude / 1000.0 + 5.0
+    assert link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, amsl) == M.MAV_RESULT_ACCEPTED
     climb_to(link, 5.0)
 
     # OFFBOARD needs a setpoint stream first, and the stream goes on while the switch is
@@ -146,8 +150,9 @@ def test_garbage_never_crashes_the_sitl(px4):
 def test_ardupilot_flow_guided_rates_and_guid_timeout(ardupilot):
     link, hb = connect(ardupilot)
     assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert hb.custom_mode == COPTER_GUIDED
+    assert hb.custom_mode == COPTER_STABILIZE, "ArduCopter boots in STABILIZE"
 
+    assert link.command(M.MAV_CMD_DO_SET_MODE, 1, COPTER_GUIDED) == M.MAV_RESULT_ACCEPTED
     wait_armable(link)
     assert link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == M.MAV_RESULT_ACCEPTED
     climb_to(link, 5.0)

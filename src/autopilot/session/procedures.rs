@@ -12,6 +12,9 @@ use crate::autopilot::command::CommandError;
 use crate::autopilot::{Flavour, Mode, VehicleStatus};
 use crate::protocol::GUID_OPTIONS_THRUST_IS_THRUST;
 
+/// Rounds of retransmissions [`Session::hand_back`] tries before it gives up.
+const HAND_BACK_ROUNDS: u32 = 3;
+
 impl Session {
     async fn confirm(
         &mut self,
@@ -162,8 +165,9 @@ impl Session {
         Ok(())
     }
 
-    /// Hands control to the companion: PX4 OFFBOARD once the stream has run for over a
-    /// second; ArduCopter GUIDED once GUID_OPTIONS says thrust is thrust.
+    /// Hands control to the companion: PX4 OFFBOARD as soon as a setpoint of the stream has
+    /// gone out (PX4 asks only that the last one be younger than COM_OF_LOSS_T); ArduCopter
+    /// GUIDED once GUID_OPTIONS says thrust is thrust.
     ///
     /// # Errors
     /// [`SessionError`] if there is no stream, ArduCopter is set up to read thrust as a
@@ -176,14 +180,16 @@ impl Session {
             return Err(SessionError::NoStream(mode));
         }
         self.check_rates_fly().await?;
-        // PX4 answers TEMPORARILY_REJECTED while it has not yet seen the stream for long
-        // enough (a busy link, a loaded companion computer): stream on and ask again.
+        // Two stream periods: at least one setpoint has left. PX4 answers
+        // TEMPORARILY_REJECTED if it has not arrived (a lost datagram): stream on, ask again.
         let mut attempts = 0;
+        let mut wait_s = 2.0 / super::STREAM_HZ;
         loop {
             let start = self.vehicle_time_s();
-            while self.vehicle_time_s() - start < 1.2 {
+            while self.vehicle_time_s() - start < wait_s {
                 self.pump().await?;
             }
+            wait_s = 0.5;
             attempts += 1;
             match self.set_mode(mode).await {
                 Err(SessionError::Command(CommandError::Rejected {
@@ -206,7 +212,34 @@ impl Session {
     #[tracing::instrument(skip_all)]
     pub async fn hand_back(&mut self) -> Result<(), SessionError> {
         let flavour = self.status.map_or(Flavour::Px4, |s| s.flavour);
-        self.set_mode(flavour.fallback_mode()).await?;
+        let fallback = flavour.fallback_mode();
+        // A lossy link must not keep the vehicle with us: when a round of retransmissions
+        // goes unanswered, ask again (the stream keeps the vehicle flying meanwhile), unless
+        // the heartbeat already shows the switch and only its ACK was lost.
+        let mut rounds = 1;
+        loop {
+            match self.set_mode(fallback).await {
+                Err(SessionError::Command(CommandError::NoAck { .. }))
+                    if self.status.is_some_and(|s| s.mode == Some(fallback)) =>
+                {
+                    break;
+                }
+                Err(SessionError::Command(CommandError::NoAck { attempts, .. }))
+                    if rounds < HAND_BACK_ROUNDS =>
+                {
+                    rounds += 1;
+                    tracing::warn!(
+                        attempts,
+                        rounds,
+                        "the hand-back went unanswered; asking again"
+                    );
+                }
+                result => {
+                    result?;
+                    break;
+                }
+            }
+        }
         self.stop_stream();
         Ok(())
     }

@@ -65,6 +65,9 @@ impl Sitl {
     /// The mode logic: failsafes, auto-disarm, and the setpoint each task flies.
     pub(super) fn behaviour(&mut self) {
         let now = self.sim.time_s();
+        if self.home_ned_m.is_none() && now >= super::ESTIMATOR_INIT_S {
+            self.set_home_here();
+        }
         self.check_setpoint_timeouts(now);
         self.check_auto_disarm(now);
         let setpoint = if self.armed {
@@ -75,6 +78,9 @@ impl Sitl {
                 thrust: 0.0,
             }
         };
+        if !matches!(setpoint, Setpoint::Rates { .. }) {
+            self.attitude_setpoint_ms = self.time_boot_ms();
+        }
         if let Err(error) = self.sim.set_setpoint(setpoint) {
             // Only validated setpoints reach here; if one does not, hold instead of flying it.
             tracing::error!(target: "sitl", %error, "internal setpoint refused; holding");
@@ -157,7 +163,9 @@ impl Sitl {
     }
 
     /// PX4 disarms COM_DISARM_LAND after touchdown and COM_DISARM_PRFLT after arming if
-    /// it never took off; ArduCopter uses DISARM_DELAY for both.
+    /// it never took off; ArduCopter's LAND mode disarms as soon as it has landed, and
+    /// DISARM_DELAY disarms it on the ground otherwise. A delay of 0 (PX4: below 0) turns
+    /// the timed disarm off.
     fn check_auto_disarm(&mut self, now: f64) {
         if !self.armed || !self.sim.landed() {
             self.on_ground_since_s = None;
@@ -167,10 +175,14 @@ impl Sitl {
         let limit = match (self.config.personality, self.task) {
             (Flavour::Px4, Task::Descend { .. }) => self.params.get("COM_DISARM_LAND"),
             (Flavour::Px4, _) => self.params.get("COM_DISARM_PRFLT"),
-            (Flavour::Ardupilot, _) => self.params.get("DISARM_DELAY"),
+            (Flavour::Ardupilot, Task::Descend { .. }) => 0.0,
+            (Flavour::Ardupilot, _) if self.params.get("DISARM_DELAY") > 0.0 => {
+                self.params.get("DISARM_DELAY")
+            }
+            (Flavour::Ardupilot, _) => f64::INFINITY,
         };
         let taking_off = matches!(self.task, Task::Climb { .. } | Task::External);
-        if limit > 0.0 && now - since >= limit && !taking_off {
+        if limit >= 0.0 && now - since >= limit && !taking_off {
             self.armed = false;
             self.task = Task::Idle;
             self.status(MavSeverity::MAV_SEVERITY_INFO, "Disarmed by landing");

@@ -6,8 +6,8 @@ use mavlink::dialects::common::{
 };
 use nalgebra::Vector3;
 
-use super::telemetry::id;
-use super::{ESTIMATOR_INIT_S, Flavour, Mode, Sitl, Task};
+use super::telemetry::{self, id};
+use super::{Flavour, Mode, Sitl, Task};
 
 /// COMPONENT_ARM_DISARM param2 that forces disarming in flight.
 const FORCE_MAGIC: f32 = 21196.0;
@@ -58,6 +58,7 @@ impl Sitl {
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 self.send_requested(id::AUTOPILOT_VERSION)
             }
+            MavCmd::MAV_CMD_GET_HOME_POSITION => self.send_requested(id::HOME_POSITION),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
         self.outbox.push(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -86,6 +87,11 @@ impl Sitl {
                 self.outbox.push(message);
                 MavResult::MAV_RESULT_ACCEPTED
             }
+            // Known, but not there yet (no home or global position before the estimator
+            // converges): ask again later.
+            None if telemetry::STREAMABLE.contains(&message_id) => {
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            }
             None => MavResult::MAV_RESULT_DENIED,
         }
     }
@@ -101,21 +107,8 @@ impl Sitl {
         if self.armed {
             return MavResult::MAV_RESULT_ACCEPTED;
         }
-        if now < ESTIMATOR_INIT_S {
-            let text = if px4 {
-                "Preflight Fail: ekf2 not ready, wait"
-            } else {
-                "PreArm: EKF3 still initialising"
-            };
-            return self.refuse(MavResult::MAV_RESULT_TEMPORARILY_REJECTED, text);
-        }
-        if !self.config.faults.motors_healthy(now) {
-            let text = if px4 {
-                "Preflight Fail: ESC failure"
-            } else {
-                "PreArm: Motors: check failed"
-            };
-            return self.refuse(MavResult::MAV_RESULT_DENIED, text);
+        if let Some((result, text)) = self.prearm_failure() {
+            return self.refuse(result, text);
         }
         if matches!(self.task, Task::Climb { .. }) {
             // A retransmission (its ACK was lost) of the takeoff under way.
@@ -127,20 +120,8 @@ impl Sitl {
                 "Arming denied: vehicle is not on the ground",
             );
         }
-        if matches!(self.mode, Mode::Land | Mode::ReturnToLaunch | Mode::Brake) {
-            let text = if px4 {
-                "Arming denied: not in an armable mode"
-            } else {
-                "Arm: Mode not armable"
-            };
-            let result = if px4 {
-                MavResult::MAV_RESULT_DENIED
-            } else {
-                MavResult::MAV_RESULT_FAILED
-            };
-            return self.refuse(result, text);
-        }
         self.armed = true;
+        self.set_home_here();
         self.on_ground_since_s = None;
         self.task = if self.mode.follows_external_setpoints() && self.external.fresh(now) {
             Task::External
@@ -181,8 +162,9 @@ impl Sitl {
         MavResult::MAV_RESULT_ACCEPTED
     }
 
-    /// PX4 reads param7 as an altitude above mean sea level (home is at 0 m here), NaN for
-    /// MIS_TAKEOFF_ALT; ArduCopter reads it as metres above home and needs GUIDED.
+    /// PX4 reads param7 as an altitude above mean sea level, NaN for MIS_TAKEOFF_ALT, and
+    /// never climbs less than MIS_TAKEOFF_ALT above home (navigator's takeoff, which says
+    /// so); ArduCopter reads it as metres above home and needs GUIDED.
     pub(super) fn takeoff(&mut self, param7: f32) -> MavResult {
         if !self.armed {
             return self.refuse(
@@ -197,8 +179,23 @@ impl Sitl {
             );
         }
         let altitude_m = match self.config.personality {
-            Flavour::Px4 if param7.is_finite() && param7 > 0.0 => f64::from(param7),
-            Flavour::Px4 => self.params.get("MIS_TAKEOFF_ALT"),
+            Flavour::Px4 => {
+                let minimum = self.params.get("MIS_TAKEOFF_ALT");
+                let asked = f64::from(param7) - self.home_altitude_m();
+                if !param7.is_finite() {
+                    minimum
+                } else if asked < minimum {
+                    if asked < minimum - 0.1 {
+                        self.status(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            &format!("Using minimum takeoff altitude: {minimum:.2} m"),
+                        );
+                    }
+                    minimum
+                } else {
+                    asked
+                }
+            }
             Flavour::Ardupilot => {
                 if !matches!(self.mode, Mode::Guided) {
                     return self.refuse(
@@ -252,10 +249,16 @@ impl Sitl {
                 MavResult::MAV_RESULT_DENIED,
                 "Mode change denied: no RC signal for a manual mode",
             ),
-            Mode::Offboard if !self.external.offboard_ready(self.sim.time_s()) => self.refuse(
-                MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                "Switching to Offboard is currently not available",
-            ),
+            Mode::Offboard
+                if !self
+                    .external
+                    .offboard_ready(self.sim.time_s(), self.params.get("COM_OF_LOSS_T")) =>
+            {
+                self.refuse(
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    "Switching to Offboard is currently not available",
+                )
+            }
             Mode::Takeoff if px4 => {
                 if !(self.armed && self.sim.landed()) {
                     return self.refuse(

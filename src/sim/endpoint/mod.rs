@@ -9,6 +9,7 @@
 mod behaviour;
 mod commands;
 pub mod faults;
+pub mod navigation;
 pub mod params;
 pub mod pilot;
 pub mod server;
@@ -17,6 +18,7 @@ pub mod telemetry;
 
 pub use crate::protocol::{Flavour, Mode};
 pub use faults::Faults;
+pub use navigation::Home;
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::{MavMessage, MavSeverity, STATUSTEXT_DATA};
@@ -36,6 +38,11 @@ pub struct SitlConfig {
     /// Our MAVLink system id. Default 1.
     pub system_id: u8,
     pub faults: Faults,
+    /// Where the local frame's origin is on the Earth, for the GPS and global position.
+    pub home: Home,
+    /// The mode to boot in instead of the autopilot's default (ArduCopter's INITIAL_MODE):
+    /// e.g. a vehicle left in GUIDED by a companion run that crashed.
+    pub initial_mode: Option<Mode>,
 }
 
 impl Default for SitlConfig {
@@ -45,6 +52,8 @@ impl Default for SitlConfig {
             personality: Flavour::Px4,
             system_id: 1,
             faults: Faults::default(),
+            home: Home::default(),
+            initial_mode: None,
         }
     }
 }
@@ -85,6 +94,13 @@ pub struct Sitl {
     armed: bool,
     task: Task,
     external: ExternalStream,
+    /// When the attitude controller last had a setpoint of its own [ms since boot]: PX4
+    /// stamps ATTITUDE_TARGET with it, so the stamp stands still while rates-only Offboard
+    /// flies (streams/ATTITUDE_TARGET.hpp takes time_boot_ms from vehicle_attitude_setpoint
+    /// and the rates from vehicle_rates_setpoint).
+    attitude_setpoint_ms: u32,
+    /// Home in the local frame, once the estimator has converged.
+    home_ned_m: Option<Vector3<f64>>,
     /// When the vehicle last touched down (or was armed on the ground), for auto-disarm.
     on_ground_since_s: Option<f64>,
     outbox: Vec<MavMessage>,
@@ -106,12 +122,15 @@ const ESTIMATOR_INIT_S: f64 = 2.0;
 /// How long a rebooting autopilot is silent [s].
 const BOOT_S: f64 = 1.0;
 
-/// The mode the simulated autopilot boots in (a SITL choice, not protocol vocabulary).
-fn boot_mode(personality: Flavour) -> Mode {
-    match personality {
+/// The mode the autopilot boots in: PX4 in Hold (AUTO.LOITER, as its SITL starts without
+/// RC), ArduCopter in STABILIZE (mode 0, its default unless configured otherwise). The SITL
+/// refuses to *enter* a manual mode without RC, but it can arm in STABILIZE on the ground
+/// as ArduCopter does, and MAVSDK's ArduPilot takeoff switches to GUIDED itself.
+fn boot_mode(config: &SitlConfig) -> Mode {
+    config.initial_mode.unwrap_or(match config.personality {
         Flavour::Px4 => Mode::Hold,
-        Flavour::Ardupilot => Mode::Guided,
-    }
+        Flavour::Ardupilot => Mode::STABILIZE,
+    })
 }
 
 impl Sitl {
@@ -122,10 +141,12 @@ impl Sitl {
         Ok(Self {
             params: Params::new(config.personality),
             streams: Streams::new(config.personality),
-            mode: boot_mode(config.personality),
+            mode: boot_mode(&config),
             armed: false,
             task: Task::Idle,
             external: ExternalStream::default(),
+            attitude_setpoint_ms: 0,
+            home_ned_m: None,
             on_ground_since_s: None,
             outbox: Vec::new(),
             decode_errors: 0,
@@ -273,11 +294,13 @@ impl Sitl {
         tracing::warn!(target: "sitl", at_s = self.sim.time_s(), "autopilot rebooting");
         self.sim = Sim::new(self.config.sim)
             .expect("the configuration was validated when the SITL started");
-        self.mode = boot_mode(self.config.personality);
+        self.mode = boot_mode(&self.config);
         self.armed = false;
         self.task = Task::Idle;
         self.external = ExternalStream::default();
         self.streams = Streams::new(self.config.personality);
+        self.home_ned_m = None;
+        self.attitude_setpoint_ms = 0;
         self.on_ground_since_s = None;
         self.next_behaviour_s = 0.0;
         self.outbox.clear();

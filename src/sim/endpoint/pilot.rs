@@ -86,7 +86,12 @@ impl Sitl {
             self.request_mode(Some(Mode::Guided));
         }
         let armed = self.arm();
-        let took_off = self.takeoff(altitude_m as f32);
+        // PX4's takeoff altitude is above mean sea level.
+        let param7 = match self.config.personality {
+            Flavour::Px4 => self.home_altitude_m() + altitude_m,
+            Flavour::Ardupilot => altitude_m,
+        };
+        let took_off = self.takeoff(param7 as f32);
         tracing::info!(target: "sitl", ?armed, ?took_off, "pilot: takeoff");
     }
 

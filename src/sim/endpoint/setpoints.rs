@@ -14,8 +14,6 @@ use crate::sim::control::{Setpoint, TrajectorySetpoint};
 
 /// A stream counts as alive while setpoints arrive faster than 2 Hz.
 const STREAM_GAP_S: f64 = 0.5;
-/// PX4 wants the stream alive for this long before it enters OFFBOARD.
-const OFFBOARD_PROOF_S: f64 = 1.0;
 /// GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate.
 /// Vertical-speed gain of ArduCopter's climb-rate interpretation [1/s].
 const CLIMB_RATE_GAIN: f64 = 3.0;
@@ -24,7 +22,6 @@ const CLIMB_RATE_GAIN: f64 = 3.0;
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(super) struct ExternalStream {
     last_s: Option<f64>,
-    since_s: f64,
     /// The latest setpoint as received: its thrust is the message's field (clamped to
     /// 0..1), which ArduCopter may read as a climb rate when it is flown.
     latest: Option<Setpoint>,
@@ -32,9 +29,6 @@ pub(super) struct ExternalStream {
 
 impl ExternalStream {
     fn note(&mut self, now: f64, setpoint: Setpoint) {
-        if self.last_s.is_none_or(|last| now - last > STREAM_GAP_S) {
-            self.since_s = now;
-        }
         self.last_s = Some(now);
         self.latest = Some(setpoint);
     }
@@ -48,9 +42,11 @@ impl ExternalStream {
         self.last_s.map_or(f64::INFINITY, |last| now - last)
     }
 
-    /// PX4's condition for entering OFFBOARD.
-    pub(super) fn offboard_ready(&self, now: f64) -> bool {
-        self.fresh(now) && now - self.since_s >= OFFBOARD_PROOF_S
+    /// PX4's condition for entering OFFBOARD (offboardCheck): the last setpoint is younger
+    /// than COM_OF_LOSS_T. Recency only: one setpoint just before the switch suffices, as
+    /// MAVSDK's offboard examples rely on.
+    pub(super) fn offboard_ready(&self, now: f64, loss_timeout_s: f64) -> bool {
+        self.age(now) <= loss_timeout_s
     }
 }
 

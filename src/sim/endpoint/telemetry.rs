@@ -25,9 +25,12 @@ pub mod id {
     pub const EXTENDED_SYS_STATE: u32 = EXTENDED_SYS_STATE_DATA::ID;
     pub const ODOMETRY: u32 = ODOMETRY_DATA::ID;
     pub const RC_CHANNELS: u32 = RC_CHANNELS_DATA::ID;
+    pub const GPS_RAW_INT: u32 = GPS_RAW_INT_DATA::ID;
+    pub const GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
+    pub const HOME_POSITION: u32 = HOME_POSITION_DATA::ID;
 }
 
-const STREAMABLE: [u32; 11] = [
+pub(super) const STREAMABLE: [u32; 14] = [
     id::HEARTBEAT,
     id::SYS_STATUS,
     id::SYSTEM_TIME,
@@ -39,6 +42,9 @@ const STREAMABLE: [u32; 11] = [
     id::EXTENDED_SYS_STATE,
     id::ODOMETRY,
     id::RC_CHANNELS,
+    id::GPS_RAW_INT,
+    id::GLOBAL_POSITION_INT,
+    id::HOME_POSITION,
 ];
 
 /// Default rates [Hz]: PX4's onboard-link set, and ArduCopter's modest SRn_ defaults
@@ -54,6 +60,13 @@ fn default_rate_hz(personality: Flavour, message_id: u32) -> f64 {
             id::ATTITUDE | id::ATTITUDE_QUATERNION | id::ATTITUDE_TARGET | id::HIGHRES_IMU,
         ) => 50.0,
         (Flavour::Px4, id::LOCAL_POSITION_NED | id::ODOMETRY) => 30.0,
+        (Flavour::Px4, id::GPS_RAW_INT) => 5.0,
+        (Flavour::Px4, id::GLOBAL_POSITION_INT) => 10.0,
+        (Flavour::Px4, id::HOME_POSITION) => 0.5,
+        // SR0_POSITION and SR0_EXT_STAT; HOME_POSITION goes out when home is set and on
+        // request.
+        (Flavour::Ardupilot, id::GLOBAL_POSITION_INT) => 4.0,
+        (Flavour::Ardupilot, id::GPS_RAW_INT) => 2.0,
         (Flavour::Ardupilot, id::SYS_STATUS | id::EXTENDED_SYS_STATE) => 2.0,
         (Flavour::Ardupilot, id::ATTITUDE) => 10.0,
         (Flavour::Ardupilot, id::LOCAL_POSITION_NED) => 4.0,
@@ -140,6 +153,18 @@ impl Streams {
     }
 }
 
+/// The firmware version the SITL claims, encoded as AUTOPILOT_VERSION wants it (major,
+/// minor, patch, then FIRMWARE_VERSION_TYPE_OFFICIAL = 255): the releases whose behaviour it
+/// follows, PX4 v1.15.0 and ArduCopter 4.5.0. QGroundControl and MAVSDK read it to pick
+/// feature paths; 0 reads as "unknown, very old".
+fn software_version(personality: Flavour) -> u32 {
+    let (major, minor, patch) = match personality {
+        Flavour::Px4 => (1, 15, 0),
+        Flavour::Ardupilot => (4, 5, 0),
+    };
+    (major << 24) | (minor << 16) | (patch << 8) | 255
+}
+
 fn f32s(v: &Vector3<f64>) -> [f32; 3] {
     [v.x as f32, v.y as f32, v.z as f32]
 }
@@ -159,18 +184,15 @@ impl Sitl {
         Some(match message_id {
             id::HEARTBEAT => self.heartbeat(),
             id::RC_CHANNELS => return self.rc_channels(),
+            id::GPS_RAW_INT => self.gps_raw_int(),
+            id::GLOBAL_POSITION_INT => return self.global_position_int(),
+            id::HOME_POSITION => return self.home_position(),
             id::SYS_STATUS => {
-                let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
+                let [present, enabled, health] = self.sensors();
                 MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: sensors,
-                    onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
+                    onboard_control_sensors_present: present,
+                    onboard_control_sensors_enabled: enabled,
+                    onboard_control_sensors_health: health,
                     load: 200,
                     voltage_battery: 16_200,
                     current_battery: 1_000,
@@ -223,7 +245,10 @@ impl Sitl {
                 let [p, q_rate, r] = f32s(&rates_sp);
                 let target = *self.sim.autopilot().attitude_target().quaternion();
                 MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
-                    time_boot_ms,
+                    time_boot_ms: match self.config.personality {
+                        Flavour::Px4 => self.attitude_setpoint_ms,
+                        Flavour::Ardupilot => time_boot_ms,
+                    },
                     q: [
                         target.w as f32,
                         target.i as f32,
@@ -301,6 +326,11 @@ impl Sitl {
                         | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                         | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
                     uid: 0xFA1C_0000 + u64::from(self.config.system_id),
+                    flight_sw_version: software_version(self.config.personality),
+                    middleware_sw_version: software_version(self.config.personality),
+                    vendor_id: 0xFA1C,
+                    product_id: 1,
+                    flight_custom_version: *b"falcon\0\0",
                     ..Default::default()
                 })
             }

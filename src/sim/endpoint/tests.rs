@@ -106,11 +106,27 @@ fn arm_and_climb(sitl: &mut Sitl, altitude: f32) {
         ),
         MavResult::MAV_RESULT_ACCEPTED
     );
+    // PX4's param7 is above mean sea level; ArduCopter's is above home, in GUIDED (it
+    // boots in STABILIZE).
+    let param7 = match sitl.config().personality {
+        Flavour::Px4 => sitl.config().home.altitude_m as f32 + altitude,
+        Flavour::Ardupilot => {
+            assert_eq!(
+                command(
+                    sitl,
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+            altitude
+        }
+    };
     assert_eq!(
         command(
             sitl,
             MavCmd::MAV_CMD_NAV_TAKEOFF,
-            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, altitude]
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, param7]
         ),
         MavResult::MAV_RESULT_ACCEPTED
     );
@@ -590,4 +606,115 @@ fn the_reboot_fault_strikes_once_in_flight() {
     );
     run(&mut px4, 12.0);
     assert!(px4.time_s() > 12.0, "and only once");
+}
+
+fn sensors(messages: &[MavMessage]) -> Option<MavSysStatusSensor> {
+    messages.iter().rev().find_map(|m| match m {
+        MavMessage::SYS_STATUS(s) => Some(s.onboard_control_sensors_health),
+        _ => None,
+    })
+}
+
+/// What MAVSDK's health and QGroundControl's readiness read: no GPS health, no pre-arm
+/// pass and no home while the estimator converges; all three once it has.
+// MAV_CMD_GET_HOME_POSITION is deprecated, but ground stations still send it.
+#[allow(deprecated)]
+#[test]
+fn health_home_and_global_position_come_with_the_estimator() {
+    let mut px4 = sitl(Flavour::Px4);
+    let early = run(&mut px4, 1.5);
+    let health = sensors(&early).unwrap();
+    assert!(!health.contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK));
+    assert!(!health.contains(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS));
+    assert!(
+        !early
+            .iter()
+            .any(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_)))
+    );
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_GET_HOME_POSITION, [0.0; 7]),
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        "no home yet"
+    );
+    let later = run(&mut px4, 2.0);
+    let health = sensors(&later).unwrap();
+    assert!(health.contains(
+        MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS
+    ));
+    let global = later
+        .iter()
+        .find_map(|m| match m {
+            MavMessage::GLOBAL_POSITION_INT(g) => Some(g.clone()),
+            _ => None,
+        })
+        .expect("GLOBAL_POSITION_INT streams once the estimator has converged");
+    assert!(
+        (f64::from(global.lat) / 1e7 - 47.397_742).abs() < 1e-5,
+        "{global:?}"
+    );
+    assert!(
+        (f64::from(global.alt) / 1000.0 - 488.0).abs() < 0.5,
+        "{global:?}"
+    );
+    let out = send(
+        &mut px4,
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_GET_HOME_POSITION,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }),
+    );
+    assert!(
+        out.iter().any(
+            |m| matches!(m, MavMessage::HOME_POSITION(h) if h.altitude.abs_diff(488_000) < 500)
+        ),
+        "{out:?}"
+    );
+    assert!(out.iter().any(
+        |m| matches!(m, MavMessage::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)
+    ));
+    // The pre-arm bit says what an arm command would get: not in LAND.
+    command(&mut px4, MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
+    let health = sensors(&run(&mut px4, 1.1)).unwrap();
+    assert!(!health.contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK));
+}
+
+/// PX4's offboardCheck asks only for a setpoint younger than COM_OF_LOSS_T.
+#[test]
+fn one_fresh_setpoint_is_enough_to_enter_offboard() {
+    let mut px4 = sitl(Flavour::Px4);
+    arm_and_climb(&mut px4, 3.0);
+    send(&mut px4, rates(0.0, 0.5, 0b111));
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0)),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(px4.mode(), Mode::Offboard);
+}
+
+#[test]
+fn arducopter_boots_in_stabilize_and_land_disarms_on_touchdown() {
+    let mut copter = sitl(Flavour::Ardupilot);
+    assert_eq!(copter.mode(), Mode::STABILIZE);
+    arm_and_climb(&mut copter, 3.0);
+    command(&mut copter, MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
+    let mut landed_at = None;
+    for _ in 0..300 {
+        run(&mut copter, 0.05);
+        if landed_at.is_none() && copter.sim().landed() {
+            landed_at = Some(copter.time_s());
+        }
+        if !copter.armed() {
+            break;
+        }
+    }
+    let landed_at = landed_at.expect("landed");
+    assert!(!copter.armed(), "LAND disarms");
+    assert!(
+        copter.time_s() - landed_at < 0.2,
+        "disarmed {} s after touchdown, not DISARM_DELAY",
+        copter.time_s() - landed_at
+    );
 }
