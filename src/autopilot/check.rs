@@ -9,7 +9,8 @@ use serde::Serialize;
 use super::param_file::ParamFile;
 use super::session::{Session, SessionError, TELEMETRY_HZ};
 use super::{Flavour, VehicleStatus};
-use crate::telemetry::Stream;
+use crate::telemetry::{Sample, Stream};
+use nalgebra::Vector3;
 
 /// How long telemetry rates are measured for [s of vehicle time].
 const MEASURE_S: f64 = 3.0;
@@ -170,6 +171,57 @@ pub fn findings(
     }
     out
 }
+/// Telemetry no vehicle has: a value that is not finite, or a position, speed, attitude or
+/// rate beyond what a multirotor reaches. Each finding names the field and the message it
+/// came in; `None` (no grid sample formed) is left to the rate findings.
+pub fn telemetry_findings(sample: Option<&Sample>) -> Vec<Finding> {
+    let Some(sample) = sample else {
+        return Vec::new();
+    };
+    let state = &sample.state;
+    let fields: [(&str, &str, &Vector3<f64>, f64); 5] = [
+        ("position", "LOCAL_POSITION_NED", &state.position_ned_m, 1e6),
+        (
+            "velocity",
+            "LOCAL_POSITION_NED",
+            &state.velocity_body_m_s,
+            150.0,
+        ),
+        ("attitude", "ATTITUDE", &state.euler_rad, 1e4),
+        ("body rates", "ATTITUDE", &state.rates_body_rad_s, 100.0),
+        (
+            "applied rates",
+            "ATTITUDE_TARGET",
+            &sample.action.rates_rad_s,
+            100.0,
+        ),
+    ];
+    let mut out = Vec::new();
+    for (what, message, value, limit) in fields {
+        let text = if !value.iter().all(|v| v.is_finite()) {
+            format!("{message} {what} is not finite ({value:?})")
+        } else if value.amax() > limit {
+            format!("{message} {what} {value:?} is beyond any multirotor (over {limit})")
+        } else {
+            continue;
+        };
+        out.push(Finding {
+            severity: Severity::Error,
+            text: format!("{text}: the autopilot's estimator or its MAVLink output is broken; do not fly until it reports sane values"),
+        });
+    }
+    if !sample.action.thrust.is_finite() {
+        out.push(Finding {
+            severity: Severity::Error,
+            text: format!(
+                "ATTITUDE_TARGET thrust is not finite ({}): the autopilot's MAVLink output is broken",
+                sample.action.thrust
+            ),
+        });
+    }
+    out
+}
+
 /// Identifies the vehicle, asks for the streams, measures them, and reads the parameters.
 ///
 /// # Errors
@@ -210,6 +262,9 @@ pub async fn check(
     .collect();
     let mut all = findings_before;
     all.extend(findings(status.flavour, &params, &rates));
+    all.extend(telemetry_findings(
+        session.freshest().or_else(|| session.latest()),
+    ));
     let mut param_differences = Vec::new();
     if let Some(file) = param_file {
         if file.flavour != status.flavour {
@@ -262,6 +317,35 @@ mod tests {
         let found = findings(Flavour::Ardupilot, &params, &rates);
         assert_eq!(found.len(), 1);
         assert!(found[0].text.contains("set GUID_OPTIONS to 8"), "{found:?}");
+    }
+
+    #[test]
+    fn telemetry_that_no_vehicle_has_is_an_error_naming_the_field() {
+        let sane = Sample {
+            time_s: 1.0,
+            state: crate::dynamics::EulerState::from_array(&[0.0; 12]),
+            action: crate::telemetry::Action {
+                rates_rad_s: Vector3::zeros(),
+                thrust: 0.5,
+            },
+        };
+        assert!(telemetry_findings(Some(&sane)).is_empty());
+        let mut nan = sane;
+        nan.state.euler_rad.x = f64::NAN;
+        let found = telemetry_findings(Some(&nan));
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!(
+            found[0].text.contains("ATTITUDE attitude is not finite"),
+            "{found:?}"
+        );
+        let mut far = sane;
+        far.state.position_ned_m.x = 1e30;
+        let found = telemetry_findings(Some(&far));
+        assert!(
+            found[0].text.contains("LOCAL_POSITION_NED position"),
+            "{found:?}"
+        );
+        assert!(found.iter().all(|f| f.severity == Severity::Error));
     }
 
     #[test]

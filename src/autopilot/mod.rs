@@ -37,8 +37,14 @@ pub enum IdentifyError {
         component_id: u8,
         kind: MavType,
     },
-    #[error("autopilot {0:?} is neither PX4 nor ArduPilot; falcon-companion flies only those")]
-    Unsupported(MavAutopilot),
+    #[error(
+        "system {system_id} component {component_id} is autopilot {autopilot:?}, neither PX4 nor ArduPilot; falcon-companion flies only those"
+    )]
+    Unsupported {
+        system_id: u8,
+        component_id: u8,
+        autopilot: MavAutopilot,
+    },
 }
 
 impl VehicleStatus {
@@ -62,7 +68,13 @@ impl VehicleStatus {
                     kind: heartbeat.mavtype,
                 });
             }
-            other => return Err(IdentifyError::Unsupported(other)),
+            autopilot => {
+                return Err(IdentifyError::Unsupported {
+                    system_id,
+                    component_id,
+                    autopilot,
+                });
+            }
         };
         if matches!(
             heartbeat.mavtype,

@@ -53,13 +53,7 @@ class Drone:
 @pytest.fixture
 def drone_factory():
     drones = []
-
-    def make(sitl):
-        drone = Drone(sitl)
-        drones.append(drone)
-        return drone
-
-    yield make
+    yield lambda sitl: drones.append(Drone(sitl)) or drones[-1]
     for drone in drones:
         drone.close()
 

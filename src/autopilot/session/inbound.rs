@@ -48,7 +48,10 @@ impl Session {
                         self.status = Some(status);
                         self.last_heartbeat = Some(Instant::now());
                     }
-                    _ => {}
+                    Ok(_) => {}
+                    // Our own heartbeat heard back is not news.
+                    Err(_) if (system_id, component_id) == self.link.own_ids() => {}
+                    Err(error) => self.heard_other = Some(error),
                 }
             }
             MavMessage::PARAM_REQUEST_LIST(_)

@@ -58,9 +58,14 @@ pub enum SessionError {
     #[error(transparent)]
     Command(#[from] CommandError),
     #[error(
-        "no heartbeat from an autopilot within {0:?}: check the address, the baud rate and that the autopilot streams on this port"
+        "no heartbeat from an autopilot within {waited:?}{}: check the address, the baud rate and that the autopilot streams on this port",
+        heard.as_ref().map(|h| format!(" (heard only {h})")).unwrap_or_default()
     )]
-    NoAutopilot(Duration),
+    NoAutopilot {
+        waited: Duration,
+        /// The last heartbeat heard that was not one we fly, if any.
+        heard: Option<IdentifyError>,
+    },
     #[error(transparent)]
     Identify(#[from] IdentifyError),
     #[error(
@@ -97,6 +102,9 @@ pub struct Session {
     link: Link,
     status: Option<VehicleStatus>,
     last_heartbeat: Option<Instant>,
+    /// The last heartbeat heard from something we do not fly (a GCS, another autopilot
+    /// type), so that "no autopilot" can say what was there instead.
+    heard_other: Option<IdentifyError>,
     tracker: CommandTracker,
     intake: Intake,
     params: HashMap<String, f32>,
@@ -126,6 +134,7 @@ impl Session {
             link,
             status: None,
             last_heartbeat: None,
+            heard_other: None,
             tracker: CommandTracker::default(),
             intake: Intake::new(),
             params: HashMap::new(),

@@ -32,7 +32,10 @@ impl Session {
                 return Ok(status);
             }
         }
-        Err(SessionError::NoAutopilot(timeout))
+        Err(SessionError::NoAutopilot {
+            waited: timeout,
+            heard: self.heard_other.clone(),
+        })
     }
 
     /// Sends a command and waits for its ACK, retrying on silence.

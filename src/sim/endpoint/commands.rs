@@ -12,10 +12,58 @@ use super::{Flavour, Mode, Sitl, Task};
 /// COMPONENT_ARM_DISARM param2 that forces disarming in flight.
 const FORCE_MAGIC: f32 = 21196.0;
 
+/// MAVLink 2 message ids are 24 bits.
+const MAX_MESSAGE_ID: f32 = 16_777_215.0;
+
+/// The parameter checks both autopilots make before acting on a command: an infinite value
+/// is never meaningful; NaN means "use the default" only where the command defines one
+/// (NAV_TAKEOFF's yaw, position and altitude); message ids are whole numbers in range. A
+/// NaN message id cast to an integer would be 0 (HEARTBEAT), a NaN interval 1 us.
+#[allow(deprecated)]
+fn check_params(command: MavCmd, p: &[f32; 7]) -> Result<(), String> {
+    if let Some(i) = p.iter().position(|v| v.is_infinite()) {
+        return Err(format!("{command:?}: param{} is infinite", i + 1));
+    }
+    let needs_finite: &[usize] = match command {
+        // MAVSDK sends ARM with param2 NaN (no force): only the arm/disarm flag counts.
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => &[0],
+        MavCmd::MAV_CMD_DO_SET_MODE => &[0, 1, 2],
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => &[0, 1],
+        MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL
+        | MavCmd::MAV_CMD_REQUEST_MESSAGE
+        | MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN => &[0],
+        _ => &[],
+    };
+    if let Some(&i) = needs_finite.iter().find(|&&i| p[i].is_nan()) {
+        return Err(format!("{command:?}: param{} is NaN", i + 1));
+    }
+    let message_id = matches!(
+        command,
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+            | MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL
+            | MavCmd::MAV_CMD_REQUEST_MESSAGE
+    );
+    if message_id && !(p[0].fract() == 0.0 && (0.0..=MAX_MESSAGE_ID).contains(&p[0])) {
+        return Err(format!("{command:?}: message id {} is not one", p[0]));
+    }
+    if command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && p[1] < -1.0 {
+        return Err(format!("{command:?}: interval {} us is below -1", p[1]));
+    }
+    Ok(())
+}
+
 impl Sitl {
     // The deprecated commands are still what ground stations and MAVSDK send.
     #[allow(deprecated)]
     pub(super) fn command(&mut self, command: MavCmd, p: [f32; 7]) {
+        if let Err(why) = check_params(command, &p) {
+            let result = self.refuse(MavResult::MAV_RESULT_DENIED, &why);
+            self.outbox.push(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command,
+                result,
+            }));
+            return;
+        }
         let result = match command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM if p[0] >= 0.5 => self.arm(),
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => self.disarm(p[1] == FORCE_MAGIC),

@@ -45,6 +45,10 @@ const PX4: &[Param] = &[
     real("MPC_TKO_SPEED", 1.5, 0.6, 5.0),
     real("MPC_LAND_SPEED", 0.7, 0.6, 5.0),
     real("MPC_THR_HOVER", 0.5, 0.1, 0.8),
+    // The rate controller's setpoint limits [deg/s]; offboard rate setpoints are clamped too.
+    real("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0),
+    real("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0),
+    real("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0),
     int("MAV_SYS_ID", 1.0, 1.0, 250.0),
     // TELEM2 as a vehicle leaves the factory: no MAVLink on it yet.
     int("MAV_1_CONFIG", 0.0, 0.0, 1000.0),
@@ -63,6 +67,12 @@ const ARDUPILOT: &[Param] = &[
     real("LAND_SPEED", 50.0, 30.0, 200.0),
     real("DISARM_DELAY", 10.0, 0.0, 127.0),
     real("MOT_THST_HOVER", 0.5, 0.125, 0.6875),
+    // Angular velocity limits [deg/s]. ArduCopter ships 0 (no limit) and its tuning guide
+    // asks for them to be set; the SITL sets them so that a wild rate target cannot spin
+    // the model, to ArduCopter's ACRO rates (ACRO_RP_RATE, ACRO_Y_RATE). 0 still means none.
+    real("ATC_RATE_R_MAX", 360.0, 0.0, 1080.0),
+    real("ATC_RATE_P_MAX", 360.0, 0.0, 1080.0),
+    real("ATC_RATE_Y_MAX", 202.5, 0.0, 1080.0),
     int("SYSID_THISMAV", 1.0, 1.0, 255.0),
     // SERIAL2 (TELEM2) with ArduCopter's defaults.
     int("SERIAL2_PROTOCOL", 2.0, -1.0, 50.0),

@@ -51,6 +51,19 @@ impl ExternalStream {
 }
 
 impl Sitl {
+    /// The rate controller's limits [rad/s] about x, y, z: PX4's MC_*RATE_MAX, ArduCopter's
+    /// ATC_RATE_*_MAX (0 = no limit).
+    fn rate_limits_rad_s(&self) -> [f64; 3] {
+        let names = match self.config.personality {
+            Flavour::Px4 => ["MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX"],
+            Flavour::Ardupilot => ["ATC_RATE_R_MAX", "ATC_RATE_P_MAX", "ATC_RATE_Y_MAX"],
+        };
+        names.map(|name| match self.params.get(name) {
+            0.0 => f64::INFINITY,
+            limit => limit.to_radians(),
+        })
+    }
+
     fn accepts_setpoints(&self, position: bool) -> bool {
         match self.config.personality {
             // PX4 takes them in any mode: they are also the proof of life OFFBOARD needs.
@@ -104,11 +117,12 @@ impl Sitl {
                 self.external.latest = None;
                 return self.refuse_setpoint("Guided: rate target needs all 3 rates; stopping");
             }
+            let limits = self.rate_limits_rad_s();
             let rates_rad_s = Vector3::from_fn(|i, _| {
                 if rate_ignored[i] {
                     0.0
                 } else {
-                    f64::from(rates[i])
+                    f64::from(rates[i]).clamp(-limits[i], limits[i])
                 }
             });
             Setpoint::Rates {

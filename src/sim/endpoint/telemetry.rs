@@ -89,6 +89,9 @@ pub struct Streams {
     entries: Vec<Stream>,
 }
 
+/// The shortest interval a stream can be set to [us].
+const MIN_INTERVAL_US: u64 = 1000;
+
 fn interval_for(rate_hz: f64) -> u64 {
     if rate_hz > 0.0 {
         (1e6 / rate_hz).round() as u64
@@ -124,7 +127,8 @@ impl Streams {
         stream.interval_us = match interval_us {
             v if v < 0.0 => 0,
             0.0 => interval_for(default_rate_hz(personality, message_id)),
-            v => (v as u64).max(1),
+            // As fast as the vehicle's 1 kHz loop, no faster: 1 us would be a 1 MHz stream.
+            v => (v as u64).max(MIN_INTERVAL_US),
         };
         stream.next_us = now_us;
         true

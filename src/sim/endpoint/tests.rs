@@ -203,8 +203,10 @@ fn px4_takes_off_then_holds_and_refuses_to_disarm_in_the_air() {
     assert!(out.iter().any(|m| matches!(m, MavMessage::EXTENDED_SYS_STATE(s) if s.landed_state == MavLandedState::MAV_LANDED_STATE_IN_AIR)));
 }
 
+/// PX4's offboardCheck asks only for a setpoint younger than COM_OF_LOSS_T: none is
+/// refused, one is enough.
 #[test]
-fn offboard_is_refused_without_a_prior_setpoint_stream() {
+fn offboard_needs_one_fresh_setpoint() {
     let mut px4 = sitl(Flavour::Px4);
     arm_and_climb(&mut px4, 5.0);
     assert_eq!(
@@ -212,6 +214,12 @@ fn offboard_is_refused_without_a_prior_setpoint_stream() {
         MavResult::MAV_RESULT_TEMPORARILY_REJECTED
     );
     assert_eq!(px4.mode(), Mode::Hold);
+    send(&mut px4, rates(0.0, 0.5, 0b111));
+    assert_eq!(
+        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0)),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(px4.mode(), Mode::Offboard);
 }
 
 #[test]
@@ -681,19 +689,6 @@ fn health_home_and_global_position_come_with_the_estimator() {
     assert!(!health.contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK));
 }
 
-/// PX4's offboardCheck asks only for a setpoint younger than COM_OF_LOSS_T.
-#[test]
-fn one_fresh_setpoint_is_enough_to_enter_offboard() {
-    let mut px4 = sitl(Flavour::Px4);
-    arm_and_climb(&mut px4, 3.0);
-    send(&mut px4, rates(0.0, 0.5, 0b111));
-    assert_eq!(
-        command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0)),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    assert_eq!(px4.mode(), Mode::Offboard);
-}
-
 #[test]
 fn arducopter_boots_in_stabilize_and_land_disarms_on_touchdown() {
     let mut copter = sitl(Flavour::Ardupilot);
@@ -716,5 +711,76 @@ fn arducopter_boots_in_stabilize_and_land_disarms_on_touchdown() {
         copter.time_s() - landed_at < 0.2,
         "disarmed {} s after touchdown, not DISARM_DELAY",
         copter.time_s() - landed_at
+    );
+}
+
+/// A hostile or broken peer: NaN and infinite parameters are refused, not cast (a NaN id
+/// would be HEARTBEAT at a 1 us interval), and a 1e30 rad/s rate target is flown at the
+/// rate controller's limit.
+#[test]
+fn hostile_parameters_are_denied_and_wild_rates_are_limited() {
+    for personality in [Flavour::Px4, Flavour::Ardupilot] {
+        let mut sitl = sitl(personality);
+        for p in [
+            [f32::NAN, 1000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.5, 1000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [0.0, f32::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ] {
+            assert_eq!(
+                command(&mut sitl, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p),
+                MavResult::MAV_RESULT_DENIED,
+                "{p:?}"
+            );
+        }
+        assert_eq!(
+            command(
+                &mut sitl,
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            MavResult::MAV_RESULT_DENIED
+        );
+        assert_eq!(
+            command(
+                &mut sitl,
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [f32::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            MavResult::MAV_RESULT_DENIED
+        );
+        // The fastest a stream goes is the vehicle's loop.
+        command(
+            &mut sitl,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        let heartbeats = heartbeats(&run(&mut sitl, 0.1)).len();
+        assert!(heartbeats <= 101, "{heartbeats} heartbeats in 0.1 s");
+    }
+
+    let mut px4 = sitl(Flavour::Px4);
+    arm_and_climb(&mut px4, 5.0);
+    let wild = MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        q: [1.0, 0.0, 0.0, 0.0],
+        body_yaw_rate: 1e30,
+        thrust: 0.5,
+        target_system: 1,
+        target_component: 1,
+        type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        ..Default::default()
+    });
+    send(&mut px4, wild.clone());
+    command(&mut px4, MavCmd::MAV_CMD_DO_SET_MODE, px4_mode(6.0, 0.0));
+    assert_eq!(px4.mode(), Mode::Offboard);
+    stream(&mut px4, &wild, 2.0);
+    let yaw_rate = px4.sim().truth().rates_body_rad_s.z;
+    assert!(
+        yaw_rate < 200f64.to_radians() * 1.1,
+        "{yaw_rate} rad/s with MC_YAWRATE_MAX 200 deg/s"
+    );
+    assert!(
+        yaw_rate > 2.0,
+        "the limited rate is still flown: {yaw_rate} rad/s"
     );
 }
