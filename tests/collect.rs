@@ -9,10 +9,10 @@ use std::time::Duration;
 use falcon_companion::autopilot::Flavour;
 use falcon_companion::flight::{FlightOptions, FlightSummary};
 use falcon_companion::link::Decoder;
+use falcon_companion::protocol::dialect::{MavCmd, MavMessage};
 use falcon_companion::replay::Source;
 use falcon_companion::replay::store::{ReplayWriter, load};
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
-use mavlink::dialects::common::{MavCmd, MavMessage};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("falcon-collect-{name}-{}", std::process::id()));

@@ -10,12 +10,12 @@ use falcon_companion::autopilot::{Flavour, Mode};
 use falcon_companion::dynamics::EulerState;
 use falcon_companion::link::transport::Transport;
 use falcon_companion::link::{Address, Link, LinkConfig};
+use falcon_companion::protocol::dialect::MavParamType;
 use falcon_companion::safety::{Limits, RateCommand, Supervisor, Verdict};
 use falcon_companion::sim::SimConfig;
 use falcon_companion::sim::endpoint::server::{Pacing, ServeOptions, Truth, serve};
 use falcon_companion::sim::endpoint::{Faults, Sitl, SitlConfig};
 use falcon_companion::telemetry::{Action, Sample};
-use mavlink::dialects::common::MavParamType;
 use nalgebra::Vector3;
 
 const IDENTIFY: Duration = Duration::from_secs(10);

@@ -11,13 +11,13 @@ use std::path::{Path, PathBuf};
 use falcon_companion::config::Engage;
 use falcon_companion::flight::{FlightOptions, FlightSummary};
 use falcon_companion::link::Decoder;
+use falcon_companion::protocol::dialect::{MavCmd, MavMessage};
 use falcon_companion::protocol::{COMPANION_COMPONENT_ID, Flavour, Mode};
 use falcon_companion::replay::Source;
 use falcon_companion::replay::store::load;
 use falcon_companion::safety::supervisor::Cause;
 use falcon_companion::sim::endpoint::pilot::PilotScript;
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
-use mavlink::dialects::common::{MavCmd, MavMessage};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("falcon-engage-{name}-{}", std::process::id()));

@@ -110,6 +110,48 @@ fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
     );
 }
 
+/// A real ArduCopter tlog (tests/data/README.md): its ardupilotmega messages decode and are
+/// listed, none counts as unknown, and the report says what is missing and what the log has
+/// instead.
+#[test]
+fn a_real_arducopter_tlog_decodes_its_dialect_and_says_what_is_missing() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/arducopter.tlog");
+    let (transitions, report) = tlog(&path, 0).unwrap();
+    assert!(transitions.is_empty(), "{report:?}");
+    for ardupilot_only in ["AHRS", "AHRS2", "EKF_STATUS_REPORT", "HWSTATUS", "MEMINFO"] {
+        assert!(
+            report.messages.get(ardupilot_only).is_some_and(|&n| n > 30),
+            "{ardupilot_only} decoded: {:?}",
+            report.messages
+        );
+    }
+    assert!(
+        report
+            .notes
+            .iter()
+            .all(|n| !n.contains("unknown ids") && !n.contains("CRC")),
+        "{:?}",
+        report.notes
+    );
+    let missing_action = report
+        .notes
+        .iter()
+        .find(|n| n.contains("no ATTITUDE_TARGET"))
+        .unwrap_or_else(|| panic!("{:?}", report.notes));
+    assert!(
+        missing_action.contains("VFR_HUD") && missing_action.contains("SERVO_OUTPUT_RAW"),
+        "names what the log has instead: {missing_action}"
+    );
+    assert!(
+        report
+            .notes
+            .iter()
+            .any(|n| n.contains("no LOCAL_POSITION_NED")),
+        "{:?}",
+        report.notes
+    );
+}
+
 #[tokio::test]
 async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
     use falcon_companion::autopilot::session::Session;

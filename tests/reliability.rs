@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
 use falcon_companion::link::Decoder;
+use falcon_companion::protocol::dialect::MavMessage;
 use falcon_companion::replay::store::ReplayWriter;
 use falcon_companion::replay::{Source, Transition};
-use mavlink::dialects::common::MavMessage;
 
 fn bin() -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_falcon-companion"));

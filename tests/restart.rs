@@ -9,7 +9,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use falcon_companion::link::Decoder;
-use mavlink::dialects::common::{MavCmd, MavMessage};
+use falcon_companion::protocol::dialect::{MavCmd, MavMessage};
 
 const OUR_COMPONENT: u8 = falcon_companion::protocol::COMPANION_COMPONENT_ID;
 

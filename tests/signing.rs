@@ -9,7 +9,9 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use falcon_companion::link::{Signer, encode};
-use mavlink::dialects::common::{AttitudeTargetTypemask, MavMessage, SET_ATTITUDE_TARGET_DATA};
+use falcon_companion::protocol::dialect::{
+    AttitudeTargetTypemask, MavMessage, SET_ATTITUDE_TARGET_DATA,
+};
 use mavlink::{MavHeader, MavlinkVersion};
 
 fn injected_setpoint() -> MavMessage {

@@ -6,10 +6,10 @@ use std::time::Duration;
 
 use falcon_companion::link::transport::Transport;
 use falcon_companion::link::{Decoder, encode};
+use falcon_companion::protocol::dialect::*;
 use falcon_companion::sim::SimConfig;
 use falcon_companion::sim::endpoint::server::in_process;
 use falcon_companion::sim::endpoint::{Home, Sitl, SitlConfig};
-use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};
 use tokio::time::timeout;
 
@@ -149,8 +149,24 @@ async fn in_process_lockstep_flight_is_deterministic_for_a_seed() {
     assert_ne!(first, lockstep_flight(5).await);
 }
 
+/// The MAVLink versions of the next two heartbeats `transport` hears.
+async fn versions_of_heartbeats(transport: &mut Transport) -> Vec<MavlinkVersion> {
+    let mut decoder = Decoder::default();
+    let mut versions = Vec::new();
+    while versions.len() < 2 {
+        let chunk = transport.recv().await.unwrap();
+        decoder.push(&chunk.bytes);
+        while let Some(frame) = decoder.next_frame() {
+            if matches!(frame.message, MavMessage::HEARTBEAT(_)) {
+                versions.push(frame.version);
+            }
+        }
+    }
+    versions
+}
+
 #[tokio::test]
-async fn udp_sitl_answers_a_mavlink1_peer_in_mavlink1_and_survives_garbage() {
+async fn udp_sitl_answers_each_peer_in_its_own_mavlink_version_and_survives_garbage() {
     let common::Served { port, stop, task } = common::serve_sitl("udpin:127.0.0.1:0", 20.0).await;
     let mut client = Transport::open(&format!("udpout:127.0.0.1:{port}").parse().unwrap())
         .await
@@ -177,13 +193,32 @@ async fn udp_sitl_answers_a_mavlink1_peer_in_mavlink1_and_survives_garbage() {
     .expect("an ACK");
     assert_eq!(ack.0, MavlinkVersion::V1);
     assert_eq!(ack.1.result, MavResult::MAV_RESULT_UNSUPPORTED);
+
+    // A MAVLink 2 peer beside it is answered in MAVLink 2, and the MAVLink 1 peer stays on
+    // MAVLink 1: one peer's version is not every peer's.
+    let mut modern = Transport::open(&format!("udpout:127.0.0.1:{port}").parse().unwrap())
+        .await
+        .unwrap();
+    send(
+        &modern,
+        MavlinkVersion::V2,
+        &command_long(MavCmd::MAV_CMD_DO_SET_SERVO, 1.0, 0.0),
+    );
+    let modern_heard = timeout(WAIT, versions_of_heartbeats(&mut modern))
+        .await
+        .expect("heartbeats for the MAVLink 2 peer");
+    assert_eq!(modern_heard, [MavlinkVersion::V2; 2]);
+    let old_heard = timeout(WAIT, versions_of_heartbeats(&mut client))
+        .await
+        .expect("heartbeats for the MAVLink 1 peer");
+    assert_eq!(old_heard, [MavlinkVersion::V1; 2]);
     stop.send(()).unwrap();
     let summary = timeout(WAIT, task).await.unwrap().unwrap();
     assert!(
         summary.decode.unknown_message + summary.decode.garbage_bytes > 0,
         "{summary:?}"
     );
-    assert_eq!(summary.frames_in, 1);
+    assert_eq!(summary.frames_in, 2);
 }
 
 #[tokio::test]

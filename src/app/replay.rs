@@ -121,6 +121,14 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
         for (why, count) in &report.skipped {
             say!(out, "  skipped {count} grid points: {why}");
         }
+        if !report.messages.is_empty() {
+            let messages: Vec<String> = report
+                .messages
+                .iter()
+                .map(|(name, n)| format!("{name} {n}"))
+                .collect();
+            say!(out, "  from the autopilot: {}", messages.join(", "));
+        }
         for note in &report.notes {
             say!(out, "  note: {note}");
         }

@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use mavlink::dialects::common::{
+use crate::protocol::dialect::{
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, MavCmd, MavMessage, MavResult,
 };
 

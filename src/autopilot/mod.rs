@@ -12,7 +12,7 @@ pub mod session;
 pub use crate::protocol::{Flavour, Mode};
 pub use command::{CommandError, CommandTracker, Outcome};
 
-use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavType};
+use crate::protocol::dialect::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavType};
 
 /// What the latest heartbeat of the autopilot said.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

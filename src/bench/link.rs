@@ -8,7 +8,7 @@ use std::fmt;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use mavlink::dialects::common::*;
+use crate::protocol::dialect::*;
 use mavlink::{MavHeader, MavlinkReader, MavlinkVersion};
 use serde::Serialize;
 

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use mavlink::dialects::common::MavSeverity;
+use crate::protocol::dialect::MavSeverity;
 use tokio_util::sync::CancellationToken;
 
 use super::ground::{OwnParams, named_value};

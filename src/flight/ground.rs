@@ -7,7 +7,7 @@
 //! order after `FC_ENGAGED`, with its ranges: what the config file refuses, PARAM_SET
 //! refuses too. Values are in the file's units (degrees, metres).
 
-use mavlink::dialects::common::{
+use crate::protocol::dialect::{
     MavMessage, MavParamType, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA,
 };
 
@@ -201,7 +201,7 @@ pub fn named_value(time_boot_ms: u32, name: &str, value: f64) -> NAMED_VALUE_FLO
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::{PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA};
+    use crate::protocol::dialect::{PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA};
 
     fn set(name: &str, value: f32) -> MavMessage {
         MavMessage::PARAM_SET(PARAM_SET_DATA {

@@ -1,7 +1,7 @@
 //! After the flight: results and errors for the ground station, best effort (the link may
 //! be what failed, and nothing here may turn a finished run into a failed one).
 
-use mavlink::dialects::common::MavSeverity;
+use crate::protocol::dialect::MavSeverity;
 
 use super::ground::named_value;
 use crate::autopilot::session::{Report, Session};

@@ -1,7 +1,7 @@
 //! MAVLink framing: messages to bytes, and bytes (from any transport, in any chunking) back
 //! to messages, counting everything that did not decode instead of swallowing it.
 
-use mavlink::dialects::common::MavMessage;
+use crate::protocol::dialect::MavMessage;
 use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
 
 const STX_V1: u8 = 0xFE;
@@ -209,7 +209,7 @@ pub fn encode(version: MavlinkVersion, header: MavHeader, message: &MavMessage) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::{HEARTBEAT_DATA, PARAM_REQUEST_LIST_DATA};
+    use crate::protocol::dialect::{HEARTBEAT_DATA, PARAM_REQUEST_LIST_DATA};
 
     fn header(sequence: u8) -> MavHeader {
         MavHeader {

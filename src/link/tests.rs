@@ -1,8 +1,8 @@
 use super::connection::*;
 use super::*;
 use crate::link::transport::Transport;
-use mavlink::dialects::common::{HEARTBEAT_DATA, MavMessage};
-use mavlink::dialects::common::{SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA};
+use crate::protocol::dialect::{HEARTBEAT_DATA, MavMessage};
+use crate::protocol::dialect::{SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA};
 
 #[test]
 fn a_setpoint_offered_as_a_plain_message_is_refused_and_never_sent() {

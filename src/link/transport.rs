@@ -20,15 +20,42 @@ const READ_BUFFER: usize = 4096;
 /// turns must look less often (systemd's looks every WatchdogSec/2, seconds).
 const READER_TICK: Duration = Duration::from_millis(100);
 
-/// Bytes that arrived.
+/// Bytes that arrived, or are to be sent.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Chunk {
     pub bytes: Vec<u8>,
     /// A datagram holds whole frames: a partial frame left at its end is garbage.
     pub datagram: bool,
-    /// UDP: who sent it (incoming), or who must not get it (outgoing: a forwarded frame
-    /// never goes back to its sender).
+    /// Incoming UDP: who sent it.
     pub peer: Option<SocketAddr>,
+    /// Outgoing UDP: which peers get it.
+    pub route: Route,
+}
+
+/// Which UDP peers an outgoing chunk goes to. TCP and serial links have one peer, who gets
+/// everything.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Route {
+    /// Every peer but these (a forwarded frame never goes back to its sender; a frame in
+    /// MAVLink 2 skips the peers that speak MAVLink 1).
+    AllBut(Vec<SocketAddr>),
+    /// Only these peers.
+    Only(Vec<SocketAddr>),
+}
+
+impl Default for Route {
+    fn default() -> Self {
+        Self::AllBut(Vec::new())
+    }
+}
+
+impl Route {
+    pub fn includes(&self, peer: &SocketAddr) -> bool {
+        match self {
+            Self::AllBut(skipped) => !skipped.contains(peer),
+            Self::Only(chosen) => chosen.contains(peer),
+        }
+    }
 }
 
 /// Why a transport could not be opened or stopped working.
@@ -247,16 +274,17 @@ impl Transport {
     /// Queues bytes for sending without waiting; returns false if they were dropped (the
     /// transport is closed or its queue is full).
     pub fn try_send(&self, bytes: Vec<u8>) -> bool {
-        self.try_send_except(bytes, None)
+        self.try_send_to(bytes, Route::default())
     }
 
-    /// As [`Transport::try_send`], to every UDP peer but `except`.
-    pub fn try_send_except(&self, bytes: Vec<u8>, except: Option<SocketAddr>) -> bool {
+    /// As [`Transport::try_send`], to the UDP peers `route` names.
+    pub fn try_send_to(&self, bytes: Vec<u8>, route: Route) -> bool {
         self.outgoing
             .try_send(Chunk {
                 bytes,
                 datagram: true,
-                peer: except,
+                peer: None,
+                route,
             })
             .is_ok()
     }
@@ -297,6 +325,7 @@ fn spawn_udp(
                         bytes: buffer[..n].to_vec(),
                         datagram: true,
                         peer: Some(from),
+                        route: Route::default(),
                     };
                     if !in_tx.deliver(chunk).await {
                         break;
@@ -312,10 +341,9 @@ fn spawn_udp(
         }
     });
     tokio::spawn(async move {
-        while let Some(Chunk { bytes, peer, .. }) = out_rx.recv().await {
-            let except = peer;
+        while let Some(Chunk { bytes, route, .. }) = out_rx.recv().await {
             let targets = peers.lock().expect("peer list lock").clone();
-            for peer in targets.into_iter().filter(|p| Some(*p) != except) {
+            for peer in targets.into_iter().filter(|p| route.includes(p)) {
                 if let Err(error) = socket.send_to(&bytes, peer).await {
                     tracing::debug!(%peer, %error, "udp send failed");
                 }
@@ -383,6 +411,7 @@ async fn serve_tcp_stream(stream: TcpStream, in_tx: Inbound, mut out_rx: mpsc::R
                         bytes: buffer[..n].to_vec(),
                         datagram: false,
                         peer: None,
+                        route: Route::default(),
                     };
                     if !in_tx.deliver(chunk).await {
                         break;
@@ -431,6 +460,7 @@ fn spawn_serial(
                         bytes: buffer[..n].to_vec(),
                         datagram: false,
                         peer: None,
+                        route: Route::default(),
                     };
                     if !in_tx.deliver_blocking(chunk) {
                         break;

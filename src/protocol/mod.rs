@@ -10,7 +10,13 @@ mod modes;
 
 pub use modes::{Flavour, Mode, UnknownFlavour};
 
-use mavlink::dialects::common::{AttitudeTargetTypemask, PositionTargetTypemask};
+/// The MAVLink dialect every link, the SITL and the importers speak: ArduPilot's
+/// `ardupilotmega`, which includes `common` whole, so PX4's messages are all there and an
+/// ArduPilot log's AHRS2, PID_TUNING or EKF_STATUS_REPORT decode instead of counting as
+/// unknown ids. One name, so the whole crate changes dialect in one place.
+pub use mavlink::dialects::ardupilotmega as dialect;
+
+use dialect::{AttitudeTargetTypemask, PositionTargetTypemask};
 
 /// MAV_COMP_ID_ONBOARD_COMPUTER: the component a companion computer sends as.
 pub const COMPANION_COMPONENT_ID: u8 = 191;

@@ -47,7 +47,7 @@ pub mod supervisor;
 
 pub use supervisor::{Cause, Limits, Supervisor, Verdict};
 
-use mavlink::dialects::common::{
+use crate::protocol::dialect::{
     MavFrame, MavMessage, SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::Vector3;

@@ -3,7 +3,7 @@
 //! clock (the newest time any telemetry carried) and the count of autopilot reboots, and,
 //! when asked, every sample for the recorder.
 
-use mavlink::dialects::common::MavMessage;
+use crate::protocol::dialect::MavMessage;
 
 use super::GRID_HZ;
 use nalgebra::{UnitQuaternion, Vector3};

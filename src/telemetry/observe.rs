@@ -2,7 +2,7 @@
 //! message (or a row of someone else's log) becomes [`Observation`]s in the paper's frames;
 //! the resampler takes nothing else, so an importer never has to invent a message.
 
-use mavlink::dialects::common::MavMessage;
+use crate::protocol::dialect::MavMessage;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use super::grid::Action;

@@ -1,4 +1,4 @@
-use mavlink::dialects::common::*;
+use crate::protocol::dialect::*;
 
 use super::*;
 use crate::dynamics::wrap_pi;

@@ -124,7 +124,7 @@ pub async fn fly_in_process(
             .set_param(
                 "GUID_OPTIONS",
                 8.0,
-                mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_INT32,
+                falcon_companion::protocol::dialect::MavParamType::MAV_PARAM_TYPE_INT32,
             )
             .await
             .unwrap();

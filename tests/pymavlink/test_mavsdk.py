@@ -13,6 +13,7 @@ mavsdk = pytest.importorskip("mavsdk")
 
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
+from mavsdk.plugins.info import Info, InfoError  # noqa: E402
 from mavsdk.plugins.offboard import AttitudeRate, Offboard  # noqa: E402
 from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
@@ -45,6 +46,14 @@ class Drone:
         self.action = Action(self.system)
         self.offboard = Offboard(self.system)
         self.param = Param(self.system)
+        self.info = Info(self.system)
+
+    def version(self):
+        """AUTOPILOT_VERSION as MAVSDK's Info has it, or None until it has come."""
+        try:
+            return self.info.get_version()
+        except InfoError:
+            return None
 
     def close(self):
         self.mavsdk.destroy()
@@ -109,6 +118,9 @@ def test_mavsdk_examples_flow_against_px4(sitl_factory, drone_factory):
     sitl = sitl_factory("px4")
     drone = drone_factory(sitl)
     assert drone.telemetry.flight_mode() in (FlightMode.HOLD, FlightMode.UNKNOWN)
+    # What QGroundControl and MAVSDK read from AUTOPILOT_VERSION to pick their feature paths.
+    version = wait_for("AUTOPILOT_VERSION", drone.version, 5)
+    assert (version.flight_sw_major, version.flight_sw_minor) == (1, 15), version
     fly_the_examples_flow(drone, 5.0)
 
     assert drone.param.get_param_float("MPC_TKO_SPEED") == pytest.approx(1.5)

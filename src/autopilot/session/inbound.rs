@@ -2,7 +2,7 @@
 //! parameters, status texts, telemetry (into the intake), and ground-station requests to
 //! this daemon, which wait for the flight to answer them.
 
-use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage};
+use crate::protocol::dialect::{COMMAND_LONG_DATA, MavCmd, MavMessage};
 
 use tokio::time::Instant;
 
@@ -25,18 +25,47 @@ impl Session {
         (system == own_system || system == 0) && (component == own_component || component == 0)
     }
 
+    /// Remembers an autopilot heard, warning when a second one speaks on the link.
+    fn note_autopilot(&mut self, status: VehicleStatus) {
+        let new = self.autopilots.insert(status.system_id, status).is_none();
+        if new && self.autopilots.len() > 1 {
+            let systems: Vec<u8> = self.autopilots.keys().copied().collect();
+            tracing::warn!(
+                ?systems,
+                flying = self.status.map_or(self.configured_system, |s| s.system_id),
+                "several autopilots on this link; the one flown is link.system_id's"
+            );
+        }
+    }
+
+    /// Takes `status`'s autopilot as the vehicle this session flies.
+    pub(super) fn adopt(&mut self, status: VehicleStatus) {
+        tracing::info!(flavour = %status.flavour, system_id = status.system_id, mode = status.mode_name, "autopilot found");
+        self.link.set_system_id(status.system_id);
+        self.status = Some(status);
+        self.last_heartbeat = Some(Instant::now());
+    }
+
     pub(super) fn handle(&mut self, system_id: u8, component_id: u8, message: &MavMessage) {
         let from_target = self
             .status
             .is_none_or(|s| s.system_id == system_id && s.component_id == component_id);
         match message {
             MavMessage::HEARTBEAT(hb) => {
-                match VehicleStatus::from_heartbeat(system_id, component_id, hb) {
+                let identified = VehicleStatus::from_heartbeat(system_id, component_id, hb);
+                if let Ok(status) = &identified {
+                    self.note_autopilot(*status);
+                }
+                match identified {
+                    // Before identification, only the configured system is taken at once;
+                    // `identify` falls back to another one heard if it never speaks.
+                    Ok(status) if self.status.is_none() => {
+                        if system_id == self.configured_system {
+                            self.adopt(status);
+                        }
+                    }
                     Ok(status) if from_target => {
-                        if self.status.is_none() {
-                            tracing::info!(flavour = %status.flavour, system_id, mode = status.mode_name, "autopilot found");
-                            self.link.set_system_id(system_id);
-                        } else if self.status.is_some_and(|old| {
+                        if self.status.is_some_and(|old| {
                             old.custom_mode != status.custom_mode || old.armed != status.armed
                         }) {
                             tracing::info!(

@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 use std::time::Duration;
 
-use mavlink::dialects::common::{
+use crate::protocol::dialect::{
     MavMessage, MavSeverity, NAMED_VALUE_FLOAT_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA,
 };
 use tokio::time::Instant;
@@ -32,11 +32,11 @@ pub const STREAM_HZ: f64 = 50.0;
 /// Rate at which the streams behind the model grid are requested [Hz].
 pub const TELEMETRY_HZ: f64 = 50.0;
 const ATTITUDE_QUATERNION: u32 =
-    <mavlink::dialects::common::ATTITUDE_QUATERNION_DATA as mavlink::MessageData>::ID;
+    <crate::protocol::dialect::ATTITUDE_QUATERNION_DATA as mavlink::MessageData>::ID;
 const LOCAL_POSITION_NED: u32 =
-    <mavlink::dialects::common::LOCAL_POSITION_NED_DATA as mavlink::MessageData>::ID;
+    <crate::protocol::dialect::LOCAL_POSITION_NED_DATA as mavlink::MessageData>::ID;
 const ATTITUDE_TARGET: u32 =
-    <mavlink::dialects::common::ATTITUDE_TARGET_DATA as mavlink::MessageData>::ID;
+    <crate::protocol::dialect::ATTITUDE_TARGET_DATA as mavlink::MessageData>::ID;
 
 /// What the daemon tells a ground station as itself, besides STATUSTEXT
 /// ([`Session::announce`]): a closed set, so that nothing else reaches the link through
@@ -105,6 +105,11 @@ pub struct Session {
     /// The last heartbeat heard from something we do not fly (a GCS, another autopilot
     /// type), so that "no autopilot" can say what was there instead.
     heard_other: Option<IdentifyError>,
+    /// The system id configured for the vehicle (`link.system_id`: a companion shares its
+    /// autopilot's), which [`Session::identify`] looks for first.
+    configured_system: u8,
+    /// Every autopilot heard, by system id.
+    autopilots: std::collections::BTreeMap<u8, VehicleStatus>,
     tracker: CommandTracker,
     intake: Intake,
     params: HashMap<String, f32>,
@@ -130,11 +135,14 @@ pub struct Session {
 impl Session {
     /// A session on `link`, its telemetry resampled onto the model grid.
     pub fn new(link: Link) -> Self {
+        let configured_system = link.own_ids().0;
         Self {
             link,
             status: None,
             last_heartbeat: None,
             heard_other: None,
+            configured_system,
+            autopilots: std::collections::BTreeMap::new(),
             tracker: CommandTracker::default(),
             intake: Intake::new(),
             params: HashMap::new(),

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use tokio::time::Instant;
 
-use mavlink::dialects::common::{MavCmd, MavParamType, MavResult};
+use crate::protocol::dialect::{MavCmd, MavParamType, MavResult};
 
 use super::{CONFIRM_TIMEOUT, Session, SessionError};
 use crate::autopilot::command::CommandError;

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use mavlink::dialects::common::{
+use crate::protocol::dialect::{
     COMMAND_LONG_DATA, MavCmd, MavMessage, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
 };
 
@@ -18,18 +18,35 @@ use crate::autopilot::command::Outcome;
 const RC_HZ: f64 = 10.0;
 /// Tries of a parameter read or write before giving up.
 const PARAM_ATTEMPTS: usize = 5;
+/// How long [`Session::identify`] waits for the configured system before it takes another
+/// autopilot: two heartbeat periods.
+const ADOPT_OTHER_AFTER: Duration = Duration::from_millis(2_100);
 
 impl Session {
-    /// Waits for the first autopilot heartbeat.
+    /// Waits for the autopilot: the one with the configured system id (`link.system_id`), or,
+    /// if none with that id has spoken after [`ADOPT_OTHER_AFTER`], the lowest-numbered
+    /// autopilot heard, with a warning that says how to choose.
     ///
     /// # Errors
     /// [`SessionError::NoAutopilot`] after `timeout`.
     pub async fn identify(&mut self, timeout: Duration) -> Result<VehicleStatus, SessionError> {
-        let deadline = self.now() + timeout;
+        let start = self.now();
+        let deadline = start + timeout;
         while self.now() < deadline {
             self.pump().await?;
             if let Some(status) = self.status {
                 return Ok(status);
+            }
+            if self.now() - start >= ADOPT_OTHER_AFTER
+                && let Some(&other) = self.autopilots.values().next()
+            {
+                tracing::warn!(
+                    configured = self.configured_system,
+                    flying = other.system_id,
+                    "no autopilot with the configured system id on this link; flying the one heard (set link.system_id to choose)"
+                );
+                self.adopt(other);
+                return Ok(other);
             }
         }
         Err(SessionError::NoAutopilot {
@@ -109,7 +126,7 @@ impl Session {
         }
         // The pilot's sticks, for handing the vehicle back when they move. Not every link
         // carries RC (a vehicle flown from a ground station has none): best effort.
-        let rc = <mavlink::dialects::common::RC_CHANNELS_DATA as mavlink::MessageData>::ID;
+        let rc = <crate::protocol::dialect::RC_CHANNELS_DATA as mavlink::MessageData>::ID;
         if let Err(error) = self.set_message_interval(rc, RC_HZ).await {
             tracing::info!(%error, "RC_CHANNELS not streamed: stick override is off");
         }

@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use mavlink::dialects::common::{MavLandedState, MavMessage, MavModeFlag};
+use crate::protocol::dialect::{MavLandedState, MavMessage, MavModeFlag};
 
 use super::{Source, Transition};
 use crate::link::Decoder;
@@ -23,7 +23,39 @@ pub struct ImportReport {
     pub skipped: BTreeMap<String, usize>,
     /// Anything the reader should know (missing streams, undecodable bytes).
     pub notes: Vec<String>,
+    /// What the log held from the autopilot, by message name (tlogs only).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub messages: BTreeMap<String, usize>,
 }
+
+/// Messages that carry part of what ATTITUDE_TARGET would have (what the vehicle was
+/// commanded to do), and what each holds: named when a log lacks ATTITUDE_TARGET, so the
+/// reader knows what the log does have. None of them is the applied rates *and* thrust, so
+/// none is imported as the action.
+const ACTION_HINTS: [(&str, &str); 4] = [
+    (
+        "PID_TUNING",
+        "ArduPilot's desired roll/pitch/yaw rates (GCS_PID_MASK), without thrust",
+    ),
+    ("VFR_HUD", "the throttle in percent, without rates"),
+    (
+        "SERVO_OUTPUT_RAW",
+        "the motor outputs (PWM), from which rates and thrust are not recoverable without the mixer",
+    ),
+    (
+        "RC_CHANNELS",
+        "the pilot's sticks, not what the autopilot flew",
+    ),
+];
+
+/// The same for LOCAL_POSITION_NED: positions without the local frame's origin.
+const POSITION_HINTS: [(&str, &str); 2] = [
+    (
+        "GLOBAL_POSITION_INT",
+        "the fused global position, without the local frame's origin",
+    ),
+    ("GPS_RAW_INT", "the raw GPS fix"),
+];
 
 #[derive(Debug, thiserror::Error)]
 pub enum ImportError {
@@ -138,7 +170,7 @@ pub fn tlog(
         if let MavMessage::HEARTBEAT(hb) = &frame.message {
             let is_autopilot = !matches!(
                 hb.autopilot,
-                mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID
+                crate::protocol::dialect::MavAutopilot::MAV_AUTOPILOT_INVALID
             );
             if autopilot.is_none() && is_autopilot {
                 autopilot = Some(from);
@@ -183,9 +215,29 @@ pub fn tlog(
         let carried = seen.contains_key(needed)
             || (needed == "LOCAL_POSITION_NED" && seen.contains_key("ODOMETRY"));
         if !carried {
-            builder.report.notes.push(format!("no {needed} in the log, so {what} are unknown and nothing could be imported; stream it (SET_MESSAGE_INTERVAL) when recording"));
+            let mut note = format!(
+                "no {needed} in the log, so {what} are unknown and nothing could be imported; stream it (SET_MESSAGE_INTERVAL) when recording"
+            );
+            let hints: &[(&str, &str)] = match needed {
+                "ATTITUDE_TARGET" => &ACTION_HINTS,
+                _ => &POSITION_HINTS,
+            };
+            let present: Vec<String> = hints
+                .iter()
+                .filter_map(|(name, holds)| {
+                    seen.get(*name).map(|n| format!("{n} {name} ({holds})"))
+                })
+                .collect();
+            if !present.is_empty() {
+                note.push_str(&format!(". The log has {}", present.join(", ")));
+            }
+            builder.report.notes.push(note);
         }
     }
+    builder.report.messages = seen
+        .into_iter()
+        .map(|(name, n)| (name.to_owned(), n))
+        .collect();
     if stats.bad_crc + stats.malformed + stats.unknown_message > 0 {
         builder.report.notes.push(format!("{} frames failed their CRC, {} did not parse and {} had unknown ids; they were skipped", stats.bad_crc, stats.malformed, stats.unknown_message));
     }

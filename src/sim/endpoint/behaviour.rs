@@ -1,7 +1,7 @@
 //! The autopilot's mode logic: what each task flies, when a climb ends, when the vehicle
 //! disarms itself, and how a mode is entered.
 
-use mavlink::dialects::common::{MavLandedState, MavSeverity};
+use crate::protocol::dialect::{MavLandedState, MavSeverity};
 use nalgebra::Vector3;
 
 use super::{Flavour, Mode, Sitl, Task};

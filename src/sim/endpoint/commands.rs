@@ -1,7 +1,7 @@
 //! COMMAND_LONG / COMMAND_INT / SET_MODE: every command gets a COMMAND_ACK, and what the
 //! real autopilot refuses is refused with its result code and a STATUSTEXT saying why.
 
-use mavlink::dialects::common::{
+use crate::protocol::dialect::{
     COMMAND_ACK_DATA, MESSAGE_INTERVAL_DATA, MavCmd, MavMessage, MavResult, MavSeverity,
 };
 use nalgebra::Vector3;

@@ -20,8 +20,8 @@ pub use crate::protocol::{Flavour, Mode};
 pub use faults::Faults;
 pub use navigation::Home;
 
+use crate::protocol::dialect::{MavMessage, MavSeverity, STATUSTEXT_DATA};
 use mavlink::MavHeader;
-use mavlink::dialects::common::{MavMessage, MavSeverity, STATUSTEXT_DATA};
 use nalgebra::Vector3;
 
 use crate::link::Frame;

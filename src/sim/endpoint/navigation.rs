@@ -3,7 +3,7 @@
 //! and SYS_STATUS's sensor and pre-arm bits, which say "not armable yet" while the GPS
 //! looks for a fix and the estimator converges, as PX4 and ArduCopter do after boot.
 
-use mavlink::dialects::common::*;
+use crate::protocol::dialect::*;
 use nalgebra::Vector3;
 
 use super::{ESTIMATOR_INIT_S, Flavour, Mode, Sitl};

@@ -1,7 +1,7 @@
 //! The parameters that change the SITL's behaviour, served over the PARAM protocol with
 //! each autopilot's own encoding.
 
-use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_VALUE_DATA};
+use crate::protocol::dialect::{MavMessage, MavParamType, PARAM_VALUE_DATA};
 
 use crate::protocol::Flavour;
 

@@ -4,7 +4,7 @@
 //! moves a stick, each once, at the times given. Deterministic in lockstep, so engagement
 //! and override are tested in vehicle time.
 
-use mavlink::dialects::common::{MavMessage, RC_CHANNELS_DATA};
+use crate::protocol::dialect::{MavMessage, RC_CHANNELS_DATA};
 
 use super::{Flavour, Mode, Sitl};
 

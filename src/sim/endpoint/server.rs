@@ -2,8 +2,9 @@
 //! clock (or runs in lockstep with an in-process peer), injects link faults, and records a
 //! tlog.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::future::Future;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -15,7 +16,7 @@ use tokio::time::Instant;
 
 use super::{Sitl, header};
 use crate::link::tlog::TlogWriter;
-use crate::link::transport::Transport;
+use crate::link::transport::{Route, Transport};
 use crate::link::{DecodeStats, Decoder, Frame, Link, LinkConfig, LinkError, encode};
 use crate::sim::SimError;
 
@@ -88,8 +89,10 @@ struct Delayed {
     due_s: f64,
     bytes: Vec<u8>,
     datagram: bool,
-    /// Inbound: the UDP peer it came from. Outbound: the peer it must not go back to.
-    peer: Option<std::net::SocketAddr>,
+    /// Inbound: the UDP peer it came from.
+    peer: Option<SocketAddr>,
+    /// Outbound: the UDP peers it goes to.
+    route: Route,
 }
 
 /// Serves `sitl` over `transport` until `shutdown` resolves, the peer hangs up (lockstep),
@@ -130,7 +133,9 @@ pub async fn serve(
     let mut outbound: VecDeque<Delayed> = VecDeque::new();
     let mut summary = ServeSummary::default();
     let mut sequence: u8 = 0;
-    let mut peer_version = MavlinkVersion::V2;
+    // Each peer is answered in the MAVLink version of its last frame; one never heard from
+    // gets MAVLink 2. The key is the UDP peer (`None` for TCP, serial and in process).
+    let mut peer_versions: HashMap<Option<SocketAddr>, MavlinkVersion> = HashMap::new();
     // Where vehicle time 0 sits on the wall clock; it moves on when the machine stalls.
     let mut origin = Instant::now();
     let (speed, mut handled) = match options.pacing {
@@ -154,6 +159,7 @@ pub async fn serve(
                 bytes: chunk.bytes,
                 datagram: chunk.datagram,
                 peer: chunk.peer,
+                route: Route::default(),
             });
         }
         let now = sitl.time_s();
@@ -173,7 +179,7 @@ pub async fn serve(
                     continue;
                 }
                 summary.frames_in += 1;
-                peer_version = frame.version;
+                peer_versions.insert(delayed.peer, frame.version);
                 if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
                     tlog.record(&frame.raw).map_err(|e| tlog_error(path, e))?;
                 }
@@ -184,7 +190,8 @@ pub async fn serve(
                         due_s: sitl.time_s() + latency_s,
                         bytes: frame.raw.clone(),
                         datagram: true,
-                        peer: delayed.peer,
+                        peer: None,
+                        route: Route::AllBut(delayed.peer.into_iter().collect()),
                     });
                 }
             }
@@ -208,35 +215,55 @@ pub async fn serve(
         }
 
         let messages = sitl.take_outbox();
+        let v1_peers: Vec<SocketAddr> = peer_versions
+            .iter()
+            .filter(|(_, v)| **v == MavlinkVersion::V1)
+            .filter_map(|(peer, _)| *peer)
+            .collect();
+        let sole_peer_v1 = peer_versions.get(&None) == Some(&MavlinkVersion::V1);
         for message in messages {
-            // MAVLink 1 cannot carry message ids above 255.
-            let version = if peer_version == MavlinkVersion::V1
-                && mavlink::Message::message_id(&message) <= 255
-            {
-                MavlinkVersion::V1
-            } else {
-                MavlinkVersion::V2
-            };
             let frame_header = header(sitl.config().system_id, sequence);
-            let bytes = match &signer {
-                Some(signer) => signer.encode(frame_header, &message),
-                None => encode(version, frame_header, &message),
-            };
             sequence = sequence.wrapping_add(1);
+            // MAVLink 1 cannot carry message ids above 255, nor a signature.
+            let v1_fits = signer.is_none() && mavlink::Message::message_id(&message) <= 255;
+            let sends = match &signer {
+                Some(signer) => vec![(signer.encode(frame_header, &message), Route::default())],
+                None if v1_fits && sole_peer_v1 => vec![(
+                    encode(MavlinkVersion::V1, frame_header, &message),
+                    Route::default(),
+                )],
+                None if v1_fits && !v1_peers.is_empty() => vec![
+                    (
+                        encode(MavlinkVersion::V2, frame_header, &message),
+                        Route::AllBut(v1_peers.clone()),
+                    ),
+                    (
+                        encode(MavlinkVersion::V1, frame_header, &message),
+                        Route::Only(v1_peers.clone()),
+                    ),
+                ],
+                None => vec![(
+                    encode(MavlinkVersion::V2, frame_header, &message),
+                    Route::default(),
+                )],
+            };
             summary.frames_out += 1;
-            if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
-                tlog.record(&bytes).map_err(|e| tlog_error(path, e))?;
+            for (bytes, route) in sends {
+                if let (Some(tlog), Some(path)) = (tlog.as_mut(), options.record.as_deref()) {
+                    tlog.record(&bytes).map_err(|e| tlog_error(path, e))?;
+                }
+                if faults.packet_loss > 0.0 && loss_rng.random::<f64>() < faults.packet_loss {
+                    summary.dropped_by_fault += 1;
+                    continue;
+                }
+                outbound.push_back(Delayed {
+                    due_s: sitl.time_s() + latency_s,
+                    bytes,
+                    datagram: true,
+                    peer: None,
+                    route,
+                });
             }
-            if faults.packet_loss > 0.0 && loss_rng.random::<f64>() < faults.packet_loss {
-                summary.dropped_by_fault += 1;
-                continue;
-            }
-            outbound.push_back(Delayed {
-                due_s: sitl.time_s() + latency_s,
-                bytes,
-                datagram: true,
-                peer: None,
-            });
         }
         let now = sitl.time_s();
         let mut batch = Vec::new();
@@ -244,7 +271,7 @@ pub async fn serve(
             let delayed = outbound.pop_front().expect("checked non-empty");
             if handled.is_some() {
                 batch.extend(delayed.bytes);
-            } else if !transport.try_send_except(delayed.bytes, delayed.peer) {
+            } else if !transport.try_send_to(delayed.bytes, delayed.route) {
                 tracing::debug!("outgoing queue full; frame dropped");
             }
         }

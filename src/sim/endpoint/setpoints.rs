@@ -1,7 +1,7 @@
 //! Setpoints streamed by a companion computer: PX4 OFFBOARD and ArduCopter GUIDED, each
 //! with its own rules for what a message means and what happens when the stream stops.
 
-use mavlink::dialects::common::{
+use crate::protocol::dialect::{
     AttitudeTargetTypemask as AttMask, MavFrame, MavSeverity, PositionTargetTypemask as PosMask,
     SET_ATTITUDE_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };

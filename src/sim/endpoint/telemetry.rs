@@ -1,7 +1,7 @@
 //! What the SITL streams: the message-interval table and the messages built from the
 //! simulated vehicle, on the vehicle's clock.
 
-use mavlink::dialects::common::*;
+use crate::protocol::dialect::*;
 use nalgebra::Vector3;
 
 use super::Sitl;
@@ -10,8 +10,8 @@ use crate::protocol::Flavour;
 /// Message ids the SITL can stream or send on request, from the mavlink crate's own
 /// message definitions (`MessageData::ID`).
 pub mod id {
+    use crate::protocol::dialect::*;
     use mavlink::MessageData;
-    use mavlink::dialects::common::*;
 
     pub const HEARTBEAT: u32 = HEARTBEAT_DATA::ID;
     pub const SYS_STATUS: u32 = SYS_STATUS_DATA::ID;

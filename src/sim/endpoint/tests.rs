@@ -1,6 +1,6 @@
 //! The SITL's protocol behaviour, driven frame by frame without sockets.
 
-use mavlink::dialects::common::*;
+use crate::protocol::dialect::*;
 use mavlink::{MavHeader, MavlinkVersion};
 
 use super::*;
