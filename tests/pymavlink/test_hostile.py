@@ -18,10 +18,12 @@ class FakeAutopilot:
     would: heartbeats, every command ACKed, every parameter read answered, and 50 Hz
     telemetry whose roll is `roll` (NaN for a broken estimator)."""
 
-    def __init__(self, autopilot=M.MAV_AUTOPILOT_PX4, mavtype=M.MAV_TYPE_QUADROTOR, roll=0.0):
+    def __init__(self, autopilot=M.MAV_AUTOPILOT_PX4, mavtype=M.MAV_TYPE_QUADROTOR, roll=0.0, others=()):
         self.mav = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1)
         self.port = self.mav.port.getsockname()[1]
         self.autopilot, self.mavtype, self.roll = autopilot, mavtype, roll
+        # More autopilots on the same link, heard first: heartbeats only.
+        self.others = others
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self.serve, daemon=True)
         self.thread.start()
@@ -41,6 +43,10 @@ class FakeAutopilot:
                 continue
             if now >= next_heartbeat:
                 next_heartbeat = now + 0.5
+                for system in self.others:
+                    self.mav.mav.srcSystem = system
+                    self.mav.mav.heartbeat_send(self.mavtype, self.autopilot, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 16 | 4 << 24, M.MAV_STATE_STANDBY)
+                self.mav.mav.srcSystem = 1
                 self.mav.mav.heartbeat_send(self.mavtype, self.autopilot, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 16 | 4 << 24, M.MAV_STATE_STANDBY)
             self.mav.mav.attitude_send(ms, self.roll, 0.0, 0.0, 0.0, 0.0, 0.0)
             self.mav.mav.local_position_ned_send(ms, 0.0, 0.0, -5.0, 0.0, 0.0, 0.0)
@@ -62,6 +68,17 @@ def test_check_fails_on_nan_telemetry_and_names_the_field():
     report = json.loads(out)
     assert report["ready"] is False
     assert any("ATTITUDE attitude is not finite" in f["text"] for f in report["findings"]), report["findings"]
+
+
+def test_check_flies_the_configured_system_when_several_autopilots_speak():
+    peer = FakeAutopilot(others=(2, 3))
+    try:
+        code, out, err = falcon("--connect", f"udpout:127.0.0.1:{peer.port}", "check", "--json", "--timeout", "10", timeout=120)
+    finally:
+        peer.close()
+    report = json.loads(out)
+    assert report["system_id"] == 1, report
+    assert "several autopilots" in err, err
 
 
 def test_check_names_the_heartbeat_it_heard_when_it_is_no_autopilot_it_flies():
