@@ -81,6 +81,8 @@ pub struct Resampler {
     action: VecDeque<Timed<Action>>,
     /// The last ATTITUDE_TARGET's own stamp, before [`Resampler::action_time`] re-timed it.
     action_stamp_s: Option<f64>,
+    /// The last SYSTEM_TIME's time since boot.
+    clock_stamp_s: Option<f64>,
     next_s: Option<f64>,
     unwrapper: YawUnwrapper,
     stats: [StreamStats; 3],
@@ -102,6 +104,7 @@ impl Resampler {
             position: VecDeque::new(),
             action: VecDeque::new(),
             action_stamp_s: None,
+            clock_stamp_s: None,
             next_s: None,
             unwrapper: YawUnwrapper::default(),
             stats: [StreamStats::default(); 3],
@@ -155,6 +158,10 @@ impl Resampler {
                 rank,
                 &mut out,
             ),
+            Observation::Clock { time_s } => {
+                self.check_clock(time_s, self.clock_stamp_s, &mut out);
+                self.clock_stamp_s = Some(time_s);
+            }
             Observation::Applied { time_s, action } => {
                 self.check_clock(time_s, self.action_stamp_s, &mut out);
                 self.action_stamp_s = Some(time_s);
@@ -233,6 +240,7 @@ impl Resampler {
             self.position.clear();
             self.action.clear();
             self.action_stamp_s = None;
+            self.clock_stamp_s = None;
             self.next_s = None;
             self.unwrapper = YawUnwrapper::default();
             self.resets += 1;

@@ -148,6 +148,7 @@ impl Newest {
                 ..
             } => self.position = Some((position_ned_m, velocity_ned_m_s)),
             Observation::Applied { action, .. } => self.action = Some(action),
+            Observation::Clock { .. } => {}
         }
         if let (Some((time_s, q, rates)), Some((position, velocity)), Some(action)) =
             (self.attitude, self.position, self.action)

@@ -40,6 +40,9 @@ pub enum Observation {
     },
     /// The body rates and thrust the autopilot applied (ATTITUDE_TARGET).
     Applied { time_s: f64, action: Action },
+    /// The autopilot's own report of its clock (SYSTEM_TIME): nothing for the grid, but it
+    /// goes back when the autopilot reboots.
+    Clock { time_s: f64 },
 }
 
 impl Observation {
@@ -47,7 +50,8 @@ impl Observation {
         match self {
             Self::Attitude { time_s, .. }
             | Self::Position { time_s, .. }
-            | Self::Applied { time_s, .. } => *time_s,
+            | Self::Applied { time_s, .. }
+            | Self::Clock { time_s } => *time_s,
         }
     }
 }
@@ -123,6 +127,12 @@ pub fn observe(message: &MavMessage) -> impl Iterator<Item = Observation> {
                         .cast(),
                     thrust: f64::from(a.thrust),
                 },
+            }),
+            None,
+        ],
+        MavMessage::SYSTEM_TIME(t) => [
+            Some(Observation::Clock {
+                time_s: ms(t.time_boot_ms),
             }),
             None,
         ],

@@ -185,6 +185,36 @@ fn a_reboot_resets_the_grid() {
     assert!(samples(&points).iter().all(|s| s.time_s < 1.0));
 }
 
+/// SYSTEM_TIME is the autopilot's own word on its clock: when it goes back, the autopilot
+/// rebooted, before any telemetry stream says so.
+#[test]
+fn system_time_going_back_is_a_reboot() {
+    let mut resampler = Resampler::new(20.0);
+    flight(&mut resampler, 10_000, 11_000, |_| false);
+    let system_time = |ms| {
+        MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+            time_unix_usec: 0,
+            time_boot_ms: ms,
+        })
+    };
+    assert!(
+        resampler
+            .feed(&system_time(11_000))
+            .iter()
+            .all(|p| matches!(p, GridPoint::Sample(_)))
+    );
+    assert_eq!(resampler.clock_resets(), 0);
+    let points = resampler.feed(&system_time(300));
+    assert!(
+        matches!(points.first(), Some(GridPoint::ClockReset { .. })),
+        "{points:?}"
+    );
+    assert_eq!(resampler.clock_resets(), 1);
+    // The streams that follow, on the new clock, are no second reboot.
+    flight(&mut resampler, 300, 1300, |_| false);
+    assert_eq!(resampler.clock_resets(), 1);
+}
+
 /// PX4 in rates-only Offboard: ATTITUDE_TARGET's stamp is the last *attitude* setpoint's,
 /// frozen at 1 s, while its rates change and every other clock moves on.
 #[test]
