@@ -27,15 +27,20 @@ fn temp(name: &str) -> PathBuf {
 }
 
 #[test]
-fn a_px4_sitl_flight_imports_its_armed_part() {
+fn a_px4_sitl_flight_imports_its_flight_not_its_ground_time() {
     let (transitions, report) = import(&px4_log("sample_px4_events.ulg"), 0).unwrap();
     assert!(
-        (250..=400).contains(&transitions.len()),
+        (200..=400).contains(&transitions.len()),
         "{} transitions: {report:?}",
         transitions.len()
     );
     assert!(
         report.skipped.get("disarmed").copied().unwrap_or(0) > 100,
+        "{report:?}"
+    );
+    // Armed on the ground before takeoff and after touchdown, by the land detector.
+    assert!(
+        report.skipped.get("on the ground").copied().unwrap_or(0) > 30,
         "{report:?}"
     );
     let highest = transitions

@@ -129,7 +129,7 @@ impl Row<'_> {
     }
 }
 
-const TOPICS: [&str; 7] = [
+const TOPICS: [&str; 8] = [
     "vehicle_attitude",
     "vehicle_angular_velocity",
     "vehicle_local_position",
@@ -137,6 +137,7 @@ const TOPICS: [&str; 7] = [
     "vehicle_thrust_setpoint",
     "vehicle_status",
     "actuator_armed",
+    "vehicle_land_detected",
 ];
 
 /// State carried between rows while converting to telemetry messages.
@@ -146,6 +147,8 @@ struct Converter {
     has_angular_velocity: bool,
     thrust_from_topic: Option<f64>,
     armed: Option<bool>,
+    /// The land detector's verdict: armed on the ground is not flight.
+    landed: Option<bool>,
 }
 
 impl Converter {
@@ -218,6 +221,12 @@ impl Converter {
             "actuator_armed" => {
                 if let Some(armed) = row.get("armed") {
                     self.armed = Some(armed != 0.0);
+                }
+                Vec::new()
+            }
+            "vehicle_land_detected" => {
+                if let Some(landed) = row.get("landed") {
+                    self.landed = Some(landed != 0.0);
                 }
                 Vec::new()
             }
@@ -320,6 +329,9 @@ pub fn import(
                         match point {
                             GridPoint::Sample(_) if converter.armed == Some(false) => {
                                 builder.skip("disarmed")
+                            }
+                            GridPoint::Sample(_) if converter.landed == Some(true) => {
+                                builder.skip("on the ground")
                             }
                             point => builder.point(point),
                         }
