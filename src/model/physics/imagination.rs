@@ -50,14 +50,14 @@ impl Imagination<'_> {
     ) -> (Tensor<2>, Tensor<2>) {
         let [b, _] = x.dims();
         let n = self.model.members;
-        let prior = self.net.nominal.wrench(&x, action, dt);
-        let input: Tensor<3> = self.net.input(&x, action, previous.iter()).unsqueeze();
-        let residual = self.net.residual(input.repeat_dim(0, n));
+        let (prior, input) = self.prior_and_input(&x, action, previous, dt);
+        let residual = self.net.residual(input.unsqueeze::<3>().repeat_dim(0, n));
         let (mean, disagreement) = spread(&residual);
         let disagreement: Tensor<2> = disagreement.reshape([b, 1]);
-        let wrench = prior + mean.reshape([b, 6]) * self.net.bound.clone();
-        let one = Tensor::ones([b, 1], &x.device());
-        (self.rigid.rk4_step(x, &wrench, dt, &one), disagreement)
+        (
+            self.integrate(x, prior, mean.reshape([b, 6]), dt),
+            disagreement,
+        )
     }
 
     /// The straightforward ensemble rollout, for the benchmark's baseline: `x` is every
@@ -72,15 +72,41 @@ impl Imagination<'_> {
     ) -> (Tensor<2>, Tensor<2>) {
         let [rows, _] = x.dims();
         let n = self.model.members;
-        let prior = self.net.nominal.wrench(&x, action, dt);
-        let input = self.net.input(&x, action, previous.iter());
+        let (prior, input) = self.prior_and_input(&x, action, previous, dt);
         let width = input.dims()[1];
         let residual = self.net.residual(input.reshape([n, rows / n, width]));
         let (_, disagreement) = spread(&residual);
         let disagreement = disagreement.repeat_dim(0, n).reshape([rows, 1]);
-        let wrench = prior + residual.reshape([rows, 6]) * self.net.bound.clone();
+        (
+            self.integrate(x, prior, residual.reshape([rows, 6]), dt),
+            disagreement,
+        )
+    }
+
+    /// The nominal model's wrench and the residual network's input for one step.
+    fn prior_and_input(
+        &self,
+        x: &Tensor<2>,
+        action: &Tensor<2>,
+        previous: &[Tensor<2>],
+        dt: &Tensor<2>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let prior = self.net.nominal.wrench(x, action, dt);
+        (prior, self.net.input(x, action, previous.iter()))
+    }
+
+    /// One RK4 step of `x` under the prior plus the bounded `residual` `[rows, 6]`.
+    fn integrate(
+        &self,
+        x: Tensor<2>,
+        prior: Tensor<2>,
+        residual: Tensor<2>,
+        dt: &Tensor<2>,
+    ) -> Tensor<2> {
+        let [rows, _] = x.dims();
+        let wrench = prior + residual * self.net.bound.clone();
         let one = Tensor::ones([rows, 1], &x.device());
-        (self.rigid.rk4_step(x, &wrench, dt, &one), disagreement)
+        self.rigid.rk4_step(x, &wrench, dt, &one)
     }
 
     /// Members of the ensemble.
