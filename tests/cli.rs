@@ -1,6 +1,8 @@
 //! The command line as users and scripts see it: the README's main job, JSON output,
 //! exit codes.
 
+mod common;
+
 use std::process::{Command, Output};
 
 fn falcon(args: &[&str]) -> Output {
@@ -143,9 +145,7 @@ fn bench_refuses_a_nonsense_duration() {
 }
 
 fn temp_dir(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-cli-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_dir("cli", name)
 }
 
 #[test]

@@ -15,10 +15,7 @@ use falcon_companion::replay::store::{ReplayWriter, load};
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-collect-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_dir("collect", name)
 }
 
 async fn run(dir: &Path, sitl: SitlConfig, duration_s: f64, guid_options: bool) -> FlightSummary {

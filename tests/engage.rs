@@ -20,10 +20,7 @@ use falcon_companion::sim::endpoint::pilot::PilotScript;
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-engage-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_dir("engage", name)
 }
 
 /// Flies `duration_s` in pilot mode against a SITL whose pilot follows `pilot`.

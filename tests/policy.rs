@@ -3,6 +3,8 @@
 //! the end flies it and the autopilot's velocity controller on the same schedule;
 //! `eval --policy` does that again from its checkpoint.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -21,20 +23,11 @@ fn falcon(dir: &Path, args: &[&str]) -> Output {
 }
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-policy-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_dir("policy", name)
 }
 
 fn json(output: &Output) -> serde_json::Value {
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    serde_json::from_str(String::from_utf8_lossy(&output.stdout).trim())
-        .expect("one JSON object on stdout")
+    common::json_of(output)
 }
 
 /// A pilot's report has every figure, overall and for each part of the schedule it flew

@@ -1,6 +1,8 @@
 //! What survives careless use: a closed stdout, a damaged replay, a second start against
 //! the same data directory, a data directory that cannot be written.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
@@ -20,11 +22,7 @@ fn falcon(args: &[&str]) -> Output {
 }
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("falcon-reliability-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_dir("reliability", name)
 }
 
 fn transition(i: u32) -> Transition {

@@ -14,10 +14,7 @@ use falcon_companion::protocol::dialect::{MavCmd, MavMessage};
 const OUR_COMPONENT: u8 = falcon_companion::protocol::COMPANION_COMPONENT_ID;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-restart-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_dir("restart", name)
 }
 
 /// The daemon on `address`, told to take the vehicle itself (`engage = "auto"`), so that

@@ -7,6 +7,27 @@ use falcon_companion::sim::endpoint::server::{
 };
 use falcon_companion::sim::endpoint::{Sitl, SitlConfig};
 
+/// A fresh, empty directory for one test: `falcon-{suite}-{name}-{pid}` in the temp dir.
+#[allow(dead_code)]
+pub fn fresh_dir(suite: &str, name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("falcon-{suite}-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The one JSON object a command that succeeded printed on stdout.
+#[allow(dead_code)]
+pub fn json_of(output: &std::process::Output) -> serde_json::Value {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_str(String::from_utf8_lossy(&output.stdout).trim())
+        .expect("one JSON object on stdout")
+}
+
 /// The daemon's link to `sitl` started in this process, in lockstep (as `--connect sim`).
 #[allow(dead_code)]
 pub fn in_process_link(config: LinkConfig, sitl: SitlConfig) -> Link {
