@@ -717,6 +717,8 @@ fn arducopter_boots_in_stabilize_and_land_disarms_on_touchdown() {
 /// A hostile or broken peer: NaN and infinite parameters are refused, not cast (a NaN id
 /// would be HEARTBEAT at a 1 us interval), and a 1e30 rad/s rate target is flown at the
 /// rate controller's limit.
+// MAV_CMD_GET_MESSAGE_INTERVAL is deprecated, but ground stations still send it.
+#[allow(deprecated)]
 #[test]
 fn hostile_parameters_are_denied_and_wild_rates_are_limited() {
     for personality in [Flavour::Px4, Flavour::Ardupilot] {
@@ -757,6 +759,21 @@ fn hostile_parameters_are_denied_and_wild_rates_are_limited() {
         );
         let heartbeats = heartbeats(&run(&mut sitl, 0.1)).len();
         assert!(heartbeats <= 101, "{heartbeats} heartbeats in 0.1 s");
+        // The count above is bounded by the 1 kHz physics loop anyway; the interval the
+        // SITL reports is what shows the 1 us request was clamped.
+        let out = send(
+            &mut sitl,
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                command: MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL,
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            }),
+        );
+        assert!(
+            out.iter().any(|m| matches!(m, MavMessage::MESSAGE_INTERVAL(i) if i.message_id == 0 && i.interval_us == 1000)),
+            "{out:?}"
+        );
     }
 
     let mut px4 = sitl(Flavour::Px4);
