@@ -429,7 +429,10 @@ mod policy_tests {
     fn a_policy_whose_output_is_not_finite_is_handed_back_and_never_sent() {
         let (streamed, interrupt) = fly_policy([f64::NAN, 0.0, 0.0, 0.0]);
         assert!(streamed.is_empty(), "sent {streamed:?}");
-        assert!(refusal(interrupt).contains("not finite"));
+        // The controller's own check, not the supervisor's envelope behind it (which would
+        // refuse the NaN too, as "command is not finite").
+        let why = refusal(interrupt);
+        assert!(why.contains("the policy's output is not finite"), "{why}");
     }
 
     #[test]

@@ -102,10 +102,6 @@ impl Schedule {
         }
     }
 
-    pub fn targets(&self) -> &Targets {
-        &self.targets
-    }
-
     /// Where the hover holds.
     pub fn origin_ned_m(&self) -> Vector3<f64> {
         self.origin_ned_m
