@@ -109,6 +109,37 @@ fn run_trains_and_flies_the_policy_and_reports_it_beside_the_autopilot() {
     );
     assert_tracking(&again["autopilot"], true);
     assert_tracking(&again["policy"], false);
+
+    // `train --policy --resume` carries it on offline, in the run's world model, from the
+    // run's replay: the update count goes on from the checkpoint's.
+    let offline = json(&falcon(
+        &dir,
+        &["train", "--policy", "--resume", "--updates", "70", "--json"],
+    ));
+    assert_eq!(offline["from_update"], 60, "{offline}");
+    assert_eq!(offline["updates"], 70, "{offline}");
+    assert!(
+        offline["world_model"]
+            .as_str()
+            .is_some_and(|p| p.contains("physics-u")),
+        "{offline}"
+    );
+    let resumed = PathBuf::from(offline["checkpoint"].as_str().unwrap());
+    assert!(
+        resumed.ends_with("policy-u0000070"),
+        "{}",
+        resumed.display()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn train_policy_without_a_physics_model_is_bad_usage() {
+    let dir = temp_dir("no-world");
+    let output = falcon(&dir, &["train", "--policy"]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("train --model physics"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -159,6 +159,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Bench(args) => benchmark::run_bench(&args),
         Command::Collect(args) => collect::run_collect(address, &config, &args),
         Command::Replay(args) => replay::run_replay(&data_dir, &config.vehicle, &args),
+        Command::Train(args) if args.policy => train::run_train_policy(&data_dir, &config, &args),
         Command::Train(args) => {
             train::run_train(&data_dir, &config.vehicle, config.run.ensemble, &args)
         }

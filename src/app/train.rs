@@ -45,6 +45,12 @@ pub struct TrainArgs {
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Train the policy instead: the actor-critic in the imagination of the newest physics
+    /// checkpoint in --data-dir, from the states of the data; `--updates` counts policy
+    /// updates, `--resume` carries on from the newest policy checkpoint, the rest of the
+    /// hyperparameters are `[policy]`'s. `eval --policy` flies the result.
+    #[arg(long, conflicts_with_all = ["model", "hidden", "ensemble"])]
+    pub policy: bool,
 }
 
 pub(super) fn run_train(
@@ -109,6 +115,102 @@ pub(super) fn run_train(
         _ => Failure::runtime(e.into()),
     })?;
     super::report(&summary, args.json, print_summary)
+}
+
+/// `train --policy`: the policy's trainer thread, as `run` starts it, on recorded data and a
+/// finished world model (the thread itself, so that offline training is the same training).
+pub(super) fn run_train_policy(
+    data_dir: &Path,
+    config: &crate::config::Config,
+    args: &TrainArgs,
+) -> Result<(), Failure> {
+    use crate::policy::worker::{PolicyLinks, PolicyPlan, spawn};
+    if args.updates == 0 {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--updates must be at least 1"
+        )));
+    }
+    super::writable_data_dir(data_dir)?;
+    checkpoint::newest(data_dir, Some(ModelKind::Physics)).map_err(|e| {
+        Failure::usage(anyhow::anyhow!(
+            "{e}: the policy trains in a physics model's imagination; train one first \
+             (`falcon-companion train --model physics`)"
+        ))
+    })?;
+    let resume_from = if args.resume {
+        let dir =
+            crate::policy::checkpoint::newest(data_dir).map_err(|e| Failure::usage(e.into()))?;
+        tracing::info!(checkpoint = %dir.display(), "resuming");
+        Some(dir)
+    } else {
+        None
+    };
+    let source = args.from.clone().unwrap_or_else(|| data_dir.to_owned());
+    let transitions = crate::replay::read_recorded(&source).map_err(Failure::usage)?;
+    let plan = PolicyPlan {
+        config: crate::policy::PolicyConfig {
+            updates: args.updates,
+            seed: args.seed,
+            // The world model is finished: any physics checkpoint will do.
+            warmup_updates: 0,
+            ..config.policy.clone()
+        },
+        scale: crate::policy::task::ActionScale::spanning(&config.limits().envelope),
+        bounds: crate::policy::task::Bounds::of(&config.limits()),
+        data_dir: data_dir.to_owned(),
+        checkpoint_every: args.checkpoint_every,
+        earlier: transitions,
+        resume_from,
+        since: std::time::SystemTime::UNIX_EPOCH,
+    };
+    // Nothing is recorded while it trains and nothing stops it but the process ending.
+    let (_feed, incoming) = std::sync::mpsc::sync_channel(1);
+    let (done, _all_done) = tokio::sync::mpsc::channel(1);
+    let links = PolicyLinks {
+        incoming,
+        stop: CancellationToken::new(),
+        done,
+        turns: std::sync::Arc::default(),
+        actor: tokio::sync::watch::channel(None).0,
+        reward: tokio::sync::watch::channel(f64::NAN).0,
+    };
+    let summary = spawn(plan, links)
+        .map_err(|e| Failure::runtime(anyhow::anyhow!("cannot start the policy's trainer: {e}")))?
+        .join()
+        .map_err(|_| Failure::runtime(anyhow::anyhow!("the policy's trainer panicked")))?
+        .map_err(|e| match e {
+            crate::policy::worker::PolicyFailure::Train(
+                crate::policy::train::PolicyError::NotEnoughData(_),
+            ) => Failure::usage(e.into()),
+            _ => Failure::runtime(e.into()),
+        })?;
+    super::report(&summary, args.json, print_policy_summary)
+}
+
+fn print_policy_summary(summary: &crate::policy::worker::PolicySummary, out: &mut String) {
+    say!(
+        out,
+        "trained the policy to {} updates{} in {:.1} s ({:.1} ms/update) in {}, imagined reward per step {:.3} -> {:.3}{}",
+        summary.updates,
+        if summary.from_update > 0 {
+            format!(" (on from {})", summary.from_update)
+        } else {
+            String::new()
+        },
+        summary.wall_s,
+        summary.ms_per_update,
+        summary
+            .world_model
+            .as_ref()
+            .map_or_else(|| "no world model".to_owned(), |p| p.display().to_string()),
+        summary.first_reward.unwrap_or(f64::NAN),
+        summary.final_reward.unwrap_or(f64::NAN),
+        summary
+            .checkpoint
+            .as_ref()
+            .map(|p| format!(", checkpoint {}", p.display()))
+            .unwrap_or_default()
+    );
 }
 
 pub(super) fn print_summary(summary: &TrainSummary, out: &mut String) {

@@ -140,6 +140,7 @@ impl Trainers {
                     ..plan.policy.clone()
                 },
                 scale: plan.action_scale,
+                bounds: plan.bounds,
                 data_dir: data_dir.to_owned(),
                 checkpoint_every: plan.checkpoint_every,
                 earlier: resumed.map(|r| r.transitions.clone()).unwrap_or_default(),

@@ -12,12 +12,15 @@ use burn::tensor::{Tensor, TensorData};
 use crate::model::synthetic::near_hover;
 use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
 use crate::policy::PolicyConfig;
-use crate::policy::task::{ActionScale, OBSERVATION};
+use crate::policy::task::{ActionScale, Bounds, OBSERVATION};
 use crate::policy::train::{PolicyTrainer, Stepping};
 
 /// The targets.
 pub const UPDATE_TARGET_MS: f64 = 100.0;
 pub const ACT_TARGET_US: f64 = 200.0;
+/// The shape: imagined starts per update (DreamerV3's 16 x 64), not the main
+/// job's smaller default batch.
+pub const STARTS: usize = 1024;
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct PolicyBench {
@@ -88,7 +91,10 @@ pub fn policy(runs: usize) -> PolicyBench {
         unreachable!("a physics config makes a physics model")
     };
     let world = world.no_grad();
-    let config = PolicyConfig::default();
+    let config = PolicyConfig {
+        batch: STARTS,
+        ..PolicyConfig::default()
+    };
     let scale = ActionScale {
         max_rate_rad_s: 3.0,
         min_thrust: 0.1,
@@ -96,7 +102,7 @@ pub fn policy(runs: usize) -> PolicyBench {
         max_thrust: 0.9,
     };
     let time = |stepping: Stepping| {
-        let mut trainer = PolicyTrainer::new(config.clone(), scale);
+        let mut trainer = PolicyTrainer::new(config.clone(), scale, Bounds::default());
         let mut one = || {
             let starts = trainer
                 .starts(&buffer, world.action_memory())
@@ -113,7 +119,7 @@ pub fn policy(runs: usize) -> PolicyBench {
     };
     let ms = time(Stepping::MeanResidual);
     let baseline = time(Stepping::EachMember);
-    let trainer = PolicyTrainer::new(config.clone(), scale);
+    let trainer = PolicyTrainer::new(config.clone(), scale, Bounds::default());
     let snapshot = trainer.snapshot();
     let observation: [f64; OBSERVATION] = std::array::from_fn(|i| 0.1 * i as f64);
     let per_call_us = |calls: usize, mut f: Box<dyn FnMut() + '_>| {

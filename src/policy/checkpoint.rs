@@ -11,7 +11,7 @@ use burn::tensor::Bytes;
 
 use super::PolicyConfig;
 use super::returns::ReturnScale;
-use super::task::ActionScale;
+use super::task::{ActionScale, Bounds};
 use super::train::PolicyTrainer;
 use crate::model::checkpoint::{CheckpointError, MODELS_DIR, read_err, write_dir};
 
@@ -34,6 +34,9 @@ pub struct Meta {
     pub format: u32,
     pub config: PolicyConfig,
     pub scale: ActionScale,
+    /// The envelope it trained for (checkpoints before it was kept: the default one's).
+    #[serde(default)]
+    pub bounds: Bounds,
     pub return_scale: ReturnScale,
     pub updates: u64,
 }
@@ -63,6 +66,7 @@ pub fn save(data_dir: &Path, trainer: &PolicyTrainer) -> Result<PathBuf, Checkpo
         format: FORMAT,
         config: trainer.config.clone(),
         scale: trainer.scale,
+        bounds: trainer.bounds,
         return_scale: trainer.return_scale,
         updates: trainer.updates,
     };
@@ -135,7 +139,7 @@ pub fn load(dir: &Path) -> Result<PolicyTrainer, CheckpointError> {
     let record = |file: &str| -> Result<ModuleRecord, CheckpointError> {
         ModuleRecord::from_bytes(read(file)?).map_err(|e| read_err(dir, format!("{file}: {e}")))
     };
-    let mut trainer = PolicyTrainer::new(meta.config.clone(), meta.scale);
+    let mut trainer = PolicyTrainer::new(meta.config.clone(), meta.scale, meta.bounds);
     let fit = |e: burn::store::RecordError| read_err(dir, e);
     trainer.actor = trainer
         .actor

@@ -18,7 +18,7 @@ pub mod train;
 pub mod worker;
 
 use targets::Targets;
-use task::CostWeights;
+use task::{Bounds, CostWeights};
 
 /// Every hyperparameter of the policy, as `[policy]` in the configuration. Each default
 /// says where it comes from.
@@ -71,6 +71,19 @@ pub struct PolicyConfig {
     pub effort_cost: f64,
     pub roughness_cost: f64,
     pub disagreement_cost: f64,
+    /// per unit of the squared share by which roll, pitch or a body rate passes
+    /// [`task::ENVELOPE_MARGIN`] of the envelope's limit toward it (1 at the limit): the
+    /// supervisor's hand-back is not in the world model, so without this the actor learns
+    /// to tilt past it for speed (measured on the main job's replay, 3000 offline
+    /// updates without it: 13 tilt hand-backs in the first 5.5 s of the hover).
+    pub envelope_cost: f64,
+    /// Weight on the actor of the squared amount by which its mean, before the tanh, passes
+    /// `saturation_from`: the flight hands back an actor that presses its bounds (past 3.8,
+    /// `tanh` = 0.999, for 0.5 s), and nothing in the returns pulls a saturated mean
+    /// back, since the tanh's gradient vanishes there (measured on the main job's replay,
+    /// 1500 offline updates without it: 11 such hand-backs in 15.6 s of hover).
+    pub saturation_cost: f64,
+    pub saturation_from: f64,
     /// The command schedule (`targets`): hover this long at the origin [s],
     pub hover_s: f64,
     /// then the hover -> forward transition the paper's models could not predict (a ramp at
@@ -110,6 +123,9 @@ impl Default for PolicyConfig {
             effort_cost: 0.01,
             roughness_cost: 0.1,
             disagreement_cost: 10.0,
+            envelope_cost: 10.0,
+            saturation_cost: 1.0,
+            saturation_from: 2.5,
             hover_s: 10.0,
             forward_speed_m_s: 5.0,
             forward_s: 4.0,
@@ -122,13 +138,16 @@ impl Default for PolicyConfig {
 }
 
 impl PolicyConfig {
-    pub fn costs(&self) -> CostWeights {
+    /// The task's costs, the envelope's charged as `bounds` say.
+    pub fn costs(&self, bounds: Bounds) -> CostWeights {
         CostWeights {
             velocity: self.velocity_cost,
             heading: self.heading_cost,
             effort: self.effort_cost,
             roughness: self.roughness_cost,
             disagreement: self.disagreement_cost,
+            envelope: self.envelope_cost,
+            bounds,
         }
     }
 

@@ -88,6 +88,8 @@ pub struct Bounded {
     pub mean: Tensor<2>,
     /// `[B, 4]`, in `[0.1, 1]`.
     pub std: Tensor<2>,
+    /// The mean before the tanh `[B, 4]` (what the flight judges saturation by).
+    pub raw: Tensor<2>,
 }
 
 impl Bounded {
@@ -120,9 +122,10 @@ impl Actor {
 
     pub fn forward(&self, observation: Tensor<2>) -> Bounded {
         let out = self.net.forward(observation);
-        let mean = out.clone().narrow(1, 0, ACTION).tanh();
+        let raw = out.clone().narrow(1, 0, ACTION);
+        let mean = raw.clone().tanh();
         let std = sigmoid(out.narrow(1, ACTION, ACTION) + 2.0) * (MAX_STD - MIN_STD) + MIN_STD;
-        Bounded { mean, std }
+        Bounded { mean, std, raw }
     }
 
     /// The actor as numbers, for the control loop, its outputs scaled by `scale`.
@@ -230,7 +233,7 @@ mod tests {
             TensorData::new(observation.map(|v| v as f32).to_vec(), [1, OBSERVATION]),
             &device,
         );
-        let Bounded { mean, std } = actor.forward(tensor);
+        let Bounded { mean, std, .. } = actor.forward(tensor);
         let mean = mean.into_data().try_to_vec::<f32>().unwrap();
         let std = std.into_data().try_to_vec::<f32>().unwrap();
         let scale = ActionScale {

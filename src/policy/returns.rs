@@ -6,25 +6,26 @@
 use burn::tensor::Tensor;
 
 /// Lambda-returns `[B, T]` from rewards `r_t` (`[B, 1]` each, `T` of them, the reward of
-/// the step from `t` to `t + 1`) and values `v_t` (`T + 1` of them):
+/// the step from `t` to `t + 1`) and the values `v_{t+1}` of the states they lead to
+/// (`T` of them: the start's own value bootstraps nothing):
 /// `R_t = r_t + discount ((1 - lambda) v_{t+1} + lambda R_{t+1})`, with `R_T = v_T`.
 /// Differentiable in both (the actor's gradient runs through the rewards and the
 /// critic's bootstrap).
 pub fn lambda_returns(
     rewards: &[Tensor<2>],
-    values: &[Tensor<2>],
+    next_values: &[Tensor<2>],
     discount: f64,
     lambda: f64,
 ) -> Tensor<2> {
     assert_eq!(
-        values.len(),
-        rewards.len() + 1,
-        "one value per state, the last one's too"
+        next_values.len(),
+        rewards.len(),
+        "one value per state reached"
     );
-    let mut next = values[rewards.len()].clone();
+    let mut next = next_values[rewards.len() - 1].clone();
     let mut returns = Vec::with_capacity(rewards.len());
-    for (t, reward) in rewards.iter().enumerate().rev() {
-        let bootstrap = values[t + 1].clone() * (1.0 - lambda) + next * lambda;
+    for (reward, value) in rewards.iter().zip(next_values).rev() {
+        let bootstrap = value.clone() * (1.0 - lambda) + next * lambda;
         next = reward.clone() + bootstrap * discount;
         returns.push(next.clone());
     }
@@ -92,7 +93,7 @@ mod tests {
     fn lambda_returns_are_the_hand_computed_ones() {
         // R_1 = 2 + 0.9 * v_2 = 3.8; R_0 = 1 + 0.9 * (0.5 * 1.0 + 0.5 * 3.8) = 3.16.
         let rewards = [column(1.0), column(2.0)];
-        let values = [column(0.5), column(1.0), column(2.0)];
+        let values = [column(1.0), column(2.0)];
         let returns = lambda_returns(&rewards, &values, 0.9, 0.5)
             .into_data()
             .try_to_vec::<f32>()

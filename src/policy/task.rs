@@ -9,7 +9,7 @@ use burn::tensor::Tensor;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::dynamics::EulerState;
-use crate::model::{ACTION, STATE};
+use crate::model::ACTION;
 
 /// Width of an observation.
 pub const OBSERVATION: usize = 17;
@@ -37,6 +37,17 @@ pub struct ActionScale {
 }
 
 impl ActionScale {
+    /// Spanning `envelope`'s command limits, split at its mid-thrust until a world model
+    /// identifies the hover thrust.
+    pub fn spanning(envelope: &crate::safety::Envelope) -> Self {
+        Self {
+            max_rate_rad_s: envelope.max_rate_rad_s,
+            min_thrust: envelope.min_thrust,
+            hover_thrust: 0.5 * (envelope.min_thrust + envelope.max_thrust),
+            max_thrust: envelope.max_thrust,
+        }
+    }
+
     /// The command `[p, q, r, thrust]` for outputs `u` in `[-1, 1]`.
     pub fn command(&self, u: &[f64; ACTION]) -> [f64; ACTION] {
         let thrust = if u[3] >= 0.0 {
@@ -170,6 +181,36 @@ pub fn observe_t(x: &Tensor<2>, command: &Tensor<2>, previous: &Tensor<2>) -> Te
     )
 }
 
+/// Where the envelope's cost begins: this share of each limit (the supervisor re-engages
+/// inside 0.6 of it, so an actor kept below 0.7 flies where it is handed the vehicle).
+pub const ENVELOPE_MARGIN: f64 = 0.7;
+
+/// The envelope's limits on the state, which the supervisor hands back at: imagination
+/// charges for nearing them ([`CostWeights::envelope`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Bounds {
+    /// Largest roll or pitch [rad].
+    pub max_tilt_rad: f64,
+    /// Largest body rate measured, per axis [rad/s].
+    pub max_rate_rad_s: f64,
+}
+
+impl Bounds {
+    pub fn of(limits: &crate::safety::Limits) -> Self {
+        Self {
+            max_tilt_rad: limits.max_tilt_rad,
+            max_rate_rad_s: limits.max_measured_rate_rad_s,
+        }
+    }
+}
+
+impl Default for Bounds {
+    /// The default envelope's.
+    fn default() -> Self {
+        Self::of(&crate::safety::Limits::default())
+    }
+}
+
 /// What the task costs, term by term; the reward is minus their weighted sum.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -185,27 +226,44 @@ pub struct CostWeights {
     /// Per unit of the world model's disagreement (0..1): what keeps the actor where the
     /// model knows the vehicle.
     pub disagreement: f64,
+    /// Per unit of the squared share by which roll, pitch and each body rate pass
+    /// [`ENVELOPE_MARGIN`] of `bounds` (1 at the limit), summed.
+    pub envelope: f64,
+    pub bounds: Bounds,
 }
 
-/// The reward `[B, 1]` of stepping to `next` `[B, 12]` under `command` `[B, 4]` with
-/// outputs `u` `[B, 4]` after `previous` `[B, 4]`, the model disagreeing by
-/// `disagreement` `[B, 1]`.
+/// The reward `[B, 1]` of stepping to the state observed as `observed` `[B, 17]` (what
+/// [`observe_t`] makes of it and of its command) with outputs `u` `[B, 4]` after
+/// `previous` `[B, 4]`, the model disagreeing by `disagreement` `[B, 1]`.
 pub fn reward_t(
     weights: &CostWeights,
-    next: &Tensor<2>,
-    command: &Tensor<2>,
+    observed: &Tensor<2>,
     u: &Tensor<2>,
     previous: &Tensor<2>,
     disagreement: &Tensor<2>,
 ) -> Tensor<2> {
-    let observed = observe_t(next, command, previous);
+    let observed = observed.clone();
     let error = observed.clone().narrow(1, 0, 3) * VELOCITY_ERROR_M_S;
-    let heading = observed.narrow(1, 9, 1).neg() + 1.0;
+    let heading = observed.clone().narrow(1, 9, 1).neg() + 1.0;
+    let past = |values: Tensor<2>, limit: f64| {
+        let begins = ENVELOPE_MARGIN * limit;
+        ((values.abs() - begins).clamp_min(0.0) / (limit - begins))
+            .square()
+            .sum_dim(1)
+    };
+    let envelope = past(
+        observed.clone().narrow(1, 6, 2),
+        weights.bounds.max_tilt_rad,
+    ) + past(
+        observed.narrow(1, 10, 3) * RATE_RAD_S,
+        weights.bounds.max_rate_rad_s,
+    );
     let cost = error.square().sum_dim(1) * weights.velocity
         + heading * weights.heading
         + u.clone().square().sum_dim(1) * weights.effort
         + (u.clone() - previous.clone()).square().sum_dim(1) * weights.roughness
-        + disagreement.clone() * weights.disagreement;
+        + disagreement.clone() * weights.disagreement
+        + envelope * weights.envelope;
     cost.neg()
 }
 
@@ -213,11 +271,6 @@ pub fn reward_t(
 pub fn velocity_ned(state: &EulerState) -> Vector3<f64> {
     let e = state.euler_rad;
     UnitQuaternion::from_euler_angles(e.x, e.y, e.z) * state.velocity_body_m_s
-}
-
-/// A state as the row the world model reads.
-pub fn state_row(state: &EulerState) -> [f32; STATE] {
-    state.to_array().map(|v| v as f32)
 }
 
 #[cfg(test)]
@@ -230,6 +283,11 @@ mod tests {
             TensorData::new(values.to_vec(), [1, values.len()]),
             &crate::model::device(),
         )
+    }
+
+    /// A state as the row the world model reads.
+    fn state_row(state: &EulerState) -> [f32; crate::model::STATE] {
+        state.to_array().map(|v| v as f32)
     }
 
     #[test]
@@ -258,6 +316,47 @@ mod tests {
         let error = (velocity_ned(&state) - command.velocity_ned_m_s).norm();
         let seen = Vector3::new(flown[0], flown[1], flown[2]).norm() * VELOCITY_ERROR_M_S;
         assert!((error - seen).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_envelope_costs_nothing_inside_its_margin_and_its_weight_at_the_limit() {
+        let bounds = Bounds {
+            max_tilt_rad: 0.6,
+            max_rate_rad_s: 4.0,
+        };
+        let weights = CostWeights {
+            velocity: 0.0,
+            heading: 0.0,
+            effort: 0.0,
+            roughness: 0.0,
+            disagreement: 0.0,
+            envelope: 10.0,
+            bounds,
+        };
+        let hover = Command {
+            velocity_ned_m_s: Vector3::zeros(),
+            yaw_rad: 0.0,
+        };
+        let cost = |roll: f64, q: f64| {
+            let mut x = [0.0; crate::model::STATE];
+            x[6] = roll;
+            x[10] = q;
+            let state = EulerState::from_array(&x);
+            let observed = row(&observe(&state, &hover, &[0.0; ACTION]).map(|v| v as f32));
+            let zero = row(&[0.0; ACTION]);
+            let reward = reward_t(&weights, &observed, &zero, &zero, &row(&[0.0]));
+            -f64::from(reward.into_scalar::<f32>())
+        };
+        assert_eq!(cost(0.0, 0.0), 0.0);
+        assert_eq!(
+            cost(-0.99 * ENVELOPE_MARGIN * 0.6, 0.99 * ENVELOPE_MARGIN * 4.0),
+            0.0
+        );
+        assert!((cost(-0.6, 0.0) - 10.0).abs() < 1e-4, "{}", cost(-0.6, 0.0));
+        assert!((cost(0.0, 4.0) - 10.0).abs() < 1e-4, "{}", cost(0.0, 4.0));
+        // Halfway from the margin to the limit: a quarter.
+        let halfway = 0.5 * (1.0 + ENVELOPE_MARGIN) * 0.6;
+        assert!((cost(halfway, 0.0) - 2.5).abs() < 1e-4);
     }
 
     #[test]

@@ -8,6 +8,7 @@
 
 use std::collections::VecDeque;
 
+use burn::module::Module;
 use burn::optim::{
     AdamConfig, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig,
 };
@@ -20,7 +21,7 @@ use super::PolicyConfig;
 use super::nets::{Actor, ActorSnapshot, Critic};
 use super::returns::{ReturnScale, lambda_returns};
 use super::targets::imagined_command;
-use super::task::{ActionScale, command_rows, observe_t, reward_t};
+use super::task::{ActionScale, Bounds, command_rows, observe_t, reward_t};
 use crate::model::{ACTION, PhysicsModel, STATE};
 use crate::replay::ReplayBuffer;
 use crate::telemetry::GRID_HZ;
@@ -168,6 +169,8 @@ pub struct PolicyTrainer {
     pub(super) return_scale: ReturnScale,
     pub config: PolicyConfig,
     pub scale: ActionScale,
+    /// The envelope imagination charges for nearing.
+    pub bounds: Bounds,
     pub(super) updates: u64,
     pub(super) last: Option<UpdateStats>,
     rng: ChaCha8Rng,
@@ -175,8 +178,9 @@ pub struct PolicyTrainer {
 }
 
 impl PolicyTrainer {
-    /// Fresh networks (weights from `config.seed`) for commands scaled by `scale`.
-    pub fn new(config: PolicyConfig, scale: ActionScale) -> Self {
+    /// Fresh networks (weights from `config.seed`) for commands scaled by `scale`, in an
+    /// envelope of `bounds`.
+    pub fn new(config: PolicyConfig, scale: ActionScale, bounds: Bounds) -> Self {
         let device = crate::model::training_device();
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         let actor = Actor::new(config.width, config.layers, &mut rng, &device);
@@ -190,6 +194,7 @@ impl PolicyTrainer {
             critic_optimizer: optimizer(config.clip_norm),
             return_scale: ReturnScale::new(config.return_rate),
             scale,
+            bounds,
             updates: 0,
             last: None,
             rng: ChaCha8Rng::seed_from_u64(config.seed ^ 0x5eed),
@@ -204,10 +209,6 @@ impl PolicyTrainer {
 
     pub fn last(&self) -> Option<UpdateStats> {
         self.last
-    }
-
-    pub fn device(&self) -> &Device {
-        &self.device
     }
 
     pub fn snapshot(&self) -> ActorSnapshot {
@@ -254,7 +255,7 @@ impl PolicyTrainer {
         };
         let b = starts.batch();
         let dt = Tensor::full([b, 1], 1.0 / GRID_HZ, &self.device);
-        let costs = self.config.costs();
+        let costs = self.config.costs(self.bounds);
         let mut x = starts.states.clone();
         let mut previous: VecDeque<Tensor<2>> = starts
             .previous
@@ -264,8 +265,8 @@ impl PolicyTrainer {
             .collect();
         let mut previous_u = starts.previous_outputs.clone();
         let mut imagined = Imagined::default();
+        let mut observation = observe_t(&x, &starts.commands, &previous_u);
         for _ in 0..self.config.horizon {
-            let observation = observe_t(&x, &starts.commands, &previous_u);
             let distribution = self.actor.forward(observation.clone());
             let u = if noise {
                 let values: Vec<f32> = (0..b * ACTION)
@@ -281,15 +282,18 @@ impl PolicyTrainer {
             let command = self.scale.command_t(&u);
             let memory: Vec<Tensor<2>> = previous.iter().cloned().collect();
             let (next, disagreement) = step(x, &command, &memory, &dt);
-            imagined.rewards.push(reward_t(
-                &costs,
-                &next,
-                &starts.commands,
-                &u,
-                &previous_u,
-                &disagreement,
-            ));
+            // The next step's observation is what the reward reads of the state reached.
+            let reached = observe_t(&next, &starts.commands, &u);
+            imagined
+                .rewards
+                .push(reward_t(&costs, &reached, &u, &previous_u, &disagreement));
             imagined.entropy.push(distribution.entropy());
+            imagined.saturation.push(
+                (distribution.raw.abs() - self.config.saturation_from)
+                    .clamp_min(0.0)
+                    .square()
+                    .sum_dim(1),
+            );
             imagined.disagreement.push(disagreement);
             imagined.observations.push(observation);
             if !previous.is_empty() {
@@ -298,10 +302,9 @@ impl PolicyTrainer {
             }
             previous_u = u;
             x = next;
+            observation = reached;
         }
-        imagined
-            .observations
-            .push(observe_t(&x, &starts.commands, &previous_u));
+        imagined.observations.push(observation);
         imagined
     }
 
@@ -336,14 +339,14 @@ impl PolicyTrainer {
     ) -> Result<UpdateStats, PolicyError> {
         let imagined = self.imagine(world, starts, true, stepping);
         let rows = imagined.observations[0].dims()[0];
-        let values: Vec<Tensor<2>> = imagined
-            .observations
-            .iter()
-            .map(|o| symexp(self.critic.forward(o.clone())))
-            .collect();
+        // The bootstraps of the states reached, in one pass of a frozen copy of the critic:
+        // the actor's gradient runs through the states into the actor, and computes no
+        // gradient for the critic's weights, which its own loss trains.
+        let reached = Tensor::cat(imagined.observations[1..].to_vec(), 0);
+        let next_values = symexp(self.critic.clone().no_grad().forward(reached)).split(rows, 0);
         let returns = lambda_returns(
             &imagined.rewards,
-            &values,
+            &next_values,
             self.config.discount,
             self.config.lambda,
         );
@@ -355,8 +358,10 @@ impl PolicyTrainer {
         let mut return_scale = self.return_scale;
         return_scale.update(&returned);
         let entropy = Tensor::cat(imagined.entropy, 1).mean();
-        let actor_loss =
-            (returns.clone() / return_scale.divisor()).mean().neg() - entropy * self.config.entropy;
+        let saturation = Tensor::cat(imagined.saturation, 1).mean();
+        let actor_loss = (returns.clone() / return_scale.divisor()).mean().neg()
+            - entropy * self.config.entropy
+            + saturation * self.config.saturation_cost;
         // The critic learns on what was imagined, not through it.
         let horizon = self.config.horizon;
         let seen = Tensor::cat(imagined.observations[..horizon].to_vec(), 0).detach();
@@ -421,6 +426,8 @@ struct Imagined {
     /// `[B, 1]` each.
     rewards: Vec<Tensor<2>>,
     entropy: Vec<Tensor<2>>,
+    /// How far the actor's mean presses past `saturation_from`, squared, `[B, 1]` each.
+    saturation: Vec<Tensor<2>>,
     disagreement: Vec<Tensor<2>>,
 }
 
@@ -466,6 +473,9 @@ mod tests {
             actor_learning_rate: 3e-3,
             critic_learning_rate: 3e-3,
             seed: 4,
+            // The tracking costs alone, whose gradient the tests below follow (the
+            // envelope's barrier has its own test in `task`).
+            envelope_cost: 0.0,
             ..PolicyConfig::default()
         };
         let scale = ActionScale {
@@ -474,7 +484,11 @@ mod tests {
             hover_thrust: 0.5,
             max_thrust: 0.9,
         };
-        (PolicyTrainer::new(policy, scale), world.no_grad(), buffer)
+        (
+            PolicyTrainer::new(policy, scale, Bounds::default()),
+            world.no_grad(),
+            buffer,
+        )
     }
 
     #[test]

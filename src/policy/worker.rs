@@ -14,7 +14,7 @@ use tokio_util::sync::CancellationToken;
 
 use super::PolicyConfig;
 use super::nets::ActorSnapshot;
-use super::task::ActionScale;
+use super::task::{ActionScale, Bounds};
 use super::train::{PolicyError, PolicyTrainer};
 use crate::model::checkpoint::{self, CheckpointError};
 use crate::model::{ModelKind, PhysicsModel, WorldModel};
@@ -60,6 +60,8 @@ pub struct PolicyPlan {
     pub config: PolicyConfig,
     /// The envelope's rate and thrust limits (the hover thrust is the world model's).
     pub scale: ActionScale,
+    /// The envelope's limits on the state.
+    pub bounds: Bounds,
     pub data_dir: PathBuf,
     pub checkpoint_every: u64,
     /// Transitions recorded before a restart.
@@ -157,6 +159,7 @@ fn train(plan: PolicyPlan, links: &PolicyLinks) -> Result<PolicySummary, PolicyF
                 hover_thrust: world.nominal().hover_thrust,
                 ..plan.scale
             },
+            plan.bounds,
         ),
     };
     tracing::info!(world_model = %world_dir.display(), updates = trainer.updates(), "the policy trains in the world model");

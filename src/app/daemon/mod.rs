@@ -129,6 +129,8 @@ pub(super) struct Plan {
     pub(super) policy: crate::policy::PolicyConfig,
     /// The envelope's command limits, which the policy's outputs span.
     pub(super) action_scale: crate::policy::task::ActionScale,
+    /// The envelope's limits on the state, which the policy's imagination charges for.
+    pub(super) bounds: crate::policy::task::Bounds,
     /// When this run began: checkpoints older than this are an earlier run's.
     pub(super) began: std::time::SystemTime,
 }
@@ -151,15 +153,8 @@ impl Plan {
             json: args.json,
             vehicle: config.vehicle.clone(),
             policy: config.policy.clone(),
-            action_scale: {
-                let envelope = config.limits().envelope;
-                crate::policy::task::ActionScale {
-                    max_rate_rad_s: envelope.max_rate_rad_s,
-                    min_thrust: envelope.min_thrust,
-                    hover_thrust: 0.5 * (envelope.min_thrust + envelope.max_thrust),
-                    max_thrust: envelope.max_thrust,
-                }
-            },
+            action_scale: crate::policy::task::ActionScale::spanning(&config.limits().envelope),
+            bounds: crate::policy::task::Bounds::of(&config.limits()),
             began: std::time::SystemTime::now(),
         }
     }

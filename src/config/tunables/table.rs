@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 57] = [
+pub static TUNABLES: [Tunable; 60] = [
     tunable!(
         "link.system_id",
         None,
@@ -455,6 +455,30 @@ pub static TUNABLES: [Tunable; 57] = [
         Range::closed(0.0, 1000.0),
         "Cost per unit of the world model's disagreement",
         field!(policy.disagreement_cost)
+    ),
+    tunable!(
+        "policy.envelope_cost",
+        None,
+        "",
+        Range::closed(0.0, 1000.0),
+        "Cost per squared share past 0.7 of the envelope's tilt and rate limits",
+        field!(policy.envelope_cost)
+    ),
+    tunable!(
+        "policy.saturation_cost",
+        None,
+        "",
+        Range::closed(0.0, 1000.0),
+        "Weight on the actor of its mean pressing past saturation_from before the tanh",
+        field!(policy.saturation_cost)
+    ),
+    tunable!(
+        "policy.saturation_from",
+        None,
+        "",
+        Range::closed(0.0, 3.8),
+        "Where the saturation cost begins, before the tanh (the flight refuses past 3.8)",
+        field!(policy.saturation_from)
     ),
     tunable!(
         "policy.hover_s",
