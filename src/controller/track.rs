@@ -86,7 +86,15 @@ impl Track {
         let state = &sample.state;
         let (part, command) = self.schedule.command(now_s, &state.position_ned_m);
         if now_s >= self.next_log_s {
-            self.next_log_s = now_s + 1.0 / crate::telemetry::GRID_HZ;
+            // The grid's cadence from the first log on: counted from each logging tick, a
+            // 50 Hz loop logged every third tick (60 ms) and the plot, drawn at the grid's
+            // period, ran a sixth short. After a gap (a hand-back), from now.
+            let period = 1.0 / crate::telemetry::GRID_HZ;
+            self.next_log_s = if now_s - self.next_log_s < period {
+                self.next_log_s + period
+            } else {
+                now_s + period
+            };
             self.log.push(Tick {
                 time_s: now_s,
                 part,
@@ -136,5 +144,40 @@ impl Track {
                 })
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::EulerState;
+    use crate::telemetry::Action;
+
+    #[test]
+    fn a_50_hz_loop_logs_on_the_grid_s_cadence() {
+        let targets = crate::policy::PolicyConfig::default().targets();
+        let origin = Vector3::new(0.0, 0.0, -5.0);
+        let mut track = Track::new(Schedule::new(targets, origin, 0.0, 0.0), Pilot::Autopilot);
+        let mut state = [0.0; crate::model::STATE];
+        state[2] = -5.0;
+        let flown_s = 10.0;
+        for k in 0..(flown_s * 50.0) as usize {
+            let sample = Sample {
+                time_s: k as f64 * 0.02,
+                state: EulerState::from_array(&state),
+                action: Action {
+                    rates_rad_s: Vector3::zeros(),
+                    thrust: 0.5,
+                },
+            };
+            track.demand(sample.time_s, &sample);
+        }
+        // One tick a grid period: the plot draws them at that spacing.
+        let logged = track.take_log().len() as f64;
+        let expected = flown_s * crate::telemetry::GRID_HZ;
+        assert!(
+            (logged - expected).abs() <= 1.0,
+            "{logged} ticks in {flown_s} s"
+        );
     }
 }
