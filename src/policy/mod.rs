@@ -59,7 +59,9 @@ pub struct PolicyConfig {
     /// models' updates slowed threefold and the main job passed 12 minutes).
     pub batch: usize,
     /// Updates `run` trains the policy for (the main job's budget; the actor flies from a
-    /// half of them on).
+    /// half of them on). 2000: on the main job the policy's thread starts when the physics
+    /// model has warmed up, and 500 updates (45 s) left it idle for the 195 s the model
+    /// still trained; 2000 take about that long beside it, in newer and newer models.
     pub updates: u64,
     /// The physics model's updates before the policy starts training in it (the world
     /// model's warm-up: imagination in an untrained model teaches nothing).
@@ -116,7 +118,7 @@ impl Default for PolicyConfig {
             critic_learning_rate: 3e-4,
             clip_norm: 100.0,
             batch: 128,
-            updates: 500,
+            updates: 2000,
             warmup_updates: 2500,
             velocity_cost: 1.0,
             heading_cost: 1.0,

@@ -99,6 +99,16 @@ impl Bounded {
         (self.mean.clone() + self.std.clone() * noise).clamp(-1.0, 1.0)
     }
 
+    /// How far the mean presses past `from` before the tanh, squared and summed over the
+    /// outputs `[B, 1]`: zero inside, and a gradient that pulls a saturated mean back,
+    /// where the tanh's own has vanished.
+    pub fn pressing(&self, from: f64) -> Tensor<2> {
+        (self.raw.clone().abs() - from)
+            .clamp_min(0.0)
+            .square()
+            .sum_dim(1)
+    }
+
     /// The normal's entropy summed over the outputs `[B, 1]` (nats).
     pub fn entropy(&self) -> Tensor<2> {
         let constant = 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln();
@@ -222,6 +232,23 @@ mod tests {
     use super::*;
     use burn::tensor::TensorData;
     use rand::SeedableRng;
+
+    #[test]
+    fn pressing_is_zero_inside_and_the_squared_excess_outside() {
+        let device = crate::model::device();
+        let row = |v: [f32; ACTION]| {
+            Tensor::<2>::from_data(TensorData::new(v.to_vec(), [1, ACTION]), &device)
+        };
+        let raw = row([0.0, 2.4, -3.0, 4.5]);
+        let bounded = Bounded {
+            mean: raw.clone().tanh(),
+            std: row([0.5; ACTION]),
+            raw,
+        };
+        let pressing = bounded.pressing(2.5).into_scalar::<f32>();
+        assert!((pressing - (0.25 + 4.0)).abs() < 1e-5, "{pressing}");
+        assert_eq!(bounded.pressing(5.0).into_scalar::<f32>(), 0.0);
+    }
 
     #[test]
     fn the_snapshot_is_the_actor_s_mean() {

@@ -188,11 +188,15 @@ pub const ENVELOPE_MARGIN: f64 = 0.7;
 /// The envelope's limits on the state, which the supervisor hands back at: imagination
 /// charges for nearing them ([`CostWeights::envelope`]).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct Bounds {
     /// Largest roll or pitch [rad].
     pub max_tilt_rad: f64,
     /// Largest body rate measured, per axis [rad/s].
     pub max_rate_rad_s: f64,
+    /// Largest speed [m/s] (measured on the main job with tilt and rates charged: the
+    /// policy overshot its steps past it 12 times in `run`).
+    pub max_speed_m_s: f64,
 }
 
 impl Bounds {
@@ -200,6 +204,7 @@ impl Bounds {
         Self {
             max_tilt_rad: limits.max_tilt_rad,
             max_rate_rad_s: limits.max_measured_rate_rad_s,
+            max_speed_m_s: limits.max_speed_m_s,
         }
     }
 }
@@ -226,8 +231,8 @@ pub struct CostWeights {
     /// Per unit of the world model's disagreement (0..1): what keeps the actor where the
     /// model knows the vehicle.
     pub disagreement: f64,
-    /// Per unit of the squared share by which roll, pitch and each body rate pass
-    /// [`ENVELOPE_MARGIN`] of `bounds` (1 at the limit), summed.
+    /// Per unit of the squared share by which roll, pitch, each body rate and the speed
+    /// pass [`ENVELOPE_MARGIN`] of `bounds` (1 at the limit), summed.
     pub envelope: f64,
     pub bounds: Bounds,
 }
@@ -251,13 +256,16 @@ pub fn reward_t(
             .square()
             .sum_dim(1)
     };
+    let velocity = error.clone() + observed.clone().narrow(1, 3, 3) * COMMAND_M_S;
+    // The square root's gradient is unbounded at zero (a hover): kept off it.
+    let speed = (velocity.square().sum_dim(1) + 1e-6).sqrt();
     let envelope = past(
         observed.clone().narrow(1, 6, 2),
         weights.bounds.max_tilt_rad,
     ) + past(
         observed.narrow(1, 10, 3) * RATE_RAD_S,
         weights.bounds.max_rate_rad_s,
-    );
+    ) + past(speed, weights.bounds.max_speed_m_s);
     let cost = error.square().sum_dim(1) * weights.velocity
         + heading * weights.heading
         + u.clone().square().sum_dim(1) * weights.effort
@@ -323,6 +331,7 @@ mod tests {
         let bounds = Bounds {
             max_tilt_rad: 0.6,
             max_rate_rad_s: 4.0,
+            max_speed_m_s: 6.0,
         };
         let weights = CostWeights {
             velocity: 0.0,
@@ -337,8 +346,9 @@ mod tests {
             velocity_ned_m_s: Vector3::zeros(),
             yaw_rad: 0.0,
         };
-        let cost = |roll: f64, q: f64| {
+        let cost_at = |roll: f64, q: f64, forward: f64| {
             let mut x = [0.0; crate::model::STATE];
+            x[3] = forward;
             x[6] = roll;
             x[10] = q;
             let state = EulerState::from_array(&x);
@@ -347,11 +357,17 @@ mod tests {
             let reward = reward_t(&weights, &observed, &zero, &zero, &row(&[0.0]));
             -f64::from(reward.into_scalar::<f32>())
         };
+        let cost = |roll: f64, q: f64| cost_at(roll, q, 0.0);
         assert_eq!(cost(0.0, 0.0), 0.0);
         assert_eq!(
-            cost(-0.99 * ENVELOPE_MARGIN * 0.6, 0.99 * ENVELOPE_MARGIN * 4.0),
+            cost_at(
+                -0.99 * ENVELOPE_MARGIN * 0.6,
+                0.99 * ENVELOPE_MARGIN * 4.0,
+                0.99 * ENVELOPE_MARGIN * 6.0
+            ),
             0.0
         );
+        assert!((cost_at(0.0, 0.0, 6.0) - 10.0).abs() < 1e-3);
         assert!((cost(-0.6, 0.0) - 10.0).abs() < 1e-4, "{}", cost(-0.6, 0.0));
         assert!((cost(0.0, 4.0) - 10.0).abs() < 1e-4, "{}", cost(0.0, 4.0));
         // Halfway from the margin to the limit: a quarter.

@@ -288,12 +288,9 @@ impl PolicyTrainer {
                 .rewards
                 .push(reward_t(&costs, &reached, &u, &previous_u, &disagreement));
             imagined.entropy.push(distribution.entropy());
-            imagined.saturation.push(
-                (distribution.raw.abs() - self.config.saturation_from)
-                    .clamp_min(0.0)
-                    .square()
-                    .sum_dim(1),
-            );
+            imagined
+                .saturation
+                .push(distribution.pressing(self.config.saturation_from));
             imagined.disagreement.push(disagreement);
             imagined.observations.push(observation);
             if !previous.is_empty() {
