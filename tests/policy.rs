@@ -133,22 +133,22 @@ fn run_trains_and_flies_the_policy_and_reports_it_beside_the_autopilot() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn train_policy_without_a_physics_model_is_bad_usage() {
-    let dir = temp_dir("no-world");
-    let output = falcon(&dir, &["train", "--policy"]);
+/// `args` in an empty data directory exit 2 saying `says`.
+fn assert_bad_usage_when_empty(name: &str, args: &[&str], says: &str) {
+    let dir = temp_dir(name);
+    let output = falcon(&dir, args);
     assert_eq!(output.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("train --model physics"), "{stderr}");
+    assert!(stderr.contains(says), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
+fn train_policy_without_a_physics_model_is_bad_usage() {
+    assert_bad_usage_when_empty("no-world", &["train", "--policy"], "train --model physics");
+}
+
+#[test]
 fn eval_policy_without_a_policy_checkpoint_is_bad_usage() {
-    let dir = temp_dir("none");
-    let output = falcon(&dir, &["eval", "--policy"]);
-    assert_eq!(output.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("no policy checkpoint"), "{stderr}");
-    let _ = std::fs::remove_dir_all(&dir);
+    assert_bad_usage_when_empty("none", &["eval", "--policy"], "no policy checkpoint");
 }

@@ -11,7 +11,7 @@ use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError, Trainer};
 use crate::model::worker::{TrainFailure, TrainSummary, progress_reporter, train_loop};
 use crate::model::{ModelConfig, ModelKind, Scaling};
-use crate::replay::ReplayBuffer;
+use crate::replay::{ReplayBuffer, Transition};
 
 /// Where the transitions to train on come from.
 #[derive(Debug, Clone, clap::Args)]
@@ -53,21 +53,31 @@ pub struct TrainArgs {
     pub policy: bool,
 }
 
+/// Refuses `args` that train nothing and a `data_dir` that cannot take a checkpoint, before
+/// any work.
+fn fit_for_training(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure> {
+    if args.updates == 0 {
+        return Err(Failure::usage(anyhow::anyhow!(
+            "--updates must be at least 1"
+        )));
+    }
+    super::writable_data_dir(data_dir)
+}
+
+/// The transitions `args` names (`--from`, else the replay in `data_dir`).
+fn recorded(data_dir: &Path, args: &TrainArgs) -> Result<Vec<Transition>, Failure> {
+    let source = args.from.clone().unwrap_or_else(|| data_dir.to_owned());
+    crate::replay::read_recorded(&source).map_err(Failure::usage)
+}
+
 pub(super) fn run_train(
     data_dir: &Path,
     vehicle: &VehicleSection,
     ensemble: usize,
     args: &TrainArgs,
 ) -> Result<(), Failure> {
-    if args.updates == 0 {
-        return Err(Failure::usage(anyhow::anyhow!(
-            "--updates must be at least 1"
-        )));
-    }
-    // Checkpoints go there: refuse a directory that cannot take one before any work.
-    super::writable_data_dir(data_dir)?;
-    let source = args.from.clone().unwrap_or_else(|| data_dir.to_owned());
-    let transitions = crate::replay::read_recorded(&source).map_err(Failure::usage)?;
+    fit_for_training(data_dir, args)?;
+    let transitions = recorded(data_dir, args)?;
     let mut buffer = ReplayBuffer::holding(transitions);
     let mut trainer = if args.resume {
         let dir =
@@ -125,12 +135,7 @@ pub(super) fn run_train_policy(
     args: &TrainArgs,
 ) -> Result<(), Failure> {
     use crate::policy::worker::{PolicyLinks, PolicyPlan, spawn};
-    if args.updates == 0 {
-        return Err(Failure::usage(anyhow::anyhow!(
-            "--updates must be at least 1"
-        )));
-    }
-    super::writable_data_dir(data_dir)?;
+    fit_for_training(data_dir, args)?;
     checkpoint::newest(data_dir, Some(ModelKind::Physics)).map_err(|e| {
         Failure::usage(anyhow::anyhow!(
             "{e}: the policy trains in a physics model's imagination; train one first \
@@ -145,8 +150,7 @@ pub(super) fn run_train_policy(
     } else {
         None
     };
-    let source = args.from.clone().unwrap_or_else(|| data_dir.to_owned());
-    let transitions = crate::replay::read_recorded(&source).map_err(Failure::usage)?;
+    let transitions = recorded(data_dir, args)?;
     let plan = PolicyPlan {
         config: crate::policy::PolicyConfig {
             updates: args.updates,
@@ -187,16 +191,28 @@ pub(super) fn run_train_policy(
     super::report(&summary, args.json, print_policy_summary)
 }
 
+/// " (on from N)" for a resumed training, nothing for a fresh one.
+fn on_from(from_update: u64) -> String {
+    if from_update > 0 {
+        format!(" (on from {from_update})")
+    } else {
+        String::new()
+    }
+}
+
+/// ", checkpoint DIR" when one was saved.
+fn saved_in(checkpoint: Option<&Path>) -> String {
+    checkpoint
+        .map(|p| format!(", checkpoint {}", p.display()))
+        .unwrap_or_default()
+}
+
 fn print_policy_summary(summary: &crate::policy::worker::PolicySummary, out: &mut String) {
     say!(
         out,
         "trained the policy to {} updates{} in {:.1} s ({:.1} ms/update) in {}, imagined reward per step {:.3} -> {:.3}{}",
         summary.updates,
-        if summary.from_update > 0 {
-            format!(" (on from {})", summary.from_update)
-        } else {
-            String::new()
-        },
+        on_from(summary.from_update),
         summary.wall_s,
         summary.ms_per_update,
         summary
@@ -205,11 +221,7 @@ fn print_policy_summary(summary: &crate::policy::worker::PolicySummary, out: &mu
             .map_or_else(|| "no world model".to_owned(), |p| p.display().to_string()),
         summary.first_reward.unwrap_or(f64::NAN),
         summary.final_reward.unwrap_or(f64::NAN),
-        summary
-            .checkpoint
-            .as_ref()
-            .map(|p| format!(", checkpoint {}", p.display()))
-            .unwrap_or_default()
+        saved_in(summary.checkpoint.as_deref())
     );
 }
 
@@ -219,20 +231,12 @@ pub(super) fn print_summary(summary: &TrainSummary, out: &mut String) {
         "trained the {} model to {} updates{} on {} transitions in {:.1} s ({:.1} ms/update), loss {:.4} -> {:.4}{}",
         summary.model,
         summary.updates,
-        if summary.from_update > 0 {
-            format!(" (on from {})", summary.from_update)
-        } else {
-            String::new()
-        },
+        on_from(summary.from_update),
         summary.transitions,
         summary.wall_s,
         summary.ms_per_update,
         summary.first_loss.unwrap_or(f64::NAN),
         summary.final_loss.unwrap_or(f64::NAN),
-        summary
-            .checkpoint
-            .as_ref()
-            .map(|p| format!(", checkpoint {}", p.display()))
-            .unwrap_or_default()
+        saved_in(summary.checkpoint.as_deref())
     );
 }
