@@ -95,12 +95,7 @@ pub fn policy(runs: usize) -> PolicyBench {
         batch: STARTS,
         ..PolicyConfig::default()
     };
-    let scale = ActionScale {
-        max_rate_rad_s: 3.0,
-        min_thrust: 0.1,
-        hover_thrust: 0.5,
-        max_thrust: 0.9,
-    };
+    let scale = ActionScale::ROUND;
     let time = |stepping: Stepping| {
         let mut trainer = PolicyTrainer::new(config.clone(), scale, Bounds::default());
         let mut one = || {

@@ -398,12 +398,7 @@ mod policy_tests {
     fn fly_policy(raw: [f64; ACTION]) -> (Vec<Approved>, Option<Interrupt>) {
         let settings = Config::default();
         let mut flight = Flight::new(&settings, 1, [0.0; 6], &hovering(0.0), None, 0.0);
-        let scale = ActionScale {
-            max_rate_rad_s: 3.0,
-            min_thrust: 0.1,
-            hover_thrust: 0.5,
-            max_thrust: 0.9,
-        };
+        let scale = ActionScale::ROUND;
         let actor = Arc::new(ActorSnapshot::constant(raw, scale));
         flight.follow(settings.policy.targets(), Pilot::Policy(actor), 0.0);
         let mut streamed = Vec::new();

@@ -12,6 +12,7 @@ pub mod checkpoint;
 pub mod nets;
 pub mod report;
 pub mod returns;
+pub mod starts;
 pub mod targets;
 pub mod task;
 pub mod train;

@@ -263,12 +263,7 @@ mod tests {
         let Bounded { mean, std, .. } = actor.forward(tensor);
         let mean = mean.into_data().try_to_vec::<f32>().unwrap();
         let std = std.into_data().try_to_vec::<f32>().unwrap();
-        let scale = ActionScale {
-            max_rate_rad_s: 3.0,
-            min_thrust: 0.1,
-            hover_thrust: 0.5,
-            max_thrust: 0.9,
-        };
+        let scale = ActionScale::ROUND;
         let act = actor.snapshot(scale).act(&observation);
         for k in 0..ACTION {
             assert!((act.outputs[k] - f64::from(mean[k])).abs() < 1e-5);

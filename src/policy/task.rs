@@ -37,6 +37,14 @@ pub struct ActionScale {
 }
 
 impl ActionScale {
+    /// A round scale, 3 rad/s and thrust 0.1..0.9 split at 0.5, for benchmarks and tests.
+    pub const ROUND: Self = Self {
+        max_rate_rad_s: 3.0,
+        min_thrust: 0.1,
+        hover_thrust: 0.5,
+        max_thrust: 0.9,
+    };
+
     /// Spanning `envelope`'s command limits, split at its mid-thrust until a world model
     /// identifies the hover thrust.
     pub fn spanning(envelope: &crate::safety::Envelope) -> Self {
@@ -377,12 +385,7 @@ mod tests {
 
     #[test]
     fn outputs_map_to_the_envelope_and_back() {
-        let scale = ActionScale {
-            max_rate_rad_s: 3.0,
-            min_thrust: 0.1,
-            hover_thrust: 0.5,
-            max_thrust: 0.9,
-        };
+        let scale = ActionScale::ROUND;
         assert_eq!(scale.command(&[1.0, -1.0, 0.0, 1.0]), [3.0, -3.0, 0.0, 0.9]);
         assert!((scale.command(&[0.0, 0.0, 0.0, -1.0])[3] - 0.1).abs() < 1e-12);
         let u = [0.2, -0.7, 0.9, -0.25];
