@@ -17,13 +17,14 @@ use std::time::Instant;
 use anyhow::anyhow;
 
 mod evaluation;
+mod policy;
 mod restart;
 
 use evaluation::{Flights, HELD_OUT_FILE, evaluate_all, fly_held_out, ground_results};
 use restart::{engagement, finish, show_finished};
 
 use super::Failure;
-use super::evaluate::policy::{PolicyComparison, compare, print_comparison};
+use super::evaluate::policy::PolicyComparison;
 use super::evaluate::{EvalReport, print_report};
 use super::notify::Liveness;
 use super::run_state::{self, Phase, RunState};
@@ -36,7 +37,7 @@ use crate::link::Address;
 use crate::link::tlog::utc_text;
 use crate::model::ModelKind;
 use crate::model::worker::TrainSummary;
-use crate::policy::worker::{PolicyFailure, PolicySummary};
+use crate::policy::worker::PolicySummary;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
 use crate::telemetry::GRID_HZ;
@@ -333,17 +334,7 @@ pub(super) fn run_daemon(
                         (trainers.join(), policy)
                     });
                     let (training, policy) = session.idle_until(joined).await?;
-                    policy_training = match policy {
-                        None => None,
-                        Some(Ok(Ok(summary))) => Some(summary),
-                        Some(Ok(Err(error))) => {
-                            report::error(session, &format!("policy training failed: {error}"));
-                            return Err(anyhow!("policy training failed: {error}"));
-                        }
-                        Some(Err(_panic)) => {
-                            return Err(anyhow!("{}", PolicyFailure::Panicked));
-                        }
-                    };
+                    policy_training = policy::joined(session, policy)?;
                     let collected = match flown {
                         Ok(collected) => collected,
                         Err(error) => {
@@ -395,17 +386,9 @@ pub(super) fn run_daemon(
             let policy = match trained_policy {
                 Some(dir) if built_in_vehicle => {
                     notifier.status("flying the policy and the autopilot on the schedule");
-                    let trainer = crate::policy::checkpoint::load(&dir)?;
                     Some(
-                        compare(
-                            session,
-                            &data_dir,
-                            &options,
-                            trainer.snapshot(),
-                            (dir, trainer.updates()),
-                            &shutdown.token,
-                        )
-                        .await?,
+                        policy::fly_checkpoint(session, &data_dir, &options, dir, &shutdown.token)
+                            .await?,
                     )
                 }
                 _ => None,
@@ -454,19 +437,6 @@ fn print_run(report: &RunReport, out: &mut String) {
         say!(out);
         print_report(eval, out);
     }
-    if let Some(p) = &report.policy_training {
-        say!(
-            out,
-            "\npolicy: {} updates in {:.0} s ({:.0} ms/update), imagined reward per step {:.3} -> {:.3}",
-            p.updates,
-            p.wall_s,
-            p.ms_per_update,
-            p.first_reward.unwrap_or(f64::NAN),
-            p.final_reward.unwrap_or(f64::NAN)
-        );
-    }
-    if let Some(comparison) = &report.policy {
-        print_comparison(comparison, out);
-    }
+    policy::print(report.policy_training.as_ref(), report.policy.as_ref(), out);
     say!(out, "\ndone in {:.0} s", report.wall_s);
 }
