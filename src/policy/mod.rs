@@ -74,7 +74,7 @@ pub struct PolicyConfig {
     pub effort_cost: f64,
     pub roughness_cost: f64,
     pub disagreement_cost: f64,
-    /// per unit of the squared share by which roll, pitch or a body rate passes
+    /// per unit of the squared share by which roll, pitch, a body rate or the speed passes
     /// [`task::ENVELOPE_MARGIN`] of the envelope's limit toward it (1 at the limit): the
     /// supervisor's hand-back is not in the world model, so without this the actor learns
     /// to tilt past it for speed (measured on the main job's replay, 3000 offline
@@ -86,6 +86,8 @@ pub struct PolicyConfig {
     /// back, since the tanh's gradient vanishes there (measured on the main job's replay,
     /// 1500 offline updates without it: 11 such hand-backs in 15.6 s of hover).
     pub saturation_cost: f64,
+    /// Where that penalty begins, before the tanh (below the flight's 3.8; at 2.5 the mean
+    /// is 0.987 of its bound).
     pub saturation_from: f64,
     /// The command schedule (`targets`): hover this long at the origin [s],
     pub hover_s: f64,

@@ -255,7 +255,6 @@ pub fn reward_t(
     previous: &Tensor<2>,
     disagreement: &Tensor<2>,
 ) -> Tensor<2> {
-    let observed = observed.clone();
     let error = observed.clone().narrow(1, 0, 3) * VELOCITY_ERROR_M_S;
     let heading = observed.clone().narrow(1, 9, 1).neg() + 1.0;
     let past = |values: Tensor<2>, limit: f64| {
@@ -271,7 +270,7 @@ pub fn reward_t(
         observed.clone().narrow(1, 6, 2),
         weights.bounds.max_tilt_rad,
     ) + past(
-        observed.narrow(1, 10, 3) * RATE_RAD_S,
+        observed.clone().narrow(1, 10, 3) * RATE_RAD_S,
         weights.bounds.max_rate_rad_s,
     ) + past(speed, weights.bounds.max_speed_m_s);
     let cost = error.square().sum_dim(1) * weights.velocity

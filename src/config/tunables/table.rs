@@ -461,7 +461,7 @@ pub static TUNABLES: [Tunable; 60] = [
         None,
         "",
         Range::closed(0.0, 1000.0),
-        "Cost per squared share past 0.7 of the envelope's tilt and rate limits",
+        "Cost per squared share past 0.7 of the envelope's tilt, rate and speed limits",
         field!(policy.envelope_cost)
     ),
     tunable!(

@@ -31,8 +31,9 @@ fn send(sitl: &mut Sitl, message: MavMessage) -> Vec<MavMessage> {
     sitl.take_outbox()
 }
 
-fn command(sitl: &mut Sitl, command: MavCmd, p: [f32; 7]) -> MavResult {
-    let out = send(
+/// `command` with parameters `p` as COMMAND_LONG: everything the SITL answers.
+fn command_out(sitl: &mut Sitl, command: MavCmd, p: [f32; 7]) -> Vec<MavMessage> {
+    send(
         sitl,
         MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: p[0],
@@ -47,7 +48,12 @@ fn command(sitl: &mut Sitl, command: MavCmd, p: [f32; 7]) -> MavResult {
             target_component: 1,
             confirmation: 0,
         }),
-    );
+    )
+}
+
+/// `command`'s one COMMAND_ACK result.
+fn command(sitl: &mut Sitl, command: MavCmd, p: [f32; 7]) -> MavResult {
+    let out = command_out(sitl, command, p);
     let acks: Vec<_> = out
         .iter()
         .filter_map(|m| match m {
@@ -665,15 +671,7 @@ fn health_home_and_global_position_come_with_the_estimator() {
         (f64::from(global.alt) / 1000.0 - 488.0).abs() < 0.5,
         "{global:?}"
     );
-    let out = send(
-        &mut px4,
-        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            command: MavCmd::MAV_CMD_GET_HOME_POSITION,
-            target_system: 1,
-            target_component: 1,
-            ..Default::default()
-        }),
-    );
+    let out = command_out(&mut px4, MavCmd::MAV_CMD_GET_HOME_POSITION, [0.0; 7]);
     assert!(
         out.iter().any(
             |m| matches!(m, MavMessage::HOME_POSITION(h) if h.altitude.abs_diff(488_000) < 500)
@@ -761,15 +759,7 @@ fn hostile_parameters_are_denied_and_wild_rates_are_limited() {
         assert!(heartbeats <= 101, "{heartbeats} heartbeats in 0.1 s");
         // The count above is bounded by the 1 kHz physics loop anyway; the interval the
         // SITL reports is what shows the 1 us request was clamped.
-        let out = send(
-            &mut sitl,
-            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                command: MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL,
-                target_system: 1,
-                target_component: 1,
-                ..Default::default()
-            }),
-        );
+        let out = command_out(&mut sitl, MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL, [0.0; 7]);
         assert!(
             out.iter().any(|m| matches!(m, MavMessage::MESSAGE_INTERVAL(i) if i.message_id == 0 && i.interval_us == 1000)),
             "{out:?}"
