@@ -70,6 +70,11 @@ pub struct PolicyConfig {
     /// The task's costs per step: velocity error, heading error, control effort,
     /// roughness, the model's disagreement.
     pub velocity_cost: f64,
+    /// Per unit of `1 - cos(heading error)`. 10: at 1, a 36-degree heading error cost
+    /// what 0.44 m/s of velocity error does, and the policy traded its heading for speed
+    /// (measured offline on a main job's replay and physics model, 2000 updates: 23
+    /// degrees RMS over the schedule at 1, 9.5 at 10, with half the rate effort, the
+    /// velocity RMSE 0.67 -> 0.71 m/s).
     pub heading_cost: f64,
     pub effort_cost: f64,
     pub roughness_cost: f64,
@@ -103,6 +108,18 @@ pub struct PolicyConfig {
     pub step_speed_m_s: f64,
     /// Seeds the policy's weights, its imagination and the schedule's steps.
     pub seed: u64,
+    /// Integral action around the actor [1/s]: its steady velocity error, integrated at
+    /// this gain while the command holds still, is added to the command it is given. The
+    /// actor learnt in the world model, whose bias shows on the vehicle as a steady offset
+    /// the actor cannot see (PX4's and ArduPilot's velocity loops carry an integrator for
+    /// the same reason). Measured on a main job's replay and physics model, a policy
+    /// trained offline (2000 updates, seed 0): at 0, two speed hand-backs in the
+    /// transition and the hover 4.5 m RMS off the origin; at 0.5, none, 0.15 m, and the
+    /// transition's velocity RMSE 0.79 m/s; at 1, 0.12 m and 0.75; at 2, 0.16 m and 0.77
+    /// for more effort. 0 flies the actor alone.
+    pub offset_gain_per_s: f64,
+    /// The largest offset the integral adds [m/s].
+    pub offset_max_m_s: f64,
 }
 
 impl Default for PolicyConfig {
@@ -124,7 +141,7 @@ impl Default for PolicyConfig {
             updates: 2000,
             warmup_updates: 2500,
             velocity_cost: 1.0,
-            heading_cost: 1.0,
+            heading_cost: 10.0,
             effort_cost: 0.01,
             roughness_cost: 0.1,
             disagreement_cost: 10.0,
@@ -138,6 +155,8 @@ impl Default for PolicyConfig {
             step_s: 4.0,
             step_speed_m_s: 3.0,
             seed: 0,
+            offset_gain_per_s: 0.5,
+            offset_max_m_s: 1.0,
         }
     }
 }
@@ -165,6 +184,8 @@ impl PolicyConfig {
             step_s: self.step_s,
             step_speed_m_s: self.step_speed_m_s,
             seed: self.seed,
+            offset_gain_per_s: self.offset_gain_per_s,
+            offset_max_m_s: self.offset_max_m_s,
         }
     }
 }

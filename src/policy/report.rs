@@ -18,6 +18,8 @@ pub struct Tick {
     pub flown_m_s: Vector3<f64>,
     /// Distance from the origin [m] (the hover's figure).
     pub offset_m: f64,
+    /// Flown heading less the commanded one, in `[-pi, pi]` [rad].
+    pub heading_error_rad: f64,
     /// The body-rate setpoint the autopilot reports flying [rad/s] (ATTITUDE_TARGET):
     /// the same measure whoever commands.
     pub rates_rad_s: Vector3<f64>,
@@ -61,6 +63,9 @@ pub struct Figures {
     pub control_effort: f64,
     /// RMS distance from the origin [m] (the hover's goal: within 0.3 m).
     pub position_rms_m: f64,
+    /// RMS of the heading error [deg] (the schedule holds one heading: a pilot that
+    /// tracks the velocity flying sideways or backwards shows here).
+    pub heading_rmse_deg: f64,
 }
 
 impl Figures {
@@ -82,6 +87,7 @@ impl Figures {
             velocity_rmse_m_s: rms(&|t| (t.flown_m_s - t.commanded_m_s).norm()),
             control_effort: rms(&|t| t.rates_rad_s.norm()),
             position_rms_m: rms(&|t| t.offset_m),
+            heading_rmse_deg: rms(&|t| t.heading_error_rad).to_degrees(),
         }
     }
 }
@@ -147,6 +153,7 @@ mod tests {
             commanded_m_s: Vector3::new(1.0, 0.0, 0.0),
             flown_m_s: Vector3::new(1.0 + error, 0.0, 0.0),
             offset_m: 0.2,
+            heading_error_rad: 0.1,
             rates_rad_s: Vector3::new(0.0, 0.5, 0.0),
         };
         let ticks = [
@@ -166,6 +173,7 @@ mod tests {
         assert_eq!(report.parts[&Part::Transition].interrupts.total, 1);
         assert!((report.parts[&Part::Transition].velocity_rmse_m_s - 2.0).abs() < 1e-12);
         assert!((report.overall.control_effort - 0.5).abs() < 1e-12);
+        assert!((report.overall.heading_rmse_deg - 0.1f64.to_degrees()).abs() < 1e-9);
         assert!((report.overall.seconds - 0.2).abs() < 1e-12);
     }
 }

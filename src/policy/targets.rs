@@ -56,6 +56,10 @@ pub struct Targets {
     pub step_s: f64,
     pub step_speed_m_s: f64,
     pub seed: u64,
+    /// How the policy's pilot takes out its steady velocity offset
+    /// ([`crate::controller::track`]'s offset hold): gain [1/s] and bound [m/s].
+    pub offset_gain_per_s: f64,
+    pub offset_max_m_s: f64,
 }
 
 impl Targets {
@@ -100,6 +104,10 @@ impl Schedule {
             step: None,
             last: None,
         }
+    }
+
+    pub fn targets(&self) -> &Targets {
+        &self.targets
     }
 
     /// Where the hover holds.
@@ -181,10 +189,17 @@ impl Schedule {
 
 /// A command for an imagined rollout from a state at heading `yaw_rad`: what the schedule
 /// asks for, drawn at random (a hover's slow pull a quarter of the time, the forward
-/// transition's speed a quarter, a step the rest), held over the rollout.
+/// transition's speed a quarter, a step the rest), at any heading, held over the rollout.
 pub fn imagined_command(targets: &Targets, yaw_rad: f64, rng: &mut ChaCha8Rng) -> Command {
     let kind = rng.random_range(0.0..1.0);
     let direction = rng.random_range(0.0..std::f64::consts::TAU);
+    // Any heading, not only the schedule's (it never turns): the critic values only what
+    // imagination visits, and the actor's gradient runs through it. With headings within
+    // 0.2 rad of the start's, the critic valued a vehicle turned 150 degrees off above a
+    // level hover, and the actor learnt to yaw there at 2.8 rad/s (measured on the main
+    // job's replay: flown, it turned about the moment it took over and held the heading
+    // 150 degrees off for the whole schedule; the hover's RMS rate command was 1 rad/s).
+    let yaw_rad = yaw_rad + rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
     let speed = if kind < 0.25 {
         rng.random_range(0.0..HOVER_MAX_M_S)
     } else if kind < 0.5 {
@@ -203,7 +218,7 @@ pub fn imagined_command(targets: &Targets, yaw_rad: f64, rng: &mut ChaCha8Rng) -
             speed * direction.sin(),
             rng.random_range(-HOVER_MAX_M_S..HOVER_MAX_M_S) * 0.5,
         ),
-        yaw_rad: yaw_rad + rng.random_range(-0.2..0.2),
+        yaw_rad,
     }
 }
 
@@ -258,5 +273,22 @@ mod tests {
         again.command(at, &out);
         let repeat = again.command(at + 3.0, &out).1.velocity_ned_m_s;
         assert!((repeat - step.velocity_ned_m_s).norm() < 1e-9);
+    }
+
+    #[test]
+    fn imagined_commands_turn_anywhere() {
+        let t = targets();
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let commands: Vec<Command> = (0..2000)
+            .map(|_| imagined_command(&t, 1.0, &mut rng))
+            .collect();
+        // Headings from the whole circle around the start's: a critic trained only near
+        // the schedule's heading is wrong elsewhere, and the actor follows its gradient.
+        let mut quarters = [0usize; 4];
+        for c in &commands {
+            let off = (c.yaw_rad - 1.0).rem_euclid(std::f64::consts::TAU);
+            quarters[(off / std::f64::consts::FRAC_PI_2) as usize % 4] += 1;
+        }
+        assert!(quarters.iter().all(|&n| n > 400), "{quarters:?}");
     }
 }

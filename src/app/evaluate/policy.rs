@@ -122,12 +122,13 @@ pub fn print_comparison(c: &PolicyComparison, out: &mut String) {
     );
     say!(
         out,
-        "  {:<11} {:>17} {:>21} {:>21} {:>21}",
+        "  {:<11} {:>17} {:>21} {:>21} {:>21} {:>21}",
         "part",
         "seconds",
         "interrupts /min",
         "velocity RMSE m/s",
-        "effort rad/s"
+        "effort rad/s",
+        "heading RMSE deg"
     );
     // A pilot handed back before a part never flew it: a dash.
     let row = |out: &mut String, name: &str, p: Option<&Figures>, a: Option<&Figures>| {
@@ -138,12 +139,13 @@ pub fn print_comparison(c: &PolicyComparison, out: &mut String) {
         };
         say!(
             out,
-            "  {:<11} {} {} {} {}",
+            "  {:<11} {} {} {} {} {}",
             name,
             pair(&|f| f.seconds, 1),
             pair(&|f| f.interrupts_per_minute, 1),
             pair(&|f| f.velocity_rmse_m_s, 3),
-            pair(&|f| f.control_effort, 3)
+            pair(&|f| f.control_effort, 3),
+            pair(&|f| f.heading_rmse_deg, 1)
         );
     };
     for part in Part::ALL {

@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 60] = [
+pub static TUNABLES: [Tunable; 62] = [
     tunable!(
         "link.system_id",
         None,
@@ -527,5 +527,21 @@ pub static TUNABLES: [Tunable; 60] = [
         Range::closed(0.0, 30.0),
         "Fastest step",
         field!(policy.step_speed_m_s)
+    ),
+    tunable!(
+        "policy.offset_gain_per_s",
+        None,
+        "1/s",
+        Range::closed(0.0, 10.0),
+        "Integral action around the policy: its steady velocity error, integrated at this gain, added to its command (0 = off)",
+        field!(policy.offset_gain_per_s)
+    ),
+    tunable!(
+        "policy.offset_max_m_s",
+        None,
+        "m/s",
+        Range::closed(0.0, 10.0),
+        "The largest offset that integral adds",
+        field!(policy.offset_max_m_s)
     ),
 ];

@@ -56,7 +56,9 @@ fn the_actor_learns_to_cost_less_in_a_fixed_world_model() {
     let probe = trainer.starts(&buffer, memory).unwrap();
     let before = trainer.imagined_reward(&world, &probe);
     let actor_before = trainer.snapshot();
-    for _ in 0..40 {
+    // 100: the commands' headings come from the whole circle, and a turn the horizon
+    // cannot finish costs what no update takes away.
+    for _ in 0..100 {
         let starts = trainer.starts(&buffer, memory).unwrap();
         trainer.update(&world, &starts).unwrap();
     }
