@@ -144,7 +144,7 @@ fn bench_refuses_a_nonsense_duration() {
     assert_eq!(output.status.code(), Some(2));
 }
 
-fn temp_dir(name: &str) -> std::path::PathBuf {
+fn temp_dir(name: &str) -> common::Scratch {
     common::fresh_dir("cli", name)
 }
 
@@ -167,7 +167,6 @@ fn an_airframe_file_that_is_wrong_or_cannot_hover_is_bad_usage_that_says_why() {
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert!(stderr.contains(says), "{stderr}");
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -265,7 +264,6 @@ fn replay_info_and_export_read_what_was_recorded() {
         String::from_utf8_lossy(&output.stderr)
     );
     assert_eq!(&std::fs::read(&parquet).unwrap()[..4], b"PAR1");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -316,8 +314,7 @@ fn config_print_shows_the_effective_config_with_overrides() {
 
 #[test]
 fn a_bad_config_stops_start_up_naming_the_key() {
-    let dir = std::env::temp_dir().join(format!("falcon-cli-config-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = temp_dir("config");
     let file = dir.join("config.toml");
     for (text, named) in [
         ("[envelope]\nmax_tilt = 30\n", "max_tilt"),
@@ -346,7 +343,6 @@ fn a_bad_config_stops_start_up_naming_the_key() {
         .unwrap();
     assert_eq!(output.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&output.stderr).contains("run.updates"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

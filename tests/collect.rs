@@ -3,7 +3,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use falcon_companion::autopilot::Flavour;
@@ -14,7 +14,7 @@ use falcon_companion::replay::Source;
 use falcon_companion::replay::store::{ReplayWriter, load};
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> common::Scratch {
     common::fresh_dir("collect", name)
 }
 

@@ -1,6 +1,8 @@
 //! deploy/install.sh into a scratch root: twice leaves the same tree, --uninstall removes
 //! it, and an operator's edited config survives a reinstall.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
@@ -45,8 +47,7 @@ fn tree(root: &Path) -> BTreeMap<PathBuf, (u32, Vec<u8>)> {
 
 #[test]
 fn installing_twice_is_the_same_tree_and_uninstall_removes_it() {
-    let root = std::env::temp_dir().join(format!("falcon-deploy-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let root = common::fresh_dir("deploy", "root");
     install(&root, &[]);
     let first = tree(&root);
     for file in [
@@ -79,5 +80,4 @@ fn installing_twice_is_the_same_tree_and_uninstall_removes_it() {
         "left behind: {:?}",
         tree(&root).keys()
     );
-    std::fs::remove_dir_all(&root).unwrap();
 }

@@ -6,7 +6,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use falcon_companion::config::Engage;
 use falcon_companion::flight::{FlightOptions, FlightSummary};
@@ -19,7 +19,7 @@ use falcon_companion::safety::supervisor::Cause;
 use falcon_companion::sim::endpoint::pilot::PilotScript;
 use falcon_companion::sim::endpoint::{Faults, SitlConfig};
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> common::Scratch {
     common::fresh_dir("engage", name)
 }
 

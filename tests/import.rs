@@ -20,12 +20,6 @@ fn px4_log(name: &str) -> PathBuf {
     path
 }
 
-fn temp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-import-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
 #[test]
 fn a_px4_sitl_flight_imports_its_flight_not_its_ground_time() {
     let (transitions, report) = import(&px4_log("sample_px4_events.ulg"), 0).unwrap();
@@ -74,7 +68,8 @@ fn a_bench_log_that_never_armed_imports_nothing_and_says_why() {
 #[test]
 fn a_cut_off_ulog_imports_what_came_before_the_cut() {
     let bytes = std::fs::read(px4_log("sample_px4_events.ulg")).unwrap();
-    let cut = temp("cut.ulg");
+    let dir = common::fresh_dir("import", "cut");
+    let cut = dir.join("cut.ulg");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3 + 7]).unwrap();
     let (transitions, report) = import(&cut, 0).unwrap();
     assert!(!transitions.is_empty());
@@ -86,11 +81,12 @@ fn a_cut_off_ulog_imports_what_came_before_the_cut() {
 
 #[test]
 fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
-    let fake = temp("fake.ulg");
+    let dir = common::fresh_dir("import", "not-logs");
+    let fake = dir.join("fake.ulg");
     std::fs::write(&fake, b"definitely not a ulog").unwrap();
     let error = import(&fake, 0).unwrap_err().to_string();
     assert!(error.contains("not a ULog"), "{error}");
-    let noise = temp("noise.tlog");
+    let noise = dir.join("noise.tlog");
     std::fs::write(
         &noise,
         (0..20_000u32)
@@ -108,7 +104,7 @@ fn files_that_are_not_logs_get_a_clear_error_not_a_panic() {
         "{report:?}"
     );
     assert!(
-        import(&temp("flight.csv"), 0)
+        import(&dir.join("flight.csv"), 0)
             .unwrap_err()
             .to_string()
             .contains(".tlog or a .ulg")
@@ -164,8 +160,7 @@ async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
     use falcon_companion::link::{Address, LinkConfig};
     use falcon_companion::replay::recorder::Recorder;
     use falcon_companion::replay::store::ReplayWriter;
-    let dir = temp("tlog-flight");
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::fresh_dir("import", "tlog-flight");
     let mut config = LinkConfig::new(Address::Sim);
     config.tlog = Some(dir.join("link.tlog"));
     let mut session = Session::new(common::in_process_link(config, Default::default()));

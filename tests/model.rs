@@ -3,7 +3,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn falcon(dir: &Path, args: &[&str]) -> Output {
@@ -20,7 +20,7 @@ fn falcon(dir: &Path, args: &[&str]) -> Output {
         .expect("the binary runs")
 }
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> common::Scratch {
     common::fresh_dir("model", name)
 }
 
@@ -111,7 +111,6 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
             assert_eq!(&bytes[1..4], b"PNG");
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -149,7 +148,6 @@ fn the_main_job_says_it_flies_the_built_in_sitl_and_prints_the_tables() {
     ] {
         assert!(text.contains(row), "no {row} in:\n{text}");
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -230,8 +228,6 @@ fn train_checkpoints_resumes_and_eval_reads_the_newest() {
     assert!(window[0].as_f64().unwrap() >= late.parse::<f64>().unwrap());
     let said = String::from_utf8_lossy(&falcon(&dir, &args).stdout).into_owned();
     assert!(said.contains("scored from"), "{said}");
-    std::fs::remove_dir_all(&other).unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -243,7 +239,6 @@ fn eval_without_a_checkpoint_and_train_without_data_are_bad_usage() {
     let output = falcon(&dir, &["train", "--updates", "5"]);
     assert_eq!(output.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&output.stderr).contains("collect"));
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -275,7 +270,6 @@ fn run_drives_a_sitl_over_udp_like_a_real_vehicle() {
         eval["ood"].is_null(),
         "a real vehicle has no built-in test flight unless --ood is given"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// The nominal model's least squares, on a hundred seconds of chirps from the built-in
@@ -339,5 +333,4 @@ async fn identifies(name: &str, airframe: falcon_companion::sim::airframe::Airfr
             "{name}: rate loop time constant {tau:.3} s\n{found}"
         );
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -22,7 +22,7 @@ fn falcon(dir: &Path, args: &[&str]) -> Output {
         .expect("the binary runs")
 }
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> common::Scratch {
     common::fresh_dir("policy", name)
 }
 
@@ -130,7 +130,6 @@ fn run_trains_and_flies_the_policy_and_reports_it_beside_the_autopilot() {
         "{}",
         resumed.display()
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `args` in an empty data directory exit 2 saying `says`.
@@ -140,7 +139,6 @@ fn assert_bad_usage_when_empty(name: &str, args: &[&str], says: &str) {
     assert_eq!(output.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains(says), "{stderr}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

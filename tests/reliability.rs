@@ -21,7 +21,7 @@ fn falcon(args: &[&str]) -> Output {
     bin().args(args).output().expect("the binary runs")
 }
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> common::Scratch {
     common::fresh_dir("reliability", name)
 }
 
@@ -80,7 +80,6 @@ fn every_command_writing_to_a_closed_pipe_exits_1_with_one_line_and_no_panic() {
             "{args:?}: {stderr}"
         );
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -121,7 +120,6 @@ fn a_byte_flipped_in_the_replay_costs_one_record_and_info_and_export_report_it()
         );
         let rows = std::fs::read_to_string(&csv).unwrap().lines().count();
         assert_eq!(rows, 1 + 39, "{name}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
 
@@ -172,7 +170,6 @@ fn two_starts_against_one_data_directory_leave_both_flights_tlogs_complete() {
     let info = falcon(&["--data-dir", data_dir, "replay", "info", "--json"]);
     let info: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
     assert_eq!(info["tlogs"].as_array().unwrap().len(), 2, "{info}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -193,5 +190,4 @@ fn a_data_directory_that_cannot_be_written_is_refused_before_any_work() {
         assert_eq!(output.status.code(), Some(2), "{args:?}: {stderr}");
         assert!(stderr.contains("cannot be written"), "{args:?}: {stderr}");
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }

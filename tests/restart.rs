@@ -13,7 +13,7 @@ use falcon_companion::protocol::dialect::{MavCmd, MavMessage};
 
 const OUR_COMPONENT: u8 = falcon_companion::protocol::COMPANION_COMPONENT_ID;
 
-fn temp_dir(name: &str) -> PathBuf {
+fn temp_dir(name: &str) -> common::Scratch {
     common::fresh_dir("restart", name)
 }
 
@@ -176,5 +176,4 @@ fn a_run_killed_mid_training_resumes_from_its_checkpoint_without_taking_the_vehi
     );
 
     drop(sim);
-    std::fs::remove_dir_all(&dir).unwrap();
 }

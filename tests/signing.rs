@@ -27,8 +27,7 @@ fn injected_setpoint() -> MavMessage {
 
 #[test]
 fn unsigned_or_wrong_key_setpoints_from_a_third_party_are_rejected_and_counted() {
-    let dir = std::env::temp_dir().join(format!("falcon-signing-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::fresh_dir("signing", "key");
     let key = dir.join("signing.key");
     std::fs::write(&key, "5a".repeat(32)).unwrap();
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
@@ -115,5 +114,4 @@ fn unsigned_or_wrong_key_setpoints_from_a_third_party_are_rejected_and_counted()
         summary["frames_in"].as_u64().unwrap() >= 5,
         "the signed frames got through: {summary}"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -2,6 +2,8 @@
 //! after the hand-back, STATUS lines for each phase, STOPPING at the end; and a trainer
 //! that stalls (a debug build's fault injection) stops the pings and is named.
 
+mod common;
+
 use std::io::BufRead;
 use std::os::unix::net::UnixDatagram;
 use std::process::{Command, Stdio};
@@ -9,9 +11,7 @@ use std::time::{Duration, Instant};
 
 #[test]
 fn systemd_hears_ready_then_pings_before_and_after_the_hand_back_then_stopping() {
-    let dir = std::env::temp_dir().join(format!("falcon-watchdog-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::fresh_dir("watchdog", "pings");
     let socket_path = dir.join("notify.sock");
     let socket = UnixDatagram::bind(&socket_path).unwrap();
     socket
@@ -73,7 +73,6 @@ fn systemd_hears_ready_then_pings_before_and_after_the_hand_back_then_stopping()
     );
     assert!(evaluated > handed_back, "{messages:?}");
     assert_eq!(messages.last().unwrap(), "STOPPING=1");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// A trainer stuck after the fill (`FALCON_DEBUG_STALL_TRAINER`, compiled into debug
@@ -81,9 +80,7 @@ fn systemd_hears_ready_then_pings_before_and_after_the_hand_back_then_stopping()
 /// which loop stalled at every look until the daemon is stopped.
 #[test]
 fn a_stalled_trainer_stops_the_pings_and_is_named_at_every_look() {
-    let dir = std::env::temp_dir().join(format!("falcon-watchdog-stall-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::fresh_dir("watchdog", "stall");
     let socket_path = dir.join("notify.sock");
     let socket = UnixDatagram::bind(&socket_path).unwrap();
     let mut daemon = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
@@ -147,5 +144,4 @@ fn a_stalled_trainer_stops_the_pings_and_is_named_at_every_look() {
     daemon.wait().unwrap();
     assert!(pinged_before > 0, "pinged while every loop turned");
     assert_eq!(pinged_after, 0, "no ping while the trainer is stalled");
-    std::fs::remove_dir_all(&dir).unwrap();
 }

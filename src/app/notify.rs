@@ -146,8 +146,11 @@ mod tests {
 
     #[test]
     fn messages_reach_the_socket_systemd_would_listen_on() {
-        let dir = std::env::temp_dir().join(format!("falcon-notify-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("falcon-notify-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let path = dir.join("notify.sock");
         let listener = UnixDatagram::bind(&path).unwrap();
         let notifier = Notifier {
@@ -163,7 +166,6 @@ mod tests {
         notifier.status("training");
         let n = listener.recv(&mut buffer).unwrap();
         assert_eq!(&buffer[..n], b"STATUS=training");
-        std::fs::remove_dir_all(&dir).unwrap();
         // Outside systemd it does nothing, and says nothing.
         Notifier { socket: None }.ready("ignored");
     }

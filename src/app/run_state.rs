@@ -164,17 +164,18 @@ pub(super) fn unix_ms(time: SystemTime) -> u64 {
 mod tests {
     use super::*;
 
-    fn temp(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("falcon-state-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
+    fn temp(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new()
+            .prefix(&format!("falcon-state-{name}-"))
+            .tempdir()
+            .unwrap()
     }
 
     #[test]
     fn each_phase_reads_back_as_it_was_kept() {
-        let dir = temp("phases");
-        assert_eq!(load(&dir).unwrap(), None, "no run yet");
+        let scratch = temp("phases");
+        let dir = scratch.path();
+        assert_eq!(load(dir).unwrap(), None, "no run yet");
         let mut state = RunState::begin(4);
         for phase in [
             Phase::Flying,
@@ -186,30 +187,29 @@ mod tests {
                 finished_unix_ms: 12_500,
             },
         ] {
-            state.enter(phase, &dir).unwrap();
-            assert_eq!(load(&dir).unwrap().as_ref(), Some(&state));
+            state.enter(phase, dir).unwrap();
+            assert_eq!(load(dir).unwrap().as_ref(), Some(&state));
         }
-        let names: Vec<_> = std::fs::read_dir(&dir)
+        let names: Vec<_> = std::fs::read_dir(dir)
             .unwrap()
             .map(|e| e.unwrap().file_name().into_string().unwrap())
             .collect();
         assert_eq!(names, [STATE_FILE], "no partial file is left behind");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn a_damaged_state_is_refused_with_what_to_do_and_a_half_written_one_is_never_read() {
-        let dir = temp("damaged");
+        let scratch = temp("damaged");
+        let dir = scratch.path();
         let mut state = RunState::begin(0);
-        state.enter(Phase::Training, &dir).unwrap();
+        state.enter(Phase::Training, dir).unwrap();
         // A crash between the write and the rename leaves the partial file; the state
         // read is the one before it.
         std::fs::write(dir.join("run.json.partial"), b"{\"format\": 1, \"sta").unwrap();
-        assert_eq!(load(&dir).unwrap().unwrap().phase, Phase::Training);
+        assert_eq!(load(dir).unwrap().unwrap().phase, Phase::Training);
         std::fs::write(dir.join(STATE_FILE), b"{\"format\": 1, \"sta").unwrap();
-        let error = load(&dir).unwrap_err().to_string();
+        let error = load(dir).unwrap_err().to_string();
         assert!(error.contains("run.json is unreadable"), "{error}");
         assert!(error.contains("run --new"), "{error}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -91,8 +91,11 @@ fn the_environment_overrides_the_file_and_names_a_bad_variable() {
 
 #[test]
 fn unknown_keys_and_values_out_of_range_are_named() {
-    let dir = std::env::temp_dir().join(format!("falcon-config-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = tempfile::Builder::new()
+        .prefix("falcon-config-")
+        .tempdir()
+        .unwrap();
+    let dir = scratch.path();
     let path = dir.join("bad.toml");
     std::fs::write(&path, "[envelope]\nmax_tilt = 30\n").unwrap();
     let text = Config::load(Some(&path), env(&[])).unwrap_err().to_string();
@@ -109,15 +112,17 @@ fn unknown_keys_and_values_out_of_range_are_named() {
     std::fs::write(&path, "connect = \"udp:localhost\"\n").unwrap();
     let text = Config::load(Some(&path), env(&[])).unwrap_err().to_string();
     assert!(text.contains("connect"), "{text}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[cfg(unix)]
 #[test]
 fn a_signing_key_readable_by_others_is_refused() {
     use std::os::unix::fs::PermissionsExt;
-    let dir = std::env::temp_dir().join(format!("falcon-key-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = tempfile::Builder::new()
+        .prefix("falcon-key-")
+        .tempdir()
+        .unwrap();
+    let dir = scratch.path();
     let key = dir.join("signing.key");
     std::fs::write(&key, "ab".repeat(32)).unwrap();
     std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
@@ -143,5 +148,4 @@ fn a_signing_key_readable_by_others_is_refused() {
             .to_string()
             .contains("cannot read")
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -126,8 +126,11 @@ mod tests {
 
     #[test]
     fn the_manoeuvre_is_found_in_a_log_that_starts_on_the_ground_or_the_window_given_is_taken() {
-        let dir = std::env::temp_dir().join(format!("falcon-ood-window-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("falcon-ood-window-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let path = dir.join("flight.bin");
         log_with_a_climb_then_a_transition(&path);
         let (window, [from, to]) = from_log(&path, 10, 50, None).unwrap();
@@ -140,6 +143,5 @@ mod tests {
         assert!((from - 0.5).abs() < 1e-9 && to <= 8.0, "{from}..{to}");
         let error = from_log(&path, 10, 50, Some([0.0, 2.0])).unwrap_err();
         assert!(error.to_string().contains("between 0 s and 2 s"), "{error}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -331,8 +331,11 @@ mod tests {
 
     #[test]
     fn a_heat_map_is_a_readable_png_with_its_fullest_cell_darkest() {
-        let dir = std::env::temp_dir().join(format!("falcon-heat-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("falcon-heat-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let path = dir.join("coverage.png");
         let labels = |n: usize| (0..n).map(|i| i.to_string()).collect::<Vec<_>>();
         let cells = vec![vec![0.0, 1.0, 4.0], vec![9.0, 0.0, 0.0]];
@@ -352,13 +355,15 @@ mod tests {
         assert_eq!(at(0, 0), [255; 3], "no seconds: white");
         assert_eq!(at(1, 0), [31, 119, 180], "the fullest cell: full colour");
         assert!(at(0, 2)[0] < at(0, 1)[0], "more seconds, darker");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn a_plot_is_a_readable_png_of_the_expected_size() {
-        let dir = std::env::temp_dir().join(format!("falcon-plot-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("falcon-plot-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let path = dir.join("errors.png");
         let series: Vec<[f64; STATE]> = (0..50)
             .map(|k| std::array::from_fn(|c| (k as f64 * 0.1 + c as f64).sin()))
@@ -370,6 +375,5 @@ mod tests {
         let info = reader.info();
         assert_eq!(info.width as usize, WIDTH);
         assert!(info.height as usize > 4 * PANEL_HEIGHT);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -296,13 +296,16 @@ mod tests {
         assert_eq!(civil_from_days(0), (1970, 1, 1));
         assert_eq!(civil_from_days(20_802), (2026, 12, 15));
         assert_eq!(civil_from_days(11_016), (2000, 2, 29));
-        let dir = std::env::temp_dir().join(format!("falcon-tlog-names-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("falcon-tlog-names-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let at = UNIX_EPOCH + Duration::from_secs(20_802 * 86_400 + 16 * 3600 + 55 * 60 + 3);
-        let first = fresh_path(&dir, at);
+        let first = fresh_path(dir, at);
         assert_eq!(first.file_name().unwrap(), "link-2026-12-15_16-55-03.tlog");
         drop(TlogWriter::create_rotating(&first, 1 << 20).unwrap());
-        let second = fresh_path(&dir, at);
+        let second = fresh_path(dir, at);
         assert_eq!(
             second.file_name().unwrap(),
             "link-2026-12-15_16-55-03-2.tlog"
@@ -311,13 +314,15 @@ mod tests {
             TlogWriter::create_rotating(&first, 1 << 20).is_err(),
             "never truncated"
         );
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn rotates_by_size_and_keeps_every_record() {
-        let dir = std::env::temp_dir().join(format!("falcon-tlog-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::Builder::new()
+            .prefix("falcon-tlog-")
+            .tempdir()
+            .unwrap();
+        let dir = scratch.path();
         let path = dir.join("link.tlog");
         let mut tlog = TlogWriter::create_rotating(&path, 100).unwrap();
         for _ in 0..10 {
@@ -326,13 +331,12 @@ mod tests {
         tlog.flush().unwrap();
         let rotated = tlog.rotated_path(1);
         drop(tlog);
-        let total: u64 = std::fs::read_dir(&dir)
+        let total: u64 = std::fs::read_dir(dir)
             .unwrap()
             .map(|e| e.unwrap().metadata().unwrap().len())
             .sum();
         assert_eq!(total, 10 * 30);
         assert!(rotated.exists());
         assert!(std::fs::metadata(&path).unwrap().len() <= 100);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

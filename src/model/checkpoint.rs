@@ -295,10 +295,11 @@ mod tests {
     use burn::tensor::Tensor;
     use rand::SeedableRng;
 
-    fn temp(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("falcon-ckpt-{name}-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        dir
+    fn temp(name: &str) -> tempfile::TempDir {
+        tempfile::Builder::new()
+            .prefix(&format!("falcon-ckpt-{name}-"))
+            .tempdir()
+            .unwrap()
     }
 
     fn trained(kind: ModelKind) -> (Trainer, crate::replay::ReplayBuffer) {
@@ -336,10 +337,11 @@ mod tests {
     #[test]
     fn a_saved_and_loaded_model_predicts_exactly_the_same() {
         for kind in ModelKind::ALL {
-            let dir = temp(kind.name());
+            let scratch = temp(kind.name());
+            let dir = scratch.path();
             let (trainer, buffer) = trained(kind);
-            let saved = save(&dir, &trainer).unwrap();
-            assert_eq!(newest(&dir, Some(kind)).unwrap(), saved);
+            let saved = save(dir, &trainer).unwrap();
+            assert_eq!(newest(dir, Some(kind)).unwrap(), saved);
             let device = crate::model::device();
             let (loaded, meta) = load(&saved, &device).unwrap();
             assert_eq!(meta.updates, 3);
@@ -352,7 +354,6 @@ mod tests {
             assert_eq!(resumed.updates(), 3);
             resumed.step(&buffer).unwrap();
             assert_eq!(resumed.updates(), 4);
-            fs::remove_dir_all(&dir).unwrap();
         }
     }
 
@@ -366,9 +367,10 @@ mod tests {
 
     #[test]
     fn a_model_that_predicts_nan_is_caught_and_the_checkpoint_is_not_overwritten() {
-        let dir = temp("nan");
+        let scratch = temp("nan");
+        let dir = scratch.path();
         let (mut trainer, buffer) = trained(ModelKind::Physics);
-        let saved = save(&dir, &trainer).unwrap();
+        let saved = save(dir, &trainer).unwrap();
         let weights_before = fs::read(saved.join(WEIGHTS)).unwrap();
 
         trainer.poison_for_test(&mut Poison);
@@ -381,26 +383,26 @@ mod tests {
             "{error}"
         );
         assert_eq!(trainer.updates(), 3, "the refused step did not count");
-        let refused = save(&dir, &trainer).unwrap_err();
+        let refused = save(dir, &trainer).unwrap_err();
         assert!(
             matches!(refused, CheckpointError::NonFinite { .. }),
             "{refused}"
         );
         assert!(refused.to_string().contains("previous ones are kept"));
         assert_eq!(fs::read(saved.join(WEIGHTS)).unwrap(), weights_before);
-        assert_eq!(newest(&dir, None).unwrap(), saved);
+        assert_eq!(newest(dir, None).unwrap(), saved);
         assert!(
             fs::read_dir(dir.join(MODELS_DIR)).unwrap().count() == 1,
             "no partial directory left behind"
         );
-        fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn a_damaged_checkpoint_is_named_not_loaded() {
-        let dir = temp("damaged");
+        let scratch = temp("damaged");
+        let dir = scratch.path();
         let (trainer, _) = trained(ModelKind::Rnn);
-        let saved = save(&dir, &trainer).unwrap();
+        let saved = save(dir, &trainer).unwrap();
         fs::write(saved.join(WEIGHTS), b"not a burnpack").unwrap();
         let error = load(&saved, &crate::model::device()).unwrap_err();
         assert!(
@@ -410,12 +412,12 @@ mod tests {
         fs::write(saved.join(META), b"{").unwrap();
         let error = load(&saved, &crate::model::device()).unwrap_err();
         assert!(error.to_string().contains("train again"), "{error}");
-        fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn pruning_keeps_exactly_the_newest_three_of_five() {
-        let dir = temp("prune");
+        let scratch = temp("prune");
+        let dir = scratch.path();
         let buffer = synthetic_buffer(300);
         let (model, train) = crate::model::train::tests::small(ModelKind::Physics);
         let train = TrainConfig {
@@ -428,7 +430,7 @@ mod tests {
         let mut trainer = Trainer::new(model, train, Scaling::from_normaliser(buffer.normaliser()));
         for _ in 0..5 {
             trainer.step(&buffer).unwrap();
-            save(&dir, &trainer).unwrap();
+            save(dir, &trainer).unwrap();
         }
         let left: Vec<u64> = list(&dir.join(MODELS_DIR), Some(ModelKind::Physics))
             .into_iter()
@@ -437,7 +439,6 @@ mod tests {
         assert_eq!(left, vec![3, 4, 5]);
         let entries = fs::read_dir(dir.join(MODELS_DIR)).unwrap().count();
         assert_eq!(entries, 3, "nothing else is left behind");
-        fs::remove_dir_all(&dir).unwrap();
     }
 
     /// A crash between writing a checkpoint's files and renaming its directory into place
@@ -445,9 +446,10 @@ mod tests {
     /// short: it is never taken for the newest, and the checkpoint before it still loads.
     #[test]
     fn a_save_cut_short_before_its_rename_leaves_the_previous_checkpoint_in_force() {
-        let dir = temp("crash");
+        let scratch = temp("crash");
+        let dir = scratch.path();
         let (trainer, _) = trained(ModelKind::Physics);
-        let good = save(&dir, &trainer).unwrap();
+        let good = save(dir, &trainer).unwrap();
         let partial = dir.join(MODELS_DIR).join(".physics-u0000099.partial");
         fs::create_dir(&partial).unwrap();
         for file in [META, WEIGHTS, OPTIMIZER] {
@@ -455,11 +457,10 @@ mod tests {
         }
         let weights = fs::read(partial.join(WEIGHTS)).unwrap();
         fs::write(partial.join(WEIGHTS), &weights[..weights.len() / 2]).unwrap();
-        assert_eq!(newest(&dir, Some(ModelKind::Physics)).unwrap(), good);
-        assert_eq!(newest(&dir, None).unwrap(), good);
+        assert_eq!(newest(dir, Some(ModelKind::Physics)).unwrap(), good);
+        assert_eq!(newest(dir, None).unwrap(), good);
         load(&good, &crate::model::device()).unwrap();
         // Resuming from the checkpoint in force works too.
         assert_eq!(resume(&good, None).unwrap().updates(), trainer.updates());
-        fs::remove_dir_all(&dir).unwrap();
     }
 }

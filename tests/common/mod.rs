@@ -7,13 +7,50 @@ use falcon_companion::sim::endpoint::server::{
 };
 use falcon_companion::sim::endpoint::{Sitl, SitlConfig};
 
-/// A fresh, empty directory for one test: `falcon-{suite}-{name}-{pid}` in the temp dir.
+/// A fresh, empty directory for one test, `falcon-{suite}-{name}-*` in the temp dir:
+/// removed when the test passes, kept (and named on stderr) when it fails, for what the
+/// daemon left there. Each run of the suite used to leave all of its directories behind
+/// (4 GB of them in this machine's temp dir after a few days of runs).
 #[allow(dead_code)]
-pub fn fresh_dir(suite: &str, name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-{suite}-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+pub struct Scratch(tempfile::TempDir);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.disable_cleanup(true);
+            eprintln!("kept {} for a look", self.0.path().display());
+        }
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+
+    fn deref(&self) -> &std::path::Path {
+        self.0.path()
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        self.0.path()
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for Scratch {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.path().as_os_str()
+    }
+}
+
+#[allow(dead_code)]
+pub fn fresh_dir(suite: &str, name: &str) -> Scratch {
+    Scratch(
+        tempfile::Builder::new()
+            .prefix(&format!("falcon-{suite}-{name}-"))
+            .tempdir()
+            .unwrap(),
+    )
 }
 
 /// The one JSON object a command that succeeded printed on stdout.

@@ -81,10 +81,13 @@ fn a_policy_checkpoint_round_trips() {
         let starts = trainer.starts(&buffer, world.action_memory()).unwrap();
         trainer.update(&world, &starts).unwrap();
     }
-    let dir = std::env::temp_dir().join(format!("falcon-policy-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let saved = super::super::checkpoint::save(&dir, &trainer).unwrap();
-    assert_eq!(super::super::checkpoint::newest(&dir).unwrap(), saved);
+    let scratch = tempfile::Builder::new()
+        .prefix("falcon-policy-")
+        .tempdir()
+        .unwrap();
+    let dir = scratch.path();
+    let saved = super::super::checkpoint::save(dir, &trainer).unwrap();
+    assert_eq!(super::super::checkpoint::newest(dir).unwrap(), saved);
     let mut loaded = super::super::checkpoint::load(&saved).unwrap();
     assert_eq!(loaded.updates(), 3);
     assert_eq!(loaded.snapshot(), trainer.snapshot());
@@ -98,5 +101,4 @@ fn a_policy_checkpoint_round_trips() {
     std::fs::write(saved.join("actor.bpk"), b"not weights").unwrap();
     let error = super::super::checkpoint::load(&saved).err().unwrap();
     assert!(error.to_string().contains("actor.bpk"), "{error}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,9 +1,10 @@
 use super::*;
 
-fn dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("falcon-replay-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+fn dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("falcon-replay-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 fn transition(i: u32) -> Transition {
@@ -19,7 +20,8 @@ fn transition(i: u32) -> Transition {
 
 #[test]
 fn round_trips_transitions_and_interrupts() {
-    let path = dir("roundtrip").join("replay.bin");
+    let scratch = dir("roundtrip");
+    let path = scratch.path().join("replay.bin");
     {
         let (mut writer, loaded) = ReplayWriter::open(&path).unwrap();
         assert!(loaded.transitions.is_empty());
@@ -44,7 +46,8 @@ fn round_trips_transitions_and_interrupts() {
 
 #[test]
 fn a_format_1_file_is_read_and_marked_format_2_before_anything_is_appended() {
-    let path = dir("format-1").join("replay.bin");
+    let scratch = dir("format-1");
+    let path = scratch.path().join("replay.bin");
     let mut bytes = FILE_MAGIC.to_vec();
     bytes.extend_from_slice(&1u32.to_le_bytes());
     bytes.extend_from_slice(&record(KIND_TRANSITION, &encode_transition(&transition(0))));
@@ -60,7 +63,8 @@ fn a_format_1_file_is_read_and_marked_format_2_before_anything_is_appended() {
 
 #[test]
 fn an_interrupt_stored_as_text_by_a_first_release_still_loads() {
-    let path = dir("text-interrupt").join("replay.bin");
+    let scratch = dir("text-interrupt");
+    let path = scratch.path().join("replay.bin");
     {
         let (mut writer, _) = ReplayWriter::open(&path).unwrap();
         writer.append(&transition(0)).unwrap();
@@ -85,8 +89,9 @@ fn an_interrupt_stored_as_text_by_a_first_release_still_loads() {
 }
 
 /// Ten transitions on disk, and the length of one record.
-fn ten(name: &str) -> (PathBuf, Vec<u8>, usize) {
-    let path = dir(name).join("replay.bin");
+fn ten(name: &str) -> (tempfile::TempDir, PathBuf, Vec<u8>, usize) {
+    let scratch = dir(name);
+    let path = scratch.path().join("replay.bin");
     {
         let (mut writer, _) = ReplayWriter::open(&path).unwrap();
         for i in 0..10 {
@@ -95,12 +100,12 @@ fn ten(name: &str) -> (PathBuf, Vec<u8>, usize) {
     }
     let full = std::fs::read(&path).unwrap();
     let record_len = (full.len() - 12) / 10;
-    (path, full, record_len)
+    (scratch, path, full, record_len)
 }
 
 #[test]
 fn a_tail_torn_mid_record_is_cut_and_every_record_before_it_reads_back_bit_identical() {
-    let (path, full, _) = ten("torn");
+    let (_scratch, path, full, _) = ten("torn");
     // A write cut short in the middle of the last record.
     std::fs::write(&path, &full[..full.len() - 40]).unwrap();
     let loaded = load(&path).unwrap();
@@ -136,7 +141,7 @@ fn a_tail_torn_mid_record_is_cut_and_every_record_before_it_reads_back_bit_ident
 #[test]
 fn a_flipped_byte_costs_only_its_own_record_and_the_damage_is_kept_and_reported() {
     for (name, record) in [("flip-middle", 5), ("flip-first", 0)] {
-        let (path, full, record_len) = ten(name);
+        let (_scratch, path, full, record_len) = ten(name);
         let mut flipped = full.clone();
         let at = 12 + record * record_len + 30;
         flipped[at] ^= 0x40;
@@ -175,7 +180,7 @@ fn a_flipped_byte_costs_only_its_own_record_and_the_damage_is_kept_and_reported(
 
 #[test]
 fn damaged_bytes_at_the_end_are_copied_aside_before_they_are_cut() {
-    let (path, full, record_len) = ten("damaged-tail");
+    let (_scratch, path, full, record_len) = ten("damaged-tail");
     let mut flipped = full.clone();
     let last = 12 + 9 * record_len;
     flipped[last + 30] ^= 0x40;
@@ -197,7 +202,8 @@ fn damaged_bytes_at_the_end_are_copied_aside_before_they_are_cut() {
 
 #[test]
 fn a_file_that_is_not_a_replay_is_refused_with_a_hint() {
-    let path = dir("foreign").join("notes.txt");
+    let scratch = dir("foreign");
+    let path = scratch.path().join("notes.txt");
     std::fs::write(&path, b"hello, this is not a replay").unwrap();
     let error = load(&path).unwrap_err();
     assert!(
