@@ -106,6 +106,10 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
         }
         assert_eq!(e["id_steps"], 128);
         assert_eq!(e["ood_steps"], 50);
+        // Scored on the replay the model trained on: its buffer's stretch, all of it here.
+        assert_eq!(e["id_trained_on"], true);
+        let trained = &training[if e["model"] == "physics" { 0 } else { 1 }];
+        assert_eq!(e["id_transitions"], trained["transitions"]);
         for plot in e["plots"].as_array().unwrap() {
             let bytes = std::fs::read(plot.as_str().unwrap()).unwrap();
             assert_eq!(&bytes[1..4], b"PNG");

@@ -26,6 +26,9 @@ pub struct TrainSummary {
     pub first_loss: Option<f64>,
     pub final_loss: Option<f64>,
     pub transitions: usize,
+    /// Where in the replay those transitions lie (what `run`'s evaluation scores the
+    /// model on in distribution).
+    pub trained_on: Option<crate::replay::Stretch>,
     pub wall_s: f64,
     pub ms_per_update: f64,
     pub checkpoint: Option<PathBuf>,
@@ -92,6 +95,7 @@ pub fn train_loop(
         first_loss,
         final_loss: trainer.last_loss(),
         transitions: buffer.len(),
+        trained_on: buffer.stretch(),
         wall_s,
         ms_per_update: if done > 0 {
             wall_s * 1e3 / done as f64

@@ -27,6 +27,27 @@ pub enum ReplayError {
     NonFinite(f64),
 }
 
+/// Where a run of the replay begins and ends: the first and last transitions' segment and
+/// vehicle time (what a trainer's buffer held, to find in the replay file again).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Stretch {
+    pub first: (u32, f64),
+    pub last: (u32, f64),
+}
+
+impl Stretch {
+    /// The transitions of `all` from this stretch's first to its last, or `None` when
+    /// either is not there (the replay was replaced since).
+    pub fn cut(&self, all: Vec<Transition>) -> Option<Vec<Transition>> {
+        let at = |(segment, time_s): (u32, f64)| {
+            all.iter()
+                .position(|t| t.segment == segment && t.time_s == time_s)
+        };
+        let (first, last) = (at(self.first)?, at(self.last)?);
+        (first <= last).then(|| all.into_iter().take(last + 1).skip(first).collect())
+    }
+}
+
 /// Fixed-capacity ring of transitions; the oldest go first.
 #[derive(Debug, Clone)]
 pub struct ReplayBuffer {
@@ -65,6 +86,15 @@ impl ReplayBuffer {
 
     pub fn iter(&self) -> impl Iterator<Item = &Transition> {
         self.ring.iter()
+    }
+
+    /// Where what it holds begins and ends; `None` when empty.
+    pub fn stretch(&self) -> Option<Stretch> {
+        let key = |t: &Transition| (t.segment, t.time_s);
+        Some(Stretch {
+            first: key(self.ring.front()?),
+            last: key(self.ring.back()?),
+        })
     }
 
     /// Mean and spread of states (12) then actions (4) over everything ever pushed.
@@ -204,6 +234,23 @@ mod tests {
             source: Source::Chirp,
             segment,
         }
+    }
+
+    #[test]
+    fn a_full_ring_s_stretch_cuts_what_it_holds_out_of_the_whole_replay() {
+        let replay: Vec<Transition> = (0..300).map(|i| transition(i, (i / 100) as u32)).collect();
+        // A ring of 120 fed the first 250: it holds 130..250.
+        let mut buffer = ReplayBuffer::new(120);
+        for t in &replay[..250] {
+            buffer.push(*t).unwrap();
+        }
+        let stretch = buffer.stretch().unwrap();
+        let cut = stretch.cut(replay.clone()).unwrap();
+        assert_eq!(cut, buffer.iter().copied().collect::<Vec<_>>());
+        assert_eq!((cut[0].state[0], cut.len()), (130.0, 120));
+        // A replay without those transitions (replaced since) has no such stretch.
+        assert_eq!(stretch.cut(replay[..200].to_vec()), None);
+        assert_eq!(ReplayBuffer::new(10).stretch(), None);
     }
 
     #[test]

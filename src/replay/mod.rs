@@ -13,7 +13,7 @@ pub mod recorder;
 mod stats;
 pub mod store;
 
-pub use buffer::{ReplayBuffer, Sequence};
+pub use buffer::{ReplayBuffer, Sequence, Stretch};
 pub use stats::{Coverage, Normaliser, SPEED_BINS_M_S, TILT_BINS_DEG};
 
 use std::path::Path;

@@ -61,8 +61,8 @@ pub(super) fn evaluate_all(
     let test_flight = TestFlight::choose(plan.ood.as_deref(), flights.built_in);
     training
         .iter()
-        .filter_map(|summary| summary.checkpoint.as_ref())
-        .map(|dir| {
+        .filter_map(|summary| Some((summary.checkpoint.as_ref()?, summary.trained_on)))
+        .map(|(dir, trained_on)| {
             let turn = || {
                 turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             };
@@ -71,6 +71,7 @@ pub(super) fn evaluate_all(
                 held_out: flights.held_out,
                 rollouts: 64,
                 seed: plan.seed,
+                trained_on,
             };
             evaluate_checkpoint(dir, data_dir, &inputs, &turn)
         })

@@ -71,6 +71,10 @@ pub struct EvalReport {
     /// None when there was no test flight (a real vehicle and no --ood).
     pub ood: Option<RmseTable>,
     pub id_rollouts: usize,
+    /// The replay transitions they were sampled from, and whether those are the stretch
+    /// the model trained on (`run`) or the whole replay.
+    pub id_transitions: usize,
+    pub id_trained_on: bool,
     pub id_steps: usize,
     pub id_short_steps: usize,
     pub ood_steps: usize,
@@ -147,6 +151,11 @@ pub struct EvalInputs<'a> {
     /// In-distribution rollouts sampled (from the replay, and from the held-out flight).
     pub rollouts: usize,
     pub seed: u64,
+    /// The stretch of the replay the model trained on, where known (`run`): its
+    /// in-distribution table samples there. The whole replay otherwise: in `run` the LSTM
+    /// finishes its updates before the policy flies, and the replay then also holds minutes
+    /// of flight it never saw (its table read 6.6-8 m, against 1.1 m before the policy).
+    pub trained_on: Option<crate::replay::Stretch>,
 }
 
 /// Rollout steps a policy imagines ahead: the short horizon scored beside the paper's.
@@ -167,7 +176,16 @@ pub fn evaluate_checkpoint(
     let (model, meta) = checkpoint::load(dir, &device)?;
     let history = meta.model.history;
     let (rollouts, seed) = (inputs.rollouts.max(1), inputs.seed);
-    let buffer = ReplayBuffer::holding(crate::replay::read_recorded(data_dir)?);
+    let recorded = crate::replay::read_recorded(data_dir)?;
+    let recorded = match inputs.trained_on {
+        Some(stretch) => stretch.cut(recorded).context(
+            "the replay no longer holds the transitions the model trained on; evaluate it \
+             with `falcon-companion eval`",
+        )?,
+        None => recorded,
+    };
+    let id_transitions = recorded.len();
+    let buffer = ReplayBuffer::holding(recorded);
     progress();
     let both_horizons = |buffer: &ReplayBuffer| -> anyhow::Result<_> {
         let windows = eval::id_windows(buffer, history, ID_STEPS, rollouts, seed)?;
@@ -280,6 +298,8 @@ pub fn evaluate_checkpoint(
         id_short: id_short.table,
         ood: ood.as_ref().map(|o| o.table),
         id_rollouts: id.rollouts,
+        id_transitions,
+        id_trained_on: inputs.trained_on.is_some(),
         id_steps: id.steps,
         id_short_steps: id_short.steps,
         ood_steps: ood.as_ref().map_or(0, |o| o.steps),
@@ -386,6 +406,7 @@ pub(super) fn run_eval(
         held_out: args.test.as_deref(),
         rollouts: args.rollouts,
         seed: args.seed,
+        trained_on: None,
     };
     let report = evaluate_checkpoint(&dir, data_dir, &inputs, &|| {}).map_err(Failure::usage)?;
     super::report(&report, args.json, print_report)

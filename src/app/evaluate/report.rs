@@ -25,9 +25,15 @@ pub(in crate::app) fn print_report(report: &EvalReport, out: &mut String) {
     );
     say!(
         out,
-        "In-distribution: {} rollouts of {} steps from the replay",
+        "In-distribution: {} rollouts of {} steps from {} replay transitions{}",
         report.id_rollouts,
-        report.id_steps
+        report.id_steps,
+        report.id_transitions,
+        if report.id_trained_on {
+            " (those it trained on)"
+        } else {
+            ""
+        }
     );
     out.push_str(&report.id.render());
     say!(
