@@ -18,5 +18,7 @@ pub mod policy;
 pub mod protocol;
 pub mod replay;
 pub mod safety;
+#[cfg(test)]
+pub(crate) mod scratch;
 pub mod sim;
 pub mod telemetry;

@@ -146,10 +146,7 @@ mod tests {
 
     #[test]
     fn messages_reach_the_socket_systemd_would_listen_on() {
-        let scratch = tempfile::Builder::new()
-            .prefix("falcon-notify-")
-            .tempdir()
-            .unwrap();
+        let scratch = crate::scratch::Scratch::new("falcon-notify-");
         let dir = scratch.path();
         let path = dir.join("notify.sock");
         let listener = UnixDatagram::bind(&path).unwrap();

@@ -164,11 +164,8 @@ pub(super) fn unix_ms(time: SystemTime) -> u64 {
 mod tests {
     use super::*;
 
-    fn temp(name: &str) -> tempfile::TempDir {
-        tempfile::Builder::new()
-            .prefix(&format!("falcon-state-{name}-"))
-            .tempdir()
-            .unwrap()
+    fn temp(name: &str) -> crate::scratch::Scratch {
+        crate::scratch::Scratch::new(&format!("falcon-state-{name}-"))
     }
 
     #[test]

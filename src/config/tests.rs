@@ -91,10 +91,7 @@ fn the_environment_overrides_the_file_and_names_a_bad_variable() {
 
 #[test]
 fn unknown_keys_and_values_out_of_range_are_named() {
-    let scratch = tempfile::Builder::new()
-        .prefix("falcon-config-")
-        .tempdir()
-        .unwrap();
+    let scratch = crate::scratch::Scratch::new("falcon-config-");
     let dir = scratch.path();
     let path = dir.join("bad.toml");
     std::fs::write(&path, "[envelope]\nmax_tilt = 30\n").unwrap();
@@ -118,10 +115,7 @@ fn unknown_keys_and_values_out_of_range_are_named() {
 #[test]
 fn a_signing_key_readable_by_others_is_refused() {
     use std::os::unix::fs::PermissionsExt;
-    let scratch = tempfile::Builder::new()
-        .prefix("falcon-key-")
-        .tempdir()
-        .unwrap();
+    let scratch = crate::scratch::Scratch::new("falcon-key-");
     let dir = scratch.path();
     let key = dir.join("signing.key");
     std::fs::write(&key, "ab".repeat(32)).unwrap();

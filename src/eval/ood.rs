@@ -126,10 +126,7 @@ mod tests {
 
     #[test]
     fn the_manoeuvre_is_found_in_a_log_that_starts_on_the_ground_or_the_window_given_is_taken() {
-        let scratch = tempfile::Builder::new()
-            .prefix("falcon-ood-window-")
-            .tempdir()
-            .unwrap();
+        let scratch = crate::scratch::Scratch::new("falcon-ood-window-");
         let dir = scratch.path();
         let path = dir.join("flight.bin");
         log_with_a_climb_then_a_transition(&path);

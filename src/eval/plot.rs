@@ -331,10 +331,7 @@ mod tests {
 
     #[test]
     fn a_heat_map_is_a_readable_png_with_its_fullest_cell_darkest() {
-        let scratch = tempfile::Builder::new()
-            .prefix("falcon-heat-")
-            .tempdir()
-            .unwrap();
+        let scratch = crate::scratch::Scratch::new("falcon-heat-");
         let dir = scratch.path();
         let path = dir.join("coverage.png");
         let labels = |n: usize| (0..n).map(|i| i.to_string()).collect::<Vec<_>>();
@@ -359,10 +356,7 @@ mod tests {
 
     #[test]
     fn a_plot_is_a_readable_png_of_the_expected_size() {
-        let scratch = tempfile::Builder::new()
-            .prefix("falcon-plot-")
-            .tempdir()
-            .unwrap();
+        let scratch = crate::scratch::Scratch::new("falcon-plot-");
         let dir = scratch.path();
         let path = dir.join("errors.png");
         let series: Vec<[f64; STATE]> = (0..50)

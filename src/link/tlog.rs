@@ -296,10 +296,7 @@ mod tests {
         assert_eq!(civil_from_days(0), (1970, 1, 1));
         assert_eq!(civil_from_days(20_802), (2026, 12, 15));
         assert_eq!(civil_from_days(11_016), (2000, 2, 29));
-        let scratch = tempfile::Builder::new()
-            .prefix("falcon-tlog-names-")
-            .tempdir()
-            .unwrap();
+        let scratch = crate::scratch::Scratch::new("falcon-tlog-names-");
         let dir = scratch.path();
         let at = UNIX_EPOCH + Duration::from_secs(20_802 * 86_400 + 16 * 3600 + 55 * 60 + 3);
         let first = fresh_path(dir, at);
@@ -318,10 +315,7 @@ mod tests {
 
     #[test]
     fn rotates_by_size_and_keeps_every_record() {
-        let scratch = tempfile::Builder::new()
-            .prefix("falcon-tlog-")
-            .tempdir()
-            .unwrap();
+        let scratch = crate::scratch::Scratch::new("falcon-tlog-");
         let dir = scratch.path();
         let path = dir.join("link.tlog");
         let mut tlog = TlogWriter::create_rotating(&path, 100).unwrap();

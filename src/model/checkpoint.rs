@@ -295,11 +295,8 @@ mod tests {
     use burn::tensor::Tensor;
     use rand::SeedableRng;
 
-    fn temp(name: &str) -> tempfile::TempDir {
-        tempfile::Builder::new()
-            .prefix(&format!("falcon-ckpt-{name}-"))
-            .tempdir()
-            .unwrap()
+    fn temp(name: &str) -> crate::scratch::Scratch {
+        crate::scratch::Scratch::new(&format!("falcon-ckpt-{name}-"))
     }
 
     fn trained(kind: ModelKind) -> (Trainer, crate::replay::ReplayBuffer) {

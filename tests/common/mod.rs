@@ -7,50 +7,17 @@ use falcon_companion::sim::endpoint::server::{
 };
 use falcon_companion::sim::endpoint::{Sitl, SitlConfig};
 
-/// A fresh, empty directory for one test, `falcon-{suite}-{name}-*` in the temp dir:
-/// removed when the test passes, kept (and named on stderr) when it fails, for what the
-/// daemon left there. Each run of the suite used to leave all of its directories behind
-/// (4 GB of them in this machine's temp dir after a few days of runs).
-#[allow(dead_code)]
-pub struct Scratch(tempfile::TempDir);
+#[allow(dead_code)] // each test crate uses the helpers it needs
+#[path = "../../src/scratch.rs"]
+mod scratch;
+#[allow(unused_imports)]
+pub use scratch::Scratch;
 
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            self.0.disable_cleanup(true);
-            eprintln!("kept {} for a look", self.0.path().display());
-        }
-    }
-}
-
-impl std::ops::Deref for Scratch {
-    type Target = std::path::Path;
-
-    fn deref(&self) -> &std::path::Path {
-        self.0.path()
-    }
-}
-
-impl AsRef<std::path::Path> for Scratch {
-    fn as_ref(&self) -> &std::path::Path {
-        self.0.path()
-    }
-}
-
-impl AsRef<std::ffi::OsStr> for Scratch {
-    fn as_ref(&self) -> &std::ffi::OsStr {
-        self.0.path().as_os_str()
-    }
-}
-
+/// A fresh, empty directory for one test, `falcon-{suite}-{name}-*` in the temp dir,
+/// removed when the test passes ([`Scratch`]).
 #[allow(dead_code)]
 pub fn fresh_dir(suite: &str, name: &str) -> Scratch {
-    Scratch(
-        tempfile::Builder::new()
-            .prefix(&format!("falcon-{suite}-{name}-"))
-            .tempdir()
-            .unwrap(),
-    )
+    Scratch::new(&format!("falcon-{suite}-{name}-"))
 }
 
 /// The one JSON object a command that succeeded printed on stdout.

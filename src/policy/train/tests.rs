@@ -81,10 +81,7 @@ fn a_policy_checkpoint_round_trips() {
         let starts = trainer.starts(&buffer, world.action_memory()).unwrap();
         trainer.update(&world, &starts).unwrap();
     }
-    let scratch = tempfile::Builder::new()
-        .prefix("falcon-policy-")
-        .tempdir()
-        .unwrap();
+    let scratch = crate::scratch::Scratch::new("falcon-policy-");
     let dir = scratch.path();
     let saved = super::super::checkpoint::save(dir, &trainer).unwrap();
     assert_eq!(super::super::checkpoint::newest(dir).unwrap(), saved);

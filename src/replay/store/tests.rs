@@ -1,10 +1,7 @@
 use super::*;
 
-fn dir(name: &str) -> tempfile::TempDir {
-    tempfile::Builder::new()
-        .prefix(&format!("falcon-replay-{name}-"))
-        .tempdir()
-        .unwrap()
+fn dir(name: &str) -> crate::scratch::Scratch {
+    crate::scratch::Scratch::new(&format!("falcon-replay-{name}-"))
 }
 
 fn transition(i: u32) -> Transition {
@@ -89,7 +86,7 @@ fn an_interrupt_stored_as_text_by_a_first_release_still_loads() {
 }
 
 /// Ten transitions on disk, and the length of one record.
-fn ten(name: &str) -> (tempfile::TempDir, PathBuf, Vec<u8>, usize) {
+fn ten(name: &str) -> (crate::scratch::Scratch, PathBuf, Vec<u8>, usize) {
     let scratch = dir(name);
     let path = scratch.path().join("replay.bin");
     {
