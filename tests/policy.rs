@@ -150,3 +150,57 @@ fn train_policy_without_a_physics_model_is_bad_usage() {
 fn eval_policy_without_a_policy_checkpoint_is_bad_usage() {
     assert_bad_usage_when_empty("none", &["eval", "--policy"], "no policy checkpoint");
 }
+
+/// `report` without what the wall clock and the data directory decide: timings and paths.
+fn without_timings(report: &serde_json::Value, dir: &Path) -> serde_json::Value {
+    fn strip(value: &mut serde_json::Value) {
+        match value {
+            serde_json::Value::Object(fields) => {
+                fields.retain(|key, _| {
+                    !(key.ends_with("wall_s")
+                        || key.starts_with("ms_per")
+                        || key.starts_with("worst_step"))
+                });
+                fields.values_mut().for_each(strip);
+            }
+            serde_json::Value::Array(items) => items.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    let text = report
+        .to_string()
+        .replace(&dir.display().to_string(), "DIR");
+    let mut value = serde_json::from_str(&text).expect("still JSON");
+    strip(&mut value);
+    value
+}
+
+/// With the built-in SITL in lockstep the vehicle waits for training (`replay::pace`): which
+/// transitions each update trains on, which world model the policy imagines in and from
+/// when each actor flies are counts of recorded transitions, not thread timing, so one
+/// seed gives one run, figure for figure.
+#[test]
+fn run_on_the_built_in_sitl_is_the_same_run_twice_with_one_seed() {
+    let run = |name: &str| {
+        let dir = temp_dir(name);
+        let args = [
+            "run",
+            "--fill",
+            "20",
+            "--updates",
+            "300",
+            "--models",
+            "physics",
+            "--json",
+        ];
+        without_timings(&json(&falcon(&dir, &args)), &dir)
+    };
+    let first = run("same-1");
+    // The policy flew during the run, so its actors' hand-over is part of what must agree.
+    let flown = first["collect"]["tracking"]["seconds"]
+        .as_f64()
+        .unwrap_or(0.0);
+    assert!(flown > 1.0, "the policy flew {flown} s in the run");
+    let second = run("same-2");
+    assert_eq!(first, second, "two runs of one seed differ");
+}

@@ -118,7 +118,10 @@ pub(super) fn run_train(
         args.checkpoint_every,
         None,
         &stop,
-        progress_reporter(args.updates, true),
+        {
+            let mut bar = progress_reporter(args.updates, true);
+            move |t: &Trainer, _taken| bar(t)
+        },
     )
     .map_err(|e| match e {
         TrainFailure::Train(TrainError::NotEnoughData { .. }) => Failure::usage(e.into()),
@@ -166,16 +169,18 @@ pub(super) fn run_train_policy(
         earlier: transitions,
         resume_from,
         since: std::time::SystemTime::UNIX_EPOCH,
+        world_delay: 0,
     };
     // Nothing is recorded while it trains and nothing stops it but the process ending.
     let (_feed, incoming) = std::sync::mpsc::sync_channel(1);
     let (done, _all_done) = tokio::sync::mpsc::channel(1);
     let links = PolicyLinks {
-        incoming,
+        feed: crate::replay::pace::Feed::unpaced(incoming),
+        worlds: None,
         stop: CancellationToken::new(),
         done,
         turns: std::sync::Arc::default(),
-        actor: tokio::sync::watch::channel(None).0,
+        actor: tokio::sync::watch::channel(Default::default()).0,
         reward: tokio::sync::watch::channel(f64::NAN).0,
     };
     let summary = spawn(plan, links)

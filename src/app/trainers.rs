@@ -15,12 +15,49 @@ use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, Worker
 use crate::model::{ModelConfig, ModelKind};
 use crate::policy::worker::{PolicyFailure, PolicyLinks, PolicyPlan, PolicySummary};
 use crate::replay::Transition;
+use crate::replay::pace::{Feed, Pace};
 use crate::replay::recorder::Recorder;
 use crate::telemetry::GRID_HZ;
 
 /// Transitions a trainer's feed holds before the recorder drops (and counts) the newest:
 /// 200 s of flight, far more than an update takes.
 const FEED_CAPACITY: usize = 4096;
+
+/// Paced: transitions the flight may record past what the slowest trainer has asked for
+/// (one second of flight: flying on while the trainers compute, far from the feed's
+/// capacity).
+const PACE_LAG: u64 = GRID_HZ as u64;
+
+/// Each trainer's updates per second of vehicle time in a paced run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct PaceRates {
+    pub physics: f64,
+    pub rnn: f64,
+    pub policy: f64,
+}
+
+impl PaceRates {
+    pub fn of(run: &crate::config::RunSection) -> Self {
+        Self {
+            physics: run.physics_updates_per_s,
+            rnn: run.rnn_updates_per_s,
+            policy: run.policy_updates_per_s,
+        }
+    }
+
+    fn model(&self, kind: ModelKind) -> f64 {
+        match kind {
+            ModelKind::Physics => self.physics,
+            ModelKind::Rnn => self.rnn,
+        }
+    }
+}
+
+impl Default for PaceRates {
+    fn default() -> Self {
+        Self::of(&crate::config::RunSection::default())
+    }
+}
 
 /// What a run restarted in the middle had done before.
 #[derive(Debug)]
@@ -44,6 +81,8 @@ pub(super) struct Trainers {
     pub model: Option<ModelFeed>,
     /// The policy's trainer, when `run` trains one.
     pub policy: Option<PolicyThread>,
+    /// How far the trainers let a paced flight record (a lockstep built-in SITL).
+    pub pace: Option<Pace>,
 }
 
 /// The policy's trainer thread and its actor feed.
@@ -64,7 +103,22 @@ impl Trainers {
         resumed: Option<&Resumed>,
     ) -> anyhow::Result<Self> {
         let fill_transitions = (plan.fill * GRID_HZ * 0.95) as usize;
+        let earlier = resumed.map_or(0, |r| r.transitions.len());
         let flight_stop = shutdown.token.child_token();
+        let pace = plan.pace.map(|_| Pace::new(PACE_LAG));
+        let feed = |incoming, turns: &std::sync::Arc<_>, first_need, updates_per_s: f64| {
+            match &pace {
+                Some(pace) => {
+                    Feed::paced(incoming, pace.trainer(first_need), GRID_HZ / updates_per_s)
+                }
+                None => Feed::unpaced(incoming),
+            }
+            .with_turns(std::sync::Arc::clone(turns))
+        };
+        let rates = plan.pace.unwrap_or_default();
+        let policy = plan.policy.updates > 0 && plan.models.contains(&ModelKind::Physics);
+        let (world, worlds) = std::sync::mpsc::channel();
+        let mut world = policy.then_some(world);
         // Every trainer holds a sender; the last one dropped says they are all done.
         let (done, mut all_done) = tokio::sync::mpsc::channel::<()>(1);
         let mut trainers = Self {
@@ -73,10 +127,11 @@ impl Trainers {
             flight_stop: flight_stop.clone(),
             model: None,
             policy: None,
+            pace: pace.clone(),
         };
         for &kind in &plan.models {
-            let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
-            recorder.tap(feed);
+            let (tap, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
+            recorder.tap(tap);
             let (loss, value) = tokio::sync::watch::channel(f64::NAN);
             trainers.gauges.push(Gauge {
                 name: loss_gauge(kind),
@@ -105,8 +160,9 @@ impl Trainers {
             };
             let turns = std::sync::Arc::default();
             liveness.watch(format!("train-{kind}"), &turns);
+            let first_need = fill_transitions.saturating_sub(earlier) as u64;
             let links = WorkerLinks {
-                incoming,
+                feed: feed(incoming, &turns, Some(first_need), rates.model(kind)),
                 loss,
                 stop: shutdown.token.clone(),
                 done: done.clone(),
@@ -116,20 +172,25 @@ impl Trainers {
                     trainers.model = Some(feed);
                     publish
                 }),
+                world: if kind == ModelKind::Physics {
+                    world.take()
+                } else {
+                    None
+                },
             };
             let handle = worker::spawn(worker_plan, links)
                 .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;
             trainers.handles.push((kind, handle));
         }
-        if plan.policy.updates > 0 && plan.models.contains(&ModelKind::Physics) {
-            let (feed, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
-            recorder.tap(feed);
+        if policy {
+            let (tap, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
+            recorder.tap(tap);
             let (reward, value) = tokio::sync::watch::channel(f64::NAN);
             trainers.gauges.push(Gauge {
                 name: "reward_pol",
                 value,
             });
-            let (publish, actor) = tokio::sync::watch::channel(None);
+            let (publish, actor) = tokio::sync::watch::channel(Default::default());
             let turns = std::sync::Arc::default();
             liveness.watch("train-policy", &turns);
             let policy_plan = PolicyPlan {
@@ -146,9 +207,14 @@ impl Trainers {
                 earlier: resumed.map(|r| r.transitions.clone()).unwrap_or_default(),
                 resume_from: resumed.and_then(|_| crate::policy::checkpoint::newest(data_dir).ok()),
                 since: resumed.map_or(plan.began, |r| r.started),
+                // Past one release interval of the physics trainer, so that the release due
+                // never waits on transitions the policy's own hold keeps from the flight.
+                world_delay: (worker::PUBLISH_EVERY as f64 * GRID_HZ / rates.physics).ceil() as u64
+                    + 2,
             };
             let links = PolicyLinks {
-                incoming,
+                feed: feed(incoming, &turns, None, rates.policy),
+                worlds: Some(worlds),
                 stop: shutdown.token.clone(),
                 done: done.clone(),
                 turns,
@@ -160,11 +226,16 @@ impl Trainers {
             trainers.policy = Some(PolicyThread { handle, actor });
         }
         drop(done);
+        // A paced flight ends where the trainers' pace says, which is the same from run
+        // to run; a stop at whatever moment they end would not be.
+        let paced = pace.is_some();
         shutdown.tasks.spawn(async move {
             if all_done.recv().await.is_none() && !flight_stop.is_cancelled() {
                 tracing::info!("every model has trained; handing the vehicle back");
             }
-            flight_stop.cancel();
+            if !paced {
+                flight_stop.cancel();
+            }
         });
         Ok(trainers)
     }

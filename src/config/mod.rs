@@ -176,6 +176,13 @@ pub struct RunSection {
     pub models: Vec<ModelKind>,
     pub checkpoint_every: u64,
     pub ensemble: usize,
+    /// With the built-in SITL in lockstep, each trainer's updates per second of vehicle
+    /// time: the flight waits for them, so that a seed gives the same run on any machine
+    /// (`replay::pace`). The defaults are what each did at wall-clock pace on the 2-core
+    /// machine the main job is measured on (71, 28 and 87 ms an update, sharing it).
+    pub physics_updates_per_s: f64,
+    pub rnn_updates_per_s: f64,
+    pub policy_updates_per_s: f64,
 }
 
 impl Default for Config {
@@ -258,6 +265,9 @@ impl Default for RunSection {
             models: ModelKind::ALL.to_vec(),
             checkpoint_every: 500,
             ensemble: ModelConfig::new(ModelKind::Physics).members,
+            physics_updates_per_s: 14.0,
+            rnn_updates_per_s: 35.0,
+            policy_updates_per_s: 11.5,
         }
     }
 }

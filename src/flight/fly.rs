@@ -18,6 +18,7 @@ use crate::controller::schedule::Phase;
 use crate::controller::track::Pilot;
 use crate::policy::report::{Tick, Tracking};
 use crate::replay::Source;
+use crate::replay::pace::Admit;
 use crate::replay::recorder::Recorder;
 use crate::safety::supervisor::Interrupt;
 
@@ -168,7 +169,6 @@ impl Flying {
         let waiting_since = session.vehicle_time_s();
         let mut next_report_s = waiting_since;
         let mut filled = false;
-        let mut pace: Option<(f64, std::time::Instant)> = None;
         if options.engage == Engage::Pilot {
             tracing::info!("waiting for the pilot: switch to {offboard} (or set FC_ENGAGE to 1)");
             session.announce(
@@ -187,11 +187,18 @@ impl Flying {
                 break;
             }
             let past_fill = options.fill_s.is_some_and(|fill| elapsed >= fill);
-            if options.realtime_after_fill && past_fill {
-                // Lockstep SITL only (never a real vehicle): hold vehicle time to wall time.
-                let (vehicle0, wall0) = *pace.get_or_insert((elapsed, std::time::Instant::now()));
-                let due = wall0 + Duration::from_secs_f64(elapsed - vehicle0);
-                tokio::time::sleep_until(due.into()).await;
+            // What has been recorded before this turn's telemetry: what a paced trainer's
+            // release is due by (it cannot have been reached before the release was made).
+            let recorded = recorder.recorded().transitions;
+            if let Some(pace) = &options.pace {
+                // Lockstep SITL only (never a real vehicle): the vehicle waits for training.
+                tokio::select! {
+                    admit = pace.admit(recorded) => if admit == Admit::Finished {
+                        tracing::info!("every trainer is done: handing the vehicle back");
+                        break;
+                    },
+                    () = stop.cancelled() => continue,
+                }
             }
             session.pump().await?;
             let released_by_ground = self.answer_ground(session)?;
@@ -247,7 +254,7 @@ impl Flying {
             }
             let deciding = std::time::Instant::now();
             if let Some(plan) = &options.track {
-                follow(session, flight, plan, now)?;
+                follow(session, flight, plan, now, recorded)?;
             }
             let before = flight.phase();
             let decision = flight.step(now, &latest, session.link_alive());
@@ -465,15 +472,16 @@ impl Flying {
 }
 
 /// Hands the flight to the policy's schedule as `plan` says: the autopilot's velocity
-/// controller at once; the policy once an actor is published and the excitation is between
-/// sorties (returning home), then each newer actor as it comes, without waiting on the
-/// trainer (the feed holds the newest, and reading it takes no lock the trainer holds
-/// while it trains).
+/// controller at once; the policy once an actor is due (with `recorded` transitions
+/// recorded) and the excitation is between sorties (returning home), then each newer actor
+/// as it falls due, without waiting on the trainer (reading the feed takes no lock the
+/// trainer holds while it trains).
 fn follow(
     session: &mut Session,
     flight: &mut Flight,
     plan: &TrackPlan,
     now_s: f64,
+    recorded: u64,
 ) -> Result<(), FlightError> {
     match (&plan.pilot, flight.track_mut()) {
         (PilotFeed::Autopilot, None) => {
@@ -482,17 +490,17 @@ fn follow(
         }
         (PilotFeed::Policy(actor), None) => {
             let between = matches!(flight.phase(), Some(Phase::Return { .. }));
-            let newest = actor.borrow().clone();
-            if let Some(actor) = newest.filter(|_| between) {
+            let due = actor.borrow().due(recorded).cloned();
+            if let Some(actor) = due.filter(|_| between) {
                 tracing::info!("the policy takes over from the excitation");
                 session.announce(MavSeverity::MAV_SEVERITY_INFO, "policy flying")?;
                 flight.follow(plan.targets, Pilot::Policy(actor), now_s);
             }
         }
         (PilotFeed::Policy(actor), Some(track)) => {
-            let newest = actor.borrow().clone();
-            if let Some(newest) = newest {
-                track.set_actor(newest);
+            let due = actor.borrow().due(recorded).cloned();
+            if let Some(due) = due {
+                track.set_actor(due);
             }
         }
         (PilotFeed::Autopilot, Some(_)) => {}

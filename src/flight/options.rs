@@ -6,6 +6,7 @@ use crate::model::query::Query;
 use crate::policy::nets::ActorSnapshot;
 use crate::policy::report::{Tick, Tracking};
 use crate::policy::targets::Targets;
+use crate::replay::pace::{Pace, Releases};
 use crate::replay::recorder::Recorded;
 use crate::replay::store::StoreError;
 use crate::safety::supervisor::Interrupt;
@@ -13,8 +14,9 @@ use crate::safety::supervisor::Interrupt;
 /// The newest snapshot of the world model, as the trainer publishes it.
 pub type ModelFeed = tokio::sync::watch::Receiver<Option<std::sync::Arc<Query>>>;
 
-/// The newest actor, as the policy's trainer publishes it.
-pub type PolicyFeed = tokio::sync::watch::Receiver<Option<std::sync::Arc<ActorSnapshot>>>;
+/// The actors the policy's trainer has released, each due from a count of recorded
+/// transitions.
+pub type PolicyFeed = tokio::sync::watch::Receiver<Releases<ActorSnapshot>>;
 
 /// The policy's command schedule, and who flies it.
 #[derive(Debug, Clone)]
@@ -48,8 +50,9 @@ pub struct FlightOptions {
     /// Seconds that fill the replay before training (`run`): announced to the ground
     /// station when reached.
     pub fill_s: Option<f64>,
-    /// With a lockstep SITL: fly at real time once filled (training shares the CPU).
-    pub realtime_after_fill: bool,
+    /// With a lockstep SITL in `run`: how far the trainers let the flight record (the
+    /// flight waits for them, and ends where they let it once all are done).
+    pub pace: Option<Pace>,
     /// Who hands the vehicle over: the daemon itself (`Auto`), or the pilot or ground
     /// station (`Pilot`: it never arms or takes off, and waits to be handed the vehicle).
     pub engage: Engage,
@@ -70,7 +73,7 @@ impl Default for FlightOptions {
             seed: 0,
             takeoff_m: 5.0,
             fill_s: None,
-            realtime_after_fill: false,
+            pace: None,
             engage: Engage::Auto,
             model: None,
             flown_s: [0.0; crate::replay::SPEED_BINS_M_S.len()],

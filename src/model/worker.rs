@@ -6,14 +6,15 @@
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, RecvTimeoutError};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
+use burn::module::Module;
 use tokio_util::sync::CancellationToken;
 
 use super::checkpoint::{self, CheckpointError};
 use super::train::{TrainConfig, TrainError, Trainer};
-use super::{ModelConfig, ModelKind, Scaling};
+use super::{ModelConfig, ModelKind, PhysicsModel, Scaling, WorldModel};
+use crate::replay::pace::{self, Feed};
 use crate::replay::{ReplayBuffer, Transition};
 
 /// What a training run did.
@@ -44,10 +45,10 @@ pub enum TrainFailure {
     Panicked,
 }
 
-/// Trains `trainer` to its configured updates on `buffer`, taking in what arrives on
-/// `incoming` before every update (the daemon's recorder feeds it while flying),
-/// checkpointing every `every` updates and at the end; stops early, with a checkpoint,
-/// when `stop` is cancelled. `progress` sees every update.
+/// Trains `trainer` to its configured updates on `buffer`, taking from `feed` what each
+/// update is due (the daemon's recorder feeds it while flying), checkpointing every
+/// `every` updates and at the end; stops early, with a checkpoint, when `stop` is
+/// cancelled. `progress` sees every update, with the transitions taken from the feed.
 ///
 /// # Errors
 /// [`TrainFailure`]; the checkpoints already written are kept, and none is written from
@@ -57,9 +58,9 @@ pub fn train_loop(
     buffer: &mut ReplayBuffer,
     data_dir: &Path,
     every: u64,
-    incoming: Option<&Receiver<Transition>>,
+    mut feed: Option<&mut Feed>,
     stop: &CancellationToken,
-    mut progress: impl FnMut(&Trainer),
+    mut progress: impl FnMut(&Trainer, u64),
 ) -> Result<TrainSummary, TrainFailure> {
     let start = Instant::now();
     let first_update = trainer.updates();
@@ -67,14 +68,12 @@ pub fn train_loop(
     let mut checkpoint = None;
     let _span = tracing::info_span!("train", model = %trainer.model_config.kind).entered();
     while !trainer.done() && !stop.is_cancelled() {
-        if let Some(incoming) = incoming {
-            for transition in incoming.try_iter() {
-                take(buffer, transition);
-            }
+        if let Some(feed) = feed.as_deref_mut() {
+            feed.next_update(buffer, stop);
         }
         let loss = trainer.step(buffer)?;
         first_loss.get_or_insert(loss);
-        progress(trainer);
+        progress(trainer, feed.as_deref().map_or(0, Feed::taken));
         if every > 0 && trainer.updates().is_multiple_of(every) && !trainer.done() {
             checkpoint = Some(checkpoint::save(data_dir, trainer)?);
         }
@@ -134,14 +133,6 @@ pub fn progress_reporter(total: u64, bar: bool) -> impl FnMut(&Trainer) {
     }
 }
 
-/// Only finite transitions are ever fed to a trainer (the recorder writes no others), so
-/// the buffer cannot refuse one; if it ever did, the transition is skipped, not trained on.
-fn take(buffer: &mut ReplayBuffer, transition: Transition) {
-    if let Err(error) = buffer.push(transition) {
-        tracing::warn!(%error, "a transition fed to the trainer was skipped");
-    }
-}
-
 /// What a trainer thread of `run` is told.
 #[derive(Debug, Clone)]
 pub struct WorkerPlan {
@@ -165,7 +156,7 @@ pub struct WorkerPlan {
 #[derive(Debug)]
 pub struct WorkerLinks {
     /// The recorder's feed.
-    pub incoming: Receiver<Transition>,
+    pub feed: Feed,
     /// The newest training loss, for the ground station's graphs.
     pub loss: tokio::sync::watch::Sender<f64>,
     /// Cancelled: checkpoint and stop.
@@ -179,6 +170,33 @@ pub struct WorkerLinks {
     /// Where the worker publishes a snapshot of its model to query state by state (the
     /// supervisor's "model uncertain"), every [`PUBLISH_EVERY`] updates.
     pub model: Option<tokio::sync::watch::Sender<Option<std::sync::Arc<super::query::Query>>>>,
+    /// Where the physics worker releases its model to the policy's trainer, every
+    /// [`PUBLISH_EVERY`] updates and at the end.
+    pub world: Option<std::sync::mpsc::Sender<WorldRelease>>,
+}
+
+/// The physics model as the policy's trainer imagines in it: the weights after `updates`,
+/// trained on the first `taken` transitions of the recorder's feed (the count a paced
+/// policy chooses its world model by).
+#[derive(Debug)]
+pub struct WorldRelease {
+    pub updates: u64,
+    pub taken: u64,
+    pub model: PhysicsModel,
+}
+
+impl WorldRelease {
+    fn of(trainer: &Trainer, taken: u64) -> Option<Self> {
+        match trainer.model() {
+            WorldModel::Physics(model) => Some(Self {
+                updates: trainer.updates(),
+                taken,
+                // Fixed in imagination: no gradient for its weights.
+                model: model.clone().no_grad(),
+            }),
+            WorldModel::Rnn(_) => None,
+        }
+    }
 }
 
 /// Updates between the snapshots a worker publishes (at 20 to 70 ms an update, a few
@@ -195,32 +213,31 @@ pub fn spawn(
 ) -> std::io::Result<std::thread::JoinHandle<Result<TrainSummary, TrainFailure>>> {
     std::thread::Builder::new()
         .name(format!("train-{}", plan.model.kind))
-        .spawn(move || train_after_fill(plan, &links))
+        .spawn(move || train_after_fill(plan, links))
 }
 
-/// How long the wait for the replay to fill sleeps between looks at the stop token.
-const FILL_POLL: Duration = Duration::from_millis(100);
+/// How long the stalled trainer of the watchdog's test sleeps between looks at its stop.
+#[cfg(debug_assertions)]
+const FILL_POLL: std::time::Duration = std::time::Duration::from_millis(100);
 
-fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummary, TrainFailure> {
+fn train_after_fill(
+    plan: WorkerPlan,
+    mut links: WorkerLinks,
+) -> Result<TrainSummary, TrainFailure> {
     let kind = plan.model.kind;
     let mut buffer = ReplayBuffer::new(1 << 16);
     for transition in plan.earlier {
-        take(&mut buffer, transition);
+        pace::push(&mut buffer, transition);
     }
     let turn = || {
         links
             .turns
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     };
-    while buffer.len() < plan.fill_transitions && !links.stop.is_cancelled() {
-        turn();
-        match links.incoming.recv_timeout(FILL_POLL) {
-            Ok(transition) => take(&mut buffer, transition),
-            Err(RecvTimeoutError::Timeout) => {}
-            // The flight ended before the replay was full.
-            Err(RecvTimeoutError::Disconnected) => break,
-        }
-    }
+    // Until the replay is full, or the flight ends first.
+    let missing = plan.fill_transitions.saturating_sub(buffer.len()) as u64;
+    let filled = links.feed.taken() + missing;
+    links.feed.take_to(&mut buffer, filled, &links.stop);
     tracing::info!(model = %kind, transitions = buffer.len(), "replay filled, training");
     // Fault injection for the watchdog's test, in debug builds only: this trainer stops
     // turning (as one caught in a deadlock or a stuck device would) until told to stop.
@@ -245,25 +262,37 @@ fn train_after_fill(plan: WorkerPlan, links: &WorkerLinks) -> Result<TrainSummar
     };
     // Two trainers share the terminal: log lines, not bars.
     let mut progress = progress_reporter(trainer.config.updates, false);
+    let release = |world: Option<&std::sync::mpsc::Sender<WorldRelease>>, t: &Trainer, taken| {
+        if let Some(world) = world
+            && let Some(release) = WorldRelease::of(t, taken)
+        {
+            // A policy's trainer that has ended takes no more; no reason to stop training.
+            world.send(release).ok();
+        }
+    };
+    let (feed, world) = (&mut links.feed, links.world.as_ref());
     let mut summary = train_loop(
         &mut trainer,
         &mut buffer,
         &plan.data_dir,
         plan.checkpoint_every,
-        Some(&links.incoming),
+        Some(feed),
         &links.stop,
-        |t: &Trainer| {
+        |t: &Trainer, taken| {
             turn();
             // The flight loop shows it to the ground station.
             links.loss.send_replace(t.last_loss().unwrap_or(f64::NAN));
-            if let Some(model) = &links.model
-                && t.updates().is_multiple_of(PUBLISH_EVERY)
-            {
-                model.send_replace(t.model().query().map(std::sync::Arc::new));
+            if t.updates().is_multiple_of(PUBLISH_EVERY) {
+                if let Some(model) = &links.model {
+                    model.send_replace(t.model().query().map(std::sync::Arc::new));
+                }
+                release(world, t, taken);
             }
             progress(t);
         },
     )?;
+    // The finished model, its spread calibrated.
+    release(links.world.as_ref(), &trainer, links.feed.taken());
     // A trainer that had already finished before the restart ends with that checkpoint.
     if summary.checkpoint.is_none() {
         summary.checkpoint = plan.resume_from;

@@ -8,6 +8,7 @@
 mod buffer;
 pub mod csv;
 pub mod import;
+pub mod pace;
 pub mod parquet;
 pub mod recorder;
 mod stats;

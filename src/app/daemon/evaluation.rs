@@ -31,7 +31,6 @@ pub(super) async fn fly_held_out(
     let options = FlightOptions {
         duration_s: HELD_OUT_S,
         fill_s: None,
-        realtime_after_fill: false,
         ..options.clone()
     };
     tracing::info!(

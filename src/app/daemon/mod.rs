@@ -30,7 +30,7 @@ use super::notify::Liveness;
 use super::run_state::{self, Phase, RunState};
 use super::say;
 use super::train::print_summary;
-use super::trainers::{Resumed, Trainers, training_failed};
+use super::trainers::{PaceRates, Resumed, Trainers, training_failed};
 use crate::config::Config;
 use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly, report};
 use crate::link::Address;
@@ -58,9 +58,9 @@ pub struct RunArgs {
     /// Seed for the trims, the models and (with the built-in SITL) its wind and sensors.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// With the built-in SITL: vehicle seconds per wall second while filling (default:
-    /// lockstep, as fast as the CPU allows; the flight then goes on at real time while the
-    /// models train).
+    /// With the built-in SITL: vehicle seconds per wall second (default: lockstep, as fast
+    /// as the CPU allows while filling, then at the pace of training, each trainer's
+    /// run.*_updates_per_s, so that a seed gives the same run on any machine).
     #[arg(long)]
     pub speed: Option<f64>,
     /// The out-of-distribution test flight (.tlog, .ulg or replay file). Default with the
@@ -134,10 +134,13 @@ pub(super) struct Plan {
     pub(super) bounds: crate::policy::task::Bounds,
     /// When this run began: checkpoints older than this are an earlier run's.
     pub(super) began: std::time::SystemTime,
+    /// The trainers' pace, with the built-in SITL in lockstep (`None`: unpaced).
+    pub(super) pace: Option<PaceRates>,
 }
 
 impl Plan {
-    fn new(args: &RunArgs, config: &Config) -> Self {
+    /// `built_in`: the vehicle is the built-in SITL.
+    fn new(args: &RunArgs, config: &Config, built_in: bool) -> Self {
         Self {
             fill: args.fill.unwrap_or(config.run.fill_s),
             updates: args.updates.unwrap_or(config.run.updates),
@@ -157,6 +160,7 @@ impl Plan {
             action_scale: crate::policy::task::ActionScale::spanning(&config.limits().envelope),
             bounds: crate::policy::task::Bounds::of(&config.limits()),
             began: std::time::SystemTime::now(),
+            pace: (built_in && args.speed.is_none()).then(|| PaceRates::of(&config.run)),
         }
     }
 }
@@ -189,7 +193,7 @@ pub(super) fn run_daemon(
     args: &RunArgs,
 ) -> Result<(), Failure> {
     let data_dir = settings.data_dir.clone();
-    let plan = Plan::new(args, settings);
+    let plan = Plan::new(args, settings, address == Address::Sim);
     check_args(&address, &plan)?;
     super::writable_data_dir(&data_dir)?;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
@@ -269,7 +273,6 @@ pub(super) fn run_daemon(
         engage: engagement(settings, &address, resumed.is_some()),
         seed: plan.seed,
         fill_s: Some((plan.fill - recorded_before as f64 / GRID_HZ).max(0.0)),
-        realtime_after_fill: built_in_vehicle && plan.speed.is_none(),
         // What this run trains on: a resumed run's trims go where its own data is thin.
         flown_s: resumed
             .as_ref()
@@ -313,6 +316,7 @@ pub(super) fn run_daemon(
                     let flight_stop = trainers.flight_stop.clone();
                     let options = FlightOptions {
                         model: trainers.model.clone(),
+                        pace: trainers.pace.clone(),
                         track: trainers.policy.as_ref().map(|p| TrackPlan {
                             targets: plan.policy.targets(),
                             pilot: PilotFeed::Policy(p.actor.clone()),

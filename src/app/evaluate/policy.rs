@@ -11,6 +11,7 @@ use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly};
 use crate::policy::nets::ActorSnapshot;
 use crate::policy::report::{Figures, Tick, Tracking};
 use crate::policy::targets::Part;
+use crate::replay::pace::Releases;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
 
@@ -46,7 +47,7 @@ pub async fn compare(
     let targets = options.settings.policy.targets();
     let (writer, loaded) = ReplayWriter::open(&data_dir.join(POLICY_FLIGHTS_FILE))?;
     let mut recorder = Recorder::new(writer, loaded.next_segment());
-    let (_publish, feed) = tokio::sync::watch::channel(Some(Arc::new(actor)));
+    let (_publish, feed) = tokio::sync::watch::channel(Releases::at_once(Arc::new(actor)));
     let mut flown = Vec::new();
     // The autopilot first: a policy that leaves the vehicle low (handed back, held where
     // it was) must not leave the baseline a vehicle it cannot take.
@@ -54,7 +55,6 @@ pub async fn compare(
         let flight = FlightOptions {
             duration_s: targets.duration_s(),
             fill_s: None,
-            realtime_after_fill: false,
             track: Some(TrackPlan { targets, pilot }),
             ..options.clone()
         };

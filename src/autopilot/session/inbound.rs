@@ -4,8 +4,6 @@
 
 use crate::protocol::dialect::{COMMAND_LONG_DATA, MavCmd, MavMessage};
 
-use tokio::time::Instant;
-
 use super::Session;
 use crate::autopilot::VehicleStatus;
 use crate::telemetry::GridPoint;
@@ -43,7 +41,7 @@ impl Session {
         tracing::info!(flavour = %status.flavour, system_id = status.system_id, mode = status.mode_name, "autopilot found");
         self.link.set_system_id(status.system_id);
         self.status = Some(status);
-        self.last_heartbeat = Some(Instant::now());
+        self.last_heartbeat = Some(self.now());
     }
 
     pub(super) fn handle(&mut self, system_id: u8, component_id: u8, message: &MavMessage) {
@@ -75,7 +73,7 @@ impl Session {
                             );
                         }
                         self.status = Some(status);
-                        self.last_heartbeat = Some(Instant::now());
+                        self.last_heartbeat = Some(self.now());
                     }
                     Ok(_) => {}
                     // Our own heartbeat heard back is not news.

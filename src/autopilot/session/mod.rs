@@ -285,10 +285,12 @@ impl Session {
         std::mem::take(&mut self.turnarounds)
     }
 
-    /// Whether the autopilot's heartbeat is fresh.
+    /// Whether the autopilot's heartbeat is fresh, by the session's clock: against the
+    /// lockstep SITL the vehicle's, so that a daemon that waits (for its trainers, or on a
+    /// loaded machine) does not find a link lost that the vehicle never lost.
     pub fn link_alive(&self) -> bool {
         self.last_heartbeat
-            .is_some_and(|t| t.elapsed() < HEARTBEAT_LOSS)
+            .is_some_and(|t| self.now().saturating_duration_since(t) < HEARTBEAT_LOSS)
     }
 
     /// Tells the ground station: a STATUSTEXT from our component (shown by QGroundControl

@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 62] = [
+pub static TUNABLES: [Tunable; 65] = [
     tunable!(
         "link.system_id",
         None,
@@ -287,6 +287,30 @@ pub static TUNABLES: [Tunable; 62] = [
         Range::whole(1.0, 32.0),
         "Members of the physics model's ensemble (the rnn is one model)",
         field!(run.ensemble as usize)
+    ),
+    tunable!(
+        "run.physics_updates_per_s",
+        None,
+        "1/s",
+        Range::closed(0.1, 1000.0),
+        "With the built-in SITL in lockstep: physics model updates per second of vehicle time",
+        field!(run.physics_updates_per_s)
+    ),
+    tunable!(
+        "run.rnn_updates_per_s",
+        None,
+        "1/s",
+        Range::closed(0.1, 1000.0),
+        "With the built-in SITL in lockstep: rnn updates per second of vehicle time",
+        field!(run.rnn_updates_per_s)
+    ),
+    tunable!(
+        "run.policy_updates_per_s",
+        None,
+        "1/s",
+        Range::closed(0.1, 1000.0),
+        "With the built-in SITL in lockstep: policy updates per second of vehicle time",
+        field!(run.policy_updates_per_s)
     ),
     tunable!(
         "flight.rc_deadband_us",
