@@ -23,10 +23,12 @@ use crate::telemetry::GRID_HZ;
 /// 200 s of flight, far more than an update takes.
 const FEED_CAPACITY: usize = 4096;
 
-/// Paced: transitions the flight may record past what the slowest trainer has asked for
-/// (one second of flight: flying on while the trainers compute, far from the feed's
-/// capacity).
-const PACE_LAG: u64 = GRID_HZ as u64;
+/// Paced: transitions the flight may record past what the slowest trainer has asked for:
+/// ten seconds of flight, slack that lets one trainer run ahead of the other while an
+/// update or a checkpoint takes long (measured on a run of 1200 physics updates with a
+/// policy training beside them: with one second of slack, 102 and 139 ms an update; with
+/// ten, 76 and 114). It is also how long after its update an actor starts to fly.
+const PACE_LAG: u64 = 10 * GRID_HZ as u64;
 
 /// Each trainer's updates per second of vehicle time in a paced run.
 #[derive(Debug, Clone, Copy, PartialEq)]
