@@ -120,7 +120,7 @@ pub(super) fn run_train(
         &stop,
         {
             let mut bar = progress_reporter(args.updates, true);
-            move |t: &Trainer, _taken| bar(t)
+            move |t: &Trainer, _: Option<&crate::replay::pace::Feed>| bar(t)
         },
     )
     .map_err(|e| match e {

@@ -170,7 +170,7 @@ impl Trainers {
                 done: done.clone(),
                 turns,
                 model: (kind == ModelKind::Physics).then(|| {
-                    let (publish, feed) = tokio::sync::watch::channel(None);
+                    let (publish, feed) = tokio::sync::watch::channel(Default::default());
                     trainers.model = Some(feed);
                     publish
                 }),

@@ -248,7 +248,7 @@ impl Flying {
             if let Some(query) = options
                 .model
                 .as_ref()
-                .and_then(|feed| feed.borrow().clone())
+                .and_then(|feed| feed.borrow().due(recorded).cloned())
             {
                 flight.set_model(query);
             }

@@ -11,8 +11,9 @@ use crate::replay::recorder::Recorded;
 use crate::replay::store::StoreError;
 use crate::safety::supervisor::Interrupt;
 
-/// The newest snapshot of the world model, as the trainer publishes it.
-pub type ModelFeed = tokio::sync::watch::Receiver<Option<std::sync::Arc<Query>>>;
+/// The snapshots of the world model the trainer has released, each due from a count of
+/// recorded transitions.
+pub type ModelFeed = tokio::sync::watch::Receiver<Releases<Query>>;
 
 /// The actors the policy's trainer has released, each due from a count of recorded
 /// transitions.

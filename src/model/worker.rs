@@ -14,7 +14,7 @@ use tokio_util::sync::CancellationToken;
 use super::checkpoint::{self, CheckpointError};
 use super::train::{TrainConfig, TrainError, Trainer};
 use super::{ModelConfig, ModelKind, PhysicsModel, Scaling, WorldModel};
-use crate::replay::pace::{self, Feed};
+use crate::replay::pace::{self, Feed, Releases};
 use crate::replay::{ReplayBuffer, Transition};
 
 /// What a training run did.
@@ -48,7 +48,7 @@ pub enum TrainFailure {
 /// Trains `trainer` to its configured updates on `buffer`, taking from `feed` what each
 /// update is due (the daemon's recorder feeds it while flying), checkpointing every
 /// `every` updates and at the end; stops early, with a checkpoint, when `stop` is
-/// cancelled. `progress` sees every update, with the transitions taken from the feed.
+/// cancelled. `progress` sees every update, and the feed.
 ///
 /// # Errors
 /// [`TrainFailure`]; the checkpoints already written are kept, and none is written from
@@ -60,7 +60,7 @@ pub fn train_loop(
     every: u64,
     mut feed: Option<&mut Feed>,
     stop: &CancellationToken,
-    mut progress: impl FnMut(&Trainer, u64),
+    mut progress: impl FnMut(&Trainer, Option<&Feed>),
 ) -> Result<TrainSummary, TrainFailure> {
     let start = Instant::now();
     let first_update = trainer.updates();
@@ -73,7 +73,7 @@ pub fn train_loop(
         }
         let loss = trainer.step(buffer)?;
         first_loss.get_or_insert(loss);
-        progress(trainer, feed.as_deref().map_or(0, Feed::taken));
+        progress(trainer, feed.as_deref());
         if every > 0 && trainer.updates().is_multiple_of(every) && !trainer.done() {
             checkpoint = Some(checkpoint::save(data_dir, trainer)?);
         }
@@ -167,9 +167,10 @@ pub struct WorkerLinks {
     /// Counts the worker's turns (each look for data while filling, each update), for a
     /// watchdog; dropped when it ends.
     pub turns: std::sync::Arc<std::sync::atomic::AtomicU64>,
-    /// Where the worker publishes a snapshot of its model to query state by state (the
-    /// supervisor's "model uncertain"), every [`PUBLISH_EVERY`] updates.
-    pub model: Option<tokio::sync::watch::Sender<Option<std::sync::Arc<super::query::Query>>>>,
+    /// Where the worker releases a snapshot of its model to query state by state (the
+    /// supervisor's "model uncertain"), every [`PUBLISH_EVERY`] updates, each due from the
+    /// feed's release point.
+    pub model: Option<tokio::sync::watch::Sender<Releases<super::query::Query>>>,
     /// Where the physics worker releases its model to the policy's trainer, every
     /// [`PUBLISH_EVERY`] updates and at the end.
     pub world: Option<std::sync::mpsc::Sender<WorldRelease>>,
@@ -278,13 +279,17 @@ fn train_after_fill(
         plan.checkpoint_every,
         Some(feed),
         &links.stop,
-        |t: &Trainer, taken| {
+        |t: &Trainer, fed: Option<&Feed>| {
             turn();
             // The flight loop shows it to the ground station.
             links.loss.send_replace(t.last_loss().unwrap_or(f64::NAN));
             if t.updates().is_multiple_of(PUBLISH_EVERY) {
-                if let Some(model) = &links.model {
-                    model.send_replace(t.model().query().map(std::sync::Arc::new));
+                let (taken, due_from) = fed.map_or((0, 0), |f| (f.taken(), f.release_point()));
+                if let Some(model) = &links.model
+                    && let Some(query) = t.model().query()
+                {
+                    let query = std::sync::Arc::new(query);
+                    model.send_modify(|releases| releases.push(due_from, query));
                 }
                 release(world, t, taken);
             }

@@ -381,7 +381,7 @@ fn train(plan: PolicyPlan, mut links: PolicyLinks) -> Result<PolicySummary, Poli
 /// Releases the trainer's actor to the flight: paced, due from the count the flight
 /// cannot reach before this update is done; unpaced, at once.
 fn release(links: &PolicyLinks, trainer: &PolicyTrainer) {
-    let from = links.feed.pacer().map_or(0, pace::Pacer::release_point);
+    let from = links.feed.release_point();
     let actor = Arc::new(trainer.snapshot());
     links
         .actor

@@ -225,6 +225,12 @@ impl Feed {
         self.pacing.as_ref().map(|p| &p.pacer)
     }
 
+    /// What a release made now is due from: [`Pacer::release_point`], paced; unpaced, at
+    /// once (0).
+    pub fn release_point(&self) -> u64 {
+        self.pacer().map_or(0, Pacer::release_point)
+    }
+
     /// Moves what has arrived into the waiting queue, without blocking.
     pub fn drain(&mut self) {
         loop {
