@@ -387,3 +387,6 @@ fn release(links: &PolicyLinks, trainer: &PolicyTrainer) {
         .actor
         .send_modify(|releases| releases.push(from, actor));
 }
+
+#[cfg(test)]
+mod tests;
