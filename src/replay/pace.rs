@@ -215,11 +215,6 @@ impl Feed {
         self.taken
     }
 
-    /// Whether the flight has ended (nothing more will arrive).
-    pub fn ended(&self) -> bool {
-        self.ended && self.waiting.is_empty()
-    }
-
     /// The pacer, when paced.
     pub fn pacer(&self) -> Option<&Pacer> {
         self.pacing.as_ref().map(|p| &p.pacer)
@@ -326,11 +321,6 @@ impl<T> Releases<T> {
             .rev()
             .find(|(from, _)| *from <= recorded)
             .map(|(_, value)| value)
-    }
-
-    /// The newest release, due or not.
-    pub fn newest(&self) -> Option<&Arc<T>> {
-        self.0.last().map(|(_, value)| value)
     }
 }
 

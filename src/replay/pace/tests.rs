@@ -110,7 +110,7 @@ fn a_paced_update_waits_for_its_transitions_and_stops_waiting_when_the_flight_en
         30,
         "it took what there was once the flight ended"
     );
-    assert!(feed.ended());
+    assert!(feed.ended && feed.waiting.is_empty());
 }
 
 #[tokio::test]
@@ -139,6 +139,6 @@ fn the_release_due_is_the_newest_whose_count_has_been_reached() {
     assert_eq!(**releases.due(10).unwrap(), "first");
     assert_eq!(**releases.due(19).unwrap(), "first");
     assert_eq!(**releases.due(25).unwrap(), "second");
-    assert_eq!(**releases.newest().unwrap(), "second");
+    assert_eq!(**releases.due(u64::MAX).unwrap(), "second");
     assert_eq!(**Releases::at_once(Arc::new("now")).due(0).unwrap(), "now");
 }
