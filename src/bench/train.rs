@@ -5,7 +5,6 @@
 use std::time::Instant;
 
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::Tensor;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -155,20 +154,16 @@ pub fn train(kind: ModelKind, updates: usize) -> TrainBench {
         let ms = time_updates(updates, || {
             ensemble.step(&buffer).expect("synthetic data trains");
         });
-        let mut one_by_one: Vec<Trainer> = (0..ENSEMBLE_MEMBERS as u64)
-            .map(|seed| {
-                let member = ModelConfig {
-                    seed,
-                    ..model_config.clone()
-                };
-                Trainer::new(member, config.clone(), scaling.clone())
-            })
-            .collect();
-        let baseline_ms = time_updates(updates, || {
-            for member in &mut one_by_one {
-                member.step(&buffer).expect("synthetic data trains");
-            }
-        });
+        let baseline_ms = time_autodiff(
+            &buffer,
+            &config,
+            &ModelConfig {
+                members: ENSEMBLE_MEMBERS,
+                ..model_config.clone()
+            },
+            &scaling,
+            updates,
+        );
         let (query_us, query_baseline_us) = time_query(ensemble.model(), &buffer, updates);
         EnsembleBench {
             query_us,
@@ -177,22 +172,15 @@ pub fn train(kind: ModelKind, updates: usize) -> TrainBench {
             members: ENSEMBLE_MEMBERS,
             ms_per_update: ms,
             target_ms_per_update: ENSEMBLE_TARGET_MS,
-            baseline: "the members as single models, one update each in turn",
+            baseline: AUTODIFF,
             baseline_ms_per_update: baseline_ms,
             speedup: baseline_ms / ms,
         }
     });
     let (baseline, baseline_ms) = match kind {
         ModelKind::Physics => (
-            "the same model, equations of motion written term by term",
-            time_baseline(
-                &buffer,
-                &config,
-                &model_config,
-                &scaling,
-                updates,
-                |m, w| m.rollout_with(w, naive::rk4_step),
-            ),
+            AUTODIFF,
+            time_autodiff(&buffer, &config, &model_config, &scaling, updates),
         ),
         ModelKind::Rnn => (
             "burn's nn::Lstm cell (eight linears per step)",
@@ -248,26 +236,30 @@ fn time_query(model: &crate::model::WorldModel, buffer: &ReplayBuffer, runs: usi
     (ours, batched)
 }
 
-/// One Adam update of a physics model whose rollout is `rollout`.
-fn time_baseline(
+/// What the physics model's update is measured against.
+const AUTODIFF: &str = "the same update through burn's autodiff: the tensor rollout, its tape";
+
+/// One Adam update of a physics model (an ensemble: every member on its own block of the
+/// batch) through burn's autodiff: [`crate::model::PhysicsModel::rollout`] and the
+/// trainer's loss, what the fused pass computes by hand.
+fn time_autodiff(
     buffer: &ReplayBuffer,
     config: &TrainConfig,
     model_config: &ModelConfig,
     scaling: &Scaling,
     updates: usize,
-    rollout: impl Fn(&crate::model::PhysicsModel, &Window) -> Tensor<3>,
 ) -> f64 {
     let device = crate::model::training_device();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let mut model = crate::model::PhysicsModel::new(model_config, scaling, &mut rng, &device);
+    let trainer = Trainer::new(model_config.clone(), config.clone(), scaling.clone());
     let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
     let length = Window::length(model_config.history, config.horizon);
     time_updates(updates, || {
-        let sequences = buffer.sample(length, config.batch, &mut rng);
+        let sequences = buffer.sample(length, config.batch * model_config.members, &mut rng);
         let window = Window::from_sequences(&sequences, model_config.history, &device);
-        let loss = (rollout(&model, &window) - window.targets.clone())
-            .square()
-            .mean();
+        let physics = crate::model::WorldModel::Physics(model.clone());
+        let loss = trainer.loss(&physics, &window);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optimizer.step(config.learning_rate, model.clone(), grads);
     })
@@ -283,66 +275,9 @@ mod naive {
     use rand_chacha::ChaCha8Rng;
 
     use super::{Window, time_updates};
-    use crate::dynamics::STANDARD_GRAVITY_M_S2;
+    use crate::model::ModelConfig;
     use crate::model::train::TrainConfig;
-    use crate::model::{ModelConfig, physics::Body};
     use crate::replay::ReplayBuffer;
-
-    fn col(x: &Tensor<2>, i: usize) -> Tensor<2> {
-        x.clone().narrow(1, i, 1)
-    }
-
-    /// The 6-DOF derivative on `[B, 1]` columns, one op per product (diagonal inertia).
-    fn derivative(x: &Tensor<2>, wrench: &Tensor<2>, body: &Body) -> Tensor<2> {
-        let m = body.mass_kg as f32;
-        let j = body.inertia_kg_m2;
-        let (jx, jy, jz) = (j[(0, 0)] as f32, j[(1, 1)] as f32, j[(2, 2)] as f32);
-        let g = STANDARD_GRAVITY_M_S2 as f32;
-        let [u, v, w] = [3, 4, 5].map(|i| col(x, i));
-        let [roll, pitch, yaw] = [6, 7, 8].map(|i| col(x, i));
-        let [p, q, r] = [9, 10, 11].map(|i| col(x, i));
-        let [fx, fy, fz, mx, my, mz] = [0, 1, 2, 3, 4, 5].map(|i| col(wrench, i));
-        let (sr, cr) = (roll.clone().sin(), roll.cos());
-        let (sp, cp) = (pitch.clone().sin(), pitch.cos());
-        let (sy, cy) = (yaw.clone().sin(), yaw.cos());
-        let tp = sp.clone() / cp.clone();
-        let n_dot = cp.clone() * cy.clone() * u.clone()
-            + (sr.clone() * sp.clone() * cy.clone() - cr.clone() * sy.clone()) * v.clone()
-            + (cr.clone() * sp.clone() * cy.clone() + sr.clone() * sy.clone()) * w.clone();
-        let e_dot = cp.clone() * sy.clone() * u.clone()
-            + (sr.clone() * sp.clone() * sy.clone() + cr.clone() * cy.clone()) * v.clone()
-            + (cr.clone() * sp.clone() * sy - sr.clone() * cy) * w.clone();
-        let d_dot = -sp.clone() * u.clone()
-            + sr.clone() * cp.clone() * v.clone()
-            + cr.clone() * cp.clone() * w.clone();
-        let u_dot = fx / m - sp * g - q.clone() * w.clone() + r.clone() * v.clone();
-        let v_dot =
-            fy / m + sr.clone() * cp.clone() * g - r.clone() * u.clone() + p.clone() * w.clone();
-        let w_dot = fz / m + cr.clone() * cp.clone() * g - p.clone() * v + q.clone() * u;
-        let roll_dot =
-            p.clone() + q.clone() * sr.clone() * tp.clone() + r.clone() * cr.clone() * tp;
-        let pitch_dot = q.clone() * cr.clone() - r.clone() * sr.clone();
-        let yaw_dot = (q.clone() * sr + r.clone() * cr) / cp;
-        let p_dot = (mx - q.clone() * r.clone() * (jz - jy)) / jx;
-        let q_dot = (my - p.clone() * r.clone() * (jx - jz)) / jy;
-        let r_dot = (mz - p * q * (jy - jx)) / jz;
-        Tensor::cat(
-            vec![
-                n_dot, e_dot, d_dot, u_dot, v_dot, w_dot, roll_dot, pitch_dot, yaw_dot, p_dot,
-                q_dot, r_dot,
-            ],
-            1,
-        )
-    }
-
-    pub fn rk4_step(x: Tensor<2>, wrench: &Tensor<2>, dt: &Tensor<2>, body: &Body) -> Tensor<2> {
-        let half = dt.clone() * 0.5;
-        let k1 = derivative(&x, wrench, body);
-        let k2 = derivative(&(x.clone() + k1.clone() * half.clone()), wrench, body);
-        let k3 = derivative(&(x.clone() + k2.clone() * half), wrench, body);
-        let k4 = derivative(&(x.clone() + k3.clone() * dt.clone()), wrench, body);
-        x + (k1 + (k2 + k3) * 2.0 + k4) * (dt.clone() / 6.0)
-    }
 
     #[derive(Module, Debug)]
     struct BaselineRnn {

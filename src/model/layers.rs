@@ -2,7 +2,7 @@
 //! that a model is the same on every machine and thread (burn's own initialisers draw from
 //! a process-wide generator).
 
-use burn::module::{Module, Param};
+use burn::module::{Module, Param, ParamId};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -48,6 +48,20 @@ impl Dense {
     /// The weights `[in, out]` and bias `[1, out]`.
     pub fn parts(&self) -> (Tensor<2>, Tensor<2>) {
         (self.weight.val(), self.bias.val().unsqueeze())
+    }
+
+    /// The weights `[in * out]` row-major and the bias `[out]`, as numbers.
+    pub fn values(&self) -> (Vec<f32>, Vec<f32>) {
+        let numbers = |data: burn::tensor::TensorData| data.try_to_vec::<f32>().unwrap_or_default();
+        (
+            numbers(self.weight.val().into_data()),
+            numbers(self.bias.val().into_data()),
+        )
+    }
+
+    /// The weights' and the bias's parameter ids (an optimizer's keys for their gradients).
+    pub fn ids(&self) -> (ParamId, ParamId) {
+        (self.weight.id, self.bias.id)
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
@@ -104,5 +118,10 @@ impl EnsembleDense {
     /// The weights `[N, in, out]` and bias `[N, 1, out]`.
     pub fn parts(&self) -> (Tensor<3>, Tensor<3>) {
         (self.weight.val(), self.bias.val())
+    }
+
+    /// The weights' and the bias's parameter ids (an optimizer's keys for their gradients).
+    pub fn ids(&self) -> (ParamId, ParamId) {
+        (self.weight.id, self.bias.id)
     }
 }

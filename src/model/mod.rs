@@ -10,6 +10,7 @@
 mod calibrate;
 pub mod checkpoint;
 pub mod identify;
+mod kernel;
 pub(crate) mod layers;
 pub mod physics;
 pub mod query;
@@ -260,35 +261,26 @@ impl Window {
     /// # Panics
     /// If `sequences` is empty or a sequence is shorter than `history + 2`.
     pub fn from_sequences(sequences: &[Sequence], history: usize, device: &Device) -> Self {
-        let b = sequences.len();
-        let t = sequences[0].len() - history - 1;
-        let mut past = Vec::with_capacity(b * history * (STATE + ACTION));
-        let (mut start, mut actions, mut dt, mut targets) = (vec![], vec![], vec![], vec![]);
-        for s in sequences {
-            assert_eq!(
-                s.len(),
-                history + t + 1,
-                "windows of one batch have one length"
-            );
-            for x in &s[..history] {
-                past.extend(x.state.iter().chain(&x.action).map(|&v| v as f32));
-            }
-            start.extend(s[history].state.iter().map(|&v| v as f32));
-            for k in history..history + t {
-                actions.extend(s[k].action.iter().map(|&v| v as f32));
-                dt.push(s[k].dt_s as f32);
-                targets.extend(s[k + 1].state.iter().map(|&v| v as f32));
-            }
-        }
-        let tensor3 = |data: Vec<f32>, shape: [usize; 3]| {
-            Tensor::from_data(TensorData::new(data, shape), device)
+        Self::from_values(&WindowValues::from_sequences(sequences, history), device)
+    }
+
+    /// `values` as tensors on `device`.
+    pub fn from_values(values: &WindowValues, device: &Device) -> Self {
+        let WindowValues {
+            batch: b,
+            history,
+            horizon: t,
+            ..
+        } = *values;
+        let tensor3 = |data: &[f32], shape: [usize; 3]| {
+            Tensor::from_data(TensorData::new(data.to_vec(), shape), device)
         };
         Self {
-            history: tensor3(past, [b, history, STATE + ACTION]),
-            start: Tensor::from_data(TensorData::new(start, [b, STATE]), device),
-            actions: tensor3(actions, [b, t, ACTION]),
-            dt: tensor3(dt, [b, t, 1]),
-            targets: tensor3(targets, [b, t, STATE]),
+            history: tensor3(&values.past, [b, history, STATE + ACTION]),
+            start: Tensor::from_data(TensorData::new(values.start.clone(), [b, STATE]), device),
+            actions: tensor3(&values.actions, [b, t, ACTION]),
+            dt: tensor3(&values.dt, [b, t, 1]),
+            targets: tensor3(&values.targets, [b, t, STATE]),
         }
     }
 
@@ -313,6 +305,64 @@ impl Window {
 
     pub fn horizon(&self) -> usize {
         self.actions.dims()[1]
+    }
+}
+
+/// A [`Window`]'s numbers, row-major in the same shapes, for the passes written out by
+/// hand.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WindowValues {
+    pub batch: usize,
+    pub history: usize,
+    pub horizon: usize,
+    /// `[B, H, 16]`.
+    pub past: Vec<f32>,
+    /// `[B, 12]`.
+    pub start: Vec<f32>,
+    /// `[B, T, 4]`.
+    pub actions: Vec<f32>,
+    /// `[B, T]`.
+    pub dt: Vec<f32>,
+    /// `[B, T, 12]`.
+    pub targets: Vec<f32>,
+}
+
+impl WindowValues {
+    /// See [`Window::from_sequences`].
+    ///
+    /// # Panics
+    /// As [`Window::from_sequences`].
+    pub fn from_sequences(sequences: &[Sequence], history: usize) -> Self {
+        let b = sequences.len();
+        let t = sequences[0].len() - history - 1;
+        let mut past = Vec::with_capacity(b * history * (STATE + ACTION));
+        let (mut start, mut actions, mut dt, mut targets) = (vec![], vec![], vec![], vec![]);
+        for s in sequences {
+            assert_eq!(
+                s.len(),
+                history + t + 1,
+                "windows of one batch have one length"
+            );
+            for x in &s[..history] {
+                past.extend(x.state.iter().chain(&x.action).map(|&v| v as f32));
+            }
+            start.extend(s[history].state.iter().map(|&v| v as f32));
+            for k in history..history + t {
+                actions.extend(s[k].action.iter().map(|&v| v as f32));
+                dt.push(s[k].dt_s as f32);
+                targets.extend(s[k + 1].state.iter().map(|&v| v as f32));
+            }
+        }
+        Self {
+            batch: b,
+            history,
+            horizon: t,
+            past,
+            start,
+            actions,
+            dt,
+            targets,
+        }
     }
 }
 

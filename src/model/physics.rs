@@ -14,7 +14,9 @@ use super::layers::EnsembleDense;
 use super::{ACTION, ModelConfig, RigidBodyTensors, STATE, Scaling, Window};
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
 
+mod fused;
 mod imagination;
+pub(super) use fused::Fused;
 pub use imagination::Imagination;
 
 /// Angular acceleration the residual moment may add at most [rad/s^2].
@@ -199,21 +201,6 @@ impl PhysicsModel {
 
     pub fn rollout(&self, window: &Window) -> Tensor<3> {
         let device = window.start.device();
-        let rigid = RigidBodyTensors::new(self.body.mass_kg, &self.body.inertia_kg_m2, &device);
-        let one = Tensor::ones([window.batch(), 1], &device);
-        self.rollout_with(window, |x, wrench, dt, _| {
-            rigid.rk4_step(x, wrench, dt, &one)
-        })
-    }
-
-    /// The rollout with `step(state, wrench, dt, body)` as the integrator (the benchmark
-    /// times the term-by-term equations through here).
-    pub fn rollout_with(
-        &self,
-        window: &Window,
-        step: impl Fn(Tensor<2>, &Tensor<2>, &Tensor<2>, &Body) -> Tensor<2>,
-    ) -> Tensor<3> {
-        let device = window.start.device();
         let (b, t) = (window.batch(), window.horizon());
         assert!(
             b.is_multiple_of(self.members),
@@ -235,6 +222,8 @@ impl PhysicsModel {
                     .reshape([b, ACTION])
             })
             .collect();
+        let rigid = RigidBodyTensors::new(self.body.mass_kg, &self.body.inertia_kg_m2, &device);
+        let one = Tensor::ones([b, 1], &device);
         let mut x = window.start.clone();
         let mut states = Vec::with_capacity(t);
         for (action, dt) in actions.into_iter().zip(dts) {
@@ -250,7 +239,7 @@ impl PhysicsModel {
             let input: Tensor<3> = input.reshape([self.members, b / self.members, width]);
             let residual: Tensor<2> = net.residual(input).reshape([b, 6]);
             let wrench = prior + residual * net.bound.clone();
-            x = step(x, &wrench, &dt, &self.body);
+            x = rigid.rk4_step(x, &wrench, &dt, &one);
             states.push(x.clone());
         }
         Tensor::stack(states, 1)

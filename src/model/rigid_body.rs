@@ -21,7 +21,7 @@ use nalgebra::Matrix3;
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
 
 /// Feature columns of one derivative evaluation.
-mod feature {
+pub(super) mod feature {
     pub const ONE: usize = 0;
     /// sin of roll, pitch, yaw.
     pub const SIN: usize = 1;
@@ -37,6 +37,8 @@ mod feature {
     pub const FORCE: usize = 22;
     pub const MOMENT: usize = 25;
     pub const SEC_PITCH: usize = SEC + 1;
+    /// Columns in all.
+    pub const COUNT: usize = MOMENT + 3;
 }
 
 /// Factors of a term (feature indices; [`feature::ONE`] pads).
@@ -44,14 +46,14 @@ const FACTORS: usize = 4;
 
 /// One term: `coefficient * product(features)` added to derivative `output`.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Term {
-    output: usize,
-    coefficient: f64,
-    factors: [usize; FACTORS],
+pub(super) struct Term {
+    pub output: usize,
+    pub coefficient: f64,
+    pub factors: [usize; FACTORS],
 }
 
 /// The term table of the equations of motion for a body of `mass_kg` and `inertia`.
-fn terms(mass_kg: f64, inertia: &Matrix3<f64>) -> Vec<Term> {
+pub(super) fn terms(mass_kg: f64, inertia: &Matrix3<f64>) -> Vec<Term> {
     use feature::*;
     let (sr, sp, sy) = (SIN, SIN + 1, SIN + 2);
     let (cr, cp, cy) = (COS, COS + 1, COS + 2);

@@ -13,7 +13,10 @@ use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
 use super::layers::Dense;
+
+mod fused;
 use super::{ACTION, ModelConfig, STATE, Scaling, Window};
+pub(super) use fused::Fused;
 
 #[derive(Module, Debug)]
 pub struct RnnModel {

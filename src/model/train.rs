@@ -3,14 +3,14 @@
 //! non-finite loss is refused before it touches the weights.
 
 use burn::module::{Module, ModuleVisitor, Param};
-use burn::optim::{
-    AdamConfig, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig,
-};
+use burn::optim::{AdamConfig, ModuleOptimizer, grad_clipping::GradientClippingConfig};
 use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{ModelConfig, STATE, Scaling, Window, WorldModel};
+use super::physics::Fused;
+use super::rnn::Fused as RnnFused;
+use super::{ModelConfig, STATE, Scaling, Window, WindowValues, WorldModel};
 use crate::replay::ReplayBuffer;
 
 /// Weights of the loss per state group.
@@ -246,16 +246,19 @@ impl Trainer {
     /// error of the normalised states, summed over an ensemble's members (each member's
     /// gradient is what it would be trained alone).
     pub fn loss(&self, model: &WorldModel, window: &Window) -> Tensor<1> {
-        let weights = self.config.weights.per_dimension();
-        let factor: Vec<f32> = (0..STATE)
-            .map(|i| (weights[i].sqrt() / f64::from(self.scaling.std[i])) as f32)
-            .collect();
-        let factor: Tensor<3> = Scaling::row(&factor, &self.device).unsqueeze();
+        let factor: Tensor<3> = Scaling::row(&self.factor(), &self.device).unsqueeze();
         ((model.rollout(window) - window.targets.clone()) * factor)
             .square()
             .sum_dim(2)
             .mean()
             * model.members() as f32
+    }
+
+    /// What each normalised error is multiplied by: its group's weight's root over the
+    /// component's spread.
+    fn factor(&self) -> [f32; STATE] {
+        let weights = self.config.weights.per_dimension();
+        std::array::from_fn(|i| (weights[i].sqrt() / f64::from(self.scaling.std[i])) as f32)
     }
 
     /// One update on a batch drawn from `buffer`; returns the loss before the update (per
@@ -281,16 +284,26 @@ impl Trainer {
                 seconds: length as f64 / crate::telemetry::GRID_HZ,
             });
         }
-        let window = Window::from_sequences(&sequences, history, &self.device);
-        let loss = self.loss(&self.model, &window);
-        let value = f64::from(loss.clone().into_scalar::<f32>()) / members as f64;
+        let values = WindowValues::from_sequences(&sequences, history);
+        // Both models' passes are written out by hand (`physics::Fused`, `rnn::Fused`):
+        // the loss and gradient of the tensor rollout's autodiff, several times faster.
+        let (loss, grads) = match &self.model {
+            WorldModel::Physics(model) => {
+                let gradient = Fused::new(model).loss_and_gradient(&values, &self.factor());
+                (gradient.loss, model.gradients(gradient))
+            }
+            WorldModel::Rnn(model) => {
+                let gradient = RnnFused::new(model).loss_and_gradient(&values, &self.factor());
+                (gradient.loss, model.gradients(gradient))
+            }
+        };
+        let value = loss / members as f64;
         if !value.is_finite() {
             return Err(TrainError::NonFinite {
                 update: self.updates,
                 loss: value,
             });
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
         // A clone shares the parameters' storage; the step hands back the updated model.
         self.model = self.optimizer.step(
             self.config.learning_rate_at(self.updates),

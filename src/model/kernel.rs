@@ -1,0 +1,253 @@
+//! Row-major `f32` matrix products on one core, for the passes written out by hand
+//! ([`super::physics`]'s fused training rollout): the `gemm` crate that burn's CPU
+//! backend multiplies with, called directly, without a tensor's per-op bookkeeping.
+
+/// How an operand is read: as stored, or transposed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Op {
+    /// As stored.
+    N,
+    /// Transposed.
+    T,
+}
+
+/// `c = op(a) op(b)`, or `c += op(a) op(b)` when `accumulate`; `op(a)` is `m x k`,
+/// `op(b)` is `k x n`, `c` is `m x n`, every matrix stored row-major (a transposed operand
+/// is stored as its transpose: `a` as `k x m` under [`Op::T`]).
+///
+/// # Panics
+/// If a slice's length is not its matrix's size.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul(
+    c: &mut [f32],
+    a: &[f32],
+    op_a: Op,
+    b: &[f32],
+    op_b: Op,
+    (m, k, n): (usize, usize, usize),
+    accumulate: bool,
+) {
+    assert_eq!(c.len(), m * n, "c is {m} x {n}");
+    assert_eq!(a.len(), m * k, "a is {m} x {k}");
+    assert_eq!(b.len(), k * n, "b is {k} x {n}");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c.fill(0.0);
+        }
+        return;
+    }
+    // Row and column strides of op(a) and op(b) in their storage.
+    let (a_rs, a_cs) = match op_a {
+        Op::N => (k, 1),
+        Op::T => (1, m),
+    };
+    let (b_rs, b_cs) = match op_b {
+        Op::N => (n, 1),
+        Op::T => (1, k),
+    };
+    let stride = |s: usize| isize::try_from(s).expect("a matrix fits in memory");
+    // SAFETY: the lengths asserted above are the matrices' sizes, so every element that
+    // the strides address lies inside its slice; `c` is borrowed mutably and `a`, `b`
+    // shared, so the destination overlaps neither operand.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            stride(n),
+            accumulate,
+            a.as_ptr(),
+            stride(a_cs),
+            stride(a_rs),
+            b.as_ptr(),
+            stride(b_cs),
+            stride(b_rs),
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// One layer's numbers: weights row-major `[in][out]`, bias `[out]`.
+#[derive(Debug, Clone)]
+pub struct Layer {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl Layer {
+    pub fn from_dense(dense: &super::layers::Dense) -> Self {
+        let (weight, bias) = dense.values();
+        Self { weight, bias }
+    }
+
+    pub fn outputs(&self) -> usize {
+        self.bias.len()
+    }
+
+    pub fn inputs(&self) -> usize {
+        self.weight.len() / self.bias.len()
+    }
+
+    /// `out = input W + b` for `rows` rows.
+    pub fn apply(&self, input: &[f32], rows: usize, out: &mut [f32]) {
+        for chunk in out.chunks_exact_mut(self.outputs()) {
+            chunk.copy_from_slice(&self.bias);
+        }
+        let shape = (rows, self.inputs(), self.outputs());
+        matmul(out, input, Op::N, &self.weight, Op::N, shape, true);
+    }
+
+    /// The gradient of the weights and bias from the layer's inputs and the gradient of
+    /// its outputs, every row at once.
+    pub fn gradient(&self, input: &[f32], grad: &[f32], rows: usize) -> (Vec<f32>, Vec<f32>) {
+        let (inputs, outputs) = (self.inputs(), self.outputs());
+        let mut weight = vec![0.0; inputs * outputs];
+        matmul(
+            &mut weight,
+            input,
+            Op::T,
+            grad,
+            Op::N,
+            (inputs, rows, outputs),
+            false,
+        );
+        let mut bias = vec![0.0; outputs];
+        for row in grad.chunks_exact(outputs) {
+            for (b, g) in bias.iter_mut().zip(row) {
+                *b += g;
+            }
+        }
+        (weight, bias)
+    }
+}
+
+/// `e^x` without a libm call, so that a loop of them vectorises: `2^n e^r` with `n` the
+/// nearest integer to `x / ln 2` and `e^r`, `|r| <= ln 2 / 2`, by its degree-6 Taylor
+/// polynomial (relative error below 3e-7, a few ulps). `x` is held to `[-87, 88]`, where
+/// the result is a normal `f32`.
+#[inline]
+fn exp(x: f32) -> f32 {
+    // Adding and taking away 1.5 * 2^23 rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // `n` is in [-126, 127]: a normal power of two, built from its exponent bits.
+    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// The logistic function of every element, in place.
+pub fn sigmoid(values: &mut [f32]) {
+    for v in values {
+        *v = 1.0 / (1.0 + exp(-*v));
+    }
+}
+
+/// `tanh` of every element, in place (as `2 sigmoid(2 x) - 1`).
+pub fn tanh(values: &mut [f32]) {
+    for v in values {
+        *v = 2.0 / (1.0 + exp(-2.0 * *v)) - 1.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_activations_are_libm_s_to_a_few_ulps() {
+        let xs: Vec<f32> = (-4000..=4000).map(|i| i as f32 * 0.01).collect();
+        let mut s = xs.clone();
+        sigmoid(&mut s);
+        let mut t = xs.clone();
+        tanh(&mut t);
+        for (i, &x) in xs.iter().enumerate() {
+            let (want_s, want_t) = (1.0 / (1.0 + (-f64::from(x)).exp()), f64::from(x).tanh());
+            assert!(
+                (f64::from(s[i]) - want_s).abs() <= 3e-7,
+                "sigmoid({x}): {} vs {want_s}",
+                s[i]
+            );
+            assert!(
+                (f64::from(t[i]) - want_t).abs() <= 5e-7,
+                "tanh({x}): {} vs {want_t}",
+                t[i]
+            );
+        }
+        for x in [-1e4f32, -100.0, -88.5, 88.5, 100.0, 1e4] {
+            let want = 1.0 / (1.0 + (-f64::from(x)).exp());
+            let mut v = [x];
+            sigmoid(&mut v);
+            assert!(
+                (f64::from(v[0]) - want).abs() <= 1e-7,
+                "sigmoid({x}) = {}",
+                v[0]
+            );
+        }
+        for x in [-80.0f32, -10.0, -0.3, 0.0, 0.2, 1.0, 10.0, 80.0] {
+            let want = f64::from(x).exp();
+            let rel = (f64::from(exp(x)) - want).abs() / want;
+            assert!(rel <= 3e-7, "exp({x}): relative error {rel}");
+        }
+    }
+
+    /// The product the definition gives, element by element.
+    fn reference(
+        a: &[f32],
+        op_a: Op,
+        b: &[f32],
+        op_b: Op,
+        (m, k, n): (usize, usize, usize),
+    ) -> Vec<f32> {
+        let at = |i: usize, p: usize| match op_a {
+            Op::N => a[i * k + p],
+            Op::T => a[p * m + i],
+        };
+        let bt = |p: usize, j: usize| match op_b {
+            Op::N => b[p * n + j],
+            Op::T => b[j * k + p],
+        };
+        (0..m * n)
+            .map(|e| (0..k).map(|p| at(e / n, p) * bt(p, e % n)).sum())
+            .collect()
+    }
+
+    #[test]
+    fn every_transpose_and_accumulation_is_the_definition() {
+        let (m, k, n) = (5, 7, 3);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.91).cos()).collect();
+        for op_a in [Op::N, Op::T] {
+            for op_b in [Op::N, Op::T] {
+                let want = reference(&a, op_a, &b, op_b, (m, k, n));
+                let mut c = vec![f32::NAN; m * n];
+                matmul(&mut c, &a, op_a, &b, op_b, (m, k, n), false);
+                let mut twice = want.clone();
+                matmul(&mut twice, &a, op_a, &b, op_b, (m, k, n), true);
+                for e in 0..m * n {
+                    assert!((c[e] - want[e]).abs() < 1e-5, "{op_a:?} {op_b:?} [{e}]");
+                    assert!(
+                        (twice[e] - 2.0 * want[e]).abs() < 1e-5,
+                        "{op_a:?} {op_b:?} [{e}] += "
+                    );
+                }
+            }
+        }
+    }
+}

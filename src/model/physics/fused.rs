@@ -1,0 +1,694 @@
+//! The physics model's training update written out by hand: the rollout of
+//! [`PhysicsModel::rollout`] and the gradient of [`crate::model::train::Trainer`]'s loss
+//! with respect to every weight, on plain `f32` rows and [`matmul`], no autodiff.
+//!
+//! Why by hand: at a training batch (32 rows a member) a tensor op costs a few
+//! microseconds of bookkeeping whatever its size, and a step of the tensor rollout is
+//! about a hundred of them forward and as many backward. Here the three layers of a step
+//! are three matrix products each way, the nominal model and the RK4 stages are loops
+//! over a row's twelve numbers, and the weight gradients are one product per layer over
+//! every step at once. The maths is the tensor rollout's, term for term; a test holds the
+//! two together, value and gradient.
+//!
+//! Members train apart (each flies its own block of the batch), so the pass runs member
+//! by member.
+
+use super::PhysicsModel;
+use crate::model::kernel::{Layer, Op, matmul};
+use crate::model::rigid_body::{Term, feature, terms};
+use crate::model::{ACTION, STATE, WindowValues};
+
+/// A row of the derivative's features.
+type Features = [f32; feature::COUNT];
+
+/// The nominal model's constants, per axis.
+#[derive(Debug, Clone)]
+struct Nominal {
+    thrust_n: f32,
+    drag_linear: [f32; 3],
+    drag_quadratic: [f32; 3],
+    rate_gain: [f32; 3],
+    /// `1 / tau`.
+    rate_bandwidth: [f32; 3],
+    /// Row-major.
+    inertia: [[f32; 3]; 3],
+}
+
+/// A snapshot of a [`PhysicsModel`]'s weights and constants, for one update.
+#[derive(Debug, Clone)]
+pub(in crate::model) struct Fused {
+    /// `[member][layer]`.
+    members: Vec<Vec<Layer>>,
+    scale: Vec<f32>,
+    offset: Vec<f32>,
+    bound: [f32; 6],
+    nominal: Nominal,
+    terms: Vec<(usize, f32, [usize; 4])>,
+    action_memory: usize,
+}
+
+/// The loss of one update and its gradient, per layer: the weights' `[N, in, out]` and the
+/// biases' `[N, out]`, member-major as the ensemble stores them.
+#[derive(Debug, Clone)]
+pub(in crate::model) struct Gradient {
+    pub loss: f64,
+    pub layers: Vec<(Vec<f32>, Vec<f32>)>,
+}
+
+impl Fused {
+    pub fn new(model: &PhysicsModel) -> Self {
+        let (scale, offset) = model.input_normalisation_values();
+        let members = model
+            .layer_values()
+            .into_iter()
+            .map(|layers| {
+                layers
+                    .into_iter()
+                    .map(|(weight, bias)| Layer { weight, bias })
+                    .collect()
+            })
+            .collect();
+        let nominal = model.nominal();
+        let j = model.body().inertia_kg_m2;
+        let f = |v: [f64; 3]| v.map(|x| x as f32);
+        Self {
+            members,
+            scale,
+            offset,
+            bound: model.residual_bound_values().map(|v| v as f32),
+            nominal: Nominal {
+                thrust_n: nominal.thrust_n as f32,
+                drag_linear: f(nominal.drag_linear_n_s_m),
+                drag_quadratic: f(nominal.drag_quadratic_n_s2_m2),
+                rate_gain: f(nominal.rate_gain),
+                rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
+                inertia: std::array::from_fn(|r| std::array::from_fn(|c| j[(r, c)] as f32)),
+            },
+            terms: terms(model.body().mass_kg, &j)
+                .into_iter()
+                .map(
+                    |Term {
+                         output,
+                         coefficient,
+                         factors,
+                     }| (output, coefficient as f32, factors),
+                )
+                .collect(),
+            action_memory: model.action_memory(),
+        }
+    }
+
+    /// The loss `sum over members of mean over rows and steps of sum_i ((x_i - target_i)
+    /// factor_i)^2` on `window` (member-major blocks, as [`PhysicsModel::rollout`] flies
+    /// them) and its gradient.
+    ///
+    /// # Panics
+    /// If the batch is not the members' equal blocks.
+    pub fn loss_and_gradient(&self, window: &WindowValues, factor: &[f32; STATE]) -> Gradient {
+        let n = self.members.len();
+        assert!(
+            window.batch.is_multiple_of(n),
+            "a batch ({}) is {n} members' blocks",
+            window.batch
+        );
+        let rows = window.batch / n;
+        let mut loss = 0.0;
+        let mut layers: Vec<(Vec<f32>, Vec<f32>)> = self.members[0]
+            .iter()
+            .map(|l| {
+                (
+                    Vec::with_capacity(n * l.weight.len()),
+                    Vec::with_capacity(n * l.outputs()),
+                )
+            })
+            .collect();
+        for (m, member) in self.members.iter().enumerate() {
+            let pass = Pass::forward(self, member, window, m * rows..(m + 1) * rows, factor);
+            loss += pass.loss;
+            for ((weight, bias), (w, b)) in layers.iter_mut().zip(pass.backward(self, member)) {
+                weight.extend(w);
+                bias.extend(b);
+            }
+        }
+        Gradient { loss, layers }
+    }
+
+    /// The nominal wrench at `x` under `action` held over `dt`, and each axis's `settled`
+    /// factor (see `NominalTensors::wrench`).
+    fn prior(&self, x: &[f32; STATE], action: &[f32], dt: f32) -> ([f32; 6], [f32; 3]) {
+        let c = &self.nominal;
+        let mut wrench = [0.0; 6];
+        let mut settled = [0.0; 3];
+        let mut acceleration = [0.0; 3];
+        for i in 0..3 {
+            let v = x[3 + i];
+            wrench[i] = -v * c.drag_linear[i] - v * v.abs() * c.drag_quadratic[i];
+            settled[i] = (1.0 - (-(dt * c.rate_bandwidth[i])).exp()) / dt;
+            acceleration[i] = (action[i] * c.rate_gain[i] - x[9 + i]) * settled[i];
+        }
+        wrench[2] += action[3] * -c.thrust_n;
+        for (i, row) in c.inertia.iter().enumerate() {
+            wrench[3 + i] = (0..3).map(|j| row[j] * acceleration[j]).sum();
+        }
+        (wrench, settled)
+    }
+
+    /// Adds the gradient through [`Fused::prior`] with respect to `x` to `grad_x`.
+    fn prior_backward(
+        &self,
+        x: &[f32; STATE],
+        settled: &[f32; 3],
+        grad: &[f32; 6],
+        grad_x: &mut [f32; STATE],
+    ) {
+        let c = &self.nominal;
+        for i in 0..3 {
+            let v = x[3 + i];
+            grad_x[3 + i] -= grad[i] * (c.drag_linear[i] + 2.0 * v.abs() * c.drag_quadratic[i]);
+            let acceleration: f32 = (0..3).map(|r| c.inertia[r][i] * grad[3 + r]).sum();
+            grad_x[9 + i] -= acceleration * settled[i];
+        }
+    }
+
+    /// `dx/dt` from a row's features.
+    fn derivative(&self, phi: &Features) -> [f32; STATE] {
+        let mut out = [0.0; STATE];
+        for &(output, coefficient, [a, b, c, d]) in &self.terms {
+            out[output] += coefficient * ((phi[a] * phi[b]) * (phi[c] * phi[d]));
+        }
+        out
+    }
+
+    /// The gradient through [`Fused::derivative`] at `y` under `wrench`, added to `grad_y`
+    /// and `grad_wrench`.
+    fn derivative_backward(
+        &self,
+        y: &[f32; STATE],
+        wrench: &[f32; 6],
+        grad: &[f32; STATE],
+        grad_y: &mut [f32; STATE],
+        grad_wrench: &mut [f32; 6],
+    ) {
+        let phi = features(y, wrench);
+        let mut g = [0.0f32; feature::COUNT];
+        for &(output, coefficient, [a, b, c, d]) in &self.terms {
+            let upstream = grad[output] * coefficient;
+            g[a] += upstream * phi[b] * phi[c] * phi[d];
+            g[b] += upstream * phi[a] * phi[c] * phi[d];
+            g[c] += upstream * phi[a] * phi[b] * phi[d];
+            g[d] += upstream * phi[a] * phi[b] * phi[c];
+        }
+        for i in 0..STATE {
+            grad_y[i] += g[feature::STATE + i];
+        }
+        for j in 0..3 {
+            let (sin, cos, sec) = (
+                phi[feature::SIN + j],
+                phi[feature::COS + j],
+                phi[feature::SEC + j],
+            );
+            grad_y[6 + j] += g[feature::SIN + j] * cos - g[feature::COS + j] * sin
+                + g[feature::SEC + j] * sec * sec * sin;
+        }
+        for j in 0..3 {
+            grad_wrench[j] += g[feature::FORCE + j];
+            grad_wrench[3 + j] += g[feature::MOMENT + j];
+        }
+    }
+
+    /// One RK4 step of `dt` from `x` under `wrench`; the stages' states after the first
+    /// (`x` itself) go to `stages`.
+    fn rk4(
+        &self,
+        x: &[f32; STATE],
+        wrench: &[f32; 6],
+        dt: f32,
+        stages: &mut [[f32; STATE]; 3],
+    ) -> [f32; STATE] {
+        let half = dt * 0.5;
+        let shift = |k: &[f32; STATE], by: f32| -> [f32; STATE] {
+            std::array::from_fn(|i| x[i] + k[i] * by)
+        };
+        let k1 = self.derivative(&features(x, wrench));
+        stages[0] = shift(&k1, half);
+        let k2 = self.derivative(&features(&stages[0], wrench));
+        stages[1] = shift(&k2, half);
+        let k3 = self.derivative(&features(&stages[1], wrench));
+        stages[2] = shift(&k3, dt);
+        let k4 = self.derivative(&features(&stages[2], wrench));
+        std::array::from_fn(|i| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * (dt / 6.0))
+    }
+
+    /// The gradient through [`Fused::rk4`]: from the next state's `grad`, the gradient
+    /// with respect to `x` (returned) and to the wrench (added to `grad_wrench`).
+    fn rk4_backward(
+        &self,
+        x: &[f32; STATE],
+        stages: &[[f32; STATE]; 3],
+        wrench: &[f32; 6],
+        dt: f32,
+        grad: &[f32; STATE],
+        grad_wrench: &mut [f32; 6],
+    ) -> [f32; STATE] {
+        let sixth = dt / 6.0;
+        let mut grad_x = *grad;
+        let mut grad_k: [[f32; STATE]; 4] = [
+            grad.map(|g| g * sixth),
+            grad.map(|g| g * 2.0 * sixth),
+            grad.map(|g| g * 2.0 * sixth),
+            grad.map(|g| g * sixth),
+        ];
+        // Stage s + 1's state is x + k_s * by[s].
+        let by = [dt * 0.5, dt * 0.5, dt];
+        for s in (0..4).rev() {
+            let y = if s == 0 { x } else { &stages[s - 1] };
+            let mut grad_y = [0.0; STATE];
+            self.derivative_backward(y, wrench, &grad_k[s], &mut grad_y, grad_wrench);
+            for i in 0..STATE {
+                grad_x[i] += grad_y[i];
+                if s > 0 {
+                    grad_k[s - 1][i] += grad_y[i] * by[s - 1];
+                }
+            }
+        }
+        grad_x
+    }
+}
+
+/// A row's features: 1, the angles' sines, cosines and secants, the state, the wrench.
+fn features(y: &[f32; STATE], wrench: &[f32; 6]) -> Features {
+    let mut phi = [0.0; feature::COUNT];
+    phi[feature::ONE] = 1.0;
+    for j in 0..3 {
+        let (sin, cos) = y[6 + j].sin_cos();
+        phi[feature::SIN + j] = sin;
+        phi[feature::COS + j] = cos;
+        phi[feature::SEC + j] = 1.0 / cos;
+    }
+    phi[feature::STATE..feature::STATE + STATE].copy_from_slice(y);
+    phi[feature::FORCE..feature::FORCE + 3].copy_from_slice(&wrench[..3]);
+    phi[feature::MOMENT..feature::MOMENT + 3].copy_from_slice(&wrench[3..]);
+    phi
+}
+
+/// One member's forward pass over its rows, kept for the backward pass. Arrays are
+/// step-major: row `r` of step `t` is `t * rows + r`.
+struct Pass {
+    rows: usize,
+    steps: usize,
+    dt: Vec<f32>,
+    /// The states, `[T + 1][rows]`.
+    states: Vec<[f32; STATE]>,
+    stages: Vec<[[f32; STATE]; 3]>,
+    wrench: Vec<[f32; 6]>,
+    settled: Vec<[f32; 3]>,
+    /// Each layer's input `[T * rows, in]` (the first: the normalised input).
+    inputs: Vec<Vec<f32>>,
+    /// Each layer's output before its activation `[T * rows, out]`.
+    before: Vec<Vec<f32>>,
+    /// The residual, after the last layer's tanh `[T * rows, 6]`.
+    residual: Vec<f32>,
+    /// The loss's gradient with respect to each step's state `[T][rows]`.
+    grad_loss: Vec<[f32; STATE]>,
+    loss: f64,
+}
+
+impl Pass {
+    fn forward(
+        fused: &Fused,
+        layers: &[Layer],
+        window: &WindowValues,
+        rows: std::ops::Range<usize>,
+        factor: &[f32; STATE],
+    ) -> Self {
+        let (r_count, t_count, h) = (rows.len(), window.horizon, window.history);
+        let width = STATE + ACTION;
+        let action = |row: usize, step: isize| -> &[f32] {
+            if step >= 0 {
+                let at = (row * t_count + step as usize) * ACTION;
+                &window.actions[at..at + ACTION]
+            } else {
+                let at = (row * h + (h as isize + step) as usize) * width + STATE;
+                &window.past[at..at + ACTION]
+            }
+        };
+        let in0 = layers[0].inputs();
+        let mut pass = Self {
+            rows: r_count,
+            steps: t_count,
+            dt: Vec::with_capacity(t_count * r_count),
+            states: Vec::with_capacity((t_count + 1) * r_count),
+            stages: Vec::with_capacity(t_count * r_count),
+            wrench: Vec::with_capacity(t_count * r_count),
+            settled: Vec::with_capacity(t_count * r_count),
+            inputs: layers
+                .iter()
+                .map(|l| vec![0.0; t_count * r_count * l.inputs()])
+                .collect(),
+            before: layers
+                .iter()
+                .map(|l| vec![0.0; t_count * r_count * l.outputs()])
+                .collect(),
+            residual: vec![0.0; t_count * r_count * 6],
+            grad_loss: Vec::with_capacity(t_count * r_count),
+            loss: 0.0,
+        };
+        for row in rows.clone() {
+            pass.states
+                .push(std::array::from_fn(|i| window.start[row * STATE + i]));
+        }
+        let mean = 1.0 / (r_count * t_count) as f32;
+        for t in 0..t_count {
+            let block = t * r_count..(t + 1) * r_count;
+            let mut prior = Vec::with_capacity(r_count);
+            for (r, row) in rows.clone().enumerate() {
+                let x = pass.states[t * r_count + r];
+                let dt = window.dt[row * t_count + t];
+                let now = action(row, t as isize);
+                let input =
+                    &mut pass.inputs[0][(t * r_count + r) * in0..(t * r_count + r + 1) * in0];
+                let raw = x.iter().chain(now).chain(
+                    (0..fused.action_memory).flat_map(|k| action(row, t as isize - 1 - k as isize)),
+                );
+                for (((u, raw), scale), offset) in input
+                    .iter_mut()
+                    .zip(raw)
+                    .zip(&fused.scale)
+                    .zip(&fused.offset)
+                {
+                    *u = raw * scale - offset;
+                }
+                let (wrench, settled) = fused.prior(&x, now, dt);
+                prior.push(wrench);
+                pass.settled.push(settled);
+                pass.dt.push(dt);
+            }
+            for (l, layer) in layers.iter().enumerate() {
+                let (out, last) = (layer.outputs(), l + 1 == layers.len());
+                let z = &mut pass.before[l][block.start * out..block.end * out];
+                let width = layer.inputs();
+                layer.apply(
+                    &pass.inputs[l][block.start * width..block.end * width],
+                    r_count,
+                    z,
+                );
+                let z = &pass.before[l][block.start * out..block.end * out];
+                let target = if last {
+                    &mut pass.residual[block.start * 6..block.end * 6]
+                } else {
+                    let next = &mut pass.inputs[l + 1];
+                    &mut next[block.start * out..block.end * out]
+                };
+                for (a, &z) in target.iter_mut().zip(z) {
+                    *a = if last { z.tanh() } else { z.clamp(-1.0, 1.0) };
+                }
+            }
+            for (r, row) in rows.clone().enumerate() {
+                let at = t * r_count + r;
+                let residual = &pass.residual[at * 6..at * 6 + 6];
+                let wrench: [f32; 6] =
+                    std::array::from_fn(|i| prior[r][i] + residual[i] * fused.bound[i]);
+                let mut stages = [[0.0; STATE]; 3];
+                let next = fused.rk4(&pass.states[at], &wrench, pass.dt[at], &mut stages);
+                let target =
+                    &window.targets[(row * t_count + t) * STATE..(row * t_count + t + 1) * STATE];
+                let mut grad = [0.0; STATE];
+                for i in 0..STATE {
+                    let error = (next[i] - target[i]) * factor[i];
+                    pass.loss += f64::from(error * error);
+                    grad[i] = 2.0 * error * factor[i] * mean;
+                }
+                pass.grad_loss.push(grad);
+                pass.stages.push(stages);
+                pass.wrench.push(wrench);
+                pass.states.push(next);
+            }
+        }
+        pass.loss *= f64::from(mean);
+        pass
+    }
+
+    /// The gradient of the member's loss, per layer: weights `[in * out]`, bias `[out]`.
+    fn backward(&self, fused: &Fused, layers: &[Layer]) -> Vec<(Vec<f32>, Vec<f32>)> {
+        let (r_count, t_count) = (self.rows, self.steps);
+        let last = layers.len() - 1;
+        // Each layer's gradient before its activation, every step `[T * rows, out]`.
+        let mut grad_before: Vec<Vec<f32>> = layers
+            .iter()
+            .map(|l| vec![0.0; t_count * r_count * l.outputs()])
+            .collect();
+        let mut grad_next = vec![[0.0f32; STATE]; r_count];
+        let mut grad_prior = vec![[0.0f32; 6]; r_count];
+        let mut grad_hidden: Vec<f32> = Vec::new();
+        let mut grad_input = vec![0.0f32; r_count * STATE];
+        for t in (0..t_count).rev() {
+            let block = t * r_count..(t + 1) * r_count;
+            for r in 0..r_count {
+                let at = t * r_count + r;
+                let grad: [f32; STATE] =
+                    std::array::from_fn(|i| grad_next[r][i] + self.grad_loss[at][i]);
+                let mut grad_wrench = [0.0; 6];
+                grad_next[r] = fused.rk4_backward(
+                    &self.states[at],
+                    &self.stages[at],
+                    &self.wrench[at],
+                    self.dt[at],
+                    &grad,
+                    &mut grad_wrench,
+                );
+                grad_prior[r] = grad_wrench;
+                let out = &mut grad_before[last][at * 6..at * 6 + 6];
+                for i in 0..6 {
+                    let residual = self.residual[at * 6 + i];
+                    out[i] = grad_wrench[i] * fused.bound[i] * (1.0 - residual * residual);
+                }
+            }
+            for l in (1..layers.len()).rev() {
+                let layer = &layers[l];
+                let (inputs, outputs) = (layer.inputs(), layer.outputs());
+                grad_hidden.resize(r_count * inputs, 0.0);
+                let (below, above) = grad_before.split_at_mut(l);
+                matmul(
+                    &mut grad_hidden,
+                    &above[0][block.start * outputs..block.end * outputs],
+                    Op::N,
+                    &layer.weight,
+                    Op::T,
+                    (r_count, outputs, inputs),
+                    false,
+                );
+                let z = &self.before[l - 1][block.start * inputs..block.end * inputs];
+                let into = &mut below[l - 1][block.start * inputs..block.end * inputs];
+                for ((g, &h), &z) in into.iter_mut().zip(&grad_hidden).zip(z) {
+                    *g = if (-1.0..=1.0).contains(&z) { h } else { 0.0 };
+                }
+            }
+            // The first layer's input: only the state's part flows on (the actions are
+            // data), through the rows of the weights that the state feeds.
+            let first = &layers[0];
+            matmul(
+                &mut grad_input,
+                &grad_before[0][block.start * first.outputs()..block.end * first.outputs()],
+                Op::N,
+                &first.weight[..STATE * first.outputs()],
+                Op::T,
+                (r_count, first.outputs(), STATE),
+                false,
+            );
+            for r in 0..r_count {
+                let at = t * r_count + r;
+                for i in 0..STATE {
+                    grad_next[r][i] += grad_input[r * STATE + i] * fused.scale[i];
+                }
+                fused.prior_backward(
+                    &self.states[at],
+                    &self.settled[at],
+                    &grad_prior[r],
+                    &mut grad_next[r],
+                );
+            }
+        }
+        layers
+            .iter()
+            .zip(&grad_before)
+            .zip(&self.inputs)
+            .map(|((layer, grad), input)| layer.gradient(input, grad, t_count * r_count))
+            .collect()
+    }
+}
+
+impl PhysicsModel {
+    /// The fused pass's `gradient` as an optimizer takes it.
+    pub(in crate::model) fn gradients(&self, gradient: Gradient) -> burn::optim::GradientsParams {
+        let device = crate::model::device();
+        let mut grads = burn::optim::GradientsParams::new();
+        for (layer, (weight, bias)) in self.layers.iter().zip(gradient.layers) {
+            let (w, b) = layer.parts();
+            let (weight_id, bias_id) = layer.ids();
+            let tensor = |values: Vec<f32>, shape: [usize; 3]| {
+                burn::tensor::Tensor::<3>::from_data(
+                    burn::tensor::TensorData::new(values, shape),
+                    &device,
+                )
+            };
+            grads.register(weight_id, tensor(weight, w.dims()));
+            grads.register(bias_id, tensor(bias, b.dims()));
+        }
+        grads
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::{Module, ModuleMapper, Param};
+    use burn::optim::GradientsParams;
+    use burn::tensor::Tensor;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::model::synthetic::synthetic_buffer;
+    use crate::model::{ModelConfig, ModelKind, Scaling, Window};
+
+    /// Every weight times three: the hidden layers' clamps and the residual's tanh then
+    /// saturate on part of the batch, so their gradients' cut-offs are exercised too.
+    struct Louder;
+
+    impl ModuleMapper for Louder {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            param.map(|t| (t * 3.0).detach().require_grad())
+        }
+    }
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_fused_pass_is_the_tensor_rollout_s_loss_and_gradient() {
+        let buffer = synthetic_buffer(800);
+        let members = 3;
+        let config = ModelConfig {
+            hidden: 16,
+            history: 4,
+            members,
+            // Products of inertia, so that every term of the equations is exercised.
+            inertia_kg_m2: [
+                [0.0217, 0.0012, -0.0008],
+                [0.0012, 0.0231, 0.0005],
+                [-0.0008, 0.0005, 0.040],
+            ],
+            ..ModelConfig::new(ModelKind::Physics)
+        }
+        .identified(&buffer);
+        let scaling = Scaling::from_normaliser(buffer.normaliser());
+        let device = crate::model::training_device();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let model = PhysicsModel::new(&config, &scaling, &mut rng, &device).map(&mut Louder);
+        let sequences = buffer.sample(Window::length(config.history, 12), 4 * members, &mut rng);
+        let window = WindowValues::from_sequences(&sequences, config.history);
+        let factor: [f32; STATE] = std::array::from_fn(|i| 1.0 + 0.1 * i as f32);
+
+        let fused = Fused::new(&model).loss_and_gradient(&window, &factor);
+        let mut ours = model.gradients(fused.clone());
+
+        let tensors = Window::from_values(&window, &device);
+        let row: Tensor<3> = Scaling::row(&factor, &device).unsqueeze();
+        let loss = ((model.rollout(&tensors) - tensors.targets.clone()) * row)
+            .square()
+            .sum_dim(2)
+            .mean()
+            * members as f32;
+        let want = f64::from(loss.clone().into_scalar::<f32>());
+        assert!(
+            (fused.loss - want).abs() <= 1e-5 * want,
+            "loss: fused {} vs autodiff {want}",
+            fused.loss
+        );
+        let mut theirs = GradientsParams::from_grads(loss.backward(), &model);
+        let mut saturated = 0;
+        for (l, layer) in model.layers.iter().enumerate() {
+            let (weight, bias) = layer.ids();
+            for (name, id) in [("weight", weight), ("bias", bias)] {
+                let have = values(ours.remove::<3>(id).unwrap());
+                let want = values(theirs.remove::<3>(id).unwrap());
+                let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                assert!(largest > 0.0, "layer {l} {name}: no gradient at all");
+                saturated += want.iter().filter(|v| **v == 0.0).count();
+                for (i, (h, w)) in have.iter().zip(&want).enumerate() {
+                    assert!(
+                        (h - w).abs() <= 1e-4 * largest,
+                        "layer {l} {name}[{i}]: fused {h} vs autodiff {w} (largest {largest})"
+                    );
+                }
+            }
+        }
+        assert!(
+            saturated > 0,
+            "no clamp saturated: the cut-off went untested"
+        );
+    }
+
+    /// The step's gradient against central differences, at steep angles and fast rates,
+    /// where the secant's and the products' terms weigh (a replay's near-hover windows
+    /// barely reach them).
+    #[test]
+    fn the_step_s_gradient_is_its_finite_difference() {
+        let buffer = synthetic_buffer(800);
+        let config = ModelConfig {
+            inertia_kg_m2: [
+                [0.0217, 0.0012, -0.0008],
+                [0.0012, 0.0231, 0.0005],
+                [-0.0008, 0.0005, 0.040],
+            ],
+            ..ModelConfig::new(ModelKind::Physics)
+        }
+        .identified(&buffer);
+        let scaling = Scaling::from_normaliser(buffer.normaliser());
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let model = PhysicsModel::new(&config, &scaling, &mut rng, &crate::model::device());
+        let fused = Fused::new(&model);
+        let x = [
+            1.0, -2.0, -5.0, 3.0, -1.5, 0.8, 1.0, 1.1, 2.5, 2.0, -3.0, 1.5,
+        ];
+        let wrench = [1.5, -2.0, -25.0, 0.2, -0.3, 0.05];
+        let dt = 0.05;
+        let grad: [f32; STATE] = std::array::from_fn(|i| 0.5 - 0.1 * i as f32);
+        let objective = |x: &[f32; STATE], wrench: &[f32; 6]| -> f32 {
+            let next = fused.rk4(x, wrench, dt, &mut [[0.0; STATE]; 3]);
+            next.iter().zip(&grad).map(|(n, g)| n * g).sum()
+        };
+        let mut stages = [[0.0; STATE]; 3];
+        fused.rk4(&x, &wrench, dt, &mut stages);
+        let mut grad_wrench = [0.0; 6];
+        let grad_x = fused.rk4_backward(&x, &stages, &wrench, dt, &grad, &mut grad_wrench);
+        let h = 1e-2;
+        let central = |plus: f32, minus: f32| (plus - minus) / (2.0 * h);
+        for i in 0..STATE {
+            let shifted = |by: f32| {
+                let mut y = x;
+                y[i] += by;
+                objective(&y, &wrench)
+            };
+            let want = central(shifted(h), shifted(-h));
+            assert!(
+                (grad_x[i] - want).abs() <= 2e-3 * want.abs().max(1.0),
+                "x[{i}]: {} vs {want}",
+                grad_x[i]
+            );
+        }
+        for i in 0..6 {
+            let shifted = |by: f32| {
+                let mut w = wrench;
+                w[i] += by;
+                objective(&x, &w)
+            };
+            let want = central(shifted(h), shifted(-h));
+            assert!(
+                (grad_wrench[i] - want).abs() <= 2e-3 * want.abs().max(1.0),
+                "wrench[{i}]: {} vs {want}",
+                grad_wrench[i]
+            );
+        }
+    }
+}
