@@ -135,36 +135,90 @@ impl Layer {
 /// nearest integer to `x / ln 2` and `e^r`, `|r| <= ln 2 / 2`, by its degree-6 Taylor
 /// polynomial (relative error below 3e-7, a few ulps). `x` is held to `[-87, 88]`, where
 /// the result is a normal `f32`.
-#[inline]
+#[inline(always)]
 fn exp(x: f32) -> f32 {
     // Adding and taking away 1.5 * 2^23 rounds to the nearest integer.
     const ROUND: f32 = 12_582_912.0;
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
     let x = x.clamp(-87.0, 88.0);
-    let n = (x * std::f32::consts::LOG2_E + ROUND) - ROUND;
+    let shifted = x * std::f32::consts::LOG2_E + ROUND;
+    let n = shifted - ROUND;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    // `n` is in [-126, 127]: a normal power of two, built from its exponent bits.
-    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    // `n` is in [-126, 127]: a normal power of two, built from its exponent bits. It is
+    // read off `shifted`'s mantissa, an integer subtraction (a float-to-int cast does
+    // not vectorise: Rust's saturates, lane by lane).
+    let n = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    p * f32::from_bits(n.wrapping_add(127) << 23)
 }
 
-/// The logistic function of every element, in place.
-pub fn sigmoid(values: &mut [f32]) {
-    for v in values {
-        *v = 1.0 / (1.0 + exp(-*v));
-    }
+/// Defines `pub fn $name` running `$body` compiled for AVX2 and FMA where the CPU has
+/// them (8 lanes and fused multiply-adds), as written elsewhere: a portable binary's loops
+/// otherwise vectorise for SSE2 only.
+macro_rules! with_avx2 {
+    ($(#[$doc:meta])* $name:ident ($($arg:ident: $ty:ty),*) $body:block) => {
+        $(#[$doc])*
+        pub fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn portable($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                fn wide($($arg: $ty),*) {
+                    portable($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has both features, checked just above.
+                    return unsafe { wide($($arg),*) };
+                }
+            }
+            portable($($arg),*)
+        }
+    };
 }
 
-/// `tanh` of every element, in place (as `2 sigmoid(2 x) - 1`).
-pub fn tanh(values: &mut [f32]) {
-    for v in values {
-        *v = 2.0 / (1.0 + exp(-2.0 * *v)) - 1.0;
+with_avx2!(
+    /// The logistic function of every element, in place.
+    sigmoid(values: &mut [f32]) {
+        for v in values {
+            *v = 1.0 / (1.0 + exp(-*v));
+        }
     }
-}
+);
+
+with_avx2!(
+    /// `tanh` of every element, in place (as `2 sigmoid(2 x) - 1`).
+    tanh(values: &mut [f32]) {
+        for v in values {
+            *v = 2.0 / (1.0 + exp(-2.0 * *v)) - 1.0;
+        }
+    }
+);
+
+with_avx2!(
+    /// SiLU, `x sigmoid(x)`, of every element of `x` into `out`.
+    silu(x: &[f32], out: &mut [f32]) {
+        for (o, x) in out.iter_mut().zip(x) {
+            *o = x / (1.0 + exp(-x));
+        }
+    }
+);
+
+with_avx2!(
+    /// SiLU's derivative at `x`, `s (1 + x (1 - s))` with `s` the sigmoid, times `grad`.
+    silu_backward(x: &[f32], grad: &mut [f32]) {
+        for (g, x) in grad.iter_mut().zip(x) {
+            let s = 1.0 / (1.0 + exp(-x));
+            *g *= s * (1.0 + x * (1.0 - s));
+        }
+    }
+);
 
 #[cfg(test)]
 mod tests {

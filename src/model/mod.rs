@@ -7,6 +7,7 @@
 //! recorded actions, on their own predictions. Maths only: the files a checkpoint lives
 //! in are [`checkpoint`]'s business.
 
+pub(crate) mod activation;
 mod calibrate;
 pub mod checkpoint;
 pub mod identify;

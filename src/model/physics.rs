@@ -293,7 +293,7 @@ impl Net {
                 if i == last {
                     y.tanh()
                 } else {
-                    y.clamp(-1.0, 1.0)
+                    super::activation::unit_clamp(y)
                 }
             })
     }

@@ -3,12 +3,13 @@
 //! `[0.1, 1]`, DreamerV3's), and the actor as plain `f64` for the control loop.
 
 use burn::module::Module;
-use burn::tensor::activation::{sigmoid, silu};
+use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
 use super::task::{ActionScale, OBSERVATION};
 use crate::model::ACTION;
+use crate::model::activation::{silu, unit_clamp};
 use crate::model::layers::Dense;
 
 /// The bounds of the actor's standard deviation (DreamerV3's `minstd`, `maxstd`).
@@ -96,7 +97,7 @@ impl Bounded {
     /// A sample `mean + std * noise`, clipped to `[-1, 1]` (reparameterised: the gradient
     /// reaches the mean and the spread).
     pub fn sample(&self, noise: Tensor<2>) -> Tensor<2> {
-        (self.mean.clone() + self.std.clone() * noise).clamp(-1.0, 1.0)
+        unit_clamp(self.mean.clone() + self.std.clone() * noise)
     }
 
     /// How far the mean presses past `from` before the tanh, squared and summed over the

@@ -1,0 +1,236 @@
+//! Two activations as burn operations of their own, forward and backward each one pass
+//! over the numbers: SiLU (the policy's networks) and the clamp to `[-1, 1]` (the physics
+//! model's residual layers).
+//!
+//! Why: burn composes both. SiLU is `x * sigmoid(x)`, a libm `exp` per element forward
+//! and another when autodiff recomputes the sigmoid backward, plus a pass per product; the
+//! clamp is two masked fills forward and two comparisons and fills backward. In a policy
+//! update (1024 imagined starts, every step through the actor, the critic and five
+//! residual networks) those passes were 40 % of the profile. Here each is a backend
+//! extension (`#[backend_extension]`) with its backward written out, the exponential the
+//! vectorised one of [`super::kernel`].
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind, unary};
+use burn::backend::{Autodiff, Backend, Dispatch, Flex, backend_extension, tensor::FloatTensor};
+use burn::tensor::{Tensor, TensorData};
+
+/// The operations, as the dispatch backend routes them.
+#[backend_extension(Flex, Autodiff)]
+pub trait Activations: Backend {
+    /// `x * sigmoid(x)`.
+    fn fused_silu(x: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `x` held to `[-1, 1]`.
+    fn unit_clamp(x: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+/// The kernels on a backend's own tensors, forward and backward.
+pub trait Kernels: Backend {
+    /// `f(x, out)` element by element: `out` the result.
+    fn map(x: FloatTensor<Self>, f: fn(&[f32], &mut [f32])) -> FloatTensor<Self>;
+    /// `g(x, grad)` element by element, written over `grad`.
+    fn map_backward(
+        x: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        g: fn(&[f32], &mut [f32]),
+    ) -> FloatTensor<Self>;
+}
+
+type FlexTensor = burn::backend::flex::FlexTensor;
+
+/// `x` laid out from its first element, copied only where it is not.
+fn contiguous(x: FlexTensor) -> FlexTensor {
+    if x.as_slice::<f32>().is_some() {
+        x
+    } else {
+        x.to_contiguous()
+    }
+}
+
+impl Kernels for Flex {
+    fn map(x: FloatTensor<Self>, f: fn(&[f32], &mut [f32])) -> FloatTensor<Self> {
+        let x = contiguous(x);
+        let input = x.as_slice::<f32>().expect("contiguous f32");
+        let mut out = vec![0.0; input.len()];
+        f(input, &mut out);
+        FlexTensor::from_data(TensorData::new(out, x.layout().shape().clone()))
+    }
+
+    fn map_backward(
+        x: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        g: fn(&[f32], &mut [f32]),
+    ) -> FloatTensor<Self> {
+        let x = contiguous(x);
+        let mut grad = contiguous(grad);
+        let input = x.as_slice::<f32>().expect("contiguous f32");
+        // The upstream gradient is usually this op's alone: written over where it lies.
+        let unique = grad.layout().start_offset() == 0
+            && grad.layout().num_elements() == input.len()
+            && grad.try_storage_mut::<f32>().is_some();
+        if unique {
+            let values = grad.try_storage_mut::<f32>().expect("checked unique");
+            g(input, &mut values[..input.len()]);
+            grad
+        } else {
+            let mut values = grad.as_slice::<f32>().expect("contiguous f32").to_vec();
+            g(input, &mut values);
+            FlexTensor::from_data(TensorData::new(values, grad.layout().shape().clone()))
+        }
+    }
+}
+
+impl Activations for Flex {
+    fn fused_silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        Self::map(x, silu_values)
+    }
+
+    fn unit_clamp(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        Self::map(x, unit_clamp_values)
+    }
+}
+
+fn silu_values(x: &[f32], out: &mut [f32]) {
+    super::kernel::silu(x, out);
+}
+
+fn silu_backward_values(x: &[f32], grad: &mut [f32]) {
+    super::kernel::silu_backward(x, grad);
+}
+
+fn unit_clamp_values(x: &[f32], out: &mut [f32]) {
+    for (o, x) in out.iter_mut().zip(x) {
+        *o = x.clamp(-1.0, 1.0);
+    }
+}
+
+/// The clamp passes the gradient where the input was inside the bounds, ends included
+/// (burn's own clamp does the same).
+fn unit_clamp_backward_values(x: &[f32], grad: &mut [f32]) {
+    for (g, x) in grad.iter_mut().zip(x) {
+        if !(-1.0..=1.0).contains(x) {
+            *g = 0.0;
+        }
+    }
+}
+
+/// The backward step of an element-wise operation: the input is kept.
+#[derive(Debug)]
+struct ElementWise(fn(&[f32], &mut [f32]));
+
+impl<B: Kernels> Backward<B, 1> for ElementWise {
+    type State = FloatTensor<B>;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let input = ops.state;
+        unary::<B, _>(ops.parents, ops.node, grads, |grad| {
+            B::map_backward(input, grad, self.0)
+        });
+    }
+}
+
+/// `forward` recorded for autodiff, with `backward` as its gradient.
+fn tracked<B: Kernels, C: CheckpointStrategy>(
+    x: FloatTensor<Autodiff<B, C>>,
+    forward: fn(&[f32], &mut [f32]),
+    backward: fn(&[f32], &mut [f32]),
+) -> FloatTensor<Autodiff<B, C>> {
+    let (input, node) = x.into_parts();
+    match ElementWise(backward)
+        .prepare::<C>([node])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => {
+            let output = B::map(input.clone(), forward);
+            prep.finish(input, output)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(B::map(input, forward)),
+    }
+}
+
+impl<B: Kernels, C: CheckpointStrategy> Activations for Autodiff<B, C> {
+    fn fused_silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        tracked::<B, C>(x, silu_values, silu_backward_values)
+    }
+
+    fn unit_clamp(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        tracked::<B, C>(x, unit_clamp_values, unit_clamp_backward_values)
+    }
+}
+
+/// SiLU, `x * sigmoid(x)`, in one pass each way.
+pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    Tensor::from_dispatch(<Dispatch as Activations>::fused_silu(x.into_dispatch()))
+}
+
+/// `x.clamp(-1, 1)` in one pass each way.
+pub fn unit_clamp<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    Tensor::from_dispatch(<Dispatch as Activations>::unit_clamp(x.into_dispatch()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// Each op against burn's composition of it, value and gradient, on and off autodiff.
+    #[test]
+    fn the_fused_activations_are_burn_s() {
+        let device = crate::model::training_device();
+        let data: Vec<f32> = (0..300).map(|i| (i as f32 - 150.0) * 0.023).collect();
+        let input = || Tensor::<2>::from_data(TensorData::new(data.clone(), [20, 15]), &device);
+        type Op = fn(Tensor<2>) -> Tensor<2>;
+        let pairs: [(&str, Op, Op); 2] = [
+            ("silu", silu, burn::tensor::activation::silu),
+            ("clamp", unit_clamp, |x| x.clamp(-1.0, 1.0)),
+        ];
+        let weights = Tensor::<2>::from_data(
+            TensorData::new(
+                (0..300)
+                    .map(|i| 1.0 + 0.5 * (i as f32 * 0.7).sin())
+                    .collect(),
+                [20, 15],
+            ),
+            &device,
+        );
+        for (name, ours, theirs) in pairs {
+            let (x, y) = (input().require_grad(), input().require_grad());
+            let (a, b) = (ours(x.clone()), theirs(y.clone()));
+            let (va, vb) = (values(a.clone()), values(b.clone()));
+            let ga = (a * weights.clone()).sum().backward();
+            let gb = (b * weights.clone()).sum().backward();
+            let (ga, gb) = (values(x.grad(&ga).unwrap()), values(y.grad(&gb).unwrap()));
+            for i in 0..300 {
+                assert!(
+                    (va[i] - vb[i]).abs() <= 1e-6,
+                    "{name}({}): {} vs {}",
+                    data[i],
+                    va[i],
+                    vb[i]
+                );
+                assert!(
+                    (ga[i] - gb[i]).abs() <= 1e-5,
+                    "{name}'({}): {} vs {}",
+                    data[i],
+                    ga[i],
+                    gb[i]
+                );
+            }
+            assert!(
+                ga.contains(&0.0) == (name == "clamp"),
+                "{name}: the cut-off"
+            );
+            let plain = ours(Tensor::from_data(
+                TensorData::new(data.clone(), [20, 15]),
+                &crate::model::device(),
+            ));
+            assert_eq!(values(plain), va, "{name} without autodiff");
+        }
+    }
+}
