@@ -7,12 +7,12 @@
 //! recorded actions, on their own predictions. Maths only: the files a checkpoint lives
 //! in are [`checkpoint`]'s business.
 
-pub(crate) mod activation;
 mod calibrate;
 pub mod checkpoint;
 pub mod identify;
 mod kernel;
 pub(crate) mod layers;
+pub(crate) mod ops;
 pub mod physics;
 pub mod query;
 mod rigid_body;

@@ -16,6 +16,7 @@ use crate::dynamics::STANDARD_GRAVITY_M_S2;
 
 mod fused;
 mod imagination;
+mod step;
 pub(super) use fused::Fused;
 pub use imagination::Imagination;
 
@@ -293,7 +294,7 @@ impl Net {
                 if i == last {
                     y.tanh()
                 } else {
-                    super::activation::unit_clamp(y)
+                    super::ops::unit_clamp(y)
                 }
             })
     }

@@ -9,8 +9,8 @@ use rand_chacha::ChaCha8Rng;
 
 use super::task::{ActionScale, OBSERVATION};
 use crate::model::ACTION;
-use crate::model::activation::{silu, unit_clamp};
 use crate::model::layers::Dense;
+use crate::model::ops::{silu, unit_clamp};
 
 /// The bounds of the actor's standard deviation (DreamerV3's `minstd`, `maxstd`).
 const MIN_STD: f64 = 0.1;

@@ -38,13 +38,13 @@ struct Nominal {
 #[derive(Debug, Clone)]
 pub(in crate::model) struct Fused {
     /// `[member][layer]`.
-    members: Vec<Vec<Layer>>,
-    scale: Vec<f32>,
-    offset: Vec<f32>,
-    bound: [f32; 6],
+    pub(super) members: Vec<Vec<Layer>>,
+    pub(super) scale: Vec<f32>,
+    pub(super) offset: Vec<f32>,
+    pub(super) bound: [f32; 6],
     nominal: Nominal,
     terms: Vec<(usize, f32, [usize; 4])>,
-    action_memory: usize,
+    pub(super) action_memory: usize,
 }
 
 /// The loss of one update and its gradient, per layer: the weights' `[N, in, out]` and the
@@ -135,7 +135,7 @@ impl Fused {
 
     /// The nominal wrench at `x` under `action` held over `dt`, and each axis's `settled`
     /// factor (see `NominalTensors::wrench`).
-    fn prior(&self, x: &[f32; STATE], action: &[f32], dt: f32) -> ([f32; 6], [f32; 3]) {
+    pub(super) fn prior(&self, x: &[f32; STATE], action: &[f32], dt: f32) -> ([f32; 6], [f32; 3]) {
         let c = &self.nominal;
         let mut wrench = [0.0; 6];
         let mut settled = [0.0; 3];
@@ -161,13 +161,28 @@ impl Fused {
         grad: &[f32; 6],
         grad_x: &mut [f32; STATE],
     ) {
+        self.prior_backward_with_action(x, settled, grad, grad_x, &mut [0.0; ACTION]);
+    }
+
+    /// [`Fused::prior_backward`], and the gradient with respect to the action added to
+    /// `grad_action`.
+    pub(super) fn prior_backward_with_action(
+        &self,
+        x: &[f32; STATE],
+        settled: &[f32; 3],
+        grad: &[f32; 6],
+        grad_x: &mut [f32; STATE],
+        grad_action: &mut [f32; ACTION],
+    ) {
         let c = &self.nominal;
         for i in 0..3 {
             let v = x[3 + i];
             grad_x[3 + i] -= grad[i] * (c.drag_linear[i] + 2.0 * v.abs() * c.drag_quadratic[i]);
             let acceleration: f32 = (0..3).map(|r| c.inertia[r][i] * grad[3 + r]).sum();
             grad_x[9 + i] -= acceleration * settled[i];
+            grad_action[i] += acceleration * settled[i] * c.rate_gain[i];
         }
+        grad_action[3] -= grad[2] * c.thrust_n;
     }
 
     /// `dx/dt` from a row's features.
@@ -218,7 +233,7 @@ impl Fused {
 
     /// One RK4 step of `dt` from `x` under `wrench`; the stages' states after the first
     /// (`x` itself) go to `stages`.
-    fn rk4(
+    pub(super) fn rk4(
         &self,
         x: &[f32; STATE],
         wrench: &[f32; 6],
@@ -241,7 +256,7 @@ impl Fused {
 
     /// The gradient through [`Fused::rk4`]: from the next state's `grad`, the gradient
     /// with respect to `x` (returned) and to the wrench (added to `grad_wrench`).
-    fn rk4_backward(
+    pub(super) fn rk4_backward(
         &self,
         x: &[f32; STATE],
         stages: &[[f32; STATE]; 3],

@@ -4,8 +4,11 @@
 
 use burn::tensor::{Device, Tensor};
 
+use super::fused::Fused;
+use super::step::ImaginationStep;
 use super::{Net, PhysicsModel};
 use crate::model::RigidBodyTensors;
+use crate::model::ops::{Rows, row_op};
 
 impl PhysicsModel {
     /// The model as a step function for imagination: every member answers every state,
@@ -16,6 +19,9 @@ impl PhysicsModel {
             model: self,
             net: self.prepare(device),
             rigid: RigidBodyTensors::new(self.body.mass_kg, &self.body.inertia_kg_m2, device),
+            step: std::sync::Arc::new(ImaginationStep {
+                fused: Fused::new(self),
+            }),
         }
     }
 }
@@ -30,6 +36,9 @@ pub struct Imagination<'a> {
     model: &'a PhysicsModel,
     net: Net,
     rigid: RigidBodyTensors,
+    /// [`Imagination::step`] as one operation with its backward written out
+    /// ([`ImaginationStep`]); the tensor ops above are the baseline's.
+    step: Rows,
 }
 
 impl Imagination<'_> {
@@ -48,16 +57,11 @@ impl Imagination<'_> {
         previous: &[Tensor<2>],
         dt: &Tensor<2>,
     ) -> (Tensor<2>, Tensor<2>) {
-        let [b, _] = x.dims();
-        let n = self.model.members;
-        let (prior, input) = self.prior_and_input(&x, action, previous, dt);
-        let residual = self.net.residual(input.unsqueeze::<3>().repeat_dim(0, n));
-        let (mean, disagreement) = spread(&residual);
-        let disagreement: Tensor<2> = disagreement.reshape([b, 1]);
-        (
-            self.integrate(x, prior, mean.reshape([b, 6]), dt),
-            disagreement,
-        )
+        let mut row = vec![x, action.clone()];
+        row.extend(previous.iter().cloned());
+        row.push(dt.clone());
+        let out = row_op(Tensor::cat(row, 1), &self.step);
+        (out.clone().narrow(1, 0, 12), out.narrow(1, 12, 1))
     }
 
     /// The straightforward ensemble rollout, for the benchmark's baseline: `x` is every
@@ -123,4 +127,141 @@ fn spread(residual: &Tensor<3>) -> (Tensor<3>, Tensor<3>) {
     // The square root's gradient is unbounded at zero: one member, or members in perfect
     // agreement, would make it NaN.
     (mean, (variance.mean_dim(2) + 1e-12).sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::{Module, ModuleMapper, Param};
+    use burn::tensor::TensorData;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::model::synthetic::synthetic_buffer;
+    use crate::model::{ModelConfig, ModelKind, STATE, Scaling};
+
+    /// Every weight times three, so that clamps and the tanh saturate on part of the batch.
+    struct Louder;
+
+    impl ModuleMapper for Louder {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            param.map(|t| (t * 3.0).detach())
+        }
+    }
+
+    impl Imagination<'_> {
+        /// The step in burn's tensor ops: what the fused one computes.
+        fn step_in_tensors(
+            &self,
+            x: Tensor<2>,
+            action: &Tensor<2>,
+            previous: &[Tensor<2>],
+            dt: &Tensor<2>,
+        ) -> (Tensor<2>, Tensor<2>) {
+            let [b, _] = x.dims();
+            let (prior, input) = self.prior_and_input(&x, action, previous, dt);
+            let n = self.model.members;
+            let residual = self.net.residual(input.unsqueeze::<3>().repeat_dim(0, n));
+            let (mean, disagreement) = spread(&residual);
+            let next = self.integrate(x, prior, mean.reshape([b, 6]), dt);
+            (next, disagreement.reshape([b, 1]))
+        }
+    }
+
+    fn values(t: Tensor<2>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_fused_step_is_the_tensor_step_and_so_is_its_gradient() {
+        let buffer = synthetic_buffer(800);
+        let config = ModelConfig {
+            hidden: 16,
+            members: 3,
+            inertia_kg_m2: [
+                [0.0217, 0.0012, -0.0008],
+                [0.0012, 0.0231, 0.0005],
+                [-0.0008, 0.0005, 0.040],
+            ],
+            ..ModelConfig::new(ModelKind::Physics)
+        }
+        .identified(&buffer);
+        let scaling = Scaling::from_normaliser(buffer.normaliser());
+        let device = crate::model::training_device();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let model = PhysicsModel::new(&config, &scaling, &mut rng, &device).map(&mut Louder);
+        let imagination = model.imagination(&device);
+        let rows = 40;
+        let mut random = |width: usize, scale: &[f32]| -> Vec<f32> {
+            (0..rows * width)
+                .map(|k| scale[k % width] * (2.0 * rng.random::<f32>() - 1.0))
+                .collect()
+        };
+        let x = random(
+            STATE,
+            &[3.0, 3.0, 3.0, 4.0, 4.0, 2.0, 1.0, 1.1, 3.0, 3.0, 3.0, 1.5],
+        );
+        let actions: Vec<Vec<f32>> = (0..3).map(|_| random(4, &[2.0, 2.0, 1.0, 0.8])).collect();
+        let tensor = |v: &[f32], width: usize| {
+            Tensor::<2>::from_data(TensorData::new(v.to_vec(), [rows, width]), &device)
+                .require_grad()
+        };
+        let dt = Tensor::<2>::full([rows, 1], 0.05, &device);
+        let weights = Tensor::<2>::from_data(
+            TensorData::new(
+                (0..rows * STATE)
+                    .map(|k| 1.0 + (k as f32 * 0.37).sin())
+                    .collect(),
+                [rows, STATE],
+            ),
+            &device,
+        );
+        let run = |fused: bool| {
+            let (x, a, p0, p1) = (
+                tensor(&x, STATE),
+                tensor(&actions[0], 4),
+                tensor(&actions[1], 4),
+                tensor(&actions[2], 4),
+            );
+            let previous = [p0.clone(), p1.clone()];
+            let (next, disagreement) = if fused {
+                imagination.step(x.clone(), &a, &previous, &dt)
+            } else {
+                imagination.step_in_tensors(x.clone(), &a, &previous, &dt)
+            };
+            let loss = (next.clone() * weights.clone()).sum() + disagreement.clone().sum() * 7.0;
+            let grads = loss.backward();
+            let grad = |t: &Tensor<2>| values(t.grad(&grads).unwrap());
+            (
+                [values(next), values(disagreement)],
+                [grad(&x), grad(&a), grad(&p0), grad(&p1)],
+            )
+        };
+        let (ours, our_grads) = run(true);
+        let (theirs, their_grads) = run(false);
+        for (name, (have, want)) in ["next", "disagreement"]
+            .iter()
+            .zip(ours.iter().zip(&theirs))
+        {
+            for (i, (h, w)) in have.iter().zip(want).enumerate() {
+                assert!(
+                    (h - w).abs() <= 1e-4 * w.abs().max(1.0),
+                    "{name}[{i}]: fused {h} vs tensors {w}"
+                );
+            }
+        }
+        for (name, (have, want)) in ["x", "action", "previous 1", "previous 2"]
+            .iter()
+            .zip(our_grads.iter().zip(&their_grads))
+        {
+            let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!(largest > 0.0, "{name}: no gradient");
+            for (i, (h, w)) in have.iter().zip(want).enumerate() {
+                assert!(
+                    (h - w).abs() <= 1e-3 * largest,
+                    "d/d{name}[{i}]: fused {h} vs tensors {w}"
+                );
+            }
+        }
+    }
 }

@@ -1,14 +1,15 @@
-//! Two activations as burn operations of their own, forward and backward each one pass
-//! over the numbers: SiLU (the policy's networks) and the clamp to `[-1, 1]` (the physics
-//! model's residual layers).
+//! Operations of our own in burn's graph, forward and backward written out over the
+//! numbers: two activations, SiLU (the policy's networks) and the clamp to `[-1, 1]` (the
+//! physics model's residual layers), and row-wise operations ([`RowOp`]: the physics
+//! ensemble's step of imagination).
 //!
-//! Why: burn composes both. SiLU is `x * sigmoid(x)`, a libm `exp` per element forward
-//! and another when autodiff recomputes the sigmoid backward, plus a pass per product; the
-//! clamp is two masked fills forward and two comparisons and fills backward. In a policy
-//! update (1024 imagined starts, every step through the actor, the critic and five
-//! residual networks) those passes were 40 % of the profile. Here each is a backend
-//! extension (`#[backend_extension]`) with its backward written out, the exponential the
-//! vectorised one of [`super::kernel`].
+//! Why: burn composes these from its primitives. SiLU is `x * sigmoid(x)`, a libm `exp`
+//! per element forward and another when autodiff recomputes the sigmoid backward, plus a
+//! pass per product; the clamp is two masked fills forward and two comparisons and fills
+//! backward; an ensemble's RK4 step is hundreds of ops on `[1024, k]` tensors, each a trip
+//! through memory. In a policy update (1024 imagined starts, every step through the
+//! actor, the critic and five residual networks) those trips were most of the time. Each
+//! is a backend extension (`#[backend_extension]`) with its backward written out.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -19,12 +20,39 @@ use burn::tensor::{Tensor, TensorData};
 
 /// The operations, as the dispatch backend routes them.
 #[backend_extension(Flex, Autodiff)]
-pub trait Activations: Backend {
+pub trait Operations: Backend {
     /// `x * sigmoid(x)`.
     fn fused_silu(x: FloatTensor<Self>) -> FloatTensor<Self>;
     /// `x` held to `[-1, 1]`.
     fn unit_clamp(x: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// `op` on the rows of `x` `[rows, width]`.
+    fn row_op(x: FloatTensor<Self>, op: Rows) -> FloatTensor<Self>;
 }
+
+/// An operation on the rows of a `[rows, width]` matrix whose forward and backward are
+/// plain Rust.
+pub trait RowOp: Send + Sync + std::fmt::Debug {
+    /// Columns of the output.
+    fn outputs(&self) -> usize;
+    /// The output `[rows, outputs]` from the input `[rows, width]`, and what the backward
+    /// pass will want of the forward one.
+    fn forward(&self, input: &[f32], rows: usize) -> (Vec<f32>, Saved);
+    /// The input's gradient `[rows, width]` from the output's `grad`.
+    fn backward(&self, input: &[f32], rows: usize, saved: &Saved, grad: &[f32]) -> Vec<f32>;
+}
+
+/// What a [`RowOp`]'s forward pass keeps for its backward pass.
+#[derive(Clone)]
+pub struct Saved(pub std::sync::Arc<dyn std::any::Any + Send + Sync>);
+
+impl std::fmt::Debug for Saved {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Saved")
+    }
+}
+
+/// A shared [`RowOp`], as the operation takes it.
+pub type Rows = std::sync::Arc<dyn RowOp>;
 
 /// The kernels on a backend's own tensors, forward and backward.
 pub trait Kernels: Backend {
@@ -35,6 +63,15 @@ pub trait Kernels: Backend {
         x: FloatTensor<Self>,
         grad: FloatTensor<Self>,
         g: fn(&[f32], &mut [f32]),
+    ) -> FloatTensor<Self>;
+    /// `op`'s forward on the rows of `x`.
+    fn rows(x: FloatTensor<Self>, op: &Rows) -> (FloatTensor<Self>, Saved);
+    /// `op`'s backward: the gradient of `x` from the output's.
+    fn rows_backward(
+        x: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        op: &Rows,
+        saved: &Saved,
     ) -> FloatTensor<Self>;
 }
 
@@ -80,15 +117,41 @@ impl Kernels for Flex {
             FlexTensor::from_data(TensorData::new(values, grad.layout().shape().clone()))
         }
     }
+
+    fn rows(x: FloatTensor<Self>, op: &Rows) -> (FloatTensor<Self>, Saved) {
+        let x = contiguous(x);
+        let rows = x.layout().shape()[0];
+        let (out, saved) = op.forward(x.as_slice::<f32>().expect("contiguous f32"), rows);
+        let out = FlexTensor::from_data(TensorData::new(out, [rows, op.outputs()]));
+        (out, saved)
+    }
+
+    fn rows_backward(
+        x: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        op: &Rows,
+        saved: &Saved,
+    ) -> FloatTensor<Self> {
+        let (x, grad) = (contiguous(x), contiguous(grad));
+        let shape = x.layout().shape().clone();
+        let input = x.as_slice::<f32>().expect("contiguous f32");
+        let grad = grad.as_slice::<f32>().expect("contiguous f32");
+        let values = op.backward(input, shape[0], saved, grad);
+        FlexTensor::from_data(TensorData::new(values, shape))
+    }
 }
 
-impl Activations for Flex {
+impl Operations for Flex {
     fn fused_silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         Self::map(x, silu_values)
     }
 
     fn unit_clamp(x: FloatTensor<Self>) -> FloatTensor<Self> {
         Self::map(x, unit_clamp_values)
+    }
+
+    fn row_op(x: FloatTensor<Self>, op: Rows) -> FloatTensor<Self> {
+        Self::rows(x, &op).0
     }
 }
 
@@ -151,7 +214,7 @@ fn tracked<B: Kernels, C: CheckpointStrategy>(
     }
 }
 
-impl<B: Kernels, C: CheckpointStrategy> Activations for Autodiff<B, C> {
+impl<B: Kernels, C: CheckpointStrategy> Operations for Autodiff<B, C> {
     fn fused_silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         tracked::<B, C>(x, silu_values, silu_backward_values)
     }
@@ -159,16 +222,51 @@ impl<B: Kernels, C: CheckpointStrategy> Activations for Autodiff<B, C> {
     fn unit_clamp(x: FloatTensor<Self>) -> FloatTensor<Self> {
         tracked::<B, C>(x, unit_clamp_values, unit_clamp_backward_values)
     }
+
+    fn row_op(x: FloatTensor<Self>, op: Rows) -> FloatTensor<Self> {
+        let (input, node) = x.into_parts();
+        match RowWise.prepare::<C>([node]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let (output, saved) = B::rows(input.clone(), &op);
+                prep.finish((input, op, saved), output)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::rows(input, &op).0),
+        }
+    }
+}
+
+/// The backward step of a [`RowOp`]: the input, the operation and what its forward pass
+/// saved are kept.
+#[derive(Debug)]
+struct RowWise;
+
+impl<B: Kernels> Backward<B, 1> for RowWise {
+    type State = (FloatTensor<B>, Rows, Saved);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (input, op, saved) = ops.state;
+        unary::<B, _>(ops.parents, ops.node, grads, |grad| {
+            B::rows_backward(input, grad, &op, &saved)
+        });
+    }
 }
 
 /// SiLU, `x * sigmoid(x)`, in one pass each way.
 pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    Tensor::from_dispatch(<Dispatch as Activations>::fused_silu(x.into_dispatch()))
+    Tensor::from_dispatch(<Dispatch as Operations>::fused_silu(x.into_dispatch()))
+}
+
+/// `op` on the rows of `x`, differentiable through `op`'s own backward.
+pub fn row_op(x: Tensor<2>, op: &Rows) -> Tensor<2> {
+    Tensor::from_dispatch(<Dispatch as Operations>::row_op(
+        x.into_dispatch(),
+        op.clone(),
+    ))
 }
 
 /// `x.clamp(-1, 1)` in one pass each way.
 pub fn unit_clamp<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    Tensor::from_dispatch(<Dispatch as Activations>::unit_clamp(x.into_dispatch()))
+    Tensor::from_dispatch(<Dispatch as Operations>::unit_clamp(x.into_dispatch()))
 }
 
 #[cfg(test)]
