@@ -17,6 +17,8 @@ use crate::dynamics::STANDARD_GRAVITY_M_S2;
 mod fused;
 mod imagination;
 mod step;
+#[cfg(test)]
+mod testing;
 pub(super) use fused::Fused;
 pub use imagination::Imagination;
 

@@ -246,12 +246,12 @@ impl Trainer {
     /// error of the normalised states, summed over an ensemble's members (each member's
     /// gradient is what it would be trained alone).
     pub fn loss(&self, model: &WorldModel, window: &Window) -> Tensor<1> {
-        let factor: Tensor<3> = Scaling::row(&self.factor(), &self.device).unsqueeze();
-        ((model.rollout(window) - window.targets.clone()) * factor)
-            .square()
-            .sum_dim(2)
-            .mean()
-            * model.members() as f32
+        weighted_loss(
+            model.rollout(window),
+            window,
+            &self.factor(),
+            model.members(),
+        )
     }
 
     /// What each normalised error is multiplied by: its group's weight's root over the
@@ -335,6 +335,22 @@ impl Trainer {
     }
 }
 
+/// [`Trainer::loss`] of `rollout` against `window`'s targets: the mean over batch and
+/// steps of `sum_i ((x_i - target_i) factor_i)^2`, times the ensemble's `members`.
+pub fn weighted_loss(
+    rollout: Tensor<3>,
+    window: &Window,
+    factor: &[f32; STATE],
+    members: usize,
+) -> Tensor<1> {
+    let factor: Tensor<3> = Scaling::row(factor, &window.start.device()).unsqueeze();
+    ((rollout - window.targets.clone()) * factor)
+        .square()
+        .sum_dim(2)
+        .mean()
+        * members as f32
+}
+
 /// True when every weight of `model` is a finite number.
 pub fn weights_finite(model: &WorldModel) -> bool {
     struct Finite(bool);
@@ -359,6 +375,42 @@ pub(crate) mod tests {
     use super::*;
     use crate::model::ModelKind;
     use crate::model::synthetic::synthetic_buffer;
+
+    /// A tensor's numbers.
+    pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// Each error's weight in the fused passes' tests: every component its own.
+    pub(crate) const TEST_FACTOR: [f32; STATE] =
+        [1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9, 2.0, 2.1];
+
+    /// Asserts that a fused pass's loss is the tape's `want` and that each of its
+    /// gradients, `(name, fused, tape)`, is the tape's; the count of the tape's gradient
+    /// entries that are exactly zero.
+    pub(crate) fn assert_gradients_match(
+        loss: f64,
+        want: f64,
+        gradients: Vec<(String, Vec<f32>, Vec<f32>)>,
+    ) -> usize {
+        assert!(
+            (loss - want).abs() <= 1e-5 * want,
+            "loss: fused {loss} vs autodiff {want}"
+        );
+        let mut zeros = 0;
+        for (name, have, want) in gradients {
+            let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!(largest > 0.0, "{name}: no gradient at all");
+            zeros += want.iter().filter(|v| **v == 0.0).count();
+            for (i, (h, w)) in have.iter().zip(&want).enumerate() {
+                assert!(
+                    (h - w).abs() <= 1e-4 * largest,
+                    "{name}[{i}]: fused {h} vs autodiff {w} (largest {largest})"
+                );
+            }
+        }
+        zeros
+    }
 
     pub(crate) fn small(kind: ModelKind) -> (ModelConfig, TrainConfig) {
         let model = ModelConfig {

@@ -555,89 +555,42 @@ impl PhysicsModel {
 
 #[cfg(test)]
 mod tests {
-    use burn::module::{Module, ModuleMapper, Param};
     use burn::optim::GradientsParams;
-    use burn::tensor::Tensor;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
+    use super::super::testing::saturating_ensemble;
     use super::*;
-    use crate::model::synthetic::synthetic_buffer;
-    use crate::model::{ModelConfig, ModelKind, Scaling, Window};
-
-    /// Every weight times three: the hidden layers' clamps and the residual's tanh then
-    /// saturate on part of the batch, so their gradients' cut-offs are exercised too.
-    struct Louder;
-
-    impl ModuleMapper for Louder {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            param.map(|t| (t * 3.0).detach().require_grad())
-        }
-    }
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap()
-    }
+    use crate::model::Window;
+    use crate::model::train::tests::{TEST_FACTOR, assert_gradients_match, values};
+    use crate::model::train::weighted_loss;
 
     #[test]
     fn the_fused_pass_is_the_tensor_rollout_s_loss_and_gradient() {
-        let buffer = synthetic_buffer(800);
         let members = 3;
-        let config = ModelConfig {
-            hidden: 16,
-            history: 4,
-            members,
-            // Products of inertia, so that every term of the equations is exercised.
-            inertia_kg_m2: [
-                [0.0217, 0.0012, -0.0008],
-                [0.0012, 0.0231, 0.0005],
-                [-0.0008, 0.0005, 0.040],
-            ],
-            ..ModelConfig::new(ModelKind::Physics)
-        }
-        .identified(&buffer);
-        let scaling = Scaling::from_normaliser(buffer.normaliser());
         let device = crate::model::training_device();
+        let (model, config, buffer) = saturating_ensemble(members, 4, &device);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let model = PhysicsModel::new(&config, &scaling, &mut rng, &device).map(&mut Louder);
         let sequences = buffer.sample(Window::length(config.history, 12), 4 * members, &mut rng);
         let window = WindowValues::from_sequences(&sequences, config.history);
-        let factor: [f32; STATE] = std::array::from_fn(|i| 1.0 + 0.1 * i as f32);
-
+        let factor = TEST_FACTOR;
         let fused = Fused::new(&model).loss_and_gradient(&window, &factor);
         let mut ours = model.gradients(fused.clone());
 
         let tensors = Window::from_values(&window, &device);
-        let row: Tensor<3> = Scaling::row(&factor, &device).unsqueeze();
-        let loss = ((model.rollout(&tensors) - tensors.targets.clone()) * row)
-            .square()
-            .sum_dim(2)
-            .mean()
-            * members as f32;
+        let loss = weighted_loss(model.rollout(&tensors), &tensors, &factor, members);
         let want = f64::from(loss.clone().into_scalar::<f32>());
-        assert!(
-            (fused.loss - want).abs() <= 1e-5 * want,
-            "loss: fused {} vs autodiff {want}",
-            fused.loss
-        );
         let mut theirs = GradientsParams::from_grads(loss.backward(), &model);
-        let mut saturated = 0;
+        let mut gradients = Vec::new();
         for (l, layer) in model.layers.iter().enumerate() {
             let (weight, bias) = layer.ids();
             for (name, id) in [("weight", weight), ("bias", bias)] {
                 let have = values(ours.remove::<3>(id).unwrap());
-                let want = values(theirs.remove::<3>(id).unwrap());
-                let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                assert!(largest > 0.0, "layer {l} {name}: no gradient at all");
-                saturated += want.iter().filter(|v| **v == 0.0).count();
-                for (i, (h, w)) in have.iter().zip(&want).enumerate() {
-                    assert!(
-                        (h - w).abs() <= 1e-4 * largest,
-                        "layer {l} {name}[{i}]: fused {h} vs autodiff {w} (largest {largest})"
-                    );
-                }
+                let tape = values(theirs.remove::<3>(id).unwrap());
+                gradients.push((format!("layer {l} {name}"), have, tape));
             }
         }
+        let saturated = assert_gradients_match(fused.loss, want, gradients);
         assert!(
             saturated > 0,
             "no clamp saturated: the cut-off went untested"
@@ -649,19 +602,7 @@ mod tests {
     /// barely reach them).
     #[test]
     fn the_step_s_gradient_is_its_finite_difference() {
-        let buffer = synthetic_buffer(800);
-        let config = ModelConfig {
-            inertia_kg_m2: [
-                [0.0217, 0.0012, -0.0008],
-                [0.0012, 0.0231, 0.0005],
-                [-0.0008, 0.0005, 0.040],
-            ],
-            ..ModelConfig::new(ModelKind::Physics)
-        }
-        .identified(&buffer);
-        let scaling = Scaling::from_normaliser(buffer.normaliser());
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let model = PhysicsModel::new(&config, &scaling, &mut rng, &crate::model::device());
+        let (model, _, _) = saturating_ensemble(1, 4, &crate::model::training_device());
         let fused = Fused::new(&model);
         let x = [
             1.0, -2.0, -5.0, 3.0, -1.5, 0.8, 1.0, 1.1, 2.5, 2.0, -3.0, 1.5,
@@ -678,32 +619,25 @@ mod tests {
         let mut grad_wrench = [0.0; 6];
         let grad_x = fused.rk4_backward(&x, &stages, &wrench, dt, &grad, &mut grad_wrench);
         let h = 1e-2;
-        let central = |plus: f32, minus: f32| (plus - minus) / (2.0 * h);
-        for i in 0..STATE {
-            let shifted = |by: f32| {
-                let mut y = x;
-                y[i] += by;
-                objective(&y, &wrench)
-            };
-            let want = central(shifted(h), shifted(-h));
-            assert!(
-                (grad_x[i] - want).abs() <= 2e-3 * want.abs().max(1.0),
-                "x[{i}]: {} vs {want}",
-                grad_x[i]
-            );
-        }
-        for i in 0..6 {
-            let shifted = |by: f32| {
-                let mut w = wrench;
-                w[i] += by;
-                objective(&x, &w)
-            };
-            let want = central(shifted(h), shifted(-h));
-            assert!(
-                (grad_wrench[i] - want).abs() <= 2e-3 * want.abs().max(1.0),
-                "wrench[{i}]: {} vs {want}",
-                grad_wrench[i]
-            );
-        }
+        let check = |name: &str, analytic: &[f32], moved: &dyn Fn(usize, f32) -> f32| {
+            for (i, have) in analytic.iter().enumerate() {
+                let want = (moved(i, h) - moved(i, -h)) / (2.0 * h);
+                let bound = 2e-3 * want.abs().max(1.0);
+                assert!(
+                    (have - want).abs() <= bound,
+                    "{name}[{i}]: {have} vs {want}"
+                );
+            }
+        };
+        check("x", &grad_x, &|i, by| {
+            let mut y = x;
+            y[i] += by;
+            objective(&y, &wrench)
+        });
+        check("wrench", &grad_wrench, &|i, by| {
+            let mut w = wrench;
+            w[i] += by;
+            objective(&x, &w)
+        });
     }
 }

@@ -131,23 +131,14 @@ fn spread(residual: &Tensor<3>) -> (Tensor<3>, Tensor<3>) {
 
 #[cfg(test)]
 mod tests {
-    use burn::module::{Module, ModuleMapper, Param};
     use burn::tensor::TensorData;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    use super::super::testing::saturating_ensemble;
     use super::*;
-    use crate::model::synthetic::synthetic_buffer;
-    use crate::model::{ModelConfig, ModelKind, STATE, Scaling};
-
-    /// Every weight times three, so that clamps and the tanh saturate on part of the batch.
-    struct Louder;
-
-    impl ModuleMapper for Louder {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            param.map(|t| (t * 3.0).detach())
-        }
-    }
+    use crate::model::STATE;
+    use crate::model::train::tests::values;
 
     impl Imagination<'_> {
         /// The step in burn's tensor ops: what the fused one computes.
@@ -168,28 +159,11 @@ mod tests {
         }
     }
 
-    fn values(t: Tensor<2>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap()
-    }
-
     #[test]
     fn the_fused_step_is_the_tensor_step_and_so_is_its_gradient() {
-        let buffer = synthetic_buffer(800);
-        let config = ModelConfig {
-            hidden: 16,
-            members: 3,
-            inertia_kg_m2: [
-                [0.0217, 0.0012, -0.0008],
-                [0.0012, 0.0231, 0.0005],
-                [-0.0008, 0.0005, 0.040],
-            ],
-            ..ModelConfig::new(ModelKind::Physics)
-        }
-        .identified(&buffer);
-        let scaling = Scaling::from_normaliser(buffer.normaliser());
         let device = crate::model::training_device();
+        let (model, _, _) = saturating_ensemble(3, 9, &device);
         let mut rng = ChaCha8Rng::seed_from_u64(9);
-        let model = PhysicsModel::new(&config, &scaling, &mut rng, &device).map(&mut Louder);
         let imagination = model.imagination(&device);
         let rows = 40;
         let mut random = |width: usize, scale: &[f32]| -> Vec<f32> {

@@ -269,11 +269,9 @@ mod tests {
 
     use super::*;
     use crate::model::synthetic::synthetic_buffer;
+    use crate::model::train::tests::{TEST_FACTOR, assert_gradients_match, values};
+    use crate::model::train::weighted_loss;
     use crate::model::{ModelConfig, ModelKind, Scaling, Window};
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().unwrap()
-    }
 
     #[test]
     fn the_fused_pass_is_the_tensor_rollout_s_loss_and_gradient() {
@@ -289,23 +287,13 @@ mod tests {
         let model = RnnModel::new(&config, &scaling, &mut rng, &device);
         let sequences = buffer.sample(Window::length(config.history, 12), 6, &mut rng);
         let window = WindowValues::from_sequences(&sequences, config.history);
-        let factor: [f32; STATE] = std::array::from_fn(|i| 1.0 + 0.1 * i as f32);
-
+        let factor = TEST_FACTOR;
         let fused = Fused::new(&model).loss_and_gradient(&window, &factor);
         let mut ours = model.gradients(fused.clone());
 
         let tensors = Window::from_values(&window, &device);
-        let row: Tensor<3> = crate::model::Scaling::row(&factor, &device).unsqueeze();
-        let loss = ((model.rollout(&tensors) - tensors.targets.clone()) * row)
-            .square()
-            .sum_dim(2)
-            .mean();
+        let loss = weighted_loss(model.rollout(&tensors), &tensors, &factor, 1);
         let want = f64::from(loss.clone().into_scalar::<f32>());
-        assert!(
-            (fused.loss - want).abs() <= 1e-5 * want,
-            "loss: fused {} vs autodiff {want}",
-            fused.loss
-        );
         let mut theirs = GradientsParams::from_grads(loss.backward(), &model);
         let layers = [
             &model.init_hidden,
@@ -313,28 +301,20 @@ mod tests {
             &model.cell,
             &model.head,
         ];
+        let mut gradients = Vec::new();
         for (l, layer) in layers.into_iter().enumerate() {
             let (weight, bias) = layer.ids();
-            let pairs = [
-                (
-                    values(ours.remove::<2>(weight).unwrap()),
-                    values(theirs.remove::<2>(weight).unwrap()),
-                ),
-                (
-                    values(ours.remove::<1>(bias).unwrap()),
-                    values(theirs.remove::<1>(bias).unwrap()),
-                ),
-            ];
-            for (name, (have, want)) in ["weight", "bias"].into_iter().zip(pairs) {
-                let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                assert!(largest > 0.0, "layer {l} {name}: no gradient at all");
-                for (i, (h, w)) in have.iter().zip(&want).enumerate() {
-                    assert!(
-                        (h - w).abs() <= 1e-4 * largest,
-                        "layer {l} {name}[{i}]: fused {h} vs autodiff {w} (largest {largest})"
-                    );
-                }
-            }
+            let weights = (
+                values(ours.remove::<2>(weight).unwrap()),
+                values(theirs.remove::<2>(weight).unwrap()),
+            );
+            gradients.push((format!("layer {l} weight"), weights.0, weights.1));
+            let biases = (
+                values(ours.remove::<1>(bias).unwrap()),
+                values(theirs.remove::<1>(bias).unwrap()),
+            );
+            gradients.push((format!("layer {l} bias"), biases.0, biases.1));
         }
+        assert_gradients_match(fused.loss, want, gradients);
     }
 }
