@@ -9,6 +9,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn falcon(dir: &Path, args: &[&str]) -> Output {
+    falcon_with(dir, args, &[])
+}
+
+/// [`falcon`] with more of the environment set.
+fn falcon_with(dir: &Path, args: &[&str], env: &[(&str, &str)]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
         .arg("--data-dir")
         .arg(dir)
@@ -18,6 +23,7 @@ fn falcon(dir: &Path, args: &[&str]) -> Output {
         .env("FALCON_POLICY_UPDATES", "60")
         .env("FALCON_POLICY_WARMUP_UPDATES", "100")
         .env("FALCON_POLICY_BATCH", "64")
+        .envs(env.iter().copied())
         .output()
         .expect("the binary runs")
 }
@@ -193,7 +199,13 @@ fn run_on_the_built_in_sitl_is_the_same_run_twice_with_one_seed() {
             "physics",
             "--json",
         ];
-        without_timings(&json(&falcon(&dir, &args)), &dir)
+        // A slow pace (a second of flight per 14 physics updates), so that a run this
+        // short flies long enough after the warm-up for its actors to take the vehicle.
+        let pace = [
+            ("FALCON_RUN_PHYSICS_UPDATES_PER_S", "14"),
+            ("FALCON_RUN_POLICY_UPDATES_PER_S", "11.5"),
+        ];
+        without_timings(&json(&falcon_with(&dir, &args, &pace)), &dir)
     };
     let first = run("same-1");
     // The policy flew during the run, so its actors' hand-over is part of what must agree.

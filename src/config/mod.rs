@@ -179,7 +179,8 @@ pub struct RunSection {
     /// With the built-in SITL in lockstep, each trainer's updates per second of vehicle
     /// time: the flight waits for them, so that a seed gives the same run on any machine
     /// (`replay::pace`). The defaults are what each did at wall-clock pace on the 2-core
-    /// machine the main job is measured on (71, 28 and 87 ms an update, sharing it).
+    /// machine the main job is measured on (21, 4.7 and 29 ms an update, sharing it, in
+    /// `run --speed 1` with the fused training passes; before them 71, 28 and 87 ms).
     pub physics_updates_per_s: f64,
     pub rnn_updates_per_s: f64,
     pub policy_updates_per_s: f64,
@@ -265,9 +266,9 @@ impl Default for RunSection {
             models: ModelKind::ALL.to_vec(),
             checkpoint_every: 500,
             ensemble: ModelConfig::new(ModelKind::Physics).members,
-            physics_updates_per_s: 14.0,
-            rnn_updates_per_s: 35.0,
-            policy_updates_per_s: 11.5,
+            physics_updates_per_s: 47.0,
+            rnn_updates_per_s: 210.0,
+            policy_updates_per_s: 34.0,
         }
     }
 }
