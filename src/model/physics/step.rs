@@ -62,11 +62,13 @@ impl ImaginationStep {
         let n = fused.members.len();
         let (mut before, mut residual) = (Vec::new(), Vec::new());
         for layers in &fused.members {
-            let mut member_inputs = vec![normalised.clone()];
+            // The hidden layers' outputs, each the next layer's input.
+            let mut hidden: Vec<Vec<f32>> = Vec::with_capacity(layers.len());
             let mut member_before = Vec::with_capacity(layers.len());
             for (l, layer) in layers.iter().enumerate() {
                 let mut z = vec![0.0; rows * layer.outputs()];
-                layer.apply(&member_inputs[l], rows, &mut z);
+                let input = if l == 0 { &normalised } else { &hidden[l - 1] };
+                layer.apply(input, rows, &mut z);
                 let last = l + 1 == layers.len();
                 let a: Vec<f32> = z
                     .iter()
@@ -76,7 +78,7 @@ impl ImaginationStep {
                 if last {
                     residual.push(a);
                 } else {
-                    member_inputs.push(a);
+                    hidden.push(a);
                 }
             }
             before.push(member_before);
