@@ -88,6 +88,17 @@ fn run_trains_and_flies_the_policy_and_reports_it_beside_the_autopilot() {
     );
     assert_tracking(&report["autopilot"], true);
     assert_tracking(&report["policy"], false);
+    // Each pilot takes its pass settled at the origin (the excitation's return: within
+    // 1 m and 0.5 m/s), not wherever the flight before it left the vehicle.
+    for pilot in ["autopilot", "policy"] {
+        let start = &report[pilot]["start"];
+        let offset = start["offset_m"].as_f64().expect("offset_m");
+        let speed = start["speed_m_s"].as_f64().expect("speed_m_s");
+        assert!(
+            offset <= 1.5 && speed <= 0.8,
+            "{pilot} took the schedule {offset} m from the origin at {speed} m/s"
+        );
+    }
     // The autopilot's velocity controller follows its commands: a velocity setpoint sent
     // as anything else (or not at all) leaves a hover's error of metres per second on the
     // 5 m/s transition.

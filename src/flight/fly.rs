@@ -64,6 +64,7 @@ pub async fn fly(
         params: OwnParams::new(&options.settings),
         flight: None,
         started_s: None,
+        tracking_since_s: None,
         interrupts: Vec::new(),
         chirps: 0,
         ticks: Vec::new(),
@@ -137,6 +138,9 @@ struct Flying {
     flight: Option<Flight>,
     /// Vehicle time of the first hand-over.
     started_s: Option<f64>,
+    /// Vehicle time the schedule was first taken (a [`TrackPlan`] with a settled start
+    /// counts its duration from here).
+    tracking_since_s: Option<f64>,
     interrupts: Vec<Interrupt>,
     chirps: u32,
     /// The ticks the policy's schedule was followed on.
@@ -178,7 +182,12 @@ impl Flying {
         }
         loop {
             let now = session.vehicle_time_s();
-            if now - self.started_s.unwrap_or(waiting_since) >= options.duration_s {
+            let settled_pass = options.track.as_ref().is_some_and(|p| p.settled_start);
+            let since = match self.tracking_since_s {
+                Some(tracking) if settled_pass => tracking,
+                _ => self.started_s.unwrap_or(waiting_since),
+            };
+            if now - since >= options.duration_s {
                 break;
             }
             let elapsed = self.started_s.map_or(0.0, |start| now - start);
@@ -255,6 +264,9 @@ impl Flying {
             let deciding = std::time::Instant::now();
             if let Some(plan) = &options.track {
                 follow(session, flight, plan, now, recorded)?;
+                if flight.track_mut().is_some() {
+                    self.tracking_since_s.get_or_insert(now);
+                }
             }
             let before = flight.phase();
             let decision = flight.step(now, &latest, session.link_alive());
@@ -473,7 +485,8 @@ impl Flying {
 
 /// Hands the flight to the policy's schedule as `plan` says: the autopilot's velocity
 /// controller at once; the policy once an actor is due (with `recorded` transitions
-/// recorded) and the excitation is between sorties (returning home), then each newer actor
+/// recorded) and the excitation is between sorties (returning home); either only once
+/// settled at home when the plan's start is settled; then each newer actor
 /// as it falls due, without waiting on the trainer (reading the feed takes no lock the
 /// trainer holds while it trains).
 fn follow(
@@ -483,6 +496,16 @@ fn follow(
     now_s: f64,
     recorded: u64,
 ) -> Result<(), FlightError> {
+    let settled = matches!(
+        flight.phase(),
+        Some(Phase::Return {
+            settled_since_s: Some(_),
+            ..
+        })
+    );
+    if plan.settled_start && !settled && flight.track_mut().is_none() {
+        return Ok(());
+    }
     match (&plan.pilot, flight.track_mut()) {
         (PilotFeed::Autopilot, None) => {
             tracing::info!("following the schedule with the autopilot's velocity controller");

@@ -24,6 +24,13 @@ pub type PolicyFeed = tokio::sync::watch::Receiver<Releases<ActorSnapshot>>;
 pub struct TrackPlan {
     pub targets: Targets,
     pub pilot: PilotFeed,
+    /// A comparison's pass: the pilot takes the schedule only once the vehicle has settled
+    /// at the origin (the excitation's return, home and slow), and the flight's
+    /// [`FlightOptions::duration_s`] runs from that moment. Each pilot then starts its pass
+    /// from the same state, whatever the flight before left (a comparison whose autopilot
+    /// started straight after a test flight read 0.42 m of hover error, one after a settle
+    /// 0.02 m).
+    pub settled_start: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -31,7 +38,7 @@ pub enum PilotFeed {
     /// The policy, once its trainer has published an actor: it takes over from the
     /// excitation between sorties, and newer actors are swapped in as they come.
     Policy(PolicyFeed),
-    /// The autopilot's velocity controller, from the first tick.
+    /// The autopilot's velocity controller, from the first tick (or once settled).
     Autopilot,
 }
 

@@ -98,6 +98,18 @@ pub struct Tracking {
     #[serde(flatten)]
     pub overall: Figures,
     pub parts: BTreeMap<Part, Figures>,
+    /// How the vehicle was when the pilot took the schedule (its first tick): two pilots'
+    /// figures compare only from like starts.
+    pub start: Start,
+}
+
+/// The vehicle at a pilot's first tick of the schedule.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Start {
+    /// Distance from the origin [m].
+    pub offset_m: f64,
+    /// Speed [m/s].
+    pub speed_m_s: f64,
 }
 
 impl Tracking {
@@ -136,6 +148,10 @@ impl Tracking {
         Self {
             overall: Figures::of(&all, Interrupts::of(interrupts.iter())),
             parts,
+            start: ticks.first().map_or_else(Start::default, |t| Start {
+                offset_m: t.offset_m,
+                speed_m_s: t.flown_m_s.norm(),
+            }),
         }
     }
 }

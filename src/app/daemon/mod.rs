@@ -320,6 +320,7 @@ pub(super) fn run_daemon(
                         track: trainers.policy.as_ref().map(|p| TrackPlan {
                             targets: plan.policy.targets(),
                             pilot: PilotFeed::Policy(p.actor.clone()),
+                            settled_start: false,
                         }),
                         ..options.clone()
                     };

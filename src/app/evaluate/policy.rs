@@ -55,7 +55,11 @@ pub async fn compare(
         let flight = FlightOptions {
             duration_s: targets.duration_s(),
             fill_s: None,
-            track: Some(TrackPlan { targets, pilot }),
+            track: Some(TrackPlan {
+                targets,
+                pilot,
+                settled_start: true,
+            }),
             ..options.clone()
         };
         tracing::info!(
@@ -161,6 +165,14 @@ pub fn print_comparison(c: &PolicyComparison, out: &mut String) {
         Some(&c.autopilot.overall),
     );
     say!(out, "  (each pair: policy | autopilot)");
+    for (name, tracking) in [("policy", &c.policy), ("autopilot", &c.autopilot)] {
+        say!(
+            out,
+            "  {name} took the schedule {:.2} m from the origin at {:.2} m/s",
+            tracking.start.offset_m,
+            tracking.start.speed_m_s
+        );
+    }
     for (name, tracking) in [("policy", &c.policy), ("autopilot", &c.autopilot)] {
         let causes: Vec<String> = tracking
             .overall
