@@ -16,6 +16,7 @@ use crate::dynamics::STANDARD_GRAVITY_M_S2;
 
 mod fused;
 mod imagination;
+mod rows;
 mod step;
 #[cfg(test)]
 mod testing;

@@ -6,7 +6,7 @@
 //! microseconds of bookkeeping whatever its size, and a step of the tensor rollout is
 //! about a hundred of them forward and as many backward. Here the three layers of a step
 //! are three matrix products each way, the nominal model and the RK4 stages are loops
-//! over a row's twelve numbers, and the weight gradients are one product per layer over
+//! over a row's twelve numbers ([`super::rows`]), and the weight gradients are one product per layer over
 //! every step at once. The maths is the tensor rollout's, term for term; a test holds the
 //! two together, value and gradient.
 //!
@@ -14,25 +14,10 @@
 //! by member.
 
 use super::PhysicsModel;
+use super::rows::Nominal;
 use crate::model::kernel::{Layer, Op, matmul};
-use crate::model::rigid_body::{Term, feature, terms};
+use crate::model::rigid_body::{Term, terms};
 use crate::model::{ACTION, STATE, WindowValues};
-
-/// A row of the derivative's features.
-type Features = [f32; feature::COUNT];
-
-/// The nominal model's constants, per axis.
-#[derive(Debug, Clone)]
-struct Nominal {
-    thrust_n: f32,
-    drag_linear: [f32; 3],
-    drag_quadratic: [f32; 3],
-    rate_gain: [f32; 3],
-    /// `1 / tau`.
-    rate_bandwidth: [f32; 3],
-    /// Row-major.
-    inertia: [[f32; 3]; 3],
-}
 
 /// A snapshot of a [`PhysicsModel`]'s weights and constants, for one update.
 #[derive(Debug, Clone)]
@@ -42,8 +27,8 @@ pub(in crate::model) struct Fused {
     pub(super) scale: Vec<f32>,
     pub(super) offset: Vec<f32>,
     pub(super) bound: [f32; 6],
-    nominal: Nominal,
-    terms: Vec<(usize, f32, [usize; 4])>,
+    pub(super) nominal: Nominal,
+    pub(super) terms: Vec<(usize, f32, [usize; 4])>,
     pub(super) action_memory: usize,
 }
 
@@ -132,178 +117,6 @@ impl Fused {
         }
         Gradient { loss, layers }
     }
-
-    /// The nominal wrench at `x` under `action` held over `dt`, and each axis's `settled`
-    /// factor (see `NominalTensors::wrench`).
-    pub(super) fn prior(&self, x: &[f32; STATE], action: &[f32], dt: f32) -> ([f32; 6], [f32; 3]) {
-        let c = &self.nominal;
-        let mut wrench = [0.0; 6];
-        let mut settled = [0.0; 3];
-        let mut acceleration = [0.0; 3];
-        for i in 0..3 {
-            let v = x[3 + i];
-            wrench[i] = -v * c.drag_linear[i] - v * v.abs() * c.drag_quadratic[i];
-            settled[i] = (1.0 - (-(dt * c.rate_bandwidth[i])).exp()) / dt;
-            acceleration[i] = (action[i] * c.rate_gain[i] - x[9 + i]) * settled[i];
-        }
-        wrench[2] += action[3] * -c.thrust_n;
-        for (i, row) in c.inertia.iter().enumerate() {
-            wrench[3 + i] = (0..3).map(|j| row[j] * acceleration[j]).sum();
-        }
-        (wrench, settled)
-    }
-
-    /// Adds the gradient through [`Fused::prior`] with respect to `x` to `grad_x`.
-    fn prior_backward(
-        &self,
-        x: &[f32; STATE],
-        settled: &[f32; 3],
-        grad: &[f32; 6],
-        grad_x: &mut [f32; STATE],
-    ) {
-        self.prior_backward_with_action(x, settled, grad, grad_x, &mut [0.0; ACTION]);
-    }
-
-    /// [`Fused::prior_backward`], and the gradient with respect to the action added to
-    /// `grad_action`.
-    pub(super) fn prior_backward_with_action(
-        &self,
-        x: &[f32; STATE],
-        settled: &[f32; 3],
-        grad: &[f32; 6],
-        grad_x: &mut [f32; STATE],
-        grad_action: &mut [f32; ACTION],
-    ) {
-        let c = &self.nominal;
-        for i in 0..3 {
-            let v = x[3 + i];
-            grad_x[3 + i] -= grad[i] * (c.drag_linear[i] + 2.0 * v.abs() * c.drag_quadratic[i]);
-            let acceleration: f32 = (0..3).map(|r| c.inertia[r][i] * grad[3 + r]).sum();
-            grad_x[9 + i] -= acceleration * settled[i];
-            grad_action[i] += acceleration * settled[i] * c.rate_gain[i];
-        }
-        grad_action[3] -= grad[2] * c.thrust_n;
-    }
-
-    /// `dx/dt` from a row's features.
-    fn derivative(&self, phi: &Features) -> [f32; STATE] {
-        let mut out = [0.0; STATE];
-        for &(output, coefficient, [a, b, c, d]) in &self.terms {
-            out[output] += coefficient * ((phi[a] * phi[b]) * (phi[c] * phi[d]));
-        }
-        out
-    }
-
-    /// The gradient through [`Fused::derivative`] at `y` under `wrench`, added to `grad_y`
-    /// and `grad_wrench`.
-    fn derivative_backward(
-        &self,
-        y: &[f32; STATE],
-        wrench: &[f32; 6],
-        grad: &[f32; STATE],
-        grad_y: &mut [f32; STATE],
-        grad_wrench: &mut [f32; 6],
-    ) {
-        let phi = features(y, wrench);
-        let mut g = [0.0f32; feature::COUNT];
-        for &(output, coefficient, [a, b, c, d]) in &self.terms {
-            let upstream = grad[output] * coefficient;
-            g[a] += upstream * phi[b] * phi[c] * phi[d];
-            g[b] += upstream * phi[a] * phi[c] * phi[d];
-            g[c] += upstream * phi[a] * phi[b] * phi[d];
-            g[d] += upstream * phi[a] * phi[b] * phi[c];
-        }
-        for i in 0..STATE {
-            grad_y[i] += g[feature::STATE + i];
-        }
-        for j in 0..3 {
-            let (sin, cos, sec) = (
-                phi[feature::SIN + j],
-                phi[feature::COS + j],
-                phi[feature::SEC + j],
-            );
-            grad_y[6 + j] += g[feature::SIN + j] * cos - g[feature::COS + j] * sin
-                + g[feature::SEC + j] * sec * sec * sin;
-        }
-        for j in 0..3 {
-            grad_wrench[j] += g[feature::FORCE + j];
-            grad_wrench[3 + j] += g[feature::MOMENT + j];
-        }
-    }
-
-    /// One RK4 step of `dt` from `x` under `wrench`; the stages' states after the first
-    /// (`x` itself) go to `stages`.
-    pub(super) fn rk4(
-        &self,
-        x: &[f32; STATE],
-        wrench: &[f32; 6],
-        dt: f32,
-        stages: &mut [[f32; STATE]; 3],
-    ) -> [f32; STATE] {
-        let half = dt * 0.5;
-        let shift = |k: &[f32; STATE], by: f32| -> [f32; STATE] {
-            std::array::from_fn(|i| x[i] + k[i] * by)
-        };
-        let k1 = self.derivative(&features(x, wrench));
-        stages[0] = shift(&k1, half);
-        let k2 = self.derivative(&features(&stages[0], wrench));
-        stages[1] = shift(&k2, half);
-        let k3 = self.derivative(&features(&stages[1], wrench));
-        stages[2] = shift(&k3, dt);
-        let k4 = self.derivative(&features(&stages[2], wrench));
-        std::array::from_fn(|i| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * (dt / 6.0))
-    }
-
-    /// The gradient through [`Fused::rk4`]: from the next state's `grad`, the gradient
-    /// with respect to `x` (returned) and to the wrench (added to `grad_wrench`).
-    pub(super) fn rk4_backward(
-        &self,
-        x: &[f32; STATE],
-        stages: &[[f32; STATE]; 3],
-        wrench: &[f32; 6],
-        dt: f32,
-        grad: &[f32; STATE],
-        grad_wrench: &mut [f32; 6],
-    ) -> [f32; STATE] {
-        let sixth = dt / 6.0;
-        let mut grad_x = *grad;
-        let mut grad_k: [[f32; STATE]; 4] = [
-            grad.map(|g| g * sixth),
-            grad.map(|g| g * 2.0 * sixth),
-            grad.map(|g| g * 2.0 * sixth),
-            grad.map(|g| g * sixth),
-        ];
-        // Stage s + 1's state is x + k_s * by[s].
-        let by = [dt * 0.5, dt * 0.5, dt];
-        for s in (0..4).rev() {
-            let y = if s == 0 { x } else { &stages[s - 1] };
-            let mut grad_y = [0.0; STATE];
-            self.derivative_backward(y, wrench, &grad_k[s], &mut grad_y, grad_wrench);
-            for i in 0..STATE {
-                grad_x[i] += grad_y[i];
-                if s > 0 {
-                    grad_k[s - 1][i] += grad_y[i] * by[s - 1];
-                }
-            }
-        }
-        grad_x
-    }
-}
-
-/// A row's features: 1, the angles' sines, cosines and secants, the state, the wrench.
-fn features(y: &[f32; STATE], wrench: &[f32; 6]) -> Features {
-    let mut phi = [0.0; feature::COUNT];
-    phi[feature::ONE] = 1.0;
-    for j in 0..3 {
-        let (sin, cos) = y[6 + j].sin_cos();
-        phi[feature::SIN + j] = sin;
-        phi[feature::COS + j] = cos;
-        phi[feature::SEC + j] = 1.0 / cos;
-    }
-    phi[feature::STATE..feature::STATE + STATE].copy_from_slice(y);
-    phi[feature::FORCE..feature::FORCE + 3].copy_from_slice(&wrench[..3]);
-    phi[feature::MOMENT..feature::MOMENT + 3].copy_from_slice(&wrench[3..]);
-    phi
 }
 
 /// One member's forward pass over its rows, kept for the backward pass. Arrays are
@@ -595,49 +408,5 @@ mod tests {
             saturated > 0,
             "no clamp saturated: the cut-off went untested"
         );
-    }
-
-    /// The step's gradient against central differences, at steep angles and fast rates,
-    /// where the secant's and the products' terms weigh (a replay's near-hover windows
-    /// barely reach them).
-    #[test]
-    fn the_step_s_gradient_is_its_finite_difference() {
-        let (model, _, _) = saturating_ensemble(1, 4, &crate::model::training_device());
-        let fused = Fused::new(&model);
-        let x = [
-            1.0, -2.0, -5.0, 3.0, -1.5, 0.8, 1.0, 1.1, 2.5, 2.0, -3.0, 1.5,
-        ];
-        let wrench = [1.5, -2.0, -25.0, 0.2, -0.3, 0.05];
-        let dt = 0.05;
-        let grad: [f32; STATE] = std::array::from_fn(|i| 0.5 - 0.1 * i as f32);
-        let objective = |x: &[f32; STATE], wrench: &[f32; 6]| -> f32 {
-            let next = fused.rk4(x, wrench, dt, &mut [[0.0; STATE]; 3]);
-            next.iter().zip(&grad).map(|(n, g)| n * g).sum()
-        };
-        let mut stages = [[0.0; STATE]; 3];
-        fused.rk4(&x, &wrench, dt, &mut stages);
-        let mut grad_wrench = [0.0; 6];
-        let grad_x = fused.rk4_backward(&x, &stages, &wrench, dt, &grad, &mut grad_wrench);
-        let h = 1e-2;
-        let check = |name: &str, analytic: &[f32], moved: &dyn Fn(usize, f32) -> f32| {
-            for (i, have) in analytic.iter().enumerate() {
-                let want = (moved(i, h) - moved(i, -h)) / (2.0 * h);
-                let bound = 2e-3 * want.abs().max(1.0);
-                assert!(
-                    (have - want).abs() <= bound,
-                    "{name}[{i}]: {have} vs {want}"
-                );
-            }
-        };
-        check("x", &grad_x, &|i, by| {
-            let mut y = x;
-            y[i] += by;
-            objective(&y, &wrench)
-        });
-        check("wrench", &grad_wrench, &|i, by| {
-            let mut w = wrench;
-            w[i] += by;
-            objective(&x, &w)
-        });
     }
 }
