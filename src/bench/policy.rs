@@ -96,24 +96,26 @@ pub fn policy(runs: usize) -> PolicyBench {
         ..PolicyConfig::default()
     };
     let scale = ActionScale::ROUND;
-    let time = |stepping: Stepping| {
+    let time = |stepping: Option<Stepping>| {
         let mut trainer = PolicyTrainer::new(config.clone(), scale, Bounds::default());
         let mut one = || {
             let starts = trainer
                 .starts(&buffer, world.action_memory())
                 .expect("the bench's replay is long enough");
             let clock = Instant::now();
-            trainer
-                .update_with(&world, &starts, stepping)
-                .expect("a finite update");
+            match stepping {
+                None => trainer.update(&world, &starts),
+                Some(stepping) => trainer.update_with(&world, &starts, stepping),
+            }
+            .expect("a finite update");
             clock.elapsed().as_secs_f64() * 1e3
         };
         one();
         one();
         median((0..runs).map(|_| one()).collect())
     };
-    let ms = time(Stepping::MeanResidual);
-    let baseline = time(Stepping::EachMember);
+    let ms = time(None);
+    let baseline = time(Some(Stepping::EachMember));
     let trainer = PolicyTrainer::new(config.clone(), scale, Bounds::default());
     let snapshot = trainer.snapshot();
     let observation: [f64; OBSERVATION] = std::array::from_fn(|i| 0.1 * i as f64);

@@ -10,7 +10,7 @@
 mod calibrate;
 pub mod checkpoint;
 pub mod identify;
-mod kernel;
+pub(crate) mod kernel;
 pub(crate) mod layers;
 pub(crate) mod ops;
 pub mod physics;

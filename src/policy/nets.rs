@@ -3,18 +3,23 @@
 //! `[0.1, 1]`, DreamerV3's), and the actor as plain `f64` for the control loop.
 
 use burn::module::Module;
+use burn::optim::GradientsParams;
 use burn::tensor::activation::sigmoid;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
 
 use super::task::{ActionScale, OBSERVATION};
 use crate::model::ACTION;
+use crate::model::kernel::Layer;
 use crate::model::layers::Dense;
 use crate::model::ops::{silu, unit_clamp};
 
 /// The bounds of the actor's standard deviation (DreamerV3's `minstd`, `maxstd`).
-const MIN_STD: f64 = 0.1;
-const MAX_STD: f64 = 1.0;
+pub(super) const MIN_STD: f64 = 0.1;
+pub(super) const MAX_STD: f64 = 1.0;
+/// What the standard deviation's output is shifted by before its sigmoid: an untrained
+/// actor's spread starts near the top of its range.
+pub(super) const STD_SHIFT: f64 = 2.0;
 
 /// `hidden` layers of `width` with SiLU, then a linear head of `outputs`.
 #[derive(Module, Debug)]
@@ -67,6 +72,38 @@ impl Mlp {
                 (numbers(w), numbers(b))
             })
             .collect()
+    }
+
+    /// The layers as numbers, for the update written out by hand.
+    fn kernel(&self) -> Vec<Layer> {
+        self.layers.iter().map(Layer::from_dense).collect()
+    }
+
+    /// Each layer's weight and bias gradient (as [`Layer`] holds them), keyed for an
+    /// optimizer.
+    fn gradients(&self, layers: Vec<(Vec<f32>, Vec<f32>)>) -> GradientsParams {
+        let device = crate::model::device();
+        let mut grads = GradientsParams::new();
+        for (layer, (weight, bias)) in self.layers.iter().zip(layers) {
+            let (weight_id, bias_id) = layer.ids();
+            let outputs = bias.len();
+            let shape = [weight.len() / outputs.max(1), outputs];
+            grads.register(
+                weight_id,
+                Tensor::<2>::from_data(TensorData::new(weight, shape), &device),
+            );
+            grads.register(
+                bias_id,
+                Tensor::<1>::from_data(TensorData::new(bias, [outputs]), &device),
+            );
+        }
+        grads
+    }
+
+    /// Each layer's weight and bias parameter ids.
+    #[cfg(test)]
+    fn ids(&self) -> Vec<(burn::module::ParamId, burn::module::ParamId)> {
+        self.layers.iter().map(Dense::ids).collect()
     }
 
     /// `self` moved toward `other` by `rate` (an exponential moving average of weights).
@@ -135,8 +172,22 @@ impl Actor {
         let out = self.net.forward(observation);
         let raw = out.clone().narrow(1, 0, ACTION);
         let mean = raw.clone().tanh();
-        let std = sigmoid(out.narrow(1, ACTION, ACTION) + 2.0) * (MAX_STD - MIN_STD) + MIN_STD;
+        let std =
+            sigmoid(out.narrow(1, ACTION, ACTION) + STD_SHIFT) * (MAX_STD - MIN_STD) + MIN_STD;
         Bounded { mean, std, raw }
+    }
+
+    pub(super) fn kernel(&self) -> Vec<Layer> {
+        self.net.kernel()
+    }
+
+    pub(super) fn gradients(&self, layers: Vec<(Vec<f32>, Vec<f32>)>) -> GradientsParams {
+        self.net.gradients(layers)
+    }
+
+    #[cfg(test)]
+    pub(super) fn ids(&self) -> Vec<(burn::module::ParamId, burn::module::ParamId)> {
+        self.net.ids()
     }
 
     /// The actor as numbers, for the control loop, its outputs scaled by `scale`.
@@ -163,6 +214,19 @@ impl Critic {
     /// Values `[B, 1]`.
     pub fn forward(&self, observation: Tensor<2>) -> Tensor<2> {
         self.net.forward(observation)
+    }
+
+    pub(super) fn kernel(&self) -> Vec<Layer> {
+        self.net.kernel()
+    }
+
+    pub(super) fn gradients(&self, layers: Vec<(Vec<f32>, Vec<f32>)>) -> GradientsParams {
+        self.net.gradients(layers)
+    }
+
+    #[cfg(test)]
+    pub(super) fn ids(&self) -> Vec<(burn::module::ParamId, burn::module::ParamId)> {
+        self.net.ids()
     }
 
     /// `self` (a slow copy) moved toward `fast` by `rate`.
@@ -231,7 +295,6 @@ impl ActorSnapshot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::TensorData;
     use rand::SeedableRng;
 
     #[test]

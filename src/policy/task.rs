@@ -11,6 +11,8 @@ use nalgebra::{UnitQuaternion, Vector3};
 use crate::dynamics::EulerState;
 use crate::model::ACTION;
 
+pub mod rows;
+
 /// Width of an observation.
 pub const OBSERVATION: usize = 17;
 

@@ -233,7 +233,8 @@ impl PolicyTrainer {
         scalar(Tensor::cat(imagined.rewards, 1).mean())
     }
 
-    /// One update of the actor and the critic in `world` from `starts`.
+    /// One update of the actor and the critic in `world` from `starts`, through the pass
+    /// written out by hand ([`fused`]).
     ///
     /// # Errors
     /// [`PolicyError::NonFinite`] when a loss is not finite (nothing is changed).
@@ -242,10 +243,13 @@ impl PolicyTrainer {
         world: &PhysicsModel,
         starts: &Starts,
     ) -> Result<UpdateStats, PolicyError> {
-        self.update_with(world, starts, Stepping::MeanResidual)
+        let computed = self.fused_pass(world, starts);
+        self.apply(computed)
     }
 
-    /// [`PolicyTrainer::update`] with imagination stepped as `stepping` says.
+    /// [`PolicyTrainer::update`] in burn's tensor ops and autodiff, imagination stepped as
+    /// `stepping` says: the reference the fused pass is tested against, and the
+    /// benchmark's baseline.
     ///
     /// # Errors
     /// As [`PolicyTrainer::update`].
@@ -255,6 +259,17 @@ impl PolicyTrainer {
         starts: &Starts,
         stepping: Stepping,
     ) -> Result<UpdateStats, PolicyError> {
+        let computed = self.tensor_pass(world, starts, stepping);
+        self.apply(computed)
+    }
+
+    /// The losses and gradients of an update in burn's tensor ops.
+    fn tensor_pass(
+        &mut self,
+        world: &PhysicsModel,
+        starts: &Starts,
+        stepping: Stepping,
+    ) -> Computed {
         let imagined = self.imagine(world, starts, true, stepping);
         let rows = imagined.observations[0].dims()[0];
         // The bootstraps of the states reached, in one pass of a frozen copy of the critic:
@@ -301,6 +316,22 @@ impl PolicyTrainer {
             critic_loss: scalar(critic_loss.clone()),
             disagreement: scalar(Tensor::cat(imagined.disagreement, 1).mean()),
         };
+        Computed {
+            stats,
+            actor: GradientsParams::from_grads(actor_loss.backward(), &self.actor),
+            critic: GradientsParams::from_grads(critic_loss.backward(), &self.critic),
+            return_scale,
+        }
+    }
+
+    /// Steps both optimizers on what a pass computed, unless a loss is not finite.
+    fn apply(&mut self, computed: Computed) -> Result<UpdateStats, PolicyError> {
+        let Computed {
+            stats,
+            actor,
+            critic,
+            return_scale,
+        } = computed;
         for (what, value) in [
             ("actor loss", stats.actor_loss),
             ("critic loss", stats.critic_loss),
@@ -313,17 +344,13 @@ impl PolicyTrainer {
                 });
             }
         }
-        let actor_grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-        self.actor = self.actor_optimizer.step(
-            self.config.actor_learning_rate,
-            self.actor.clone(),
-            actor_grads,
-        );
-        let critic_grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
+        self.actor =
+            self.actor_optimizer
+                .step(self.config.actor_learning_rate, self.actor.clone(), actor);
         self.critic = self.critic_optimizer.step(
             self.config.critic_learning_rate,
             self.critic.clone(),
-            critic_grads,
+            critic,
         );
         self.slow_critic = self
             .slow_critic
@@ -334,6 +361,15 @@ impl PolicyTrainer {
         self.last = Some(stats);
         Ok(stats)
     }
+}
+
+/// What one update computed, before any weight moves.
+struct Computed {
+    stats: UpdateStats,
+    actor: GradientsParams,
+    critic: GradientsParams,
+    /// The returns' scale with this batch taken in.
+    return_scale: ReturnScale,
 }
 
 /// What [`PolicyTrainer::imagine`] keeps of the rollouts, step by step.
@@ -352,6 +388,8 @@ struct Imagined {
 fn scalar<const D: usize>(t: Tensor<D>) -> f64 {
     f64::from(t.into_scalar::<f32>())
 }
+
+mod fused;
 
 #[cfg(test)]
 mod tests;

@@ -19,10 +19,17 @@ impl PhysicsModel {
             model: self,
             net: self.prepare(device),
             rigid: RigidBodyTensors::new(self.body.mass_kg, &self.body.inertia_kg_m2, device),
-            step: std::sync::Arc::new(ImaginationStep {
-                fused: Fused::new(self),
-            }),
+            step: self.step_rows(),
         }
+    }
+
+    /// [`Imagination::step`] as a row-wise operation on plain numbers, forward and
+    /// backward: a row `[x (12) | action (4) | previous actions (4 each) | dt]`, out
+    /// `[next state (12) | disagreement]`.
+    pub fn step_rows(&self) -> Rows {
+        std::sync::Arc::new(ImaginationStep {
+            fused: Fused::new(self),
+        })
     }
 }
 

@@ -3,6 +3,7 @@
 use super::*;
 use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
 use burn::module::Module;
+use burn::tensor::Tensor;
 
 /// A small trainer and a fixed world model: the reference airframe's nominal model (as
 /// identification finds it on the SITL) under an untrained, near-zero residual.
@@ -98,4 +99,108 @@ fn a_policy_checkpoint_round_trips() {
     std::fs::write(saved.join("actor.bpk"), b"not weights").unwrap();
     let error = super::super::checkpoint::load(&saved).err().unwrap();
     assert!(error.to_string().contains("actor.bpk"), "{error}");
+}
+
+/// The fused update's losses and every weight's gradient, against the same update in
+/// burn's tensor ops and autodiff, with every term of the loss at work: a barrier the
+/// hover starts press against, a saturation cost every mean pays, spreads the clamp cuts.
+#[test]
+fn the_fused_update_is_the_tensor_update() {
+    let (trainer, world, buffer) = setup();
+    let config = PolicyConfig {
+        envelope_cost: 3.0,
+        saturation_from: 0.0,
+        saturation_cost: 0.5,
+        entropy: 0.01,
+        roughness_cost: 1.0,
+        disagreement_cost: 100.0,
+        // Bootstraps that weigh, from a critic that has learnt fast.
+        lambda: 0.5,
+        critic_learning_rate: 0.03,
+        ..trainer.config.clone()
+    };
+    let bounds = Bounds {
+        max_tilt_rad: 0.05,
+        max_rate_rad_s: 0.3,
+        max_speed_m_s: 0.5,
+    };
+    let fresh = || {
+        let mut trainer = PolicyTrainer::new(config.clone(), ActionScale::ROUND, bounds);
+        // A critic that has learnt something, so that its bootstraps carry a gradient.
+        for _ in 0..5 {
+            let starts = trainer.starts(&buffer, world.action_memory()).unwrap();
+            trainer.update(&world, &starts).unwrap();
+        }
+        trainer
+    };
+    let (mut ours, mut theirs) = (fresh(), fresh());
+    let starts = ours.starts(&buffer, world.action_memory()).unwrap();
+    // The same draw leaves the other's noise where this one's is.
+    theirs.starts(&buffer, world.action_memory()).unwrap();
+    let fused = ours.fused_pass(&world, &starts);
+    let tensors = theirs.tensor_pass(&world, &starts, Stepping::MeanResidual);
+    let (have, want) = (fused.stats, tensors.stats);
+    for (name, h, w) in [
+        ("reward", have.reward, want.reward),
+        ("return", have.ret, want.ret),
+        ("actor loss", have.actor_loss, want.actor_loss),
+        ("critic loss", have.critic_loss, want.critic_loss),
+        ("disagreement", have.disagreement, want.disagreement),
+    ] {
+        assert!(
+            (h - w).abs() <= 1e-4 * w.abs().max(1e-3),
+            "{name}: fused {h} vs tensors {w}"
+        );
+    }
+    let (have, want) = (fused.return_scale, tensors.return_scale);
+    for (h, w) in [(have.low, want.low), (have.high, want.high)] {
+        assert!(
+            (h - w).abs() <= 1e-4 * w.abs().max(1e-3),
+            "{have:?} vs {want:?}"
+        );
+    }
+    let numbers = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    let vector = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap();
+    let mut gradients = Vec::new();
+    // Each trainer's parameters have ids of their own.
+    for (net, ids, have, want) in [
+        (
+            "actor",
+            ours.actor.ids().into_iter().zip(theirs.actor.ids()),
+            &fused.actor,
+            &tensors.actor,
+        ),
+        (
+            "critic",
+            ours.critic.ids().into_iter().zip(theirs.critic.ids()),
+            &fused.critic,
+            &tensors.critic,
+        ),
+    ] {
+        for (l, (mine, other)) in ids.enumerate() {
+            gradients.push((
+                format!("{net} layer {l} weight"),
+                numbers(have.get::<2>(mine.0).unwrap()),
+                numbers(want.get::<2>(other.0).unwrap()),
+            ));
+            gradients.push((
+                format!("{net} layer {l} bias"),
+                vector(have.get::<1>(mine.1).unwrap()),
+                vector(want.get::<1>(other.1).unwrap()),
+            ));
+        }
+    }
+    // The passes agree to about 1e-6 of each tensor's largest gradient: f32 summed in
+    // different orders. Some terms (the roughness's pull on the previous outputs, the
+    // disagreement's) move the gradients by only a few 1e-5 of it.
+    for (name, have, want) in gradients {
+        let largest = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(largest > 0.0, "{name}: no gradient at all");
+        for (i, (h, w)) in have.iter().zip(&want).enumerate() {
+            assert!(
+                (h - w).abs() <= 2e-5 * largest,
+                "{name}[{i}]: fused {h} vs tensors {w} (largest {largest})"
+            );
+        }
+    }
 }
