@@ -98,6 +98,17 @@ impl Layer {
         self.weight.len() / self.bias.len()
     }
 
+    /// `input W + b` for `rows` rows, in a new buffer (written once, not zeroed first).
+    pub fn forward(&self, input: &[f32], rows: usize) -> Vec<f32> {
+        let mut out = Vec::with_capacity(rows * self.outputs());
+        for _ in 0..rows {
+            out.extend_from_slice(&self.bias);
+        }
+        let shape = (rows, self.inputs(), self.outputs());
+        matmul(&mut out, input, Op::N, &self.weight, Op::N, shape, true);
+        out
+    }
+
     /// `out = input W + b` for `rows` rows.
     pub fn apply(&self, input: &[f32], rows: usize, out: &mut [f32]) {
         for chunk in out.chunks_exact_mut(self.outputs()) {
@@ -216,6 +227,17 @@ with_avx2!(
         for (g, x) in grad.iter_mut().zip(x) {
             let s = 1.0 / (1.0 + exp(-x));
             *g *= s * (1.0 + x * (1.0 - s));
+        }
+    }
+);
+
+with_avx2!(
+    /// The clamp to `[-1, 1]` backward: `grad` kept where `x` lay inside the bounds, ends
+    /// included (as burn's own clamp), and zeroed elsewhere, a NaN `x` included.
+    unit_clamp_backward(x: &[f32], grad: &mut [f32]) {
+        for (g, x) in grad.iter_mut().zip(x) {
+            // A select, not a branch: the loop vectorises.
+            *g = if x.abs() <= 1.0 { *g } else { 0.0 };
         }
     }
 );

@@ -169,14 +169,8 @@ fn unit_clamp_values(x: &[f32], out: &mut [f32]) {
     }
 }
 
-/// The clamp passes the gradient where the input was inside the bounds, ends included
-/// (burn's own clamp does the same).
 fn unit_clamp_backward_values(x: &[f32], grad: &mut [f32]) {
-    for (g, x) in grad.iter_mut().zip(x) {
-        if !(-1.0..=1.0).contains(x) {
-            *g = 0.0;
-        }
-    }
+    super::kernel::unit_clamp_backward(x, grad);
 }
 
 /// The backward step of an element-wise operation: the input is kept.

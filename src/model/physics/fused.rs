@@ -15,8 +15,9 @@
 
 use super::PhysicsModel;
 use super::rows::Nominal;
-use crate::model::kernel::{Layer, Op, matmul};
-use crate::model::rigid_body::{Term, terms};
+use super::rows::Terms;
+use crate::model::kernel::{self, Layer, Op, matmul};
+use crate::model::rigid_body::terms;
 use crate::model::{ACTION, STATE, WindowValues};
 
 /// A snapshot of a [`PhysicsModel`]'s weights and constants, for one update.
@@ -28,7 +29,7 @@ pub(in crate::model) struct Fused {
     pub(super) offset: Vec<f32>,
     pub(super) bound: [f32; 6],
     pub(super) nominal: Nominal,
-    pub(super) terms: Vec<(usize, f32, [usize; 4])>,
+    pub(super) terms: Terms,
     pub(super) action_memory: usize,
 }
 
@@ -69,16 +70,7 @@ impl Fused {
                 rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
                 inertia: std::array::from_fn(|r| std::array::from_fn(|c| j[(r, c)] as f32)),
             },
-            terms: terms(model.body().mass_kg, &j)
-                .into_iter()
-                .map(
-                    |Term {
-                         output,
-                         coefficient,
-                         factors,
-                     }| (output, coefficient as f32, factors),
-                )
-                .collect(),
+            terms: Terms::new(&terms(model.body().mass_kg, &j)),
             action_memory: model.action_memory(),
         }
     }
@@ -307,9 +299,8 @@ impl Pass {
                 );
                 let z = &self.before[l - 1][block.start * inputs..block.end * inputs];
                 let into = &mut below[l - 1][block.start * inputs..block.end * inputs];
-                for ((g, &h), &z) in into.iter_mut().zip(&grad_hidden).zip(z) {
-                    *g = if (-1.0..=1.0).contains(&z) { h } else { 0.0 };
-                }
+                into.copy_from_slice(&grad_hidden);
+                kernel::unit_clamp_backward(z, into);
             }
             // The first layer's input: only the state's part flows on (the actions are
             // data), through the rows of the weights that the state feeds.

@@ -79,9 +79,11 @@ impl Fused {
     /// `dx/dt` from a row's features.
     fn derivative(&self, phi: &Features) -> [f32; STATE] {
         let mut out = [0.0; STATE];
-        for &(output, coefficient, [a, b, c, d]) in &self.terms {
-            out[output] += coefficient * ((phi[a] * phi[b]) * (phi[c] * phi[d]));
-        }
+        let t = &self.terms;
+        forward(&t.one, phi, &mut out);
+        forward(&t.two, phi, &mut out);
+        forward(&t.three, phi, &mut out);
+        forward(&t.four, phi, &mut out);
         out
     }
 
@@ -97,13 +99,11 @@ impl Fused {
     ) {
         let phi = features(y, wrench);
         let mut g = [0.0f32; feature::COUNT];
-        for &(output, coefficient, [a, b, c, d]) in &self.terms {
-            let upstream = grad[output] * coefficient;
-            g[a] += upstream * phi[b] * phi[c] * phi[d];
-            g[b] += upstream * phi[a] * phi[c] * phi[d];
-            g[c] += upstream * phi[a] * phi[b] * phi[d];
-            g[d] += upstream * phi[a] * phi[b] * phi[c];
-        }
+        let t = &self.terms;
+        backward(&t.one, &phi, grad, &mut g);
+        backward(&t.two, &phi, grad, &mut g);
+        backward(&t.three, &phi, grad, &mut g);
+        backward(&t.four, &phi, grad, &mut g);
         for i in 0..STATE {
             grad_y[i] += g[feature::STATE + i];
         }
@@ -178,6 +178,81 @@ impl Fused {
             }
         }
         grad_x
+    }
+}
+
+/// One term of the derivative: its output, coefficient and `N` factors (features).
+type Term<const N: usize> = (usize, f32, [usize; N]);
+
+/// [`crate::model::rigid_body::terms`] grouped by how many factors each term has, the
+/// padding ones left out. A padded term's backward added to the constant's gradient
+/// again and again, a chain of stores to one address that was most of the step's
+/// backward.
+#[derive(Debug, Clone)]
+pub(super) struct Terms {
+    one: Vec<Term<1>>,
+    two: Vec<Term<2>>,
+    three: Vec<Term<3>>,
+    four: Vec<Term<4>>,
+}
+
+impl Terms {
+    pub(super) fn new(table: &[crate::model::rigid_body::Term]) -> Self {
+        let mut terms = Self {
+            one: Vec::new(),
+            two: Vec::new(),
+            three: Vec::new(),
+            four: Vec::new(),
+        };
+        for term in table {
+            let factors: Vec<usize> = term
+                .factors
+                .iter()
+                .copied()
+                .filter(|&f| f != feature::ONE)
+                .collect();
+            let (output, coefficient) = (term.output, term.coefficient as f32);
+            let factor = |k: usize| factors[k];
+            match factors.len() {
+                1 => terms.one.push((output, coefficient, [factor(0)])),
+                2 => terms
+                    .two
+                    .push((output, coefficient, std::array::from_fn(factor))),
+                3 => terms
+                    .three
+                    .push((output, coefficient, std::array::from_fn(factor))),
+                4 => terms
+                    .four
+                    .push((output, coefficient, std::array::from_fn(factor))),
+                // A constant term: the table has none (a bias would be a feature of its own).
+                _ => unreachable!("a term of the equations of motion has factors"),
+            }
+        }
+        terms
+    }
+}
+
+fn forward<const N: usize>(terms: &[Term<N>], phi: &Features, out: &mut [f32; STATE]) {
+    for &(output, coefficient, factors) in terms {
+        out[output] += coefficient * factors.iter().map(|&f| phi[f]).product::<f32>();
+    }
+}
+
+fn backward<const N: usize>(
+    terms: &[Term<N>],
+    phi: &Features,
+    grad: &[f32; STATE],
+    g: &mut Features,
+) {
+    for &(output, coefficient, factors) in terms {
+        let upstream = grad[output] * coefficient;
+        for k in 0..N {
+            let others: f32 = (0..N)
+                .filter(|&j| j != k)
+                .map(|j| phi[factors[j]])
+                .product();
+            g[factors[k]] += upstream * others;
+        }
     }
 }
 

@@ -8,7 +8,7 @@
 //! policy in a world model it holds fixed.
 
 use super::fused::Fused;
-use crate::model::kernel::{Op, matmul};
+use crate::model::kernel::{self, Op, matmul};
 use crate::model::ops::{RowOp, Saved};
 use crate::model::{ACTION, STATE};
 
@@ -66,14 +66,16 @@ impl ImaginationStep {
             let mut hidden: Vec<Vec<f32>> = Vec::with_capacity(layers.len());
             let mut member_before = Vec::with_capacity(layers.len());
             for (l, layer) in layers.iter().enumerate() {
-                let mut z = vec![0.0; rows * layer.outputs()];
                 let input = if l == 0 { &normalised } else { &hidden[l - 1] };
-                layer.apply(input, rows, &mut z);
+                let z = layer.forward(input, rows);
                 let last = l + 1 == layers.len();
-                let a: Vec<f32> = z
-                    .iter()
-                    .map(|&z| if last { z.tanh() } else { z.clamp(-1.0, 1.0) })
-                    .collect();
+                let a: Vec<f32> = if last {
+                    let mut a = z.clone();
+                    kernel::tanh(&mut a);
+                    a
+                } else {
+                    z.iter().map(|v| v.clamp(-1.0, 1.0)).collect()
+                };
                 member_before.push(z);
                 if last {
                     residual.push(a);
@@ -203,12 +205,7 @@ impl RowOp for ImaginationStep {
                         shape,
                         false,
                     );
-                    let z = &pass.before[m][l - 1];
-                    for (g, z) in grad_a.iter_mut().zip(z) {
-                        if !(-1.0..=1.0).contains(z) {
-                            *g = 0.0;
-                        }
-                    }
+                    kernel::unit_clamp_backward(&pass.before[m][l - 1], &mut grad_a);
                     grad_z = grad_a;
                 }
             }

@@ -39,12 +39,6 @@ struct Tape {
     before: Vec<Vec<f32>>,
 }
 
-fn apply(layer: &Layer, input: &[f32], rows: usize) -> Vec<f32> {
-    let mut out = vec![0.0; rows * layer.outputs()];
-    layer.apply(input, rows, &mut out);
-    out
-}
-
 impl Net {
     fn forward(&self, input: Vec<f32>, rows: usize) -> (Vec<f32>, Tape) {
         let (hidden, head) = self.layers.split_at(self.layers.len() - 1);
@@ -54,13 +48,13 @@ impl Net {
             before: Vec::with_capacity(hidden.len()),
         };
         for layer in hidden {
-            let z = apply(layer, &tape.inputs[tape.inputs.len() - 1], rows);
+            let z = layer.forward(&tape.inputs[tape.inputs.len() - 1], rows);
             let mut a = vec![0.0; z.len()];
             kernel::silu(&z, &mut a);
             tape.before.push(z);
             tape.inputs.push(a);
         }
-        let out = apply(&head[0], &tape.inputs[tape.inputs.len() - 1], rows);
+        let out = head[0].forward(&tape.inputs[tape.inputs.len() - 1], rows);
         (out, tape)
     }
 
@@ -71,13 +65,14 @@ impl Net {
             .collect()
     }
 
-    /// The gradient of the input from `grad`, the output's; the weights' gradient is
-    /// added to `weights` where given.
+    /// The gradient of the input from `grad`, the output's (empty unless `to_input`); the
+    /// weights' gradient is added to `weights` where given.
     fn backward(
         &self,
         tape: &Tape,
         mut grad: Vec<f32>,
         mut weights: Option<&mut [LayerGradient]>,
+        to_input: bool,
     ) -> Vec<f32> {
         let rows = tape.rows;
         for (l, layer) in self.layers.iter().enumerate().rev() {
@@ -94,6 +89,9 @@ impl Net {
                         *b += g;
                     }
                 }
+            }
+            if l == 0 && !to_input {
+                return Vec::new();
             }
             let mut input = vec![0.0; rows * inputs];
             let shape = (rows, outputs, inputs);
@@ -306,9 +304,9 @@ impl PolicyTrainer {
         for (g, y) in value_grad.iter_mut().zip(&values) {
             *g *= y.abs().exp();
         }
-        let mut observation_grad = critic.backward(&critic_tape, value_grad, None);
+        let mut observation_grad = critic.backward(&critic_tape, value_grad, None, true);
         let mut critic_grads = critic.zero_gradient();
-        critic.backward(&critic_tape, critic_grad, Some(&mut critic_grads));
+        critic.backward(&critic_tape, critic_grad, Some(&mut critic_grads), false);
         let mut u_grad = vec![0.0; horizon * b * ACTION];
         let mut disagreement_grad = vec![0.0; horizon * b];
         for (t, s) in steps.iter().enumerate() {
@@ -388,7 +386,7 @@ impl PolicyTrainer {
                     into[ACTION + k] = g_std * std_span * spread * (1.0 - spread);
                 }
             }
-            let seen = actor.backward(&s.actor, out_grad, Some(&mut actor_grads));
+            let seen = actor.backward(&s.actor, out_grad, Some(&mut actor_grads), true);
             for (o, g) in observation_grad[t * b * OBSERVATION..].iter_mut().zip(seen) {
                 *o += g;
             }
