@@ -222,6 +222,14 @@ with_avx2!(
 );
 
 with_avx2!(
+    /// SiLU, `x sigmoid(x)`, of every element of `x`, appended to `out` (a buffer written
+    /// once, not zeroed first).
+    silu_into(x: &[f32], out: &mut Vec<f32>) {
+        out.extend(x.iter().map(|x| x / (1.0 + exp(-x))));
+    }
+);
+
+with_avx2!(
     /// SiLU's derivative at `x`, `s (1 + x (1 - s))` with `s` the sigmoid, times `grad`.
     silu_backward(x: &[f32], grad: &mut [f32]) {
         for (g, x) in grad.iter_mut().zip(x) {
@@ -253,6 +261,10 @@ mod tests {
         sigmoid(&mut s);
         let mut t = xs.clone();
         tanh(&mut t);
+        let (mut silu_out, mut appended) = (vec![0.0; xs.len()], Vec::new());
+        silu(&xs, &mut silu_out);
+        silu_into(&xs, &mut appended);
+        assert_eq!(silu_out, appended, "both SiLUs are one function");
         for (i, &x) in xs.iter().enumerate() {
             let (want_s, want_t) = (1.0 / (1.0 + (-f64::from(x)).exp()), f64::from(x).tanh());
             assert!(

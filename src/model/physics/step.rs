@@ -170,43 +170,39 @@ impl RowOp for ImaginationStep {
         // Into each member's network, and from each back to the normalised input.
         let raw = width - 1;
         let mut grad_normalised = vec![0.0f32; rows * raw];
+        // Two buffers, each layer's gradient in one from the other's, reused by every
+        // member (allocating and zeroing them per layer was a tenth of the step).
+        let widest = fused
+            .members
+            .iter()
+            .flatten()
+            .map(|layer| layer.inputs().max(layer.outputs()))
+            .max()
+            .unwrap_or(0);
+        let (mut above, mut below) = (vec![0.0f32; rows * widest], vec![0.0f32; rows * widest]);
         for (m, layers) in fused.members.iter().enumerate() {
             let residual = &pass.residual[m];
-            let mut grad_z: Vec<f32> = (0..rows * 6)
-                .map(|k| {
-                    let (r, i) = (k / 6, k % 6);
-                    let d = pass.disagreement[r];
-                    let share = grad[r * (STATE + 1) + STATE] * (residual[k] - pass.mean[r][i])
-                        / (6.0 * n as f32 * d);
-                    (grad_mean[r][i] / n as f32 + share) * (1.0 - residual[k] * residual[k])
-                })
-                .collect();
+            for (k, g) in above[..rows * 6].iter_mut().enumerate() {
+                let (r, i) = (k / 6, k % 6);
+                let d = pass.disagreement[r];
+                let share = grad[r * (STATE + 1) + STATE] * (residual[k] - pass.mean[r][i])
+                    / (6.0 * n as f32 * d);
+                *g = (grad_mean[r][i] / n as f32 + share) * (1.0 - residual[k] * residual[k]);
+            }
             for l in (0..layers.len()).rev() {
                 let layer = &layers[l];
-                let shape = (rows, layer.outputs(), layer.inputs());
-                if l == 0 {
-                    matmul(
-                        &mut grad_normalised,
-                        &grad_z,
-                        Op::N,
-                        &layer.weight,
-                        Op::T,
-                        shape,
-                        true,
-                    );
+                let (inputs, outputs) = (layer.inputs(), layer.outputs());
+                let grad_z = &above[..rows * outputs];
+                let shape = (rows, outputs, inputs);
+                let into = if l == 0 {
+                    &mut grad_normalised[..]
                 } else {
-                    let mut grad_a = vec![0.0f32; rows * layer.inputs()];
-                    matmul(
-                        &mut grad_a,
-                        &grad_z,
-                        Op::N,
-                        &layer.weight,
-                        Op::T,
-                        shape,
-                        false,
-                    );
-                    kernel::unit_clamp_backward(&pass.before[m][l - 1], &mut grad_a);
-                    grad_z = grad_a;
+                    &mut below[..rows * inputs]
+                };
+                matmul(into, grad_z, Op::N, &layer.weight, Op::T, shape, l == 0);
+                if l > 0 {
+                    kernel::unit_clamp_backward(&pass.before[m][l - 1], into);
+                    std::mem::swap(&mut above, &mut below);
                 }
             }
         }

@@ -49,8 +49,8 @@ impl Net {
         };
         for layer in hidden {
             let z = layer.forward(&tape.inputs[tape.inputs.len() - 1], rows);
-            let mut a = vec![0.0; z.len()];
-            kernel::silu(&z, &mut a);
+            let mut a = Vec::with_capacity(z.len());
+            kernel::silu_into(&z, &mut a);
             tape.before.push(z);
             tape.inputs.push(a);
         }
