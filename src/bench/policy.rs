@@ -1,7 +1,7 @@
 //! `bench policy`: milliseconds per actor-critic update (1024 imagined starts x 15 steps
 //! through a five-member physics ensemble, forward and backward, both optimizers) beside
-//! the same update with the ensemble rolled out the straightforward way (each member its
-//! own copy of the batch); and the actor's inference for one state, as the control loop
+//! the same update written the straightforward way (burn's tensor ops and autodiff, each
+//! member of the ensemble flying its own copy of the batch); and the actor's inference for one state, as the control loop
 //! runs it, beside burn's forward on one row.
 
 use std::time::Instant;
@@ -157,7 +157,7 @@ pub fn policy(runs: usize) -> PolicyBench {
         members: world.members(),
         ms_per_update: ms,
         target_ms_per_update: UPDATE_TARGET_MS,
-        baseline: "each member flies its own copy of the batch",
+        baseline: "burn's tensor ops and autodiff, each member flying its own copy of the batch",
         baseline_ms_per_update: baseline,
         speedup: baseline / ms,
         updates_timed: runs,
