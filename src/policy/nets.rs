@@ -75,13 +75,13 @@ impl Mlp {
     }
 
     /// The layers as numbers, for the update written out by hand.
-    fn kernel(&self) -> Vec<Layer> {
+    pub(super) fn kernel(&self) -> Vec<Layer> {
         self.layers.iter().map(Layer::from_dense).collect()
     }
 
     /// Each layer's weight and bias gradient (as [`Layer`] holds them), keyed for an
     /// optimizer.
-    fn gradients(&self, layers: Vec<(Vec<f32>, Vec<f32>)>) -> GradientsParams {
+    pub(super) fn gradients(&self, layers: Vec<(Vec<f32>, Vec<f32>)>) -> GradientsParams {
         let device = crate::model::device();
         let mut grads = GradientsParams::new();
         for (layer, (weight, bias)) in self.layers.iter().zip(layers) {
@@ -102,7 +102,7 @@ impl Mlp {
 
     /// Each layer's weight and bias parameter ids.
     #[cfg(test)]
-    fn ids(&self) -> Vec<(burn::module::ParamId, burn::module::ParamId)> {
+    pub(super) fn ids(&self) -> Vec<(burn::module::ParamId, burn::module::ParamId)> {
         self.layers.iter().map(Dense::ids).collect()
     }
 
@@ -177,17 +177,9 @@ impl Actor {
         Bounded { mean, std, raw }
     }
 
-    pub(super) fn kernel(&self) -> Vec<Layer> {
-        self.net.kernel()
-    }
-
-    pub(super) fn gradients(&self, layers: Vec<(Vec<f32>, Vec<f32>)>) -> GradientsParams {
-        self.net.gradients(layers)
-    }
-
-    #[cfg(test)]
-    pub(super) fn ids(&self) -> Vec<(burn::module::ParamId, burn::module::ParamId)> {
-        self.net.ids()
+    /// The network, for the update written out by hand.
+    pub(super) fn net(&self) -> &Mlp {
+        &self.net
     }
 
     /// The actor as numbers, for the control loop, its outputs scaled by `scale`.
@@ -216,17 +208,9 @@ impl Critic {
         self.net.forward(observation)
     }
 
-    pub(super) fn kernel(&self) -> Vec<Layer> {
-        self.net.kernel()
-    }
-
-    pub(super) fn gradients(&self, layers: Vec<(Vec<f32>, Vec<f32>)>) -> GradientsParams {
-        self.net.gradients(layers)
-    }
-
-    #[cfg(test)]
-    pub(super) fn ids(&self) -> Vec<(burn::module::ParamId, burn::module::ParamId)> {
-        self.net.ids()
+    /// The network, for the update written out by hand.
+    pub(super) fn net(&self) -> &Mlp {
+        &self.net
     }
 
     /// `self` (a slow copy) moved toward `fast` by `rate`.

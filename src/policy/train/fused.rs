@@ -141,10 +141,10 @@ impl PolicyTrainer {
         let (b, horizon) = (starts.batch(), self.config.horizon);
         let n = (b * horizon) as f32;
         let actor = Net {
-            layers: self.actor.kernel(),
+            layers: self.actor.net().kernel(),
         };
         let critic = Net {
-            layers: self.critic.kernel(),
+            layers: self.critic.net().kernel(),
         };
         let step = world.step_rows();
         let memory = world.action_memory();
@@ -252,7 +252,7 @@ impl PolicyTrainer {
         let everything = observations.concat();
         let (values, critic_tape) = critic.forward(everything, (horizon + 1) * b);
         let (slow, _) = Net {
-            layers: self.slow_critic.kernel(),
+            layers: self.slow_critic.net().kernel(),
         }
         .forward(observations[..horizon].concat(), horizon * b);
         let (discount, lambda) = (self.config.discount as f32, self.config.lambda as f32);
@@ -400,8 +400,8 @@ impl PolicyTrainer {
         };
         Computed {
             stats,
-            actor: self.actor.gradients(actor_grads),
-            critic: self.critic.gradients(critic_grads),
+            actor: self.actor.net().gradients(actor_grads),
+            critic: self.critic.net().gradients(critic_grads),
             return_scale,
         }
     }

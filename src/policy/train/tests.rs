@@ -166,13 +166,21 @@ fn the_fused_update_is_the_tensor_update() {
     for (net, ids, have, want) in [
         (
             "actor",
-            ours.actor.ids().into_iter().zip(theirs.actor.ids()),
+            ours.actor
+                .net()
+                .ids()
+                .into_iter()
+                .zip(theirs.actor.net().ids()),
             &fused.actor,
             &tensors.actor,
         ),
         (
             "critic",
-            ours.critic.ids().into_iter().zip(theirs.critic.ids()),
+            ours.critic
+                .net()
+                .ids()
+                .into_iter()
+                .zip(theirs.critic.net().ids()),
             &fused.critic,
             &tensors.critic,
         ),
