@@ -191,6 +191,91 @@ impl Actor {
     }
 }
 
+/// The actor's distribution over one row's outputs, from its head's eight numbers (as
+/// [`Actor::forward`] reads it), for the update written out by hand.
+pub(super) struct Head {
+    raw: [f32; ACTION],
+    /// The spread's sigmoid, before it is scaled into `[MIN_STD, MAX_STD]`.
+    spread: [f32; ACTION],
+    std: [f32; ACTION],
+}
+
+/// What a drawn sample costs beside the returns: its entropy (nats, summed over the
+/// outputs) and the raw means, for the saturation's cost.
+pub(super) struct Drawn {
+    pub entropy: f64,
+    raw: [f32; ACTION],
+}
+
+impl Drawn {
+    /// How far the means press past `from`, squared and summed.
+    pub(super) fn pressing(&self, from: f32) -> f64 {
+        self.raw
+            .iter()
+            .map(|r| f64::from((r.abs() - from).max(0.0).powi(2)))
+            .sum()
+    }
+}
+
+/// The weights of the entropy's and the saturation's terms in the actor's loss, per row
+/// and step, and where the saturation's begins.
+pub(super) struct Weights {
+    pub entropy: f32,
+    pub pressing: f32,
+    pub from: f32,
+}
+
+const STD_SPAN: f32 = (MAX_STD - MIN_STD) as f32;
+
+impl Head {
+    pub(super) fn of(head: &[f32]) -> Self {
+        let spread: [f32; ACTION] =
+            std::array::from_fn(|k| 1.0 / (1.0 + (-(head[ACTION + k] + STD_SHIFT as f32)).exp()));
+        Self {
+            raw: std::array::from_fn(|k| head[k]),
+            spread,
+            std: spread.map(|s| s * STD_SPAN + MIN_STD as f32),
+        }
+    }
+
+    /// `mean + std * noise` into `sample` (before its clamp to `[-1, 1]`).
+    pub(super) fn sample(&self, noise: &[f32], sample: &mut [f32]) -> Drawn {
+        let constant = 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E).ln();
+        let mut entropy = 0.0;
+        for k in 0..ACTION {
+            sample[k] = self.raw[k].tanh() + self.std[k] * noise[k];
+            entropy += f64::from(self.std[k].ln() + constant);
+        }
+        Drawn {
+            entropy,
+            raw: self.raw,
+        }
+    }
+
+    /// The gradient of the head's eight numbers into `into`, from the gradient of the
+    /// clamped outputs `grad` (none passes where `sample` was clamped) and the loss's
+    /// entropy and saturation terms.
+    pub(super) fn backward(
+        &self,
+        sample: &[f32],
+        noise: &[f32],
+        grad: &[f32],
+        weights: Weights,
+        into: &mut [f32],
+    ) {
+        for k in 0..ACTION {
+            let inside = (-1.0..=1.0).contains(&sample[k]);
+            let g_sample = if inside { grad[k] } else { 0.0 };
+            let raw = self.raw[k];
+            let mean = raw.tanh();
+            let pressing = (raw.abs() - weights.from).max(0.0) * raw.signum();
+            into[k] = g_sample * (1.0 - mean * mean) + 2.0 * weights.pressing * pressing;
+            let g_std = g_sample * noise[k] - weights.entropy / self.std[k];
+            into[ACTION + k] = g_std * STD_SPAN * self.spread[k] * (1.0 - self.spread[k]);
+        }
+    }
+}
+
 #[derive(Module, Debug)]
 pub struct Critic {
     net: Mlp,

@@ -33,6 +33,53 @@ pub fn lambda_returns(
     Tensor::cat(returns, 1)
 }
 
+/// [`lambda_returns`] on plain numbers, step-major (row `r` of step `t` at `t * b + r`):
+/// `rewards` `[T * b]`, `values` the critic's values of every state from the start's
+/// (`[(T + 1) * b]`; the start's bootstraps nothing). Returns `[T * b]`.
+pub fn lambda_returns_rows(
+    rewards: &[f32],
+    values: &[f32],
+    b: usize,
+    discount: f32,
+    lambda: f32,
+) -> Vec<f32> {
+    let horizon = rewards.len() / b.max(1);
+    let mut returns = vec![0.0; horizon * b];
+    for r in 0..b {
+        let mut next = values[horizon * b + r];
+        for t in (0..horizon).rev() {
+            let bootstrap = values[(t + 1) * b + r] * (1.0 - lambda) + next * lambda;
+            next = rewards[t * b + r] + bootstrap * discount;
+            returns[t * b + r] = next;
+        }
+    }
+    returns
+}
+
+/// The gradient of [`lambda_returns_rows`]'s inputs when every return's is `unit`: the
+/// rewards' `[T * b]` and the values' `[(T + 1) * b]` (the start's zero). Each return
+/// carries into the one before it, so the gradient runs forward in time.
+pub fn lambda_returns_rows_backward(
+    unit: f32,
+    horizon: usize,
+    b: usize,
+    discount: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut rewards = vec![0.0; horizon * b];
+    let mut values = vec![0.0; (horizon + 1) * b];
+    for r in 0..b {
+        let mut carried = 0.0;
+        for t in 0..horizon {
+            carried = unit + discount * lambda * carried;
+            rewards[t * b + r] = carried;
+            values[(t + 1) * b + r] += discount * (1.0 - lambda) * carried;
+        }
+        values[horizon * b + r] += discount * lambda * carried;
+    }
+    (rewards, values)
+}
+
 /// The `q` quantile (0..=1) of `values`, interpolated linearly between order statistics
 /// (NumPy's default, which DreamerV3's `jnp.quantile` is). `NaN` for no values.
 pub fn quantile(values: &[f32], q: f64) -> f64 {
@@ -111,6 +158,32 @@ mod tests {
             .try_to_vec::<f32>()
             .unwrap();
         assert!((monte_carlo[0] - (1.0 + 0.9 * 2.0 + 0.81 * 2.0)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn the_rows_returns_are_the_tensor_ones() {
+        // Two rows, two steps: the hand-computed case above and one with other numbers.
+        let rewards = [1.0, -0.5, 2.0, 0.25];
+        let values = [9.0, 9.0, 1.0, 3.0, 2.0, -1.0];
+        let returns = lambda_returns_rows(&rewards, &values, 2, 0.9, 0.5);
+        assert!((returns[0] - 3.16).abs() < 1e-6 && (returns[2] - 3.8).abs() < 1e-6);
+        let column = |v: [f32; 2]| v.map(column);
+        let tensor = lambda_returns(&column([-0.5, 0.25]), &column([3.0, -1.0]), 0.9, 0.5)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert!((returns[1] - tensor[0]).abs() < 1e-6 && (returns[3] - tensor[1]).abs() < 1e-6);
+        // Each reward's gradient is the sum of the discounted weights it reaches a return
+        // with: R_0 holds r_0; R_0 and R_1 hold r_1, R_0 through 0.9 * 0.5.
+        let (reward_grad, value_grad) = lambda_returns_rows_backward(1.0, 2, 2, 0.9, 0.5);
+        assert!((reward_grad[0] - 1.0).abs() < 1e-6 && (reward_grad[2] - 1.45).abs() < 1e-6);
+        // v_1 enters R_0 as 0.9 * 0.5; v_2 enters R_1 as 0.9 and R_0 as 0.9 * 0.5 * 0.9.
+        assert!((value_grad[2] - 0.45).abs() < 1e-6, "{value_grad:?}");
+        assert!(
+            (value_grad[4] - (0.9 + 0.405)).abs() < 1e-6,
+            "{value_grad:?}"
+        );
+        assert_eq!(value_grad[0], 0.0);
     }
 
     #[test]

@@ -10,7 +10,8 @@
 
 use rand_distr::{Distribution, StandardNormal};
 
-use super::super::nets::{MAX_STD, MIN_STD, STD_SHIFT};
+use super::super::nets::{Head, Weights};
+use super::super::returns::{lambda_returns_rows, lambda_returns_rows_backward};
 use super::super::starts::Starts;
 use super::super::task::OBSERVATION;
 use super::super::task::rows::{self, Reward, RewardGradient};
@@ -125,10 +126,6 @@ fn symlog(x: f32) -> f32 {
     x.signum() * x.abs().ln_1p()
 }
 
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
-
 impl PolicyTrainer {
     /// The losses and gradients of an update, by hand.
     pub(super) fn fused_pass(&mut self, world: &PhysicsModel, starts: &Starts) -> Computed {
@@ -155,11 +152,7 @@ impl PolicyTrainer {
         let costs = self.config.costs(self.bounds);
         let scale = self.scale;
         let dt = (1.0 / GRID_HZ) as f32;
-        let constant = 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E).ln();
-        let (std_span, from) = (
-            (MAX_STD - MIN_STD) as f32,
-            self.config.saturation_from as f32,
-        );
+        let from = self.config.saturation_from as f32;
 
         // Forward.
         let mut states = vec![numbers(&starts.states)];
@@ -183,14 +176,10 @@ impl PolicyTrainer {
                 .collect();
             let mut sample = vec![0.0; b * ACTION];
             for (r, head) in out.chunks_exact(HEAD).enumerate() {
-                for k in 0..ACTION {
-                    let raw = head[k];
-                    let std =
-                        sigmoid(head[ACTION + k] + STD_SHIFT as f32) * std_span + MIN_STD as f32;
-                    sample[r * ACTION + k] = raw.tanh() + std * noise[r * ACTION + k];
-                    entropy += f64::from(std.ln() + constant);
-                    saturation += f64::from((raw.abs() - from).max(0.0).powi(2));
-                }
+                let at = r * ACTION..(r + 1) * ACTION;
+                let drawn = Head::of(head).sample(&noise[at.clone()], &mut sample[at]);
+                entropy += drawn.entropy;
+                saturation += drawn.pressing(from);
             }
             let u: Vec<f32> = sample.iter().map(|v| v.clamp(-1.0, 1.0)).collect();
             let mut command = vec![0.0; b * ACTION];
@@ -256,23 +245,18 @@ impl PolicyTrainer {
         }
         .forward(observations[..horizon].concat(), horizon * b);
         let (discount, lambda) = (self.config.discount as f32, self.config.lambda as f32);
-        let mut returns = vec![0.0; horizon * b];
-        for r in 0..b {
-            let mut next = symexp(values[horizon * b + r]);
-            for t in (0..horizon).rev() {
-                let bootstrap = symexp(values[(t + 1) * b + r]) * (1.0 - lambda) + next * lambda;
-                next = steps[t].rewards[r].reward + bootstrap * discount;
-                returns[t * b + r] = next;
-            }
-        }
+        let rewards: Vec<f32> = steps
+            .iter()
+            .flat_map(|s| s.rewards.iter().map(|r| r.reward))
+            .collect();
+        let bootstraps: Vec<f32> = values.iter().map(|&y| symexp(y)).collect();
+        let returns = lambda_returns_rows(&rewards, &bootstraps, b, discount, lambda);
         let mut return_scale = self.return_scale;
         return_scale.update(&returns);
         let divisor = return_scale.divisor() as f32;
         let sum = |v: &mut dyn Iterator<Item = f32>| v.map(f64::from).sum::<f64>();
         let total_return = sum(&mut returns.iter().copied());
-        let total_reward = sum(&mut steps
-            .iter()
-            .flat_map(|s| s.rewards.iter().map(|r| r.reward)));
+        let total_reward = sum(&mut rewards.iter().copied());
         let mean = |total: f64| total / f64::from(n);
         let actor_loss = -mean(total_return) / f64::from(divisor)
             - mean(entropy) * self.config.entropy
@@ -289,18 +273,8 @@ impl PolicyTrainer {
 
         // Backward: the returns, newest step last, give each reward's gradient and each
         // bootstrap's; every gradient then flows newest step first.
-        let mut reward_grad = vec![0.0; horizon * b];
-        let mut value_grad = vec![0.0; (horizon + 1) * b];
-        let unit = -1.0 / (divisor * n);
-        for r in 0..b {
-            let mut carried = 0.0;
-            for t in 0..horizon {
-                carried = unit + discount * lambda * carried;
-                reward_grad[t * b + r] = carried;
-                value_grad[(t + 1) * b + r] += discount * (1.0 - lambda) * carried;
-            }
-            value_grad[horizon * b + r] += discount * lambda * carried;
-        }
+        let (reward_grad, mut value_grad) =
+            lambda_returns_rows_backward(-1.0 / (divisor * n), horizon, b, discount, lambda);
         for (g, y) in value_grad.iter_mut().zip(&values) {
             *g *= y.abs().exp();
         }
@@ -370,21 +344,17 @@ impl PolicyTrainer {
                 let at = block(t, r, ACTION);
                 let (u, c) = (&s.u[r * ACTION..], &command_grad[at..at + ACTION]);
                 scale.command_backward(u, c, &mut u_grad[at..at + ACTION]);
-                let head = &s.out[r * HEAD..(r + 1) * HEAD];
-                let into = &mut out_grad[r * HEAD..(r + 1) * HEAD];
-                for k in 0..ACTION {
-                    let i = r * ACTION + k;
-                    let inside = (-1.0..=1.0).contains(&s.sample[i]);
-                    let g_sample = if inside { u_grad[at + k] } else { 0.0 };
-                    let (raw, spread) = (head[k], sigmoid(head[ACTION + k] + STD_SHIFT as f32));
-                    let std = spread * std_span + MIN_STD as f32;
-                    let g_std = g_sample * s.noise[i] - self.config.entropy as f32 / (n * std);
-                    let pressing = (raw.abs() - from).max(0.0) * raw.signum();
-                    let mean = raw.tanh();
-                    into[k] = g_sample * (1.0 - mean * mean)
-                        + 2.0 * self.config.saturation_cost as f32 / n * pressing;
-                    into[ACTION + k] = g_std * std_span * spread * (1.0 - spread);
-                }
+                Head::of(&s.out[r * HEAD..(r + 1) * HEAD]).backward(
+                    &s.sample[r * ACTION..(r + 1) * ACTION],
+                    &s.noise[r * ACTION..(r + 1) * ACTION],
+                    &u_grad[at..at + ACTION],
+                    Weights {
+                        entropy: self.config.entropy as f32 / n,
+                        pressing: self.config.saturation_cost as f32 / n,
+                        from,
+                    },
+                    &mut out_grad[r * HEAD..(r + 1) * HEAD],
+                );
             }
             let seen = actor.backward(&s.actor, out_grad, Some(&mut actor_grads), true);
             for (o, g) in observation_grad[t * b * OBSERVATION..].iter_mut().zip(seen) {
