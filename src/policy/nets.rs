@@ -20,6 +20,8 @@ pub(super) const MAX_STD: f64 = 1.0;
 /// What the standard deviation's output is shifted by before its sigmoid: an untrained
 /// actor's spread starts near the top of its range.
 pub(super) const STD_SHIFT: f64 = 2.0;
+/// A unit normal's entropy, `ln(2 pi e) / 2` nats; a normal of spread `s` has `ln s` more.
+const NORMAL_ENTROPY: f64 = 1.418_938_533_204_672_7;
 
 /// `hidden` layers of `width` with SiLU, then a linear head of `outputs`.
 #[derive(Module, Debug)]
@@ -149,8 +151,7 @@ impl Bounded {
 
     /// The normal's entropy summed over the outputs `[B, 1]` (nats).
     pub fn entropy(&self) -> Tensor<2> {
-        let constant = 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln();
-        (self.std.clone().log() + constant).sum_dim(1)
+        (self.std.clone().log() + NORMAL_ENTROPY).sum_dim(1)
     }
 }
 
@@ -240,11 +241,10 @@ impl Head {
 
     /// `mean + std * noise` into `sample` (before its clamp to `[-1, 1]`).
     pub(super) fn sample(&self, noise: &[f32], sample: &mut [f32]) -> Drawn {
-        let constant = 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E).ln();
         let mut entropy = 0.0;
         for k in 0..ACTION {
             sample[k] = self.raw[k].tanh() + self.std[k] * noise[k];
-            entropy += f64::from(self.std[k].ln() + constant);
+            entropy += f64::from(self.std[k].ln() + NORMAL_ENTROPY as f32);
         }
         Drawn {
             entropy,
@@ -365,6 +365,12 @@ impl ActorSnapshot {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn the_normal_entropy_is_its_formula() {
+        let formula = 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln();
+        assert!((NORMAL_ENTROPY - formula).abs() < 1e-15);
+    }
 
     #[test]
     fn pressing_is_zero_inside_and_the_squared_excess_outside() {
