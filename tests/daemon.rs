@@ -22,19 +22,19 @@ const IDENTIFY: Duration = Duration::from_secs(10);
 
 /// A rate setpoint as the supervisor approves it for a vehicle hovering level at 5 m.
 fn hover(thrust: f64, roll_rate: f64) -> falcon_companion::safety::Approved {
-    let hovering = Sample {
-        time_s: 0.0,
-        state: EulerState {
+    let hovering = Sample::held(
+        0.0,
+        EulerState {
             position_ned_m: Vector3::new(0.0, 0.0, -5.0),
             velocity_body_m_s: Vector3::zeros(),
             euler_rad: Vector3::zeros(),
             rates_body_rad_s: Vector3::zeros(),
         },
-        action: Action {
+        Action {
             rates_rad_s: Vector3::zeros(),
             thrust: 0.5,
         },
-    };
+    );
     let mut supervisor = Supervisor::new(Limits::default(), hovering.state.position_ned_m);
     let command = RateCommand {
         rates_rad_s: Vector3::new(roll_rate, 0.0, 0.0),

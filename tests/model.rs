@@ -327,14 +327,39 @@ async fn identifies(name: &str, airframe: falcon_companion::sim::airframe::Airfr
     );
     within(found.drag_linear_n_s_m[1], rotor_drag, "right linear drag");
     // The rate loop tracks its setpoint (an integrator), lagging by the motors' 20 ms and
-    // its own dynamics.
+    // its own dynamics: the identified response to a step rises as the loop was designed
+    // to, within half a grid period.
     within(found.rate_gain[0], 1.0, "roll rate loop gain");
     within(found.rate_gain[1], 1.0, "pitch rate loop gain");
+    let gains = falcon_companion::sim::control::RateGains::default();
     for axis in 0..2 {
-        let tau = found.rate_time_constant_s[axis];
+        let designed =
+            gains.designed_rise_time_s(axis, airframe.motor_time_constant_s, 0.002, 0.001);
+        let identified = rise_time_s(&found, axis, 0.05);
         assert!(
-            (airframe.motor_time_constant_s..0.1).contains(&tau),
-            "{name}: rate loop time constant {tau:.3} s\n{found}"
+            (identified - designed).abs() <= 0.025,
+            "{name}: axis {axis} rises to 90 % in {identified:.3} s, designed {designed:.3} s\n\
+             {found}"
         );
     }
+}
+
+/// When the identified rate loop on `axis`, stepped on a grid of `period_s`, first reaches
+/// 90 % of a unit step in its setpoint (interpolated between grid points).
+fn rise_time_s(
+    nominal: &falcon_companion::model::identify::Nominal,
+    axis: usize,
+    period_s: f64,
+) -> f64 {
+    let alpha = (-period_s / nominal.rate_time_constant_s[axis]).exp();
+    let (gain, lag) = (nominal.rate_gain[axis], nominal.rate_lag_gain[axis]);
+    let (mut rate, mut before) = (0.0, 0.0);
+    for k in 0..100 {
+        let next = alpha * rate + (1.0 - alpha) * ((gain - lag) + lag * before);
+        if next >= 0.9 {
+            return period_s * (f64::from(k) + (0.9 - rate) / (next - rate));
+        }
+        (rate, before) = (next, 1.0);
+    }
+    f64::INFINITY
 }

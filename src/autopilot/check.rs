@@ -321,14 +321,14 @@ mod tests {
 
     #[test]
     fn telemetry_that_no_vehicle_has_is_an_error_naming_the_field() {
-        let sane = Sample {
-            time_s: 1.0,
-            state: crate::dynamics::EulerState::from_array(&[0.0; 12]),
-            action: crate::telemetry::Action {
+        let sane = Sample::held(
+            1.0,
+            crate::dynamics::EulerState::from_array(&[0.0; 12]),
+            crate::telemetry::Action {
                 rates_rad_s: Vector3::zeros(),
                 thrust: 0.5,
             },
-        };
+        );
         assert!(telemetry_findings(Some(&sane)).is_empty());
         let mut nan = sane;
         nan.state.euler_rad.x = f64::NAN;

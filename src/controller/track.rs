@@ -286,14 +286,14 @@ mod tests {
         state[2] = -5.0;
         let flown_s = 10.0;
         for k in 0..(flown_s * 50.0) as usize {
-            let sample = Sample {
-                time_s: k as f64 * 0.02,
-                state: EulerState::from_array(&state),
-                action: Action {
+            let sample = Sample::held(
+                k as f64 * 0.02,
+                EulerState::from_array(&state),
+                Action {
                     rates_rad_s: Vector3::zeros(),
                     thrust: 0.5,
                 },
-            };
+            );
             track.demand(sample.time_s, &sample);
         }
         // One tick a grid period: the plot draws them at that spacing.

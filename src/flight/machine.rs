@@ -342,14 +342,14 @@ mod tests {
     pub(super) fn hovering(time_s: f64) -> Sample {
         let mut state = [0.0; STATE];
         state[2] = -5.0;
-        Sample {
+        Sample::held(
             time_s,
-            state: EulerState::from_array(&state),
-            action: Action {
+            EulerState::from_array(&state),
+            Action {
                 rates_rad_s: Vector3::zeros(),
                 thrust: 0.5,
             },
-        }
+        )
     }
 
     /// Ticks a flight at 50 Hz for 5 s of hover with an untrained five-member ensemble to
@@ -466,13 +466,15 @@ mod coverage_tests {
     fn first_trim(flown_s: [f64; 6]) -> f64 {
         let mut state = [0.0; STATE];
         state[2] = -5.0;
-        let still = |time_s| Sample {
-            time_s,
-            state: crate::dynamics::EulerState::from_array(&state),
-            action: crate::telemetry::Action {
-                rates_rad_s: nalgebra::Vector3::zeros(),
-                thrust: 0.5,
-            },
+        let still = |time_s| {
+            Sample::held(
+                time_s,
+                crate::dynamics::EulerState::from_array(&state),
+                crate::telemetry::Action {
+                    rates_rad_s: nalgebra::Vector3::zeros(),
+                    thrust: 0.5,
+                },
+            )
         };
         let mut flight = Flight::new(&Config::default(), 3, flown_s, &still(0.0), None, 0.0);
         (1..200)

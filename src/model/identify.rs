@@ -6,7 +6,10 @@
 //! The equations, in body FRD with still air (state velocity `v`, rates `w`, thrust
 //! command `T`, gravity in the body `g_b = R^T g e_z`):
 //! - translation: `m (dv/dt + w x v - g_b) = -k T e_z - d1 . v - d2 . v|v|`, per axis;
-//! - rates: `dw_i/dt = (K_i w_sp,i - w_i) / tau_i`, fitted step to step on the grid.
+//! - rates: `dw_i/dt = (K_i w_sp,i - w_i) / tau_i`, fitted step to step on the grid, the
+//!   setpoint a mix of the period's and the one before (`K_i` split between them: the
+//!   loop lags its setpoint by its motors and filters, a second order the first-order
+//!   response alone would push into its gain).
 //!
 //! Derivatives are central differences inside a segment, so a gap or an interrupt never
 //! makes a derivative of two flights; the action they are regressed on is the mean of the
@@ -32,6 +35,11 @@ pub struct Nominal {
     pub rate_time_constant_s: [f64; 3],
     /// Steady-state gain of each body rate on its setpoint (1 for a loop that tracks).
     pub rate_gain: [f64; 3],
+    /// The part of [`Nominal::rate_gain`] that acts through the setpoint one grid period
+    /// before; the period's own setpoint carries the rest. Zero in a checkpoint from
+    /// before it was identified (the whole gain on the period's setpoint, as then).
+    #[serde(default)]
+    pub rate_lag_gain: [f64; 3],
     /// Share of the variance each fit explains (R^2): translation F, R, D; rates p, q, r.
     pub fit_r2: [f64; 6],
     /// Transitions the fits used.
@@ -51,18 +59,21 @@ impl Nominal {
             drag_quadratic_n_s2_m2: [0.0; 3],
             rate_time_constant_s: [f64::INFINITY; 3],
             rate_gain: [0.0; 3],
+            rate_lag_gain: [0.0; 3],
             fit_r2: [0.0; 6],
             samples: 0,
         }
     }
 
-    /// The nominal force and moment at Euler state `x` under `action` held over `dt`, for
-    /// a body of `inertia` (what the physics model's tensors compute for a batch).
+    /// The nominal force and moment at Euler state `x` under `action` held over `dt`,
+    /// `before` the action of the period before, for a body of `inertia` (what the
+    /// physics model's tensors compute for a batch).
     pub fn wrench(
         &self,
         inertia: &nalgebra::Matrix3<f64>,
         x: &[f64; super::STATE],
         action: &[f64; super::ACTION],
+        before: &[f64; super::ACTION],
         dt: f64,
     ) -> crate::dynamics::Wrench {
         let mut force = Vector3::zeros();
@@ -72,7 +83,9 @@ impl Nominal {
             force[i] =
                 -self.drag_linear_n_s_m[i] * v - self.drag_quadratic_n_s2_m2[i] * v * v.abs();
             let settled = (1.0 - (-dt / self.rate_time_constant_s[i]).exp()) / dt;
-            acceleration[i] = (self.rate_gain[i] * action[i] - x[9 + i]) * settled;
+            let lag = self.rate_lag_gain[i];
+            let setpoint = (self.rate_gain[i] - lag) * action[i] + lag * before[i];
+            acceleration[i] = (setpoint - x[9 + i]) * settled;
         }
         force.z -= self.thrust_n * action[3];
         crate::dynamics::Wrench {
@@ -183,11 +196,14 @@ pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, Ide
     }
     let mut rate_time_constant_s = [0.0; 3];
     let mut rate_gain = [0.0; 3];
+    let mut rate_lag_gain = [0.0; 3];
     for axis in 0..3 {
         // A discrete first-order fit, step to step: exact for a held setpoint however
         // short the loop's time constant is beside the grid period, where a derivative
         // would not be. The setpoint before enters too: the loop's lag (motors, the
-        // autopilot's filters) would otherwise be pushed into the gain.
+        // autopilot's filters) would otherwise be pushed into the gain, and the model
+        // would answer a step in the setpoint at once with what the loop takes two
+        // periods to reach.
         let columns = [
             setpoint[axis].clone(),
             previous_setpoint[axis].clone(),
@@ -205,6 +221,7 @@ pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, Ide
         }
         rate_time_constant_s[axis] = -period_s / alpha.ln();
         rate_gain[axis] = (fit[0] + fit[1]) / (1.0 - alpha);
+        rate_lag_gain[axis] = fit[1] / (1.0 - alpha);
         fit_r2[3 + axis] = r2;
     }
     Ok(Nominal {
@@ -214,6 +231,7 @@ pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, Ide
         drag_quadratic_n_s2_m2: drag_quadratic,
         rate_time_constant_s,
         rate_gain,
+        rate_lag_gain,
         fit_r2,
         samples: n,
     })
@@ -260,9 +278,11 @@ impl std::fmt::Display for Nominal {
         )?;
         write!(
             f,
-            "rate loop p/q/r time constant {} s, gain {}; R^2 {} ({} transitions)",
+            "rate loop p/q/r time constant {} s, gain {} ({} of it a period late); R^2 {} \
+             ({} transitions)",
             axes(self.rate_time_constant_s, 3),
             axes(self.rate_gain, 2),
+            axes(self.rate_lag_gain, 2),
             axes([self.fit_r2[3], self.fit_r2[4], self.fit_r2[5]], 2),
             self.samples
         )
@@ -288,6 +308,7 @@ mod tests {
                 0.4 * wave(0.5, 1.0) + 0.2 * wave(2.9, 0.2),
                 nominal.hover_thrust * (1.0 + 0.2 * wave(0.4, 0.3) + 0.1 * wave(1.3, 0.0)),
             ];
+            let before = out.last().map_or(action, |t: &Transition| t.action);
             out.push(Transition {
                 time_s: t,
                 state,
@@ -318,8 +339,10 @@ mod tests {
                     }
                     state[3 + axis] += h * (f / mass_kg - coriolis[axis] + g[axis]);
                     let tau = nominal.rate_time_constant_s[axis];
-                    state[9 + axis] +=
-                        h * (nominal.rate_gain[axis] * action[axis] - state[9 + axis]) / tau;
+                    let lag = nominal.rate_lag_gain[axis];
+                    let setpoint =
+                        (nominal.rate_gain[axis] - lag) * action[axis] + lag * before[axis];
+                    state[9 + axis] += h * (setpoint - state[9 + axis]) / tau;
                 }
                 // Roll and pitch follow the rates (small angles are enough here).
                 state[6] += h * state[9];
@@ -339,6 +362,7 @@ mod tests {
             drag_quadratic_n_s2_m2: [0.02, 0.03, 0.05],
             rate_time_constant_s: [0.08, 0.10, 0.20],
             rate_gain: [1.0, 0.9, 1.1],
+            rate_lag_gain: [0.2, 0.3, 0.1],
             fit_r2: [1.0; 6],
             samples: 0,
         };
@@ -364,6 +388,11 @@ mod tests {
                 "time constant",
             );
             close(found.rate_gain[axis], truth.rate_gain[axis], "rate gain");
+            close(
+                found.rate_lag_gain[axis],
+                truth.rate_lag_gain[axis],
+                "the gain a period late",
+            );
         }
     }
 

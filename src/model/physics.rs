@@ -233,7 +233,8 @@ impl PhysicsModel {
         for (action, dt) in actions.into_iter().zip(dts) {
             let action: Tensor<2> = action.reshape([b, ACTION]);
             let dt: Tensor<2> = dt.reshape([b, 1]);
-            let prior = net.nominal.wrench(&x, &action, &dt);
+            let before = previous.front().unwrap_or(&action);
+            let prior = net.nominal.wrench(&x, &action, before, &dt);
             let input = net.input(&x, &action, previous.iter());
             if self.action_memory > 0 {
                 previous.pop_back();
@@ -309,7 +310,9 @@ struct NominalTensors {
     thrust: Tensor<2>,
     drag_linear: Tensor<2>,
     drag_quadratic: Tensor<2>,
-    rate_gain: Tensor<2>,
+    /// The rate loop's gain on the period's setpoint, and on the one before.
+    rate_gain_now: Tensor<2>,
+    rate_lag_gain: Tensor<2>,
     /// `1 / tau` per axis.
     rate_bandwidth: Tensor<2>,
     /// The inertia, transposed, so a row of angular accelerations times it is the moment.
@@ -327,20 +330,31 @@ impl NominalTensors {
             thrust: row([0.0, 0.0, -nominal.thrust_n]),
             drag_linear: row(nominal.drag_linear_n_s_m),
             drag_quadratic: row(nominal.drag_quadratic_n_s2_m2),
-            rate_gain: row(nominal.rate_gain),
+            rate_gain_now: row(std::array::from_fn(|i| {
+                nominal.rate_gain[i] - nominal.rate_lag_gain[i]
+            })),
+            rate_lag_gain: row(nominal.rate_lag_gain),
             rate_bandwidth: row(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
             inertia_t: Scaling::row(&inertia, device).reshape([3, 3]),
         }
     }
 
-    /// The nominal force and moment `[B, 6]` at `x` under `action`, held over `dt`. The
+    /// The nominal force and moment `[B, 6]` at `x` under `action`, held over `dt`, after
+    /// `before` (the action of the period before: `action` again where none is kept). The
     /// moment is the one that brings each rate exactly where its first-order response
     /// would be at the end of the step: a moment from the rate at the step's start alone
     /// would overshoot whenever the grid period is longer than the loop's time constant.
-    fn wrench(&self, x: &Tensor<2>, action: &Tensor<2>, dt: &Tensor<2>) -> Tensor<2> {
+    fn wrench(
+        &self,
+        x: &Tensor<2>,
+        action: &Tensor<2>,
+        before: &Tensor<2>,
+        dt: &Tensor<2>,
+    ) -> Tensor<2> {
         let v = x.clone().narrow(1, 3, 3);
         let rates = x.clone().narrow(1, 9, 3);
-        let setpoint = action.clone().narrow(1, 0, 3);
+        let setpoint = action.clone().narrow(1, 0, 3) * self.rate_gain_now.clone()
+            + before.clone().narrow(1, 0, 3) * self.rate_lag_gain.clone();
         let thrust = action.clone().narrow(1, 3, 1);
         let force = thrust.matmul(self.thrust.clone())
             - v.clone() * self.drag_linear.clone()
@@ -353,7 +367,7 @@ impl NominalTensors {
             .neg()
             + 1.0)
             / dt.clone();
-        let acceleration = (setpoint * self.rate_gain.clone() - rates) * settled;
+        let acceleration = (setpoint - rates) * settled;
         let moment = acceleration.matmul(self.inertia_t.clone());
         Tensor::cat(vec![force, moment], 1)
     }

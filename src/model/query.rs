@@ -125,9 +125,13 @@ impl Query {
             .zip(self.scale.iter().zip(&self.offset))
             .map(|(x, (s, o))| x * s - o)
             .collect();
+        let before = match self.action_memory {
+            0 => action,
+            _ => previous.first().unwrap_or(action),
+        };
         let prior = self
             .nominal
-            .wrench(self.body.inertia_kg_m2(), state, action, dt);
+            .wrench(self.body.inertia_kg_m2(), state, action, before, dt);
         let start = EulerState::from_array(state);
         let n = self.members() as f64;
         let (mut sum, mut square) = ([0.0; STATE], [0.0; STATE]);

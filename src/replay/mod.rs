@@ -106,17 +106,18 @@ impl Transition {
         values
     }
 
-    /// From a grid sample.
-    pub fn from_sample(sample: &Sample, dt_s: f64, source: Source, segment: u32) -> Self {
+    /// The transition from grid sample `from` to the next, `to`: `from`'s state, and the
+    /// action flown between them ([`Sample::period_action`] of `to`).
+    pub fn between(from: &Sample, to: &Sample, source: Source, segment: u32) -> Self {
         let Action {
             rates_rad_s: r,
             thrust,
-        } = sample.action;
+        } = to.period_action;
         Self {
-            time_s: sample.time_s,
-            state: state_array(&sample.state),
+            time_s: from.time_s,
+            state: state_array(&from.state),
             action: [r.x, r.y, r.z, thrust],
-            dt_s,
+            dt_s: to.time_s - from.time_s,
             source,
             segment,
         }

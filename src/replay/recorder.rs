@@ -79,7 +79,7 @@ impl Recorder {
             // way, so a model's rollout may run across it. Interrupts and gaps do cut.
             if dt > 0.0 && dt <= 1.5 * self.period_s {
                 let transition =
-                    Transition::from_sample(&previous, dt, previous_source, self.segment);
+                    Transition::between(&previous, &sample, previous_source, self.segment);
                 if transition.is_finite() {
                     self.writer.append(&transition)?;
                     let dropped = &mut self.recorded.tap_dropped;

@@ -25,16 +25,16 @@
 //! use falcon_companion::telemetry::{Action, Sample};
 //! use nalgebra::Vector3;
 //!
-//! let hovering = Sample {
-//!     time_s: 10.0,
-//!     state: EulerState {
+//! let hovering = Sample::held(
+//!     10.0,
+//!     EulerState {
 //!         position_ned_m: Vector3::new(0.0, 0.0, -5.0),
 //!         velocity_body_m_s: Vector3::zeros(),
 //!         euler_rad: Vector3::zeros(),
 //!         rates_body_rad_s: Vector3::zeros(),
 //!     },
-//!     action: Action { rates_rad_s: Vector3::zeros(), thrust: 0.5 },
-//! };
+//!     Action { rates_rad_s: Vector3::zeros(), thrust: 0.5 },
+//! );
 //! let mut supervisor = Supervisor::new(Limits::default(), hovering.state.position_ned_m);
 //! let hover = RateCommand { rates_rad_s: Vector3::zeros(), thrust: 0.5 };
 //! let Verdict::Fly(approved) = supervisor.check(10.0, Some(&hovering), true, hover) else {

@@ -56,19 +56,19 @@ mod supervisor {
     use nalgebra::Vector3;
 
     fn sample(time_s: f64, roll: f64) -> Sample {
-        Sample {
+        Sample::held(
             time_s,
-            state: EulerState {
+            EulerState {
                 position_ned_m: Vector3::new(0.0, 0.0, -5.0),
                 velocity_body_m_s: Vector3::zeros(),
                 euler_rad: Vector3::new(roll, 0.0, 0.0),
                 rates_body_rad_s: Vector3::zeros(),
             },
-            action: Action {
+            Action {
                 rates_rad_s: Vector3::zeros(),
                 thrust: 0.5,
             },
-        }
+        )
     }
 
     fn hover() -> RateCommand {

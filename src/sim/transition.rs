@@ -89,7 +89,9 @@ impl Manoeuvre {
 pub struct Flown {
     pub time_s: f64,
     pub state: EulerState,
-    /// The applied body-rate setpoint [rad/s] and collective thrust (0..1).
+    /// The body-rate setpoint [rad/s] and collective thrust (0..1) the autopilot applied
+    /// from this sample to the next, their mean over the period (the last sample's: the
+    /// ones in force at it).
     pub action: [f64; 4],
 }
 
@@ -116,13 +118,21 @@ pub fn fly(
     let record_from_s = manoeuvre.begins_s() - history as f64 * period_s;
     let samples = history + steps + 1;
     let mut unwrap = YawUnwrapper::default();
-    let mut flown = Vec::with_capacity(samples);
+    let mut flown: Vec<Flown> = Vec::with_capacity(samples);
     let mut next_sample_s = record_from_s;
+    // The rate target and thrust summed over the physics steps since the last sample.
+    let (mut applied, mut steps_since) = ([0.0; 4], 0u32);
     while flown.len() < samples {
         let now = sim.time_s();
         sim.set_setpoint(Setpoint::Trajectory(manoeuvre.setpoint(now)))
             .expect("the manoeuvre's setpoints are valid");
         if now >= next_sample_s - 1e-9 {
+            // The sample before flew the mean of what the autopilot applied since, as
+            // the telemetry grid records it (`telemetry::Sample::period_action`).
+            if let Some(last) = flown.last_mut().filter(|_| steps_since > 0) {
+                last.action = applied.map(|sum| sum / f64::from(steps_since));
+            }
+            (applied, steps_since) = ([0.0; 4], 0);
             let estimate = sim.estimate();
             let x = RigidBodyState {
                 position_ned_m: estimate.position_ned_m,
@@ -141,6 +151,11 @@ pub fn fly(
             next_sample_s += period_s;
         }
         sim.step()?;
+        let (rates, thrust) = sim.autopilot().rate_target();
+        for (sum, value) in applied.iter_mut().zip([rates.x, rates.y, rates.z, thrust]) {
+            *sum += value;
+        }
+        steps_since += 1;
     }
     Ok(flown)
 }

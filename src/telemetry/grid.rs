@@ -33,7 +33,31 @@ pub struct Sample {
     /// Vehicle time [s].
     pub time_s: f64,
     pub state: EulerState,
+    /// The action in force at `time_s`.
     pub action: Action,
+    /// The mean of the action in force over the grid period that ends at `time_s`: what
+    /// the vehicle flew from the grid point before to this one, and so the action of the
+    /// transition that ends here (see [`crate::replay::Transition::between`]).
+    ///
+    /// Setpoints change faster than the grid (PX4's attitude loop at hundreds of hertz,
+    /// this daemon's chirps at every tick), so the action in force at the grid point
+    /// before is a stale sample of what was flown: a setpoint sent just after a grid
+    /// point flies nearly the whole period under it. Measured on the main job's replay,
+    /// the least-squares fit of the pitch rate one period on left a residual of 0.080
+    /// rad/s with the action in force at the period's start, and 0.020 with this mean.
+    pub period_action: Action,
+}
+
+impl Sample {
+    /// A sample whose action was in force over the whole period before it.
+    pub fn held(time_s: f64, state: EulerState, action: Action) -> Self {
+        Self {
+            time_s,
+            state,
+            action,
+            period_action: action,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -298,6 +322,8 @@ impl Resampler {
                         time_s: t,
                         state,
                         action,
+                        period_action: mean_held(&self.action, t - self.period_s, t)
+                            .unwrap_or(action),
                     }));
                 }
                 (a, p, u) => {
@@ -411,6 +437,27 @@ fn bracket<T: Interpolate>(history: &VecDeque<Timed<T>>, t: f64, max_gap_s: f64)
         return Lookup::Missing;
     }
     Lookup::Found(a.value.lerp(&b.value, (t - a.t) / (b.t - a.t)))
+}
+
+/// The mean over `[from, to]` of the action the zero-order hold has in force; where
+/// nothing was in force yet at `from` (a stream's first period), over the part where
+/// something was. `None` when nothing was in force before `to`.
+fn mean_held(history: &VecDeque<Timed<Action>>, from: f64, to: f64) -> Option<Action> {
+    let (mut rates, mut thrust, mut covered) = (Vector3::zeros(), 0.0, 0.0);
+    for (i, report) in history.iter().enumerate() {
+        let start = report.t.max(from);
+        let end = history.get(i + 1).map_or(to, |next| next.t.min(to));
+        if end > start {
+            let weight = end - start;
+            rates += report.value.rates_rad_s * weight;
+            thrust += report.value.thrust * weight;
+            covered += weight;
+        }
+    }
+    (covered > 0.0).then(|| Action {
+        rates_rad_s: rates / covered,
+        thrust: thrust / covered,
+    })
 }
 
 /// Zero-order hold: the action in force at `t` is the last one reported at or before it,

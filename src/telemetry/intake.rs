@@ -159,11 +159,11 @@ impl Newest {
                 attitude: *q.quaternion(),
                 rates_body_rad_s: rates,
             };
-            self.sample = Some(Sample {
+            self.sample = Some(Sample::held(
                 time_s,
-                state: EulerState::from_rigid_body(&rigid, &mut self.unwrap),
+                EulerState::from_rigid_body(&rigid, &mut self.unwrap),
                 action,
-            });
+            ));
         }
     }
 }

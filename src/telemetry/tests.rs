@@ -257,6 +257,36 @@ fn an_attitude_target_clock_that_stands_still_is_no_reboot_and_loses_no_rates() 
     );
 }
 
+/// A setpoint sent just after a grid point flies most of the period that follows: the
+/// period's action is the time-weighted mean of what was in force, not the stale one at
+/// its start.
+#[test]
+fn a_grid_period_s_action_is_the_mean_of_what_was_flown_over_it() {
+    let mut resampler = Resampler::new(20.0);
+    let mut out = Vec::new();
+    for ms in (0..2000u32).step_by(10) {
+        if ms % 20 == 0 {
+            out.extend(resampler.feed(&attitude(ms, 0.1, 0.0)));
+            out.extend(resampler.feed(&position(ms, 0.0, 0.0)));
+        }
+        // 0.5 until 1010 ms, then 0.7.
+        let thrust = if ms < 1010 { 0.5 } else { 0.7 };
+        out.extend(resampler.feed(&target(ms, thrust)));
+    }
+    let grid = samples(&out);
+    let at = |t: f64| grid.iter().find(|s| (s.time_s - t).abs() < 1e-9).unwrap();
+    let close = |have: f64, want: f64| (have - want).abs() < 1e-6;
+    assert!(close(at(1.0).action.thrust, 0.5) && close(at(1.0).period_action.thrust, 0.5));
+    let after = at(1.05);
+    assert!(close(after.action.thrust, 0.7), "{after:?}");
+    assert!(
+        close(after.period_action.thrust, (0.01 * 0.5 + 0.04 * 0.7) / 0.05),
+        "10 ms of 0.5 and 40 ms of 0.7: {after:?}"
+    );
+    assert!(close(at(1.1).period_action.thrust, 0.7));
+    assert!(close(after.period_action.rates_rad_s.x, 0.2));
+}
+
 #[test]
 fn odometry_alone_provides_attitude_and_position() {
     let mut resampler = Resampler::new(20.0);

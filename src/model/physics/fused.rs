@@ -66,7 +66,10 @@ impl Fused {
                 thrust_n: nominal.thrust_n as f32,
                 drag_linear: f(nominal.drag_linear_n_s_m),
                 drag_quadratic: f(nominal.drag_quadratic_n_s2_m2),
-                rate_gain: f(nominal.rate_gain),
+                rate_gain_now: f(std::array::from_fn(|i| {
+                    nominal.rate_gain[i] - nominal.rate_lag_gain[i]
+                })),
+                rate_lag_gain: f(nominal.rate_lag_gain),
                 rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
                 inertia: std::array::from_fn(|r| std::array::from_fn(|c| j[(r, c)] as f32)),
             },
@@ -198,7 +201,11 @@ impl Pass {
                 {
                     *u = raw * scale - offset;
                 }
-                let (wrench, settled) = fused.prior(&x, now, dt);
+                let before = match fused.action_memory {
+                    0 => now,
+                    _ => action(row, t as isize - 1),
+                };
+                let (wrench, settled) = fused.prior(&x, now, before, dt);
                 prior.push(wrench);
                 pass.settled.push(settled);
                 pass.dt.push(dt);

@@ -102,7 +102,10 @@ impl Imagination<'_> {
         previous: &[Tensor<2>],
         dt: &Tensor<2>,
     ) -> (Tensor<2>, Tensor<2>) {
-        let prior = self.net.nominal.wrench(x, action, dt);
+        let prior = self
+            .net
+            .nominal
+            .wrench(x, action, previous.first().unwrap_or(action), dt);
         (prior, self.net.input(x, action, previous.iter()))
     }
 

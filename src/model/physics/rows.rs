@@ -16,7 +16,9 @@ pub(super) struct Nominal {
     pub thrust_n: f32,
     pub drag_linear: [f32; 3],
     pub drag_quadratic: [f32; 3],
-    pub rate_gain: [f32; 3],
+    /// The rate loop's gain on the period's setpoint, and on the one before.
+    pub rate_gain_now: [f32; 3],
+    pub rate_lag_gain: [f32; 3],
     /// `1 / tau`.
     pub rate_bandwidth: [f32; 3],
     /// Row-major.
@@ -24,9 +26,16 @@ pub(super) struct Nominal {
 }
 
 impl Fused {
-    /// The nominal wrench at `x` under `action` held over `dt`, and each axis's `settled`
-    /// factor (see `NominalTensors::wrench`).
-    pub(super) fn prior(&self, x: &[f32; STATE], action: &[f32], dt: f32) -> ([f32; 6], [f32; 3]) {
+    /// The nominal wrench at `x` under `action` held over `dt` after `before` (the
+    /// period before's action), and each axis's `settled` factor (see
+    /// `NominalTensors::wrench`).
+    pub(super) fn prior(
+        &self,
+        x: &[f32; STATE],
+        action: &[f32],
+        before: &[f32],
+        dt: f32,
+    ) -> ([f32; 6], [f32; 3]) {
         let c = &self.nominal;
         let mut wrench = [0.0; 6];
         let mut settled = [0.0; 3];
@@ -35,7 +44,8 @@ impl Fused {
             let v = x[3 + i];
             wrench[i] = -v * c.drag_linear[i] - v * v.abs() * c.drag_quadratic[i];
             settled[i] = (1.0 - (-(dt * c.rate_bandwidth[i])).exp()) / dt;
-            acceleration[i] = (action[i] * c.rate_gain[i] - x[9 + i]) * settled[i];
+            let setpoint = action[i] * c.rate_gain_now[i] + before[i] * c.rate_lag_gain[i];
+            acceleration[i] = (setpoint - x[9 + i]) * settled[i];
         }
         wrench[2] += action[3] * -c.thrust_n;
         for (i, row) in c.inertia.iter().enumerate() {
@@ -52,11 +62,13 @@ impl Fused {
         grad: &[f32; 6],
         grad_x: &mut [f32; STATE],
     ) {
-        self.prior_backward_with_action(x, settled, grad, grad_x, &mut [0.0; ACTION]);
+        let mut unused = [[0.0; ACTION]; 2];
+        let [action, before] = &mut unused;
+        self.prior_backward_with_action(x, settled, grad, grad_x, action, before);
     }
 
-    /// [`Fused::prior_backward`], and the gradient with respect to the action added to
-    /// `grad_action`.
+    /// [`Fused::prior_backward`], and the gradient with respect to the action and to the
+    /// one before added to `grad_action` and `grad_before`.
     pub(super) fn prior_backward_with_action(
         &self,
         x: &[f32; STATE],
@@ -64,6 +76,7 @@ impl Fused {
         grad: &[f32; 6],
         grad_x: &mut [f32; STATE],
         grad_action: &mut [f32; ACTION],
+        grad_before: &mut [f32; ACTION],
     ) {
         let c = &self.nominal;
         for i in 0..3 {
@@ -71,7 +84,8 @@ impl Fused {
             grad_x[3 + i] -= grad[i] * (c.drag_linear[i] + 2.0 * v.abs() * c.drag_quadratic[i]);
             let acceleration: f32 = (0..3).map(|r| c.inertia[r][i] * grad[3 + r]).sum();
             grad_x[9 + i] -= acceleration * settled[i];
-            grad_action[i] += acceleration * settled[i] * c.rate_gain[i];
+            grad_action[i] += acceleration * settled[i] * c.rate_gain_now[i];
+            grad_before[i] += acceleration * settled[i] * c.rate_lag_gain[i];
         }
         grad_action[3] -= grad[2] * c.thrust_n;
     }

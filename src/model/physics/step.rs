@@ -43,6 +43,19 @@ impl ImaginationStep {
         std::array::from_fn(|i| row[i])
     }
 
+    /// Where a row's action of the period before lies: the newest remembered one, or the
+    /// action itself where none is remembered (as the tensor step takes it).
+    fn before_at(&self) -> usize {
+        match self.fused.action_memory {
+            0 => STATE,
+            _ => STATE + ACTION,
+        }
+    }
+
+    fn before<'a>(&self, row: &'a [f32]) -> &'a [f32] {
+        &row[self.before_at()..self.before_at() + ACTION]
+    }
+
     fn pass(&self, input: &[f32], rows: usize) -> Pass {
         let fused = &self.fused;
         let width = self.width();
@@ -55,7 +68,12 @@ impl ImaginationStep {
             for (i, u) in into.iter_mut().enumerate() {
                 *u = row[i] * fused.scale[i] - fused.offset[i];
             }
-            let (wrench, s) = fused.prior(&Self::state(row), &row[STATE..STATE + ACTION], row[raw]);
+            let (wrench, s) = fused.prior(
+                &Self::state(row),
+                &row[STATE..STATE + ACTION],
+                self.before(row),
+                row[raw],
+            );
             prior.push(wrench);
             settled.push(s);
         }
@@ -212,17 +230,20 @@ impl RowOp for ImaginationStep {
                 g[i] += grad_normalised[r * raw + i] * fused.scale[i];
             }
             let mut grad_x = Self::state(g);
-            let mut grad_action = [0.0; ACTION];
+            let (mut grad_action, mut grad_before) = ([0.0; ACTION], [0.0; ACTION]);
             fused.prior_backward_with_action(
                 &Self::state(row),
                 &pass.settled[r],
                 &grad_prior[r],
                 &mut grad_x,
                 &mut grad_action,
+                &mut grad_before,
             );
             g[..STATE].copy_from_slice(&grad_x);
+            let before = self.before_at();
             for j in 0..ACTION {
                 g[STATE + j] += grad_action[j];
+                g[before + j] += grad_before[j];
             }
         }
         grad_input

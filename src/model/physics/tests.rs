@@ -25,6 +25,7 @@ fn small_vehicle() -> ModelConfig {
             drag_quadratic_n_s2_m2: [0.01, 0.01, 0.02],
             rate_time_constant_s: [0.03, 0.04, 0.2],
             rate_gain: [1.0, 0.95, 1.1],
+            rate_lag_gain: [0.2, 0.3, 0.1],
             fit_r2: [1.0; 6],
             samples: 0,
         }),
@@ -92,7 +93,9 @@ fn with_the_residual_at_zero_the_model_is_the_nominal_model() {
     let mut unwrap = YawUnwrapper::default();
     unwrap.unwrap(start[8]);
     for (k, a) in actions.iter().enumerate() {
-        let wrench = nominal.wrench(&inertia, &x.to_array(), a, dt);
+        // The window's history holds actions of zero.
+        let before = k.checked_sub(1).map_or([0.0; ACTION], |j| actions[j]);
+        let wrench = nominal.wrench(&inertia, &x.to_array(), a, &before, dt);
         let next = body.step(&x.to_rigid_body(), &wrench, dt, Integrator::Rk4);
         x = EulerState::from_rigid_body(&next, &mut unwrap);
         for (i, want) in x.to_array().iter().enumerate() {

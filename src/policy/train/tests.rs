@@ -18,6 +18,7 @@ fn setup() -> (PolicyTrainer, PhysicsModel, ReplayBuffer) {
             drag_quadratic_n_s2_m2: [0.02, 0.02, 0.02],
             rate_time_constant_s: [0.05, 0.05, 0.1],
             rate_gain: [1.0; 3],
+            rate_lag_gain: [0.25; 3],
             fit_r2: [1.0; 6],
             samples: 0,
         }),

@@ -100,7 +100,7 @@ impl Builder {
             let dt = sample.time_s - previous.time_s;
             if dt > 0.0 && dt <= 1.5 * self.period_s {
                 let transition =
-                    Transition::from_sample(&previous, dt, Source::Autopilot, self.segment);
+                    Transition::between(&previous, &sample, Source::Autopilot, self.segment);
                 if transition.is_finite() {
                     self.out.push(transition);
                 } else {
