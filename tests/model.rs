@@ -326,11 +326,9 @@ async fn identifies(name: &str, airframe: falcon_companion::sim::airframe::Airfr
         "forward linear drag",
     );
     within(found.drag_linear_n_s_m[1], rotor_drag, "right linear drag");
-    // The rate loop tracks its setpoint (an integrator), lagging by the motors' 20 ms and
-    // its own dynamics: the identified response to a step rises as the loop was designed
-    // to, within half a grid period.
-    within(found.rate_gain[0], 1.0, "roll rate loop gain");
-    within(found.rate_gain[1], 1.0, "pitch rate loop gain");
+    // The rate loop tracks its setpoint (an integrator: the gain is taken as 1), lagging
+    // by the motors' 20 ms and its own dynamics: the identified response to a step rises
+    // as the loop was designed to, within half a grid period.
     let gains = falcon_companion::sim::control::RateGains::default();
     for axis in 0..2 {
         let designed =

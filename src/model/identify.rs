@@ -9,7 +9,7 @@
 //! - rates: `dw_i/dt = (K_i w_sp,i - w_i) / tau_i`, fitted step to step on the grid, the
 //!   setpoint a mix of the period's and the one before (`K_i` split between them: the
 //!   loop lags its setpoint by its motors and filters, a second order the first-order
-//!   response alone would push into its gain).
+//!   response alone would push into its gain). `K_i` is 1: the loop tracks.
 //!
 //! Derivatives are central differences inside a segment, so a gap or an interrupt never
 //! makes a derivative of two flights; the action they are regressed on is the mean of the
@@ -33,7 +33,8 @@ pub struct Nominal {
     pub drag_quadratic_n_s2_m2: [f64; 3],
     /// First-order time constant of each body rate's response to its setpoint [s].
     pub rate_time_constant_s: [f64; 3],
-    /// Steady-state gain of each body rate on its setpoint (1 for a loop that tracks).
+    /// Steady-state gain of each body rate on its setpoint: 1 as identified (a loop
+    /// that tracks, see [`identify`]), 0 where nothing could be.
     pub rate_gain: [f64; 3],
     /// The part of [`Nominal::rate_gain`] that acts through the setpoint one grid period
     /// before; the period's own setpoint carries the rest. Zero in a checkpoint from
@@ -195,7 +196,6 @@ pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, Ide
         return Err(IdentifyError::NotExcited { what: "the thrust" });
     }
     let mut rate_time_constant_s = [0.0; 3];
-    let mut rate_gain = [0.0; 3];
     let mut rate_lag_gain = [0.0; 3];
     for axis in 0..3 {
         // A discrete first-order fit, step to step: exact for a held setpoint however
@@ -204,25 +204,32 @@ pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, Ide
         // autopilot's filters) would otherwise be pushed into the gain, and the model
         // would answer a step in the setpoint at once with what the loop takes two
         // periods to reach.
+        //
+        // The gain is held at 1: an autopilot's rate loop (PX4's, ArduPilot's) has an
+        // integrator, so a held setpoint is met. Left free, the fit reads the loop's
+        // overshoot at the chirps' frequencies as gain (1.06 roll and pitch, 1.23 yaw on
+        // the SITL), which a sustained manoeuvre then pays for: on the main job the
+        // hover -> forward position/velocity RMSE was 0.143/0.177 free, 0.052/0.095 held.
+        // So `w' - w = b0 (w_sp - w) + b1 (w_sp,before - w) + c`, and alpha = 1 - b0 - b1.
+        let step = &rate_next[axis] - &rate[axis];
         let columns = [
-            setpoint[axis].clone(),
-            previous_setpoint[axis].clone(),
-            rate[axis].clone(),
+            &setpoint[axis] - &rate[axis],
+            &previous_setpoint[axis] - &rate[axis],
             DVector::from_element(n, 1.0),
         ];
-        let (fit, r2) = least_squares(&columns, &rate_next[axis], "the body rates")?;
-        // w' = a0 w_sp + a1 w_sp,before + alpha w + c: alpha = exp(-dt/tau), and at rest
-        // w = (a0 + a1) w_sp / (1 - alpha).
-        let alpha = fit[2];
+        let (fit, r2) = least_squares(&columns, &step, "the body rates")?;
+        let alpha = 1.0 - fit[0] - fit[1];
         if !(alpha > 0.0 && alpha < 1.0) {
             return Err(IdentifyError::NotExcited {
                 what: "the body rates",
             });
         }
         rate_time_constant_s[axis] = -period_s / alpha.ln();
-        rate_gain[axis] = (fit[0] + fit[1]) / (1.0 - alpha);
         rate_lag_gain[axis] = fit[1] / (1.0 - alpha);
-        fit_r2[3 + axis] = r2;
+        // The share of the next rate's variance explained, as for the other fits (the
+        // residual is the step's).
+        fit_r2[3 + axis] =
+            1.0 - (1.0 - r2) * spread(&step) / spread(&rate_next[axis]).max(f64::MIN_POSITIVE);
     }
     Ok(Nominal {
         thrust_n,
@@ -230,11 +237,17 @@ pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, Ide
         drag_linear_n_s_m: drag_linear,
         drag_quadratic_n_s2_m2: drag_quadratic,
         rate_time_constant_s,
-        rate_gain,
+        rate_gain: [1.0; 3],
         rate_lag_gain,
         fit_r2,
         samples: n,
     })
+}
+
+/// The sum of squares of `y` about its mean.
+fn spread(y: &DVector<f64>) -> f64 {
+    let mean = y.mean();
+    y.iter().map(|v| (v - mean).powi(2)).sum()
 }
 
 /// `y ~ X beta` for the columns of X, with the share of y's variance it explains.
@@ -250,8 +263,7 @@ fn least_squares(
         .solve(y, 1e-12)
         .map_err(|_| IdentifyError::NotExcited { what })?;
     let residual = y - &x * &beta;
-    let mean = y.mean();
-    let total: f64 = y.iter().map(|v| (v - mean).powi(2)).sum();
+    let total = spread(y);
     let r2 = if total > 0.0 {
         1.0 - residual.norm_squared() / total
     } else {
@@ -361,7 +373,7 @@ mod tests {
             drag_linear_n_s_m: [0.20, 0.25, 0.10],
             drag_quadratic_n_s2_m2: [0.02, 0.03, 0.05],
             rate_time_constant_s: [0.08, 0.10, 0.20],
-            rate_gain: [1.0, 0.9, 1.1],
+            rate_gain: [1.0; 3],
             rate_lag_gain: [0.2, 0.3, 0.1],
             fit_r2: [1.0; 6],
             samples: 0,
@@ -387,7 +399,6 @@ mod tests {
                 truth.rate_time_constant_s[axis],
                 "time constant",
             );
-            close(found.rate_gain[axis], truth.rate_gain[axis], "rate gain");
             close(
                 found.rate_lag_gain[axis],
                 truth.rate_lag_gain[axis],
