@@ -66,6 +66,12 @@ impl Nominal {
         }
     }
 
+    /// The gain of each rate on the period's own setpoint (the rest of
+    /// [`Nominal::rate_gain`] acts through the one before).
+    pub fn rate_gain_now(&self) -> [f64; 3] {
+        std::array::from_fn(|i| self.rate_gain[i] - self.rate_lag_gain[i])
+    }
+
     /// The nominal force and moment at Euler state `x` under `action` held over `dt`,
     /// `before` the action of the period before, for a body of `inertia` (what the
     /// physics model's tensors compute for a batch).
@@ -79,13 +85,13 @@ impl Nominal {
     ) -> crate::dynamics::Wrench {
         let mut force = Vector3::zeros();
         let mut acceleration = Vector3::zeros();
+        let now = self.rate_gain_now();
         for i in 0..3 {
             let v = x[3 + i];
             force[i] =
                 -self.drag_linear_n_s_m[i] * v - self.drag_quadratic_n_s2_m2[i] * v * v.abs();
             let settled = (1.0 - (-dt / self.rate_time_constant_s[i]).exp()) / dt;
-            let lag = self.rate_lag_gain[i];
-            let setpoint = (self.rate_gain[i] - lag) * action[i] + lag * before[i];
+            let setpoint = now[i] * action[i] + self.rate_lag_gain[i] * before[i];
             acceleration[i] = (setpoint - x[9 + i]) * settled;
         }
         force.z -= self.thrust_n * action[3];

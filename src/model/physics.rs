@@ -330,9 +330,7 @@ impl NominalTensors {
             thrust: row([0.0, 0.0, -nominal.thrust_n]),
             drag_linear: row(nominal.drag_linear_n_s_m),
             drag_quadratic: row(nominal.drag_quadratic_n_s2_m2),
-            rate_gain_now: row(std::array::from_fn(|i| {
-                nominal.rate_gain[i] - nominal.rate_lag_gain[i]
-            })),
+            rate_gain_now: row(nominal.rate_gain_now()),
             rate_lag_gain: row(nominal.rate_lag_gain),
             rate_bandwidth: row(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
             inertia_t: Scaling::row(&inertia, device).reshape([3, 3]),

@@ -8,6 +8,9 @@ use super::observe::{Observation, Rank};
 use super::stats::StreamStats;
 use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
+mod history;
+use history::{Interpolate, Kind, Lookup, Timed, bracket, hold, insert, mean_held, prune};
+
 /// The three streams a grid point needs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -72,12 +75,6 @@ pub enum GridPoint {
     ClockReset {
         time_s: f64,
     },
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Timed<T> {
-    t: f64,
-    value: T,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -353,56 +350,6 @@ impl Resampler {
     }
 }
 
-/// Appends a sample; repeats and reordered samples of the same source are dropped.
-fn insert<T>(history: &mut VecDeque<Timed<T>>, stats: &mut StreamStats, t: f64, value: T) {
-    match history.back() {
-        Some(last) if t <= last.t => {}
-        Some(last) => {
-            stats.record_interval(t - last.t);
-            history.push_back(Timed { t, value });
-        }
-        None => {
-            stats.record_first();
-            history.push_back(Timed { t, value });
-        }
-    }
-}
-
-fn prune<T>(history: &mut VecDeque<Timed<T>>, keep_from: f64) {
-    while history.len() > 2 && history[1].t < keep_from {
-        history.pop_front();
-    }
-}
-
-enum Lookup<T> {
-    Found(T),
-    /// The samples around t are too far apart.
-    Missing,
-    /// Nothing at or after t yet.
-    NotYet,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Kind {
-    Found,
-    Missing,
-    NotYet,
-}
-
-impl<T> Lookup<T> {
-    fn kind(&self) -> Kind {
-        match self {
-            Self::Found(_) => Kind::Found,
-            Self::Missing => Kind::Missing,
-            Self::NotYet => Kind::NotYet,
-        }
-    }
-}
-
-trait Interpolate: Copy {
-    fn lerp(&self, other: &Self, s: f64) -> Self;
-}
-
 impl Interpolate for Attitude {
     fn lerp(&self, other: &Self, s: f64) -> Self {
         Self {
@@ -418,59 +365,5 @@ impl Interpolate for Position {
             position: self.position.lerp(&other.position, s),
             velocity_ned: self.velocity_ned.lerp(&other.velocity_ned, s),
         }
-    }
-}
-
-/// Linear interpolation between the samples either side of `t`.
-fn bracket<T: Interpolate>(history: &VecDeque<Timed<T>>, t: f64, max_gap_s: f64) -> Lookup<T> {
-    let Some(after) = history.iter().position(|s| s.t >= t) else {
-        return Lookup::NotYet;
-    };
-    let b = &history[after];
-    if b.t == t {
-        return Lookup::Found(b.value);
-    }
-    let Some(a) = after.checked_sub(1).map(|i| &history[i]) else {
-        return Lookup::Missing;
-    };
-    if b.t - a.t > max_gap_s {
-        return Lookup::Missing;
-    }
-    Lookup::Found(a.value.lerp(&b.value, (t - a.t) / (b.t - a.t)))
-}
-
-/// The mean over `[from, to]` of the action the zero-order hold has in force; where
-/// nothing was in force yet at `from` (a stream's first period), over the part where
-/// something was. `None` when nothing was in force before `to`.
-fn mean_held(history: &VecDeque<Timed<Action>>, from: f64, to: f64) -> Option<Action> {
-    let (mut rates, mut thrust, mut covered) = (Vector3::zeros(), 0.0, 0.0);
-    for (i, report) in history.iter().enumerate() {
-        let start = report.t.max(from);
-        let end = history.get(i + 1).map_or(to, |next| next.t.min(to));
-        if end > start {
-            let weight = end - start;
-            rates += report.value.rates_rad_s * weight;
-            thrust += report.value.thrust * weight;
-            covered += weight;
-        }
-    }
-    (covered > 0.0).then(|| Action {
-        rates_rad_s: rates / covered,
-        thrust: thrust / covered,
-    })
-}
-
-/// Zero-order hold: the action in force at `t` is the last one reported at or before it,
-/// and only if a later report shows the stream was alive.
-fn hold(history: &VecDeque<Timed<Action>>, t: f64, max_gap_s: f64) -> Lookup<Action> {
-    let Some(after) = history.iter().position(|s| s.t >= t) else {
-        return Lookup::NotYet;
-    };
-    if history[after].t == t {
-        return Lookup::Found(history[after].value);
-    }
-    match after.checked_sub(1).map(|i| &history[i]) {
-        Some(a) if history[after].t - a.t <= max_gap_s => Lookup::Found(a.value),
-        _ => Lookup::Missing,
     }
 }

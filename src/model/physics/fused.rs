@@ -66,9 +66,7 @@ impl Fused {
                 thrust_n: nominal.thrust_n as f32,
                 drag_linear: f(nominal.drag_linear_n_s_m),
                 drag_quadratic: f(nominal.drag_quadratic_n_s2_m2),
-                rate_gain_now: f(std::array::from_fn(|i| {
-                    nominal.rate_gain[i] - nominal.rate_lag_gain[i]
-                })),
+                rate_gain_now: f(nominal.rate_gain_now()),
                 rate_lag_gain: f(nominal.rate_lag_gain),
                 rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
                 inertia: std::array::from_fn(|r| std::array::from_fn(|c| j[(r, c)] as f32)),

@@ -62,9 +62,8 @@ impl Fused {
         grad: &[f32; 6],
         grad_x: &mut [f32; STATE],
     ) {
-        let mut unused = [[0.0; ACTION]; 2];
-        let [action, before] = &mut unused;
-        self.prior_backward_with_action(x, settled, grad, grad_x, action, before);
+        let unused = || [0.0; ACTION];
+        self.prior_backward_with_action(x, settled, grad, grad_x, &mut unused(), &mut unused());
     }
 
     /// [`Fused::prior_backward`], and the gradient with respect to the action and to the
