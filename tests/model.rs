@@ -7,6 +7,11 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn falcon(dir: &Path, args: &[&str]) -> Output {
+    falcon_with(dir, &[], args)
+}
+
+/// [`falcon`] with `env` set as well.
+fn falcon_with(dir: &Path, env: &[(&str, &str)], args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
         .arg("--data-dir")
         .arg(dir)
@@ -16,6 +21,7 @@ fn falcon(dir: &Path, args: &[&str]) -> Output {
         .env("FALCON_POLICY_UPDATES", "0")
         // A SITL over UDP is a real link to the daemon: it would wait for a pilot.
         .env("FALCON_FLIGHT_ENGAGE", "auto")
+        .envs(env.iter().copied())
         .output()
         .expect("the binary runs")
 }
@@ -232,6 +238,26 @@ fn train_checkpoints_resumes_and_eval_reads_the_newest() {
     assert!(window[0].as_f64().unwrap() >= late.parse::<f64>().unwrap());
     let said = String::from_utf8_lossy(&falcon(&dir, &args).stdout).into_owned();
     assert!(said.contains("scored from"), "{said}");
+
+    // A model of another vehicle: the built-in flights fly the reference airframe, so
+    // they are not its test, and eval says so rather than scoring them.
+    let small = [("FALCON_VEHICLE_MASS_KG", "0.5")];
+    let trained = falcon_with(
+        &dir,
+        &small,
+        &["train", "--model", "physics", "--updates", "5"],
+    );
+    assert!(trained.status.success(), "{trained:?}");
+    let args = ["eval", "--model", "physics", "--json", "--rollouts", "8"];
+    let output = falcon_with(&dir, &small, &args);
+    let report = json(&output);
+    assert_table(&report["id"]);
+    assert!(
+        report["ood"].is_null() && report["unseen"].is_null(),
+        "{report}"
+    );
+    let said = String::from_utf8_lossy(&output.stderr);
+    assert!(said.contains("reference airframe"), "{said}");
 }
 
 #[test]

@@ -217,6 +217,18 @@ pub fn evaluate_checkpoint(
         None => None,
     };
     let (held_out, held_out_calibration) = held_out.unzip();
+    let test_flight = match inputs.test_flight {
+        TestFlight::BuiltIn if !of_the_built_in_airframe(&meta.model) => {
+            tracing::warn!(
+                mass_kg = meta.model.mass_kg,
+                "the built-in test flights fly the SITL's reference airframe, not the vehicle \
+                 this model is of ([vehicle]): out-of-distribution tables left out; record its \
+                 own hover-to-forward transition and pass --ood FILE"
+            );
+            TestFlight::Skip
+        }
+        other => other,
+    };
     let built_in = |manoeuvre: Manoeuvre| -> anyhow::Result<crate::replay::Sequence> {
         let flown = transition::fly(manoeuvre, history, OOD_STEPS, ood::PERIOD_S, seed)
             .with_context(|| format!("the built-in SITL could not fly {}", manoeuvre.describe()))?;
@@ -224,7 +236,7 @@ pub fn evaluate_checkpoint(
             flown.into_iter().map(|f| (f.time_s, f.state, f.action)),
         ))
     };
-    let test = match inputs.test_flight {
+    let test = match test_flight {
         TestFlight::Recorded(path, within) => {
             let (sequence, span) = ood::from_log(path, history, OOD_STEPS, within)?;
             Some((sequence, path.display().to_string(), Some(span)))
@@ -242,7 +254,7 @@ pub fn evaluate_checkpoint(
     };
     let ood = test.as_ref().map(|(sequence, _, _)| score(sequence));
     // Where the SITL flies the paper's test, it flies one no excitation does as well.
-    let unseen = match inputs.test_flight {
+    let unseen = match test_flight {
         TestFlight::BuiltIn => Some(score(&built_in(Manoeuvre::ClimbingTurn)?)),
         _ => None,
     };
@@ -318,6 +330,18 @@ pub fn evaluate_checkpoint(
         calibration,
         plots,
     })
+}
+
+/// Whether a model of `config`'s vehicle can be scored on the built-in SITL's flights:
+/// they fly the reference airframe, so a model of another mass or inertia would be
+/// scored on a vehicle it was never meant for.
+fn of_the_built_in_airframe(config: &crate::model::ModelConfig) -> bool {
+    let airframe = crate::sim::airframe::Airframe::default();
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs().max(1e-9);
+    close(config.mass_kg, airframe.mass_kg)
+        && (0..3).all(|r| {
+            (0..3).all(|c| close(config.inertia_kg_m2[r][c], airframe.inertia_kg_m2[r][c]))
+        })
 }
 
 /// `eval --policy`: both pilots on the schedule.
