@@ -101,6 +101,14 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
         // replay when training ends (raw, its members' spread holds under half the errors
         // inside two sigma); the rnn is one model.
         if e["model"] == "physics" {
+            // Its nominal part flown on the recorded rates, beside each 128-step table.
+            for reference in [
+                &e["id_on_recorded_rates"],
+                &e["held_out"]["on_recorded_rates"],
+            ] {
+                assert_table(reference);
+                assert_eq!(reference["rates"]["overall"], 0.0);
+            }
             assert_eq!(e["members"], 5);
             let within = e["calibration"]["held_out"]["within_2_sigma"]
                 .as_f64()
@@ -109,6 +117,7 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
         } else {
             assert_eq!(e["members"], 1);
             assert!(e["calibration"].is_null());
+            assert!(e["id_on_recorded_rates"].is_null());
         }
         assert_eq!(e["id_steps"], 128);
         assert_eq!(e["ood_steps"], 50);

@@ -6,6 +6,7 @@
 
 pub mod ood;
 pub mod plot;
+pub mod reference;
 
 use burn::tensor::Device;
 use rand::SeedableRng;
@@ -283,13 +284,8 @@ pub fn evaluate(
         for k in 0..t {
             for c in 0..STATE {
                 let index = (i * t + k) * STATE + c;
-                let mut error = f64::from(predicted[index]) - f64::from(truth[index]);
-                if (6..9).contains(&c) {
-                    error = wrap_pi(error);
-                }
-                if !error.is_finite() {
-                    error = f64::INFINITY;
-                }
+                let error =
+                    component_error(c, f64::from(predicted[index]), f64::from(truth[index]));
                 sum[k][c] += error * error;
                 total[c] += error * error;
                 errors[i * t + k][c] = error;
@@ -318,6 +314,22 @@ pub fn evaluate(
         steps: t,
         finite,
         calibration,
+    }
+}
+
+/// The error of component `c` of a predicted state: attitude wrapped to +-pi, and a
+/// prediction that is not a number counted as infinitely wrong.
+fn component_error(c: usize, predicted: f64, truth: f64) -> f64 {
+    let error = predicted - truth;
+    let error = if (6..9).contains(&c) {
+        wrap_pi(error)
+    } else {
+        error
+    };
+    if error.is_finite() {
+        error
+    } else {
+        f64::INFINITY
     }
 }
 

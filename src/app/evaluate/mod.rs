@@ -68,6 +68,9 @@ pub struct EvalReport {
     pub id: RmseTable,
     /// The same rollouts at the horizon a policy imagines ([`SHORT_STEPS`]).
     pub id_short: RmseTable,
+    /// A physics model's nominal part flown on the recorded body rates over the same
+    /// rollouts ([`eval::reference`]): how much of the error the grid leaves.
+    pub id_on_recorded_rates: Option<RmseTable>,
     /// None when there was no test flight (a real vehicle and no --ood).
     pub ood: Option<RmseTable>,
     pub id_rollouts: usize,
@@ -117,6 +120,7 @@ pub struct HeldOut {
     pub flight: PathBuf,
     pub id: RmseTable,
     pub id_short: RmseTable,
+    pub on_recorded_rates: Option<RmseTable>,
     pub rollouts: usize,
 }
 
@@ -187,28 +191,39 @@ pub fn evaluate_checkpoint(
     let id_transitions = recorded.len();
     let buffer = ReplayBuffer::holding(recorded);
     progress();
+    let physics = match &model {
+        crate::model::WorldModel::Physics(physics) => Some((
+            physics.nominal(),
+            crate::dynamics::RigidBody::new(physics.body().mass_kg, physics.body().inertia_kg_m2)?,
+        )),
+        crate::model::WorldModel::Rnn(_) => None,
+    };
     let both_horizons = |buffer: &ReplayBuffer| -> anyhow::Result<_> {
         let windows = eval::id_windows(buffer, history, ID_STEPS, rollouts, seed)?;
         let long = eval::evaluate(&model, &windows, history, &device);
+        let reference = physics.as_ref().map(|(nominal, body)| {
+            eval::reference::on_recorded_rates(nominal, body, &windows, history)
+        });
         progress();
         let windows = eval::id_windows(buffer, history, SHORT_STEPS, rollouts, seed)?;
         let short = eval::evaluate(&model, &windows, history, &device);
         progress();
-        Ok((long, short))
+        Ok((long, short, reference))
     };
-    let (id, id_short) = both_horizons(&buffer)?;
+    let (id, id_short, id_on_recorded_rates) = both_horizons(&buffer)?;
     let held_out = match inputs.held_out {
         Some(path) => {
             let flight = ReplayBuffer::holding(
                 crate::replay::read_recorded(path).context("the held-out flight (--test)")?,
             );
-            let (long, short) = both_horizons(&flight)
+            let (long, short, reference) = both_horizons(&flight)
                 .with_context(|| format!("the held-out flight {}", path.display()))?;
             Some((
                 HeldOut {
                     flight: path.to_owned(),
                     id: long.table,
                     id_short: short.table,
+                    on_recorded_rates: reference,
                     rollouts: long.rollouts,
                 },
                 long.calibration,
@@ -308,6 +323,7 @@ pub fn evaluate_checkpoint(
         members: meta.model.members,
         id: id.table,
         id_short: id_short.table,
+        id_on_recorded_rates,
         ood: ood.as_ref().map(|o| o.table),
         id_rollouts: id.rollouts,
         id_transitions,

@@ -42,6 +42,9 @@ pub(in crate::app) fn print_report(report: &EvalReport, out: &mut String) {
         report.id_short_steps,
         overall_line(&report.id_short)
     );
+    if let Some(reference) = &report.id_on_recorded_rates {
+        recorded_rates_line(reference, out);
+    }
     let paper = PAPER_ID
         .iter()
         .find(|(kind, _)| *kind == report.model)
@@ -88,6 +91,9 @@ pub(in crate::app) fn print_report(report: &EvalReport, out: &mut String) {
             report.id_short_steps,
             overall_line(&held_out.id_short)
         );
+        if let Some(reference) = &held_out.on_recorded_rates {
+            recorded_rates_line(reference, out);
+        }
     }
     match (&report.ood, &report.ood_flight) {
         (Some(table), Some(flight)) => {
@@ -154,6 +160,16 @@ pub(in crate::app) fn print_report(report: &EvalReport, out: &mut String) {
     for plot in &report.plots {
         say!(out, "  plot: {}", plot.display());
     }
+}
+
+/// [`crate::eval::reference`]'s figures (its rates are the recorded ones).
+fn recorded_rates_line(reference: &RmseTable, out: &mut String) {
+    let [position, velocity, attitude, _] = reference.overall();
+    say!(
+        out,
+        "  the nominal model on the recorded rates (what the grid leaves of a perfect rate \
+         model): position {position:.3} m, velocity {velocity:.3} m/s, attitude {attitude:.3} rad"
+    );
 }
 
 /// A table's four overall figures on one line.
