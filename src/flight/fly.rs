@@ -9,18 +9,21 @@ use crate::protocol::dialect::MavSeverity;
 use tokio_util::sync::CancellationToken;
 
 use super::ground::{OwnParams, named_value};
-use super::machine::{Decision, Flight, standby_hold};
-use super::options::{FlightError, FlightOptions, FlightSummary, Gauge, PilotFeed, TrackPlan};
+use super::machine::Flight;
+use super::options::{FlightError, FlightOptions, FlightSummary, Gauge};
 use crate::autopilot::Mode;
 use crate::autopilot::session::{Report, Session};
 use crate::config::Engage;
-use crate::controller::schedule::Phase;
-use crate::controller::track::Pilot;
 use crate::policy::report::{Tick, Tracking};
 use crate::replay::Source;
 use crate::replay::pace::Admit;
 use crate::replay::recorder::Recorder;
 use crate::safety::supervisor::Interrupt;
+
+mod act;
+mod handover;
+
+use act::{carry_out, follow, log_phase_change};
 
 /// Flies for `options.duration_s` of vehicle time from the first hand-over (or until
 /// `stop` is cancelled), recording every grid sample with `recorder`. With
@@ -306,121 +309,6 @@ impl Flying {
         })
     }
 
-    /// Not flying: stream a hold while the vehicle could be taken, and take it when it is
-    /// handed over.
-    async fn stand_by(
-        &mut self,
-        session: &mut Session,
-        options: &FlightOptions,
-        offboard: Mode,
-        latest: &crate::telemetry::Sample,
-    ) -> Result<(), FlightError> {
-        let now = session.vehicle_time_s();
-        let status = session.status().copied();
-        let armed = status.is_some_and(|s| s.armed);
-        let in_offboard = status.and_then(|s| s.mode) == Some(offboard);
-        self.seen_outside_offboard |= !in_offboard;
-        let by_pilot = in_offboard && self.seen_outside_offboard;
-        // A vehicle found in offboard that nobody handed over (left there by a daemon that
-        // died) gets no setpoints from a pilot-engaged daemon: streaming would keep it in
-        // offboard under this daemon without a hand-over, where silence lets the
-        // autopilot's own offboard-loss failsafe take it.
-        let orphaned = in_offboard && !self.seen_outside_offboard;
-        let may_stream = !(orphaned && options.engage == Engage::Pilot);
-        let limits = self.params.settings().limits();
-        let hold = (armed && may_stream && now >= self.quiet_until_s)
-            .then(|| standby_hold(limits, latest, now, session.link_alive()))
-            .flatten();
-        match hold {
-            Some(hold) => session.stream(hold),
-            None => session.stop_stream(),
-        }
-        let handed = match options.engage {
-            Engage::Auto => hold.is_some(),
-            Engage::Pilot => hold.is_some() && (by_pilot || self.params.engage_requested()),
-        };
-        if !handed {
-            return Ok(());
-        }
-        if !by_pilot {
-            // The daemon was asked (auto, or the ground station): it switches itself.
-            if let Err(error) = session.enter_offboard().await {
-                if options.engage == Engage::Auto {
-                    return Err(error.into());
-                }
-                tracing::warn!(%error, "could not take the vehicle");
-                session.announce(
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    &format!("not engaged: {error}"),
-                )?;
-                self.params.withdraw_engage();
-                session.stop_stream();
-                return Ok(());
-            }
-        }
-        let now = session.vehicle_time_s();
-        let here = *session.freshest().unwrap_or(latest);
-        let mut flight = Flight::new(
-            self.params.settings(),
-            options.seed,
-            options.flown_s,
-            &here,
-            session.rc_sticks(),
-            now,
-        );
-        session.stream(flight.hold_origin());
-        flight.resume(now);
-        self.started_s.get_or_insert(now);
-        self.params.set_engaged(true);
-        tracing::info!(by_pilot, "engaged: flying the excitation");
-        session.announce(MavSeverity::MAV_SEVERITY_INFO, "collection started")?;
-        self.flight = Some(flight);
-        Ok(())
-    }
-
-    /// The pilot or the ground station took the vehicle: stop streaming at once (to Position
-    /// first when a stick moved or the ground station asked, so the vehicle is not left
-    /// in offboard), count it, and stand by for a new hand-over.
-    async fn let_go(
-        &mut self,
-        session: &mut Session,
-        recorder: &mut Recorder,
-        interrupt: &Interrupt,
-        by_ground: bool,
-    ) -> Result<(), FlightError> {
-        let cause = &interrupt.cause;
-        tracing::warn!(%cause, "the vehicle was taken back; standing by");
-        recorder.interrupt(interrupt)?;
-        let still_ours = session
-            .status()
-            .and_then(|s| s.mode)
-            .is_some_and(|m| m.follows_external_setpoints());
-        if still_ours {
-            let mode = if by_ground {
-                Mode::Hold
-            } else {
-                Mode::Position
-            };
-            if let Err(error) = session.set_mode(mode).await {
-                tracing::error!(%error, "could not switch to {mode} after the take-over");
-            }
-        }
-        session.stop_stream();
-        session.announce(
-            MavSeverity::MAV_SEVERITY_WARNING,
-            &format!("released: {cause}"),
-        )?;
-        self.params.withdraw_engage();
-        self.params.set_engaged(false);
-        if let Some(flight) = self.flight.take() {
-            self.keep(flight);
-        }
-        self.seen_outside_offboard = false;
-        self.quiet_until_s =
-            session.vehicle_time_s() + self.params.settings().envelope.recover_after_s;
-        Ok(())
-    }
-
     /// What a finished flight counted.
     fn keep(&mut self, mut flight: Flight) {
         self.interrupts.extend_from_slice(flight.interrupts());
@@ -480,120 +368,5 @@ impl Flying {
             }
         }
         Ok(())
-    }
-}
-
-/// Hands the flight to the policy's schedule as `plan` says: the autopilot's velocity
-/// controller at once; the policy once an actor is due (with `recorded` transitions
-/// recorded) and the excitation is between sorties (returning home); either only once
-/// settled at home when the plan's start is settled; then each newer actor
-/// as it falls due, without waiting on the trainer (reading the feed takes no lock the
-/// trainer holds while it trains).
-fn follow(
-    session: &mut Session,
-    flight: &mut Flight,
-    plan: &TrackPlan,
-    now_s: f64,
-    recorded: u64,
-) -> Result<(), FlightError> {
-    let settled = matches!(
-        flight.phase(),
-        Some(Phase::Return {
-            settled_since_s: Some(_),
-            ..
-        })
-    );
-    if plan.settled_start && !settled && flight.track_mut().is_none() {
-        return Ok(());
-    }
-    match (&plan.pilot, flight.track_mut()) {
-        (PilotFeed::Autopilot, None) => {
-            tracing::info!("following the schedule with the autopilot's velocity controller");
-            flight.follow(plan.targets, Pilot::Autopilot, now_s);
-        }
-        (PilotFeed::Policy(actor), None) => {
-            let between = matches!(flight.phase(), Some(Phase::Return { .. }));
-            let due = actor.borrow().due(recorded).cloned();
-            if let Some(actor) = due.filter(|_| between) {
-                tracing::info!("the policy takes over from the excitation");
-                session.announce(MavSeverity::MAV_SEVERITY_INFO, "policy flying")?;
-                flight.follow(plan.targets, Pilot::Policy(actor), now_s);
-            }
-        }
-        (PilotFeed::Policy(actor), Some(track)) => {
-            let due = actor.borrow().due(recorded).cloned();
-            if let Some(due) = due {
-                track.set_actor(due);
-            }
-        }
-        (PilotFeed::Autopilot, Some(_)) => {}
-    }
-    Ok(())
-}
-
-/// Does what the state machine decided.
-async fn carry_out(
-    session: &mut Session,
-    recorder: &mut Recorder,
-    flight: &mut Flight,
-    decision: Decision,
-) -> Result<(), FlightError> {
-    match decision {
-        Decision::Stream(setpoint) => session.stream(setpoint),
-        Decision::HandBack(interrupt) => {
-            let cause = &interrupt.cause;
-            tracing::warn!(%cause, "envelope left: handing the vehicle back to the autopilot");
-            recorder.interrupt(&interrupt)?;
-            session.announce(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                &format!("fallback: {cause}"),
-            )?;
-            session.hand_back().await?;
-        }
-        Decision::Engage(setpoint) => {
-            tracing::info!("vehicle settled; re-engaging");
-            session.announce(
-                MavSeverity::MAV_SEVERITY_NOTICE,
-                "settled, resuming excitation",
-            )?;
-            session.stream(setpoint);
-            session.enter_offboard().await?;
-            flight.resume(session.vehicle_time_s());
-            recorder.cut();
-        }
-        Decision::Idle => {}
-    }
-    Ok(())
-}
-
-fn log_phase_change(before: Option<Phase>, after: Option<Phase>) {
-    let (Some(before), Some(after)) = (before, after) else {
-        return;
-    };
-    let same = match (before, after) {
-        (Phase::Chirp { index: a, .. }, Phase::Chirp { index: b, .. }) => a == b,
-        (Phase::Return { .. }, Phase::Return { .. })
-        | (Phase::Brake { .. }, Phase::Brake { .. }) => true,
-        _ => false,
-    };
-    if same {
-        return;
-    }
-    match after {
-        Phase::Chirp {
-            index,
-            leg,
-            trim_ned_m_s,
-            ..
-        } => tracing::info!(
-            index,
-            leg,
-            trim_n = trim_ned_m_s.x,
-            trim_e = trim_ned_m_s.y,
-            trim_d = trim_ned_m_s.z,
-            "chirp"
-        ),
-        Phase::Brake { .. } => tracing::debug!("braking to a stop"),
-        Phase::Return { .. } => tracing::debug!("returning to the origin"),
     }
 }

@@ -1,0 +1,130 @@
+//! The hand-over: taking the vehicle when it is handed over, and letting it go the moment
+//! the pilot or the ground station takes it back.
+
+use crate::autopilot::Mode;
+use crate::autopilot::session::Session;
+use crate::config::Engage;
+use crate::protocol::dialect::MavSeverity;
+use crate::replay::recorder::Recorder;
+use crate::safety::supervisor::Interrupt;
+
+use super::Flying;
+use crate::flight::machine::{Flight, standby_hold};
+use crate::flight::options::{FlightError, FlightOptions};
+
+impl Flying {
+    /// Not flying: stream a hold while the vehicle could be taken, and take it when it is
+    /// handed over.
+    pub(super) async fn stand_by(
+        &mut self,
+        session: &mut Session,
+        options: &FlightOptions,
+        offboard: Mode,
+        latest: &crate::telemetry::Sample,
+    ) -> Result<(), FlightError> {
+        let now = session.vehicle_time_s();
+        let status = session.status().copied();
+        let armed = status.is_some_and(|s| s.armed);
+        let in_offboard = status.and_then(|s| s.mode) == Some(offboard);
+        self.seen_outside_offboard |= !in_offboard;
+        let by_pilot = in_offboard && self.seen_outside_offboard;
+        // A vehicle found in offboard that nobody handed over (left there by a daemon that
+        // died) gets no setpoints from a pilot-engaged daemon: streaming would keep it in
+        // offboard under this daemon without a hand-over, where silence lets the
+        // autopilot's own offboard-loss failsafe take it.
+        let orphaned = in_offboard && !self.seen_outside_offboard;
+        let may_stream = !(orphaned && options.engage == Engage::Pilot);
+        let limits = self.params.settings().limits();
+        let hold = (armed && may_stream && now >= self.quiet_until_s)
+            .then(|| standby_hold(limits, latest, now, session.link_alive()))
+            .flatten();
+        match hold {
+            Some(hold) => session.stream(hold),
+            None => session.stop_stream(),
+        }
+        let handed = match options.engage {
+            Engage::Auto => hold.is_some(),
+            Engage::Pilot => hold.is_some() && (by_pilot || self.params.engage_requested()),
+        };
+        if !handed {
+            return Ok(());
+        }
+        if !by_pilot {
+            // The daemon was asked (auto, or the ground station): it switches itself.
+            if let Err(error) = session.enter_offboard().await {
+                if options.engage == Engage::Auto {
+                    return Err(error.into());
+                }
+                tracing::warn!(%error, "could not take the vehicle");
+                session.announce(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("not engaged: {error}"),
+                )?;
+                self.params.withdraw_engage();
+                session.stop_stream();
+                return Ok(());
+            }
+        }
+        let now = session.vehicle_time_s();
+        let here = *session.freshest().unwrap_or(latest);
+        let mut flight = Flight::new(
+            self.params.settings(),
+            options.seed,
+            options.flown_s,
+            &here,
+            session.rc_sticks(),
+            now,
+        );
+        session.stream(flight.hold_origin());
+        flight.resume(now);
+        self.started_s.get_or_insert(now);
+        self.params.set_engaged(true);
+        tracing::info!(by_pilot, "engaged: flying the excitation");
+        session.announce(MavSeverity::MAV_SEVERITY_INFO, "collection started")?;
+        self.flight = Some(flight);
+        Ok(())
+    }
+
+    /// The pilot or the ground station took the vehicle: stop streaming at once (to Position
+    /// first when a stick moved or the ground station asked, so the vehicle is not left
+    /// in offboard), count it, and stand by for a new hand-over.
+    pub(super) async fn let_go(
+        &mut self,
+        session: &mut Session,
+        recorder: &mut Recorder,
+        interrupt: &Interrupt,
+        by_ground: bool,
+    ) -> Result<(), FlightError> {
+        let cause = &interrupt.cause;
+        tracing::warn!(%cause, "the vehicle was taken back; standing by");
+        recorder.interrupt(interrupt)?;
+        let still_ours = session
+            .status()
+            .and_then(|s| s.mode)
+            .is_some_and(|m| m.follows_external_setpoints());
+        if still_ours {
+            let mode = if by_ground {
+                Mode::Hold
+            } else {
+                Mode::Position
+            };
+            if let Err(error) = session.set_mode(mode).await {
+                tracing::error!(%error, "could not switch to {mode} after the take-over");
+            }
+        }
+        session.stop_stream();
+        session.announce(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("released: {cause}"),
+        )?;
+        self.params.withdraw_engage();
+        self.params.set_engaged(false);
+        if let Some(flight) = self.flight.take() {
+            self.keep(flight);
+        }
+        self.seen_outside_offboard = false;
+        self.quiet_until_s =
+            session.vehicle_time_s() + self.params.settings().envelope.recover_after_s;
+        Ok(())
+    }
+}
