@@ -1,4 +1,5 @@
 use super::*;
+use std::path::Path;
 
 fn env(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
     pairs
