@@ -360,56 +360,13 @@ fn of_the_built_in_airframe(config: &crate::model::ModelConfig) -> bool {
         })
 }
 
-/// `eval --policy`: both pilots on the schedule.
-fn run_policy_eval(
-    address: crate::link::Address,
-    settings: &crate::config::Config,
-    args: &EvalArgs,
-) -> Result<(), Failure> {
-    let data_dir = settings.data_dir.clone();
-    let dir = match &args.checkpoint {
-        Some(dir) => dir.clone(),
-        None => {
-            crate::policy::checkpoint::newest(&data_dir).map_err(|e| Failure::usage(e.into()))?
-        }
-    };
-    let trainer = crate::policy::checkpoint::load(&dir).map_err(|e| Failure::usage(e.into()))?;
-    super::writable_data_dir(&data_dir)?;
-    let options = crate::flight::FlightOptions {
-        settings: settings.clone(),
-        engage: settings.engage(&address),
-        seed: args.seed,
-        ..crate::flight::FlightOptions::default()
-    };
-    let config = super::link_config(address, Some(data_dir.clone()), settings)?;
-    let mut built_in = super::vehicle::BuiltIn::default();
-    built_in.config.sim.seed = args.seed;
-    let comparison = super::with_vehicle(
-        config,
-        built_in,
-        "handing the vehicle back",
-        async |session, shutdown| {
-            policy::compare(
-                session,
-                &data_dir,
-                &options,
-                trainer.snapshot(),
-                (dir.clone(), trainer.updates()),
-                &shutdown.token,
-            )
-            .await
-        },
-    )?;
-    super::report(&comparison, args.json, policy::print_comparison)
-}
-
 pub(super) fn run_eval(
     address: crate::link::Address,
     settings: &crate::config::Config,
     args: &EvalArgs,
 ) -> Result<(), Failure> {
     if args.policy {
-        return run_policy_eval(address, settings, args);
+        return policy::run(address, settings, args);
     }
     let data_dir = &settings.data_dir;
     if args.rollouts == 0 {

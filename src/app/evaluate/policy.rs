@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use super::super::say;
+use super::EvalArgs;
+use crate::app::Failure;
 use crate::autopilot::session::Session;
 use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly};
 use crate::policy::nets::ActorSnapshot;
@@ -17,6 +19,49 @@ use crate::replay::store::ReplayWriter;
 
 /// Where the comparison flights are recorded (appended to, run after run).
 pub const POLICY_FLIGHTS_FILE: &str = "policy-flights.bin";
+
+/// `eval --policy`: both pilots on the schedule.
+pub(super) fn run(
+    address: crate::link::Address,
+    settings: &crate::config::Config,
+    args: &EvalArgs,
+) -> Result<(), Failure> {
+    let data_dir = settings.data_dir.clone();
+    let dir = match &args.checkpoint {
+        Some(dir) => dir.clone(),
+        None => {
+            crate::policy::checkpoint::newest(&data_dir).map_err(|e| Failure::usage(e.into()))?
+        }
+    };
+    let trainer = crate::policy::checkpoint::load(&dir).map_err(|e| Failure::usage(e.into()))?;
+    crate::app::writable_data_dir(&data_dir)?;
+    let options = FlightOptions {
+        settings: settings.clone(),
+        engage: settings.engage(&address),
+        seed: args.seed,
+        ..FlightOptions::default()
+    };
+    let config = crate::app::link_config(address, Some(data_dir.clone()), settings)?;
+    let mut built_in = crate::app::vehicle::BuiltIn::default();
+    built_in.config.sim.seed = args.seed;
+    let comparison = crate::app::with_vehicle(
+        config,
+        built_in,
+        "handing the vehicle back",
+        async |session, shutdown| {
+            compare(
+                session,
+                &data_dir,
+                &options,
+                trainer.snapshot(),
+                (dir.clone(), trainer.updates()),
+                &shutdown.token,
+            )
+            .await
+        },
+    )?;
+    crate::app::report(&comparison, args.json, print_comparison)
+}
 
 /// Both pilots on the same schedule.
 #[derive(Debug, Clone, serde::Serialize)]
