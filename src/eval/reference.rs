@@ -1,14 +1,17 @@
 //! A reference beside the in-distribution tables: the nominal model flown on the recorded
 //! body rates. At each grid step the moment is the one that takes the rates from their
 //! recorded value to the next one, and the force is the nominal model's (drag and thrust);
-//! position, velocity and attitude are integrated as the physics model integrates them.
+//! position, velocity and attitude are integrated as the physics model integrates them
+//! (RK4, the wrench held over the period).
 //!
 //! It is what a model whose rate response were perfect at every grid point would reach
 //! with the nominal forces, so it tells how much of a model's position and velocity error
 //! its rate response is to blame for. What is left comes from the grid: a 20 Hz sample of
 //! the rates does not say how they moved between samples, and attitude integrated from
 //! them drifts. On the main job (seed 0) it is 0.16 m, 0.062 m/s and 0.004 rad over the
-//! paper's 128 steps, where the physics model is at 0.24 m, 0.106 m/s and 0.007 rad.
+//! paper's 128 steps, where the physics model is at 0.24 m, 0.106 m/s and 0.007 rad. Given
+//! the recorded attitude as well, the nominal forces alone leave 0.067 m and 0.027 m/s:
+//! most of the reference's drift is attitude integrated from the rates' samples.
 
 use nalgebra::Vector3;
 
