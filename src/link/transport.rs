@@ -31,6 +31,18 @@ pub struct Chunk {
     pub route: Route,
 }
 
+impl Chunk {
+    /// Bytes read from a byte stream (TCP, serial): no frame boundaries, one peer.
+    fn streamed(bytes: &[u8]) -> Self {
+        Self {
+            bytes: bytes.to_vec(),
+            datagram: false,
+            peer: None,
+            route: Route::default(),
+        }
+    }
+}
+
 /// Which UDP peers an outgoing chunk goes to. TCP and serial links have one peer, who gets
 /// everything.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -137,12 +137,7 @@ pub(super) async fn serve_tcp_stream(
             match read {
                 Ok(0) => break,
                 Ok(n) => {
-                    let chunk = Chunk {
-                        bytes: buffer[..n].to_vec(),
-                        datagram: false,
-                        peer: None,
-                        route: Route::default(),
-                    };
+                    let chunk = Chunk::streamed(&buffer[..n]);
                     if !in_tx.deliver(chunk).await {
                         break;
                     }
@@ -186,12 +181,7 @@ pub(super) fn spawn_serial(
             match reader.read(&mut buffer) {
                 Ok(0) => in_tx.turn(),
                 Ok(n) => {
-                    let chunk = Chunk {
-                        bytes: buffer[..n].to_vec(),
-                        datagram: false,
-                        peer: None,
-                        route: Route::default(),
-                    };
+                    let chunk = Chunk::streamed(&buffer[..n]);
                     if !in_tx.deliver_blocking(chunk) {
                         break;
                     }
