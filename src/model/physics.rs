@@ -35,6 +35,16 @@ pub struct Body {
     pub inertia_kg_m2: nalgebra::Matrix3<f64>,
 }
 
+impl Body {
+    /// The rigid body the f64 paths (the per-state query, `eval`'s reference) fly.
+    ///
+    /// # Errors
+    /// If the mass properties are not a rigid body's (a validated model's always are).
+    pub fn rigid_body(&self) -> Result<crate::dynamics::RigidBody, crate::dynamics::DynamicsError> {
+        crate::dynamics::RigidBody::new(self.mass_kg, self.inertia_kg_m2)
+    }
+}
+
 /// An ensemble of `members` such models that share the nominal part and differ in their
 /// residual networks (weights drawn apart, each trained on its own batches): one batched
 /// network with a member dimension. A rollout's batch is member-major, `members` blocks

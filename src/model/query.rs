@@ -89,8 +89,7 @@ impl Query {
             offset: widen(offset),
             bound: model.residual_bound_values(),
             nominal: model.nominal().clone(),
-            body: RigidBody::new(body.mass_kg, body.inertia_kg_m2)
-                .expect("a validated model's body"),
+            body: body.rigid_body().expect("a validated model's body"),
             action_memory: model.action_memory(),
             spread_scale: model.spread_scale(),
         }

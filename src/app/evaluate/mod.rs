@@ -192,10 +192,9 @@ pub fn evaluate_checkpoint(
     let buffer = ReplayBuffer::holding(recorded);
     progress();
     let physics = match &model {
-        crate::model::WorldModel::Physics(physics) => Some((
-            physics.nominal(),
-            crate::dynamics::RigidBody::new(physics.body().mass_kg, physics.body().inertia_kg_m2)?,
-        )),
+        crate::model::WorldModel::Physics(physics) => {
+            Some((physics.nominal(), physics.body().rigid_body()?))
+        }
         crate::model::WorldModel::Rnn(_) => None,
     };
     let both_horizons = |buffer: &ReplayBuffer| -> anyhow::Result<_> {
