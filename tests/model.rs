@@ -342,7 +342,9 @@ async fn identifies(name: &str, airframe: falcon_companion::sim::airframe::Airfr
     sitl.sim.airframe = airframe;
     common::fly_in_process(&dir, sitl, &options, false).await;
     let recorded = falcon_companion::replay::read_recorded(&dir).unwrap();
-    let found = falcon_companion::model::identify::identify(&recorded, airframe.mass_kg).unwrap();
+    let inertia = nalgebra::Matrix3::from_fn(|r, c| airframe.inertia_kg_m2[r][c]);
+    let body = falcon_companion::dynamics::RigidBody::new(airframe.mass_kg, inertia).unwrap();
+    let found = falcon_companion::model::identify::identify(&recorded, &body).unwrap();
     let within = |got: f64, want: f64, what: &str| {
         assert!(
             (got - want).abs() <= 0.10 * want.abs(),

@@ -221,7 +221,10 @@ pub(super) fn run_replay(
             for t in &loaded.transitions {
                 *sources.entry(t.source.name()).or_insert(0) += 1;
             }
-            let identified = identify(&loaded.transitions, vehicle.mass_kg);
+            let body = vehicle
+                .rigid_body()
+                .map_err(|e| Failure::usage(anyhow::anyhow!("[vehicle]: {e}")))?;
+            let identified = identify(&loaded.transitions, &body);
             let coverage = Coverage::of(&loaded.transitions);
             let info = Info {
                 path,

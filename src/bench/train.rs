@@ -257,8 +257,8 @@ fn time_autodiff(
     let length = Window::length(model_config.history, config.horizon);
     time_updates(updates, || {
         let sequences = buffer.sample(length, config.batch * model_config.members, &mut rng);
-        let window = Window::from_sequences(&sequences, model_config.history, &device);
         let physics = crate::model::WorldModel::Physics(model.clone());
+        let window = physics.window(&sequences, model_config.history, &device);
         let loss = trainer.loss(&physics, &window);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optimizer.step(config.learning_rate, model.clone(), grads);

@@ -264,7 +264,7 @@ pub fn evaluate(
     history: usize,
     device: &Device,
 ) -> Evaluation {
-    let window = Window::from_sequences(sequences, history, device);
+    let window = model.window(sequences, history, device);
     let (b, t) = (window.batch(), window.horizon());
     let prediction = model.predict(&window);
     let values = |t: burn::tensor::Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();

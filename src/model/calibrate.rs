@@ -36,7 +36,7 @@ impl Trainer {
         if sequences.is_empty() {
             return None;
         }
-        let window = Window::from_sequences(&sequences, history, self.device());
+        let window = self.model().window(&sequences, history, self.device());
         let prediction = self.model().predict(&window);
         let values = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
         let (mean, truth) = (values(prediction.mean), values(window.targets));

@@ -17,7 +17,7 @@
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
-use crate::dynamics::STANDARD_GRAVITY_M_S2;
+use crate::dynamics::{RigidBody, STANDARD_GRAVITY_M_S2};
 use crate::replay::Transition;
 
 /// What was identified.
@@ -41,10 +41,19 @@ pub struct Nominal {
     /// before it was identified (the whole gain on the period's setpoint, as then).
     #[serde(default)]
     pub rate_lag_gain: [f64; 3],
+    /// The gains of the observer that estimates where a rollout starts (position,
+    /// velocity, attitude: [`super::start`]). 1 in a checkpoint from before it was
+    /// identified (the start as recorded, as then).
+    #[serde(default = "recorded_start")]
+    pub start_gain: [f64; 3],
     /// Share of the variance each fit explains (R^2): translation F, R, D; rates p, q, r.
     pub fit_r2: [f64; 6],
     /// Transitions the fits used.
     pub samples: usize,
+}
+
+fn recorded_start() -> [f64; 3] {
+    super::start::RECORDED
 }
 
 impl Nominal {
@@ -61,6 +70,7 @@ impl Nominal {
             rate_time_constant_s: [f64::INFINITY; 3],
             rate_gain: [0.0; 3],
             rate_lag_gain: [0.0; 3],
+            start_gain: super::start::RECORDED,
             fit_r2: [0.0; 6],
             samples: 0,
         }
@@ -119,12 +129,20 @@ pub enum IdentifyError {
 /// Fewest transitions the fits are asked to work from.
 pub const MIN_SAMPLES: usize = 200;
 
-/// Identifies the nominal model of a vehicle of `mass_kg` from `transitions` (in recorded
-/// order).
+/// Identifies the nominal model of `body` from `transitions` (in recorded order): the
+/// least-squares fits, then the gains of the observer a rollout's start is estimated by
+/// ([`super::start::fit_gain`]).
 ///
 /// # Errors
 /// [`IdentifyError`] when there is too little flight, or a fit has nothing to fit.
-pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, IdentifyError> {
+pub fn identify(transitions: &[Transition], body: &RigidBody) -> Result<Nominal, IdentifyError> {
+    let mut nominal = least_squares_fits(transitions, body.mass_kg())?;
+    nominal.start_gain = super::start::fit_gain(&nominal, body, transitions);
+    Ok(nominal)
+}
+
+/// The least-squares part of [`identify`] for a vehicle of `mass_kg`.
+fn least_squares_fits(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, IdentifyError> {
     let windows: Vec<&[Transition]> = transitions
         .windows(3)
         .filter(|w| {
@@ -245,6 +263,7 @@ pub fn identify(transitions: &[Transition], mass_kg: f64) -> Result<Nominal, Ide
         rate_time_constant_s,
         rate_gain: [1.0; 3],
         rate_lag_gain,
+        start_gain: super::start::RECORDED,
         fit_r2,
         samples: n,
     })
@@ -294,7 +313,7 @@ impl std::fmt::Display for Nominal {
             axes(self.drag_linear_n_s_m, 3),
             axes(self.drag_quadratic_n_s2_m2, 4)
         )?;
-        write!(
+        writeln!(
             f,
             "rate loop p/q/r time constant {} s, gain {} ({} of it a period late); R^2 {} \
              ({} transitions)",
@@ -303,6 +322,11 @@ impl std::fmt::Display for Nominal {
             axes(self.rate_lag_gain, 2),
             axes([self.fit_r2[3], self.fit_r2[4], self.fit_r2[5]], 2),
             self.samples
+        )?;
+        write!(
+            f,
+            "rollout start observer gain position/velocity/attitude {}",
+            axes(self.start_gain, 3)
         )
     }
 }
@@ -381,11 +405,12 @@ mod tests {
             rate_time_constant_s: [0.08, 0.10, 0.20],
             rate_gain: [1.0; 3],
             rate_lag_gain: [0.2, 0.3, 0.1],
+            start_gain: crate::model::start::RECORDED,
             fit_r2: [1.0; 6],
             samples: 0,
         };
         // A 0.5 kg vehicle: nothing assumes the reference airframe.
-        let found = identify(&flown(&truth, 0.5, 3000, 0.01), 0.5).unwrap();
+        let found = least_squares_fits(&flown(&truth, 0.5, 3000, 0.01), 0.5).unwrap();
         let close = |got: f64, want: f64, what: &str| {
             assert!(
                 (got - want).abs() <= 0.05 * want.abs(),
@@ -431,7 +456,12 @@ mod tests {
             t.segment = k as u32;
         }
         assert!(matches!(
-            identify(&few, 2.0),
+            identify(
+                &few,
+                &crate::config::VehicleSection::default()
+                    .rigid_body()
+                    .unwrap()
+            ),
             Err(IdentifyError::TooFew { found: 0, .. })
         ));
     }

@@ -3,8 +3,9 @@
 //! 6-DOF equations -> RK4, gradients through the integrator), their training loop and
 //! checkpoints.
 //!
-//! Both roll out the same way: from the true state at the start of a window, on the
-//! recorded actions, on their own predictions. Maths only: the files a checkpoint lives
+//! Both roll out the same way: from the start of a window (the recorded state; the physics
+//! model's estimate of it from the window's history, [`start`]), on the recorded actions,
+//! on their own predictions. Maths only: the files a checkpoint lives
 //! in are [`checkpoint`]'s business.
 
 mod calibrate;
@@ -17,6 +18,7 @@ pub mod physics;
 pub mod query;
 mod rigid_body;
 pub mod rnn;
+pub mod start;
 pub mod synthetic;
 pub mod train;
 mod window;
@@ -27,7 +29,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::replay::Normaliser;
+use crate::replay::{Normaliser, Sequence};
 
 pub use physics::PhysicsModel;
 pub use rigid_body::RigidBodyTensors;
@@ -146,7 +148,11 @@ impl ModelConfig {
     pub fn identified(mut self, buffer: &crate::replay::ReplayBuffer) -> Self {
         if self.kind == ModelKind::Physics {
             let transitions: Vec<_> = buffer.iter().copied().collect();
-            match identify::identify(&transitions, self.mass_kg) {
+            let Ok(body) = self.rigid_body() else {
+                tracing::warn!("no nominal model: the mass properties are not a rigid body's");
+                return self;
+            };
+            match identify::identify(&transitions, &body) {
                 Ok(nominal) => {
                     tracing::info!("nominal model (least squares): {nominal}");
                     self.nominal = Some(nominal);
@@ -189,10 +195,18 @@ impl ModelConfig {
                 self.action_memory, self.history
             ));
         }
-        let inertia = nalgebra::Matrix3::from_fn(|r, c| self.inertia_kg_m2[r][c]);
-        crate::dynamics::RigidBody::new(self.mass_kg, inertia)
-            .map(|_| ())
-            .map_err(|e| e.to_string())
+        self.rigid_body().map(|_| ()).map_err(|e| e.to_string())
+    }
+
+    /// The rigid body of [`ModelConfig::mass_kg`] and [`ModelConfig::inertia_kg_m2`].
+    ///
+    /// # Errors
+    /// If they are not a rigid body's (a validated config's are).
+    pub fn rigid_body(&self) -> Result<crate::dynamics::RigidBody, crate::dynamics::DynamicsError> {
+        crate::dynamics::RigidBody::new(
+            self.mass_kg,
+            nalgebra::Matrix3::from_fn(|r, c| self.inertia_kg_m2[r][c]),
+        )
     }
 }
 
@@ -290,6 +304,24 @@ impl WorldModel {
             Self::Physics(model) => model.rollout(window),
             Self::Rnn(model) => model.rollout(window),
         }
+    }
+
+    /// The rollout windows of `sequences` (each `history + horizon + 1` long). The
+    /// physics model starts each from its observer's estimate ([`start`]); the RNN from
+    /// the recorded state, its initializer reading the history itself.
+    pub fn window_values(&self, sequences: &[Sequence], history: usize) -> WindowValues {
+        let mut values = WindowValues::from_sequences(sequences, history);
+        if let Self::Physics(model) = self
+            && let Some(starts) = model.starts(sequences, history)
+        {
+            values.start = starts;
+        }
+        values
+    }
+
+    /// [`WorldModel::window_values`] as tensors on `device`.
+    pub fn window(&self, sequences: &[Sequence], history: usize, device: &Device) -> Window {
+        Window::from_values(&self.window_values(sequences, history), device)
     }
 
     /// A snapshot to query state by state (the physics model's; the baseline has none).

@@ -11,8 +11,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::identify::Nominal;
 use super::layers::EnsembleDense;
+use super::start::Observer;
 use super::{ACTION, ModelConfig, RigidBodyTensors, STATE, Scaling, Window};
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
+use crate::replay::Sequence;
 
 mod fused;
 mod imagination;
@@ -203,6 +205,20 @@ impl PhysicsModel {
                     .collect()
             })
             .collect()
+    }
+
+    /// Where each of `sequences`' rollouts starts `[B, 12]`: the observer's estimate from
+    /// the `history` before it ([`super::start`]). `None` for a body that is not a rigid
+    /// body's (a validated model's always is).
+    pub fn starts(&self, sequences: &[Sequence], history: usize) -> Option<Vec<f32>> {
+        let body = self.body.rigid_body().ok()?;
+        let observer = Observer::new(&self.nominal, &body);
+        Some(
+            sequences
+                .iter()
+                .flat_map(|s| observer.estimate(&s[..=history]).map(|v| v as f32))
+                .collect(),
+        )
     }
 
     pub fn action_memory(&self) -> usize {

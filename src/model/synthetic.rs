@@ -10,15 +10,10 @@ use crate::replay::{ReplayBuffer, Source, Transition};
 /// it in milliseconds.
 pub fn synthetic_buffer(transitions: usize) -> ReplayBuffer {
     use crate::dynamics::{
-        EulerState, Integrator, RigidBody, RigidBodyState, STANDARD_GRAVITY_M_S2, Wrench,
-        YawUnwrapper,
+        EulerState, Integrator, RigidBodyState, STANDARD_GRAVITY_M_S2, Wrench, YawUnwrapper,
     };
-    use nalgebra::{Matrix3, Vector3};
-    let body = RigidBody::new(
-        2.0,
-        Matrix3::from_diagonal(&Vector3::new(0.0217, 0.0217, 0.040)),
-    )
-    .expect("the reference airframe is physical");
+    use nalgebra::Vector3;
+    let body = synthetic_body();
     let mut x = RigidBodyState {
         position_ned_m: Vector3::new(0.0, 0.0, -5.0),
         ..RigidBodyState::default()
@@ -61,6 +56,34 @@ pub fn synthetic_buffer(transitions: usize) -> ReplayBuffer {
         }
     }
     buffer
+}
+
+/// The synthetic flight's airframe: the reference one (2 kg, diag(0.0217, 0.0217, 0.040)).
+pub fn synthetic_body() -> crate::dynamics::RigidBody {
+    crate::dynamics::RigidBody::new(
+        2.0,
+        nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(0.0217, 0.0217, 0.040)),
+    )
+    .expect("the reference airframe is physical")
+}
+
+/// The synthetic flight's own forces as a nominal model: linear drag 0.2 N/(m/s) across,
+/// and thrust that holds its 2 kg at a command of 0.5 (its rate loop is not first order,
+/// so there is no rate response).
+#[cfg(test)]
+pub(crate) fn synthetic_nominal() -> crate::model::identify::Nominal {
+    crate::model::identify::Nominal {
+        thrust_n: 2.0 * crate::dynamics::STANDARD_GRAVITY_M_S2 / 0.5,
+        hover_thrust: 0.5,
+        drag_linear_n_s_m: [0.2, 0.2, 0.0],
+        drag_quadratic_n_s2_m2: [0.0; 3],
+        rate_time_constant_s: [f64::INFINITY; 3],
+        rate_gain: [0.0; 3],
+        rate_lag_gain: [0.0; 3],
+        start_gain: crate::model::start::RECORDED,
+        fit_r2: [0.0; 6],
+        samples: 0,
+    }
 }
 
 /// States near a hover at 5 m, drawn independently: small velocities, tilts and rates,

@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::physics::Fused;
 use super::rnn::Fused as RnnFused;
-use super::{ModelConfig, STATE, Scaling, Window, WindowValues, WorldModel};
+use super::{ModelConfig, STATE, Scaling, Window, WorldModel};
 use crate::replay::ReplayBuffer;
 
 /// Weights of the loss per state group.
@@ -284,7 +284,7 @@ impl Trainer {
                 seconds: length as f64 / crate::telemetry::GRID_HZ,
             });
         }
-        let values = WindowValues::from_sequences(&sequences, history);
+        let values = self.model().window_values(&sequences, history);
         // Both models' passes are written out by hand (`physics::Fused`, `rnn::Fused`):
         // the loss and gradient of the tensor rollout's autodiff, several times faster.
         let (loss, grads) = match &self.model {

@@ -19,6 +19,7 @@ fn setup() -> (PolicyTrainer, PhysicsModel, ReplayBuffer) {
             rate_time_constant_s: [0.05, 0.05, 0.1],
             rate_gain: [1.0; 3],
             rate_lag_gain: [0.25; 3],
+            start_gain: crate::model::start::RECORDED,
             fit_r2: [1.0; 6],
             samples: 0,
         }),

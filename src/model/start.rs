@@ -1,0 +1,195 @@
+//! Where a physics rollout starts: the state estimate the vehicle reported, filtered over
+//! the window's history by the nominal model flown on the recorded rates.
+//!
+//! A rollout carries the error of its first state to its end. The autopilot's estimate of
+//! tilt is off by its noise (0.002 rad per axis on the SITL, as on PX4's Gazebo), and a
+//! tilt error of `e` turns the thrust into a sideways acceleration of `g e`: over the
+//! paper's 128 steps (6.4 s) that alone is 0.12 m RMS, the velocity's own noise adds
+//! `0.02 t`, and together they are what [`crate::eval::reference`] measured on the main
+//! job (0.16 m, 0.062 m/s) from a perfect rate response. Every recorded state of the
+//! history says something about the start, so the start is estimated from all of them:
+//! a constant-gain observer (a steady-state Kalman filter) that predicts each recorded
+//! state from its estimate of the one before and moves towards the record by a gain per
+//! quantity (position, velocity, attitude; the rates are taken as recorded).
+//!
+//! The prediction is [`on_rates`]: the nominal forces, and the moment that takes the
+//! recorded rate to the next recorded one. The gains are fitted on the replay with the
+//! nominal model ([`fit_gain`]): the ones that predict the next recorded state best, which
+//! for a linear system with white noise is the Kalman gain. Where an estimate's errors are
+//! slow (an EKF on a real vehicle), the fit finds high gains and the start stays close to
+//! what was recorded, which is then what the rollout is judged against too.
+
+use nalgebra::Vector3;
+
+use super::STATE;
+use super::identify::Nominal;
+use crate::dynamics::{EulerState, Integrator, RigidBody, Wrench, YawUnwrapper, wrap_pi};
+use crate::replay::Transition;
+
+/// The gain on each quantity that leaves the start as recorded.
+pub const RECORDED: [f64; 3] = [1.0; 3];
+
+/// The gains [`fit_gain`] tries, largest first.
+const CANDIDATES: [f64; 13] = [
+    1.0, 0.7, 0.5, 0.35, 0.25, 0.18, 0.12, 0.08, 0.05, 0.035, 0.025, 0.018, 0.012,
+];
+
+/// Transitions [`fit_gain`] reads at most (the newest): 17 minutes of flight on the grid
+/// is plenty for three numbers, and keeps an hour-long replay's identification quick.
+const FIT_TRANSITIONS: usize = 20_000;
+
+/// One grid step of the nominal model of `body` from `x` under `action` held over `dt`,
+/// with the rates carried to `next_rates` by the moment that does it (gyroscopic term
+/// included) and then set to them.
+pub fn on_rates(
+    nominal: &Nominal,
+    body: &RigidBody,
+    x: &[f64; STATE],
+    action: &[f64; 4],
+    next_rates: &[f64],
+    dt: f64,
+) -> [f64; STATE] {
+    let inertia = body.inertia_kg_m2();
+    let rates = Vector3::new(x[9], x[10], x[11]);
+    let recorded = Vector3::new(next_rates[0], next_rates[1], next_rates[2]);
+    // The force does not depend on the setpoint before; the moment is replaced.
+    let force = nominal.wrench(inertia, x, action, action, dt).force_body_n;
+    let wrench = Wrench {
+        force_body_n: force,
+        moment_body_nm: inertia * (recorded - rates) / dt + rates.cross(&(inertia * rates)),
+    };
+    let stepped = body.step(
+        &EulerState::from_array(x).to_rigid_body(),
+        &wrench,
+        dt,
+        Integrator::Rk4,
+    );
+    let mut unwrap = YawUnwrapper::default();
+    unwrap.unwrap(x[8]);
+    let mut next = EulerState::from_rigid_body(&stepped, &mut unwrap).to_array();
+    next[9..].copy_from_slice(&next_rates[..3]);
+    next
+}
+
+/// The observer of a nominal model.
+#[derive(Debug, Clone, Copy)]
+pub struct Observer<'a> {
+    nominal: &'a Nominal,
+    body: &'a RigidBody,
+    /// Position, velocity, attitude.
+    gain: [f64; 3],
+}
+
+impl<'a> Observer<'a> {
+    /// With the gains `nominal` was identified with.
+    pub fn new(nominal: &'a Nominal, body: &'a RigidBody) -> Self {
+        Self::with_gain(nominal, body, nominal.start_gain)
+    }
+
+    fn with_gain(nominal: &'a Nominal, body: &'a RigidBody, gain: [f64; 3]) -> Self {
+        Self {
+            nominal,
+            body,
+            gain,
+        }
+    }
+
+    /// The estimate of the last state of `past` (consecutive transitions of one flight,
+    /// oldest first), from all of them.
+    pub fn estimate(&self, past: &[Transition]) -> [f64; STATE] {
+        let Some(first) = past.first() else {
+            return [0.0; STATE];
+        };
+        let mut estimate = first.state;
+        for (k, pair) in past.windows(2).enumerate() {
+            estimate = self.update(&estimate, &pair[0], &pair[1].state, k + 1).0;
+        }
+        estimate
+    }
+
+    /// The estimate of `next` from the estimate of `here`'s state, the `updates`-th, and
+    /// the squared innovation of each quantity (summed over its three components).
+    ///
+    /// The gain starts as a running mean's (1/2, 1/3, ...) and settles at the observer's:
+    /// the first recorded state is not known better than the ones after it.
+    fn update(
+        &self,
+        estimate: &[f64; STATE],
+        here: &Transition,
+        next: &[f64; STATE],
+        updates: usize,
+    ) -> ([f64; STATE], [f64; 3]) {
+        let predicted = on_rates(
+            self.nominal,
+            self.body,
+            estimate,
+            &here.action,
+            &next[9..],
+            here.dt_s,
+        );
+        let mut updated = predicted;
+        let mut innovation = [0.0; 3];
+        for c in 0..9 {
+            let quantity = c / 3;
+            let gain = self.gain[quantity].max(1.0 / (updates as f64 + 1.0));
+            let error = match quantity {
+                2 => wrap_pi(next[c] - predicted[c]),
+                _ => next[c] - predicted[c],
+            };
+            innovation[quantity] += error * error;
+            updated[c] = predicted[c] + gain * error;
+        }
+        (updated, innovation)
+    }
+
+    /// Mean squared innovation of each quantity over the flights of `transitions`.
+    fn innovation(&self, transitions: &[Transition]) -> [f64; 3] {
+        let mut total = [0.0; 3];
+        let mut count = 0usize;
+        let mut estimate = None;
+        let mut updates = 0;
+        for pair in transitions.windows(2) {
+            let (here, next) = (&pair[0], &pair[1]);
+            if here.segment != next.segment || here.dt_s <= 0.0 {
+                estimate = None;
+                continue;
+            }
+            let from = estimate.get_or_insert_with(|| {
+                updates = 0;
+                here.state
+            });
+            updates += 1;
+            let (updated, innovation) = self.update(from, here, &next.state, updates);
+            *from = updated;
+            for (sum, i) in total.iter_mut().zip(innovation) {
+                *sum += i;
+            }
+            count += 1;
+        }
+        total.map(|t| t / count.max(1) as f64)
+    }
+}
+
+/// The observer's gains for the flights of `transitions` (recorded order) under
+/// `nominal`: per quantity, the candidate that predicts the next recorded state best.
+/// Attitude is fitted first (its prediction needs only the rates), then velocity (which
+/// the attitude tilts), then position; [`RECORDED`] where there is nothing to fit.
+pub fn fit_gain(nominal: &Nominal, body: &RigidBody, transitions: &[Transition]) -> [f64; 3] {
+    let newest = &transitions[transitions.len().saturating_sub(FIT_TRANSITIONS)..];
+    let mut gain = RECORDED;
+    for quantity in [2, 1, 0] {
+        let mut best = (f64::INFINITY, RECORDED[quantity]);
+        for candidate in CANDIDATES {
+            gain[quantity] = candidate;
+            let cost = Observer::with_gain(nominal, body, gain).innovation(newest)[quantity];
+            if cost < best.0 {
+                best = (cost, candidate);
+            }
+        }
+        gain[quantity] = best.1;
+    }
+    gain
+}
+
+#[cfg(test)]
+mod tests;
