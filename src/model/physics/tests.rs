@@ -110,3 +110,49 @@ fn with_the_residual_at_zero_the_model_is_the_nominal_model() {
         }
     }
 }
+
+#[test]
+fn a_physics_window_starts_from_the_observer_s_estimate_and_the_rnn_s_from_the_record() {
+    use crate::model::start::Observer;
+    use crate::model::synthetic::{synthetic_body, synthetic_buffer, synthetic_nominal};
+    use crate::model::{ModelKind, WorldModel};
+    let device = crate::model::device();
+    let buffer = synthetic_buffer(200);
+    let scaling = Scaling::from_normaliser(buffer.normaliser());
+    let nominal = Nominal {
+        start_gain: [0.2; 3],
+        ..synthetic_nominal()
+    };
+    let config = ModelConfig {
+        nominal: Some(nominal.clone()),
+        ..ModelConfig::new(ModelKind::Physics)
+    };
+    let history = config.history;
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let sequences = buffer.sample(Window::length(history, 4), 8, &mut rng);
+    let body = synthetic_body();
+    let observer = Observer::new(&nominal, &body);
+    let physics = WorldModel::new(&config, &scaling, &device).window_values(&sequences, history);
+    let rnn = WorldModel::new(&ModelConfig::new(ModelKind::Rnn), &scaling, &device)
+        .window_values(&sequences, history);
+    let mut moved = 0.0f64;
+    for (s, (estimated, recorded)) in sequences
+        .iter()
+        .zip(physics.start.chunks(STATE).zip(rnn.start.chunks(STATE)))
+    {
+        let want = observer.estimate(&s[..=history]);
+        for c in 0..STATE {
+            assert!(
+                (f64::from(estimated[c]) - want[c]).abs() < 1e-5,
+                "component {c}"
+            );
+            assert_eq!(
+                f64::from(recorded[c]),
+                f64::from(s[history].state[c] as f32)
+            );
+            moved = moved.max((want[c] - s[history].state[c]).abs());
+        }
+    }
+    // The synthetic flight is not the nominal model's exactly, so the estimate moves.
+    assert!(moved > 1e-3, "the estimate is the record ({moved})");
+}
