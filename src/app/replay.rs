@@ -283,7 +283,7 @@ pub(super) fn run_replay(
                 if let Some(nominal) = &info.nominal {
                     say!(
                         out,
-                        "  nominal model (least squares, {} kg):",
+                        "  nominal model (identified for {} kg):",
                         vehicle.mass_kg
                     );
                     for line in nominal.to_string().lines() {

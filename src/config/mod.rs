@@ -74,10 +74,7 @@ impl VehicleSection {
     /// # Errors
     /// If they are not a rigid body's (a validated config's are).
     pub fn rigid_body(&self) -> Result<crate::dynamics::RigidBody, crate::dynamics::DynamicsError> {
-        crate::dynamics::RigidBody::new(
-            self.mass_kg,
-            nalgebra::Matrix3::from_fn(|r, c| self.inertia_kg_m2[r][c]),
-        )
+        self.model(ModelConfig::new(ModelKind::Physics)).rigid_body()
     }
 }
 

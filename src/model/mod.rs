@@ -154,7 +154,7 @@ impl ModelConfig {
             };
             match identify::identify(&transitions, &body) {
                 Ok(nominal) => {
-                    tracing::info!("nominal model (least squares): {nominal}");
+                    tracing::info!("nominal model (identified): {nominal}");
                     self.nominal = Some(nominal);
                 }
                 Err(error) => {
