@@ -74,7 +74,8 @@ impl VehicleSection {
     /// # Errors
     /// If they are not a rigid body's (a validated config's are).
     pub fn rigid_body(&self) -> Result<crate::dynamics::RigidBody, crate::dynamics::DynamicsError> {
-        self.model(ModelConfig::new(ModelKind::Physics)).rigid_body()
+        self.model(ModelConfig::new(ModelKind::Physics))
+            .rigid_body()
     }
 }
 

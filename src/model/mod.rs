@@ -87,12 +87,25 @@ pub struct ModelConfig {
     pub kind: ModelKind,
     /// Width of the hidden layers (and of the LSTM's state).
     pub hidden: usize,
-    /// Steps of (state, action) before a rollout starts: the RNN's initializer reads them,
-    /// the physics model (Markov in its state) does not.
+    /// Steps of (state, action) before a rollout starts: the RNN's initializer reads them;
+    /// the physics model's observer estimates its start from them ([`start`]) and its
+    /// network remembers their actions.
     pub history: usize,
     /// Previous actions the physics model's network sees beside the current one (at most
     /// `history`). The motors and the autopilot's rate loop lag the command, so the wrench
-    /// at a step depends on the last few commands, not on the current one alone.
+    /// at a step depends on the commands before it, not on the current one alone.
+    ///
+    /// Why 16 (0.8 s): an autopilot's rate loop is PI (PX4's, the SITL's: integral 1.3
+    /// times the proportional gain), so its answer to a change of setpoint has a slow
+    /// part, the integrator's, that the nominal first-order response lacks: poles near
+    /// 1.4 rad/s in roll and pitch, 2 and 3 rad/s in yaw. In numpy on the main job's
+    /// replay, a 128-step simulation of the nominal rate response with an overshoot
+    /// `0.08 (sp - lowpass(sp, 0.4 s))` added cut the roll angle's drift from 0.012 to
+    /// 0.007 rad. The network learns that part from the commands it remembers. On the
+    /// main job (seed 0), 128-step replay / held-out position and velocity:
+    /// 2 remembered (history 10) 0.236 / 0.201 m, 0.104 / 0.081 m/s; 6: 0.158 / 0.144,
+    /// 0.069 / 0.063; 10: 0.142 / 0.132, 0.064 / 0.057; 16 (history 20): 0.130 / 0.133,
+    /// 0.058 / 0.057, and the unseen climbing turn's attitude 0.022 -> 0.007 rad.
     pub action_memory: usize,
     /// Vehicle mass [kg] and inertia [kg m^2], body FRD: the physics model's known part.
     pub mass_kg: f64,
@@ -128,8 +141,14 @@ impl ModelConfig {
         Self {
             kind,
             hidden: 64,
-            history: 10,
-            action_memory: 2,
+            history: match kind {
+                ModelKind::Physics => 20,
+                ModelKind::Rnn => 10,
+            },
+            action_memory: match kind {
+                ModelKind::Physics => 16,
+                ModelKind::Rnn => 2,
+            },
             mass_kg: 2.0,
             inertia_kg_m2: [[0.0217, 0.0, 0.0], [0.0, 0.0217, 0.0], [0.0, 0.0, 0.040]],
             nominal: None,

@@ -198,6 +198,7 @@ mod tests {
         let model = ModelConfig {
             hidden: 32,
             history: 4,
+            action_memory: 2,
             seed: 11,
             ..ModelConfig::new(ModelKind::Physics)
         };

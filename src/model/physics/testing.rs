@@ -32,6 +32,7 @@ pub(super) fn saturating_ensemble(
     let config = ModelConfig {
         hidden: 16,
         history: 4,
+        action_memory: 2,
         members,
         inertia_kg_m2: [
             [0.0217, 0.0012, -0.0008],

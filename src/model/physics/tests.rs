@@ -51,7 +51,7 @@ fn with_the_residual_at_zero_the_model_is_the_nominal_model() {
         .map(|k| [0.3 - 0.1 * k as f64, 0.2, -0.1, 0.45 + 0.02 * k as f64])
         .collect();
     let dt = 0.05;
-    let history = 10;
+    let history = config.history;
     let tensor3 = |values: Vec<f32>, shape: [usize; 3]| {
         Tensor::<3>::from_data(TensorData::new(values, shape), &device)
     };

@@ -42,6 +42,7 @@ pub(crate) fn small(kind: ModelKind) -> (ModelConfig, TrainConfig) {
     let model = ModelConfig {
         hidden: 16,
         history: 4,
+        action_memory: 2,
         seed: 3,
         ..ModelConfig::new(kind)
     };
