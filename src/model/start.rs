@@ -96,11 +96,11 @@ impl<'a> Observer<'a> {
 
     /// The estimate of the last state of `past` (consecutive transitions of one flight,
     /// oldest first), from all of them.
+    ///
+    /// # Panics
+    /// If `past` is empty (a rollout window always holds its start).
     pub fn estimate(&self, past: &[Transition]) -> [f64; STATE] {
-        let Some(first) = past.first() else {
-            return [0.0; STATE];
-        };
-        let mut estimate = first.state;
+        let mut estimate = past.first().expect("a window holds its start").state;
         for (k, pair) in past.windows(2).enumerate() {
             estimate = self.update(&estimate, &pair[0], &pair[1].state, k + 1).0;
         }
