@@ -194,6 +194,8 @@ fn replay_info_and_export_read_what_was_recorded() {
                     dt_s: 0.05,
                     source,
                     segment: u32::from(i >= 30),
+                    measured: falcon_companion::telemetry::Measured::ALL,
+                    saturated: false,
                 })
                 .unwrap();
         }

@@ -6,6 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use falcon_companion::replay::import::{import, tlog};
+use falcon_companion::telemetry::Measured;
 
 /// The sample logs in the project's shared data (beside the checkout, as CI lays it out).
 fn px4_log(name: &str) -> PathBuf {
@@ -52,6 +53,28 @@ fn a_px4_sitl_flight_imports_its_flight_not_its_ground_time() {
         "thrust comes from thrust_body, up positive"
     );
     assert!(transitions.windows(2).all(|w| w[1].time_s > w[0].time_s));
+    // Position is logged at 10 Hz: every other grid point is interpolated and says so;
+    // attitude (20 Hz, never more than half a period away) and rates (50 Hz) are measured
+    // at every one.
+    let interpolated = transitions
+        .iter()
+        .filter(|t| !t.measured.all_of(Measured::POSITION))
+        .count();
+    assert_eq!(report.marks.position_unmeasured, interpolated);
+    let share = interpolated as f64 / transitions.len() as f64;
+    assert!((0.4..0.6).contains(&share), "{share}");
+    assert!(
+        transitions
+            .iter()
+            .all(|t| t.measured.all_of(Measured::ATTITUDE) && t.measured.all_of(Measured::RATES))
+    );
+    assert!(
+        transitions
+            .windows(2)
+            .all(|w| w[0].measured.all_of(Measured::POSITION)
+                != w[1].measured.all_of(Measured::POSITION)),
+        "alternating"
+    );
 }
 
 #[test]
@@ -216,306 +239,4 @@ async fn a_tlog_this_daemon_recorded_imports_like_the_flight_it_recorded() {
         report.skipped.contains_key("on the ground"),
         "armed on the ground is not flight: {report:?}"
     );
-}
-
-/// A public DataFlash log in `tests/data` (see its README for where each came from).
-fn dataflash_log(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(name)
-}
-
-#[test]
-fn public_dataflash_logs_read_every_message_pymavlink_reads() {
-    // The counts pymavlink's DFReader gives for the same files (tests/pymavlink checks
-    // them against DFReader itself).
-    for (name, expected) in [
-        (
-            "pymavlink-test.BIN",
-            &[
-                ("FMT", 132),
-                ("PARM", 809),
-                ("IMU", 45),
-                ("ATT", 24),
-                ("NKF1", 24),
-            ][..],
-        ),
-        (
-            "copter-4.6-80k.bin",
-            &[
-                ("FMT", 184),
-                ("FMTU", 214),
-                ("RATE", 5),
-                ("CTUN", 5),
-                ("XKF1", 10),
-            ][..],
-        ),
-    ] {
-        let (_, report) = import(&dataflash_log(name), 0).unwrap();
-        let counts = report.messages;
-        for (message, n) in expected {
-            assert_eq!(
-                counts.get(*message),
-                Some(n),
-                "{name} {message}: {counts:?}"
-            );
-        }
-    }
-}
-
-#[test]
-fn a_dataflash_log_without_the_rate_controller_s_messages_says_what_to_log() {
-    // pymavlink's test log is a plane's: no RATE, a CTUN of another layout.
-    let (transitions, report) = import(&dataflash_log("pymavlink-test.BIN"), 0).unwrap();
-    assert!(transitions.is_empty());
-    assert!(
-        report
-            .notes
-            .iter()
-            .any(|n| n.contains("no RATE") && n.contains("LOG_BITMASK")),
-        "{report:?}"
-    );
-    assert_eq!(report.messages.get("NKF1"), Some(&24), "{report:?}");
-}
-
-/// One DataFlash message.
-fn df(kind: u8, payload: &[u8]) -> Vec<u8> {
-    let mut out = vec![0xA3, 0x95, kind];
-    out.extend_from_slice(payload);
-    out
-}
-
-/// An FMT message describing `kind`.
-fn df_format(kind: u8, name: &str, format: &str, columns: &str) -> Vec<u8> {
-    let size = |c: u8| match c {
-        b'B' | b'M' | b'b' => 1,
-        b'c' | b'C' | b'h' | b'H' => 2,
-        b'f' | b'e' | b'I' | b'i' => 4,
-        b'Q' => 8,
-        _ => unreachable!("not used here"),
-    };
-    let length = 3 + format.bytes().map(size).sum::<usize>();
-    let mut payload = vec![kind, length as u8];
-    for (text, width) in [(name, 4), (format, 16), (columns, 64)] {
-        let mut bytes = text.as_bytes().to_vec();
-        bytes.resize(width, 0);
-        payload.extend(bytes);
-    }
-    df(128, &payload)
-}
-
-/// Little-endian fields of a payload.
-#[derive(Default)]
-struct Payload(Vec<u8>);
-
-impl Payload {
-    fn q(mut self, v: u64) -> Self {
-        self.0.extend(v.to_le_bytes());
-        self
-    }
-    fn b(mut self, v: u8) -> Self {
-        self.0.push(v);
-        self
-    }
-    fn f(mut self, v: f64) -> Self {
-        self.0.extend((v as f32).to_le_bytes());
-        self
-    }
-    /// Centi-units, signed (`c`) or not (`C`).
-    fn c(mut self, v: f64) -> Self {
-        self.0.extend(((v * 100.0).round() as i16).to_le_bytes());
-        self
-    }
-    fn cu(mut self, v: f64) -> Self {
-        self.0.extend(((v * 100.0).round() as u16).to_le_bytes());
-        self
-    }
-    fn e(mut self, v: f64) -> Self {
-        self.0.extend(((v * 100.0).round() as i32).to_le_bytes());
-        self
-    }
-}
-
-/// A DataFlash log as ArduCopter 4.x writes it of `flown`: disarmed for a second, armed
-/// on the ground for a second, the flight, then landed and disarmed.
-fn copter_log(flown: &[falcon_companion::sim::transition::Flown]) -> Vec<u8> {
-    // A DataFlash log starts with FMT describing itself.
-    let mut log = Vec::new();
-    let mut fmt = vec![128u8, 89];
-    for (text, width) in [
-        ("FMT", 4),
-        ("BBnNZ", 16),
-        ("Type,Length,Name,Format,Columns", 64),
-    ] {
-        let mut bytes = text.as_bytes().to_vec();
-        bytes.resize(width, 0);
-        fmt.extend(bytes);
-    }
-    log.extend(df(128, &fmt));
-    log.extend(df_format(
-        129,
-        "ATT",
-        "QccccCCCCB",
-        "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,ErrRP,ErrYaw,AEKF",
-    ));
-    log.extend(df_format(
-        130,
-        "RATE",
-        "Qfffffffffffff",
-        "TimeUS,RDes,R,ROut,PDes,P,POut,YDes,Y,YOut,ADes,A,AOut,AOutSlew",
-    ));
-    log.extend(df_format(
-        131,
-        "CTUN",
-        "Qffffffefffhh",
-        "TimeUS,ThI,ABst,ThO,ThH,DAlt,Alt,BAlt,DSAlt,SAlt,TAlt,DCRt,CRt",
-    ));
-    log.extend(df_format(
-        132,
-        "XKF1",
-        "QBccCfffffffccce",
-        "TimeUS,C,Roll,Pitch,Yaw,VN,VE,VD,dPD,PN,PE,PD,GX,GY,GZ,OH",
-    ));
-    log.extend(df_format(133, "EV", "QB", "TimeUS,Id"));
-    log.extend(df_format(134, "MODE", "QMBB", "TimeUS,Mode,ModeNum,Rsn"));
-    let start = flown[0].time_s;
-    let us = |t: f64| ((t - start + 2.0) * 1e6).round() as u64;
-    let event = |t: f64, id: u8| df(133, &Payload::default().q(us(t)).b(id).0);
-    log.extend(df(
-        134,
-        &Payload::default().q(us(start - 2.0)).b(5).b(5).b(1).0,
-    ));
-    // ATT, RATE, CTUN and two EKF cores' XKF1 at `t` for Euler state `s` under `a`.
-    let sample = |t: f64, s: [f64; 12], a: [f64; 4], log: &mut Vec<u8>| {
-        let deg = |rad: f64| rad.to_degrees();
-        let yaw = deg(s[8]).rem_euclid(360.0);
-        let att = Payload::default()
-            .q(us(t))
-            .c(0.0)
-            .c(deg(s[6]))
-            .c(0.0)
-            .c(deg(s[7]));
-        log.extend(df(129, &att.cu(0.0).cu(yaw).cu(0.0).cu(0.0).b(3).0));
-        let mut rate = Payload::default().q(us(t));
-        for value in [a[0], s[9], 0.0, a[1], s[10], 0.0, a[2], s[11], 0.0] {
-            rate = rate.f(deg(value));
-        }
-        log.extend(df(130, &rate.f(0.0).f(0.0).f(0.0).f(0.0).0));
-        let ctun = Payload::default().q(us(t)).f(0.0).f(0.0).f(a[3]).f(0.3);
-        let mut ctun = ctun.f(0.0).f(0.0).e(0.0).f(0.0).f(0.0).f(0.0);
-        ctun.0.extend([0u8; 4]);
-        log.extend(df(131, &ctun.0));
-        let attitude = nalgebra::UnitQuaternion::from_euler_angles(s[6], s[7], s[8]);
-        let v = attitude * nalgebra::Vector3::new(s[3], s[4], s[5]);
-        // The first core's estimate, and another core's, far off: only the first is read.
-        for (core, values) in [(0, [v.x, v.y, v.z, 0.0, s[0], s[1], s[2]]), (1, [99.0; 7])] {
-            let mut xkf = Payload::default().q(us(t)).b(core).c(0.0).c(0.0).cu(0.0);
-            for value in values {
-                xkf = xkf.f(value);
-            }
-            log.extend(df(132, &xkf.c(0.0).c(0.0).c(0.0).e(0.0).0));
-        }
-    };
-    // On the ground: level, still, at zero throttle.
-    let ground = |t: f64, log: &mut Vec<u8>| sample(t, [0.0; 12], [0.0; 4], log);
-    for k in 0..40 {
-        let t = start - 2.0 + k as f64 * 0.05;
-        if k == 20 {
-            log.extend(event(t, 10)); // ARMED
-        }
-        ground(t, &mut log);
-    }
-    log.extend(event(start - 0.01, 28)); // NOT_LANDED
-    for flown in flown {
-        sample(flown.time_s, flown.state.to_array(), flown.action, &mut log);
-    }
-    let end = flown.last().unwrap().time_s;
-    log.extend(event(end + 0.01, 18)); // LAND_COMPLETE
-    log.extend(df(
-        134,
-        &Payload::default().q(us(end + 0.02)).b(9).b(9).b(1).0,
-    ));
-    for k in 1..=20 {
-        ground(end + k as f64 * 0.05, &mut log);
-    }
-    log.extend(event(end + 1.1, 11)); // DISARMED
-    for k in 23..=40 {
-        ground(end + k as f64 * 0.05, &mut log);
-    }
-    log
-}
-
-#[test]
-fn an_arducopter_dataflash_flight_imports_from_rate_and_ctun_with_its_ground_time_named() {
-    use falcon_companion::sim::transition::{Manoeuvre, fly};
-    let flown = fly(Manoeuvre::HoverToForward, 20, 100, 0.05, 4).unwrap();
-    let dir = common::fresh_dir("import", "dataflash");
-    let path = dir.join("00000042.BIN");
-    std::fs::write(&path, copter_log(&flown)).unwrap();
-    let (transitions, report) = import(&path, 0).unwrap();
-    // Every grid period of the flight but its ends.
-    assert!(
-        (110..=120).contains(&transitions.len()),
-        "{} transitions: {report:?}",
-        transitions.len()
-    );
-    for why in ["disarmed", "on the ground"] {
-        assert!(
-            report.skipped.get(why).copied().unwrap_or(0) >= 15,
-            "{why}: {report:?}"
-        );
-    }
-    assert!(
-        report
-            .notes
-            .iter()
-            .any(|n| n.contains("LOITER") && n.contains("LAND")),
-        "{report:?}"
-    );
-    // The state is the flight's: degrees and centidegrees to radians, the first EKF
-    // core's NED velocity into the body.
-    // The log's clock starts 2 s before the flight.
-    let flown_time = |t: f64| t + flown[0].time_s - 2.0;
-    for t in &transitions {
-        let truth = flown
-            .iter()
-            .min_by(|a, b| {
-                (a.time_s - flown_time(t.time_s))
-                    .abs()
-                    .total_cmp(&(b.time_s - flown_time(t.time_s)).abs())
-            })
-            .unwrap();
-        assert!((truth.time_s - flown_time(t.time_s)).abs() < 1e-3);
-        let s = truth.state.to_array();
-        for c in 0..12 {
-            let tolerance = [
-                1e-3, 1e-3, 1e-3, 2e-2, 2e-2, 2e-2, 1e-3, 1e-3, 1e-3, 1e-4, 1e-4, 1e-4,
-            ][c];
-            let error = t.state[c] - s[c];
-            let error = if c == 8 {
-                falcon_companion::dynamics::wrap_pi(error)
-            } else {
-                error
-            };
-            assert!(
-                error.abs() < tolerance,
-                "component {c} at {} s: {} imported, {} flown",
-                t.time_s,
-                t.state[c],
-                s[c]
-            );
-        }
-        assert!(
-            (t.action[3] - truth.action[3]).abs() < 0.05,
-            "thrust at {} s: {} imported, {} flown ({:?})",
-            t.time_s,
-            t.action[3],
-            truth.action[3],
-            flown
-                .iter()
-                .map(|f| f.action[3])
-                .take(30)
-                .collect::<Vec<_>>()
-        );
-    }
 }

@@ -33,6 +33,8 @@ fn transition(i: u32) -> Transition {
         dt_s: 0.05,
         source: Source::Chirp,
         segment: 0,
+        measured: falcon_companion::telemetry::Measured::ALL,
+        saturated: false,
     }
 }
 

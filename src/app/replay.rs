@@ -11,7 +11,7 @@ use super::Failure;
 use super::say;
 use crate::model::identify::{Nominal, identify};
 use crate::replay::store::{Damage, Loaded, ReplayWriter, load};
-use crate::replay::{Coverage, ReplayBuffer, SPEED_BINS_M_S, TILT_BINS_DEG};
+use crate::replay::{Coverage, Marks, ReplayBuffer, SPEED_BINS_M_S, TILT_BINS_DEG};
 
 pub use crate::replay::store::REPLAY_FILE;
 
@@ -59,6 +59,8 @@ struct Info {
     interrupts: usize,
     duration_s: f64,
     sources: BTreeMap<&'static str, usize>,
+    /// Transitions with part of their state interpolated, or the actuators at their limit.
+    marks: Marks,
     coverage: Coverage,
     corrupt_tail_bytes: u64,
     /// The tail is one record a write cut short, not damage.
@@ -130,6 +132,9 @@ fn import(data_dir: &Path, file: &Path, json: bool) -> Result<(), Failure> {
                 grid as f64 * period,
                 100.0 * report.transitions as f64 / grid as f64
             );
+        }
+        for line in report.marks.lines() {
+            say!(out, "  {line}");
         }
         for (why, count) in &report.skipped {
             say!(
@@ -250,6 +255,7 @@ pub(super) fn run_replay(
                 interrupts: loaded.interrupts.len(),
                 duration_s: loaded.transitions.iter().map(|t| t.dt_s).sum(),
                 sources,
+                marks: Marks::of(&loaded.transitions),
                 coverage: coverage.clone(),
                 corrupt_tail_bytes: loaded.corrupt_tail_bytes,
                 torn_tail: loaded.torn_tail,
@@ -271,6 +277,9 @@ pub(super) fn run_replay(
                 );
                 for (name, count) in &info.sources {
                     say!(out, "  {name:<10} {count}");
+                }
+                for line in info.marks.lines() {
+                    say!(out, "  {line}");
                 }
                 let [p, q, r] = info.coverage.rates_rad_s;
                 say!(

@@ -8,6 +8,7 @@
 //! diverged: it is stopped there and counted, and the table is the RMSE over the rollouts that did not,
 //! so a table is always numbers and says how many it left out.
 
+mod calibration;
 mod divergence;
 pub mod ood;
 pub mod plot;
@@ -20,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::dynamics::wrap_pi;
 use crate::model::{STATE, Window, WorldModel};
 use crate::replay::{ReplayBuffer, Sequence};
+pub use calibration::Calibration;
 pub use divergence::{Divergence, physical};
 
 /// The paper's in-distribution rollout length.
@@ -68,10 +70,20 @@ pub struct RmseTable {
 }
 
 impl RmseTable {
-    /// From the 12 per-component RMSEs.
+    /// From the 12 per-component RMSEs; one that is not a number was not scored (nothing
+    /// measured it: JSON `null`, `-` in the text) and each group's overall is over the
+    /// components that were.
     pub fn from_components(c: &[f64; STATE]) -> Self {
         let overall = |g: usize| {
-            ((c[3 * g].powi(2) + c[3 * g + 1].powi(2) + c[3 * g + 2].powi(2)) / 3.0).sqrt()
+            let scored: Vec<f64> = c[3 * g..3 * g + 3]
+                .iter()
+                .copied()
+                .filter(|v| !v.is_nan())
+                .collect();
+            match scored.len() {
+                0 => f64::NAN,
+                n => (scored.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt(),
+            }
         };
         Self {
             position: Position {
@@ -102,12 +114,17 @@ impl RmseTable {
         }
     }
 
-    /// From `squares`, the sum of each component's squared errors over `points`, with the
-    /// rollouts `divergence` left out.
-    pub fn from_squares(squares: &[f64; STATE], points: usize, divergence: Divergence) -> Self {
+    /// From `squares`, the sum of each component's squared errors over its `points` (the
+    /// measured ones; a component with none is not scored), with the rollouts
+    /// `divergence` left out.
+    pub fn from_squares(
+        squares: &[f64; STATE],
+        points: &[usize; STATE],
+        divergence: Divergence,
+    ) -> Self {
         Self {
             divergence,
-            ..Self::from_components(&squares.map(|s| (s / points.max(1) as f64).sqrt()))
+            ..Self::from_components(&root_mean(squares, points))
         }
     }
 
@@ -146,19 +163,31 @@ impl RmseTable {
             ),
         ];
         let mut out = String::new();
+        let shown = |v: f64| match v.is_nan() {
+            true => "-".to_owned(),
+            false => format!("{v:.3}"),
+        };
         for (name, labels, values) in rows {
             out.push_str(&format!(
-                "  {name:<26}{:>8}{:>8}{:>8}{:>9}\n  {:<26}{:>8.3}{:>8.3}{:>8.3}{:>9.3}\n",
+                "  {name:<26}{:>8}{:>8}{:>8}{:>9}\n  {:<26}{:>8}{:>8}{:>8}{:>9}\n",
                 labels[0],
                 labels[1],
                 labels[2],
                 "Overall",
                 "RMSE",
-                values[0],
-                values[1],
-                values[2],
-                values[3]
+                shown(values[0]),
+                shown(values[1]),
+                shown(values[2]),
+                shown(values[3])
             ));
+        }
+        if self
+            .overall()
+            .iter()
+            .chain(&self.position_values())
+            .any(|v| v.is_nan())
+        {
+            out.push_str("  (-: not measured in the recorded flight, so not scored)\n");
         }
         if let Some(line) = self.divergence.describe() {
             out.push_str(&format!("  ({line})\n"));
@@ -195,73 +224,6 @@ pub struct Evaluation {
     pub finite: bool,
     /// How well an ensemble's spread tells its error; `None` for a single model.
     pub calibration: Option<Calibration>,
-}
-
-/// Whether an ensemble knows when it does not know: its spread against its error.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct Calibration {
-    /// Share of the errors (every component of every step of every rollout) inside twice
-    /// the members' spread: about 0.95 for a spread that is the error's true deviation.
-    pub within_2_sigma: f64,
-    /// Pearson correlation, over every step of every rollout, of the error's size with the
-    /// spread's (each component in units of its RMSE, so that all twelve count alike).
-    pub spread_error_correlation: f64,
-    /// The mean spread, per group (position, velocity, attitude, rates), RMS of the
-    /// group's three components.
-    pub mean_spread: [f64; 4],
-}
-
-impl Calibration {
-    /// From `errors` and `spreads` `[rollout * step][12]` and the per-component RMSE.
-    fn new(errors: &[[f64; STATE]], spreads: &[[f64; STATE]], rmse: &[f64; STATE]) -> Self {
-        let points = errors.len().max(1) as f64;
-        let inside = errors
-            .iter()
-            .zip(spreads)
-            .flat_map(|(e, s)| e.iter().zip(s))
-            .filter(|(e, s)| e.abs() <= 2.0 * **s)
-            .count();
-        let size = |row: &[f64; STATE]| {
-            (row.iter()
-                .zip(rmse)
-                .map(|(v, r)| (v / r.max(1e-12)).powi(2))
-                .sum::<f64>()
-                / STATE as f64)
-                .sqrt()
-        };
-        let e: Vec<f64> = errors.iter().map(size).collect();
-        let s: Vec<f64> = spreads.iter().map(size).collect();
-        let mut mean_spread = [0.0; 4];
-        for row in spreads {
-            for (c, v) in row.iter().enumerate() {
-                mean_spread[c / 3] += v * v;
-            }
-        }
-        Self {
-            within_2_sigma: inside as f64 / (points * STATE as f64),
-            spread_error_correlation: pearson(&e, &s),
-            mean_spread: mean_spread.map(|v| (v / (3.0 * points)).sqrt()),
-        }
-    }
-}
-
-/// Pearson's correlation of `x` and `y` (0 where either does not vary).
-fn pearson(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len().min(y.len()) as f64;
-    if n < 2.0 {
-        return 0.0;
-    }
-    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for (a, b) in x.iter().zip(y) {
-        sxy += (a - mx) * (b - my);
-        sxx += (a - mx).powi(2);
-        syy += (b - my).powi(2);
-    }
-    if sxx <= 0.0 || syy <= 0.0 || !(sxx * syy).is_finite() {
-        return 0.0;
-    }
-    sxy / (sxx * syy).sqrt()
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -309,10 +271,10 @@ pub fn evaluate(
         .collect();
     let divergence = Divergence::new(&stopped, t);
     let mut sum = vec![[0.0f64; STATE]; t];
-    let mut counted = vec![0usize; t];
+    let mut counted = vec![[0usize; STATE]; t];
     let mut first = vec![[0.0f64; STATE]; t];
     let mut total = [0.0f64; STATE];
-    let mut points = 0usize;
+    let mut points = [0usize; STATE];
     let mut errors = Vec::with_capacity(b * t);
     let mut spreads = Vec::with_capacity(b * t);
     for i in 0..b {
@@ -328,20 +290,26 @@ pub fn evaluate(
             if !counts {
                 continue;
             }
-            for c in 0..STATE {
+            // Only what was measured is scored: an interpolated target would judge the
+            // interpolation.
+            let measured = sequences[i][history + k + 1].measured;
+            for c in (0..STATE).filter(|&c| measured.component(c)) {
                 sum[k][c] += error[c] * error[c];
                 total[c] += error[c] * error[c];
+                counted[k][c] += 1;
+                points[c] += 1;
             }
-            counted[k] += 1;
-            points += 1;
-            errors.push(error);
+            errors.push(std::array::from_fn(|c| match measured.component(c) {
+                true => error[c],
+                false => f64::NAN,
+            }));
             if let Some(spread) = &spread {
                 spreads.push(state(spread, i, k));
             }
         }
     }
-    let table = RmseTable::from_squares(&total, points, divergence);
-    let components = total.map(|s| (s / points.max(1) as f64).sqrt());
+    let table = RmseTable::from_squares(&total, &points, divergence);
+    let components = root_mean(&total, &points);
     let calibration = spread
         .is_some()
         .then(|| Calibration::new(&errors, &spreads, &components));
@@ -350,15 +318,7 @@ pub fn evaluate(
         rmse_over_time: sum
             .iter()
             .zip(&counted)
-            .map(|(row, &n)| {
-                row.map(|s| {
-                    if n > 0 {
-                        (s / n as f64).sqrt()
-                    } else {
-                        f64::NAN
-                    }
-                })
-            })
+            .map(|(row, n)| root_mean(row, n))
             .collect(),
         error_over_time: first,
         rollouts: b,
@@ -366,6 +326,15 @@ pub fn evaluate(
         finite,
         calibration,
     }
+}
+
+/// Each component's root mean square: `squares` summed over `points` of it (not a number
+/// where there were none).
+fn root_mean(squares: &[f64; STATE], points: &[usize; STATE]) -> [f64; STATE] {
+    std::array::from_fn(|c| match points[c] {
+        0 => f64::NAN,
+        n => (squares[c] / n as f64).sqrt(),
+    })
 }
 
 /// The error of component `c` of a predicted state: attitude wrapped to +-pi, and a

@@ -24,6 +24,8 @@ pub fn sequence(flown: impl IntoIterator<Item = (f64, EulerState, [f64; 4])>) ->
             dt_s: PERIOD_S,
             source: Source::Autopilot,
             segment: 0,
+            measured: crate::telemetry::Measured::ALL,
+            saturated: false,
         })
         .collect()
 }
@@ -118,6 +120,8 @@ mod tests {
                     dt_s: PERIOD_S,
                     source: Source::Pilot,
                     segment: 0,
+                    measured: crate::telemetry::Measured::ALL,
+                    saturated: false,
                 })
                 .unwrap();
         }

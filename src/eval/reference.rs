@@ -53,18 +53,19 @@ pub fn on_recorded_rates(
     let stopped: Vec<usize> = rollouts.iter().map(Vec::len).collect();
     let divergence = Divergence::new(&stopped, steps);
     let mut total = [0.0; STATE];
-    let mut points = 0usize;
-    for errors in &rollouts {
+    let mut points = [0usize; STATE];
+    for (sequence, errors) in sequences.iter().zip(&rollouts) {
         for (k, error) in errors.iter().enumerate() {
             if divergence.counts(errors.len(), steps, k) {
-                for (sum, e) in total.iter_mut().zip(error) {
-                    *sum += e * e;
+                let measured = sequence[history + k + 1].measured;
+                for c in (0..STATE).filter(|&c| measured.component(c)) {
+                    total[c] += error[c] * error[c];
+                    points[c] += 1;
                 }
-                points += 1;
             }
         }
     }
-    RmseTable::from_squares(&total, points, divergence)
+    RmseTable::from_squares(&total, &points, divergence)
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 use super::*;
 use crate::model::synthetic::{synthetic_buffer, synthetic_nominal};
 use crate::model::{ModelConfig, ModelKind, Scaling};
+use crate::telemetry::Measured;
 
 /// A one-member physics model of the synthetic flight on `nominal`.
 fn physics_model(nominal: crate::model::identify::Nominal, buffer: &ReplayBuffer) -> WorldModel {
@@ -82,4 +83,54 @@ fn the_overall_is_the_rms_of_the_group_as_in_the_paper() {
             assert!(json[group][key].is_number(), "{group}.{key}");
         }
     }
+}
+
+#[test]
+fn only_what_was_measured_is_scored() {
+    let buffer = synthetic_buffer(2000);
+    let device = crate::model::device();
+    let model = physics_model(synthetic_nominal(), &buffer);
+    let history = 4;
+    let windows = crate::model::train::tests::partly_measured(
+        id_windows(&buffer, history, 15, 16, 2).unwrap(),
+    );
+    let score = |windows: &[Sequence]| evaluate(&model, windows, history, &device).table;
+    let honest = score(&windows);
+    // Every interpolated target 50 m off: the scores do not move; a measured one: they do.
+    let mut off = windows.clone();
+    for t in off.iter_mut().flat_map(|w| w[history + 1..].iter_mut()) {
+        if !t.measured.all_of(Measured::POSITION) {
+            t.state[0] += 50.0;
+        }
+    }
+    assert_eq!(score(&off), honest);
+    let wrong = off[0]
+        .iter()
+        .skip(history + 1)
+        .position(|t| !t.measured.all_of(Measured::POSITION));
+    off[0][history + 1 + wrong.unwrap()]
+        .measured
+        .set(Measured::POSITION, true);
+    assert!(score(&off).position.overall > honest.position.overall + 1.0);
+}
+
+#[test]
+fn a_component_no_flight_measured_is_not_scored_rather_than_perfect() {
+    let buffer = synthetic_buffer(2000);
+    let device = crate::model::device();
+    let model = physics_model(synthetic_nominal(), &buffer);
+    let mut windows = id_windows(&buffer, 4, 15, 8, 2).unwrap();
+    // An EKF without GPS: the horizontal position of every target held, no measurement.
+    for t in windows.iter_mut().flatten() {
+        t.measured.set(Measured::HORIZONTAL, false);
+    }
+    let table = evaluate(&model, &windows, 4, &device).table;
+    assert!(table.position.n.is_nan() && table.position.e.is_nan());
+    assert!(table.position.d.is_finite());
+    assert!((table.position.overall - table.position.d).abs() < 1e-12);
+    let text = table.render();
+    assert!(text.contains("not measured"), "{text}");
+    let json = serde_json::to_value(table).unwrap();
+    assert!(json["position"]["n"].is_null(), "{json}");
+    assert!(json["position"]["d"].is_f64());
 }

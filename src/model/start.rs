@@ -102,7 +102,7 @@ impl<'a> Observer<'a> {
     pub fn estimate(&self, past: &[Transition]) -> [f64; STATE] {
         let mut estimate = past.first().expect("a window holds its start").state;
         for (k, pair) in past.windows(2).enumerate() {
-            estimate = self.update(&estimate, &pair[0], &pair[1].state, k + 1).0;
+            estimate = self.update(&estimate, &pair[0], &pair[1], k + 1).0;
         }
         estimate
     }
@@ -111,14 +111,16 @@ impl<'a> Observer<'a> {
     /// the squared innovation of each quantity (summed over its three components).
     ///
     /// The gain starts as a running mean's (1/2, 1/3, ...) and settles at the observer's:
-    /// the first recorded state is not known better than the ones after it.
+    /// the first recorded state is not known better than the ones after it. A quantity
+    /// `next` did not measure (interpolated between slower samples) corrects nothing.
     fn update(
         &self,
         estimate: &[f64; STATE],
         here: &Transition,
-        next: &[f64; STATE],
+        next: &Transition,
         updates: usize,
     ) -> ([f64; STATE], [f64; 3]) {
+        let (measured, next) = (next.measured, &next.state);
         let predicted = on_rates(
             self.nominal,
             self.body,
@@ -129,7 +131,7 @@ impl<'a> Observer<'a> {
         );
         let mut updated = predicted;
         let mut innovation = [0.0; 3];
-        for c in 0..9 {
+        for c in (0..9).filter(|&c| measured.component(c)) {
             let quantity = c / 3;
             let gain = self.gain[quantity].max(1.0 / (updates as f64 + 1.0));
             let error = match quantity {
@@ -159,7 +161,7 @@ impl<'a> Observer<'a> {
                 here.state
             });
             updates += 1;
-            let (updated, innovation) = self.update(from, here, &next.state, updates);
+            let (updated, innovation) = self.update(from, here, next, updates);
             *from = updated;
             for (sum, i) in total.iter_mut().zip(innovation) {
                 *sum += i;

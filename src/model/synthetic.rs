@@ -41,6 +41,8 @@ pub fn synthetic_buffer(transitions: usize) -> ReplayBuffer {
                 dt_s: 0.05,
                 source: Source::Chirp,
                 segment: 0,
+                measured: crate::telemetry::Measured::ALL,
+                saturated: false,
             })
             .expect("synthetic flight is finite");
         for _ in 0..50 {
@@ -113,6 +115,8 @@ pub fn near_hover(transitions: usize) -> ReplayBuffer {
                 dt_s: 0.05,
                 source: Source::Chirp,
                 segment: 0,
+                measured: crate::telemetry::Measured::ALL,
+                saturated: false,
             })
             .expect("the draws are finite");
     }

@@ -340,7 +340,8 @@ impl Trainer {
 }
 
 /// [`Trainer::loss`] of `rollout` against `window`'s targets: the mean over batch and
-/// steps of `sum_i ((x_i - target_i) factor_i)^2`, times the ensemble's `members`.
+/// steps of `sum_i w_i ((x_i - target_i) factor_i)^2` (`w` the window's weights), times
+/// the ensemble's `members`.
 pub fn weighted_loss(
     rollout: Tensor<3>,
     window: &Window,
@@ -348,8 +349,7 @@ pub fn weighted_loss(
     members: usize,
 ) -> Tensor<1> {
     let factor: Tensor<3> = Scaling::row(factor, &window.start.device()).unsqueeze();
-    ((rollout - window.targets.clone()) * factor)
-        .square()
+    (((rollout - window.targets.clone()) * factor).square() * window.weights.clone())
         .sum_dim(2)
         .mean()
         * members as f32

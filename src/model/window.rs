@@ -19,6 +19,8 @@ pub struct Window {
     pub dt: Tensor<3>,
     /// The true states after each step `[B, T, 12]`.
     pub targets: Tensor<3>,
+    /// How much each target counts in a loss `[B, T, 12]` ([`WindowValues::weights`]).
+    pub weights: Tensor<3>,
 }
 
 impl Window {
@@ -52,6 +54,7 @@ impl Window {
             actions: tensor3(&values.actions, [b, t, ACTION]),
             dt: tensor3(&values.dt, [b, t, 1]),
             targets: tensor3(&values.targets, [b, t, STATE]),
+            weights: tensor3(&values.weights, [b, t, STATE]),
         }
     }
 
@@ -71,6 +74,7 @@ impl Window {
             actions: times(&self.actions, n),
             dt: times(&self.dt, n),
             targets: times(&self.targets, n),
+            weights: times(&self.weights, n),
         }
     }
 
@@ -96,6 +100,11 @@ pub struct WindowValues {
     pub dt: Vec<f32>,
     /// `[B, T, 12]`.
     pub targets: Vec<f32>,
+    /// `[B, T, 12]`: 0 for a target that was interpolated, not measured
+    /// ([`crate::replay::Transition::measured`]), and the same weight for every measured
+    /// one, so that the weights average 1 (all 1 when everything was measured): a loss
+    /// keeps its scale whatever share of a window a log measured.
+    pub weights: Vec<f32>,
 }
 
 impl WindowValues {
@@ -108,6 +117,7 @@ impl WindowValues {
         let t = sequences[0].len() - history - 1;
         let mut past = Vec::with_capacity(b * history * (STATE + ACTION));
         let (mut start, mut actions, mut dt, mut targets) = (vec![], vec![], vec![], vec![]);
+        let mut weights = Vec::with_capacity(b * t * STATE);
         for s in sequences {
             assert_eq!(
                 s.len(),
@@ -122,7 +132,14 @@ impl WindowValues {
                 actions.extend(s[k].action.iter().map(|&v| v as f32));
                 dt.push(s[k].dt_s as f32);
                 targets.extend(s[k + 1].state.iter().map(|&v| v as f32));
+                let measured = s[k + 1].measured;
+                weights.extend((0..STATE).map(|i| f32::from(u8::from(measured.component(i)))));
             }
+        }
+        let counted = weights.iter().sum::<f32>();
+        if counted > 0.0 {
+            let scale = weights.len() as f32 / counted;
+            weights.iter_mut().for_each(|w| *w *= scale);
         }
         Self {
             batch: b,
@@ -133,6 +150,7 @@ impl WindowValues {
             actions,
             dt,
             targets,
+            weights,
         }
     }
 }

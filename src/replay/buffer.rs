@@ -233,6 +233,8 @@ mod tests {
             dt_s: 0.05,
             source: Source::Chirp,
             segment,
+            measured: crate::telemetry::Measured::ALL,
+            saturated: false,
         }
     }
 

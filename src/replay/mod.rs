@@ -22,7 +22,7 @@ use std::path::Path;
 use anyhow::Context;
 
 use crate::dynamics::EulerState;
-use crate::telemetry::{Action, Sample};
+use crate::telemetry::{Action, Measured, Sample};
 
 /// Who was flying when a transition was recorded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -76,6 +76,15 @@ pub const VALUE_COLUMNS: [&str; 18] = [
     "r_sp", "thrust", "dt_s",
 ];
 
+/// The exports' flag columns, after `source` and `segment` ([`Transition::flags`]).
+pub const FLAG_COLUMNS: [&str; 5] = [
+    "position_measured",
+    "velocity_measured",
+    "attitude_measured",
+    "rates_measured",
+    "saturated",
+];
+
 /// One step of recorded flight: the state, the action applied from it, and the time to the
 /// next state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -93,7 +102,66 @@ pub struct Transition {
     /// interrupt and reboot. A change of source (chirp to return) is not a cut: the
     /// flight went on and the action is the one applied either way.
     pub segment: u32,
+    /// What of `state` was measured at `time_s` rather than interpolated between slower
+    /// samples: losses and scores leave the rest out.
+    pub measured: Measured,
+    /// The actuators had no authority to spare over the step (collective thrust at its
+    /// limit, or a motor at full output where the log says so): the rate loop could not
+    /// follow its setpoint, so identification leaves the step out.
+    pub saturated: bool,
 }
+
+/// How many transitions carry each mark: a state part not measured (interpolated, or
+/// held by the estimator), or the actuators at their limit.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Marks {
+    pub position_unmeasured: usize,
+    pub attitude_unmeasured: usize,
+    pub rates_unmeasured: usize,
+    pub saturated: usize,
+}
+
+impl Marks {
+    pub fn of(transitions: &[Transition]) -> Self {
+        let count = |mark: fn(&Transition) -> bool| transitions.iter().filter(|t| mark(t)).count();
+        Self {
+            position_unmeasured: count(|t| !t.measured.all_of(Measured::POSITION)),
+            attitude_unmeasured: count(|t| !t.measured.all_of(Measured::ATTITUDE)),
+            rates_unmeasured: count(|t| !t.measured.all_of(Measured::RATES)),
+            saturated: count(|t| t.saturated),
+        }
+    }
+
+    /// What the marks mean for learning, one line each (none for a log with no mark).
+    pub fn lines(&self) -> Vec<String> {
+        let mut lines = Vec::new();
+        for (part, count) in [
+            ("position", self.position_unmeasured),
+            ("attitude", self.attitude_unmeasured),
+            ("body rates", self.rates_unmeasured),
+        ] {
+            if count > 0 {
+                lines.push(format!(
+                    "{part} not measured at {count} transitions (interpolated between samples \
+                     logged slower than the {} Hz grid, or held by the estimator): kept, left \
+                     out of the losses and scores",
+                    crate::telemetry::GRID_HZ
+                ));
+            }
+        }
+        if self.saturated > 0 {
+            lines.push(format!(
+                "actuators at their limit at {} transitions: kept for training, left out of \
+                 identification",
+                self.saturated
+            ));
+        }
+        lines
+    }
+}
+
+/// Collective thrust at or above this is at its limit.
+pub const SATURATED_THRUST: f64 = 0.99;
 
 impl Transition {
     /// The numbers of [`VALUE_COLUMNS`], in that order.
@@ -104,6 +172,18 @@ impl Transition {
         values[13..17].copy_from_slice(&self.action);
         values[17] = self.dt_s;
         values
+    }
+
+    /// The marks of [`FLAG_COLUMNS`], in that order.
+    pub fn flags(&self) -> [bool; 5] {
+        let measured = |part| self.measured.all_of(part);
+        [
+            measured(Measured::POSITION),
+            measured(Measured::VELOCITY),
+            measured(Measured::ATTITUDE),
+            measured(Measured::RATES),
+            self.saturated,
+        ]
     }
 
     /// The transition from grid sample `from` to the next, `to`: `from`'s state, and the
@@ -120,6 +200,8 @@ impl Transition {
             dt_s: to.time_s - from.time_s,
             source,
             segment,
+            measured: from.measured,
+            saturated: thrust >= SATURATED_THRUST,
         }
     }
 

@@ -5,12 +5,12 @@ use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
 
-use parquet::data_type::{ByteArray, ByteArrayType, DoubleType, Int32Type};
+use parquet::data_type::{BoolType, ByteArray, ByteArrayType, DoubleType, Int32Type};
 use parquet::file::properties::WriterProperties;
 use parquet::file::writer::SerializedFileWriter;
 use parquet::schema::parser::parse_message_type;
 
-use super::{Transition, VALUE_COLUMNS};
+use super::{FLAG_COLUMNS, Transition, VALUE_COLUMNS};
 
 #[derive(Debug, thiserror::Error)]
 #[error("cannot write the Parquet file {path}: {reason}")]
@@ -32,7 +32,11 @@ pub fn write(path: &Path, transitions: &[Transition]) -> Result<(), ParquetError
     for name in VALUE_COLUMNS {
         schema.push_str(&format!("  REQUIRED DOUBLE {name};\n"));
     }
-    schema.push_str("  REQUIRED BYTE_ARRAY source (UTF8);\n  REQUIRED INT32 segment;\n}\n");
+    schema.push_str("  REQUIRED BYTE_ARRAY source (UTF8);\n  REQUIRED INT32 segment;\n");
+    for name in FLAG_COLUMNS {
+        schema.push_str(&format!("  REQUIRED BOOLEAN {name};\n"));
+    }
+    schema.push_str("}\n");
     let schema = Arc::new(parse_message_type(&schema).map_err(|e| fail(e.to_string()))?);
     let file = File::create(path).map_err(|e| fail(e.to_string()))?;
     let mut writer =
@@ -54,9 +58,13 @@ pub fn write(path: &Path, transitions: &[Transition]) -> Result<(), ParquetError
             column
                 .typed::<ByteArrayType>()
                 .write_batch(&values, None, None)
-        } else {
+        } else if index == VALUE_COLUMNS.len() + 1 {
             let values: Vec<i32> = transitions.iter().map(|t| t.segment as i32).collect();
             column.typed::<Int32Type>().write_batch(&values, None, None)
+        } else {
+            let flag = index - VALUE_COLUMNS.len() - 2;
+            let values: Vec<bool> = transitions.iter().map(|t| t.flags()[flag]).collect();
+            column.typed::<BoolType>().write_batch(&values, None, None)
         };
         written.map_err(|e| fail(e.to_string()))?;
         column.close().map_err(|e| fail(e.to_string()))?;
@@ -85,13 +93,15 @@ mod tests {
                 dt_s: 0.05,
                 source: Source::Chirp,
                 segment: (i / 50) as u32,
+                measured: crate::telemetry::Measured::ALL,
+                saturated: i % 2 == 1,
             })
             .collect();
         write(&path, &transitions).unwrap();
         let reader = SerializedFileReader::new(File::open(&path).unwrap()).unwrap();
         let meta = reader.metadata();
         assert_eq!(meta.file_metadata().num_rows(), 100);
-        assert_eq!(meta.file_metadata().schema_descr().num_columns(), 20);
+        assert_eq!(meta.file_metadata().schema_descr().num_columns(), 25);
         std::fs::remove_file(&path).unwrap();
     }
 }

@@ -142,6 +142,8 @@ mod tests {
             dt_s: 0.05,
             source: super::super::Source::Chirp,
             segment: 0,
+            measured: crate::telemetry::Measured::ALL,
+            saturated: false,
         };
         let flown = [at(0.2, 2.0), at(0.2, 2.0), at(2.5, 12.0), at(9.0, 40.0)];
         let coverage = Coverage::of(&flown);

@@ -4,12 +4,15 @@ use std::collections::VecDeque;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
+use super::measured::Measured;
 use super::observe::{Observation, Rank};
 use super::stats::StreamStats;
 use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
 mod history;
-use history::{Interpolate, Kind, Lookup, Timed, bracket, hold, insert, mean_held, prune};
+use history::{
+    Interpolate, Kind, Lookup, Timed, bracket, hold, insert, mean_held, measured_near, prune,
+};
 
 /// The three streams a grid point needs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -49,16 +52,20 @@ pub struct Sample {
     /// the least-squares fit of the pitch rate one period on left a residual of 0.080
     /// rad/s with the action in force at the period's start, and 0.020 with this mean.
     pub period_action: Action,
+    /// What of `state` was measured near `time_s` rather than interpolated.
+    pub measured: Measured,
 }
 
 impl Sample {
-    /// A sample whose action was in force over the whole period before it.
+    /// A sample whose action was in force over the whole period before it, and whose
+    /// state was measured at its instant.
     pub fn held(time_s: f64, state: EulerState, action: Action) -> Self {
         Self {
             time_s,
             state,
             action,
             period_action: action,
+            measured: Measured::ALL,
         }
     }
 }
@@ -78,12 +85,6 @@ pub enum GridPoint {
 }
 
 #[derive(Debug, Clone, Copy)]
-struct Attitude {
-    q: UnitQuaternion<f64>,
-    rates: Vector3<f64>,
-}
-
-#[derive(Debug, Clone, Copy)]
 struct Position {
     position: Vector3<f64>,
     velocity_ned: Vector3<f64>,
@@ -97,7 +98,9 @@ const REBOOT_JUMP_S: f64 = 1.0;
 pub struct Resampler {
     period_s: f64,
     max_gap_s: f64,
-    attitude: VecDeque<Timed<Attitude>>,
+    /// Attitude and body rates apart: logs carry them at their own rates.
+    orientation: VecDeque<Timed<UnitQuaternion<f64>>>,
+    rates: VecDeque<Timed<Vector3<f64>>>,
     position: VecDeque<Timed<Position>>,
     action: VecDeque<Timed<Action>>,
     /// The last ATTITUDE_TARGET's own stamp, before [`Resampler::action_time`] re-timed it.
@@ -107,6 +110,7 @@ pub struct Resampler {
     next_s: Option<f64>,
     unwrapper: YawUnwrapper,
     stats: [StreamStats; 3],
+    rates_stats: StreamStats,
     /// The best message seen so far for each source.
     ranks: [Rank; 3],
     gaps: u64,
@@ -121,7 +125,8 @@ impl Resampler {
         Self {
             period_s,
             max_gap_s: (3.0 * period_s).max(0.2),
-            attitude: VecDeque::new(),
+            orientation: VecDeque::new(),
+            rates: VecDeque::new(),
             position: VecDeque::new(),
             action: VecDeque::new(),
             action_stamp_s: None,
@@ -129,6 +134,7 @@ impl Resampler {
             next_s: None,
             unwrapper: YawUnwrapper::default(),
             stats: [StreamStats::default(); 3],
+            rates_stats: StreamStats::default(),
             ranks: [Rank::Fallback; 3],
             gaps: 0,
             resets: 0,
@@ -156,15 +162,20 @@ impl Resampler {
                 attitude,
                 rates_rad_s,
                 rank,
-            } => self.insert_attitude(
+            } => {
+                self.insert_orientation(time_s, attitude, rank, &mut out);
+                self.insert_rates(time_s, rates_rad_s, rank, &mut out);
+            }
+            Observation::Orientation {
                 time_s,
-                Attitude {
-                    q: attitude,
-                    rates: rates_rad_s,
-                },
+                attitude,
                 rank,
-                &mut out,
-            ),
+            } => self.insert_orientation(time_s, attitude, rank, &mut out),
+            Observation::Rates {
+                time_s,
+                rates_rad_s,
+                rank,
+            } => self.insert_rates(time_s, rates_rad_s, rank, &mut out),
             Observation::Position {
                 time_s,
                 position_ned_m,
@@ -214,7 +225,8 @@ impl Resampler {
             return Some(t);
         }
         let arrived = [
-            self.attitude.back().map(|s| s.t),
+            self.orientation.back().map(|s| s.t),
+            self.rates.back().map(|s| s.t),
             self.position.back().map(|s| s.t),
         ]
         .into_iter()
@@ -223,18 +235,34 @@ impl Resampler {
         (arrived > last).then_some(arrived)
     }
 
-    fn insert_attitude(&mut self, t: f64, value: Attitude, rank: Rank, out: &mut Vec<GridPoint>) {
-        self.check_clock(t, self.attitude.back().map(|s| s.t), out);
+    /// The attitude stream's statistics are those of its attitude messages; the rates
+    /// (which a log may carry faster) keep their own, unreported.
+    fn insert_orientation(
+        &mut self,
+        t: f64,
+        value: UnitQuaternion<f64>,
+        rank: Rank,
+        out: &mut Vec<GridPoint>,
+    ) {
+        self.check_clock(t, self.orientation.back().map(|s| s.t), out);
         if rank < self.ranks[Stream::Attitude as usize] {
             return;
         }
         self.ranks[Stream::Attitude as usize] = rank;
         insert(
-            &mut self.attitude,
+            &mut self.orientation,
             &mut self.stats[Stream::Attitude as usize],
             t,
             value,
         );
+    }
+
+    fn insert_rates(&mut self, t: f64, value: Vector3<f64>, rank: Rank, out: &mut Vec<GridPoint>) {
+        self.check_clock(t, self.rates.back().map(|s| s.t), out);
+        if rank < self.ranks[Stream::Attitude as usize] {
+            return;
+        }
+        insert(&mut self.rates, &mut self.rates_stats, t, value);
     }
 
     fn insert_position(&mut self, t: f64, value: Position, rank: Rank, out: &mut Vec<GridPoint>) {
@@ -257,7 +285,8 @@ impl Resampler {
     /// rates-only Offboard) is not a reboot.
     fn check_clock(&mut self, t: f64, latest: Option<f64>, out: &mut Vec<GridPoint>) {
         if latest.is_some_and(|latest| t < latest - REBOOT_JUMP_S) {
-            self.attitude.clear();
+            self.orientation.clear();
+            self.rates.clear();
             self.position.clear();
             self.action.clear();
             self.action_stamp_s = None;
@@ -270,9 +299,25 @@ impl Resampler {
         }
     }
 
-    fn latest(&self) -> [Option<f64>; 3] {
+    /// What a sample at `t` measured: each stream with a message within half a period.
+    fn measured_at(&self, t: f64) -> Measured {
+        let near = self.period_s / 2.0;
+        let mut measured = Measured::ALL;
+        let position = measured_near(&self.position, t, near);
+        measured.set(Measured::POSITION, position);
+        measured.set(Measured::VELOCITY, position);
+        measured.set(
+            Measured::ATTITUDE,
+            measured_near(&self.orientation, t, near),
+        );
+        measured.set(Measured::RATES, measured_near(&self.rates, t, near));
+        measured
+    }
+
+    fn latest(&self) -> [Option<f64>; 4] {
         [
-            self.attitude.back().map(|s| s.t),
+            self.orientation.back().map(|s| s.t),
+            self.rates.back().map(|s| s.t),
             self.position.back().map(|s| s.t),
             self.action.back().map(|s| s.t),
         ]
@@ -300,19 +345,28 @@ impl Resampler {
         };
         let mut t = next;
         loop {
-            let attitude = bracket(&self.attitude, t, self.max_gap_s);
+            let orientation = bracket(&self.orientation, t, self.max_gap_s);
+            let rates = bracket(&self.rates, t, self.max_gap_s);
             let position = bracket(&self.position, t, self.max_gap_s);
             let action = hold(&self.action, t, self.max_gap_s);
-            let sources = [Stream::Attitude, Stream::Position, Stream::Action];
-            match (attitude, position, action) {
-                (Lookup::Found(attitude), Lookup::Found(position), Lookup::Found(action)) => {
+            let sources = [
+                Stream::Attitude,
+                Stream::Attitude,
+                Stream::Position,
+                Stream::Action,
+            ];
+            match (orientation, rates, position, action) {
+                (
+                    Lookup::Found(q),
+                    Lookup::Found(rates),
+                    Lookup::Found(position),
+                    Lookup::Found(action),
+                ) => {
                     let rigid = RigidBodyState {
                         position_ned_m: position.position,
-                        velocity_body_m_s: attitude
-                            .q
-                            .inverse_transform_vector(&position.velocity_ned),
-                        attitude: *attitude.q.quaternion(),
-                        rates_body_rad_s: attitude.rates,
+                        velocity_body_m_s: q.inverse_transform_vector(&position.velocity_ned),
+                        attitude: *q.quaternion(),
+                        rates_body_rad_s: rates,
                     };
                     let state = EulerState::from_rigid_body(&rigid, &mut self.unwrapper);
                     out.push(GridPoint::Sample(Sample {
@@ -321,10 +375,11 @@ impl Resampler {
                         action,
                         period_action: mean_held(&self.action, t - self.period_s, t)
                             .unwrap_or(action),
+                        measured: self.measured_at(t),
                     }));
                 }
-                (a, p, u) => {
-                    let kinds = [a.kind(), p.kind(), u.kind()];
+                (q, r, p, u) => {
+                    let kinds = [q.kind(), r.kind(), p.kind(), u.kind()];
                     // A source that has a hole around t, or one that has gone quiet while the
                     // others carried the clock on, makes a gap; otherwise wait for more data.
                     let missing = kinds.iter().position(|k| *k == Kind::Missing).or_else(|| {
@@ -344,18 +399,22 @@ impl Resampler {
         }
         self.next_s = Some(t);
         let keep_from = t - 2.0 * self.max_gap_s;
-        prune(&mut self.attitude, keep_from);
+        prune(&mut self.orientation, keep_from);
+        prune(&mut self.rates, keep_from);
         prune(&mut self.position, keep_from);
         prune(&mut self.action, keep_from);
     }
 }
 
-impl Interpolate for Attitude {
+impl Interpolate for UnitQuaternion<f64> {
     fn lerp(&self, other: &Self, s: f64) -> Self {
-        Self {
-            q: self.q.slerp(&other.q, s),
-            rates: self.rates.lerp(&other.rates, s),
-        }
+        self.slerp(other, s)
+    }
+}
+
+impl Interpolate for Vector3<f64> {
+    fn lerp(&self, other: &Self, s: f64) -> Self {
+        Vector3::lerp(self, other, s)
     }
 }
 

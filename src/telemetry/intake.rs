@@ -126,7 +126,8 @@ impl Intake {
 /// The newest observation of each quantity.
 #[derive(Debug, Clone, Default)]
 struct Newest {
-    attitude: Option<(f64, UnitQuaternion<f64>, Vector3<f64>)>,
+    attitude: Option<(f64, UnitQuaternion<f64>)>,
+    rates: Option<Vector3<f64>>,
     position: Option<(Vector3<f64>, Vector3<f64>)>,
     action: Option<Action>,
     unwrap: YawUnwrapper,
@@ -141,7 +142,14 @@ impl Newest {
                 attitude,
                 rates_rad_s,
                 ..
-            } => self.attitude = Some((time_s, attitude, rates_rad_s)),
+            } => {
+                self.attitude = Some((time_s, attitude));
+                self.rates = Some(rates_rad_s);
+            }
+            Observation::Orientation {
+                time_s, attitude, ..
+            } => self.attitude = Some((time_s, attitude)),
+            Observation::Rates { rates_rad_s, .. } => self.rates = Some(rates_rad_s),
             Observation::Position {
                 position_ned_m,
                 velocity_ned_m_s,
@@ -150,8 +158,8 @@ impl Newest {
             Observation::Applied { action, .. } => self.action = Some(action),
             Observation::Clock { .. } => {}
         }
-        if let (Some((time_s, q, rates)), Some((position, velocity)), Some(action)) =
-            (self.attitude, self.position, self.action)
+        if let (Some((time_s, q)), Some(rates), Some((position, velocity)), Some(action)) =
+            (self.attitude, self.rates, self.position, self.action)
         {
             let rigid = RigidBodyState {
                 position_ned_m: position,

@@ -7,11 +7,13 @@
 
 mod grid;
 mod intake;
+mod measured;
 mod observe;
 mod stats;
 
 pub use grid::{Action, GridPoint, Resampler, Sample, Stream};
 pub use intake::Intake;
+pub use measured::Measured;
 pub use observe::{Observation, Rank, observe};
 pub use stats::StreamStats;
 

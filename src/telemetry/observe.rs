@@ -31,6 +31,19 @@ pub enum Observation {
         rates_rad_s: Vector3<f64>,
         rank: Rank,
     },
+    /// Attitude alone (a log whose attitude and rates are separate topics at their own
+    /// rates, as PX4's vehicle_attitude and ArduPilot's ATT are).
+    Orientation {
+        time_s: f64,
+        attitude: UnitQuaternion<f64>,
+        rank: Rank,
+    },
+    /// Body rates alone [rad/s] (PX4's vehicle_angular_velocity, ArduPilot's RATE).
+    Rates {
+        time_s: f64,
+        rates_rad_s: Vector3<f64>,
+        rank: Rank,
+    },
     /// Position [m] and velocity [m/s], both NED.
     Position {
         time_s: f64,
@@ -49,6 +62,8 @@ impl Observation {
     pub fn time_s(&self) -> f64 {
         match self {
             Self::Attitude { time_s, .. }
+            | Self::Orientation { time_s, .. }
+            | Self::Rates { time_s, .. }
             | Self::Position { time_s, .. }
             | Self::Applied { time_s, .. }
             | Self::Clock { time_s } => *time_s,

@@ -326,3 +326,86 @@ fn attitude_quaternion_wins_over_attitude_when_both_stream() {
         "one grid of samples, not two interleaved: {stats:?}"
     );
 }
+
+/// A log's streams at their own rates, as PX4 logs them: position 10 Hz, attitude 20 Hz
+/// 20 ms off the grid, body rates 50 Hz, each its own observation; rolling
+/// at 0.3 rad/s, moving north at 2 m/s.
+fn log_streams(to_ms: u32) -> Vec<Sample> {
+    use nalgebra::{UnitQuaternion, Vector3};
+    let mut resampler = Resampler::new(20.0);
+    let mut out = Vec::new();
+    for ms in 0..to_ms {
+        let t = f64::from(ms) / 1000.0;
+        let mut observations = Vec::new();
+        if ms % 100 == 0 {
+            observations.push(Observation::Position {
+                time_s: t,
+                position_ned_m: Vector3::new(2.0 * t, 0.0, -5.0),
+                velocity_ned_m_s: Vector3::new(2.0, 0.0, 0.0),
+                rank: Rank::Best,
+            });
+        }
+        if ms % 50 == 20 {
+            observations.push(Observation::Orientation {
+                time_s: t,
+                attitude: UnitQuaternion::from_euler_angles(0.3 * t, 0.0, 0.0),
+                rank: Rank::Best,
+            });
+        }
+        if ms % 20 == 0 {
+            observations.push(Observation::Rates {
+                time_s: t,
+                rates_rad_s: Vector3::new(1.0, 0.0, 0.0),
+                rank: Rank::Best,
+            });
+            observations.push(Observation::Applied {
+                time_s: t,
+                action: Action {
+                    rates_rad_s: Vector3::new(1.0, 0.0, 0.0),
+                    thrust: 0.5,
+                },
+            });
+        }
+        for observation in observations {
+            out.extend(samples(&resampler.push(observation)));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_slower_stream_is_interpolated_and_marked_as_not_measured() {
+    let grid = log_streams(3000);
+    assert!(grid.len() > 50, "{} samples", grid.len());
+    for s in &grid {
+        let on_a_position = (s.time_s * 10.0 - (s.time_s * 10.0).round()).abs() < 1e-6;
+        assert_eq!(
+            s.measured.all_of(Measured::POSITION),
+            on_a_position,
+            "position at {}",
+            s.time_s
+        );
+        // Attitude 20 ms from every grid point: within half a period, so measured; rates
+        // at 50 Hz always are.
+        assert!(
+            s.measured.all_of(Measured::ATTITUDE) && s.measured.all_of(Measured::RATES),
+            "{:?}",
+            s.measured
+        );
+        assert!((s.state.position_ned_m.x - 2.0 * s.time_s).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn attitude_and_rates_logged_apart_are_each_interpolated_at_the_grid_point() {
+    for s in log_streams(3000) {
+        // The roll between two attitude samples, not the older one held.
+        assert!(
+            (s.state.euler_rad.x - 0.3 * s.time_s).abs() < 1e-9,
+            "roll {} at {}",
+            s.state.euler_rad.x,
+            s.time_s
+        );
+        assert!((s.state.rates_body_rad_s.x - 1.0).abs() < 1e-12);
+    }
+}

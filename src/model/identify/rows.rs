@@ -6,6 +6,7 @@ use nalgebra::{DVector, Vector3};
 
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
 use crate::replay::Transition;
+use crate::telemetry::Measured;
 
 /// Transitions in a block of the split: 2 s on the 20 Hz grid.
 const BLOCK: usize = 40;
@@ -35,22 +36,24 @@ impl Rows {
     ///
     /// Derivatives are central differences inside a segment, so a gap or an interrupt never
     /// makes a derivative of two flights; the thrust they are regressed on is the mean of
-    /// the two commands held over that span.
+    /// the commands held over that span. A difference is taken between measured
+    /// velocities only: where the neighbour is interpolated (a log's 10 Hz position on
+    /// the 20 Hz grid), the one a step further, up to [`REACH`] steps away. No row is made
+    /// where the actuators had no authority to spare (saturated, the rate loop cannot
+    /// follow its setpoint) or of rates and attitude that were not measured.
     pub fn new(transitions: &[Transition], mass_kg: f64) -> Self {
-        let windows: Vec<&[Transition]> = transitions
-            .windows(3)
-            .filter(|w| {
-                w[0].segment == w[1].segment
-                    && w[1].segment == w[2].segment
-                    && w[0].dt_s > 0.0
-                    && w[1].dt_s > 0.0
-            })
+        let spans: Vec<(usize, usize, usize)> = (1..transitions.len().saturating_sub(1))
+            .filter_map(|k| span(transitions, k).map(|(b, a)| (b, k, a)))
             .collect();
-        let n = windows.len();
+        let n = spans.len();
         let column = || [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
         let mut rows = Self {
             n,
-            period_s: windows.iter().map(|w| w[1].dt_s).sum::<f64>() / n.max(1) as f64,
+            period_s: spans
+                .iter()
+                .map(|&(_, k, _)| transitions[k].dt_s)
+                .sum::<f64>()
+                / n.max(1) as f64,
             force: column(),
             thrust: DVector::zeros(n),
             velocity: column(),
@@ -59,10 +62,19 @@ impl Rows {
             setpoint: column(),
             previous_setpoint: column(),
         };
-        for (row, w) in windows.iter().enumerate() {
-            let (before, here, after) = (&w[0], &w[1], &w[2]);
-            let span = before.dt_s + here.dt_s;
-            let v = Vector3::new(here.state[3], here.state[4], here.state[5]);
+        let velocity = |t: &Transition| Vector3::new(t.state[3], t.state[4], t.state[5]);
+        for (row, &(b, k, a)) in spans.iter().enumerate() {
+            let (before, here, next) = (&transitions[k - 1], &transitions[k], &transitions[k + 1]);
+            let held = &transitions[b..a];
+            let span_s: f64 = held.iter().map(|t| t.dt_s).sum();
+            // An unmeasured velocity here is where the two measured ones put it.
+            let v = match here.measured.all_of(Measured::VELOCITY) {
+                true => velocity(here),
+                false => {
+                    let share = held[..k - b].iter().map(|t| t.dt_s).sum::<f64>() / span_s;
+                    velocity(&transitions[b]).lerp(&velocity(&transitions[a]), share)
+                }
+            };
             let rates = Vector3::new(here.state[9], here.state[10], here.state[11]);
             let (roll, pitch) = (here.state[6], here.state[7]);
             let gravity_body = STANDARD_GRAVITY_M_S2
@@ -72,18 +84,17 @@ impl Rows {
                     roll.cos() * pitch.cos(),
                 );
             let coriolis = rates.cross(&v);
+            let dv = (velocity(&transitions[a]) - velocity(&transitions[b])) / span_s;
             for axis in 0..3 {
-                let dv = (after.state[3 + axis] - before.state[3 + axis]) / span;
-                rows.force[axis][row] = mass_kg * (dv + coriolis[axis] - gravity_body[axis]);
+                rows.force[axis][row] = mass_kg * (dv[axis] + coriolis[axis] - gravity_body[axis]);
                 rows.velocity[axis][row] = v[axis];
-                rows.rate_next[axis][row] = after.state[9 + axis];
+                rows.rate_next[axis][row] = next.state[9 + axis];
                 rows.rate[axis][row] = rates[axis];
                 rows.setpoint[axis][row] = here.action[axis];
                 rows.previous_setpoint[axis][row] = before.action[axis];
             }
-            // An action holds from its sample to the next, so the central difference
-            // spans the one before and this one.
-            rows.thrust[row] = 0.5 * (before.action[3] + here.action[3]);
+            // An action holds from its sample to the next: the thrust over the span.
+            rows.thrust[row] = held.iter().map(|t| t.action[3] * t.dt_s).sum::<f64>() / span_s;
         }
         rows
     }
@@ -98,6 +109,33 @@ impl Rows {
         }
         columns
     }
+}
+
+/// How many steps a velocity difference reaches for a measured velocity on each side.
+const REACH: usize = 2;
+
+/// The measured velocities the row at `k` differences, `(before, after)`: the nearest on
+/// each side within [`REACH`] steps, all in `k`'s segment; `None` where there is none, or
+/// where the row would hold what was not measured or was flown saturated.
+fn span(transitions: &[Transition], k: usize) -> Option<(usize, usize)> {
+    let (here, next) = (&transitions[k], &transitions[k + 1]);
+    let one_flight = |t: &Transition| t.segment == here.segment && t.dt_s > 0.0;
+    if !(here.measured.all_of(Measured::ATTITUDE)
+        && here.measured.all_of(Measured::RATES)
+        && next.measured.all_of(Measured::RATES))
+        || next.segment != here.segment
+    {
+        return None;
+    }
+    let before = (1..=REACH.min(k))
+        .map(|j| k - j)
+        .take_while(|&i| one_flight(&transitions[i]))
+        .find(|&i| transitions[i].measured.all_of(Measured::VELOCITY))?;
+    let after = (k + 1..=(k + REACH).min(transitions.len() - 1))
+        .take_while(|&i| transitions[i].segment == here.segment && transitions[i - 1].dt_s > 0.0)
+        .find(|&i| transitions[i].measured.all_of(Measured::VELOCITY))?;
+    let flown_saturated = transitions[before..after].iter().any(|t| t.saturated);
+    (!flown_saturated && one_flight(here)).then_some((before, after))
 }
 
 /// `transitions` split into the part a fit sees and the part it is judged on: blocks of
@@ -146,6 +184,8 @@ mod tests {
                 dt_s: 0.05,
                 source: Source::Chirp,
                 segment: 0,
+                measured: crate::telemetry::Measured::ALL,
+                saturated: false,
             })
             .collect();
         let (seen, held_out) = split(&flight);

@@ -1,4 +1,5 @@
 use super::*;
+use crate::telemetry::Measured;
 
 /// A vehicle that obeys the identified equations exactly, on a grid of `dt`.
 fn flown(nominal: &Nominal, mass_kg: f64, steps: usize, dt: f64) -> Vec<Transition> {
@@ -22,6 +23,8 @@ fn flown(nominal: &Nominal, mass_kg: f64, steps: usize, dt: f64) -> Vec<Transiti
             dt_s: dt,
             source: crate::replay::Source::Chirp,
             segment: 0,
+            measured: crate::telemetry::Measured::ALL,
+            saturated: false,
         });
         // Semi-implicit small steps between grid points.
         let sub = 50;
@@ -209,6 +212,8 @@ fn too_little_flight_or_none_across_a_segment_is_refused() {
             dt_s: 0.05,
             source: crate::replay::Source::Chirp,
             segment: 0,
+            measured: crate::telemetry::Measured::ALL,
+            saturated: false,
         };
         400
     ];
@@ -225,4 +230,55 @@ fn too_little_flight_or_none_across_a_segment_is_refused() {
         ),
         Err(IdentifyError::TooFew { found: 0, .. })
     ));
+}
+
+#[test]
+fn steps_flown_saturated_or_between_measurements_are_left_out_of_the_fit() {
+    let truth = small_truth();
+    let mut flight = flown(&truth, 0.5, 3000, 0.01);
+    for k in 0..flight.len() - 1 {
+        // A quarter of the flight with a motor at its limit: the rates after each such
+        // step do not follow their setpoint.
+        if (k / 25) % 4 == 1 {
+            flight[k].saturated = true;
+            for axis in 9..12 {
+                flight[k + 1].state[axis] = flight[k].state[axis];
+            }
+        }
+        // Velocity logged at half the grid's rate, and what lies between interpolated
+        // (here: off by what an interpolation of a turning vehicle can be).
+        if k % 2 == 1 {
+            flight[k].measured.set(Measured::POSITION, false);
+            flight[k].measured.set(Measured::VELOCITY, false);
+            for axis in 3..6 {
+                flight[k].state[axis] += 0.3;
+            }
+        }
+    }
+    let body = small_body();
+    let marked = identify(&flight, &body).unwrap();
+    let unmarked: Vec<Transition> = flight
+        .iter()
+        .map(|t| Transition {
+            measured: crate::telemetry::Measured::ALL,
+            saturated: false,
+            ..*t
+        })
+        .collect();
+    let unmarked = identify(&unmarked, &body).unwrap();
+    let off = |found: &Nominal| {
+        let rate = (0..3)
+            .map(|a| (found.rate_time_constant_s[a] / truth.rate_time_constant_s[a] - 1.0).abs());
+        let drag = (0..3).map(|a| {
+            (found.drag_linear_n_s_m[a] - truth.drag_linear_n_s_m[a]).abs()
+                / truth.drag_linear_n_s_m[a]
+        });
+        rate.chain(drag).fold(0.0, f64::max)
+    };
+    assert!(off(&marked) <= 0.05, "marked: {}\n{marked}", off(&marked));
+    assert!(
+        off(&unmarked) > 0.2,
+        "unmarked: {}\n{unmarked}",
+        off(&unmarked)
+    );
 }

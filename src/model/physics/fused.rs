@@ -235,13 +235,14 @@ impl Pass {
                     std::array::from_fn(|i| prior[r][i] + residual[i] * fused.bound[i]);
                 let mut stages = [[0.0; STATE]; 3];
                 let next = fused.rk4(&pass.states[at], &wrench, pass.dt[at], &mut stages);
-                let target =
-                    &window.targets[(row * t_count + t) * STATE..(row * t_count + t + 1) * STATE];
+                let at_target = (row * t_count + t) * STATE..(row * t_count + t + 1) * STATE;
+                let target = &window.targets[at_target.clone()];
+                let weight = &window.weights[at_target];
                 let mut grad = [0.0; STATE];
                 for i in 0..STATE {
                     let error = (next[i] - target[i]) * factor[i];
-                    pass.loss += f64::from(error * error);
-                    grad[i] = 2.0 * error * factor[i] * mean;
+                    pass.loss += f64::from(weight[i] * error * error);
+                    grad[i] = 2.0 * weight[i] * error * factor[i] * mean;
                 }
                 pass.grad_loss.push(grad);
                 pass.stages.push(stages);
@@ -371,7 +372,9 @@ mod tests {
     use super::super::testing::saturating_ensemble;
     use super::*;
     use crate::model::Window;
-    use crate::model::train::tests::{TEST_FACTOR, assert_gradients_match, values};
+    use crate::model::train::tests::{
+        TEST_FACTOR, assert_gradients_match, partly_measured, values,
+    };
     use crate::model::train::weighted_loss;
 
     #[test]
@@ -381,6 +384,7 @@ mod tests {
         let (model, config, buffer) = saturating_ensemble(members, 4, &device);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let sequences = buffer.sample(Window::length(config.history, 12), 4 * members, &mut rng);
+        let sequences = partly_measured(sequences);
         let window = WindowValues::from_sequences(&sequences, config.history);
         let factor = TEST_FACTOR;
         let fused = Fused::new(&model).loss_and_gradient(&window, &factor);

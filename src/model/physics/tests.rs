@@ -72,6 +72,7 @@ fn with_the_residual_at_zero_the_model_is_the_nominal_model() {
         ),
         dt: tensor3(vec![dt as f32; t], [1, t, 1]),
         targets: tensor3(vec![0.0; t * STATE], [1, t, STATE]),
+        weights: tensor3(vec![1.0; t * STATE], [1, t, STATE]),
     };
     // Every member flies the window: with no residual, each is the nominal model.
     let members = model.members();

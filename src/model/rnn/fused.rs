@@ -134,11 +134,12 @@ impl Fused {
                 for i in 0..STATE {
                     let s = &mut state[r * STATE + i];
                     *s += delta[r * STATE + i];
-                    let target = window.targets[(r * t_count + t) * STATE + i];
+                    let at = (r * t_count + t) * STATE + i;
+                    let (target, weight) = (window.targets[at], window.weights[at]);
                     let error = (*s * self.std[i] + self.mean[i] - target) * factor[i];
-                    loss += f64::from(error * error);
+                    loss += f64::from(weight * error * error);
                     grad_loss[(steps.start + r) * STATE + i] =
-                        2.0 * error * factor[i] * self.std[i] * mean_weight;
+                        2.0 * weight * error * factor[i] * self.std[i] * mean_weight;
                 }
             }
         }
@@ -269,7 +270,9 @@ mod tests {
 
     use super::*;
     use crate::model::synthetic::synthetic_buffer;
-    use crate::model::train::tests::{TEST_FACTOR, assert_gradients_match, values};
+    use crate::model::train::tests::{
+        TEST_FACTOR, assert_gradients_match, partly_measured, values,
+    };
     use crate::model::train::weighted_loss;
     use crate::model::{ModelConfig, ModelKind, Scaling, Window};
 
@@ -285,7 +288,8 @@ mod tests {
         let device = crate::model::training_device();
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let model = RnnModel::new(&config, &scaling, &mut rng, &device);
-        let sequences = buffer.sample(Window::length(config.history, 12), 6, &mut rng);
+        let sequences =
+            partly_measured(buffer.sample(Window::length(config.history, 12), 6, &mut rng));
         let window = WindowValues::from_sequences(&sequences, config.history);
         let factor = TEST_FACTOR;
         let fused = Fused::new(&model).loss_and_gradient(&window, &factor);

@@ -1,5 +1,6 @@
 use super::*;
 use crate::model::synthetic::{synthetic_body, synthetic_buffer, synthetic_nominal};
+use crate::telemetry::Measured;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
@@ -76,4 +77,31 @@ fn a_nominal_model_from_before_the_observer_starts_as_recorded() {
     json.as_object_mut().unwrap().remove("start_gain");
     let old: Nominal = serde_json::from_value(json).unwrap();
     assert_eq!(old.start_gain, RECORDED);
+}
+
+#[test]
+fn a_quantity_interpolated_between_measurements_corrects_no_estimate() {
+    let (_, noisy) = flights();
+    // A filtering observer: each estimate carries what the ones before it saw.
+    let nominal = Nominal {
+        start_gain: [0.3; 3],
+        ..synthetic_nominal()
+    };
+    let body = synthetic_body();
+    let observer = Observer::new(&nominal, &body);
+    let mut past = noisy[..=20].to_vec();
+    for t in past.iter_mut().skip(1).step_by(2) {
+        t.measured.set(Measured::POSITION, false);
+        t.measured.set(Measured::VELOCITY, false);
+    }
+    let estimate = observer.estimate(&past);
+    // What lies between the measurements 50 m and 5 m/s off: the estimate does not move.
+    for t in past
+        .iter_mut()
+        .filter(|t| !t.measured.all_of(Measured::POSITION))
+    {
+        t.state[0] += 50.0;
+        t.state[3] += 5.0;
+    }
+    assert_eq!(observer.estimate(&past), estimate);
 }

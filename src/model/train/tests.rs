@@ -1,6 +1,8 @@
 use super::*;
 use crate::model::ModelKind;
 use crate::model::synthetic::synthetic_buffer;
+use crate::replay::Sequence;
+use crate::telemetry::Measured;
 
 /// A tensor's numbers.
 pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -36,6 +38,51 @@ pub(crate) fn assert_gradients_match(
         }
     }
     zeros
+}
+
+/// `sequences` as a log with slower streams would leave them: position interpolated at
+/// every other transition (10 Hz on the 20 Hz grid), the rates at every third.
+pub(crate) fn partly_measured(mut sequences: Vec<Sequence>) -> Vec<Sequence> {
+    for sequence in &mut sequences {
+        for t in sequence.iter_mut() {
+            let k = (t.time_s * crate::telemetry::GRID_HZ).round() as i64;
+            t.measured.set(Measured::POSITION, k % 2 == 0);
+            t.measured.set(Measured::VELOCITY, k % 2 == 0);
+            t.measured.set(Measured::RATES, k % 3 != 0);
+        }
+    }
+    sequences
+}
+
+#[test]
+fn a_target_that_was_not_measured_moves_no_loss_and_the_rest_keep_their_scale() {
+    use crate::model::WindowValues;
+    let buffer = synthetic_buffer(200);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let sequences = partly_measured(buffer.sample(Window::length(4, 6), 3, &mut rng));
+    let values = WindowValues::from_sequences(&sequences, 4);
+    let mean = values.weights.iter().sum::<f32>() / values.weights.len() as f32;
+    assert!((mean - 1.0).abs() < 1e-5, "weights average {mean}");
+    let device = crate::model::training_device();
+    let loss = |values: &WindowValues| {
+        let window = Window::from_values(values, &device);
+        let zero = window.targets.zeros_like();
+        f64::from(weighted_loss(zero, &window, &TEST_FACTOR, 1).into_scalar::<f32>())
+    };
+    // Every unmeasured target 100 m off: the loss does not see it; a measured one: it does.
+    let mut wrong = values.clone();
+    let unmeasured = (0..wrong.targets.len()).filter(|&i| wrong.weights[i] == 0.0);
+    let indices: Vec<usize> = unmeasured.collect();
+    assert!(!indices.is_empty());
+    for &i in &indices {
+        wrong.targets[i] += 100.0;
+    }
+    assert_eq!(loss(&wrong), loss(&values));
+    let measured = (0..wrong.targets.len())
+        .find(|&i| wrong.weights[i] > 0.0)
+        .unwrap();
+    wrong.targets[measured] += 100.0;
+    assert!(loss(&wrong) > loss(&values) + 1.0);
 }
 
 pub(crate) fn small(kind: ModelKind) -> (ModelConfig, TrainConfig) {

@@ -7,10 +7,10 @@ use std::path::Path;
 
 use crate::protocol::dialect::{MavLandedState, MavMessage, MavModeFlag};
 
-use super::{Source, Transition};
+use super::{Marks, Source, Transition};
 use crate::link::Decoder;
 use crate::link::tlog::TlogRecords;
-use crate::telemetry::{GRID_HZ, GridPoint, Intake, Sample};
+use crate::telemetry::{GRID_HZ, GridPoint, Intake, Measured, Sample};
 
 pub mod dataflash;
 pub mod ulog;
@@ -27,6 +27,9 @@ pub struct ImportReport {
     /// What the log held from the autopilot, by message name (tlogs and DataFlash logs).
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub messages: BTreeMap<String, usize>,
+    /// Transitions with part of their state interpolated between slower samples, and
+    /// with the actuators at their limit.
+    pub marks: Marks,
 }
 
 /// Messages that carry part of what ATTITUDE_TARGET would have (what the vehicle was
@@ -90,6 +93,10 @@ pub(super) struct Builder {
     pending: Option<Sample>,
     segment: u32,
     period_s: f64,
+    /// What the log said of its motors' outputs: (time [s], any at its limit), in order.
+    actuators: std::collections::VecDeque<(f64, bool)>,
+    /// Transitions whose horizontal position the estimator held still ([`position_held`]).
+    held: usize,
     pub(super) out: Vec<Transition>,
     pub(super) report: ImportReport,
 }
@@ -100,6 +107,8 @@ impl Builder {
             pending: None,
             segment: first_segment,
             period_s: 1.0 / GRID_HZ,
+            actuators: std::collections::VecDeque::new(),
+            held: 0,
             out: Vec::new(),
             report: ImportReport::default(),
         }
@@ -112,12 +121,34 @@ impl Builder {
         }
     }
 
+    /// The log's motor outputs at `time_s`: whether any was at its limit.
+    pub(super) fn actuators(&mut self, time_s: f64, saturated: bool) {
+        self.actuators.push_back((time_s, saturated));
+    }
+
+    /// Whether a motor was at its limit at any time over `[from, to]` (by the last report
+    /// before `from` and every one in it); reports before that are forgotten.
+    fn motors_saturated(&mut self, from: f64, to: f64) -> bool {
+        while self.actuators.len() > 1 && self.actuators[1].0 <= from {
+            self.actuators.pop_front();
+        }
+        self.actuators
+            .iter()
+            .take_while(|(t, _)| *t <= to)
+            .any(|(_, saturated)| *saturated)
+    }
+
     pub(super) fn sample(&mut self, sample: Sample) {
         if let Some(previous) = self.pending.take() {
             let dt = sample.time_s - previous.time_s;
             if dt > 0.0 && dt <= 1.5 * self.period_s {
-                let transition =
+                let mut transition =
                     Transition::between(&previous, &sample, Source::Autopilot, self.segment);
+                transition.saturated |= self.motors_saturated(previous.time_s, sample.time_s);
+                if position_held(&previous, &sample) {
+                    transition.measured.set(Measured::HORIZONTAL, false);
+                    self.held += 1;
+                }
                 if transition.is_finite() {
                     self.out.push(transition);
                 } else {
@@ -149,8 +180,29 @@ impl Builder {
         segments.dedup();
         self.report.transitions = self.out.len();
         self.report.segments = segments.len();
+        self.report.marks = Marks::of(&self.out);
+        if self.held > 0 {
+            self.report.notes.push(format!(
+                "the estimator held the horizontal position still while its velocity moved, \
+                 at {} transitions (an EKF without GPS or another position source): that \
+                 position is no measurement and is left out of the losses and scores",
+                self.held
+            ));
+        }
         (self.out, self.report)
     }
+}
+
+/// Whether the estimator held the horizontal position still from `from` to `to` while
+/// its velocity said the vehicle moved (over a millimetre): ArduPilot's EKF without GPS
+/// logs its horizontal position as exactly 0 throughout, and PX4's local position stays
+/// put when it has no horizontal aiding. A real fix never repeats to the last bit.
+fn position_held(from: &Sample, to: &Sample) -> bool {
+    let (a, b) = (&from.state, &to.state);
+    let still =
+        a.position_ned_m.x == b.position_ned_m.x && a.position_ned_m.y == b.position_ned_m.y;
+    let speed = a.velocity_body_m_s.norm().max(b.velocity_body_m_s.norm());
+    still && speed * (to.time_s - from.time_s) > 1e-3
 }
 
 /// Reads a `.tlog`: frames from the first autopilot heard, resampled onto the grid, with
@@ -296,5 +348,46 @@ pub fn import(
         Some("ulg") => ulog::import(path, first_segment),
         Some("bin") => dataflash::import(path, first_segment),
         _ => Err(ImportError::Kind(path.display().to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::EulerState;
+    use crate::telemetry::Action;
+    use nalgebra::Vector3;
+
+    /// Grid samples of a vehicle flying north at 1 m/s, whose logged position moves with
+    /// it or (`held`) stays at the origin.
+    fn flown(held: bool) -> Vec<Transition> {
+        let mut builder = Builder::new(0);
+        for k in 0..10 {
+            let time_s = f64::from(k) / GRID_HZ;
+            let state = EulerState {
+                position_ned_m: Vector3::new(if held { 0.0 } else { time_s }, 0.0, -5.0),
+                velocity_body_m_s: Vector3::new(1.0, 0.0, 0.0),
+                euler_rad: Vector3::zeros(),
+                rates_body_rad_s: Vector3::zeros(),
+            };
+            let action = Action {
+                rates_rad_s: Vector3::zeros(),
+                thrust: 0.5,
+            };
+            builder.sample(Sample::held(time_s, state, action));
+        }
+        let (transitions, report) = builder.finish();
+        assert_eq!(report.notes.is_empty(), !held, "{report:?}");
+        transitions
+    }
+
+    #[test]
+    fn a_horizontal_position_the_estimator_held_still_is_no_measurement() {
+        for t in flown(true) {
+            assert!(!t.measured.component(0) && !t.measured.component(1));
+            // Its height and velocity are the estimator's, and counted.
+            assert!(t.measured.component(2) && t.measured.all_of(Measured::VELOCITY));
+        }
+        assert!(flown(false).iter().all(|t| t.measured == Measured::ALL));
     }
 }

@@ -129,7 +129,7 @@ impl Row<'_> {
     }
 }
 
-const TOPICS: [&str; 8] = [
+const TOPICS: [&str; 9] = [
     "vehicle_attitude",
     "vehicle_angular_velocity",
     "vehicle_local_position",
@@ -138,14 +138,20 @@ const TOPICS: [&str; 8] = [
     "vehicle_status",
     "actuator_armed",
     "vehicle_land_detected",
+    "actuator_motors",
 ];
+
+/// A motor command at or above this is at its limit (PX4's actuator_motors: 0..1).
+const MOTOR_LIMIT: f64 = 0.99;
 
 /// State carried between rows while converting to telemetry messages.
 #[derive(Default)]
 struct Converter {
-    q: Option<[f64; 4]>,
     has_angular_velocity: bool,
     thrust_from_topic: Option<f64>,
+    /// Whether a motor was at its limit, by the last actuator_motors row (taken by the
+    /// importer for the transitions).
+    motors_saturated: Option<bool>,
     armed: Option<bool>,
     /// The land detector's verdict: armed on the ground is not flight.
     landed: Option<bool>,
@@ -160,23 +166,43 @@ impl Converter {
                 let Some(q) = (|| Some([f("q[0]")?, f("q[1]")?, f("q[2]")?, f("q[3]")?]))() else {
                     return Vec::new();
                 };
-                self.q = Some(q);
-                // The old schema carries the rates too; the new one has its own topic.
+                let attitude =
+                    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
+                // The old schema carries the rates too; the new one has its own topic, at
+                // its own rate.
                 match (f("rollspeed"), f("pitchspeed"), f("yawspeed")) {
-                    (Some(p), Some(r), Some(y)) if !self.has_angular_velocity => {
-                        vec![attitude(time_s, q, [p, r, y])]
+                    (Some(p), Some(q), Some(r)) if !self.has_angular_velocity => {
+                        vec![Observation::Attitude {
+                            time_s,
+                            attitude,
+                            rates_rad_s: Vector3::new(p, q, r),
+                            rank: Rank::Best,
+                        }]
                     }
-                    _ => Vec::new(),
+                    _ => vec![Observation::Orientation {
+                        time_s,
+                        attitude,
+                        rank: Rank::Best,
+                    }],
                 }
             }
             "vehicle_angular_velocity" => {
                 self.has_angular_velocity = true;
-                match (self.q, f("xyz[0]"), f("xyz[1]"), f("xyz[2]")) {
-                    (Some(q), Some(p), Some(r), Some(y)) => {
-                        vec![attitude(time_s, q, [p, r, y])]
-                    }
+                match (f("xyz[0]"), f("xyz[1]"), f("xyz[2]")) {
+                    (Some(p), Some(q), Some(r)) => vec![Observation::Rates {
+                        time_s,
+                        rates_rad_s: Vector3::new(p, q, r),
+                        rank: Rank::Best,
+                    }],
                     _ => Vec::new(),
                 }
+            }
+            "actuator_motors" => {
+                // Unused outputs are NaN.
+                let commands = (0..12).filter_map(|i| f(&format!("control[{i}]")));
+                self.motors_saturated =
+                    Some(commands.filter(|c| c.is_finite()).any(|c| c >= MOTOR_LIMIT));
+                Vec::new()
             }
             "vehicle_local_position" => match (f("x"), f("y"), f("z"), f("vx"), f("vy"), f("vz")) {
                 (Some(x), Some(y), Some(z), Some(vx), Some(vy), Some(vz)) => {
@@ -232,15 +258,6 @@ impl Converter {
             }
             _ => Vec::new(),
         }
-    }
-}
-
-fn attitude(time_s: f64, q: [f64; 4], rates: [f64; 3]) -> Observation {
-    Observation::Attitude {
-        time_s,
-        attitude: UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
-        rates_rad_s: Vector3::from(rates),
-        rank: Rank::Best,
     }
 }
 
@@ -320,7 +337,11 @@ pub fn import(
                 *rows_seen.entry(topic_name).or_insert(0) += 1;
                 // Milliseconds, as the autopilot's own telemetry would carry them.
                 let time_boot_ms = (timestamp_us as u64).saturating_sub(start_us) / 1000;
-                for observation in converter.observations(&row, time_boot_ms as f64 * 1e-3) {
+                let observations = converter.observations(&row, time_boot_ms as f64 * 1e-3);
+                if let Some(saturated) = converter.motors_saturated.take() {
+                    builder.actuators(time_boot_ms as f64 * 1e-3, saturated);
+                }
+                for observation in observations {
                     for point in intake.observation(observation) {
                         match point {
                             GridPoint::Sample(_) if converter.armed == Some(false) => {

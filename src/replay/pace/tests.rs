@@ -9,6 +9,8 @@ fn transition(i: u64) -> Transition {
         dt_s: 0.05,
         source: Source::Chirp,
         segment: 0,
+        measured: crate::telemetry::Measured::ALL,
+        saturated: false,
     }
 }
 

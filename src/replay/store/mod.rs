@@ -16,21 +16,28 @@ use std::io::{self, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use super::{Source, Transition};
+use super::Transition;
 
 /// The first bytes of a replay file.
 pub const FILE_MAGIC: &[u8; 8] = b"FALCONRB";
-/// Version 2 added typed interrupts (record kind 3). A version-1 file is read as it is and
-/// marked version 2 before anything is appended to it, so that a first release refuses
-/// the file (naming the version) instead of reading a kind it does not know as a torn
-/// tail and cutting it off.
-const FORMAT_VERSION: u32 = 2;
+/// Version 2 added typed interrupts (record kind 3); version 3 marks at the end of each
+/// transition (what was not measured, and saturation). An older file is read as it
+/// is (its transitions fully measured, unsaturated) and marked with this version before
+/// anything is appended to it, so that an older release refuses the file (naming the
+/// version) instead of reading records it does not know as a torn tail and cutting them
+/// off.
+const FORMAT_VERSION: u32 = 3;
 const RECORD_MAGIC: u32 = 0xFA1C_0DE5;
 const KIND_TRANSITION: u8 = 1;
 /// An interrupt whose cause is text (what the first releases wrote); read, never written.
 const KIND_INTERRUPT_TEXT: u8 = 2;
 /// An interrupt: vehicle time, then its typed cause as JSON (`{"cause": "tilt", ...}`).
 const KIND_INTERRUPT: u8 = 3;
+mod transition;
+#[cfg(test)]
+use transition::TRANSITION_V2_BYTES;
+use transition::{decode_transition, encode_transition};
+
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
 /// No record is anywhere near this long; a longer length field is corruption.
 const MAX_PAYLOAD: u32 = 4096;
@@ -122,46 +129,6 @@ pub enum StoreError {
 fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |hash, &b| {
         (hash ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
-}
-
-fn encode_transition(t: &Transition) -> Vec<u8> {
-    let mut out = Vec::with_capacity(160);
-    for v in [t.time_s]
-        .iter()
-        .chain(&t.state)
-        .chain(&t.action)
-        .chain([t.dt_s].iter())
-    {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out.push(t.source.code());
-    out.extend_from_slice(&t.segment.to_le_bytes());
-    out
-}
-
-fn decode_transition(payload: &[u8]) -> Option<Transition> {
-    if payload.len() != 18 * 8 + 1 + 4 {
-        return None;
-    }
-    let f = |i: usize| f64::from_le_bytes(payload[i * 8..i * 8 + 8].try_into().expect("8 bytes"));
-    let mut state = [0.0; 12];
-    let mut action = [0.0; 4];
-    for (i, s) in state.iter_mut().enumerate() {
-        *s = f(1 + i);
-    }
-    for (i, a) in action.iter_mut().enumerate() {
-        *a = f(13 + i);
-    }
-    let source = Source::from_code(payload[144])?;
-    let segment = u32::from_le_bytes(payload[145..149].try_into().expect("4 bytes"));
-    Some(Transition {
-        time_s: f(0),
-        state,
-        action,
-        dt_s: f(17),
-        source,
-        segment,
     })
 }
 

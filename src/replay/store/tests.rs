@@ -1,4 +1,6 @@
 use super::*;
+use crate::replay::Source;
+use crate::telemetry::Measured;
 
 fn dir(name: &str) -> crate::scratch::Scratch {
     crate::scratch::Scratch::new(&format!("falcon-replay-{name}-"))
@@ -12,6 +14,9 @@ fn transition(i: u32) -> Transition {
         dt_s: 0.05,
         source: Source::Chirp,
         segment: i / 10,
+        // Every mark in turn, so a round trip that lost one would show.
+        measured: Measured::from_missing_bits((i * 0x155) as u16),
+        saturated: i.is_multiple_of(3),
     }
 }
 
@@ -42,20 +47,32 @@ fn round_trips_transitions_and_interrupts() {
 }
 
 #[test]
-fn a_format_1_file_is_read_and_marked_format_2_before_anything_is_appended() {
-    let scratch = dir("format-1");
-    let path = scratch.path().join("replay.bin");
-    let mut bytes = FILE_MAGIC.to_vec();
-    bytes.extend_from_slice(&1u32.to_le_bytes());
-    bytes.extend_from_slice(&record(KIND_TRANSITION, &encode_transition(&transition(0))));
-    std::fs::write(&path, &bytes).unwrap();
-    let (mut writer, loaded) = ReplayWriter::open(&path).unwrap();
-    assert_eq!(loaded.transitions, vec![transition(0)]);
-    writer.append(&transition(1)).unwrap();
-    writer.flush().unwrap();
-    let bytes = std::fs::read(&path).unwrap();
-    assert_eq!(bytes[8..12], 2u32.to_le_bytes());
-    assert_eq!(load(&path).unwrap().transitions.len(), 2);
+fn an_older_file_is_read_as_measured_and_marked_this_format_before_anything_is_appended() {
+    for version in [1u32, 2] {
+        let scratch = dir("format-old");
+        let path = scratch.path().join("replay.bin");
+        let mut bytes = FILE_MAGIC.to_vec();
+        bytes.extend_from_slice(&version.to_le_bytes());
+        // A transition as formats 1 and 2 wrote it: without the flags byte.
+        let old = encode_transition(&transition(1));
+        bytes.extend_from_slice(&record(KIND_TRANSITION, &old[..TRANSITION_V2_BYTES]));
+        std::fs::write(&path, &bytes).unwrap();
+        let (mut writer, loaded) = ReplayWriter::open(&path).unwrap();
+        let measured = Transition {
+            measured: Measured::ALL,
+            saturated: false,
+            ..transition(1)
+        };
+        assert_eq!(loaded.transitions, vec![measured]);
+        writer.append(&transition(2)).unwrap();
+        writer.flush().unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(bytes[8..12], FORMAT_VERSION.to_le_bytes());
+        assert_eq!(
+            load(&path).unwrap().transitions,
+            vec![measured, transition(2)]
+        );
+    }
 }
 
 #[test]

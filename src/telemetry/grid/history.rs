@@ -92,6 +92,11 @@ pub(super) fn bracket<T: Interpolate>(
     Lookup::Found(a.value.lerp(&b.value, (t - a.t) / (b.t - a.t)))
 }
 
+/// Whether a sample lies within `near` of `t` (see [`super::Measured`]).
+pub(super) fn measured_near<T>(history: &VecDeque<Timed<T>>, t: f64, near: f64) -> bool {
+    history.iter().any(|s| (s.t - t).abs() <= near)
+}
+
 /// The mean over `[from, to]` of the action the zero-order hold has in force; where
 /// nothing was in force yet at `from` (a stream's first period), over the part where
 /// something was. `None` when nothing was in force before `to`.

@@ -64,6 +64,8 @@ struct Phases {
     landed: Vec<(f64, bool)>,
     /// The firmware, as the log's first MSG (or VER) names it: "ArduCopter V4.6.2 (...)".
     firmware: Option<String>,
+    /// The parameters that say which RCOU channels are motors and what PWM is full output.
+    params: BTreeMap<String, f64>,
 }
 
 impl Phases {
@@ -71,6 +73,11 @@ impl Phases {
         let mut phases = Self::default();
         let mut reader = Reader::new(bytes);
         while let Some(message) = reader.next() {
+            if message.name() == "PARM"
+                && let (Some(name), Some(value)) = (message.text("Name"), message.get("Value"))
+            {
+                phases.params.insert(name, value);
+            }
             let Some(time_us) = message.get("TimeUS") else {
                 continue;
             };
@@ -141,6 +148,33 @@ impl Phases {
         }
     }
 
+    /// The RCOU channels that drive motors (`SERVOn_FUNCTION` Motor1..12; C1..C4 when the
+    /// log holds no parameters), and the PWM at full output: what `MOT_SPIN_MAX` makes of
+    /// `MOT_PWM_MIN..MOT_PWM_MAX` (or RC3's range, which ArduCopter uses when those are 0).
+    fn motors(&self) -> Motors {
+        let param = |name: &str| self.params.get(name).copied();
+        let mut channels: Vec<String> = (1..=16)
+            .filter(|n| {
+                param(&format!("SERVO{n}_FUNCTION"))
+                    .is_some_and(|f| (33.0..=40.0).contains(&f) || (82.0..=85.0).contains(&f))
+            })
+            .map(|n| format!("C{n}"))
+            .collect();
+        if channels.is_empty() {
+            channels = (1..=4).map(|n| format!("C{n}")).collect();
+        }
+        let (mut low, mut high) = (param("MOT_PWM_MIN"), param("MOT_PWM_MAX"));
+        if low.is_none_or(|v| v <= 0.0) || high.is_none_or(|v| v <= 0.0) {
+            (low, high) = (param("RC3_MIN"), param("RC3_MAX"));
+        }
+        let (low, high) = (low.unwrap_or(1000.0), high.unwrap_or(2000.0));
+        let spin_max = param("MOT_SPIN_MAX").unwrap_or(0.95);
+        Motors {
+            channels,
+            full_pwm: low + spin_max * (high - low) - 1.0,
+        }
+    }
+
     /// Whether the log is a multicopter's (ArduCopter's, or one that does not say).
     fn copter(&self) -> bool {
         self.firmware
@@ -149,10 +183,26 @@ impl Phases {
     }
 }
 
+/// Which RCOU channels are motors, and the PWM at or above which one is at full output.
+#[derive(Debug)]
+struct Motors {
+    channels: Vec<String>,
+    full_pwm: f64,
+}
+
+impl Motors {
+    /// Whether an RCOU message has a motor at full output.
+    fn saturated(&self, rcou: &format::Message) -> bool {
+        self.channels
+            .iter()
+            .filter_map(|c| rcou.get(c))
+            .any(|pwm| pwm >= self.full_pwm)
+    }
+}
+
 /// State carried between messages while converting to observations.
 #[derive(Default)]
 struct Converter {
-    attitude: Option<UnitQuaternion<f64>>,
     /// The rate setpoint (RATE) and throttle (CTUN) last logged: each message brings one
     /// half of the action, and the action changes when either does.
     rates_sp: Option<Vector3<f64>>,
@@ -177,7 +227,11 @@ impl Converter {
                 if let (Some(roll), Some(pitch), Some(yaw)) =
                     (radians("Roll"), radians("Pitch"), radians("Yaw"))
                 {
-                    self.attitude = Some(UnitQuaternion::from_euler_angles(roll, pitch, yaw));
+                    out.push(Observation::Orientation {
+                        time_s,
+                        attitude: UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+                        rank: Rank::Best,
+                    });
                 }
             }
             "CTUN" => {
@@ -187,12 +241,9 @@ impl Converter {
                 }
             }
             "RATE" => {
-                if let (Some(attitude), Some(p), Some(q), Some(r)) =
-                    (self.attitude, radians("R"), radians("P"), radians("Y"))
-                {
-                    out.push(Observation::Attitude {
+                if let (Some(p), Some(q), Some(r)) = (radians("R"), radians("P"), radians("Y")) {
+                    out.push(Observation::Rates {
                         time_s,
-                        attitude,
                         rates_rad_s: Vector3::new(p, q, r),
                         rank: Rank::Best,
                     });
@@ -263,6 +314,7 @@ pub fn import(
         });
     }
     let phases = Phases::of(&bytes);
+    let motors = phases.motors();
     let mut converter = Converter::default();
     let mut intake = Intake::new();
     let mut builder = Builder::new(first_segment);
@@ -289,6 +341,9 @@ pub fn import(
                 format!("mode {number}")
             };
             mode = Some((name, time_us));
+        }
+        if message.name() == "RCOU" {
+            builder.actuators(time_us * 1e-6, motors.saturated(&message));
         }
         for observation in converter.observations(&message, time_us * 1e-6) {
             phases.take(intake.observation(observation), &mut builder);
