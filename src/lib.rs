@@ -1,8 +1,9 @@
 //! falcon-companion: a companion-computer daemon that learns a multirotor's dynamics in
 //! flight over MAVLink, after "Dreaming Falcon" (Vytla et al.).
 //!
-//! The pure core ([`dynamics`], the controllers and vehicle model in [`sim`]) takes values
-//! and returns values; I/O lives at the edges ([`app`], and the link once it exists).
+//! The pure core ([`dynamics`], the controllers and vehicle model in [`sim`], the
+//! service's books in [`service`]) takes values and returns values; I/O lives at the
+//! edges ([`app`], [`link`], the replay's store).
 
 pub mod app;
 pub mod autopilot;
@@ -20,5 +21,6 @@ pub mod replay;
 pub mod safety;
 #[cfg(test)]
 pub(crate) mod scratch;
+pub mod service;
 pub mod sim;
 pub mod telemetry;

@@ -35,16 +35,7 @@ pub(super) fn run_collect(
             "--duration must be above zero seconds"
         )));
     }
-    if args.speed.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
-        return Err(Failure::usage(anyhow::anyhow!(
-            "--speed must be above zero (1 = real time)"
-        )));
-    }
-    if args.speed.is_some() && address != crate::link::Address::Sim {
-        return Err(Failure::usage(anyhow::anyhow!(
-            "--speed paces the built-in SITL; a real vehicle ({address}) flies in real time"
-        )));
-    }
+    super::vehicle::check_speed(&address, args.speed)?;
     let engage = settings.engage(&address);
     let config = super::link_config(address, Some(data_dir.clone()), settings)?;
     let mut built_in = super::vehicle::BuiltIn {

@@ -17,7 +17,9 @@ mod notify;
 mod preflight;
 mod replay;
 mod run_state;
+mod serve;
 mod sim;
+mod status;
 mod train;
 mod trainers;
 mod vehicle;
@@ -28,6 +30,8 @@ pub use daemon::RunArgs;
 pub use evaluate::EvalArgs;
 pub use preflight::CheckArgs;
 pub use replay::{ReplayAction, ReplayArgs};
+pub use serve::ServeArgs;
+pub use status::StatusArgs;
 
 pub use sim::SimArgs;
 pub use train::TrainArgs;
@@ -62,6 +66,11 @@ pub enum Command {
     /// (default) The daemon: fill the replay with chirps, train the world models on their
     /// own threads while the vehicle flies on, hand back, and report their rollout RMSE.
     Run(RunArgs),
+    /// The service: stays connected, flies every sortie it is handed, keeps learning from
+    /// all of them, flies only models that proved better, and never finishes.
+    Serve(ServeArgs),
+    /// What the service has done here: sorties, model generations, promotions, storage.
+    Status(StatusArgs),
     /// Serve the built-in SITL over MAVLink, as PX4 (or ArduCopter) SITL does.
     Sim(SimArgs),
     /// Preflight: connect, identify, and report whether the vehicle is set up right (exit
@@ -155,6 +164,8 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
     {
         Command::Run(args) => daemon::run_daemon(address, &config, &args),
         Command::Check(args) => preflight::run_check(address, explicit_data_dir, &config, &args),
+        Command::Serve(args) => serve::run_serve(address, &config, &args),
+        Command::Status(args) => status::run_status(&data_dir, &args),
         Command::Sim(args) => sim::run_sim(&args),
         Command::Bench(args) => benchmark::run_bench(&args),
         Command::Collect(args) => collect::run_collect(address, &config, &args),

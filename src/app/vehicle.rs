@@ -20,6 +20,24 @@ pub(super) struct BuiltIn {
     pub speed: Option<f64>,
 }
 
+/// Checks a command's `--speed`: above zero, and only for the built-in SITL.
+///
+/// # Errors
+/// A usage [`Failure`] that says which.
+pub(super) fn check_speed(address: &Address, speed: Option<f64>) -> Result<(), Failure> {
+    if speed.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
+        return Err(Failure::usage(anyhow!(
+            "--speed must be above zero (1 = real time)"
+        )));
+    }
+    if speed.is_some() && *address != Address::Sim {
+        return Err(Failure::usage(anyhow!(
+            "--speed paces the built-in SITL; a real vehicle ({address}) flies in real time"
+        )));
+    }
+    Ok(())
+}
+
 /// The far end of the link: nothing to hold for a real vehicle, the SITL's task for `sim`.
 #[derive(Debug)]
 pub(super) struct Vehicle {

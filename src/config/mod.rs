@@ -32,6 +32,7 @@ pub struct Config {
     pub schedule: ScheduleSection,
     pub envelope: EnvelopeSection,
     pub run: RunSection,
+    pub serve: ServeSection,
     pub flight: FlightSection,
     pub vehicle: VehicleSection,
     pub policy: crate::policy::PolicyConfig,
@@ -182,6 +183,31 @@ pub struct RunSection {
     pub policy_updates_per_s: f64,
 }
 
+/// `serve`: the service that learns from every sortie.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct ServeSection {
+    /// Seconds of new sorties before the next generation trains.
+    pub generation_every_s: f64,
+    /// Gradient updates a generation adds to the one flying.
+    pub updates: u64,
+    /// The world models the service trains.
+    pub models: Vec<ModelKind>,
+    /// Threads the service's training computes on, at a lower priority than the flight.
+    pub train_threads: usize,
+}
+
+impl Default for ServeSection {
+    fn default() -> Self {
+        Self {
+            generation_every_s: 60.0,
+            updates: 1000,
+            models: vec![ModelKind::Physics],
+            train_threads: 1,
+        }
+    }
+}
+
 impl Default for Config {
     fn default() -> Self {
         Self {
@@ -192,6 +218,7 @@ impl Default for Config {
             schedule: ScheduleSection::default(),
             envelope: EnvelopeSection::default(),
             run: RunSection::default(),
+            serve: ServeSection::default(),
             flight: FlightSection::default(),
             vehicle: VehicleSection::default(),
             policy: crate::policy::PolicyConfig::default(),
@@ -289,8 +316,8 @@ pub enum ConfigError {
     UnknownKey { origin: String, key: String },
     #[error(transparent)]
     Range(#[from] tunables::OutOfRange),
-    #[error("run.models is empty: name at least one of \"physics\", \"rnn\"")]
-    NoModels,
+    #[error("{0}.models is empty: name at least one of \"physics\", \"rnn\"")]
+    NoModels(&'static str),
     #[error("link.signing_key_file {path}: {why}")]
     SigningKey { path: PathBuf, why: String },
     #[error("[vehicle]: {0}")]
@@ -305,8 +332,10 @@ impl Config {
     /// [`ConfigError::Range`] for the first value out of range, or what else is wrong.
     pub fn validate(&self) -> Result<(), ConfigError> {
         tunables::check(self)?;
-        if self.run.models.is_empty() {
-            return Err(ConfigError::NoModels);
+        for (section, models) in [("run", &self.run.models), ("serve", &self.serve.models)] {
+            if models.is_empty() {
+                return Err(ConfigError::NoModels(section));
+            }
         }
         self.connect
             .parse::<crate::link::Address>()

@@ -176,14 +176,7 @@ fn check_args(address: &Address, args: &Plan) -> Result<(), Failure> {
     if args.models.is_empty() {
         return usage("--models needs at least one of physics, rnn");
     }
-    if args.speed.is_some_and(|s| !(s.is_finite() && s > 0.0)) {
-        return usage("--speed must be above zero (1 = real time)");
-    }
-    if args.speed.is_some() && *address != Address::Sim {
-        return Err(Failure::usage(anyhow::anyhow!(
-            "--speed paces the built-in SITL; a real vehicle ({address}) flies in real time"
-        )));
-    }
+    super::vehicle::check_speed(address, args.speed)?;
     Ok(())
 }
 

@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 65] = [
+pub static TUNABLES: [Tunable; 68] = [
     tunable!(
         "link.system_id",
         None,
@@ -311,6 +311,30 @@ pub static TUNABLES: [Tunable; 65] = [
         Range::closed(0.1, 1000.0),
         "With the built-in SITL in lockstep: policy updates per second of vehicle time",
         field!(run.policy_updates_per_s)
+    ),
+    tunable!(
+        "serve.generation_every_s",
+        None,
+        "s",
+        Range::above(0.0, EVERY),
+        "Seconds of new sorties before the service trains the next generation",
+        field!(serve.generation_every_s)
+    ),
+    tunable!(
+        "serve.updates",
+        None,
+        "",
+        Range::whole(1.0, EVERY),
+        "Gradient updates a generation adds to the model flying",
+        field!(serve.updates as u64)
+    ),
+    tunable!(
+        "serve.train_threads",
+        None,
+        "",
+        Range::whole(1.0, 64.0),
+        "Threads the service's training computes on, at a lower priority than the flight",
+        field!(serve.train_threads as usize)
     ),
     tunable!(
         "flight.rc_deadband_us",

@@ -142,23 +142,35 @@ fn span(transitions: &[Transition], k: usize) -> Option<(usize, usize)> {
 /// [`BLOCK`] transitions, one in [`HELD_OUT_EVERY`] held out. Each block is a segment of
 /// its own in both, so no difference or observer runs across the seam.
 pub fn split(transitions: &[Transition]) -> (Vec<Transition>, Vec<Transition>) {
+    split_in_blocks(transitions, BLOCK)
+}
+
+/// [`split`] in blocks of `block` transitions (a trainer's windows need longer ones than
+/// the identification's differences).
+pub fn split_in_blocks(
+    transitions: &[Transition],
+    block: usize,
+) -> (Vec<Transition>, Vec<Transition>) {
+    let block = block.max(1);
     let mut seen = Vec::with_capacity(transitions.len());
-    let mut judged = Vec::with_capacity(transitions.len() / HELD_OUT_EVERY + BLOCK);
+    let mut judged = Vec::with_capacity(transitions.len() / HELD_OUT_EVERY + block);
     let mut segment = 0u32;
     let mut last = None;
     for (k, t) in transitions.iter().enumerate() {
-        let block = k / BLOCK;
-        if last != Some((block, t.segment)) {
+        let index = k / block;
+        if last != Some((index, t.segment)) {
             segment += 1;
-            last = Some((block, t.segment));
+            last = Some((index, t.segment));
         }
-        let part = if held_out(k) { &mut judged } else { &mut seen };
+        let held = index % HELD_OUT_EVERY == HELD_OUT_EVERY - 1;
+        let part = if held { &mut judged } else { &mut seen };
         part.push(Transition { segment, ..*t });
     }
     (seen, judged)
 }
 
 /// Whether the `k`-th transition of a flight is in the part [`split`] holds out.
+#[cfg(test)]
 pub fn held_out(k: usize) -> bool {
     (k / BLOCK) % HELD_OUT_EVERY == HELD_OUT_EVERY - 1
 }

@@ -1,0 +1,413 @@
+//! The ground trainer of `serve`: a plain thread (burn is synchronous and CPU-bound) that
+//! reads the replay as the flight writes it, keeps the books (`service.json`), and trains
+//! a generation of each world model once enough new sorties are in. Each generation
+//! carries on from the one flying, trains on all but the held-out share, and is judged
+//! against it on that share; `models/promoted.json` names what flies.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use anyhow::Context;
+use tokio_util::sync::CancellationToken;
+
+use crate::config::Config;
+use crate::eval::{evaluate, id_windows};
+use crate::model::checkpoint;
+use crate::model::train::{TrainConfig, Trainer};
+use crate::model::worker::train_loop;
+use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
+use crate::replay::{ReplayBuffer, Transition, store};
+use crate::service::{Generation, Ledger, groups, judge, sorties};
+
+/// The service's books, in the data directory.
+pub const LEDGER_FILE: &str = "service.json";
+/// What flies, per model kind (for people and scripts; the ledger is the record).
+const PROMOTED_FILE: &str = "models/promoted.json";
+/// How often the replay is read for new sorties (wall time: it is the file that grows).
+const POLL: Duration = Duration::from_secs(2);
+/// The judgement's rollouts: the paper's short horizon, over this many held-out windows.
+const JUDGED_STEPS: usize = 15;
+const JUDGED_WINDOWS: usize = 64;
+/// The held-out split's blocks: 20 s, so that a block holds the longest training window
+/// (the curriculum's 64 steps and the history) many times over; every fifth is held out.
+const BLOCK: usize = 400;
+/// The newest flight the flying model is judged on while a sortie goes on [s].
+const PREDICTED_S: f64 = 30.0;
+
+/// The ledger in `data_dir` (empty where the service has not run).
+///
+/// # Errors
+/// A ledger that cannot be read or is not one, named with what to do.
+pub fn read_ledger(data_dir: &Path) -> anyhow::Result<Ledger> {
+    let path = data_dir.join(LEDGER_FILE);
+    match std::fs::read(&path) {
+        Ok(bytes) => serde_json::from_slice(&bytes).with_context(|| {
+            format!(
+                "{} is not the service's ledger; move it aside to start the books anew (the \
+                 replay and the checkpoints are kept)",
+                path.display()
+            )
+        }),
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => Ok(Ledger::default()),
+        Err(error) => Err(error).with_context(|| format!("cannot read {}", path.display())),
+    }
+}
+
+/// Writes `value` as JSON to `path` all or nothing: a temporary file, synced, renamed.
+fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+    let partial = path.with_extension("json.partial");
+    let bytes = serde_json::to_vec_pretty(value).expect("the books serialise");
+    (|| {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir)?;
+        }
+        let mut file = std::fs::File::create(&partial)?;
+        std::io::Write::write_all(&mut file, &bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&partial, path)
+    })()
+    .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Starts the ground trainer; it returns once `stop` is cancelled. It counts its turns on
+/// `turns` (every pause, every update), for the watchdog.
+pub(super) fn spawn(
+    data_dir: PathBuf,
+    settings: Config,
+    stop: CancellationToken,
+    turns: Arc<AtomicU64>,
+    gauges: Arc<Gauges>,
+) -> std::io::Result<std::thread::JoinHandle<anyhow::Result<()>>> {
+    std::thread::Builder::new()
+        .name("ground-trainer".to_owned())
+        .spawn(move || {
+            super::lower_priority();
+            let watch = Watch {
+                stop: &stop,
+                turns: &turns,
+                gauges: &gauges,
+            };
+            run(&data_dir, &settings, &watch)
+        })
+}
+
+/// The ground trainer's stop, the turns it counts for the watchdog, and the figures it
+/// shows the ground station.
+struct Watch<'a> {
+    stop: &'a CancellationToken,
+    turns: &'a AtomicU64,
+    gauges: &'a Gauges,
+}
+
+/// What the ground trainer shows the ground station (NAMED_VALUE_FLOAT, once a second
+/// while the flight loop runs): the generation flying, and how well it predicts the
+/// newest flight 15 steps ahead (position RMSE [m]).
+#[derive(Debug)]
+pub(in crate::app) struct Gauges {
+    pub generation: tokio::sync::watch::Sender<f64>,
+    pub err15: tokio::sync::watch::Sender<f64>,
+}
+
+impl Gauges {
+    pub fn new() -> Self {
+        Self {
+            generation: tokio::sync::watch::channel(f64::NAN).0,
+            err15: tokio::sync::watch::channel(f64::NAN).0,
+        }
+    }
+
+    /// The flight's view of them.
+    pub fn shown(&self) -> Vec<crate::flight::Gauge> {
+        vec![
+            crate::flight::Gauge {
+                name: "gen",
+                value: self.generation.subscribe(),
+            },
+            crate::flight::Gauge {
+                name: "err15",
+                value: self.err15.subscribe(),
+            },
+        ]
+    }
+}
+
+impl Watch<'_> {
+    fn turn(&self) {
+        self.turns.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn stopped(&self) -> bool {
+        self.stop.is_cancelled()
+    }
+
+    /// Waits [`POLL`], or until stopped, turning as it waits.
+    fn pause(&self) {
+        let deadline = std::time::Instant::now() + POLL;
+        while std::time::Instant::now() < deadline && !self.stopped() {
+            self.turn();
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> {
+    let mut ledger = read_ledger(data_dir)?;
+    let replay = data_dir.join(store::REPLAY_FILE);
+    // Seconds of sorties at which a kind's generation last failed: it waits for as many
+    // new ones as a success would before trying again.
+    let mut failed_at: std::collections::BTreeMap<ModelKind, f64> = Default::default();
+    let mut flying = None;
+    // Nothing here stops the service: what fails is said, and tried again.
+    while !watch.stopped() {
+        let transitions = match store::load(&replay) {
+            Ok(loaded) => loaded.transitions,
+            Err(store::StoreError::Io { cause, .. })
+                if cause.kind() == std::io::ErrorKind::NotFound =>
+            {
+                Vec::new()
+            }
+            Err(error) => {
+                tracing::warn!("the ground trainer cannot read the replay: {error}");
+                watch.pause();
+                continue;
+            }
+        };
+        ledger.update_sorties(sorties(&transitions));
+        if let Err(error) = predict_newest(&mut ledger, &transitions, &mut flying, watch) {
+            tracing::warn!("cannot judge the flying model on the newest sortie: {error:#}");
+        }
+        let flown_s: f64 = ledger.sorties.iter().map(|s| s.seconds).sum();
+        for &kind in &settings.serve.models {
+            let since = ledger
+                .trained_through_s(kind)
+                .max(failed_at.get(&kind).copied().unwrap_or(0.0));
+            if flown_s - since < settings.serve.generation_every_s || watch.stopped() {
+                continue;
+            }
+            match generation(
+                data_dir,
+                settings,
+                &ledger,
+                kind,
+                &transitions,
+                flown_s,
+                watch,
+            ) {
+                Ok(Some(generation)) => {
+                    announce(&generation);
+                    ledger.record(generation);
+                    if let Err(error) = write_promoted(data_dir, &ledger) {
+                        tracing::warn!("{error:#}");
+                    }
+                }
+                Ok(None) => {}
+                Err(error) => {
+                    tracing::warn!(model = %kind, "the generation failed: {error:#}");
+                    failed_at.insert(kind, flown_s);
+                }
+            }
+        }
+        if let Err(error) = write_json(&data_dir.join(LEDGER_FILE), &ledger) {
+            tracing::warn!("{error:#}; the books are kept in memory and written again");
+        }
+        watch.pause();
+    }
+    Ok(())
+}
+
+/// The flying world model, loaded once per generation.
+struct Flying {
+    generation: u32,
+    model: WorldModel,
+    history: usize,
+}
+
+/// How well the flying model (the physics model's, else the first kind flying) predicts
+/// the newest sortie's last [`PREDICTED_S`] seconds 15 steps ahead: into the books and
+/// the gauges.
+fn predict_newest(
+    ledger: &mut Ledger,
+    transitions: &[Transition],
+    flying: &mut Option<Flying>,
+    watch: &Watch,
+) -> anyhow::Result<()> {
+    let kinds = [ModelKind::Physics, ModelKind::Rnn];
+    let Some(generation) = kinds.iter().find_map(|&kind| ledger.flying(kind)) else {
+        return Ok(());
+    };
+    watch
+        .gauges
+        .generation
+        .send_replace(f64::from(generation.number));
+    if flying
+        .as_ref()
+        .is_none_or(|f| f.generation != generation.number)
+    {
+        let device = crate::model::device();
+        let (model, meta) = checkpoint::load(&generation.checkpoint, &device)?;
+        *flying = Some(Flying {
+            generation: generation.number,
+            model,
+            history: meta.model.history,
+        });
+    }
+    let flying = flying.as_ref().expect("loaded");
+    let Some(sortie) = ledger.sorties.last_mut() else {
+        return Ok(());
+    };
+    let newest = (PREDICTED_S * crate::telemetry::GRID_HZ) as usize;
+    let mut recent: Vec<Transition> = transitions
+        .iter()
+        .rev()
+        .filter(|t| t.source != crate::replay::Source::Pilot)
+        .take(newest.min(sortie.transitions))
+        .copied()
+        .collect();
+    recent.reverse();
+    let buffer = ReplayBuffer::holding(recent);
+    let Ok(windows) = id_windows(&buffer, flying.history, JUDGED_STEPS, JUDGED_WINDOWS, 0) else {
+        return Ok(());
+    };
+    let table = evaluate(
+        &flying.model,
+        &windows,
+        flying.history,
+        &crate::model::device(),
+    )
+    .table;
+    let [position_m, velocity_m_s, ..] = table.overall();
+    sortie.prediction = Some(crate::service::Prediction {
+        generation: flying.generation,
+        position_m,
+        velocity_m_s,
+    });
+    watch.gauges.err15.send_replace(position_m);
+    Ok(())
+}
+
+fn announce(generation: &Generation) {
+    let verdict = match &generation.verdict {
+        crate::service::Verdict::Promoted { why } => format!("promoted: {why}"),
+        crate::service::Verdict::Refused { why } => format!("refused: {why}"),
+    };
+    tracing::info!(
+        generation = generation.number,
+        model = %generation.model,
+        updates = generation.updates,
+        "generation {} of the {} model {verdict}",
+        generation.number,
+        generation.model
+    );
+}
+
+fn write_promoted(data_dir: &Path, ledger: &Ledger) -> anyhow::Result<()> {
+    let flying: std::collections::BTreeMap<ModelKind, &Generation> = ledger
+        .promoted
+        .keys()
+        .filter_map(|&kind| Some((kind, ledger.flying(kind)?)))
+        .collect();
+    write_json(&data_dir.join(PROMOTED_FILE), &flying)
+}
+
+/// Trains and judges the next generation of `kind` on `transitions` (`None` when the
+/// service stopped meanwhile: a half-trained model is not judged).
+fn generation(
+    data_dir: &Path,
+    settings: &Config,
+    ledger: &Ledger,
+    kind: ModelKind,
+    transitions: &[Transition],
+    flown_s: f64,
+    watch: &Watch,
+) -> anyhow::Result<Option<Generation>> {
+    let (seen, held_out) = crate::model::identify::split_in_blocks(transitions, BLOCK);
+    let mut buffer = ReplayBuffer::holding(seen);
+    let number = ledger.next_number();
+    let incumbent = ledger.flying(kind);
+    let mut trainer = match incumbent {
+        Some(flying) => {
+            let meta = checkpoint::read_meta(&flying.checkpoint)?;
+            checkpoint::resume(
+                &flying.checkpoint,
+                Some(meta.updates + settings.serve.updates),
+            )?
+        }
+        None => {
+            let defaults = settings.vehicle.model(ModelConfig::new(kind));
+            let model = ModelConfig {
+                seed: u64::from(number),
+                members: match kind {
+                    ModelKind::Physics => settings.run.ensemble,
+                    ModelKind::Rnn => 1,
+                },
+                ..defaults
+            };
+            let train = TrainConfig {
+                updates: settings.serve.updates,
+                seed: u64::from(number),
+                ..TrainConfig::default()
+            };
+            Trainer::new(
+                model.identified(&buffer),
+                train,
+                Scaling::from_normaliser(buffer.normaliser()),
+            )
+        }
+    };
+    let from_update = trainer.updates();
+    tracing::info!(
+        generation = number,
+        model = %kind,
+        from_update,
+        transitions = buffer.len(),
+        "training the next generation"
+    );
+    let dir = super::generation_dir(data_dir, number);
+    let summary = train_loop(
+        &mut trainer,
+        &mut buffer,
+        &dir,
+        0,
+        None,
+        watch.stop,
+        |_, _| watch.turn(),
+    )?;
+    if watch.stopped() {
+        return Ok(None);
+    }
+    let checkpoint = summary
+        .checkpoint
+        .context("the generation's training saved no checkpoint")?;
+    let history = trainer.model_config.history;
+    let judged = ReplayBuffer::holding(held_out);
+    let windows = id_windows(
+        &judged,
+        history,
+        JUDGED_STEPS,
+        JUDGED_WINDOWS,
+        u64::from(number),
+    )
+    .context("too little held-out flight to judge it on")?;
+    let device = crate::model::device();
+    let score = |model: &WorldModel| evaluate(model, &windows, history, &device).table;
+    let candidate = score(trainer.model());
+    let flying = match incumbent {
+        Some(flying) => Some(score(&checkpoint::load(&flying.checkpoint, &device)?.0)),
+        None => None,
+    };
+    let verdict = judge(&candidate, flying.as_ref());
+    Ok(Some(Generation {
+        number,
+        model: kind,
+        checkpoint,
+        from_update,
+        updates: trainer.updates(),
+        trained_on: buffer.len(),
+        sortie_seconds: flown_s,
+        held_out: groups(&candidate),
+        incumbent: flying.as_ref().map(groups),
+        verdict,
+    }))
+}

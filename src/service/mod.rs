@@ -1,0 +1,227 @@
+//! The service's books, pure: which stretches of the replay were sorties, which model
+//! generations were trained on what, and which of them earned the right to fly.
+//!
+//! A sortie is a stretch the daemon flew: from the hand-over to the hand-back, whatever
+//! it flew meanwhile (chirps, the policy, the autopilot after a fallback). What the pilot
+//! flew around the sorties is recorded too (it teaches the models as well) but is no
+//! sortie. A generation is one round of training on everything recorded so far but the
+//! held-out share; it flies only if it scores no worse than the one flying on that share.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use crate::eval::RmseTable;
+use crate::model::ModelKind;
+use crate::replay::{Source, Transition};
+
+/// A candidate group's error may exceed the incumbent's by this factor and still be "no
+/// worse": two trainings on the same data differ by about this much in one group while
+/// the others improve (seen on the SITL's held-out fifths).
+pub const GROUP_TOLERANCE: f64 = 1.10;
+
+/// One sortie, as the replay holds it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Sortie {
+    /// 1, 2, ... in the order flown.
+    pub number: u32,
+    /// Vehicle time of its first transition [s] (the vehicle's clock restarts with it).
+    pub started_s: f64,
+    /// Seconds flown by the daemon.
+    pub seconds: f64,
+    pub transitions: usize,
+    /// How well the flying world model predicted this sortie, 15 steps ahead (kept up to
+    /// date while it is the newest).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prediction: Option<Prediction>,
+}
+
+/// A flying model's 15-step RMSE on a sortie's newest flight.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Prediction {
+    /// The generation that predicted it.
+    pub generation: u32,
+    pub position_m: f64,
+    pub velocity_m_s: f64,
+}
+
+/// A vehicle clock this far behind the transition before it restarted: the vehicle (or
+/// the built-in SITL with the daemon) was started anew [s].
+const CLOCK_RESTART_S: f64 = 1.0;
+
+/// The sorties in `transitions` (recorded order): each maximal run of transitions the
+/// daemon flew. A gap inside one (the autopilot's fallback, a short dropout) does not end
+/// it; the pilot or the ground station taking the vehicle does, and so does a vehicle
+/// clock that restarted.
+pub fn sorties(transitions: &[Transition]) -> Vec<Sortie> {
+    let mut out: Vec<Sortie> = Vec::new();
+    let mut flying = false;
+    let mut last_s = f64::NEG_INFINITY;
+    for t in transitions {
+        let daemon = t.source != Source::Pilot;
+        let restarted = t.time_s < last_s - CLOCK_RESTART_S;
+        last_s = t.time_s;
+        if daemon && (!flying || restarted) {
+            out.push(Sortie {
+                number: out.len() as u32 + 1,
+                started_s: t.time_s,
+                seconds: 0.0,
+                transitions: 0,
+                prediction: None,
+            });
+        }
+        flying = daemon;
+        if let (true, Some(sortie)) = (daemon, out.last_mut()) {
+            sortie.seconds += t.dt_s;
+            sortie.transitions += 1;
+        }
+    }
+    out
+}
+
+/// What became of a generation.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "verdict", rename_all = "snake_case")]
+pub enum Verdict {
+    /// It flies from now on.
+    Promoted { why: String },
+    /// It was kept on disk, and the one before it flies on.
+    Refused { why: String },
+}
+
+impl Verdict {
+    pub fn promoted(&self) -> bool {
+        matches!(self, Self::Promoted { .. })
+    }
+}
+
+/// Whether `candidate` may replace `incumbent`, by their 15-step RMSE on the same
+/// held-out windows: on balance no worse (the mean of its four groups' ratios at most 1)
+/// and no group much worse ([`GROUP_TOLERANCE`]). The first model of a kind has nothing
+/// to beat; one whose table is not a number never flies.
+pub fn judge(candidate: &RmseTable, incumbent: Option<&RmseTable>) -> Verdict {
+    let names = ["position", "velocity", "attitude", "rates"];
+    let ours = candidate.overall();
+    if let Some(bad) = ours.iter().zip(names).find(|(v, _)| !v.is_finite()) {
+        return Verdict::Refused {
+            why: format!("its held-out {} error is not a number", bad.1),
+        };
+    }
+    let Some(incumbent) = incumbent else {
+        return Verdict::Promoted {
+            why: "the first of its kind".to_owned(),
+        };
+    };
+    let ratios: Vec<(f64, &str)> = ours
+        .iter()
+        .zip(incumbent.overall())
+        .zip(names)
+        .filter(|((_, theirs), _)| theirs.is_finite() && *theirs > 0.0)
+        .map(|((ours, theirs), name)| (ours / theirs, name))
+        .collect();
+    let mean = ratios.iter().map(|(r, _)| r).sum::<f64>() / ratios.len().max(1) as f64;
+    let shown = |ratios: &[(f64, &str)]| {
+        ratios
+            .iter()
+            .map(|(r, name)| format!("{name} {r:.2}x"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if let Some((ratio, name)) = ratios.iter().find(|(r, _)| *r > GROUP_TOLERANCE) {
+        return Verdict::Refused {
+            why: format!(
+                "its held-out {name} error is {ratio:.2}x the flying model's ({})",
+                shown(&ratios)
+            ),
+        };
+    }
+    if mean > 1.0 {
+        return Verdict::Refused {
+            why: format!(
+                "worse on balance on the held-out flight: {mean:.3}x ({})",
+                shown(&ratios)
+            ),
+        };
+    }
+    Verdict::Promoted {
+        why: format!(
+            "no worse on the held-out flight: {mean:.3}x ({})",
+            shown(&ratios)
+        ),
+    }
+}
+
+/// One generation of one model.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Generation {
+    /// 1, 2, ... across kinds, in the order trained.
+    pub number: u32,
+    pub model: ModelKind,
+    pub checkpoint: PathBuf,
+    /// The updates it carried on from (its parent's; 0 for a first one).
+    pub from_update: u64,
+    pub updates: u64,
+    /// What it trained on: transitions, and the seconds of sorties recorded by then.
+    pub trained_on: usize,
+    pub sortie_seconds: f64,
+    /// Its 15-step RMSE on the held-out share (position, velocity, attitude, rates;
+    /// `None` where nothing measured a group), and the flying model's on the same windows.
+    pub held_out: [Option<f64>; 4],
+    pub incumbent: Option<[Option<f64>; 4]>,
+    #[serde(flatten)]
+    pub verdict: Verdict,
+}
+
+/// A table's four overall errors, as the ledger keeps them.
+pub fn groups(table: &RmseTable) -> [Option<f64>; 4] {
+    table.overall().map(|v| v.is_finite().then_some(v))
+}
+
+/// Everything the service has done (`service.json`).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Ledger {
+    pub sorties: Vec<Sortie>,
+    pub generations: Vec<Generation>,
+    /// The generation that flies, per kind.
+    pub promoted: BTreeMap<ModelKind, u32>,
+}
+
+impl Ledger {
+    /// The generation of `kind` that flies.
+    pub fn flying(&self, kind: ModelKind) -> Option<&Generation> {
+        let number = self.promoted.get(&kind)?;
+        self.generations.iter().find(|g| g.number == *number)
+    }
+
+    /// Seconds of sorties the newest generation of `kind` had seen (0 before the first).
+    pub fn trained_through_s(&self, kind: ModelKind) -> f64 {
+        self.generations
+            .iter()
+            .rev()
+            .find(|g| g.model == kind)
+            .map_or(0.0, |g| g.sortie_seconds)
+    }
+
+    /// Takes the sorties the replay holds now, keeping what was said of each before.
+    pub fn update_sorties(&mut self, mut found: Vec<Sortie>) {
+        for sortie in &mut found {
+            let before = self.sorties.iter().find(|s| s.number == sortie.number);
+            sortie.prediction = before.and_then(|s| s.prediction);
+        }
+        self.sorties = found;
+    }
+
+    pub fn next_number(&self) -> u32 {
+        self.generations.last().map_or(1, |g| g.number + 1)
+    }
+
+    /// Adds `generation`, flying it if it was promoted.
+    pub fn record(&mut self, generation: Generation) {
+        if generation.verdict.promoted() {
+            self.promoted.insert(generation.model, generation.number);
+        }
+        self.generations.push(generation);
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,141 @@
+//! `serve`, the service, as systemd runs it: it flies the built-in SITL, keeps learning in
+//! generations that fly only when they earned it, keeps its books across a `kill -9` and
+//! a restart, and ends only when told to (SIGTERM), with exit code 0.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use falcon_companion::service::Ledger;
+
+/// The service on the built-in SITL at 20 times real time, a generation every 20 s of
+/// sorties, each of 20 updates of a one-member physics model; its log in `serve.log`.
+fn serve(dir: &Path) -> Child {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("serve.log"))
+        .unwrap();
+    Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .args([
+            "--data-dir",
+            dir.to_str().unwrap(),
+            "serve",
+            "--speed",
+            "20",
+        ])
+        .env("FALCON_LOG", "info")
+        .env("FALCON_SERVE_GENERATION_EVERY_S", "20")
+        .env("FALCON_SERVE_UPDATES", "20")
+        .env("FALCON_RUN_ENSEMBLE", "1")
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap()
+}
+
+fn ledger(dir: &Path) -> Ledger {
+    std::fs::read(dir.join("service.json"))
+        .ok()
+        .and_then(|bytes| serde_json::from_slice(&bytes).ok())
+        .unwrap_or_default()
+}
+
+/// The ledger once `done` holds of it; the service must not exit meanwhile.
+fn wait_for(dir: &Path, service: &mut Child, what: &str, done: impl Fn(&Ledger) -> bool) -> Ledger {
+    let deadline = Instant::now() + Duration::from_secs(900);
+    loop {
+        if let Some(status) = service.try_wait().unwrap() {
+            let log = std::fs::read_to_string(dir.join("serve.log")).unwrap_or_default();
+            panic!("serve exited on its own ({status}) waiting for {what}:\n{log}");
+        }
+        let books = ledger(dir);
+        if done(&books) {
+            return books;
+        }
+        assert!(Instant::now() < deadline, "no {what}: {books:?}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn the_service_learns_across_a_kill_and_a_restart_and_stops_only_when_told() {
+    let scratch = common::fresh_dir("serve", "restart");
+    let dir = scratch.path();
+    let mut first = serve(dir);
+    let before = wait_for(dir, &mut first, "a promoted second generation", |l| {
+        l.generations.len() >= 2 && !l.promoted.is_empty()
+    });
+    first.kill().unwrap();
+    first.wait().unwrap();
+
+    let mut second = serve(dir);
+    let after = wait_for(dir, &mut second, "a second sortie's generations", |l| {
+        l.sorties.len() >= 2 && l.generations.len() >= before.generations.len() + 2
+    });
+    // The books kept what came before the kill, and go on numbering from it.
+    assert_eq!(
+        after.generations[..before.generations.len()],
+        before.generations[..]
+    );
+    let numbers: Vec<u32> = after.generations.iter().map(|g| g.number).collect();
+    assert!(numbers.windows(2).all(|w| w[1] == w[0] + 1), "{numbers:?}");
+    // The first generation had nothing to beat; every later one carried on from the one
+    // flying, after the restart too, and was judged against it on the same windows.
+    assert_eq!(after.generations[0].from_update, 0);
+    for g in &after.generations[1..] {
+        assert!(g.from_update > 0 && g.incumbent.is_some(), "{g:?}");
+        assert!(g.checkpoint.exists(), "{g:?}");
+    }
+    // Both sorties' flight is in the replay, and trained on; the model flying predicted
+    // the newest one, 15 steps ahead, to within what a trained model does here.
+    assert!(after.sorties.iter().all(|s| s.transitions > 0), "{after:?}");
+    let predicted = after.sorties.last().unwrap().prediction.unwrap();
+    assert!(
+        predicted.position_m < 0.1 && predicted.generation >= 1,
+        "{predicted:?}"
+    );
+    let last = after.generations.last().unwrap();
+    assert!(last.trained_on > before.generations.last().unwrap().trained_on);
+
+    // SIGTERM: the vehicle handed back, the books written, exit code 0.
+    let terminated = Command::new("kill")
+        .args(["-TERM", &second.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(terminated.success());
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(status) = second.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "serve did not stop on SIGTERM");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "{status}");
+
+    let output = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .args(["--data-dir", dir.to_str().unwrap(), "status", "--json"])
+        .env("FALCON_LOG", "warn")
+        .output()
+        .unwrap();
+    let status = common::json_of(&output);
+    assert!(status["sorties"].as_array().unwrap().len() >= 2, "{status}");
+    assert!(status["generations"].as_array().unwrap().len() >= 4);
+    assert!(status["promoted"]["physics"].as_u64().is_some(), "{status}");
+    assert!(status["storage"]["replay_bytes"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn status_where_the_service_never_ran_says_how_to_start_it() {
+    let scratch = common::fresh_dir("serve", "no-service");
+    let output = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .args(["--data-dir", scratch.path().to_str().unwrap(), "status"])
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("falcon-companion serve"), "{stderr}");
+}
