@@ -8,6 +8,8 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use falcon_companion::link::Decoder;
+use falcon_companion::protocol::dialect::MavMessage;
 use falcon_companion::service::Ledger;
 
 /// The service on the built-in SITL at 20 times real time, a generation every 20 s of
@@ -115,6 +117,34 @@ fn the_service_learns_across_a_kill_and_a_restart_and_stops_only_when_told() {
         std::thread::sleep(Duration::from_millis(100));
     };
     assert!(status.success(), "{status}");
+
+    // The ground station heard the verdicts and the figures (the tlogs keep what was said).
+    let (mut verdicts, mut err15) = (0, 0);
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "tlog") {
+            continue;
+        }
+        let mut decoder = Decoder::default();
+        decoder.push(&std::fs::read(&path).unwrap());
+        while let Some(frame) = decoder.next_frame() {
+            match frame.message {
+                MavMessage::STATUSTEXT(t)
+                    if t.text.to_str().unwrap().starts_with("falcon: gen ") =>
+                {
+                    verdicts += 1
+                }
+                MavMessage::NAMED_VALUE_FLOAT(v) if v.name.to_str().unwrap() == "err15" => {
+                    err15 += 1
+                }
+                _ => {}
+            }
+        }
+    }
+    assert!(
+        verdicts >= 2 && err15 >= 2,
+        "{verdicts} verdicts, {err15} err15"
+    );
 
     let output = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
         .args(["--data-dir", dir.to_str().unwrap(), "status", "--json"])

@@ -82,6 +82,7 @@ pub(super) fn run_serve(
         liveness.watch("ground trainer", &turns);
         let gauges = std::sync::Arc::new(ground::Gauges::new());
         let shown = gauges.shown();
+        let notices = gauges.notice.subscribe();
         let trainer = ground::spawn(
             data_dir.clone(),
             settings.clone(),
@@ -96,6 +97,7 @@ pub(super) fn run_serve(
             engage,
             seed: args.seed,
             flown_s,
+            notices: Some(notices),
             ..FlightOptions::default()
         };
         let mut failures = 0u32;

@@ -74,6 +74,7 @@ pub async fn fly(
         worst_step_s: 0.0,
         seen_outside_offboard: false,
         quiet_until_s: f64::NEG_INFINITY,
+        notices: options.notices.clone(),
     };
     let result = flying.fly(session, recorder, options, gauges, stop).await;
     let flying_us = session
@@ -157,6 +158,8 @@ struct Flying {
     /// vehicle, and the standby hold that makes a new hand-over possible waits out the
     /// supervisor's recovery time.
     quiet_until_s: f64,
+    /// [`FlightOptions::notices`], this flight's own view of them.
+    notices: Option<tokio::sync::watch::Receiver<String>>,
 }
 
 impl Flying {
@@ -214,6 +217,12 @@ impl Flying {
             }
             session.pump().await?;
             let released_by_ground = self.answer_ground(session)?;
+            if let Some(notices) = &mut self.notices
+                && notices.has_changed().unwrap_or(false)
+            {
+                let notice = notices.borrow_and_update().clone();
+                session.announce(MavSeverity::MAV_SEVERITY_INFO, &notice)?;
+            }
             if past_fill && !filled {
                 filled = true;
                 tracing::info!("replay filled; training while flying on");

@@ -71,6 +71,9 @@ pub struct FlightOptions {
     pub flown_s: [f64; crate::replay::SPEED_BINS_M_S.len()],
     /// The policy's schedule in place of the excitation (`None`: excitation only).
     pub track: Option<TrackPlan>,
+    /// What work beside the flight has to say to the ground station (the service's
+    /// verdicts on its generations), sent as STATUSTEXT as it changes.
+    pub notices: Option<tokio::sync::watch::Receiver<String>>,
 }
 
 impl Default for FlightOptions {
@@ -86,6 +89,7 @@ impl Default for FlightOptions {
             model: None,
             flown_s: [0.0; crate::replay::SPEED_BINS_M_S.len()],
             track: None,
+            notices: None,
         }
     }
 }

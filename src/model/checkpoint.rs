@@ -42,6 +42,9 @@ pub struct Meta {
     /// [`Trainer::trained_from`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trained_from: Option<PathBuf>,
+    /// [`Trainer::generation`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub generation: Option<u32>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -110,6 +113,7 @@ pub fn save(data_dir: &Path, trainer: &Trainer) -> Result<PathBuf, CheckpointErr
         updates: trainer.updates(),
         loss: trainer.last_loss(),
         trained_from: trainer.trained_from.clone(),
+        generation: trainer.generation,
     };
     let json = serde_json::to_vec_pretty(&meta).expect("checkpoint metadata serialises");
     let name = format!("{kind}-u{:07}", trainer.updates());
@@ -288,6 +292,7 @@ pub fn resume(dir: &Path, updates: Option<u64>) -> Result<Trainer, CheckpointErr
         device,
     );
     trainer.trained_from = meta.trained_from;
+    trainer.generation = meta.generation;
     Ok(trainer)
 }
 

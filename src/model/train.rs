@@ -169,6 +169,8 @@ pub struct Trainer {
     /// The recording it trains on, where that is not its data directory's replay (`train
     /// --from FILE`): saved with its checkpoints, so `eval` can judge it on the same data.
     pub trained_from: Option<std::path::PathBuf>,
+    /// The service's generation it is (`serve`), saved with its checkpoints.
+    pub generation: Option<u32>,
     rng: ChaCha8Rng,
     updates: u64,
     last_loss: Option<f64>,
@@ -215,6 +217,7 @@ impl Trainer {
             config,
             scaling,
             trained_from: None,
+            generation: None,
             rng,
             updates,
             last_loss: None,

@@ -126,7 +126,8 @@ pub fn judge(candidate: &RmseTable, incumbent: Option<&RmseTable>) -> Verdict {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    if let Some((ratio, name)) = ratios.iter().find(|(r, _)| *r > GROUP_TOLERANCE) {
+    let worst = ratios.iter().max_by(|a, b| a.0.total_cmp(&b.0));
+    if let Some((ratio, name)) = worst.filter(|(r, _)| *r > GROUP_TOLERANCE) {
         return Verdict::Refused {
             why: format!(
                 "its held-out {name} error is {ratio:.2}x the flying model's ({})",

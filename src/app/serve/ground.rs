@@ -108,6 +108,8 @@ struct Watch<'a> {
 pub(in crate::app) struct Gauges {
     pub generation: tokio::sync::watch::Sender<f64>,
     pub err15: tokio::sync::watch::Sender<f64>,
+    /// Each generation's verdict, in a line (STATUSTEXT).
+    pub notice: tokio::sync::watch::Sender<String>,
 }
 
 impl Gauges {
@@ -115,6 +117,7 @@ impl Gauges {
         Self {
             generation: tokio::sync::watch::channel(f64::NAN).0,
             err15: tokio::sync::watch::channel(f64::NAN).0,
+            notice: tokio::sync::watch::channel(String::new()).0,
         }
     }
 
@@ -196,7 +199,7 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
                 watch,
             ) {
                 Ok(Some(generation)) => {
-                    announce(&generation);
+                    announce(&generation, watch.gauges);
                     ledger.record(generation);
                     if let Err(error) = write_promoted(data_dir, &ledger) {
                         tracing::warn!("{error:#}");
@@ -287,11 +290,16 @@ fn predict_newest(
     Ok(())
 }
 
-fn announce(generation: &Generation) {
-    let verdict = match &generation.verdict {
-        crate::service::Verdict::Promoted { why } => format!("promoted: {why}"),
-        crate::service::Verdict::Refused { why } => format!("refused: {why}"),
+/// A generation's verdict to the log, and in a line to the ground station.
+fn announce(generation: &Generation, gauges: &Gauges) {
+    let (word, verdict) = match &generation.verdict {
+        crate::service::Verdict::Promoted { why } => ("flies", format!("promoted: {why}")),
+        crate::service::Verdict::Refused { why } => ("refused", format!("refused: {why}")),
     };
+    gauges.notice.send_replace(format!(
+        "gen {} {} {word}",
+        generation.number, generation.model
+    ));
     tracing::info!(
         generation = generation.number,
         model = %generation.model,
@@ -356,6 +364,7 @@ fn generation(
             )
         }
     };
+    trainer.generation = Some(number);
     let from_update = trainer.updates();
     tracing::info!(
         generation = number,
@@ -411,3 +420,6 @@ fn generation(
         verdict,
     }))
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,93 @@
+use super::*;
+use crate::model::synthetic::synthetic_buffer;
+
+/// A quick service: one-member physics models, 60 updates a generation.
+fn settings(data_dir: &Path) -> Config {
+    let mut settings = Config {
+        data_dir: data_dir.to_owned(),
+        ..Config::default()
+    };
+    settings.serve.updates = 60;
+    settings.run.ensemble = 1;
+    settings
+}
+
+#[test]
+fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_on() {
+    let scratch = crate::scratch::Scratch::new("falcon-ground-");
+    let settings = settings(scratch.path());
+    let (stop, turns, gauges) = (CancellationToken::new(), AtomicU64::new(0), Gauges::new());
+    let watch = Watch {
+        stop: &stop,
+        turns: &turns,
+        gauges: &gauges,
+    };
+    let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
+    let mut ledger = Ledger::default();
+    let first = generation(
+        scratch.path(),
+        &settings,
+        &ledger,
+        ModelKind::Physics,
+        &flight,
+        150.0,
+        &watch,
+    )
+    .unwrap()
+    .unwrap();
+    assert!(first.verdict.promoted(), "{first:?}");
+    let meta = checkpoint::read_meta(&first.checkpoint).unwrap();
+    assert_eq!(
+        meta.generation,
+        Some(1),
+        "the checkpoint knows its generation"
+    );
+    ledger.record(first);
+    assert!(
+        turns.load(Ordering::Relaxed) >= 60,
+        "every update turns the watchdog's count"
+    );
+
+    // The next sortie's recording is corrupt where the trainer sees it (the rate
+    // setpoints' signs flipped, as a mixed-up axis convention would), true where it is
+    // judged: what it learns there is wrong, and the judge sees it.
+    let mut corrupted = flight.clone();
+    let (seen, _) = crate::model::identify::split_in_blocks(&flight, BLOCK);
+    assert!(seen.len() < flight.len());
+    for (k, t) in corrupted.iter_mut().enumerate() {
+        if (k / BLOCK) % 5 != 4 {
+            for rate in &mut t.action[..3] {
+                *rate = -*rate;
+            }
+        }
+    }
+    let second = generation(
+        scratch.path(),
+        &settings,
+        &ledger,
+        ModelKind::Physics,
+        &corrupted,
+        300.0,
+        &watch,
+    )
+    .unwrap()
+    .unwrap();
+    assert!(!second.verdict.promoted(), "{second:?}");
+    assert_eq!(second.from_update, 60, "it carried on from the one flying");
+    ledger.record(second);
+    assert_eq!(ledger.flying(ModelKind::Physics).unwrap().number, 1);
+
+    // The same flight, uncorrupted, trained on further: no worse, so it flies.
+    let third = generation(
+        scratch.path(),
+        &settings,
+        &ledger,
+        ModelKind::Physics,
+        &flight,
+        450.0,
+        &watch,
+    )
+    .unwrap()
+    .unwrap();
+    assert!(third.verdict.promoted(), "{third:?}");
+}
