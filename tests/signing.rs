@@ -115,3 +115,36 @@ fn unsigned_or_wrong_key_setpoints_from_a_third_party_are_rejected_and_counted()
         "the signed frames got through: {summary}"
     );
 }
+
+/// A key set for an autopilot that does not sign: `check` hears the vehicle, believes none
+/// of it, and says so (how many frames, from which system, why, and what to do) instead of
+/// "no heartbeat ... check the address".
+#[test]
+fn a_vehicle_that_does_not_sign_is_named_with_what_signing_refused() {
+    let dir = common::fresh_dir("signing", "unsigned-vehicle");
+    let key = dir.join("signing.key");
+    std::fs::write(&key, "5a".repeat(32)).unwrap();
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let mut sim = common::spawn_sim_process("4", &[]);
+    let check = Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+        .args([
+            "--connect",
+            &format!("udpout:127.0.0.1:{}", sim.port),
+            "check",
+        ])
+        .env("FALCON_LINK_SIGNING_KEY_FILE", key.to_str().unwrap())
+        .env("FALCON_LOG", "warn")
+        .output()
+        .unwrap();
+    sim.child.kill().unwrap();
+    sim.child.wait().unwrap();
+    assert_eq!(check.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&check.stderr);
+    assert!(
+        stderr.contains("signing (link.signing_key_file) refused every frame heard")
+            && stderr.contains("from system 1 component 1")
+            && stderr.contains(" 0 signed with another key")
+            && !stderr.contains("check the address"),
+        "{stderr}"
+    );
+}

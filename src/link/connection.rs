@@ -13,7 +13,7 @@ use tokio::time::Instant;
 
 use super::tlog::TlogWriter;
 use super::transport::{Transport, TransportError};
-use super::{Address, DecodeStats, Decoder, Frame, Signer, encode};
+use super::{Address, DecodeStats, Decoder, Frame, Rejection, Signer, encode};
 use crate::protocol::COMPANION_COMPONENT_ID;
 use crate::safety::Approved;
 
@@ -75,7 +75,12 @@ pub enum LinkError {
 pub struct LinkStats {
     pub frames_in: u64,
     pub frames_out: u64,
+    /// Frames refused by signing (`link.signing_key_file`): without a signature, and with
+    /// one that is not ours (another key, a stale timestamp).
     pub unsigned_dropped: u64,
+    pub bad_signature_dropped: u64,
+    /// The system and component the newest refused frame came from.
+    pub dropped_from: Option<(u32, u32)>,
     pub send_dropped: u64,
     pub reconnects: u64,
     pub decode: DecodeStats,
@@ -222,12 +227,13 @@ impl Link {
         let mut frames = Vec::new();
         self.decoder.push(&chunk.bytes);
         while let Some(frame) = self.decoder.next_frame() {
-            if self
-                .signer
-                .as_ref()
-                .is_some_and(|signer| !signer.verify(&frame))
-            {
-                self.stats.unsigned_dropped += 1;
+            if let Some(Err(why)) = self.signer.as_ref().map(|signer| signer.check(&frame)) {
+                match why {
+                    Rejection::Unsigned => self.stats.unsigned_dropped += 1,
+                    Rejection::Signature => self.stats.bad_signature_dropped += 1,
+                }
+                let from = (frame.header.system_id, u32::from(frame.header.component_id));
+                self.stats.dropped_from = Some(from);
                 continue;
             }
             self.stats.frames_in += 1;

@@ -285,6 +285,16 @@ mod tests {
     }
 }
 
+/// Why a received frame was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    /// It carries no signature.
+    Unsigned,
+    /// Its signature is not ours: another key, or a timestamp older than one already seen
+    /// from its sender (a replay).
+    Signature,
+}
+
 /// MAVLink 2 message signing with a shared 32-byte key.
 pub struct Signer {
     data: mavlink::SigningData,
@@ -322,14 +332,34 @@ impl Signer {
 
     /// Whether a received frame passes the signature check.
     pub fn verify(&self, frame: &Frame) -> bool {
-        if frame.version == MavlinkVersion::V1 {
-            // MAVLink 1 cannot be signed.
-            return self.allow_unsigned;
+        self.check(frame).is_ok()
+    }
+
+    /// A received frame's signature check, and why it failed.
+    ///
+    /// # Errors
+    /// [`Rejection::Unsigned`] for a frame without a signature (MAVLink 1 cannot carry
+    /// one) where unsigned frames are refused, [`Rejection::Signature`] for one whose
+    /// signature is not ours.
+    pub fn check(&self, frame: &Frame) -> Result<(), Rejection> {
+        // MAVLink 2's incompat_flags bit 0: the frame carries a signature.
+        let signed =
+            frame.version == MavlinkVersion::V2 && frame.raw.get(2).is_some_and(|f| f & 1 == 1);
+        if !signed {
+            return if self.allow_unsigned {
+                Ok(())
+            } else {
+                Err(Rejection::Unsigned)
+            };
         }
         let mut raw = MAVLinkV2MessageRaw::new();
         let len = frame.raw.len().min(raw.as_mut_slice().len());
         raw.as_mut_slice()[..len].copy_from_slice(&frame.raw[..len]);
-        self.data.verify_signature(&raw)
+        if self.data.verify_signature(&raw) {
+            Ok(())
+        } else {
+            Err(Rejection::Signature)
+        }
     }
 }
 

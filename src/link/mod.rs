@@ -9,7 +9,7 @@ pub mod transport;
 
 pub use address::{Address, AddressError};
 pub use connection::{Link, LinkConfig, LinkError, LinkStats};
-pub use frame::{DecodeStats, Decoder, Frame, Signer, encode};
+pub use frame::{DecodeStats, Decoder, Frame, Rejection, Signer, encode};
 
 #[cfg(test)]
 mod tests;

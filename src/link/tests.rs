@@ -49,14 +49,23 @@ async fn with_signing_unsigned_frames_are_dropped_and_counted() {
         link.recv(wait, now).await.unwrap().is_empty(),
         "another key is no key"
     );
-    assert_eq!(link.stats().unsigned_dropped, 2);
+    let stats = link.stats();
+    assert_eq!(
+        (stats.unsigned_dropped, stats.bad_signature_dropped),
+        (1, 1)
+    );
+    assert_eq!(stats.dropped_from, Some((1, 1)));
     assert!(vehicle.try_send(Signer::new(key, 0, false).encode(header, &heartbeat)));
     assert_eq!(
         link.recv(wait, now).await.unwrap().len(),
         1,
         "a signed frame gets in"
     );
-    assert_eq!(link.stats().unsigned_dropped, 2);
+    let stats = link.stats();
+    assert_eq!(
+        (stats.unsigned_dropped, stats.bad_signature_dropped),
+        (1, 1)
+    );
 }
 
 /// The transports on real sockets.

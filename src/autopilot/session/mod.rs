@@ -50,6 +50,42 @@ pub enum Report {
     NamedValue(NAMED_VALUE_FLOAT_DATA),
 }
 
+/// Frames the link's signing refused while waiting for an autopilot: a vehicle that was
+/// heard, but not believed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Refused {
+    pub unsigned: u64,
+    pub bad_signature: u64,
+    /// The system and component the newest came from.
+    pub from: (u32, u32),
+}
+
+impl Refused {
+    /// What `stats` counts, if anything was refused.
+    pub fn of(stats: &crate::link::LinkStats) -> Option<Self> {
+        Some(Self {
+            unsigned: stats.unsigned_dropped,
+            bad_signature: stats.bad_signature_dropped,
+            from: stats.dropped_from?,
+        })
+    }
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (system, component) = self.from;
+        write!(
+            f,
+            "signing (link.signing_key_file) refused every frame heard, the newest from \
+             system {system} component {component}: {} unsigned, {} signed with another key \
+             or a stale timestamp; give the autopilot the same key (a ground station sends \
+             it with SETUP_SIGNING: MAVProxy's `signing setup`), or leave signing_key_file \
+             empty",
+            self.unsigned, self.bad_signature
+        )
+    }
+}
+
 /// Why a procedure failed.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
@@ -58,13 +94,19 @@ pub enum SessionError {
     #[error(transparent)]
     Command(#[from] CommandError),
     #[error(
-        "no heartbeat from an autopilot within {waited:?}{}: check the address, the baud rate and that the autopilot streams on this port",
-        heard.as_ref().map(|h| format!(" (heard only {h})")).unwrap_or_default()
+        "no heartbeat from an autopilot within {waited:?}{}{}",
+        heard.as_ref().map(|h| format!(" (heard only {h})")).unwrap_or_default(),
+        match refused {
+            Some(refused) => format!(": {refused}"),
+            None => ": check the address, the baud rate and that the autopilot streams on this port".to_owned(),
+        }
     )]
     NoAutopilot {
         waited: Duration,
         /// The last heartbeat heard that was not one we fly, if any.
         heard: Option<IdentifyError>,
+        /// What signing refused meanwhile, and what to do ([`Refused`]).
+        refused: Option<Refused>,
     },
     #[error(transparent)]
     Identify(#[from] IdentifyError),

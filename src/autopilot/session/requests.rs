@@ -9,7 +9,8 @@ use crate::protocol::dialect::{
 
 use super::inbound::interval_command;
 use super::{
-    ATTITUDE_QUATERNION, ATTITUDE_TARGET, LOCAL_POSITION_NED, Session, SessionError, TELEMETRY_HZ,
+    ATTITUDE_QUATERNION, ATTITUDE_TARGET, LOCAL_POSITION_NED, Refused, Session, SessionError,
+    TELEMETRY_HZ,
 };
 use crate::autopilot::VehicleStatus;
 use crate::autopilot::command::Outcome;
@@ -49,9 +50,19 @@ impl Session {
                 return Ok(other);
             }
         }
+        let refused = Refused::of(&self.link.stats());
+        if let Some(refused) = refused {
+            tracing::warn!(
+                unsigned = refused.unsigned,
+                bad_signature = refused.bad_signature,
+                system = refused.from.0,
+                "signing refused what the link heard"
+            );
+        }
         Err(SessionError::NoAutopilot {
             waited: timeout,
             heard: self.heard_other.clone(),
+            refused,
         })
     }
 
