@@ -169,3 +169,99 @@ fn status_where_the_service_never_ran_says_how_to_start_it() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("falcon-companion serve"), "{stderr}");
 }
+
+fn tlogs(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut tlogs: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "tlog"))
+        .collect();
+    tlogs.sort();
+    tlogs
+}
+
+/// The newest tlog in `dir` but those in `before`: when this daemon said it stands by for
+/// a hand-over and the vehicle's newest clock (ms), and what it sent that takes a vehicle.
+fn standing_by(dir: &Path, before: &[std::path::PathBuf]) -> (Option<u32>, u32, Vec<String>) {
+    use falcon_companion::protocol::dialect::MavCmd;
+    let newest = tlogs(dir).into_iter().rev().find(|t| !before.contains(t));
+    let Some(newest) = newest else {
+        return (None, 0, Vec::new());
+    };
+    let mut decoder = Decoder::default();
+    decoder.push(&std::fs::read(newest).unwrap());
+    let (mut ready_ms, mut clock_ms, mut takings) = (None, 0, Vec::new());
+    let ours = falcon_companion::protocol::COMPANION_COMPONENT_ID;
+    while let Some(frame) = decoder.next_frame() {
+        match frame.message {
+            MavMessage::ATTITUDE_QUATERNION(a) => clock_ms = clock_ms.max(a.time_boot_ms),
+            MavMessage::STATUSTEXT(t)
+                if frame.header.component_id == ours
+                    && t.text.to_str().unwrap().starts_with("falcon: ready") =>
+            {
+                ready_ms.get_or_insert(clock_ms);
+            }
+            MavMessage::COMMAND_LONG(c)
+                if frame.header.component_id == ours
+                    && matches!(
+                        c.command,
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+                            | MavCmd::MAV_CMD_NAV_TAKEOFF
+                            | MavCmd::MAV_CMD_DO_SET_MODE
+                    ) =>
+            {
+                takings.push(format!("{:?}", c.command));
+            }
+            _ => {}
+        }
+    }
+    (ready_ms, clock_ms, takings)
+}
+
+#[test]
+fn restarted_where_it_flew_the_service_takes_a_real_vehicle_only_when_handed_it() {
+    let scratch = common::fresh_dir("serve", "real-link");
+    let dir = scratch.path();
+    let sim = common::spawn_sim_process("4", &[]);
+    let address = format!("udpout:127.0.0.1:{}", sim.port);
+    let start = || {
+        Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+            .args(["--data-dir", dir.to_str().unwrap(), "--connect", &address])
+            .arg("serve")
+            .env("FALCON_LOG", "warn")
+            // Told to take the vehicle itself: only the restart rule can keep it from it.
+            .env("FALCON_FLIGHT_ENGAGE", "auto")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let mut first = start();
+    wait_for(dir, &mut first, "a first sortie", |l| {
+        l.sorties.first().is_some_and(|s| s.transitions > 40)
+    });
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let (_, _, took) = standing_by(dir, &[]);
+    assert!(
+        took.iter().any(|t| t == "MAV_CMD_COMPONENT_ARM_DISARM"),
+        "the first start took the vehicle itself: {took:?}"
+    );
+
+    // Restarted: it stands by, and ten vehicle seconds later has still taken nothing.
+    let first_tlogs = tlogs(dir);
+    let mut second = start();
+    let deadline = Instant::now() + Duration::from_secs(300);
+    loop {
+        assert!(second.try_wait().unwrap().is_none(), "serve exited");
+        let (ready_ms, clock_ms, took) = standing_by(dir, &first_tlogs);
+        assert_eq!(took, Vec::<String>::new(), "the restart took the vehicle");
+        if ready_ms.is_some_and(|ready| clock_ms >= ready + 10_000) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "no ten seconds of standing by");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    second.kill().unwrap();
+    second.wait().unwrap();
+}

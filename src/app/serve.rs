@@ -51,14 +51,21 @@ pub(super) fn run_serve(
     super::vehicle::check_speed(&address, args.speed)?;
     // The books must be readable before anything flies: a damaged ledger is the user's to
     // look at, not ours to overwrite.
-    read_ledger(&data_dir).map_err(Failure::usage)?;
+    let books = read_ledger(&data_dir).map_err(Failure::usage)?;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
     let (writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
     crate::replay::warn_of_damage(&replay, &loaded);
     let mut recorder = Recorder::new(writer, loaded.next_segment());
     let flown_s = crate::replay::Coverage::of(&loaded.transitions).speed_s();
     drop(loaded);
-    let engage = settings.engage(&address);
+    // A service that has flown sorties here before is being restarted: on a real link it
+    // flies only once handed the vehicle anew, whatever `flight.engage` says (the built-in
+    // SITL is born with the process).
+    let engage = match address {
+        Address::Sim => settings.engage(&address),
+        _ if !books.sorties.is_empty() => crate::config::Engage::Pilot,
+        _ => settings.engage(&address),
+    };
     tracing::info!(
         "falcon-companion serve: {address}, data in {}; the vehicle flies only once handed over{}",
         data_dir.display(),
