@@ -12,9 +12,35 @@ use falcon_companion::link::Decoder;
 use falcon_companion::protocol::dialect::MavMessage;
 use falcon_companion::service::Ledger;
 
+/// A service process that is killed when dropped: a test that fails leaves none behind
+/// (one left running grows without end, and takes a core).
+struct Service(Child);
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+impl std::ops::Deref for Service {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Service {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
 /// The service on the built-in SITL at 20 times real time, a generation every 20 s of
 /// sorties, each of 20 updates of a one-member physics model; its log in `serve.log`.
-fn serve(dir: &Path) -> Child {
+fn serve(dir: &Path) -> Service {
     let log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -35,6 +61,7 @@ fn serve(dir: &Path) -> Child {
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
+        .map(Service)
         .unwrap()
 }
 
@@ -234,6 +261,7 @@ fn restarted_where_it_flew_the_service_takes_a_real_vehicle_only_when_handed_it(
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
+            .map(Service)
             .unwrap()
     };
     let mut first = start();
