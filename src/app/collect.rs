@@ -52,7 +52,8 @@ pub(super) fn run_collect(
             loaded.corrupt_tail_bytes
         );
     }
-    let mut recorder = Recorder::new(writer, loaded.next_segment());
+    let mut recorder =
+        Recorder::new(writer, loaded.next_segment()).with_budget(settings.replay.max_bytes);
     let options = FlightOptions {
         duration_s: args.duration,
         settings: settings.clone(),

@@ -165,7 +165,7 @@ pub fn run(cli: Cli) -> Result<(), Failure> {
         Command::Run(args) => daemon::run_daemon(address, &config, &args),
         Command::Check(args) => preflight::run_check(address, explicit_data_dir, &config, &args),
         Command::Serve(args) => serve::run_serve(address, &config, &args),
-        Command::Status(args) => status::run_status(&data_dir, &args),
+        Command::Status(args) => status::run_status(&config, &args),
         Command::Sim(args) => sim::run_sim(&args),
         Command::Bench(args) => benchmark::run_bench(&args),
         Command::Collect(args) => collect::run_collect(address, &config, &args),
@@ -333,6 +333,7 @@ pub(super) fn link_config(
     config.system_id = settings.link.system_id;
     config.component_id = settings.link.component_id;
     config.tlog_max_bytes = settings.link.tlog_max_mb * 1024 * 1024;
+    config.tlogs_max_bytes = Some(settings.link.tlogs_max_mb * 1024 * 1024);
     config.signing_key = settings
         .signing_key()
         .map_err(|e| Failure::usage(e.into()))?;

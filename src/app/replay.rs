@@ -222,7 +222,7 @@ fn read(data_dir: &Path) -> Result<(PathBuf, Loaded), Failure> {
         )));
     }
     let loaded = load(&path).map_err(|e| Failure::usage(e.into()))?;
-    crate::replay::warn_of_damage(&path, &loaded);
+    crate::replay::warn_of_damage(&path, &loaded.scanned());
     Ok((path, loaded))
 }
 

@@ -53,11 +53,19 @@ pub(super) fn run_serve(
     // look at, not ours to overwrite.
     let books = read_ledger(&data_dir).map_err(Failure::usage)?;
     let replay = data_dir.join(super::replay::REPLAY_FILE);
-    let (writer, loaded) = ReplayWriter::open(&replay).map_err(|e| Failure::usage(e.into()))?;
-    crate::replay::warn_of_damage(&replay, &loaded);
-    let mut recorder = Recorder::new(writer, loaded.next_segment());
-    let flown_s = crate::replay::Coverage::of(&loaded.transitions).speed_s();
-    drop(loaded);
+    // However long the history, it is read past, not held: the next segment and the
+    // seconds flown per speed are all the flight needs of it.
+    let (mut next_segment, mut flown_s) = (0, [0.0; crate::replay::SPEED_BINS_M_S.len()]);
+    let (writer, scanned) = ReplayWriter::open_with(&replay, |record| {
+        if let crate::replay::store::Record::Transition(t) = record {
+            next_segment = next_segment.max(t.segment + 1);
+            flown_s[crate::replay::cell(&t).0] += t.dt_s;
+        }
+    })
+    .map_err(|e| Failure::usage(e.into()))?;
+    crate::replay::warn_of_damage(&replay, &scanned);
+    let mut recorder =
+        Recorder::new(writer, next_segment).with_budget(settings.replay.max_bytes);
     // A service that has flown sorties here before is being restarted: on a real link it
     // flies only once handed the vehicle anew, whatever `flight.engage` says (the built-in
     // SITL is born with the process).
@@ -133,6 +141,7 @@ pub(super) fn run_serve(
             }
         }
         notifier.stopping();
+        recorder.settle();
         if let Err(error) = recorder.flush() {
             tracing::error!(%error, "could not flush the replay");
         }

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use super::{Failure, say};
+use crate::config::Config;
 use crate::service::{Ledger, Verdict};
 
 #[derive(Debug, clap::Args)]
@@ -22,13 +23,20 @@ struct Status {
     storage: Storage,
 }
 
-/// Bytes on disk, by what holds them.
+/// Bytes on disk, by what holds them, beside the budgets that bound them.
 #[derive(Debug, serde::Serialize)]
 struct Storage {
     replay_bytes: u64,
+    /// `replay.max_bytes`: past it the replay is compacted.
+    replay_budget_bytes: u64,
     tlog_bytes: u64,
+    /// `link.tlogs_max_mb`: past it the oldest tlogs go.
+    tlog_budget_bytes: u64,
     checkpoint_bytes: u64,
 }
+
+/// The generations `status` lists one by one (the newest); the rest are counted.
+const LISTED: usize = 10;
 
 /// Bytes under `path` (a file, or a directory's files at any depth); 0 where nothing is.
 fn bytes_under(path: &Path) -> u64 {
@@ -44,7 +52,8 @@ fn bytes_under(path: &Path) -> u64 {
     }
 }
 
-pub(super) fn run_status(data_dir: &Path, args: &StatusArgs) -> Result<(), Failure> {
+pub(super) fn run_status(settings: &Config, args: &StatusArgs) -> Result<(), Failure> {
+    let data_dir = settings.data_dir.as_path();
     if !data_dir.join(super::serve::LEDGER_FILE).exists() {
         return Err(Failure::usage(anyhow::anyhow!(
             "the service has not run in {} (no {}); start it with `falcon-companion serve`, \
@@ -65,7 +74,9 @@ pub(super) fn run_status(data_dir: &Path, args: &StatusArgs) -> Result<(), Failu
         sortie_seconds: ledger.sorties.iter().map(|s| s.seconds).sum(),
         storage: Storage {
             replay_bytes: bytes_under(&data_dir.join(super::replay::REPLAY_FILE)),
+            replay_budget_bytes: settings.replay.max_bytes,
             tlog_bytes,
+            tlog_budget_bytes: settings.link.tlogs_max_mb * 1024 * 1024,
             checkpoint_bytes: bytes_under(&data_dir.join("generations")),
         },
         ledger,
@@ -98,7 +109,11 @@ fn print(status: &Status, out: &mut String) {
             sortie.transitions
         );
     }
-    for g in &ledger.generations {
+    let earlier = ledger.generations.len().saturating_sub(LISTED);
+    if earlier > 0 {
+        say!(out, "  ... {earlier} earlier generations (all of them: --json)");
+    }
+    for g in &ledger.generations[earlier..] {
         let (word, why) = match &g.verdict {
             Verdict::Promoted { why } => ("promoted", why),
             Verdict::Refused { why } => ("refused", why),
@@ -132,9 +147,11 @@ fn print(status: &Status, out: &mut String) {
     let s = &status.storage;
     say!(
         out,
-        "  storage: replay {:.1} MB, tlogs {:.1} MB, generations {:.1} MB",
+        "  storage: replay {:.1} of {:.1} MB, tlogs {:.1} of {:.1} MB, generations {:.1} MB",
         s.replay_bytes as f64 / 1e6,
+        s.replay_budget_bytes as f64 / 1e6,
         s.tlog_bytes as f64 / 1e6,
+        s.tlog_budget_bytes as f64 / 1e6,
         s.checkpoint_bytes as f64 / 1e6
     );
 }

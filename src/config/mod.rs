@@ -28,6 +28,7 @@ pub struct Config {
     /// Where the replay, the tlog, checkpoints and plots go.
     pub data_dir: PathBuf,
     pub link: LinkSection,
+    pub replay: ReplaySection,
     pub chirp: ChirpSection,
     pub schedule: ScheduleSection,
     pub envelope: EnvelopeSection,
@@ -118,6 +119,8 @@ pub struct LinkSection {
     pub system_id: u8,
     pub component_id: u8,
     pub tlog_max_mb: u64,
+    /// The tlogs in the data directory together: past this many MiB the oldest go.
+    pub tlogs_max_mb: u64,
     /// MAVLink 2 signing key: 32 bytes, raw or as 64 hex digits; mode 0600 or stricter.
     /// Empty: unsigned.
     pub signing_key_file: PathBuf,
@@ -183,6 +186,20 @@ pub struct RunSection {
     pub policy_updates_per_s: f64,
 }
 
+/// The replay on disk.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct ReplaySection {
+    /// Past this size the replay is compacted, keeping coverage and the held-out share.
+    pub max_bytes: u64,
+}
+
+impl Default for ReplaySection {
+    fn default() -> Self {
+        Self { max_bytes: 1 << 30 }
+    }
+}
+
 /// `serve`: the service that learns from every sortie.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
@@ -214,6 +231,7 @@ impl Default for Config {
             connect: "sim".to_owned(),
             data_dir: PathBuf::from("falcon-data"),
             link: LinkSection::default(),
+            replay: ReplaySection::default(),
             chirp: ChirpSection::default(),
             schedule: ScheduleSection::default(),
             envelope: EnvelopeSection::default(),
@@ -232,6 +250,7 @@ impl Default for LinkSection {
             system_id: 1,
             component_id: crate::protocol::COMPANION_COMPONENT_ID,
             tlog_max_mb: 64,
+            tlogs_max_mb: 4096,
             signing_key_file: PathBuf::new(),
             ground_system_ids: vec![255],
         }

@@ -239,7 +239,10 @@ impl Flying {
                 None => Source::Autopilot,
             };
             for sample in session.take_samples() {
-                recorder.record(sample, source)?;
+                recorder.record(sample, source);
+            }
+            if let Some(notice) = recorder.take_notice() {
+                session.announce(MavSeverity::MAV_SEVERITY_WARNING, &notice)?;
             }
             // Safety and control act on the freshest telemetry, not the grid behind it.
             let Some(latest) = session.freshest().copied() else {
@@ -292,7 +295,7 @@ impl Flying {
             self.keep(flight);
         }
         for sample in session.take_samples() {
-            recorder.record(sample, Source::Autopilot)?;
+            recorder.record(sample, Source::Autopilot);
         }
         let ticks = std::mem::take(&mut self.ticks);
         let tracking = ticks.first().map(|first| {

@@ -33,6 +33,8 @@ pub struct LinkConfig {
     pub tlog: Option<PathBuf>,
     /// Rotate the tlog past this size [bytes]. Default 64 MiB.
     pub tlog_max_bytes: u64,
+    /// The daemon's tlogs in the tlog's directory together [bytes]: past it the oldest go.
+    pub tlogs_max_bytes: Option<u64>,
     /// MAVLink 2 signing key; with it, unsigned frames from the vehicle are dropped.
     pub signing_key: Option<[u8; 32]>,
 }
@@ -45,6 +47,7 @@ impl LinkConfig {
             component_id: COMPANION_COMPONENT_ID,
             tlog: None,
             tlog_max_bytes: 64 << 20,
+            tlogs_max_bytes: None,
             signing_key: None,
         }
     }
@@ -133,14 +136,18 @@ impl Link {
         lockstep: Option<mpsc::Sender<()>>,
     ) -> Result<Self, LinkError> {
         let tlog = match &config.tlog {
-            Some(path) => Some(
-                TlogWriter::create_rotating(path, config.tlog_max_bytes).map_err(|source| {
-                    LinkError::Tlog {
+            Some(path) => {
+                let tlog = TlogWriter::create_rotating(path, config.tlog_max_bytes).map_err(
+                    |source| LinkError::Tlog {
                         path: path.clone(),
                         source,
-                    }
-                })?,
-            ),
+                    },
+                )?;
+                Some(match config.tlogs_max_bytes {
+                    Some(total) => tlog.within_total(total),
+                    None => tlog,
+                })
+            }
             None => None,
         };
         let signer = config.signing_key.map(|key| Signer::new(key, 0, false));
@@ -210,7 +217,7 @@ impl Link {
             self.try_reconnect(wait).await;
             return Ok(Vec::new());
         }
-        self.heartbeat_if_due(now)?;
+        self.heartbeat_if_due(now);
         let chunk = match tokio::time::timeout(wait, self.transport.recv()).await {
             Err(_elapsed) => {
                 return Ok(Vec::new());
@@ -238,7 +245,7 @@ impl Link {
             }
             self.stats.frames_in += 1;
             self.peer_version = frame.version;
-            self.record(&frame.raw)?;
+            self.record(&frame.raw);
             frames.push(frame);
         }
         if chunk.datagram {
@@ -271,8 +278,7 @@ impl Link {
     /// through [`Link::send_setpoint`].
     ///
     /// # Errors
-    /// [`LinkError::Unapproved`] for a setpoint (nothing is sent); [`LinkError::Tlog`] if
-    /// recording fails (the frame is still sent).
+    /// [`LinkError::Unapproved`] for a setpoint (nothing is sent).
     pub fn send(&mut self, message: &MavMessage) -> Result<(), LinkError> {
         if matches!(
             message,
@@ -285,24 +291,17 @@ impl Link {
                 message,
             )));
         }
-        self.send_frame(message)
+        self.send_frame(message);
+        Ok(())
     }
 
     /// Sends a setpoint the safety supervisor approved, to the autopilot's
     /// (`target_system`, `target_component`), stamped `time_boot_ms`.
-    ///
-    /// # Errors
-    /// [`LinkError::Tlog`] if recording fails (the frame is still sent).
-    pub fn send_setpoint(
-        &mut self,
-        setpoint: &Approved,
-        target: (u8, u8),
-        time_boot_ms: u32,
-    ) -> Result<(), LinkError> {
-        self.send_frame(&setpoint.to_message(target.0, target.1, time_boot_ms))
+    pub fn send_setpoint(&mut self, setpoint: &Approved, target: (u8, u8), time_boot_ms: u32) {
+        self.send_frame(&setpoint.to_message(target.0, target.1, time_boot_ms));
     }
 
-    fn send_frame(&mut self, message: &MavMessage) -> Result<(), LinkError> {
+    fn send_frame(&mut self, message: &MavMessage) {
         let header = MavHeader {
             system_id: u32::from(self.config.system_id),
             component_id: self.config.component_id,
@@ -319,21 +318,20 @@ impl Link {
             None => encode(MavlinkVersion::V2, header, message),
         };
         self.stats.frames_out += 1;
-        let recorded = self.record(&bytes);
+        self.record(&bytes);
         if self.lockstep.is_some() {
             self.held.push(bytes);
         } else if !self.transport.try_send(bytes) {
             self.stats.send_dropped += 1;
         }
-        recorded
     }
 
-    fn heartbeat_if_due(&mut self, now: Instant) -> Result<(), LinkError> {
+    fn heartbeat_if_due(&mut self, now: Instant) {
         if self
             .last_heartbeat
             .is_some_and(|last| now.duration_since(last) < HEARTBEAT_PERIOD)
         {
-            return Ok(());
+            return;
         }
         self.last_heartbeat = Some(now);
         self.send_frame(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -343,16 +341,22 @@ impl Link {
             base_mode: MavModeFlag::empty(),
             system_status: MavState::MAV_STATE_ACTIVE,
             mavlink_version: 3,
-        }))
+        }));
     }
 
-    fn record(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
-        match (&mut self.tlog, &self.config.tlog) {
-            (Some(tlog), Some(path)) => tlog.record(bytes).map_err(|source| LinkError::Tlog {
-                path: path.clone(),
-                source,
-            }),
-            _ => Ok(()),
+    /// Records `bytes` in the tlog. A tlog that cannot be written (a full disk) stops for
+    /// the rest of this connection, said once: the link and the flight never wait on it.
+    fn record(&mut self, bytes: &[u8]) {
+        if let (Some(tlog), Some(path)) = (&mut self.tlog, &self.config.tlog)
+            && let Err(error) = tlog.record(bytes)
+        {
+            tracing::error!(
+                path = %path.display(),
+                %error,
+                "cannot write the tlog: it stops until the next connection while the link \
+                 and the flight go on; free space in the data directory"
+            );
+            self.tlog = None;
         }
     }
 

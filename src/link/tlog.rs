@@ -66,6 +66,8 @@ pub struct TlogWriter {
     last_flush: Instant,
     /// Rotate past this many bytes: the full file becomes `NAME.1.tlog`, `NAME.2.tlog`, ...
     max_bytes: Option<u64>,
+    /// The daemon's tlogs in this one's directory together: past this the oldest go.
+    total_max_bytes: Option<u64>,
     written: u64,
     rotations: u32,
 }
@@ -84,6 +86,7 @@ impl TlogWriter {
             out: BufWriter::new(file),
             last_flush: Instant::now(),
             max_bytes: None,
+            total_max_bytes: None,
             written: 0,
             rotations: 0,
         })
@@ -102,9 +105,34 @@ impl TlogWriter {
             out: BufWriter::new(file),
             last_flush: Instant::now(),
             max_bytes: Some(max_bytes),
+            total_max_bytes: None,
             written: 0,
             rotations: 0,
         })
+    }
+
+    /// Keeps the daemon's tlogs in this one's directory (`link-*.tlog`, rotated ones
+    /// among them) within `max_bytes` together, now and at every rotation: the oldest
+    /// are deleted first, never the one being written.
+    pub fn within_total(mut self, max_bytes: u64) -> Self {
+        self.total_max_bytes = Some(max_bytes);
+        self.prune();
+        self
+    }
+
+    fn prune(&self) {
+        let (Some(max), Some(dir)) = (self.total_max_bytes, self.path.parent()) else {
+            return;
+        };
+        match prune(dir, max, &self.path) {
+            Ok(deleted) if !deleted.is_empty() => tracing::info!(
+                deleted = deleted.len(),
+                oldest = %deleted[0].display(),
+                "the tlogs were over their total of {max} bytes: the oldest were deleted"
+            ),
+            Ok(_) => {}
+            Err(error) => tracing::warn!(%error, dir = %dir.display(), "cannot prune the tlogs"),
+        }
     }
 
     /// Where the `n`th rotated file goes.
@@ -132,6 +160,7 @@ impl TlogWriter {
         );
         self.written = 0;
         tracing::info!(path = %self.path.display(), rotated = self.rotations, "tlog rotated");
+        self.prune();
         Ok(())
     }
 
@@ -176,6 +205,37 @@ impl Drop for TlogWriter {
             tracing::error!(path = %self.path.display(), %error, "could not flush the tlog");
         }
     }
+}
+
+/// Deletes the oldest of the daemon's tlogs in `dir` (by modification time, then name)
+/// until they take at most `max_bytes` together, never `current`; returns what it deleted.
+///
+/// # Errors
+/// The I/O error from listing `dir` or deleting a file.
+pub fn prune(dir: &Path, max_bytes: u64, current: &Path) -> io::Result<Vec<PathBuf>> {
+    let mut tlogs = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        let entry = entry?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.starts_with("link-") && name.ends_with(".tlog") {
+            let meta = entry.metadata()?;
+            tlogs.push((meta.modified()?, entry.path(), meta.len()));
+        }
+    }
+    tlogs.sort();
+    let mut total: u64 = tlogs.iter().map(|t| t.2).sum();
+    let mut deleted = Vec::new();
+    for (_, path, bytes) in tlogs {
+        if total <= max_bytes {
+            break;
+        }
+        if path != current {
+            std::fs::remove_file(&path)?;
+            total -= bytes;
+            deleted.push(path);
+        }
+    }
+    Ok(deleted)
 }
 
 /// One record of a tlog: the recorder's wall-clock stamp [us since the Unix epoch] and the
@@ -332,5 +392,34 @@ mod tests {
         assert_eq!(total, 10 * 30);
         assert!(rotated.exists());
         assert!(std::fs::metadata(&path).unwrap().len() <= 100);
+    }
+
+    #[test]
+    fn the_oldest_tlogs_go_once_they_are_over_their_total() {
+        let scratch = crate::scratch::Scratch::new("falcon-tlogs-");
+        let dir = scratch.path();
+        let old = dir.join("link-2026-01-01_00-00-00.tlog");
+        std::fs::write(&old, [0; 200]).unwrap();
+        let other = dir.join("flight.tlog");
+        std::fs::write(&other, [0; 500]).unwrap();
+        let path = dir.join("link-2026-01-02_00-00-00.tlog");
+        let mut tlog = TlogWriter::create_rotating(&path, 100)
+            .unwrap()
+            .within_total(250);
+        assert!(old.exists(), "within the total: kept");
+        for _ in 0..10 {
+            tlog.record(&[0xFD; 22]).unwrap();
+        }
+        tlog.flush().unwrap();
+        assert!(!old.exists(), "the oldest went first");
+        assert!(other.exists(), "a tlog the daemon did not write is not its to delete");
+        let ours: u64 = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap())
+            .filter(|e| e.file_name().to_string_lossy().starts_with("link-"))
+            .map(|e| e.metadata().unwrap().len())
+            .sum();
+        assert!(ours <= 250 + 100, "{ours}");
+        assert!(path.exists(), "the one being written stays");
     }
 }

@@ -21,9 +21,6 @@ mod fit;
 mod groups;
 pub mod prior;
 mod rows;
-/// The split every judgement on unseen flight uses: blocks (2 s for the identification),
-/// every fifth held out.
-pub use rows::{split, split_in_blocks};
 
 use nalgebra::{DVector, Vector3};
 

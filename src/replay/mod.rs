@@ -6,6 +6,7 @@
 //! The buffer is pure; only [`store`] touches files.
 
 mod buffer;
+pub mod compaction;
 pub mod csv;
 pub mod import;
 pub mod pace;
@@ -15,7 +16,7 @@ mod stats;
 pub mod store;
 
 pub use buffer::{ReplayBuffer, Sequence, Stretch};
-pub use stats::{Coverage, Normaliser, SPEED_BINS_M_S, TILT_BINS_DEG};
+pub use stats::{Coverage, Normaliser, SPEED_BINS_M_S, TILT_BINS_DEG, cell};
 
 use std::path::Path;
 
@@ -242,12 +243,12 @@ pub fn read_recorded(source: &Path) -> anyhow::Result<Vec<Transition>> {
     }
     let loaded =
         store::load(&file).with_context(|| format!("cannot read the replay {}", file.display()))?;
-    warn_of_damage(&file, &loaded);
+    warn_of_damage(&file, &loaded.scanned());
     Ok(loaded.transitions)
 }
 
 /// Says what of the replay at `path` could not be read (on stderr, as a warning).
-pub fn warn_of_damage(path: &Path, loaded: &store::Loaded) {
+pub fn warn_of_damage(path: &Path, loaded: &store::Scanned) {
     for damage in &loaded.damaged {
         tracing::warn!(path = %path.display(), "{damage}; the records around it were read");
     }

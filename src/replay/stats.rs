@@ -58,6 +58,20 @@ fn bin(edges: &[f64; 6], value: f64) -> usize {
     edges.iter().rposition(|&edge| value >= edge).unwrap_or(0)
 }
 
+/// The speed bin ([`SPEED_BINS_M_S`]) and tilt bin ([`TILT_BINS_DEG`]) `t` was flown in.
+pub fn cell(t: &Transition) -> (usize, usize) {
+    let [u, v, w] = [t.state[3], t.state[4], t.state[5]];
+    let speed = (u * u + v * v + w * w).sqrt();
+    // The angle between the body's down axis and the vertical.
+    let tilt = (t.state[6].cos() * t.state[7].cos())
+        .clamp(-1.0, 1.0)
+        .acos();
+    (
+        bin(&SPEED_BINS_M_S, speed),
+        bin(&TILT_BINS_DEG, tilt.to_degrees()),
+    )
+}
+
 impl Coverage {
     /// Seconds in each speed bin, over every tilt.
     pub fn speed_s(&self) -> [f64; SPEED_BINS_M_S.len()] {
@@ -72,14 +86,8 @@ impl Coverage {
         let mut any = false;
         for t in transitions {
             any = true;
-            let [u, v, w] = [t.state[3], t.state[4], t.state[5]];
-            let speed = (u * u + v * v + w * w).sqrt();
-            // The angle between the body's down axis and the vertical.
-            let tilt = (t.state[6].cos() * t.state[7].cos())
-                .clamp(-1.0, 1.0)
-                .acos();
-            speed_tilt_s[bin(&SPEED_BINS_M_S, speed)][bin(&TILT_BINS_DEG, tilt.to_degrees())] +=
-                t.dt_s;
+            let (speed, tilt) = cell(t);
+            speed_tilt_s[speed][tilt] += t.dt_s;
             thrust = [thrust[0].min(t.action[3]), thrust[1].max(t.action[3])];
             for axis in 0..3 {
                 let v = t.state[3 + axis];

@@ -48,34 +48,23 @@ pub struct Prediction {
 /// the built-in SITL with the daemon) was started anew [s].
 const CLOCK_RESTART_S: f64 = 1.0;
 
-/// The sorties in `transitions` (recorded order): each maximal run of transitions the
-/// daemon flew. A gap inside one (the autopilot's fallback, a short dropout) does not end
-/// it; the pilot or the ground station taking the vehicle does, and so does a vehicle
-/// clock that restarted.
+/// The sorties in `transitions` (recorded order): see [`Ledger::count`].
 pub fn sorties(transitions: &[Transition]) -> Vec<Sortie> {
-    let mut out: Vec<Sortie> = Vec::new();
-    let mut flying = false;
-    let mut last_s = f64::NEG_INFINITY;
+    let mut ledger = Ledger::default();
     for t in transitions {
-        let daemon = t.source != Source::Pilot;
-        let restarted = t.time_s < last_s - CLOCK_RESTART_S;
-        last_s = t.time_s;
-        if daemon && (!flying || restarted) {
-            out.push(Sortie {
-                number: out.len() as u32 + 1,
-                started_s: t.time_s,
-                seconds: 0.0,
-                transitions: 0,
-                prediction: None,
-            });
-        }
-        flying = daemon;
-        if let (true, Some(sortie)) = (daemon, out.last_mut()) {
-            sortie.seconds += t.dt_s;
-            sortie.transitions += 1;
-        }
+        ledger.count(t);
     }
-    out
+    ledger.sorties
+}
+
+/// The last transition the books counted: the replay is read on from it, however often
+/// it is read again (after a compaction, after a restart).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Counted {
+    pub segment: u32,
+    pub time_s: f64,
+    /// Whether the daemon flew it.
+    pub flying: bool,
 }
 
 /// What became of a generation.
@@ -184,6 +173,9 @@ pub struct Ledger {
     pub generations: Vec<Generation>,
     /// The generation that flies, per kind.
     pub promoted: BTreeMap<ModelKind, u32>,
+    /// Where the count of sorties stands.
+    #[serde(default)]
+    pub counted: Option<Counted>,
 }
 
 impl Ledger {
@@ -202,13 +194,39 @@ impl Ledger {
             .map_or(0.0, |g| g.sortie_seconds)
     }
 
-    /// Takes the sorties the replay holds now, keeping what was said of each before.
-    pub fn update_sorties(&mut self, mut found: Vec<Sortie>) {
-        for sortie in &mut found {
-            let before = self.sorties.iter().find(|s| s.number == sortie.number);
-            sortie.prediction = before.and_then(|s| s.prediction);
+    /// Counts `t`, the next transition of the replay in recorded order, into the sorties,
+    /// unless it was counted before: the replay's transitions come in rising (segment,
+    /// vehicle time), so one no later than the last counted was. Whether it was new.
+    ///
+    /// A sortie is each maximal run of transitions the daemon flew. A gap inside one (the
+    /// autopilot's fallback, a short dropout) does not end it; the pilot or the ground
+    /// station taking the vehicle does, and so does a vehicle clock that restarted.
+    pub fn count(&mut self, t: &Transition) -> bool {
+        let last = self.counted;
+        if last.is_some_and(|c| (t.segment, t.time_s) <= (c.segment, c.time_s)) {
+            return false;
         }
-        self.sorties = found;
+        let daemon = t.source != Source::Pilot;
+        let restarted = last.is_some_and(|c| t.time_s < c.time_s - CLOCK_RESTART_S);
+        if daemon && (!last.is_some_and(|c| c.flying) || restarted) {
+            self.sorties.push(Sortie {
+                number: self.sorties.len() as u32 + 1,
+                started_s: t.time_s,
+                seconds: 0.0,
+                transitions: 0,
+                prediction: None,
+            });
+        }
+        self.counted = Some(Counted {
+            segment: t.segment,
+            time_s: t.time_s,
+            flying: daemon,
+        });
+        if let (true, Some(sortie)) = (daemon, self.sorties.last_mut()) {
+            sortie.seconds += t.dt_s;
+            sortie.transitions += 1;
+        }
+        true
     }
 
     pub fn next_number(&self) -> u32 {

@@ -2,6 +2,10 @@ use super::*;
 use crate::telemetry::Measured;
 
 fn flown(sources: &[(Source, usize)]) -> Vec<Transition> {
+    flown_in(0, sources)
+}
+
+fn flown_in(segment: u32, sources: &[(Source, usize)]) -> Vec<Transition> {
     let mut out = Vec::new();
     for &(source, n) in sources {
         for _ in 0..n {
@@ -11,7 +15,7 @@ fn flown(sources: &[(Source, usize)]) -> Vec<Transition> {
                 action: [0.0, 0.0, 0.0, 0.5],
                 dt_s: 0.05,
                 source,
-                segment: 0,
+                segment,
                 measured: Measured::ALL,
                 saturated: false,
             });
@@ -38,26 +42,35 @@ fn a_sortie_runs_from_hand_over_to_hand_back_whatever_the_daemon_flew_in_it() {
     assert!((found[0].seconds - 1.5).abs() < 1e-9);
     assert_eq!((found[1].number, found[1].transitions), (2, 40));
     assert!(sorties(&flown(&[(Source::Pilot, 30)])).is_empty());
-    // The daemon restarted with the built-in SITL: its clock starts again.
+    // The daemon restarted with the built-in SITL: its clock starts again (in the next
+    // segment, as every restart records).
     let mut twice = flown(&[(Source::Chirp, 30)]);
-    twice.extend(flown(&[(Source::Chirp, 10)]));
+    twice.extend(flown_in(1, &[(Source::Chirp, 10)]));
     let found = sorties(&twice);
     assert_eq!(
         found.iter().map(|s| s.transitions).collect::<Vec<_>>(),
         [30, 10]
     );
-    // What the books said of a sortie survives its being counted again.
+    // The replay read again (a restart, a compaction that kept only some of it) counts
+    // nothing twice, and what the books said of a sortie stays.
     let mut ledger = Ledger::default();
-    ledger.update_sorties(found.clone());
+    assert!(twice.iter().all(|t| ledger.count(t)));
     let said = Prediction {
         generation: 3,
         position_m: 0.1,
         velocity_m_s: 0.2,
     };
     ledger.sorties[0].prediction = Some(said);
-    ledger.update_sorties(found);
-    assert_eq!(ledger.sorties[0].prediction, Some(said));
-    assert_eq!(ledger.sorties[1].prediction, None);
+    let compacted: Vec<Transition> = twice.iter().step_by(3).copied().collect();
+    assert!(!compacted.iter().any(|t| ledger.count(t)));
+    assert_eq!(ledger.sorties, {
+        let mut again = found;
+        again[0].prediction = Some(said);
+        again
+    });
+    let later = flown_in(2, &[(Source::Pilot, 5), (Source::Policy, 4)]);
+    assert!(later.iter().all(|t| ledger.count(t)));
+    assert_eq!(ledger.sorties.len(), 3);
 }
 
 fn table(groups: [f64; 4]) -> RmseTable {

@@ -258,7 +258,8 @@ pub(super) fn run_daemon(
         ..Default::default()
     };
     built_in.config.sim.seed = plan.seed;
-    let mut recorder = Recorder::new(writer, loaded.next_segment());
+    let mut recorder =
+        Recorder::new(writer, loaded.next_segment()).with_budget(settings.replay.max_bytes);
     let recorded_before = resumed.as_ref().map_or(0, |r| r.transitions.len());
     let options = FlightOptions {
         duration_s: f64::INFINITY,

@@ -4,6 +4,7 @@
 //! carries on from the one flying, trains on all but the held-out share, and is judged
 //! against it on that share; `models/promoted.json` names what flies.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -18,8 +19,9 @@ use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, Trainer};
 use crate::model::worker::train_loop;
 use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
+use crate::replay::compaction::{Chunker, keep};
 use crate::replay::{ReplayBuffer, Transition, store};
-use crate::service::{Generation, Ledger, groups, judge, sorties};
+use crate::service::{Generation, Ledger, groups, judge};
 
 /// The service's books, in the data directory.
 pub const LEDGER_FILE: &str = "service.json";
@@ -30,9 +32,11 @@ const POLL: Duration = Duration::from_secs(2);
 /// The judgement's rollouts: the paper's short horizon, over this many held-out windows.
 const JUDGED_STEPS: usize = 15;
 const JUDGED_WINDOWS: usize = 64;
-/// The held-out split's blocks: 20 s, so that a block holds the longest training window
-/// (the curriculum's 64 steps and the history) many times over; every fifth is held out.
-const BLOCK: usize = 400;
+/// The most transitions a generation trains on (some 4 hours of flight, 48 MB): beyond
+/// it the replay's flight is chosen by coverage, as compaction chooses.
+const TRAINED_MOST: usize = 300_000;
+/// The most held-out transitions a generation is judged on: the newest 20 minutes.
+const JUDGED_MOST: usize = 24_000;
 /// The newest flight the flying model is judged on while a sortie goes on [s].
 const PREDICTED_S: f64 = 30.0;
 
@@ -43,7 +47,7 @@ const PREDICTED_S: f64 = 30.0;
 pub fn read_ledger(data_dir: &Path) -> anyhow::Result<Ledger> {
     let path = data_dir.join(LEDGER_FILE);
     match std::fs::read(&path) {
-        Ok(bytes) => serde_json::from_slice(&bytes).with_context(|| {
+        Ok(bytes) => serde_json::from_slice(&bytes).map(count_anew_if_older).with_context(|| {
             format!(
                 "{} is not the service's ledger; move it aside to start the books anew (the \
                  replay and the checkpoints are kept)",
@@ -53,6 +57,15 @@ pub fn read_ledger(data_dir: &Path) -> anyhow::Result<Ledger> {
         Err(error) if error.kind() == std::io::ErrorKind::NotFound => Ok(Ledger::default()),
         Err(error) => Err(error).with_context(|| format!("cannot read {}", path.display())),
     }
+}
+
+/// Books written before they knew where their count stood counted every sortie from the
+/// whole replay each time: they count them anew.
+fn count_anew_if_older(mut ledger: Ledger) -> Ledger {
+    if ledger.counted.is_none() {
+        ledger.sorties.clear();
+    }
+    ledger
 }
 
 /// Writes `value` as JSON to `path` all or nothing: a temporary file, synced, renamed.
@@ -155,8 +168,63 @@ impl Watch<'_> {
     }
 }
 
+/// What the ground trainer holds between polls: the books, where it has read the replay
+/// to, and the newest flight the daemon flew. Nothing else of the history stays in
+/// memory, however long it is.
+struct Books {
+    ledger: Ledger,
+    /// The replay file read (its inode: a compaction puts a new file in place), and the
+    /// offset its good records were read to.
+    read_to: Option<(u64, u64)>,
+    /// The newest transitions the daemon flew, at most [`PREDICTED_S`] of them.
+    newest: VecDeque<Transition>,
+    /// Whether new flight was counted since the flying model last predicted it.
+    grown: bool,
+}
+
+impl Books {
+    /// Reads what was appended to the replay since the last call (all of it again after a
+    /// compaction); the books count only what they have not counted before.
+    fn read_on(&mut self, replay: &Path) -> Result<(), store::StoreError> {
+        let io_error = |cause| store::StoreError::Io {
+            path: replay.to_owned(),
+            cause,
+        };
+        let meta = match std::fs::metadata(replay) {
+            Ok(meta) => meta,
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(error) => return Err(io_error(error)),
+        };
+        let inode = std::os::unix::fs::MetadataExt::ino(&meta);
+        let from = match self.read_to {
+            Some((read, offset)) if read == inode && offset <= meta.len() => offset,
+            _ => 0,
+        };
+        let most = (PREDICTED_S * crate::telemetry::GRID_HZ) as usize;
+        let scanned = store::scan(replay, from, |found| {
+            let store::Record::Transition(t) = found.record else {
+                return;
+            };
+            self.grown |= self.ledger.count(&t);
+            if t.source != crate::replay::Source::Pilot {
+                if self.newest.len() == most {
+                    self.newest.pop_front();
+                }
+                self.newest.push_back(t);
+            }
+        })?;
+        self.read_to = Some((inode, scanned.valid_bytes));
+        Ok(())
+    }
+}
+
 fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> {
-    let mut ledger = read_ledger(data_dir)?;
+    let mut books = Books {
+        ledger: read_ledger(data_dir)?,
+        read_to: None,
+        newest: VecDeque::new(),
+        grown: false,
+    };
     let replay = data_dir.join(store::REPLAY_FILE);
     // Seconds of sorties at which a kind's generation last failed: it waits for as many
     // new ones as a success would before trying again.
@@ -164,23 +232,18 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
     let mut flying = None;
     // Nothing here stops the service: what fails is said, and tried again.
     while !watch.stopped() {
-        let transitions = match store::load(&replay) {
-            Ok(loaded) => loaded.transitions,
-            Err(store::StoreError::Io { cause, .. })
-                if cause.kind() == std::io::ErrorKind::NotFound =>
-            {
-                Vec::new()
-            }
-            Err(error) => {
-                tracing::warn!("the ground trainer cannot read the replay: {error}");
-                watch.pause();
-                continue;
-            }
-        };
-        ledger.update_sorties(sorties(&transitions));
-        if let Err(error) = predict_newest(&mut ledger, &transitions, &mut flying, watch) {
+        if let Err(error) = books.read_on(&replay) {
+            tracing::warn!("the ground trainer cannot read the replay: {error}");
+            watch.pause();
+            continue;
+        }
+        let mut changed = std::mem::take(&mut books.grown);
+        if changed
+            && let Err(error) = predict_newest(&mut books, &mut flying, watch)
+        {
             tracing::warn!("cannot judge the flying model on the newest sortie: {error:#}");
         }
+        let ledger = &mut books.ledger;
         let flown_s: f64 = ledger.sorties.iter().map(|s| s.seconds).sum();
         for &kind in &settings.serve.models {
             let since = ledger
@@ -189,21 +252,18 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
             if flown_s - since < settings.serve.generation_every_s || watch.stopped() {
                 continue;
             }
-            match generation(
-                data_dir,
-                settings,
-                &ledger,
-                kind,
-                &transitions,
-                flown_s,
-                watch,
-            ) {
+            let trained = gather(|each| from_replay(&replay, each)).and_then(|flight| {
+                generation(data_dir, settings, ledger, kind, flight, flown_s, watch)
+            });
+            match trained {
                 Ok(Some(generation)) => {
                     announce(&generation, watch.gauges);
                     ledger.record(generation);
-                    if let Err(error) = write_promoted(data_dir, &ledger) {
+                    changed = true;
+                    if let Err(error) = write_promoted(data_dir, ledger) {
                         tracing::warn!("{error:#}");
                     }
+                    prune_generations(data_dir, ledger);
                 }
                 Ok(None) => {}
                 Err(error) => {
@@ -212,12 +272,97 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
                 }
             }
         }
-        if let Err(error) = write_json(&data_dir.join(LEDGER_FILE), &ledger) {
+        if changed && let Err(error) = write_json(&data_dir.join(LEDGER_FILE), ledger) {
             tracing::warn!("{error:#}; the books are kept in memory and written again");
+            books.grown = true;
         }
         watch.pause();
     }
     Ok(())
+}
+
+/// Checkpoints kept besides the flying ones: the newest generations, for a look back.
+const KEPT_GENERATIONS: u32 = 5;
+
+/// Deletes the checkpoints of generations that neither fly nor are among the newest
+/// [`KEPT_GENERATIONS`]: months of generations would otherwise fill the disk. The books
+/// keep what each one scored.
+fn prune_generations(data_dir: &Path, ledger: &Ledger) {
+    let newest = ledger.next_number();
+    let flying: Vec<u32> = ledger.promoted.values().copied().collect();
+    for generation in &ledger.generations {
+        let number = generation.number;
+        let dir = super::generation_dir(data_dir, number);
+        if number + KEPT_GENERATIONS < newest && !flying.contains(&number) && dir.exists() {
+            match std::fs::remove_dir_all(&dir) {
+                Ok(()) => tracing::debug!(generation = number, "checkpoint deleted"),
+                Err(error) => tracing::warn!(%error, dir = %dir.display(), "cannot delete an old generation's checkpoint"),
+            }
+        }
+    }
+}
+
+/// Hands every transition of the replay at `path`, in recorded order, to `each`.
+fn from_replay(path: &Path, each: &mut dyn FnMut(&Transition)) -> anyhow::Result<()> {
+    store::scan(path, 0, |found| {
+        if let store::Record::Transition(t) = &found.record {
+            each(t);
+        }
+    })?;
+    Ok(())
+}
+
+/// The flight a generation trains on and is judged on.
+struct Gathered {
+    seen: ReplayBuffer,
+    held_out: ReplayBuffer,
+}
+
+/// Chooses, in two passes over `read` (which hands every transition of the replay to its
+/// argument, in recorded order), what a generation trains on: the flight outside the
+/// held-out share, within [`TRAINED_MOST`] transitions chosen by coverage as compaction
+/// chooses; and what it is judged on: the newest [`JUDGED_MOST`] of the held-out share.
+/// The memory it takes is bounded by those, not by the history.
+fn gather(
+    read: impl Fn(&mut dyn FnMut(&Transition)) -> anyhow::Result<()>,
+) -> anyhow::Result<Gathered> {
+    let mut chunker = Chunker::default();
+    read(&mut |t| {
+        chunker.add(t);
+    })?;
+    let chunks = chunker.finish();
+    let (held, trained): (Vec<usize>, Vec<usize>) =
+        (0..chunks.len()).partition(|&i| chunks[i].held_out);
+    let kept_trained = keep(
+        &trained.iter().map(|&i| chunks[i]).collect::<Vec<_>>(),
+        TRAINED_MOST,
+    );
+    let mut chosen = vec![false; chunks.len()];
+    for (&i, &kept) in trained.iter().zip(&kept_trained) {
+        chosen[i] = kept;
+    }
+    let mut judged = 0;
+    for &i in held.iter().rev() {
+        judged += chunks[i].transitions;
+        chosen[i] = judged <= JUDGED_MOST;
+    }
+    let mut gathered = Gathered {
+        seen: ReplayBuffer::new(TRAINED_MOST),
+        held_out: ReplayBuffer::new(JUDGED_MOST),
+    };
+    let mut chunker = Chunker::default();
+    read(&mut |t| {
+        let i = chunker.add(t);
+        if chosen.get(i).copied().unwrap_or(false) {
+            let into = match chunks[i].held_out {
+                true => &mut gathered.held_out,
+                false => &mut gathered.seen,
+            };
+            // A refusal is the buffer's own rule (nothing non-finite); the rest is kept.
+            let _ = into.push(*t);
+        }
+    })?;
+    Ok(gathered)
 }
 
 /// The flying world model, loaded once per generation.
@@ -231,11 +376,11 @@ struct Flying {
 /// the newest sortie's last [`PREDICTED_S`] seconds 15 steps ahead: into the books and
 /// the gauges.
 fn predict_newest(
-    ledger: &mut Ledger,
-    transitions: &[Transition],
+    books: &mut Books,
     flying: &mut Option<Flying>,
     watch: &Watch,
 ) -> anyhow::Result<()> {
+    let ledger = &mut books.ledger;
     let kinds = [ModelKind::Physics, ModelKind::Rnn];
     let Some(generation) = kinds.iter().find_map(|&kind| ledger.flying(kind)) else {
         return Ok(());
@@ -260,16 +405,9 @@ fn predict_newest(
     let Some(sortie) = ledger.sorties.last_mut() else {
         return Ok(());
     };
-    let newest = (PREDICTED_S * crate::telemetry::GRID_HZ) as usize;
-    let mut recent: Vec<Transition> = transitions
-        .iter()
-        .rev()
-        .filter(|t| t.source != crate::replay::Source::Pilot)
-        .take(newest.min(sortie.transitions))
-        .copied()
-        .collect();
-    recent.reverse();
-    let buffer = ReplayBuffer::holding(recent);
+    let of_sortie = books.newest.len().min(sortie.transitions);
+    let recent = books.newest.range(books.newest.len() - of_sortie..).copied();
+    let buffer = ReplayBuffer::holding(recent.collect());
     let Ok(windows) = id_windows(&buffer, flying.history, JUDGED_STEPS, JUDGED_WINDOWS, 0) else {
         return Ok(());
     };
@@ -319,19 +457,21 @@ fn write_promoted(data_dir: &Path, ledger: &Ledger) -> anyhow::Result<()> {
     write_json(&data_dir.join(PROMOTED_FILE), &flying)
 }
 
-/// Trains and judges the next generation of `kind` on `transitions` (`None` when the
-/// service stopped meanwhile: a half-trained model is not judged).
+/// Trains and judges the next generation of `kind` on `flight` (`None` when the service
+/// stopped meanwhile: a half-trained model is not judged).
 fn generation(
     data_dir: &Path,
     settings: &Config,
     ledger: &Ledger,
     kind: ModelKind,
-    transitions: &[Transition],
+    flight: Gathered,
     flown_s: f64,
     watch: &Watch,
 ) -> anyhow::Result<Option<Generation>> {
-    let (seen, held_out) = crate::model::identify::split_in_blocks(transitions, BLOCK);
-    let mut buffer = ReplayBuffer::holding(seen);
+    let Gathered {
+        seen: mut buffer,
+        held_out: judged,
+    } = flight;
     let number = ledger.next_number();
     let incumbent = ledger.flying(kind);
     let mut trainer = match incumbent {
@@ -390,7 +530,6 @@ fn generation(
         .checkpoint
         .context("the generation's training saved no checkpoint")?;
     let history = trainer.model_config.history;
-    let judged = ReplayBuffer::holding(held_out);
     let windows = id_windows(
         &judged,
         history,

@@ -392,7 +392,7 @@ impl Session {
                 .is_none_or(|last| now_ms.wrapping_sub(last) >= period_ms || now_ms < last)
             {
                 let target = self.target();
-                self.link.send_setpoint(&setpoint, target, now_ms)?;
+                self.link.send_setpoint(&setpoint, target, now_ms);
                 self.last_setpoint_ms = Some(now_ms);
                 if self.measure_turnaround && !frames.is_empty() {
                     self.turnarounds.push(received_at.elapsed());

@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 68] = [
+pub static TUNABLES: [Tunable; 70] = [
     tunable!(
         "link.system_id",
         None,
@@ -71,6 +71,22 @@ pub static TUNABLES: [Tunable; 68] = [
         Range::whole(1.0, EVERY),
         "The link's tlog rotates past this size",
         field!(link.tlog_max_mb as u64)
+    ),
+    tunable!(
+        "link.tlogs_max_mb",
+        None,
+        "MiB",
+        Range::whole(1.0, EVERY),
+        "The tlogs together: past this size the oldest are deleted",
+        field!(link.tlogs_max_mb as u64)
+    ),
+    tunable!(
+        "replay.max_bytes",
+        None,
+        "bytes",
+        Range::whole(1_048_576.0, EVERY),
+        "Past this size the replay is compacted, keeping coverage and the held-out share",
+        field!(replay.max_bytes as u64)
     ),
     tunable!(
         "chirp.amplitude_deg_s"[0],

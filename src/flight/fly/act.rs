@@ -71,7 +71,7 @@ pub(super) async fn carry_out(
         Decision::HandBack(interrupt) => {
             let cause = &interrupt.cause;
             tracing::warn!(%cause, "envelope left: handing the vehicle back to the autopilot");
-            recorder.interrupt(&interrupt)?;
+            recorder.interrupt(&interrupt);
             session.announce(
                 MavSeverity::MAV_SEVERITY_WARNING,
                 &format!("fallback: {cause}"),

@@ -97,7 +97,7 @@ impl Flying {
     ) -> Result<(), FlightError> {
         let cause = &interrupt.cause;
         tracing::warn!(%cause, "the vehicle was taken back; standing by");
-        recorder.interrupt(interrupt)?;
+        recorder.interrupt(interrupt);
         let still_ours = session
             .status()
             .and_then(|s| s.mode)

@@ -142,16 +142,7 @@ fn span(transitions: &[Transition], k: usize) -> Option<(usize, usize)> {
 /// [`BLOCK`] transitions, one in [`HELD_OUT_EVERY`] held out. Each block is a segment of
 /// its own in both, so no difference or observer runs across the seam.
 pub fn split(transitions: &[Transition]) -> (Vec<Transition>, Vec<Transition>) {
-    split_in_blocks(transitions, BLOCK)
-}
-
-/// [`split`] in blocks of `block` transitions (a trainer's windows need longer ones than
-/// the identification's differences).
-pub fn split_in_blocks(
-    transitions: &[Transition],
-    block: usize,
-) -> (Vec<Transition>, Vec<Transition>) {
-    let block = block.max(1);
+    let block = BLOCK;
     let mut seen = Vec::with_capacity(transitions.len());
     let mut judged = Vec::with_capacity(transitions.len() / HELD_OUT_EVERY + block);
     let mut segment = 0u32;

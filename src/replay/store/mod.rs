@@ -12,7 +12,7 @@
 
 use crate::safety::supervisor::{Cause, Interrupt};
 use std::fs::{File, OpenOptions};
-use std::io::{self, BufWriter, Read, Write};
+use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -33,9 +33,11 @@ const KIND_TRANSITION: u8 = 1;
 const KIND_INTERRUPT_TEXT: u8 = 2;
 /// An interrupt: vehicle time, then its typed cause as JSON (`{"cause": "tilt", ...}`).
 const KIND_INTERRUPT: u8 = 3;
+mod compact;
+mod scan;
 mod transition;
-#[cfg(test)]
-use transition::TRANSITION_V2_BYTES;
+pub use compact::{Compacted, TRANSITION_RECORD_BYTES, compact};
+pub use scan::{Found, Scanned, scan};
 use transition::{decode_transition, encode_transition};
 
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
@@ -68,22 +70,6 @@ pub struct Damage {
     pub bytes: u64,
     /// Records that began in it (by their start marker; at least one).
     pub records: u64,
-}
-
-impl Damage {
-    fn of(bytes: &[u8], from: usize, to: usize) -> Self {
-        let marker = RECORD_MAGIC.to_le_bytes();
-        let records = bytes[from..to]
-            .windows(4)
-            .filter(|w| *w == marker)
-            .count()
-            .max(1);
-        Self {
-            offset: from as u64,
-            bytes: (to - from) as u64,
-            records: records as u64,
-        }
-    }
 }
 
 impl std::fmt::Display for Damage {
@@ -120,6 +106,8 @@ pub enum StoreError {
         "{path} is not a falcon-companion replay file (its first bytes are not {magic:?}); point --data-dir at the daemon's data directory"
     )]
     NotAReplay { path: PathBuf, magic: &'static str },
+    #[error("the replay's compaction stopped on a bug (a panic); the replay is as it was")]
+    Panicked,
     #[error(
         "{path} is replay format {found}; this build reads formats 1 to {FORMAT_VERSION} (a newer falcon-companion wrote it: upgrade to read it)"
     )]
@@ -159,7 +147,9 @@ fn parse(bytes: &[u8], at: usize) -> Option<(u8, &[u8], usize)> {
         .then(|| (head[4], &bytes[at + 9..end], end + 8))
 }
 
-enum Record {
+/// A record this build reads.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Record {
     Transition(Transition),
     Interrupt(Interrupt),
 }
@@ -181,80 +171,41 @@ fn decode(kind: u8, payload: &[u8]) -> Option<Record> {
     }
 }
 
-/// Whether `tail` (what follows the last good record) is the start of one record that a
-/// write cut short, rather than damage: it is shorter than the record its header declares.
-fn is_torn(tail: &[u8]) -> bool {
-    if tail.is_empty() {
-        return false;
-    }
-    if tail.len() < 9 {
-        return RECORD_MAGIC
-            .to_le_bytes()
-            .starts_with(&tail[..tail.len().min(4)]);
-    }
-    let magic = u32::from_le_bytes(tail[..4].try_into().expect("4 bytes")) == RECORD_MAGIC;
-    let len = u32::from_le_bytes(tail[5..9].try_into().expect("4 bytes"));
-    magic && len <= MAX_PAYLOAD && tail.len() < 9 + len as usize + 8
-}
-
-/// Reads `path`. A stretch that holds no good record between good ones is damage: it is
-/// skipped and reported ([`Loaded::damaged`]), and reading goes on at the next record
-/// whose checksum holds. Only what follows the last good record is a tail.
+/// Reads all of `path` into memory ([`scan`] reads it piece by piece).
 ///
 /// # Errors
 /// [`StoreError`] if the file cannot be read or is not a replay of this format.
 pub fn load(path: &Path) -> Result<Loaded, StoreError> {
-    let io_error = |source| StoreError::Io {
-        path: path.to_owned(),
-        cause: source,
-    };
-    let mut bytes = Vec::new();
-    File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(io_error)?;
-    if bytes.len() < 12 || &bytes[..8] != FILE_MAGIC {
-        return Err(StoreError::NotAReplay {
-            path: path.to_owned(),
-            magic: "FALCONRB",
-        });
-    }
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if !(1..=FORMAT_VERSION).contains(&version) {
-        return Err(StoreError::Version {
-            path: path.to_owned(),
-            found: version,
-        });
-    }
     let mut loaded = Loaded::default();
-    let mut at = 12;
-    // Where the bytes that are no record began, while reading through them.
-    let mut bad_from: Option<usize> = None;
-    while at < bytes.len() {
-        match parse(&bytes, at)
-            .and_then(|(kind, payload, next)| Some((decode(kind, payload)?, next)))
-        {
-            Some((record, next)) => {
-                if let Some(from) = bad_from.take() {
-                    loaded.damaged.push(Damage::of(&bytes, from, at));
-                }
-                match record {
-                    Record::Transition(t) => loaded.transitions.push(t),
-                    Record::Interrupt(i) => loaded.interrupts.push(i),
-                }
-                at = next;
-            }
-            // Resynchronise: the next good record may start at any byte.
-            None => {
-                bad_from.get_or_insert(at);
-                at += 1;
-            }
+    let scanned = scan(path, 0, |found| loaded.keep(found.record))?;
+    loaded.set(scanned);
+    Ok(loaded)
+}
+
+impl Loaded {
+    fn keep(&mut self, record: Record) {
+        match record {
+            Record::Transition(t) => self.transitions.push(t),
+            Record::Interrupt(i) => self.interrupts.push(i),
         }
     }
-    let end = bad_from.unwrap_or(bytes.len());
-    loaded.valid_bytes = end as u64;
-    loaded.corrupt_tail_bytes = (bytes.len() - end) as u64;
-    loaded.torn_tail = is_torn(&bytes[end..]);
-    Ok(loaded)
+
+    /// What the scan found besides the records.
+    pub fn scanned(&self) -> Scanned {
+        Scanned {
+            valid_bytes: self.valid_bytes,
+            corrupt_tail_bytes: self.corrupt_tail_bytes,
+            torn_tail: self.torn_tail,
+            damaged: self.damaged.clone(),
+        }
+    }
+
+    fn set(&mut self, scanned: Scanned) {
+        self.valid_bytes = scanned.valid_bytes;
+        self.corrupt_tail_bytes = scanned.corrupt_tail_bytes;
+        self.torn_tail = scanned.torn_tail;
+        self.damaged = scanned.damaged;
+    }
 }
 
 /// Appends to a replay file.
@@ -263,6 +214,8 @@ pub struct ReplayWriter {
     path: PathBuf,
     out: BufWriter<File>,
     last_flush: Instant,
+    /// How long the file is with everything written (buffered or not) [bytes].
+    bytes: u64,
 }
 
 /// Copies the bytes of `path` from `from` on to `path.damaged-<unix seconds>` (a new file;
@@ -298,6 +251,18 @@ impl ReplayWriter {
         &self.path
     }
 
+    /// From now on every write reaches a full disk (`/dev/full`).
+    #[cfg(test)]
+    pub(crate) fn fill_the_disk(&mut self) {
+        let full = OpenOptions::new().write(true).open("/dev/full").expect("/dev/full");
+        self.out = BufWriter::new(full);
+    }
+
+    /// How long the file is with everything written so far [bytes].
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+
     /// Opens `path` for appending, creating it if needed. What it already holds is loaded
     /// and returned; damage between good records stays where it is (and is reported); a
     /// tail after the last good record is cut off first, copied aside first unless it is
@@ -306,20 +271,35 @@ impl ReplayWriter {
     /// # Errors
     /// [`StoreError`] for I/O failures or a file that is not a replay.
     pub fn open(path: &Path) -> Result<(Self, Loaded), StoreError> {
+        let mut loaded = Loaded::default();
+        let (writer, scanned) = Self::open_with(path, |record| loaded.keep(record))?;
+        loaded.set(scanned);
+        Ok((writer, loaded))
+    }
+
+    /// [`Self::open`], handing each record it holds to `found` instead of keeping them
+    /// all: what a long history is opened with.
+    ///
+    /// # Errors
+    /// [`StoreError`] for I/O failures or a file that is not a replay.
+    pub fn open_with(
+        path: &Path,
+        mut found: impl FnMut(Record),
+    ) -> Result<(Self, Scanned), StoreError> {
         let io_error = |source| StoreError::Io {
             path: path.to_owned(),
             cause: source,
         };
         let loaded = if path.exists() && std::fs::metadata(path).map_err(io_error)?.len() > 0 {
-            load(path)?
+            scan(path, 0, |f| found(f.record))?
         } else {
             let mut file = File::create(path).map_err(io_error)?;
             file.write_all(FILE_MAGIC)
                 .and_then(|()| file.write_all(&FORMAT_VERSION.to_le_bytes()))
                 .map_err(io_error)?;
-            Loaded {
+            Scanned {
                 valid_bytes: 12,
-                ..Loaded::default()
+                ..Scanned::default()
             }
         };
         let file = OpenOptions::new()
@@ -349,6 +329,7 @@ impl ReplayWriter {
                 path: path.to_owned(),
                 out,
                 last_flush: Instant::now(),
+                bytes: loaded.valid_bytes,
             },
             loaded,
         ))
@@ -359,6 +340,7 @@ impl ReplayWriter {
             path: self.path.clone(),
             cause: source,
         })?;
+        self.bytes += bytes.len() as u64;
         if self.last_flush.elapsed() >= FLUSH_EVERY {
             self.flush()?;
         }

@@ -1,4 +1,5 @@
 use super::*;
+use super::transition::TRANSITION_V2_BYTES;
 use crate::replay::Source;
 use crate::telemetry::Measured;
 
@@ -232,4 +233,78 @@ fn a_file_that_is_not_a_replay_is_refused_with_a_hint() {
         std::fs::read(&path).unwrap(),
         b"hello, this is not a replay"
     );
+}
+
+/// A replay of `count` transitions of 20 Hz flight, one segment.
+fn long_replay(path: &Path, count: u32) {
+    let (mut writer, _) = ReplayWriter::open(path).unwrap();
+    for i in 0..count {
+        writer
+            .append(&Transition {
+                segment: 0,
+                ..transition(i)
+            })
+            .unwrap();
+    }
+}
+
+#[test]
+fn a_file_longer_than_a_piece_reads_whole_and_damage_across_a_piece_edge_costs_one_record() {
+    let scratch = dir("pieces");
+    let path = scratch.path().join("replay.bin");
+    long_replay(&path, 10_000);
+    assert_eq!(load(&path).unwrap().transitions.len(), 10_000);
+    let mut bytes = std::fs::read(&path).unwrap();
+    // The record that holds the first byte of the second mebibyte.
+    let at = (1 << 20) + 12;
+    bytes[at] ^= 0xFF;
+    std::fs::write(&path, &bytes).unwrap();
+    let loaded = load(&path).unwrap();
+    assert_eq!(loaded.transitions.len(), 9_999);
+    assert_eq!(loaded.damaged.len(), 1);
+    assert_eq!(loaded.damaged[0].records, 1);
+    assert_eq!(loaded.damaged[0].bytes, TRANSITION_RECORD_BYTES);
+    assert_eq!(loaded.corrupt_tail_bytes, 0);
+}
+
+#[test]
+fn compaction_keeps_the_held_out_share_and_what_was_appended_meanwhile() {
+    let scratch = dir("compact");
+    let path = scratch.path().join("replay.bin");
+    // 500 s of hover: 10 000 transitions, 2000 of them held out.
+    long_replay(&path, 10_000);
+    let (mut writer, _) = ReplayWriter::open(&path).unwrap();
+    let up_to = writer.bytes();
+    let budget = 12 + 5_000 * TRANSITION_RECORD_BYTES;
+    let compacted = compact(&path, up_to, budget).unwrap();
+    assert_eq!(compacted.kept + compacted.dropped, 10_000);
+    assert!(compacted.kept <= 5_000 && compacted.kept > 4_500, "{compacted:?}");
+    // Flight goes on while the copy is made.
+    let late = Transition {
+        time_s: 600.0,
+        segment: 1,
+        ..transition(7)
+    };
+    writer.append(&late).unwrap();
+    writer.swap_in(&compacted).unwrap();
+    writer.append(&Transition { time_s: 600.05, ..late }).unwrap();
+    writer.flush().unwrap();
+    assert!(!compacted.path.exists(), "the copy is the replay now");
+    assert_eq!(writer.bytes(), std::fs::metadata(&path).unwrap().len());
+    let loaded = load(&path).unwrap();
+    assert_eq!(loaded.transitions.len(), compacted.kept + 2);
+    assert_eq!(loaded.transitions[compacted.kept], late);
+    let held = |ts: &[Transition]| {
+        ts.iter()
+            .filter(|t| crate::replay::compaction::held_out(t))
+            .count()
+    };
+    assert_eq!(held(&loaded.transitions), 2_000, "the held-out share is whole");
+    // What was dropped is the oldest of the flown share.
+    let first_trained = loaded
+        .transitions
+        .iter()
+        .find(|t| !crate::replay::compaction::held_out(t))
+        .unwrap();
+    assert!(first_trained.time_s > 200.0, "{}", first_trained.time_s);
 }

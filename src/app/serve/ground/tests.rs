@@ -1,5 +1,15 @@
 use super::*;
 use crate::model::synthetic::synthetic_buffer;
+use crate::replay::compaction::held_out;
+
+/// What a generation takes of `flight`.
+fn gathered(flight: &[Transition]) -> Gathered {
+    gather(|each| {
+        flight.iter().for_each(each);
+        Ok(())
+    })
+    .unwrap()
+}
 
 /// A quick service: one-member physics models, 60 updates a generation.
 fn settings(data_dir: &Path) -> Config {
@@ -29,7 +39,7 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
         &settings,
         &ledger,
         ModelKind::Physics,
-        &flight,
+        gathered(&flight),
         150.0,
         &watch,
     )
@@ -52,10 +62,10 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
     // setpoints' signs flipped, as a mixed-up axis convention would), true where it is
     // judged: what it learns there is wrong, and the judge sees it.
     let mut corrupted = flight.clone();
-    let (seen, _) = crate::model::identify::split_in_blocks(&flight, BLOCK);
-    assert!(seen.len() < flight.len());
-    for (k, t) in corrupted.iter_mut().enumerate() {
-        if (k / BLOCK) % 5 != 4 {
+    let judged = gathered(&flight).held_out.len();
+    assert!(judged > 0 && judged < flight.len() / 4, "{judged}");
+    for t in &mut corrupted {
+        if !held_out(t) {
             for rate in &mut t.action[..3] {
                 *rate = -*rate;
             }
@@ -66,7 +76,7 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
         &settings,
         &ledger,
         ModelKind::Physics,
-        &corrupted,
+        gathered(&corrupted),
         300.0,
         &watch,
     )
@@ -83,7 +93,7 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
         &settings,
         &ledger,
         ModelKind::Physics,
-        &flight,
+        gathered(&flight),
         450.0,
         &watch,
     )
