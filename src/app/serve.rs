@@ -64,8 +64,7 @@ pub(super) fn run_serve(
     })
     .map_err(|e| Failure::usage(e.into()))?;
     crate::replay::warn_of_damage(&replay, &scanned);
-    let mut recorder =
-        Recorder::new(writer, next_segment).with_budget(settings.replay.max_bytes);
+    let mut recorder = Recorder::new(writer, next_segment).with_budget(settings.replay.max_bytes);
     // A service that has flown sorties here before is being restarted: on a real link it
     // flies only once handed the vehicle anew, whatever `flight.engage` says (the built-in
     // SITL is born with the process).

@@ -111,7 +111,10 @@ fn print(status: &Status, out: &mut String) {
     }
     let earlier = ledger.generations.len().saturating_sub(LISTED);
     if earlier > 0 {
-        say!(out, "  ... {earlier} earlier generations (all of them: --json)");
+        say!(
+            out,
+            "  ... {earlier} earlier generations (all of them: --json)"
+        );
     }
     for g in &ledger.generations[earlier..] {
         let (word, why) = match &g.verdict {

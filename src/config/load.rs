@@ -8,7 +8,8 @@ use super::{Config, ConfigError};
 
 /// The file's sections, as `FALCON_<SECTION>_<KEY>` names them.
 const SECTIONS: [&str; 10] = [
-    "link", "replay", "chirp", "schedule", "envelope", "run", "serve", "flight", "vehicle", "policy",
+    "link", "replay", "chirp", "schedule", "envelope", "run", "serve", "flight", "vehicle",
+    "policy",
 ];
 
 /// Variables that are the process's, not configuration keys (the last is a debug

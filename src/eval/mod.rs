@@ -14,7 +14,7 @@ pub mod ood;
 pub mod plot;
 pub mod reference;
 
-use burn::tensor::Device;
+use burn::module::Module;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -241,13 +241,12 @@ pub enum EvalError {
 }
 
 /// Rolls `model` out over `sequences` (each `history + steps + 1` long) and scores it.
-pub fn evaluate(
-    model: &WorldModel,
-    sequences: &[Sequence],
-    history: usize,
-    device: &Device,
-) -> Evaluation {
-    let window = model.window(sequences, history, device);
+pub fn evaluate(model: &WorldModel, sequences: &[Sequence], history: usize) -> Evaluation {
+    // Off the autodiff backend: there every operation registers a step in the graph,
+    // tracked or not, and only a backward pass frees it (a service that judged every
+    // few seconds grew by megabytes a minute).
+    let model = model.valid();
+    let window = model.window(sequences, history, &crate::model::device());
     let (b, t) = (window.batch(), window.horizon());
     let prediction = model.predict(&window);
     let values = |t: burn::tensor::Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();

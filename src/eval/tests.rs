@@ -20,14 +20,13 @@ fn physics_model(nominal: crate::model::identify::Nominal, buffer: &ReplayBuffer
 #[test]
 fn a_rollout_that_runs_away_is_counted_and_left_out_of_the_table() {
     let buffer = synthetic_buffer(2000);
-    let device = crate::model::device();
     // Negative quadratic drag: a speed that feeds itself, unbounded in a second.
     let running_away = crate::model::identify::Nominal {
         drag_quadratic_n_s2_m2: [-5.0; 3],
         ..synthetic_nominal()
     };
     let windows = id_windows(&buffer, 4, ID_STEPS, 16, 2).unwrap();
-    let evaluation = evaluate(&physics_model(running_away, &buffer), &windows, 4, &device);
+    let evaluation = evaluate(&physics_model(running_away, &buffer), &windows, 4);
     let divergence = evaluation.table.divergence;
     assert!(divergence.diverged > 0, "{divergence:?}");
     assert_eq!(divergence.rollouts, 16);
@@ -40,12 +39,7 @@ fn a_rollout_that_runs_away_is_counted_and_left_out_of_the_table() {
     assert!(evaluation.table.render().contains("diverged"));
     // The vehicle's own forces over a short horizon: nothing left out.
     let windows = id_windows(&buffer, 4, 15, 16, 2).unwrap();
-    let evaluation = evaluate(
-        &physics_model(synthetic_nominal(), &buffer),
-        &windows,
-        4,
-        &device,
-    );
+    let evaluation = evaluate(&physics_model(synthetic_nominal(), &buffer), &windows, 4);
     assert_eq!(evaluation.table.divergence.diverged, 0);
     assert!(!evaluation.table.render().contains("diverged"));
 }
@@ -88,13 +82,12 @@ fn the_overall_is_the_rms_of_the_group_as_in_the_paper() {
 #[test]
 fn only_what_was_measured_is_scored() {
     let buffer = synthetic_buffer(2000);
-    let device = crate::model::device();
     let model = physics_model(synthetic_nominal(), &buffer);
     let history = 4;
     let windows = crate::model::train::tests::partly_measured(
         id_windows(&buffer, history, 15, 16, 2).unwrap(),
     );
-    let score = |windows: &[Sequence]| evaluate(&model, windows, history, &device).table;
+    let score = |windows: &[Sequence]| evaluate(&model, windows, history).table;
     let honest = score(&windows);
     // Every interpolated target 50 m off: the scores do not move; a measured one: they do.
     let mut off = windows.clone();
@@ -117,14 +110,13 @@ fn only_what_was_measured_is_scored() {
 #[test]
 fn a_component_no_flight_measured_is_not_scored_rather_than_perfect() {
     let buffer = synthetic_buffer(2000);
-    let device = crate::model::device();
     let model = physics_model(synthetic_nominal(), &buffer);
     let mut windows = id_windows(&buffer, 4, 15, 8, 2).unwrap();
     // An EKF without GPS: the horizontal position of every target held, no measurement.
     for t in windows.iter_mut().flatten() {
         t.measured.set(Measured::HORIZONTAL, false);
     }
-    let table = evaluate(&model, &windows, 4, &device).table;
+    let table = evaluate(&model, &windows, 4).table;
     assert!(table.position.n.is_nan() && table.position.e.is_nan());
     assert!(table.position.d.is_finite());
     assert!((table.position.overall - table.position.d).abs() < 1e-12);

@@ -137,12 +137,13 @@ impl Link {
     ) -> Result<Self, LinkError> {
         let tlog = match &config.tlog {
             Some(path) => {
-                let tlog = TlogWriter::create_rotating(path, config.tlog_max_bytes).map_err(
-                    |source| LinkError::Tlog {
-                        path: path.clone(),
-                        source,
-                    },
-                )?;
+                let tlog =
+                    TlogWriter::create_rotating(path, config.tlog_max_bytes).map_err(|source| {
+                        LinkError::Tlog {
+                            path: path.clone(),
+                            source,
+                        }
+                    })?;
                 Some(match config.tlogs_max_bytes {
                     Some(total) => tlog.within_total(total),
                     None => tlog,

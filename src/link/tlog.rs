@@ -412,7 +412,10 @@ mod tests {
         }
         tlog.flush().unwrap();
         assert!(!old.exists(), "the oldest went first");
-        assert!(other.exists(), "a tlog the daemon did not write is not its to delete");
+        assert!(
+            other.exists(),
+            "a tlog the daemon did not write is not its to delete"
+        );
         let ours: u64 = std::fs::read_dir(dir)
             .unwrap()
             .map(|e| e.unwrap())

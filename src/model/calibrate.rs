@@ -2,6 +2,7 @@
 //! data agree more than their error warrants, so the spread is scaled to hold the errors a
 //! normal deviation would.
 
+use burn::module::Module;
 use burn::tensor::Tensor;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -36,8 +37,11 @@ impl Trainer {
         if sequences.is_empty() {
             return None;
         }
-        let window = self.model().window(&sequences, history, self.device());
-        let prediction = self.model().predict(&window);
+        // Off the autodiff backend: no backward pass follows to free the graph that every
+        // operation there registers.
+        let model = self.model().valid();
+        let window = model.window(&sequences, history, &crate::model::device());
+        let prediction = model.predict(&window);
         let values = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
         let (mean, truth) = (values(prediction.mean), values(window.targets));
         let spread = values(prediction.spread?);
@@ -85,7 +89,7 @@ mod tests {
         }
         let within = |trainer: &Trainer| {
             let windows = crate::eval::id_windows(&buffer, 4, 8, 32, 77).unwrap();
-            crate::eval::evaluate(trainer.model(), &windows, 4, trainer.device())
+            crate::eval::evaluate(trainer.model(), &windows, 4)
                 .calibration
                 .expect("an ensemble is calibrated")
                 .within_2_sigma

@@ -119,7 +119,12 @@ pub fn keep(chunks: &[Chunk], budget: usize) -> Vec<bool> {
         cells[chunks[i].cell].push(i);
     }
     let room = budget - held;
-    let fits = |cap: usize| -> usize { cells.iter().map(|ids| newest_within(chunks, ids, cap)).sum() };
+    let fits = |cap: usize| -> usize {
+        cells
+            .iter()
+            .map(|ids| newest_within(chunks, ids, cap))
+            .sum()
+    };
     // The largest cap per cell whose total fits the room (what fits grows with the cap).
     let (mut low, mut high) = (0, room);
     while low < high {

@@ -208,13 +208,13 @@ pub fn evaluate_checkpoint(
     };
     let both_horizons = |buffer: &ReplayBuffer| -> anyhow::Result<_> {
         let windows = eval::id_windows(buffer, history, ID_STEPS, rollouts, seed)?;
-        let long = eval::evaluate(&model, &windows, history, &device);
+        let long = eval::evaluate(&model, &windows, history);
         let reference = physics.as_ref().map(|(nominal, body)| {
             eval::reference::on_recorded_rates(nominal, body, &windows, history)
         });
         progress();
         let windows = eval::id_windows(buffer, history, SHORT_STEPS, rollouts, seed)?;
-        let short = eval::evaluate(&model, &windows, history, &device);
+        let short = eval::evaluate(&model, &windows, history);
         progress();
         Ok((long, short, reference))
     };
@@ -273,7 +273,7 @@ pub fn evaluate_checkpoint(
     };
     progress();
     let score = |sequence: &crate::replay::Sequence| {
-        eval::evaluate(&model, std::slice::from_ref(sequence), history, &device)
+        eval::evaluate(&model, std::slice::from_ref(sequence), history)
     };
     let ood = test.as_ref().map(|(sequence, _, _)| score(sequence));
     // Where the SITL flies the paper's test, it flies one no excitation does as well.

@@ -47,13 +47,15 @@ const PREDICTED_S: f64 = 30.0;
 pub fn read_ledger(data_dir: &Path) -> anyhow::Result<Ledger> {
     let path = data_dir.join(LEDGER_FILE);
     match std::fs::read(&path) {
-        Ok(bytes) => serde_json::from_slice(&bytes).map(count_anew_if_older).with_context(|| {
-            format!(
-                "{} is not the service's ledger; move it aside to start the books anew (the \
+        Ok(bytes) => serde_json::from_slice(&bytes)
+            .map(count_anew_if_older)
+            .with_context(|| {
+                format!(
+                    "{} is not the service's ledger; move it aside to start the books anew (the \
                  replay and the checkpoints are kept)",
-                path.display()
-            )
-        }),
+                    path.display()
+                )
+            }),
         Err(error) if error.kind() == std::io::ErrorKind::NotFound => Ok(Ledger::default()),
         Err(error) => Err(error).with_context(|| format!("cannot read {}", path.display())),
     }
@@ -238,9 +240,7 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
             continue;
         }
         let mut changed = std::mem::take(&mut books.grown);
-        if changed
-            && let Err(error) = predict_newest(&mut books, &mut flying, watch)
-        {
+        if changed && let Err(error) = predict_newest(&mut books, &mut flying, watch) {
             tracing::warn!("cannot judge the flying model on the newest sortie: {error:#}");
         }
         let ledger = &mut books.ledger;
@@ -296,7 +296,9 @@ fn prune_generations(data_dir: &Path, ledger: &Ledger) {
         if number + KEPT_GENERATIONS < newest && !flying.contains(&number) && dir.exists() {
             match std::fs::remove_dir_all(&dir) {
                 Ok(()) => tracing::debug!(generation = number, "checkpoint deleted"),
-                Err(error) => tracing::warn!(%error, dir = %dir.display(), "cannot delete an old generation's checkpoint"),
+                Err(error) => {
+                    tracing::warn!(%error, dir = %dir.display(), "cannot delete an old generation's checkpoint")
+                }
             }
         }
     }
@@ -406,18 +408,15 @@ fn predict_newest(
         return Ok(());
     };
     let of_sortie = books.newest.len().min(sortie.transitions);
-    let recent = books.newest.range(books.newest.len() - of_sortie..).copied();
+    let recent = books
+        .newest
+        .range(books.newest.len() - of_sortie..)
+        .copied();
     let buffer = ReplayBuffer::holding(recent.collect());
     let Ok(windows) = id_windows(&buffer, flying.history, JUDGED_STEPS, JUDGED_WINDOWS, 0) else {
         return Ok(());
     };
-    let table = evaluate(
-        &flying.model,
-        &windows,
-        flying.history,
-        &crate::model::device(),
-    )
-    .table;
+    let table = evaluate(&flying.model, &windows, flying.history).table;
     let [position_m, velocity_m_s, ..] = table.overall();
     sortie.prediction = Some(crate::service::Prediction {
         generation: flying.generation,
@@ -539,7 +538,7 @@ fn generation(
     )
     .context("too little held-out flight to judge it on")?;
     let device = crate::model::device();
-    let score = |model: &WorldModel| evaluate(model, &windows, history, &device).table;
+    let score = |model: &WorldModel| evaluate(model, &windows, history).table;
     let candidate = score(trainer.model());
     let flying = match incumbent {
         Some(flying) => Some(score(&checkpoint::load(&flying.checkpoint, &device)?.0)),

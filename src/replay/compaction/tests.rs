@@ -28,7 +28,9 @@ fn chunk(cell: usize, held_out: bool) -> Chunk {
 
 #[test]
 fn every_fifth_twenty_seconds_is_held_out() {
-    let flight: Vec<_> = (0..20_000).map(|i| at(f64::from(i) / 20.0, 0, 0.0)).collect();
+    let flight: Vec<_> = (0..20_000)
+        .map(|i| at(f64::from(i) / 20.0, 0, 0.0))
+        .collect();
     let held = flight.iter().filter(|t| held_out(t)).count();
     assert_eq!(held, 4000);
     assert!(held_out(&at(80.0, 0, 0.0)) && !held_out(&at(79.99, 0, 0.0)));
@@ -88,6 +90,10 @@ fn the_held_out_share_gives_way_only_beyond_half_the_budget() {
     chunks.extend(vec![chunk(3, false); 10]);
     let kept = keep(&chunks, 20 * CHUNK);
     let held: Vec<usize> = (0..30).filter(|&i| kept[i]).collect();
-    assert_eq!(held, (20..30).collect::<Vec<_>>(), "the newest ten held out");
+    assert_eq!(
+        held,
+        (20..30).collect::<Vec<_>>(),
+        "the newest ten held out"
+    );
     assert!(kept[30..].iter().all(|&k| k), "the rest fits beside them");
 }

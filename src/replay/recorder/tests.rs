@@ -72,7 +72,13 @@ fn a_replay_over_its_budget_is_compacted_to_it_while_recording_goes_on() {
     let fast = kept.iter().filter(|t| t.state[3] > 4.0).count();
     assert_eq!(fast, 400, "the rarely flown cell keeps all of its flight");
     let newest = kept.last().unwrap().time_s;
-    assert!((newest - 19_998.0 / GRID_HZ).abs() < 1e-9, "the newest is kept: {newest}");
+    assert!(
+        (newest - 19_998.0 / GRID_HZ).abs() < 1e-9,
+        "the newest is kept: {newest}"
+    );
     let held = kept.iter().filter(|t| held_out(t)).count();
-    assert!(held >= 1_500, "held-out share kept whole up to half the budget: {held}");
+    assert!(
+        held >= 1_500,
+        "held-out share kept whole up to half the budget: {held}"
+    );
 }

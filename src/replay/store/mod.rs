@@ -254,7 +254,10 @@ impl ReplayWriter {
     /// From now on every write reaches a full disk (`/dev/full`).
     #[cfg(test)]
     pub(crate) fn fill_the_disk(&mut self) {
-        let full = OpenOptions::new().write(true).open("/dev/full").expect("/dev/full");
+        let full = OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .expect("/dev/full");
         self.out = BufWriter::new(full);
     }
 

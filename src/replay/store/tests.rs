@@ -1,5 +1,5 @@
-use super::*;
 use super::transition::TRANSITION_V2_BYTES;
+use super::*;
 use crate::replay::Source;
 use crate::telemetry::Measured;
 
@@ -278,7 +278,10 @@ fn compaction_keeps_the_held_out_share_and_what_was_appended_meanwhile() {
     let budget = 12 + 5_000 * TRANSITION_RECORD_BYTES;
     let compacted = compact(&path, up_to, budget).unwrap();
     assert_eq!(compacted.kept + compacted.dropped, 10_000);
-    assert!(compacted.kept <= 5_000 && compacted.kept > 4_500, "{compacted:?}");
+    assert!(
+        compacted.kept <= 5_000 && compacted.kept > 4_500,
+        "{compacted:?}"
+    );
     // Flight goes on while the copy is made.
     let late = Transition {
         time_s: 600.0,
@@ -287,7 +290,12 @@ fn compaction_keeps_the_held_out_share_and_what_was_appended_meanwhile() {
     };
     writer.append(&late).unwrap();
     writer.swap_in(&compacted).unwrap();
-    writer.append(&Transition { time_s: 600.05, ..late }).unwrap();
+    writer
+        .append(&Transition {
+            time_s: 600.05,
+            ..late
+        })
+        .unwrap();
     writer.flush().unwrap();
     assert!(!compacted.path.exists(), "the copy is the replay now");
     assert_eq!(writer.bytes(), std::fs::metadata(&path).unwrap().len());
@@ -299,7 +307,11 @@ fn compaction_keeps_the_held_out_share_and_what_was_appended_meanwhile() {
             .filter(|t| crate::replay::compaction::held_out(t))
             .count()
     };
-    assert_eq!(held(&loaded.transitions), 2_000, "the held-out share is whole");
+    assert_eq!(
+        held(&loaded.transitions),
+        2_000,
+        "the held-out share is whole"
+    );
     // What was dropped is the oldest of the flown share.
     let first_trained = loaded
         .transitions
