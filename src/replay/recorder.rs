@@ -40,8 +40,8 @@ const COMPACT_TO: f64 = 0.8;
 #[derive(Debug)]
 struct Budget {
     max_bytes: u64,
-    /// Not compacted again before the file is this long: a compaction that could not get
-    /// below the budget, or failed, waits for another tenth of it to be recorded.
+    /// Not compacted again before the file is this long: the budget, or where a
+    /// compaction could not get below it (or failed), another tenth of it later.
     next_at: u64,
     running: Option<JoinHandle<Result<Compacted, StoreError>>>,
 }
@@ -274,7 +274,11 @@ impl Recorder {
             }
             Err(error) => tracing::warn!("{error}; the replay is compacted again later"),
         }
-        budget.next_at = self.writer.bytes().max(budget.max_bytes) + budget.max_bytes / 10;
+        let bytes = self.writer.bytes();
+        budget.next_at = match bytes < budget.max_bytes {
+            true => budget.max_bytes,
+            false => bytes + budget.max_bytes / 10,
+        };
     }
 
     /// Hands what was written to the OS.

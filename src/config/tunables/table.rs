@@ -68,8 +68,8 @@ pub static TUNABLES: [Tunable; 70] = [
         "link.tlog_max_mb",
         None,
         "MiB",
-        Range::whole(1.0, EVERY),
-        "The link's tlog rotates past this size",
+        Range::whole(1.0, EVERY).below("link.tlogs_max_mb"),
+        "The link's tlog rotates past this size (the one being written is never deleted)",
         field!(link.tlog_max_mb as u64)
     ),
     tunable!(

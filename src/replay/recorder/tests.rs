@@ -66,7 +66,7 @@ fn a_replay_over_its_budget_is_compacted_to_it_while_recording_goes_on() {
     assert!(recorded.compactions >= 3, "{recorded:?}");
     assert_eq!(recorded.transitions, 19_999);
     let bytes = std::fs::metadata(&path).unwrap().len();
-    let most = budget + budget / 10 + 500 * TRANSITION_RECORD_BYTES;
+    let most = budget + 500 * TRANSITION_RECORD_BYTES;
     assert!(bytes <= most, "{bytes} bytes for a budget of {budget}");
     let kept = load(&path).unwrap().transitions;
     let fast = kept.iter().filter(|t| t.state[3] > 4.0).count();
