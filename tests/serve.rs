@@ -183,6 +183,14 @@ fn the_service_learns_across_a_kill_and_a_restart_and_stops_only_when_told() {
     assert!(status["generations"].as_array().unwrap().len() >= 4);
     assert!(status["promoted"]["physics"].as_u64().is_some(), "{status}");
     assert!(status["storage"]["replay_bytes"].as_u64().unwrap() > 0);
+    assert!(status["storage"]["replay_budget_bytes"].as_u64().unwrap() > 0);
+    // What the link heard and refused, summed over the connections that ended cleanly.
+    assert!(
+        status["counts"]["connections"].as_u64().unwrap() >= 1,
+        "{status}"
+    );
+    assert!(status["counts"]["frames_in"].as_u64().unwrap() > 0);
+    assert_eq!(status["counts"]["unsigned_dropped"].as_u64(), Some(0));
 }
 
 #[test]

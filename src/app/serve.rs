@@ -26,6 +26,58 @@ mod ground;
 
 pub use ground::{LEDGER_FILE, read_ledger};
 
+/// What the service's links and recorder counted, across its connections and restarts.
+pub const COUNTS_FILE: &str = "link.json";
+
+/// What the links refused or lost and what the recorder could not write, summed over
+/// every connection of the service (`DATA/link.json`, for `status`).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct Counts {
+    pub connections: u64,
+    pub frames_in: u64,
+    pub frames_out: u64,
+    /// Frames signing refused: without a signature, and with one not ours.
+    pub unsigned_dropped: u64,
+    pub bad_signature_dropped: u64,
+    /// The system and component the newest refused frame came from.
+    pub dropped_from: Option<(u32, u32)>,
+    /// Frames our side could not send (a full transport).
+    pub send_dropped: u64,
+    pub bad_crc: u64,
+    pub malformed: u64,
+    /// Transitions the replay could not take (a full disk), and its compactions.
+    pub replay_unwritten: u64,
+    pub compactions: u64,
+}
+
+impl Counts {
+    fn add(&mut self, link: &crate::link::LinkStats) {
+        self.connections += 1;
+        self.frames_in += link.frames_in;
+        self.frames_out += link.frames_out;
+        self.unsigned_dropped += link.unsigned_dropped;
+        self.bad_signature_dropped += link.bad_signature_dropped;
+        self.dropped_from = link.dropped_from.or(self.dropped_from);
+        self.send_dropped += link.send_dropped;
+        self.bad_crc += link.decode.bad_crc;
+        self.malformed += link.decode.malformed;
+    }
+}
+
+/// The counts in `data_dir` (zero where the service has not run; unreadable ones start
+/// anew, with a warning: they are figures, not records).
+pub fn read_counts(data_dir: &Path) -> Counts {
+    let path = data_dir.join(COUNTS_FILE);
+    match std::fs::read(&path) {
+        Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|error| {
+            tracing::warn!(%error, path = %path.display(), "the link's counts start anew");
+            Counts::default()
+        }),
+        Err(_) => Counts::default(),
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
     /// Seed for the trims (and, with the built-in SITL, its wind and sensors).
@@ -115,6 +167,8 @@ pub(super) fn run_serve(
             ..FlightOptions::default()
         };
         let mut failures = 0u32;
+        let mut counts = read_counts(&data_dir);
+        let counted = (counts.replay_unwritten, counts.compactions);
         while !shutdown.token.is_cancelled() {
             let connection = Connection {
                 address: &address,
@@ -125,7 +179,20 @@ pub(super) fn run_serve(
                 liveness: &liveness,
                 gauges: &shown,
             };
-            let flown = connect_and_fly(connection, &options, &mut recorder, &shutdown.token).await;
+            let flown = connect_and_fly(
+                connection,
+                &options,
+                &mut recorder,
+                &mut counts,
+                &shutdown.token,
+            )
+            .await;
+            let recorded = recorder.recorded();
+            counts.replay_unwritten = counted.0 + recorded.unwritten;
+            counts.compactions = counted.1 + u64::from(recorded.compactions);
+            if let Err(error) = ground::write_json(&data_dir.join(COUNTS_FILE), &counts) {
+                tracing::warn!("{error:#}");
+            }
             match flown {
                 Ok(()) => failures = 0,
                 Err(error) => {
@@ -176,6 +243,7 @@ async fn connect_and_fly(
     connection: Connection<'_>,
     options: &FlightOptions,
     recorder: &mut Recorder,
+    counts: &mut Counts,
     stop: &CancellationToken,
 ) -> anyhow::Result<()> {
     let Connection {
@@ -207,6 +275,8 @@ async fn connect_and_fly(
         "connected to {address}: standing by for a hand-over"
     ));
     let flown = fly(&mut session, recorder, options, gauges, stop).await;
+    let link = session.link().stats();
+    counts.add(&link);
     drop(session);
     liveness.forget("link");
     liveness.forget("flight");
@@ -215,6 +285,10 @@ async fn connect_and_fly(
         Ok(summary) => {
             tracing::info!(
                 transitions = summary.recorded.transitions,
+                frames_in = link.frames_in,
+                unsigned_dropped = link.unsigned_dropped,
+                bad_signature_dropped = link.bad_signature_dropped,
+                bad_crc = link.decode.bad_crc,
                 "connection closed"
             );
             Ok(())

@@ -18,6 +18,8 @@ pub struct StatusArgs {
 struct Status {
     #[serde(flatten)]
     ledger: Ledger,
+    /// What the links refused or lost and the recorder could not write.
+    counts: super::serve::Counts,
     /// Seconds of sorties in all.
     sortie_seconds: f64,
     storage: Storage,
@@ -71,6 +73,7 @@ pub(super) fn run_status(settings: &Config, args: &StatusArgs) -> Result<(), Fai
         .map(|e| bytes_under(&e.path()))
         .sum();
     let status = Status {
+        counts: super::serve::read_counts(data_dir),
         sortie_seconds: ledger.sorties.iter().map(|s| s.seconds).sum(),
         storage: Storage {
             replay_bytes: bytes_under(&data_dir.join(super::replay::REPLAY_FILE)),
@@ -147,6 +150,29 @@ fn print(status: &Status, out: &mut String) {
     for (kind, number) in &ledger.promoted {
         say!(out, "  flying: the {kind} model of generation {number}");
     }
+    let c = &status.counts;
+    let from = c.dropped_from.map_or(String::new(), |(system, component)| {
+        format!(" (the newest from system {system}, component {component})")
+    });
+    say!(
+        out,
+        "  link: {} connections, {} frames in, {} out; signing refused {} unsigned and {} \
+         badly signed{from}; {} with a bad CRC, {} malformed, {} not sent",
+        c.connections,
+        c.frames_in,
+        c.frames_out,
+        c.unsigned_dropped,
+        c.bad_signature_dropped,
+        c.bad_crc,
+        c.malformed,
+        c.send_dropped
+    );
+    say!(
+        out,
+        "  replay: {} compactions, {} transitions the disk could not take",
+        c.compactions,
+        c.replay_unwritten
+    );
     let s = &status.storage;
     say!(
         out,

@@ -112,8 +112,9 @@ impl TlogWriter {
     }
 
     /// Keeps the daemon's tlogs in this one's directory (`link-*.tlog`, rotated ones
-    /// among them) within `max_bytes` together, now and at every rotation: the oldest
-    /// are deleted first, never the one being written.
+    /// among them) within `max_bytes` together: now and at every rotation the oldest are
+    /// deleted until the rest leave room for the one being written to grow to its
+    /// rotation size.
     pub fn within_total(mut self, max_bytes: u64) -> Self {
         self.total_max_bytes = Some(max_bytes);
         self.prune();
@@ -124,7 +125,8 @@ impl TlogWriter {
         let (Some(max), Some(dir)) = (self.total_max_bytes, self.path.parent()) else {
             return;
         };
-        match prune(dir, max, &self.path) {
+        let room = self.max_bytes.unwrap_or(0);
+        match prune(dir, max.saturating_sub(room), &self.path) {
             Ok(deleted) if !deleted.is_empty() => tracing::info!(
                 deleted = deleted.len(),
                 oldest = %deleted[0].display(),
@@ -399,7 +401,7 @@ mod tests {
         let scratch = crate::scratch::Scratch::new("falcon-tlogs-");
         let dir = scratch.path();
         let old = dir.join("link-2026-01-01_00-00-00.tlog");
-        std::fs::write(&old, [0; 200]).unwrap();
+        std::fs::write(&old, [0; 100]).unwrap();
         let other = dir.join("flight.tlog");
         std::fs::write(&other, [0; 500]).unwrap();
         let path = dir.join("link-2026-01-02_00-00-00.tlog");
@@ -422,7 +424,7 @@ mod tests {
             .filter(|e| e.file_name().to_string_lossy().starts_with("link-"))
             .map(|e| e.metadata().unwrap().len())
             .sum();
-        assert!(ours <= 250 + 100, "{ours}");
+        assert!(ours <= 250, "{ours}");
         assert!(path.exists(), "the one being written stays");
     }
 }

@@ -71,7 +71,7 @@ fn count_anew_if_older(mut ledger: Ledger) -> Ledger {
 }
 
 /// Writes `value` as JSON to `path` all or nothing: a temporary file, synced, renamed.
-fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+pub(super) fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
     let partial = path.with_extension("json.partial");
     let bytes = serde_json::to_vec_pretty(value).expect("the books serialise");
     (|| {
