@@ -189,8 +189,11 @@ fn the_service_learns_across_a_kill_and_a_restart_and_stops_only_when_told() {
         status["counts"]["connections"].as_u64().unwrap() >= 1,
         "{status}"
     );
-    assert!(status["counts"]["frames_in"].as_u64().unwrap() > 0);
-    assert_eq!(status["counts"]["unsigned_dropped"].as_u64(), Some(0));
+    assert!(status["counts"]["link"]["frames_in"].as_u64().unwrap() > 0);
+    assert_eq!(
+        status["counts"]["link"]["unsigned_dropped"].as_u64(),
+        Some(0)
+    );
 }
 
 #[test]

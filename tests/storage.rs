@@ -22,9 +22,10 @@ fn speed_at(i: u32) -> f64 {
     }
 }
 
-fn sample(i: u32) -> Sample {
+/// Grid sample `i` of level flight at `speed` m/s.
+fn level(i: u32, speed: f64) -> Sample {
     let mut state = [0.0; 12];
-    state[3] = speed_at(i);
+    state[3] = speed;
     Sample::held(
         f64::from(i) / GRID_HZ,
         EulerState::from_array(&state),
@@ -44,7 +45,7 @@ fn ten_hours_under_a_budget_for_two_keep_the_rare_flight_the_newest_and_every_in
     let mut recorder = Recorder::new(writer, 0).with_budget(budget);
     let mut largest = 0;
     for i in 0..10 * HOUR {
-        recorder.record(sample(i), Source::Chirp);
+        recorder.record(level(i, speed_at(i)), Source::Chirp);
         if i % HOUR == HOUR / 2 {
             recorder.interrupt(&Interrupt {
                 time_s: f64::from(i) / GRID_HZ,
@@ -106,4 +107,43 @@ fn ten_hours_under_a_budget_for_two_keep_the_rare_flight_the_newest_and_every_in
         "{held} held out"
     );
     assert!(held_out(kept.iter().rev().find(|t| held_out(t)).unwrap()));
+}
+
+#[test]
+fn a_replay_over_its_budget_is_compacted_to_it_while_recording_goes_on() {
+    let scratch = common::fresh_dir("storage", "budget");
+    let path = scratch.path().join("replay.bin");
+    let (writer, _) = ReplayWriter::open(&path).unwrap();
+    let budget = 12 + 4_000 * TRANSITION_RECORD_BYTES;
+    let mut recorder = Recorder::new(writer, 0).with_budget(budget);
+    // 1000 s of hover with a fast pass of 20 s in the first minute. This records far
+    // faster than a vehicle flies, so each 25 s waits for a compaction under way, as the
+    // 20 Hz of a flight would.
+    for i in 0..20_000 {
+        let fast = (600..1000).contains(&i);
+        recorder.record(level(i, if fast { 4.5 } else { 0.2 }), Source::Chirp);
+        if i % 500 == 0 {
+            recorder.settle();
+        }
+    }
+    recorder.flush().unwrap();
+    let recorded = recorder.recorded();
+    assert!(recorded.compactions >= 3, "{recorded:?}");
+    assert_eq!(recorded.transitions, 19_999);
+    let bytes = std::fs::metadata(&path).unwrap().len();
+    let most = budget + 500 * TRANSITION_RECORD_BYTES;
+    assert!(bytes <= most, "{bytes} bytes for a budget of {budget}");
+    let kept = load(&path).unwrap().transitions;
+    let fast = kept.iter().filter(|t| t.state[3] > 4.0).count();
+    assert_eq!(fast, 400, "the rarely flown cell keeps all of its flight");
+    let newest = kept.last().unwrap().time_s;
+    assert!(
+        (newest - 19_998.0 / GRID_HZ).abs() < 1e-9,
+        "the newest is kept: {newest}"
+    );
+    let held = kept.iter().filter(|t| held_out(t)).count();
+    assert!(
+        held >= 1_500,
+        "held-out share kept whole up to half the budget: {held}"
+    );
 }

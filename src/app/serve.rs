@@ -35,17 +35,7 @@ pub const COUNTS_FILE: &str = "link.json";
 #[serde(default)]
 pub struct Counts {
     pub connections: u64,
-    pub frames_in: u64,
-    pub frames_out: u64,
-    /// Frames signing refused: without a signature, and with one not ours.
-    pub unsigned_dropped: u64,
-    pub bad_signature_dropped: u64,
-    /// The system and component the newest refused frame came from.
-    pub dropped_from: Option<(u32, u32)>,
-    /// Frames our side could not send (a full transport).
-    pub send_dropped: u64,
-    pub bad_crc: u64,
-    pub malformed: u64,
+    pub link: crate::link::LinkStats,
     /// Transitions the replay could not take (a full disk), and its compactions.
     pub replay_unwritten: u64,
     pub compactions: u64,
@@ -54,14 +44,7 @@ pub struct Counts {
 impl Counts {
     fn add(&mut self, link: &crate::link::LinkStats) {
         self.connections += 1;
-        self.frames_in += link.frames_in;
-        self.frames_out += link.frames_out;
-        self.unsigned_dropped += link.unsigned_dropped;
-        self.bad_signature_dropped += link.bad_signature_dropped;
-        self.dropped_from = link.dropped_from.or(self.dropped_from);
-        self.send_dropped += link.send_dropped;
-        self.bad_crc += link.decode.bad_crc;
-        self.malformed += link.decode.malformed;
+        self.link.add(link);
     }
 }
 

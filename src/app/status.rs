@@ -151,21 +151,24 @@ fn print(status: &Status, out: &mut String) {
         say!(out, "  flying: the {kind} model of generation {number}");
     }
     let c = &status.counts;
-    let from = c.dropped_from.map_or(String::new(), |(system, component)| {
-        format!(" (the newest from system {system}, component {component})")
-    });
+    let from = c
+        .link
+        .dropped_from
+        .map_or(String::new(), |(system, component)| {
+            format!(" (the newest from system {system}, component {component})")
+        });
     say!(
         out,
         "  link: {} connections, {} frames in, {} out; signing refused {} unsigned and {} \
          badly signed{from}; {} with a bad CRC, {} malformed, {} not sent",
         c.connections,
-        c.frames_in,
-        c.frames_out,
-        c.unsigned_dropped,
-        c.bad_signature_dropped,
-        c.bad_crc,
-        c.malformed,
-        c.send_dropped
+        c.link.frames_in,
+        c.link.frames_out,
+        c.link.unsigned_dropped,
+        c.link.bad_signature_dropped,
+        c.link.decode.bad_crc,
+        c.link.decode.malformed,
+        c.link.send_dropped
     );
     say!(
         out,

@@ -74,7 +74,8 @@ pub enum LinkError {
 }
 
 /// Counters of the link.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct LinkStats {
     pub frames_in: u64,
     pub frames_out: u64,
@@ -87,6 +88,25 @@ pub struct LinkStats {
     pub send_dropped: u64,
     pub reconnects: u64,
     pub decode: DecodeStats,
+}
+
+impl LinkStats {
+    /// Adds `other`'s counts (another connection's); the newest refused sender wins.
+    pub fn add(&mut self, other: &Self) {
+        self.frames_in += other.frames_in;
+        self.frames_out += other.frames_out;
+        self.unsigned_dropped += other.unsigned_dropped;
+        self.bad_signature_dropped += other.bad_signature_dropped;
+        self.dropped_from = other.dropped_from.or(self.dropped_from);
+        self.send_dropped += other.send_dropped;
+        self.reconnects += other.reconnects;
+        let (d, o) = (&mut self.decode, &other.decode);
+        d.frames += o.frames;
+        d.garbage_bytes += o.garbage_bytes;
+        d.bad_crc += o.bad_crc;
+        d.unknown_message += o.unknown_message;
+        d.malformed += o.malformed;
+    }
 }
 
 /// An open link.

@@ -24,7 +24,8 @@ pub struct Frame {
 }
 
 /// Counts of what did not decode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct DecodeStats {
     pub frames: u64,
     /// Bytes skipped while looking for a start-of-frame marker.

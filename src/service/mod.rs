@@ -7,6 +7,8 @@
 //! sortie. A generation is one round of training on everything recorded so far but the
 //! held-out share; it flies only if it scores no worse than the one flying on that share.
 
+pub mod gather;
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 

@@ -19,9 +19,10 @@ use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, Trainer};
 use crate::model::worker::train_loop;
 use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
-use crate::replay::compaction::{Chunker, keep};
-use crate::replay::{ReplayBuffer, Transition, store};
+use crate::replay::{ReplayBuffer, store};
+use crate::service::gather::{Gathered, gather};
 use crate::service::{Generation, Ledger, groups, judge};
+use books::{Books, from_replay};
 
 /// The service's books, in the data directory.
 pub const LEDGER_FILE: &str = "service.json";
@@ -32,11 +33,6 @@ const POLL: Duration = Duration::from_secs(2);
 /// The judgement's rollouts: the paper's short horizon, over this many held-out windows.
 const JUDGED_STEPS: usize = 15;
 const JUDGED_WINDOWS: usize = 64;
-/// The most transitions a generation trains on (some 4 hours of flight, 48 MB): beyond
-/// it the replay's flight is chosen by coverage, as compaction chooses.
-const TRAINED_MOST: usize = 300_000;
-/// The most held-out transitions a generation is judged on: the newest 20 minutes.
-const JUDGED_MOST: usize = 24_000;
 /// The newest flight the flying model is judged on while a sortie goes on [s].
 const PREDICTED_S: f64 = 30.0;
 
@@ -170,56 +166,6 @@ impl Watch<'_> {
     }
 }
 
-/// What the ground trainer holds between polls: the books, where it has read the replay
-/// to, and the newest flight the daemon flew. Nothing else of the history stays in
-/// memory, however long it is.
-struct Books {
-    ledger: Ledger,
-    /// The replay file read (its inode: a compaction puts a new file in place), and the
-    /// offset its good records were read to.
-    read_to: Option<(u64, u64)>,
-    /// The newest transitions the daemon flew, at most [`PREDICTED_S`] of them.
-    newest: VecDeque<Transition>,
-    /// Whether new flight was counted since the flying model last predicted it.
-    grown: bool,
-}
-
-impl Books {
-    /// Reads what was appended to the replay since the last call (all of it again after a
-    /// compaction); the books count only what they have not counted before.
-    fn read_on(&mut self, replay: &Path) -> Result<(), store::StoreError> {
-        let io_error = |cause| store::StoreError::Io {
-            path: replay.to_owned(),
-            cause,
-        };
-        let meta = match std::fs::metadata(replay) {
-            Ok(meta) => meta,
-            Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-            Err(error) => return Err(io_error(error)),
-        };
-        let inode = std::os::unix::fs::MetadataExt::ino(&meta);
-        let from = match self.read_to {
-            Some((read, offset)) if read == inode && offset <= meta.len() => offset,
-            _ => 0,
-        };
-        let most = (PREDICTED_S * crate::telemetry::GRID_HZ) as usize;
-        let scanned = store::scan(replay, from, |found| {
-            let store::Record::Transition(t) = found.record else {
-                return;
-            };
-            self.grown |= self.ledger.count(&t);
-            if t.source != crate::replay::Source::Pilot {
-                if self.newest.len() == most {
-                    self.newest.pop_front();
-                }
-                self.newest.push_back(t);
-            }
-        })?;
-        self.read_to = Some((inode, scanned.valid_bytes));
-        Ok(())
-    }
-}
-
 fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> {
     let mut books = Books {
         ledger: read_ledger(data_dir)?,
@@ -302,69 +248,6 @@ fn prune_generations(data_dir: &Path, ledger: &Ledger) {
             }
         }
     }
-}
-
-/// Hands every transition of the replay at `path`, in recorded order, to `each`.
-fn from_replay(path: &Path, each: &mut dyn FnMut(&Transition)) -> anyhow::Result<()> {
-    store::scan(path, 0, |found| {
-        if let store::Record::Transition(t) = &found.record {
-            each(t);
-        }
-    })?;
-    Ok(())
-}
-
-/// The flight a generation trains on and is judged on.
-struct Gathered {
-    seen: ReplayBuffer,
-    held_out: ReplayBuffer,
-}
-
-/// Chooses, in two passes over `read` (which hands every transition of the replay to its
-/// argument, in recorded order), what a generation trains on: the flight outside the
-/// held-out share, within [`TRAINED_MOST`] transitions chosen by coverage as compaction
-/// chooses; and what it is judged on: the newest [`JUDGED_MOST`] of the held-out share.
-/// The memory it takes is bounded by those, not by the history.
-fn gather(
-    read: impl Fn(&mut dyn FnMut(&Transition)) -> anyhow::Result<()>,
-) -> anyhow::Result<Gathered> {
-    let mut chunker = Chunker::default();
-    read(&mut |t| {
-        chunker.add(t);
-    })?;
-    let chunks = chunker.finish();
-    let (held, trained): (Vec<usize>, Vec<usize>) =
-        (0..chunks.len()).partition(|&i| chunks[i].held_out);
-    let kept_trained = keep(
-        &trained.iter().map(|&i| chunks[i]).collect::<Vec<_>>(),
-        TRAINED_MOST,
-    );
-    let mut chosen = vec![false; chunks.len()];
-    for (&i, &kept) in trained.iter().zip(&kept_trained) {
-        chosen[i] = kept;
-    }
-    let mut judged = 0;
-    for &i in held.iter().rev() {
-        judged += chunks[i].transitions;
-        chosen[i] = judged <= JUDGED_MOST;
-    }
-    let mut gathered = Gathered {
-        seen: ReplayBuffer::new(TRAINED_MOST),
-        held_out: ReplayBuffer::new(JUDGED_MOST),
-    };
-    let mut chunker = Chunker::default();
-    read(&mut |t| {
-        let i = chunker.add(t);
-        if chosen.get(i).copied().unwrap_or(false) {
-            let into = match chunks[i].held_out {
-                true => &mut gathered.held_out,
-                false => &mut gathered.seen,
-            };
-            // A refusal is the buffer's own rule (nothing non-finite); the rest is kept.
-            let _ = into.push(*t);
-        }
-    })?;
-    Ok(gathered)
 }
 
 /// The flying world model, loaded once per generation.
@@ -559,5 +442,6 @@ fn generation(
     }))
 }
 
+mod books;
 #[cfg(test)]
 mod tests;

@@ -1,5 +1,6 @@
 use super::*;
 use crate::model::synthetic::synthetic_buffer;
+use crate::replay::Transition;
 use crate::replay::compaction::held_out;
 
 /// What a generation takes of `flight`.
