@@ -332,8 +332,9 @@ pub(super) fn link_config(
     let mut config = LinkConfig::new(address);
     config.system_id = settings.link.system_id;
     config.component_id = settings.link.component_id;
-    config.tlog_max_bytes = settings.link.tlog_max_mb * 1024 * 1024;
-    config.tlogs_max_bytes = Some(settings.link.tlogs_max_mb * 1024 * 1024);
+    let (tlog, tlogs) = settings.link.tlog_bytes();
+    config.tlog_max_bytes = tlog;
+    config.tlogs_max_bytes = Some(tlogs);
     config.signing_key = settings
         .signing_key()
         .map_err(|e| Failure::usage(e.into()))?;

@@ -79,7 +79,7 @@ pub(super) fn run_status(settings: &Config, args: &StatusArgs) -> Result<(), Fai
             replay_bytes: bytes_under(&data_dir.join(super::replay::REPLAY_FILE)),
             replay_budget_bytes: settings.replay.max_bytes,
             tlog_bytes,
-            tlog_budget_bytes: settings.link.tlogs_max_mb * 1024 * 1024,
+            tlog_budget_bytes: settings.link.tlog_bytes().1,
             checkpoint_bytes: bytes_under(&data_dir.join("generations")),
         },
         ledger,

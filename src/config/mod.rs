@@ -244,6 +244,13 @@ impl Default for Config {
     }
 }
 
+impl LinkSection {
+    /// [`Self::tlog_max_mb`] and [`Self::tlogs_max_mb`] in bytes.
+    pub fn tlog_bytes(&self) -> (u64, u64) {
+        (self.tlog_max_mb << 20, self.tlogs_max_mb << 20)
+    }
+}
+
 impl Default for LinkSection {
     fn default() -> Self {
         Self {

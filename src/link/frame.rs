@@ -37,6 +37,17 @@ pub struct DecodeStats {
     pub malformed: u64,
 }
 
+impl DecodeStats {
+    /// Adds `other`'s counts.
+    pub fn add(&mut self, other: &Self) {
+        self.frames += other.frames;
+        self.garbage_bytes += other.garbage_bytes;
+        self.bad_crc += other.bad_crc;
+        self.unknown_message += other.unknown_message;
+        self.malformed += other.malformed;
+    }
+}
+
 /// Incremental decoder: push bytes as they come, pull frames.
 #[derive(Debug)]
 pub struct Decoder {

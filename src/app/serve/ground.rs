@@ -178,6 +178,8 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
     // new ones as a success would before trying again.
     let mut failed_at: std::collections::BTreeMap<ModelKind, f64> = Default::default();
     let mut flying = None;
+    // The books changed but could not be written: they are written again next time.
+    let mut unsaved = false;
     // Nothing here stops the service: what fails is said, and tried again.
     while !watch.stopped() {
         if let Err(error) = books.read_on(&replay) {
@@ -185,8 +187,9 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
             watch.pause();
             continue;
         }
-        let mut changed = std::mem::take(&mut books.grown);
-        if changed && let Err(error) = predict_newest(&mut books, &mut flying, watch) {
+        let grown = std::mem::take(&mut books.grown);
+        let mut changed = grown || unsaved;
+        if grown && let Err(error) = predict_newest(&mut books, &mut flying, watch) {
             tracing::warn!("cannot judge the flying model on the newest sortie: {error:#}");
         }
         let ledger = &mut books.ledger;
@@ -218,9 +221,12 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
                 }
             }
         }
-        if changed && let Err(error) = write_json(&data_dir.join(LEDGER_FILE), ledger) {
-            tracing::warn!("{error:#}; the books are kept in memory and written again");
-            books.grown = true;
+        if changed {
+            let written = write_json(&data_dir.join(LEDGER_FILE), ledger);
+            if let Err(error) = &written {
+                tracing::warn!("{error:#}; the books are kept in memory and written again");
+            }
+            unsaved = written.is_err();
         }
         watch.pause();
     }
