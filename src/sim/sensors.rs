@@ -7,7 +7,7 @@ use rand_distr::StandardNormal;
 
 use crate::dynamics::RigidBodyState;
 
-/// White-noise standard deviations of each sensor. The defaults are those of a PX4 Gazebo
+/// Standard deviations of each sensor's noise. The defaults are those of a PX4 Gazebo
 /// vehicle with a well-converged EKF: gyro and accelerometer at 1 kHz, position and velocity
 /// as the estimator outputs them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,6 +31,14 @@ pub struct SensorNoise {
     /// Growth of the velocity estimate's bias, a random walk per axis [m/s per sqrt(s)],
     /// >= 0. Default 0 (none).
     pub velocity_bias_walk: f64,
+    /// Correlation time of the position, velocity and attitude noise [s], >= 0: 0 draws
+    /// it afresh at every estimate (white, the default); above 0 it is a first-order
+    /// Gauss-Markov process of the same deviation, as an EKF's output error is. An
+    /// autopilot flying on white attitude and velocity noise at its loop rate turns it
+    /// into rate setpoints that jump from one sample to the next (0.22 rad/s in hover
+    /// here, where PX4's own SITL log has 0.001), and a log of those setpoints, sampled
+    /// at 50 Hz, no longer says what the vehicle flew.
+    pub estimate_noise_time_s: f64,
 }
 
 impl Default for SensorNoise {
@@ -44,6 +52,7 @@ impl Default for SensorNoise {
             estimate_lag_s: 0.0,
             position_bias_walk: 0.0,
             velocity_bias_walk: 0.0,
+            estimate_noise_time_s: 0.0,
         }
     }
 }
@@ -59,13 +68,14 @@ impl SensorNoise {
         estimate_lag_s: 0.0,
         position_bias_walk: 0.0,
         velocity_bias_walk: 0.0,
+        estimate_noise_time_s: 0.0,
     };
 
     /// What a real flight log shows of a vehicle (`sim --sensors real-log`): an EKF's
     /// output behind the truth by 0.1 s with biases that wander (GPS-like: about 0.2 m
     /// over a minute in position), rates read through a frame that vibrates (0.05 rad/s),
     /// and five times the accelerometer and attitude noise of a well-converged Gazebo
-    /// EKF.
+    /// EKF, correlated over half a second as a filter's output error is.
     pub const REAL_LOG: Self = Self {
         gyro_std_rad_s: 0.05,
         accel_std_m_s2: 0.3,
@@ -75,6 +85,7 @@ impl SensorNoise {
         estimate_lag_s: 0.1,
         position_bias_walk: 0.03,
         velocity_bias_walk: 0.005,
+        estimate_noise_time_s: 0.5,
     };
 
     /// # Errors
@@ -89,6 +100,7 @@ impl SensorNoise {
             ("estimate_lag_s", self.estimate_lag_s),
             ("position_bias_walk", self.position_bias_walk),
             ("velocity_bias_walk", self.velocity_bias_walk),
+            ("estimate_noise_time_s", self.estimate_noise_time_s),
         ];
         match all.into_iter().find(|(_, v)| !(v.is_finite() && *v >= 0.0)) {
             Some((name, value)) => Err(SensorError { name, value }),
@@ -183,26 +195,49 @@ impl SensorNoise {
             state.position_bias_m += gaussian(rng, self.position_bias_walk * dt.sqrt());
             state.velocity_bias_m_s += gaussian(rng, self.velocity_bias_walk * dt.sqrt());
         }
-        let tilt = UnitQuaternion::from_scaled_axis(gaussian(rng, self.attitude_std_rad));
+        let tilt = self.noise(&mut state.attitude_noise, self.attitude_std_rad, dt, rng);
+        let position_noise = self.noise(&mut state.position_noise, self.position_std_m, dt, rng);
+        let velocity_noise = self.noise(&mut state.velocity_noise, self.velocity_std_m_s, dt, rng);
         Estimate {
-            position_ned_m: position + state.position_bias_m + gaussian(rng, self.position_std_m),
-            velocity_ned_m_s: velocity
-                + state.velocity_bias_m_s
-                + gaussian(rng, self.velocity_std_m_s),
-            attitude: exact.attitude * tilt,
+            position_ned_m: position + state.position_bias_m + position_noise,
+            velocity_ned_m_s: velocity + state.velocity_bias_m_s + velocity_noise,
+            attitude: exact.attitude * UnitQuaternion::from_scaled_axis(tilt),
             rates_body_rad_s: imu.gyro_rad_s,
         }
+    }
+
+    /// The next value of one noise term of deviation `std`, `dt` after the last: white,
+    /// or carried on from `last` as a Gauss-Markov process ([`Self::estimate_noise_time_s`]).
+    fn noise(
+        &self,
+        last: &mut Option<Vector3<f64>>,
+        std: f64,
+        dt: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Vector3<f64> {
+        let next = match *last {
+            Some(n) if self.estimate_noise_time_s > 0.0 => {
+                let keep = (-dt / self.estimate_noise_time_s).exp();
+                n * keep + gaussian(rng, std * (1.0 - keep * keep).sqrt())
+            }
+            _ => gaussian(rng, std),
+        };
+        *last = Some(next);
+        next
     }
 }
 
 /// What an estimator carries from one estimate to the next: the lagged position and
-/// velocity, and the biases as they have wandered.
+/// velocity, the biases as they have wandered, and the last noise drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EstimatorState {
     time_s: Option<f64>,
     lagged: Option<(Vector3<f64>, Vector3<f64>)>,
     position_bias_m: Vector3<f64>,
     velocity_bias_m_s: Vector3<f64>,
+    position_noise: Option<Vector3<f64>>,
+    velocity_noise: Option<Vector3<f64>>,
+    attitude_noise: Option<Vector3<f64>>,
 }
 
 #[cfg(test)]
@@ -274,6 +309,41 @@ mod tests {
         );
         // Without either it is the truth.
         assert!(behind(SensorNoise::NONE, 3).iter().all(|b| *b == 0.0));
+    }
+
+    /// The position noise of an estimate taken every 10 ms for 2000 s, with `time_s` as
+    /// its correlation time: its deviation and its correlation from one estimate to the next.
+    fn position_noise(time_s: f64) -> (f64, f64) {
+        let noise = SensorNoise {
+            position_std_m: 0.05,
+            estimate_noise_time_s: time_s,
+            ..SensorNoise::NONE
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut state = EstimatorState::default();
+        let x = RigidBodyState::default();
+        let read: Vec<f64> = (0..200_000)
+            .map(|k| {
+                let t = 0.01 * f64::from(k);
+                let e = noise.estimate(&x, &ImuSample::default(), t, &mut state, &mut rng);
+                e.position_ned_m.x
+            })
+            .collect();
+        let n = read.len() as f64;
+        let variance = read.iter().map(|v| v * v).sum::<f64>() / n;
+        let lagged = read.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / (n - 1.0);
+        (variance.sqrt(), lagged / variance)
+    }
+
+    #[test]
+    fn an_ekf_s_noise_keeps_its_deviation_and_changes_slowly() {
+        let (std, correlation) = position_noise(0.0);
+        assert!((0.049..0.051).contains(&std), "{std}");
+        assert!(correlation.abs() < 0.01, "white: {correlation}");
+        // Gauss-Markov over 0.5 s: e^(-0.01 / 0.5) = 0.980 from one estimate to the next.
+        let (std, correlation) = position_noise(0.5);
+        assert!((0.045..0.055).contains(&std), "{std}");
+        assert!((0.975..0.985).contains(&correlation), "{correlation}");
     }
 
     #[test]
