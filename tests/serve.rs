@@ -109,15 +109,23 @@ fn the_service_learns_across_a_kill_and_a_restart_and_stops_only_when_told() {
         after.generations[..before.generations.len()],
         before.generations[..]
     );
-    let numbers: Vec<u32> = after.generations.iter().map(|g| g.number).collect();
+    // World models and policies share one count, with nothing skipped.
+    let mut numbers: Vec<u32> = after.generations.iter().map(|g| g.number).collect();
+    numbers.extend(after.policies.iter().map(|p| p.number));
+    numbers.sort_unstable();
     assert!(numbers.windows(2).all(|w| w[1] == w[0] + 1), "{numbers:?}");
     // The first generation had nothing to beat; every later one carried on from the one
     // flying, after the restart too, and was judged against it on the same windows.
     assert_eq!(after.generations[0].from_update, 0);
     for g in &after.generations[1..] {
         assert!(g.from_update > 0 && g.incumbent.is_some(), "{g:?}");
-        assert!(g.checkpoint.exists(), "{g:?}");
     }
+    // The flying model's checkpoint and the newest are kept (older ones are pruned).
+    let flying = after
+        .flying(falcon_companion::model::ModelKind::Physics)
+        .unwrap();
+    assert!(flying.checkpoint.exists(), "{flying:?}");
+    assert!(after.generations.last().unwrap().checkpoint.exists());
     // Both sorties' flight is in the replay, and trained on; the model flying predicted
     // the newest one, 15 steps ahead, to within what a trained model does here.
     assert!(after.sorties.iter().all(|s| s.transitions > 0), "{after:?}");
@@ -303,4 +311,120 @@ fn restarted_where_it_flew_the_service_takes_a_real_vehicle_only_when_handed_it(
     }
     second.kill().unwrap();
     second.wait().unwrap();
+}
+
+/// What the service says in `status --json`.
+fn status_of(dir: &Path) -> (serde_json::Value, String) {
+    let run = |json: bool| {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_falcon-companion"));
+        command.args(["--data-dir", dir.to_str().unwrap(), "status"]);
+        if json {
+            command.arg("--json");
+        }
+        command.env("FALCON_LOG", "warn").output().unwrap()
+    };
+    let text = String::from_utf8_lossy(&run(false).stdout).into_owned();
+    (common::json_of(&run(true)), text)
+}
+
+/// The service as the README installs it, against PX4's SITL over UDP: a pilot lends it
+/// the vehicle for 40 s of every minute (Offboard on the transmitter, then Position, and
+/// a climb back where it was handed back low), and it is killed (-9) after its second
+/// sortie and started again. The first sortie holds a held-out block (80-100 s), so a
+/// first generation can be judged, and can predict it, before the second. Each sortie flies what
+/// `serve.task = "auto"` chooses: chirps until a policy is promoted, then the policy, with
+/// every fourth sortie chirping.
+#[test]
+fn five_sorties_over_udp_across_a_kill_fly_the_promoted_policy_and_are_predicted_live() {
+    let scratch = common::fresh_dir("serve", "sorties");
+    let dir = scratch.path();
+    let pilot = dir.join("pilot.toml");
+    std::fs::write(
+        &pilot,
+        "[pilot]\ntakeoff_at_s = 2.0\ntakeoff_m = 15.0\noffboard_at_s = 70.0\n\
+         release_at_s = 110.0\nhandover_every_s = 60.0\n",
+    )
+    .unwrap();
+    let sim = common::spawn_sim_process("5", &["--faults", pilot.to_str().unwrap()]);
+    let address = format!("udpout:127.0.0.1:{}", sim.port);
+    let start = || {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join("serve.log"))
+            .unwrap();
+        Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
+            .args(["--data-dir", dir.to_str().unwrap(), "--connect", &address])
+            .arg("serve")
+            .env("FALCON_LOG", "info")
+            .env("FALCON_SERVE_GENERATION_EVERY_S", "10")
+            .env("FALCON_SERVE_UPDATES", "100")
+            .env("FALCON_SERVE_POLICY_UPDATES", "150")
+            // A first policy flies from 300 updates.
+            .env("FALCON_POLICY_UPDATES", "600")
+            .env("FALCON_RUN_ENSEMBLE", "1")
+            .env("FALCON_POLICY_BATCH", "32")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .map(Service)
+            .unwrap()
+    };
+    let mut first = start();
+    let before = wait_for(dir, &mut first, "two sorties and a promoted policy", |l| {
+        l.sorties.len() >= 2 && l.policy.is_some()
+    });
+    first.kill().unwrap();
+    first.wait().unwrap();
+
+    let mut second = start();
+    let after = wait_for(
+        dir,
+        &mut second,
+        "a fifth sortie flown and predicted",
+        |l| l.sorties.len() >= 6 && l.sorties[4].prediction.is_some(),
+    );
+    second.kill().unwrap();
+    second.wait().unwrap();
+    let log = std::fs::read_to_string(dir.join("serve.log")).unwrap();
+
+    // Every sortie's flight is in the replay, numbered in order across the kill (which
+    // cut one short).
+    let sorties = &after.sorties[..5];
+    for (n, sortie) in sorties.iter().enumerate() {
+        assert_eq!(sortie.number, n as u32 + 1);
+        assert!(sortie.transitions > 20, "{sortie:?}");
+    }
+    // The generations rose across the kill, the world models' and the policy's alike.
+    let numbers: Vec<u32> = after.generations.iter().map(|g| g.number).collect();
+    assert!(numbers.windows(2).all(|w| w[1] > w[0]), "{numbers:?}");
+    assert!(after.generations.len() > before.generations.len());
+    assert!(after.policies.len() > before.policies.len());
+    // The first sortie chirped (no policy yet); the fifth flew a promoted policy, and the
+    // flight said so at its hand-over.
+    assert_eq!(sorties[0].policy, None, "{:?}", sorties[0]);
+    let flown = sorties[4].policy.expect("the fifth sortie flew the policy");
+    assert!(sorties[4].policy_s > 5.0, "{:?}", sorties[4]);
+    let promoted = after.policies.iter().find(|p| p.number == flown).unwrap();
+    assert!(promoted.verdict.promoted(), "{promoted:?}");
+    assert!(log.contains("sortie 5: policy gen"), "{log}");
+    assert!(log.contains("sortie 1: excitation"), "{log}");
+
+    // `status` prints the live 15-step error of each sortie, the first's (predicted by the
+    // first generation) and the fifth's (the policy's flight) alike, within what a trained
+    // model reaches here (the SITL's position noise is 0.01 m; an untrained one is off by
+    // metres).
+    let (status, text) = status_of(dir);
+    for n in [0, 4] {
+        let error = status["sorties"][n]["prediction"]["position_m"].as_f64();
+        assert!(
+            error.is_some_and(|e| e < 0.05),
+            "sortie {}: {error:?}",
+            n + 1
+        );
+        assert!(text.contains(&format!("sortie {:>3}:", n + 1)), "{text}");
+    }
+    assert!(text.contains("15-step error"), "{text}");
+    assert_eq!(status["policy"].as_u64(), after.policy.map(u64::from));
+    assert!(text.contains("flying: the policy of generation"), "{text}");
 }

@@ -91,10 +91,18 @@ pub(super) fn run_serve(
     // However long the history, it is read past, not held: the next segment and the
     // seconds flown per speed are all the flight needs of it.
     let (mut next_segment, mut flown_s) = (0, [0.0; crate::replay::SPEED_BINS_M_S.len()]);
+    // The sorties flown, counted on from the books to the replay's end (the books may be
+    // a poll behind it): the next hand-over's number, which `serve.task` goes by.
+    let mut count = crate::service::Ledger {
+        sorties: books.sorties.clone(),
+        counted: books.counted,
+        ..Default::default()
+    };
     let (writer, scanned) = ReplayWriter::open_with(&replay, |record| {
         if let crate::replay::store::Record::Transition(t) = record {
             next_segment = next_segment.max(t.segment + 1);
             flown_s[crate::replay::cell(&t).0] += t.dt_s;
+            count.count(&t);
         }
     })
     .map_err(|e| Failure::usage(e.into()))?;
@@ -132,6 +140,10 @@ pub(super) fn run_serve(
         let gauges = std::sync::Arc::new(ground::Gauges::new());
         let shown = gauges.shown();
         let notices = gauges.notice.subscribe();
+        let sorties = crate::flight::SortiePlan {
+            policy: gauges.policy.subscribe(),
+            flown: std::sync::Arc::new(count.sorties.len().try_into().unwrap_or(u32::MAX).into()),
+        };
         let trainer = ground::spawn(
             data_dir.clone(),
             settings.clone(),
@@ -147,6 +159,7 @@ pub(super) fn run_serve(
             seed: args.seed,
             flown_s,
             notices: Some(notices),
+            sorties: Some(sorties),
             ..FlightOptions::default()
         };
         let mut failures = 0u32;

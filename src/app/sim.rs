@@ -52,8 +52,8 @@ pub struct SimArgs {
     pub airframe: Option<PathBuf>,
     /// Faults to inject, as a TOML file with keys packet_loss, latency_ms,
     /// refuse_mode_changes, tip_at_s, [motor_failure] at_s/motor/thrust_fraction, and a
-    /// scripted pilot: [pilot] takeoff_at_s/takeoff_m/offboard_at_s/release_at_s/stick_at_s/
-    /// position_pattern_at_s/manual_pattern_at_s.
+    /// scripted pilot: [pilot] takeoff_at_s/takeoff_m/offboard_at_s/release_at_s/
+    /// handover_every_s/stick_at_s/position_pattern_at_s/manual_pattern_at_s.
     #[arg(long, value_name = "FILE.toml")]
     pub faults: Option<PathBuf>,
     /// Drop this fraction of frames each way (0..1).

@@ -96,20 +96,34 @@ fn print(status: &Status, out: &mut String) {
         status.sortie_seconds,
         ledger.generations.len()
     );
-    for sortie in ledger.sorties.iter().rev().take(5).rev() {
+    // The first sortie (where learning began) and the newest five.
+    let newest = ledger.sorties.len().saturating_sub(5);
+    let skipped = newest.saturating_sub(1);
+    for (index, sortie) in ledger.sorties.iter().enumerate() {
+        if index > 0 && index < newest {
+            if index == 1 {
+                say!(out, "  ... {skipped} sorties (all of them: --json)");
+            }
+            continue;
+        }
         let predicted = sortie.prediction.map_or(String::new(), |p| {
             format!(
                 "; 15-step error {:.3} m, {:.3} m/s (generation {})",
                 p.position_m, p.velocity_m_s, p.generation
             )
         });
+        let flew = match sortie.policy {
+            Some(policy) => format!("policy {policy} for {:.1} s", sortie.policy_s),
+            None => "excitation".to_owned(),
+        };
         say!(
             out,
-            "  sortie {:>3}: {:.1} s from t = {:.1} s, {} transitions{predicted}",
+            "  sortie {:>3}: {:.1} s from t = {:.1} s, {} transitions, {flew}, {} interrupts{predicted}",
             sortie.number,
             sortie.seconds,
             sortie.started_s,
-            sortie.transitions
+            sortie.transitions,
+            sortie.interrupts
         );
     }
     let earlier = ledger.generations.len().saturating_sub(LISTED);
@@ -147,8 +161,32 @@ fn print(status: &Status, out: &mut String) {
                 ))
         );
     }
+    let earlier = ledger.policies.len().saturating_sub(LISTED);
+    for p in &ledger.policies[earlier..] {
+        let (word, why) = match &p.verdict {
+            Verdict::Promoted { why } => ("promoted", why),
+            Verdict::Refused { why } => ("refused", why),
+        };
+        let rolled = p
+            .rolled_back
+            .as_ref()
+            .map_or(String::new(), |r| format!("; rolled back: {r}"));
+        let rate = ledger
+            .interrupts_per_minute(p.number)
+            .map_or(String::new(), |r| format!("; {r:.2} interrupts/min flown"));
+        say!(
+            out,
+            "  generation {:>3} policy to {} updates in generation {}: {word}, {why}{rate}{rolled}",
+            p.number,
+            p.updates,
+            p.world
+        );
+    }
     for (kind, number) in &ledger.promoted {
         say!(out, "  flying: the {kind} model of generation {number}");
+    }
+    if let Some(policy) = ledger.policy {
+        say!(out, "  flying: the policy of generation {policy}");
     }
     let c = &status.counts;
     let from = c

@@ -212,6 +212,13 @@ pub struct ServeSection {
     pub models: Vec<ModelKind>,
     /// Threads the service's training computes on, at a lower priority than the flight.
     pub train_threads: usize,
+    /// What a sortie flies (`FC_TASK` in flight).
+    pub task: crate::service::task::Task,
+    /// With `task = "auto"` and a policy promoted: the share of sorties that chirp.
+    pub excite_fraction: f64,
+    /// Policy updates a policy generation adds to the one flying, in the flying world
+    /// model's imagination.
+    pub policy_updates: u64,
 }
 
 impl Default for ServeSection {
@@ -221,6 +228,9 @@ impl Default for ServeSection {
             updates: 1000,
             models: vec![ModelKind::Physics],
             train_threads: 1,
+            task: crate::service::task::Task::Auto,
+            excite_fraction: 0.25,
+            policy_updates: 500,
         }
     }
 }

@@ -75,6 +75,7 @@ pub async fn fly(
         seen_outside_offboard: false,
         quiet_until_s: f64::NEG_INFINITY,
         notices: options.notices.clone(),
+        log_ticks: options.sorties.is_none(),
     };
     let result = flying.fly(session, recorder, options, gauges, stop).await;
     let flying_us = session
@@ -160,6 +161,9 @@ struct Flying {
     quiet_until_s: f64,
     /// [`FlightOptions::notices`], this flight's own view of them.
     notices: Option<tokio::sync::watch::Receiver<String>>,
+    /// Whether the policy's ticks are kept for the summary's tracking report: not by the
+    /// service, whose connections last for days.
+    log_ticks: bool,
 }
 
 impl Flying {
@@ -326,7 +330,10 @@ impl Flying {
         self.interrupts.extend_from_slice(flight.interrupts());
         self.chirps += flight.chirps_started();
         if let Some(track) = flight.track_mut() {
-            self.ticks.extend(track.take_log());
+            let log = track.take_log();
+            if self.log_ticks {
+                self.ticks.extend(log);
+            }
         }
     }
 

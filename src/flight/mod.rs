@@ -20,5 +20,6 @@ pub mod report;
 pub use fly::fly;
 pub use machine::{Decision, Flight};
 pub use options::{
-    FlightError, FlightOptions, FlightSummary, Gauge, ModelFeed, PilotFeed, PolicyFeed, TrackPlan,
+    FlightError, FlightOptions, FlightSummary, Gauge, ModelFeed, OfferedPolicy, PilotFeed,
+    PolicyFeed, SortiePlan, TrackPlan,
 };

@@ -74,6 +74,25 @@ pub struct FlightOptions {
     /// What work beside the flight has to say to the ground station (the service's
     /// verdicts on its generations), sent as STATUSTEXT as it changes.
     pub notices: Option<tokio::sync::watch::Receiver<String>>,
+    /// The service's sorties: each hand-over chooses what it flies (`serve.task`).
+    pub sorties: Option<SortiePlan>,
+}
+
+/// The policy the service offers the sorties: the generation that flies, and its actor.
+#[derive(Debug, Clone)]
+pub struct OfferedPolicy {
+    pub generation: u32,
+    pub actor: std::sync::Arc<ActorSnapshot>,
+}
+
+/// What each of the service's sorties may fly, chosen at its hand-over
+/// ([`crate::service::task::choose`] with `serve.task` as the ground station has set it).
+#[derive(Debug, Clone)]
+pub struct SortiePlan {
+    /// The promoted policy, as the ground trainer promotes and rolls back.
+    pub policy: tokio::sync::watch::Receiver<Option<OfferedPolicy>>,
+    /// Sorties flown so far, over the service's life (restarts included).
+    pub flown: std::sync::Arc<std::sync::atomic::AtomicU32>,
 }
 
 impl Default for FlightOptions {
@@ -90,6 +109,7 @@ impl Default for FlightOptions {
             flown_s: [0.0; crate::replay::SPEED_BINS_M_S.len()],
             track: None,
             notices: None,
+            sorties: None,
         }
     }
 }

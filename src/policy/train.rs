@@ -132,6 +132,11 @@ impl PolicyTrainer {
         self.last
     }
 
+    /// How its outputs become commands.
+    pub fn scale(&self) -> ActionScale {
+        self.scale
+    }
+
     pub fn snapshot(&self) -> ActorSnapshot {
         self.actor.snapshot(self.scale)
     }

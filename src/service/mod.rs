@@ -8,6 +8,8 @@
 //! held-out share; it flies only if it scores no worse than the one flying on that share.
 
 pub mod gather;
+pub mod policy;
+pub mod task;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -35,6 +37,16 @@ pub struct Sortie {
     /// date while it is the newest).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prediction: Option<Prediction>,
+    /// Seconds the policy flew of it, and the policy generation flying then (the one the
+    /// books had promoted when they counted its first policy step).
+    #[serde(default)]
+    pub policy_s: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy: Option<u32>,
+    /// The supervisor's interrupts during it (the envelope, the link, the model's doubt;
+    /// the pilot taking the vehicle back is the sortie's end, not one of them).
+    #[serde(default)]
+    pub interrupts: u32,
 }
 
 /// A flying model's 15-step RMSE on a sortie's newest flight.
@@ -178,6 +190,14 @@ pub struct Ledger {
     /// Where the count of sorties stands.
     #[serde(default)]
     pub counted: Option<Counted>,
+    /// The policy's generations, and the one that flies.
+    #[serde(default)]
+    pub policies: Vec<policy::PolicyGeneration>,
+    #[serde(default)]
+    pub policy: Option<u32>,
+    /// The last interrupt counted: (the segment it came in, its vehicle time).
+    #[serde(default)]
+    pub interrupts_counted: Option<(u32, f64)>,
 }
 
 impl Ledger {
@@ -217,6 +237,9 @@ impl Ledger {
                 seconds: 0.0,
                 transitions: 0,
                 prediction: None,
+                policy_s: 0.0,
+                policy: None,
+                interrupts: 0,
             });
         }
         self.counted = Some(Counted {
@@ -227,12 +250,49 @@ impl Ledger {
         if let (true, Some(sortie)) = (daemon, self.sorties.last_mut()) {
             sortie.seconds += t.dt_s;
             sortie.transitions += 1;
+            if t.source == Source::Policy {
+                sortie.policy_s += t.dt_s;
+                sortie.policy = sortie.policy.or(self.policy);
+            }
         }
         true
     }
 
+    /// Counts `interrupt`, read in the replay after a transition of `segment`, into the
+    /// sortie it interrupted, unless it was counted before (a replay read again after a
+    /// compaction or a restart: interrupts come in rising (segment, vehicle time) as the
+    /// transitions do) or came while the pilot flew. Whether it was counted.
+    pub fn count_interrupt(
+        &mut self,
+        interrupt: &crate::safety::supervisor::Interrupt,
+        segment: u32,
+    ) -> bool {
+        let Some(counted) = self.counted else {
+            return false;
+        };
+        let key = (segment, interrupt.time_s);
+        if self.interrupts_counted.is_some_and(|last| key <= last) {
+            return false;
+        }
+        self.interrupts_counted = Some(key);
+        let by_pilot = matches!(
+            interrupt.cause,
+            crate::safety::supervisor::Cause::Pilot { .. }
+        );
+        match self.sorties.last_mut() {
+            Some(sortie) if counted.flying && !by_pilot => {
+                sortie.interrupts += 1;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// The next generation's number: world models and policies share one count.
     pub fn next_number(&self) -> u32 {
-        self.generations.last().map_or(1, |g| g.number + 1)
+        let world = self.generations.last().map(|g| g.number);
+        let policy = self.policies.last().map(|p| p.number);
+        world.max(policy).map_or(1, |n| n + 1)
     }
 
     /// Adds `generation`, flying it if it was promoted.

@@ -132,3 +132,63 @@ fn the_ledger_flies_the_newest_promoted_generation_of_each_kind() {
     assert_eq!(back, ledger);
     assert!(json.contains("\"verdict\":\"refused\""), "{json}");
 }
+
+#[test]
+fn a_sortie_counts_the_policy_flying_it_and_its_interrupts_once() {
+    use crate::safety::supervisor::{Cause, Interrupt};
+    let transitions = flown(&[
+        (Source::Pilot, 10),
+        (Source::Policy, 20),
+        (Source::Autopilot, 10),
+    ]);
+    let tilt = Interrupt {
+        time_s: 1.5,
+        cause: Cause::Tilt { degrees: 40.0 },
+    };
+    let pilot = Interrupt {
+        time_s: 2.0,
+        cause: Cause::Pilot {
+            what: "POSITION".to_owned(),
+        },
+    };
+    let mut ledger = Ledger {
+        policy: Some(7),
+        ..Ledger::default()
+    };
+    let read = |ledger: &mut Ledger| {
+        for t in &transitions[..30] {
+            ledger.count(t);
+        }
+        // Interrupts come in the replay where they happened.
+        let counted = ledger.count_interrupt(&tilt, 0);
+        for t in &transitions[30..] {
+            ledger.count(t);
+        }
+        counted | ledger.count_interrupt(&pilot, 0)
+    };
+    assert!(read(&mut ledger));
+    let sortie = &ledger.sorties[0];
+    assert_eq!(
+        (sortie.policy, sortie.interrupts),
+        (Some(7), 1),
+        "{sortie:?}"
+    );
+    assert!((sortie.policy_s - 1.0).abs() < 1e-9);
+    assert!((sortie.seconds - 1.5).abs() < 1e-9);
+    // Read again (a restart, a compaction): nothing counted twice, even with another
+    // policy flying now.
+    ledger.policy = Some(9);
+    assert!(!read(&mut ledger));
+    assert_eq!(ledger.sorties.len(), 1);
+    assert_eq!(
+        (ledger.sorties[0].policy, ledger.sorties[0].interrupts),
+        (Some(7), 1)
+    );
+    // An interrupt while the pilot flies is nobody's.
+    let mut ledger = Ledger::default();
+    for t in &flown(&[(Source::Chirp, 10), (Source::Pilot, 10)]) {
+        ledger.count(t);
+    }
+    assert!(!ledger.count_interrupt(&tilt, 0));
+    assert_eq!(ledger.sorties[0].interrupts, 0);
+}

@@ -121,6 +121,8 @@ pub(in crate::app) struct Gauges {
     pub err15: tokio::sync::watch::Sender<f64>,
     /// Each generation's verdict, in a line (STATUSTEXT).
     pub notice: tokio::sync::watch::Sender<String>,
+    /// The policy the sorties may fly.
+    pub policy: tokio::sync::watch::Sender<Option<crate::flight::OfferedPolicy>>,
 }
 
 impl Gauges {
@@ -129,6 +131,7 @@ impl Gauges {
             generation: tokio::sync::watch::channel(f64::NAN).0,
             err15: tokio::sync::watch::channel(f64::NAN).0,
             notice: tokio::sync::watch::channel(String::new()).0,
+            policy: tokio::sync::watch::channel(None).0,
         }
     }
 
@@ -177,9 +180,11 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
     // Seconds of sorties at which a kind's generation last failed: it waits for as many
     // new ones as a success would before trying again.
     let mut failed_at: std::collections::BTreeMap<ModelKind, f64> = Default::default();
+    let mut policy_failed_at = None;
     let mut flying = None;
     // The books changed but could not be written: they are written again next time.
     let mut unsaved = false;
+    offer(&books.ledger, watch.gauges);
     // Nothing here stops the service: what fails is said, and tried again.
     while !watch.stopped() {
         if let Err(error) = books.read_on(&replay) {
@@ -221,6 +226,14 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
                 }
             }
         }
+        changed |= policies(
+            data_dir,
+            settings,
+            ledger,
+            flown_s,
+            &mut policy_failed_at,
+            watch,
+        );
         if changed {
             let written = write_json(&data_dir.join(LEDGER_FILE), ledger);
             if let Err(error) = &written {
@@ -233,6 +246,83 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
     Ok(())
 }
 
+/// The policy's turn: a rollback when the one flying is interrupted more than the one it
+/// replaced, then the next generation when one is due. Whether the books changed.
+fn policies(
+    data_dir: &Path,
+    settings: &Config,
+    ledger: &mut Ledger,
+    flown_s: f64,
+    failed_at: &mut Option<f64>,
+    watch: &Watch,
+) -> bool {
+    let mut changed = false;
+    if let Some(why) = ledger.roll_back() {
+        let back_to = ledger.policy.unwrap_or_default();
+        tracing::warn!("the policy flying is rolled back to generation {back_to}: {why}");
+        watch
+            .gauges
+            .notice
+            .send_replace(format!("policy rolled back to gen {back_to}"));
+        changed = true;
+    }
+    let retry = failed_at.is_none_or(|at| flown_s - at >= settings.serve.generation_every_s);
+    if retry && !watch.stopped() && policy::due(ledger, settings, flown_s) {
+        let replay = data_dir.join(store::REPLAY_FILE);
+        let trained = gather(|each| from_replay(&replay, each)).and_then(|flight| {
+            policy::generation(data_dir, settings, ledger, &flight, flown_s, watch)
+        });
+        match trained {
+            Ok(Some(generation)) => {
+                let (word, why) = match &generation.verdict {
+                    crate::service::Verdict::Promoted { why } => ("flies", why.clone()),
+                    crate::service::Verdict::Refused { why } => ("refused", why.clone()),
+                };
+                tracing::info!(
+                    generation = generation.number,
+                    world = generation.world,
+                    updates = generation.updates,
+                    "policy generation {} {word}: {why}",
+                    generation.number
+                );
+                watch
+                    .gauges
+                    .notice
+                    .send_replace(format!("gen {} policy {word}", generation.number));
+                ledger.record_policy(generation);
+                *failed_at = None;
+                changed = true;
+            }
+            Ok(None) => {}
+            Err(error) => {
+                tracing::warn!("the policy generation failed: {error:#}");
+                *failed_at = Some(flown_s);
+            }
+        }
+    }
+    if changed {
+        offer(ledger, watch.gauges);
+        if let Err(error) = write_promoted(data_dir, ledger) {
+            tracing::warn!("{error:#}");
+        }
+        prune_generations(data_dir, ledger);
+    }
+    changed
+}
+
+/// Offers the sorties the policy that flies now.
+fn offer(ledger: &Ledger, gauges: &Gauges) {
+    match policy::offered(ledger) {
+        Ok(offered) => {
+            gauges.policy.send_replace(offered);
+        }
+        Err(error) => {
+            tracing::warn!("the flying policy cannot be loaded; the sorties chirp: {error:#}");
+            gauges.policy.send_replace(None);
+        }
+    }
+}
+
 /// Checkpoints kept besides the flying ones: the newest generations, for a look back.
 const KEPT_GENERATIONS: u32 = 5;
 
@@ -241,9 +331,17 @@ const KEPT_GENERATIONS: u32 = 5;
 /// keep what each one scored.
 fn prune_generations(data_dir: &Path, ledger: &Ledger) {
     let newest = ledger.next_number();
-    let flying: Vec<u32> = ledger.promoted.values().copied().collect();
-    for generation in &ledger.generations {
-        let number = generation.number;
+    let mut flying: Vec<u32> = ledger.promoted.values().copied().collect();
+    // A policy's forebear stays too: a rollback goes back to it.
+    let policy = ledger.flying_policy();
+    flying.extend(
+        policy
+            .map(|p| p.number)
+            .into_iter()
+            .chain(policy.and_then(|p| p.replaced)),
+    );
+    let numbers = ledger.generations.iter().map(|g| g.number);
+    for number in numbers.chain(ledger.policies.iter().map(|p| p.number)) {
         let dir = super::generation_dir(data_dir, number);
         if number + KEPT_GENERATIONS < newest && !flying.contains(&number) && dir.exists() {
             match std::fs::remove_dir_all(&dir) {
@@ -336,12 +434,17 @@ fn announce(generation: &Generation, gauges: &Gauges) {
     );
 }
 
+/// What flies: each world model's generation by its name, and the policy's.
 fn write_promoted(data_dir: &Path, ledger: &Ledger) -> anyhow::Result<()> {
-    let flying: std::collections::BTreeMap<ModelKind, &Generation> = ledger
-        .promoted
-        .keys()
-        .filter_map(|&kind| Some((kind, ledger.flying(kind)?)))
-        .collect();
+    let mut flying = serde_json::Map::new();
+    for &kind in ledger.promoted.keys() {
+        if let Some(generation) = ledger.flying(kind) {
+            flying.insert(kind.to_string(), serde_json::to_value(generation)?);
+        }
+    }
+    if let Some(policy) = ledger.flying_policy() {
+        flying.insert("policy".to_owned(), serde_json::to_value(policy)?);
+    }
     write_json(&data_dir.join(PROMOTED_FILE), &flying)
 }
 
@@ -449,5 +552,6 @@ fn generation(
 }
 
 mod books;
+mod policy;
 #[cfg(test)]
 mod tests;

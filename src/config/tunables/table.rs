@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 70] = [
+pub static TUNABLES: [Tunable; 73] = [
     tunable!(
         "link.system_id",
         None,
@@ -351,6 +351,33 @@ pub static TUNABLES: [Tunable; 70] = [
         Range::whole(1.0, 64.0),
         "Threads the service's training computes on, at a lower priority than the flight",
         field!(serve.train_threads as usize)
+    ),
+    tunable!(
+        "serve.task",
+        Some("FC_TASK"),
+        "",
+        Range::whole(0.0, 2.0),
+        "What a sortie flies: 0 chirps, 1 the promoted policy, 2 auto (chirps until a policy is promoted, then the policy with excite_fraction of the sorties chirps)",
+        (
+            |c: &Config| c.serve.task.index(),
+            |c: &mut Config, v: f64| c.serve.task = crate::service::task::Task::from_index(v),
+        )
+    ),
+    tunable!(
+        "serve.excite_fraction",
+        None,
+        "",
+        Range::closed(0.0, 1.0),
+        "With task auto and a policy promoted: the share of sorties that chirp",
+        field!(serve.excite_fraction)
+    ),
+    tunable!(
+        "serve.policy_updates",
+        None,
+        "",
+        Range::whole(1.0, EVERY),
+        "Policy updates a policy generation adds to the one flying",
+        field!(serve.policy_updates as u64)
     ),
     tunable!(
         "flight.rc_deadband_us",

@@ -8,9 +8,13 @@ use crate::protocol::dialect::MavSeverity;
 use crate::replay::recorder::Recorder;
 use crate::safety::supervisor::Interrupt;
 
+use std::sync::atomic::Ordering;
+
 use super::Flying;
+use crate::controller::track::Pilot;
 use crate::flight::machine::{Flight, standby_hold};
 use crate::flight::options::{FlightError, FlightOptions};
+use crate::service::task::{Flown, choose};
 
 impl Flying {
     /// Not flying: stream a hold while the vehicle could be taken, and take it when it is
@@ -79,10 +83,33 @@ impl Flying {
         flight.resume(now);
         self.started_s.get_or_insert(now);
         self.params.set_engaged(true);
-        tracing::info!(by_pilot, "engaged: flying the excitation");
-        session.announce(MavSeverity::MAV_SEVERITY_INFO, "collection started")?;
+        let flies = self.choose_sortie(options, &mut flight, now);
+        tracing::info!(by_pilot, "engaged: {flies}");
+        session.announce(MavSeverity::MAV_SEVERITY_INFO, &flies)?;
         self.flight = Some(flight);
         Ok(())
+    }
+
+    /// What this hand-over flies, said in a line. The service's sorties
+    /// ([`FlightOptions::sorties`]) fly what `serve.task` chooses: the promoted policy's
+    /// schedule from the first tick, or the excitation; anything else flies the excitation.
+    fn choose_sortie(&self, options: &FlightOptions, flight: &mut Flight, now: f64) -> String {
+        let Some(plan) = &options.sorties else {
+            return "collection started".to_owned();
+        };
+        let number = plan.flown.fetch_add(1, Ordering::Relaxed) + 1;
+        let settings = self.params.settings();
+        let offered = plan.policy.borrow().clone();
+        let serve = &settings.serve;
+        let flown = choose(serve.task, number, serve.excite_fraction, offered.is_some());
+        match (flown, offered) {
+            (Flown::Policy, Some(policy)) => {
+                let pilot = Pilot::Policy(policy.actor);
+                flight.follow(settings.policy.targets(), pilot, now);
+                format!("sortie {number}: policy gen {}", policy.generation)
+            }
+            _ => format!("sortie {number}: excitation"),
+        }
     }
 
     /// The pilot or the ground station took the vehicle: stop streaming at once (to Position

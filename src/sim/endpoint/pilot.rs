@@ -63,6 +63,9 @@ pub struct PilotScript {
     pub offboard_at_s: Option<f64>,
     /// Flip it back to Position (PX4 POSCTL, ArduCopter POSHOLD).
     pub release_at_s: Option<f64>,
+    /// Hand over again and again: both flips repeat this often [s], from their first
+    /// times (the sorties of a pilot who lends the vehicle every few minutes).
+    pub handover_every_s: Option<f64>,
     /// Deflect the roll stick by 300 µs for a second.
     pub stick_at_s: Option<f64>,
     /// Fly a square in Position on the sticks (forward, right, back, left, 4 s each at 60 %
@@ -80,12 +83,13 @@ impl PilotScript {
     }
 
     /// Every time the script names, for validation.
-    pub(super) fn times(&self) -> [Option<f64>; 7] {
+    pub(super) fn times(&self) -> [Option<f64>; 8] {
         [
             self.takeoff_at_s,
             self.takeoff_m,
             self.offboard_at_s,
             self.release_at_s,
+            self.handover_every_s,
             self.stick_at_s,
             self.position_pattern_at_s,
             self.manual_pattern_at_s,
@@ -127,10 +131,22 @@ impl PilotScript {
     }
 }
 
-/// Which of the script's events have happened.
+/// Which of the script's events have happened: each once, but the flips to Offboard and
+/// back, which are counted.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(super) struct PilotState {
-    done: [bool; 6],
+    done: [bool; 4],
+    handovers: u32,
+    releases: u32,
+}
+
+/// Whether the `count`-th time of an event first due at `at` and repeating `every` is due.
+fn repeat_due(at: Option<f64>, every: Option<f64>, count: u32, now: f64) -> bool {
+    match (at, every) {
+        (Some(at), Some(every)) if every > 0.0 => now >= at + f64::from(count) * every,
+        (Some(at), _) => count == 0 && now >= at,
+        (None, _) => false,
+    }
 }
 
 impl Sitl {
@@ -143,8 +159,9 @@ impl Sitl {
             self.pilot.done[0] = true;
             self.pilot_takeoff(script.takeoff_m.unwrap_or(5.0));
         }
-        if due(script.offboard_at_s, self.pilot.done[1]) {
-            self.pilot.done[1] = true;
+        let every = script.handover_every_s;
+        if repeat_due(script.offboard_at_s, every, self.pilot.handovers, now) {
+            self.pilot.handovers += 1;
             let mode = match self.config.personality {
                 Flavour::Px4 => Mode::Offboard,
                 Flavour::Ardupilot => Mode::Guided,
@@ -152,18 +169,21 @@ impl Sitl {
             tracing::info!(target: "sitl", "pilot: mode switch to {mode}");
             self.request_mode(Some(mode));
         }
-        if due(script.release_at_s, self.pilot.done[2]) {
-            self.pilot.done[2] = true;
+        if repeat_due(script.release_at_s, every, self.pilot.releases, now) {
+            self.pilot.releases += 1;
             tracing::info!(target: "sitl", "pilot: mode switch to POSITION");
             self.request_mode(Some(Mode::Position));
+            if every.is_some() {
+                self.pilot_climb_back(script.takeoff_m.unwrap_or(5.0));
+            }
         }
-        if due(script.position_pattern_at_s, self.pilot.done[3]) {
-            self.pilot.done[3] = true;
+        if due(script.position_pattern_at_s, self.pilot.done[1]) {
+            self.pilot.done[1] = true;
             tracing::info!(target: "sitl", "pilot: mode switch to POSITION, a square on the sticks");
             self.request_mode(Some(Mode::Position));
         }
-        if due(script.manual_pattern_at_s, self.pilot.done[4]) {
-            self.pilot.done[4] = true;
+        if due(script.manual_pattern_at_s, self.pilot.done[2]) {
+            self.pilot.done[2] = true;
             let mode = match self.config.personality {
                 Flavour::Px4 => Mode::PX4_STABILIZED,
                 Flavour::Ardupilot => Mode::STABILIZE,
@@ -172,10 +192,24 @@ impl Sitl {
             self.request_mode(Some(mode));
         }
         let manual_done = script.manual_pattern_at_s.map(|t| t + PATTERN_S);
-        if due(manual_done, self.pilot.done[5]) {
-            self.pilot.done[5] = true;
+        if due(manual_done, self.pilot.done[3]) {
+            self.pilot.done[3] = true;
             tracing::info!(target: "sitl", "pilot: mode switch to POSITION");
             self.request_mode(Some(Mode::Position));
+        }
+    }
+
+    /// Throttle up in Position back to the takeoff height, where the vehicle was handed
+    /// back low: what a pilot who lends it again and again does before the next time.
+    fn pilot_climb_back(&mut self, altitude_m: f64) {
+        let here = self.sim.estimate().position_ned_m;
+        if self.mode == Mode::Position && -here.z < altitude_m - 1.0 {
+            tracing::info!(target: "sitl", altitude_m, "pilot: climbing back");
+            self.task = Task::Climb {
+                from_ned_m: here,
+                target_ned_m: Vector3::new(here.x, here.y, -altitude_m),
+                started_s: self.sim.time_s(),
+            };
         }
     }
 

@@ -40,10 +40,17 @@ impl Books {
             _ => 0,
         };
         let most = (PREDICTED_S * crate::telemetry::GRID_HZ) as usize;
+        // The segment of the transition read last: an interrupt is keyed by it.
+        let mut segment = self.ledger.counted.map_or(0, |c| c.segment);
         let scanned = store::scan(replay, from, |found| {
-            let store::Record::Transition(t) = found.record else {
-                return;
+            let t = match found.record {
+                store::Record::Transition(t) => t,
+                store::Record::Interrupt(interrupt) => {
+                    self.grown |= self.ledger.count_interrupt(&interrupt, segment);
+                    return;
+                }
             };
+            segment = t.segment;
             self.grown |= self.ledger.count(&t);
             if t.source != crate::replay::Source::Pilot {
                 if self.newest.len() == most {

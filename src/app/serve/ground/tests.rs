@@ -102,3 +102,84 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
     .unwrap();
     assert!(third.verdict.promoted(), "{third:?}");
 }
+
+#[test]
+fn a_policy_generation_trains_in_the_flying_model_and_flies_only_if_it_imagines_no_worse() {
+    let scratch = crate::scratch::Scratch::new("falcon-ground-policy-");
+    let mut settings = settings(scratch.path());
+    settings.serve.policy_updates = 10;
+    settings.policy.batch = 32;
+    // A first policy flies from 20 updates: the second round's.
+    settings.policy.updates = 40;
+    let (stop, turns, gauges) = (CancellationToken::new(), AtomicU64::new(0), Gauges::new());
+    let watch = Watch {
+        stop: &stop,
+        turns: &turns,
+        gauges: &gauges,
+    };
+    let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
+    let mut ledger = Ledger::default();
+    assert!(
+        !policy::due(&ledger, &settings, 150.0),
+        "no world to imagine in"
+    );
+    let world = generation(
+        scratch.path(),
+        &settings,
+        &ledger,
+        ModelKind::Physics,
+        gathered(&flight),
+        150.0,
+        &watch,
+    )
+    .unwrap()
+    .unwrap();
+    ledger.record(world);
+    assert!(policy::due(&ledger, &settings, 150.0));
+    let train = |ledger: &Ledger, flown_s| {
+        policy::generation(
+            scratch.path(),
+            &settings,
+            ledger,
+            &gathered(&flight),
+            flown_s,
+            &watch,
+        )
+        .unwrap()
+        .unwrap()
+    };
+    // Too few updates to fly yet: kept, and trained on next time.
+    let barely = train(&ledger, 150.0);
+    assert!(!barely.verdict.promoted(), "{barely:?}");
+    assert_eq!((barely.number, barely.world, barely.updates), (2, 1, 10));
+    ledger.record_policy(barely);
+    assert!(policy::offered(&ledger).unwrap().is_none());
+    assert!(
+        !policy::due(&ledger, &settings, 150.0),
+        "trained in this world"
+    );
+    assert!(policy::due(
+        &ledger,
+        &settings,
+        150.0 + settings.serve.generation_every_s
+    ));
+    let first = train(&ledger, 300.0);
+    assert!(first.verdict.promoted(), "{first:?}");
+    assert_eq!((first.from_update, first.updates), (10, 20));
+    assert!(first.imagined.is_finite() && first.incumbent.is_none());
+    ledger.record_policy(first);
+    let offered = policy::offered(&ledger).unwrap().unwrap();
+    assert_eq!(offered.generation, 3);
+
+    // The next one carries on from it and is judged beside it from the same starts.
+    let second = train(&ledger, 450.0);
+    assert_eq!((second.from_update, second.updates), (20, 30));
+    let incumbent = second.incumbent.unwrap();
+    assert_eq!(second.replaced, Some(3));
+    assert_eq!(
+        second.verdict.promoted(),
+        second.imagined >= incumbent,
+        "{second:?}"
+    );
+    assert!(second.checkpoint.exists());
+}
