@@ -41,11 +41,6 @@ impl std::ops::DerefMut for Service {
 /// The service on the built-in SITL at 20 times real time, a generation every 20 s of
 /// sorties, each of 20 updates of a one-member physics model; its log in `serve.log`.
 fn serve(dir: &Path) -> Service {
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(dir.join("serve.log"))
-        .unwrap();
     Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
         .args([
             "--data-dir",
@@ -59,9 +54,18 @@ fn serve(dir: &Path) -> Service {
         .env("FALCON_SERVE_UPDATES", "20")
         .env("FALCON_RUN_ENSEMBLE", "1")
         .stdout(Stdio::null())
-        .stderr(log)
+        .stderr(log_file(dir))
         .spawn()
         .map(Service)
+        .unwrap()
+}
+
+/// `serve.log` in `dir`, appended to by each start of the service.
+fn log_file(dir: &Path) -> std::fs::File {
+    std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("serve.log"))
         .unwrap()
 }
 
@@ -348,11 +352,6 @@ fn five_sorties_over_udp_across_a_kill_fly_the_promoted_policy_and_are_predicted
     let sim = common::spawn_sim_process("5", &["--faults", pilot.to_str().unwrap()]);
     let address = format!("udpout:127.0.0.1:{}", sim.port);
     let start = || {
-        let log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(dir.join("serve.log"))
-            .unwrap();
         Command::new(env!("CARGO_BIN_EXE_falcon-companion"))
             .args(["--data-dir", dir.to_str().unwrap(), "--connect", &address])
             .arg("serve")
@@ -365,7 +364,7 @@ fn five_sorties_over_udp_across_a_kill_fly_the_promoted_policy_and_are_predicted
             .env("FALCON_RUN_ENSEMBLE", "1")
             .env("FALCON_POLICY_BATCH", "32")
             .stdout(Stdio::null())
-            .stderr(log)
+            .stderr(log_file(dir))
             .spawn()
             .map(Service)
             .unwrap()

@@ -12,6 +12,29 @@ fn gathered(flight: &[Transition]) -> Gathered {
     .unwrap()
 }
 
+/// The next physics generation on `flight`, trained and judged.
+fn physics(
+    data_dir: &Path,
+    settings: &Config,
+    ledger: &Ledger,
+    flight: &[Transition],
+    flown_s: f64,
+    watch: &Watch,
+) -> Generation {
+    let kind = ModelKind::Physics;
+    generation(
+        data_dir,
+        settings,
+        ledger,
+        kind,
+        gathered(flight),
+        flown_s,
+        watch,
+    )
+    .unwrap()
+    .unwrap()
+}
+
 /// A quick service: one-member physics models, 60 updates a generation.
 fn settings(data_dir: &Path) -> Config {
     let mut settings = Config {
@@ -35,17 +58,7 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
     };
     let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
     let mut ledger = Ledger::default();
-    let first = generation(
-        scratch.path(),
-        &settings,
-        &ledger,
-        ModelKind::Physics,
-        gathered(&flight),
-        150.0,
-        &watch,
-    )
-    .unwrap()
-    .unwrap();
+    let first = physics(scratch.path(), &settings, &ledger, &flight, 150.0, &watch);
     assert!(first.verdict.promoted(), "{first:?}");
     let meta = checkpoint::read_meta(&first.checkpoint).unwrap();
     assert_eq!(
@@ -72,34 +85,21 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
             }
         }
     }
-    let second = generation(
+    let second = physics(
         scratch.path(),
         &settings,
         &ledger,
-        ModelKind::Physics,
-        gathered(&corrupted),
+        &corrupted,
         300.0,
         &watch,
-    )
-    .unwrap()
-    .unwrap();
+    );
     assert!(!second.verdict.promoted(), "{second:?}");
     assert_eq!(second.from_update, 60, "it carried on from the one flying");
     ledger.record(second);
     assert_eq!(ledger.flying(ModelKind::Physics).unwrap().number, 1);
 
     // The same flight, uncorrupted, trained on further: no worse, so it flies.
-    let third = generation(
-        scratch.path(),
-        &settings,
-        &ledger,
-        ModelKind::Physics,
-        gathered(&flight),
-        450.0,
-        &watch,
-    )
-    .unwrap()
-    .unwrap();
+    let third = physics(scratch.path(), &settings, &ledger, &flight, 450.0, &watch);
     assert!(third.verdict.promoted(), "{third:?}");
 }
 
@@ -123,17 +123,7 @@ fn a_policy_generation_trains_in_the_flying_model_and_flies_only_if_it_imagines_
         !policy::due(&ledger, &settings, 150.0),
         "no world to imagine in"
     );
-    let world = generation(
-        scratch.path(),
-        &settings,
-        &ledger,
-        ModelKind::Physics,
-        gathered(&flight),
-        150.0,
-        &watch,
-    )
-    .unwrap()
-    .unwrap();
+    let world = physics(scratch.path(), &settings, &ledger, &flight, 150.0, &watch);
     ledger.record(world);
     assert!(policy::due(&ledger, &settings, 150.0));
     let train = |ledger: &Ledger, flown_s| {
