@@ -184,7 +184,7 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
     let mut flying = None;
     // The books changed but could not be written: they are written again next time.
     let mut unsaved = false;
-    offer(&books.ledger, watch.gauges);
+    policy::offer(&books.ledger, watch.gauges);
     // Nothing here stops the service: what fails is said, and tried again.
     while !watch.stopped() {
         if let Err(error) = books.read_on(&replay) {
@@ -226,7 +226,7 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
                 }
             }
         }
-        changed |= policies(
+        changed |= policy::turn(
             data_dir,
             settings,
             ledger,
@@ -246,90 +246,13 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
     Ok(())
 }
 
-/// The policy's turn: a rollback when the one flying is interrupted more than the one it
-/// replaced, then the next generation when one is due. Whether the books changed.
-fn policies(
-    data_dir: &Path,
-    settings: &Config,
-    ledger: &mut Ledger,
-    flown_s: f64,
-    failed_at: &mut Option<f64>,
-    watch: &Watch,
-) -> bool {
-    let mut changed = false;
-    if let Some(why) = ledger.roll_back() {
-        let back_to = ledger.policy.unwrap_or_default();
-        tracing::warn!("the policy flying is rolled back to generation {back_to}: {why}");
-        watch
-            .gauges
-            .notice
-            .send_replace(format!("policy rolled back to gen {back_to}"));
-        changed = true;
-    }
-    let retry = failed_at.is_none_or(|at| flown_s - at >= settings.serve.generation_every_s);
-    if retry && !watch.stopped() && policy::due(ledger, settings, flown_s) {
-        let replay = data_dir.join(store::REPLAY_FILE);
-        let trained = gather(|each| from_replay(&replay, each)).and_then(|flight| {
-            policy::generation(data_dir, settings, ledger, &flight, flown_s, watch)
-        });
-        match trained {
-            Ok(Some(generation)) => {
-                let (word, why) = match &generation.verdict {
-                    crate::service::Verdict::Promoted { why } => ("flies", why.clone()),
-                    crate::service::Verdict::Refused { why } => ("refused", why.clone()),
-                };
-                tracing::info!(
-                    generation = generation.number,
-                    world = generation.world,
-                    updates = generation.updates,
-                    "policy generation {} {word}: {why}",
-                    generation.number
-                );
-                watch
-                    .gauges
-                    .notice
-                    .send_replace(format!("gen {} policy {word}", generation.number));
-                ledger.record_policy(generation);
-                *failed_at = None;
-                changed = true;
-            }
-            Ok(None) => {}
-            Err(error) => {
-                tracing::warn!("the policy generation failed: {error:#}");
-                *failed_at = Some(flown_s);
-            }
-        }
-    }
-    if changed {
-        offer(ledger, watch.gauges);
-        if let Err(error) = write_promoted(data_dir, ledger) {
-            tracing::warn!("{error:#}");
-        }
-        prune_generations(data_dir, ledger);
-    }
-    changed
-}
-
-/// Offers the sorties the policy that flies now.
-fn offer(ledger: &Ledger, gauges: &Gauges) {
-    match policy::offered(ledger) {
-        Ok(offered) => {
-            gauges.policy.send_replace(offered);
-        }
-        Err(error) => {
-            tracing::warn!("the flying policy cannot be loaded; the sorties chirp: {error:#}");
-            gauges.policy.send_replace(None);
-        }
-    }
-}
-
 /// Checkpoints kept besides the flying ones: the newest generations, for a look back.
 const KEPT_GENERATIONS: u32 = 5;
 
 /// Deletes the checkpoints of generations that neither fly nor are among the newest
 /// [`KEPT_GENERATIONS`]: months of generations would otherwise fill the disk. The books
 /// keep what each one scored.
-fn prune_generations(data_dir: &Path, ledger: &Ledger) {
+pub(super) fn prune_generations(data_dir: &Path, ledger: &Ledger) {
     let newest = ledger.next_number();
     let mut flying: Vec<u32> = ledger.promoted.values().copied().collect();
     // A policy's forebear stays too: a rollback goes back to it.
@@ -435,7 +358,7 @@ fn announce(generation: &Generation, gauges: &Gauges) {
 }
 
 /// What flies: each world model's generation by its name, and the policy's.
-fn write_promoted(data_dir: &Path, ledger: &Ledger) -> anyhow::Result<()> {
+pub(super) fn write_promoted(data_dir: &Path, ledger: &Ledger) -> anyhow::Result<()> {
     let mut flying = serde_json::Map::new();
     for &kind in ledger.promoted.keys() {
         if let Some(generation) = ledger.flying(kind) {

@@ -199,11 +199,11 @@ impl Sitl {
         }
     }
 
-    /// Throttle up in Position back to the takeoff height, where the vehicle was handed
-    /// back low: what a pilot who lends it again and again does before the next time.
+    /// Back to the takeoff height in Position, where the vehicle was handed back low or
+    /// high: what a pilot who lends it again and again does before the next time.
     fn pilot_climb_back(&mut self, altitude_m: f64) {
         let here = self.sim.estimate().position_ned_m;
-        if self.mode == Mode::Position && -here.z < altitude_m - 1.0 {
+        if self.mode == Mode::Position && (-here.z - altitude_m).abs() > 1.0 {
             tracing::info!(target: "sitl", altitude_m, "pilot: climbing back");
             self.task = Task::Climb {
                 from_ned_m: here,

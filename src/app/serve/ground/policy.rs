@@ -1,7 +1,9 @@
-//! The ground trainer's policy generations: each trains on in the flying world model's
-//! imagination from the one flying (or afresh), and is judged beside it from the same
+//! The ground trainer's policy: its turn in each poll (a rollback, then the next
+//! generation when one is due), and the generations themselves, each trained on in the
+//! flying world model's imagination and judged beside the one flying from the same
 //! held-out starts in the same model ([`crate::service::policy`] decides).
 
+use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::Context;
@@ -17,8 +19,84 @@ use crate::policy::starts::Starts;
 use crate::policy::task::{ActionScale, Bounds};
 use crate::policy::train::PolicyTrainer;
 use crate::service::Ledger;
-use crate::service::gather::Gathered;
+use crate::service::gather::{Gathered, gather};
 use crate::service::policy::{PolicyGeneration, judge};
+
+/// The policy's turn: a rollback when the one flying is interrupted more than the one it
+/// replaced, then the next generation when one is due. Whether the books changed.
+pub(super) fn turn(
+    data_dir: &Path,
+    settings: &Config,
+    ledger: &mut Ledger,
+    flown_s: f64,
+    failed_at: &mut Option<f64>,
+    watch: &Watch,
+) -> bool {
+    let mut changed = false;
+    if let Some(why) = ledger.roll_back() {
+        let back_to = ledger.policy.unwrap_or_default();
+        tracing::warn!("the policy flying is rolled back to generation {back_to}: {why}");
+        watch
+            .gauges
+            .notice
+            .send_replace(format!("policy rolled back to gen {back_to}"));
+        changed = true;
+    }
+    let retry = failed_at.is_none_or(|at| flown_s - at >= settings.serve.generation_every_s);
+    if retry && !watch.stopped() && due(ledger, settings, flown_s) {
+        let replay = data_dir.join(crate::replay::store::REPLAY_FILE);
+        let trained = gather(|each| super::from_replay(&replay, each))
+            .and_then(|flight| generation(data_dir, settings, ledger, &flight, flown_s, watch));
+        match trained {
+            Ok(Some(generation)) => {
+                let (word, why) = match &generation.verdict {
+                    crate::service::Verdict::Promoted { why } => ("flies", why.clone()),
+                    crate::service::Verdict::Refused { why } => ("refused", why.clone()),
+                };
+                tracing::info!(
+                    generation = generation.number,
+                    world = generation.world,
+                    updates = generation.updates,
+                    "policy generation {} {word}: {why}",
+                    generation.number
+                );
+                watch
+                    .gauges
+                    .notice
+                    .send_replace(format!("gen {} policy {word}", generation.number));
+                ledger.record_policy(generation);
+                *failed_at = None;
+                changed = true;
+            }
+            Ok(None) => {}
+            Err(error) => {
+                tracing::warn!("the policy generation failed: {error:#}");
+                *failed_at = Some(flown_s);
+            }
+        }
+    }
+    if changed {
+        offer(ledger, watch.gauges);
+        if let Err(error) = super::write_promoted(data_dir, ledger) {
+            tracing::warn!("{error:#}");
+        }
+        super::prune_generations(data_dir, ledger);
+    }
+    changed
+}
+
+/// Offers the sorties the policy that flies now.
+pub(super) fn offer(ledger: &Ledger, gauges: &super::Gauges) {
+    match offered(ledger) {
+        Ok(offered) => {
+            gauges.policy.send_replace(offered);
+        }
+        Err(error) => {
+            tracing::warn!("the flying policy cannot be loaded; the sorties chirp: {error:#}");
+            gauges.policy.send_replace(None);
+        }
+    }
+}
 
 /// Whether a policy generation is due: a physics model flies, and no policy has trained
 /// in it yet, or `serve.generation_every_s` more seconds of sorties came in since one did.
@@ -35,7 +113,7 @@ pub(super) fn due(ledger: &Ledger, settings: &Config, flown_s: f64) -> bool {
 /// Trains and judges the next policy generation on `flight` (`None` when the service
 /// stopped meanwhile).
 pub(super) fn generation(
-    data_dir: &std::path::Path,
+    data_dir: &Path,
     settings: &Config,
     ledger: &Ledger,
     flight: &Gathered,
@@ -134,7 +212,7 @@ pub(super) fn offered(ledger: &Ledger) -> anyhow::Result<Option<OfferedPolicy>> 
     }))
 }
 
-fn load_world(dir: &std::path::Path) -> anyhow::Result<PhysicsModel> {
+fn load_world(dir: &Path) -> anyhow::Result<PhysicsModel> {
     match checkpoint::load(dir, &crate::model::training_device())?.0 {
         // Fixed in imagination: no gradient for its weights.
         WorldModel::Physics(model) => Ok(model.no_grad()),
