@@ -35,6 +35,33 @@ fn physics(
     .unwrap()
 }
 
+/// What a ground trainer under test is watched with: never stopped.
+struct Watched {
+    stop: CancellationToken,
+    turns: AtomicU64,
+    gauges: Gauges,
+}
+
+impl Default for Watched {
+    fn default() -> Self {
+        Self {
+            stop: CancellationToken::new(),
+            turns: AtomicU64::new(0),
+            gauges: Gauges::new(),
+        }
+    }
+}
+
+impl Watched {
+    fn watch(&self) -> Watch<'_> {
+        Watch {
+            stop: &self.stop,
+            turns: &self.turns,
+            gauges: &self.gauges,
+        }
+    }
+}
+
 /// A quick service: one-member physics models, 60 updates a generation.
 fn settings(data_dir: &Path) -> Config {
     let mut settings = Config {
@@ -50,12 +77,8 @@ fn settings(data_dir: &Path) -> Config {
 fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_on() {
     let scratch = crate::scratch::Scratch::new("falcon-ground-");
     let settings = settings(scratch.path());
-    let (stop, turns, gauges) = (CancellationToken::new(), AtomicU64::new(0), Gauges::new());
-    let watch = Watch {
-        stop: &stop,
-        turns: &turns,
-        gauges: &gauges,
-    };
+    let watched = Watched::default();
+    let watch = watched.watch();
     let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
     let mut ledger = Ledger::default();
     let first = physics(scratch.path(), &settings, &ledger, &flight, 150.0, &watch);
@@ -68,7 +91,7 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
     );
     ledger.record(first);
     assert!(
-        turns.load(Ordering::Relaxed) >= 60,
+        watched.turns.load(Ordering::Relaxed) >= 60,
         "every update turns the watchdog's count"
     );
 
@@ -111,12 +134,8 @@ fn a_policy_generation_trains_in_the_flying_model_and_flies_only_if_it_imagines_
     settings.policy.batch = 32;
     // A first policy flies from 20 updates: the second round's.
     settings.policy.updates = 40;
-    let (stop, turns, gauges) = (CancellationToken::new(), AtomicU64::new(0), Gauges::new());
-    let watch = Watch {
-        stop: &stop,
-        turns: &turns,
-        gauges: &gauges,
-    };
+    let watched = Watched::default();
+    let watch = watched.watch();
     let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
     let mut ledger = Ledger::default();
     assert!(
