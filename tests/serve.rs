@@ -410,9 +410,9 @@ fn five_sorties_over_udp_across_a_kill_fly_the_promoted_policy_and_are_predicted
     assert!(log.contains("sortie 1: excitation"), "{log}");
 
     // `status` prints the live 15-step error of each sortie, the first's (predicted by the
-    // first generation) and the fifth's (the policy's flight) alike, within what a trained
-    // model reaches here (the SITL's position noise is 0.01 m; an untrained one is off by
-    // metres).
+    // first generation) and the fifth's (the policy's flight) alike: the flying model's on
+    // flight it never trained on, within what a trained model reaches here (the SITL's
+    // position noise is 0.01 m; an untrained one is off by metres).
     let (status, text) = status_of(dir);
     for n in [0, 4] {
         let error = status["sorties"][n]["prediction"]["position_m"].as_f64();

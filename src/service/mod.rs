@@ -33,8 +33,8 @@ pub struct Sortie {
     /// Seconds flown by the daemon.
     pub seconds: f64,
     pub transitions: usize,
-    /// How well the flying world model predicted this sortie, 15 steps ahead (kept up to
-    /// date while it is the newest).
+    /// How well the flying world model predicted this sortie's flight that it had not
+    /// trained on, 15 steps ahead (kept up to date while it is the newest).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prediction: Option<Prediction>,
     /// Seconds the policy flew of it, and the policy generation flying then (the one the
@@ -167,6 +167,10 @@ pub struct Generation {
     /// What it trained on: transitions, and the seconds of sorties recorded by then.
     pub trained_on: usize,
     pub sortie_seconds: f64,
+    /// The newest transition it trained on (its segment and vehicle time): the flight
+    /// after it is flight it never saw, which its live prediction is measured on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained_through: Option<(u32, f64)>,
     /// Its 15-step RMSE on the held-out share (position, velocity, attitude, rates;
     /// `None` where nothing measured a group), and the flying model's on the same windows.
     pub held_out: [Option<f64>; 4],

@@ -115,6 +115,7 @@ fn the_ledger_flies_the_newest_promoted_generation_of_each_kind() {
         updates: 10,
         trained_on: 100,
         sortie_seconds: seconds,
+        trained_through: None,
         held_out: [Some(0.1); 4],
         incumbent: None,
         verdict,

@@ -285,8 +285,9 @@ struct Flying {
 }
 
 /// How well the flying model (the physics model's, else the first kind flying) predicts
-/// the newest sortie's last [`PREDICTED_S`] seconds 15 steps ahead: into the books and
-/// the gauges.
+/// the newest sortie's last [`PREDICTED_S`] seconds 15 steps ahead, of the flight it did
+/// not train on: into the books and the gauges. Flight it trained on would flatter it (it
+/// has learnt its noise); too little unseen flight keeps the sortie's last figure.
 fn predict_newest(
     books: &mut Books,
     flying: &mut Option<Flying>,
@@ -314,13 +315,20 @@ fn predict_newest(
         });
     }
     let flying = flying.as_ref().expect("loaded");
+    let trained_through = generation.trained_through;
     let Some(sortie) = ledger.sorties.last_mut() else {
         return Ok(());
     };
     let of_sortie = books.newest.len().min(sortie.transitions);
+    let unseen = |t: &&crate::replay::Transition| {
+        trained_through.is_none_or(|(segment, time_s)| {
+            t.segment > segment || (t.segment == segment && t.time_s > time_s)
+        })
+    };
     let recent = books
         .newest
         .range(books.newest.len() - of_sortie..)
+        .filter(unseen)
         .copied();
     let buffer = ReplayBuffer::holding(recent.collect());
     let Ok(windows) = id_windows(&buffer, flying.history, JUDGED_STEPS, JUDGED_WINDOWS, 0) else {
@@ -388,6 +396,10 @@ fn generation(
     } = flight;
     let number = ledger.next_number();
     let incumbent = ledger.flying(kind);
+    let trained_through = buffer
+        .iter()
+        .map(|t| (t.segment, t.time_s))
+        .max_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
     let mut trainer = match incumbent {
         Some(flying) => {
             let meta = checkpoint::read_meta(&flying.checkpoint)?;
@@ -468,6 +480,7 @@ fn generation(
         updates: trainer.updates(),
         trained_on: buffer.len(),
         sortie_seconds: flown_s,
+        trained_through,
         held_out: groups(&candidate),
         incumbent: flying.as_ref().map(groups),
         verdict,

@@ -192,3 +192,44 @@ fn a_policy_generation_trains_in_the_flying_model_and_flies_only_if_it_imagines_
     );
     assert!(second.checkpoint.exists());
 }
+
+#[test]
+fn a_sortie_is_predicted_live_only_on_flight_the_flying_model_never_trained_on() {
+    let scratch = crate::scratch::Scratch::new("falcon-ground-live-");
+    let settings = settings(scratch.path());
+    let watched = Watched::default();
+    let watch = watched.watch();
+    let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
+    let (trained, later) = flight.split_at(2000);
+    let mut ledger = Ledger::default();
+    let first = physics(scratch.path(), &settings, &ledger, trained, 150.0, &watch);
+    ledger.record(first);
+    let sortie = crate::service::Sortie {
+        number: 1,
+        started_s: flight[0].time_s,
+        seconds: 150.0,
+        transitions: flight.len(),
+        prediction: None,
+        policy_s: 0.0,
+        policy: None,
+        interrupts: 0,
+    };
+    ledger.sorties.push(sortie);
+    let mut books = Books {
+        ledger,
+        read_to: None,
+        // 40-70 s: trained on (80-100 s is held out, so it never saw that).
+        newest: trained[800..1400].iter().copied().collect(),
+        grown: true,
+    };
+    let mut flying = None;
+    // The newest flight is what it trained on: it says nothing of how well it predicts.
+    predict_newest(&mut books, &mut flying, &watch).unwrap();
+    assert_eq!(books.ledger.sorties[0].prediction, None);
+    // Flight after its training is predicted, by it.
+    books.newest = later[..600].iter().copied().collect();
+    predict_newest(&mut books, &mut flying, &watch).unwrap();
+    let predicted = books.ledger.sorties[0].prediction.expect("predicted");
+    assert_eq!(predicted.generation, 1);
+    assert!(predicted.position_m.is_finite(), "{predicted:?}");
+}
