@@ -370,8 +370,10 @@ fn five_sorties_over_udp_across_a_kill_fly_the_promoted_policy_and_are_predicted
             .unwrap()
     };
     let mut first = start();
+    // Killed a second into its second sortie (the books are a poll behind the flight, so
+    // the kill may come later, never sooner).
     let before = wait_for(dir, &mut first, "two sorties and a promoted policy", |l| {
-        l.sorties.len() >= 2 && l.policy.is_some()
+        l.sorties.len() >= 2 && l.sorties[1].transitions > 20 && l.policy.is_some()
     });
     first.kill().unwrap();
     first.wait().unwrap();
