@@ -152,6 +152,27 @@ pub(super) fn generation(
         from_update,
         "training the next policy generation"
     );
+    // Both judged from the same starts, drawn from the flight neither trained on; the one
+    // flying before it trains on from it (when it is the parent, as it is once one flies).
+    let mut rng = ChaCha8Rng::seed_from_u64(u64::from(number));
+    let judged = Starts::sample(
+        &flight.held_out,
+        &settings.policy,
+        memory,
+        &trainer.scale(),
+        &mut rng,
+        &crate::model::training_device(),
+    )
+    .context("too little held-out flight to judge the policy on")?;
+    let flying = match incumbent {
+        Some(flying) if parent.is_some_and(|p| p.number == flying.number) => {
+            Some(trainer.imagined_reward(&world, &judged))
+        }
+        Some(flying) => Some(
+            crate::policy::checkpoint::load(&flying.checkpoint)?.imagined_reward(&world, &judged),
+        ),
+        None => None,
+    };
     for _ in 0..settings.serve.policy_updates {
         if watch.stopped() {
             return Ok(None);
@@ -162,24 +183,7 @@ pub(super) fn generation(
     }
     let checkpoint =
         crate::policy::checkpoint::save(&super::super::generation_dir(data_dir, number), &trainer)?;
-    // Both judged from the same starts, drawn from the flight neither trained on.
-    let mut rng = ChaCha8Rng::seed_from_u64(u64::from(number));
-    let starts = Starts::sample(
-        &flight.held_out,
-        &settings.policy,
-        memory,
-        &trainer.scale(),
-        &mut rng,
-        &crate::model::training_device(),
-    )
-    .context("too little held-out flight to judge the policy on")?;
-    let imagined = trainer.imagined_reward(&world, &starts);
-    let flying = match incumbent {
-        Some(flying) => Some(
-            crate::policy::checkpoint::load(&flying.checkpoint)?.imagined_reward(&world, &starts),
-        ),
-        None => None,
-    };
+    let imagined = trainer.imagined_reward(&world, &judged);
     Ok(Some(PolicyGeneration {
         number,
         checkpoint,
