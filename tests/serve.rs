@@ -331,11 +331,50 @@ fn status_of(dir: &Path) -> (serde_json::Value, String) {
     (common::json_of(&run(true)), text)
 }
 
+/// A recording gone wrong while the service was down, as a mixed-up axis convention
+/// would make it: two copies of the first sortie appended to the replay as the pilot's
+/// flight, the rate setpoints' signs flipped where the trainer sees them and true in the
+/// held-out share (what a generation is judged on). Returns the newest generation before
+/// it: every later one trains on it.
+fn poison(dir: &Path, books: &Ledger) -> u32 {
+    use falcon_companion::replay::compaction::held_out;
+    use falcon_companion::replay::{Source, store};
+    let (mut writer, loaded) = store::ReplayWriter::open(&dir.join(store::REPLAY_FILE)).unwrap();
+    let first = &books.sorties[0];
+    let flown: Vec<_> = loaded
+        .transitions
+        .iter()
+        .filter(|t| t.source != Source::Pilot && t.time_s >= first.started_s)
+        .take(first.transitions)
+        .collect();
+    for copy in 0..2 {
+        for t in &flown {
+            let mut wrong = **t;
+            wrong.segment = loaded.next_segment() + copy;
+            wrong.source = Source::Pilot;
+            if !held_out(&wrong) {
+                for rate in &mut wrong.action[..3] {
+                    *rate = -*rate;
+                }
+            }
+            writer.append(&wrong).unwrap();
+        }
+    }
+    writer.flush().unwrap();
+    books
+        .generations
+        .iter()
+        .map(|g| g.number)
+        .max()
+        .unwrap_or(0)
+}
+
 /// The service as the README installs it, against PX4's SITL over UDP: a pilot lends it
 /// the vehicle for 40 s of every minute (Offboard on the transmitter, then Position, and
-/// a climb back where it was handed back low), and it is killed (-9) after its second
-/// sortie and started again. The first sortie holds a held-out block (80-100 s), so a
-/// first generation can be judged, and can predict it, before the second. Each sortie flies what
+/// a climb back where it was handed back low), and it is killed (-9) in its second
+/// sortie and started again, with a poisoned recording ([`poison`]) in its replay. The
+/// first sortie holds a held-out block (80-100 s), so a first generation can be judged,
+/// and can predict it, before the second. Each sortie flies what
 /// `serve.task = "auto"` chooses: chirps until a policy is promoted, then the policy, with
 /// every fourth sortie chirping.
 #[test]
@@ -377,6 +416,7 @@ fn five_sorties_over_udp_across_a_kill_fly_the_promoted_policy_and_are_predicted
     });
     first.kill().unwrap();
     first.wait().unwrap();
+    let poisoned = poison(dir, &before);
 
     let mut second = start();
     let after = wait_for(
@@ -388,6 +428,18 @@ fn five_sorties_over_udp_across_a_kill_fly_the_promoted_policy_and_are_predicted
     second.kill().unwrap();
     second.wait().unwrap();
     let log = std::fs::read_to_string(dir.join("serve.log")).unwrap();
+
+    // What trained on the poisoned flight first predicted the held-out flight worse, and
+    // the one flying before it flew on.
+    let trained_on_poison = after
+        .generations
+        .iter()
+        .find(|g| g.number > poisoned && g.model == falcon_companion::model::ModelKind::Physics)
+        .expect("a generation trained on the poisoned flight");
+    assert!(
+        !trained_on_poison.verdict.promoted(),
+        "{trained_on_poison:?}"
+    );
 
     // Every sortie's flight is in the replay, numbered in order across the kill (which
     // cut one short).

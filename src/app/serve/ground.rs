@@ -286,7 +286,8 @@ struct Flying {
 
 /// How well the flying model (the physics model's, else the first kind flying) predicts
 /// the newest sortie's last [`PREDICTED_S`] seconds 15 steps ahead, of the flight it did
-/// not train on: into the books and the gauges. Flight it trained on would flatter it (it
+/// not train on: into the books and the gauges (and the same for an earlier sortie not
+/// yet predicted, where its flight is still among them). Flight it trained on would flatter it (it
 /// has learnt its noise); too little unseen flight keeps the sortie's last figure.
 fn predict_newest(
     books: &mut Books,
@@ -316,32 +317,41 @@ fn predict_newest(
     }
     let flying = flying.as_ref().expect("loaded");
     let trained_through = generation.trained_through;
-    let Some(sortie) = ledger.sorties.last_mut() else {
-        return Ok(());
-    };
-    let of_sortie = books.newest.len().min(sortie.transitions);
     let unseen = |t: &&crate::replay::Transition| {
         trained_through.is_none_or(|(segment, time_s)| {
             t.segment > segment || (t.segment == segment && t.time_s > time_s)
         })
     };
-    let recent = books
-        .newest
-        .range(books.newest.len() - of_sortie..)
-        .filter(unseen)
-        .copied();
-    let buffer = ReplayBuffer::holding(recent.collect());
-    let Ok(windows) = id_windows(&buffer, flying.history, JUDGED_STEPS, JUDGED_WINDOWS, 0) else {
-        return Ok(());
-    };
-    let table = evaluate(&flying.model, &windows, flying.history).table;
-    let [position_m, velocity_m_s, ..] = table.overall();
-    sortie.prediction = Some(crate::service::Prediction {
-        generation: flying.generation,
-        position_m,
-        velocity_m_s,
-    });
-    watch.gauges.err15.send_replace(position_m);
+    // `newest` ends with the newest sortie's flight, and before it holds the end of the
+    // sorties before: one the flying model had no chance to predict while it was the
+    // newest (it was promoted after the hand-back) is predicted now.
+    let (mut end, newest) = (books.newest.len(), ledger.sorties.len());
+    for (n, sortie) in ledger.sorties.iter_mut().enumerate().rev() {
+        if end == 0 {
+            break;
+        }
+        let begin = end - end.min(sortie.transitions);
+        let flight = books.newest.range(begin..end);
+        end = begin;
+        if n + 1 != newest && sortie.prediction.is_some() {
+            continue;
+        }
+        let buffer = ReplayBuffer::holding(flight.filter(unseen).copied().collect());
+        let Ok(windows) = id_windows(&buffer, flying.history, JUDGED_STEPS, JUDGED_WINDOWS, 0)
+        else {
+            continue;
+        };
+        let table = evaluate(&flying.model, &windows, flying.history).table;
+        let [position_m, velocity_m_s, ..] = table.overall();
+        sortie.prediction = Some(crate::service::Prediction {
+            generation: flying.generation,
+            position_m,
+            velocity_m_s,
+        });
+        if n + 1 == newest {
+            watch.gauges.err15.send_replace(position_m);
+        }
+    }
     Ok(())
 }
 

@@ -232,4 +232,13 @@ fn a_sortie_is_predicted_live_only_on_flight_the_flying_model_never_trained_on()
     let predicted = books.ledger.sorties[0].prediction.expect("predicted");
     assert_eq!(predicted.generation, 1);
     assert!(predicted.position_m.is_finite(), "{predicted:?}");
+
+    // A sortie its model was promoted too late to predict while it was the newest (after
+    // the hand-back) is predicted once the next one is flown, from its flight still held.
+    books.ledger.sorties[0].prediction = None;
+    let mut second = books.ledger.sorties[0].clone();
+    (second.number, second.transitions) = (2, 100);
+    books.ledger.sorties.push(second);
+    predict_newest(&mut books, &mut flying, &watch).unwrap();
+    assert!(books.ledger.sorties[0].prediction.is_some());
 }
