@@ -36,6 +36,9 @@ const JUDGED_STEPS: usize = 15;
 const JUDGED_WINDOWS: usize = 64;
 /// The newest flight the flying model is judged on while a sortie goes on [s].
 const PREDICTED_S: f64 = 30.0;
+/// The newest flight held for that [s]: a generation that comes late (a slow machine,
+/// a long training) still predicts the sorties it did not see (2 MB).
+const HELD_S: f64 = 600.0;
 
 /// The ledger in `data_dir` (empty where the service has not run).
 ///

@@ -3,7 +3,7 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use super::PREDICTED_S;
+use super::HELD_S;
 use crate::replay::{Transition, store};
 use crate::service::Ledger;
 
@@ -15,7 +15,7 @@ pub(super) struct Books {
     /// The replay file read (its inode: a compaction puts a new file in place), and the
     /// offset its good records were read to.
     pub read_to: Option<(u64, u64)>,
-    /// The newest transitions the daemon flew, at most [`PREDICTED_S`] of them.
+    /// The newest transitions the daemon flew, at most [`HELD_S`] of them.
     pub newest: VecDeque<Transition>,
     /// Whether new flight was counted since the flying model last predicted it.
     pub grown: bool,
@@ -39,7 +39,7 @@ impl Books {
             Some((read, offset)) if read == inode && offset <= meta.len() => offset,
             _ => 0,
         };
-        let most = (PREDICTED_S * crate::telemetry::GRID_HZ) as usize;
+        let most = (HELD_S * crate::telemetry::GRID_HZ) as usize;
         // The segment of the transition read last: an interrupt is keyed by it.
         let mut segment = self.ledger.counted.map_or(0, |c| c.segment);
         let scanned = store::scan(replay, from, |found| {

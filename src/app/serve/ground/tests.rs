@@ -241,4 +241,13 @@ fn a_sortie_is_predicted_live_only_on_flight_the_flying_model_never_trained_on()
     books.ledger.sorties.push(second);
     predict_newest(&mut books, &mut flying, &watch).unwrap();
     assert!(books.ledger.sorties[0].prediction.is_some());
+
+    // Trained on all of a sortie but its held-out share (80-100 s), as a generation that
+    // came after the hand-back is, it is judged there.
+    books.ledger.sorties.truncate(1);
+    books.ledger.sorties[0].prediction = None;
+    books.ledger.generations[0].trained_through = Some((0, 119.0));
+    books.newest = trained[1400..].iter().copied().collect();
+    predict_newest(&mut books, &mut flying, &watch).unwrap();
+    assert!(books.ledger.sorties[0].prediction.is_some());
 }
