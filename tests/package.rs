@@ -181,9 +181,16 @@ fn the_package_installs_enables_keeps_an_edited_config_and_purges_clean() {
     dpkg(&root, &["-i", deb]);
     assert_eq!(std::fs::read_to_string(&config).unwrap(), edited);
 
-    // Removed: the program goes, the configuration and the recorded data stay.
+    // Removed: the program goes and the unit is masked (it cannot start, and a reinstall
+    // enables it again as an administrator left it); the configuration and the recorded
+    // data stay.
     dpkg(&root, &["-r", "falcon-companion"]);
     assert!(!binary.exists());
+    assert_eq!(
+        std::fs::read_link(root.join("etc/systemd/system/falcon-companion.service")).unwrap(),
+        Path::new("/dev/null"),
+        "masked on removal"
+    );
     assert!(config.exists() && root.join("var/lib/falcon-companion").exists());
     // Purged: nothing of it is left but the user (Debian keeps system users).
     dpkg(&root, &["-P", "falcon-companion"]);
