@@ -72,6 +72,8 @@ fn same_seed_gives_the_same_flight_and_another_seed_does_not() {
 fn bad_run_settings_are_bad_usage_that_names_the_flag() {
     for (args, flag) in [
         (&["run", "--fill", "0"][..], "--fill"),
+        // Shorter than one 128-step rollout of the report: refused before it flies.
+        (&["run", "--fill", "5"][..], "fill for 8 s or more"),
         (&["run", "--updates", "0"][..], "--updates"),
         (
             &["--connect", "udp:127.0.0.1:14540", "run", "--speed", "2"][..],

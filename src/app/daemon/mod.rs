@@ -35,8 +35,8 @@ use crate::config::Config;
 use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly, report};
 use crate::link::Address;
 use crate::link::tlog::utc_text;
-use crate::model::ModelKind;
 use crate::model::worker::TrainSummary;
+use crate::model::{ModelConfig, ModelKind, Window};
 use crate::policy::worker::PolicySummary;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
@@ -169,6 +169,23 @@ fn check_args(address: &Address, args: &Plan) -> Result<(), Failure> {
     let usage = |m: &str| Err(Failure::usage(anyhow::anyhow!("{m}")));
     if !(args.fill.is_finite() && args.fill > 0.0) {
         return usage("--fill must be above zero seconds");
+    }
+    // The report judges each model on the flight it trained on, 128 steps at a time: a
+    // fill shorter than one such window could only fail after all of the training.
+    let history = args
+        .models
+        .iter()
+        .map(|&kind| ModelConfig::new(kind).history);
+    let window = Window::length(history.max().unwrap_or(0), crate::eval::ID_STEPS);
+    let window_s = window as f64 / GRID_HZ;
+    if args.fill < window_s {
+        return usage(&format!(
+            "--fill (run.fill_s) of {} s records less than one {}-step evaluation rollout \
+             needs ({window_s:.2} s of flight): fill for {} s or more",
+            args.fill,
+            crate::eval::ID_STEPS,
+            window_s.ceil()
+        ));
     }
     if args.updates == 0 {
         return usage("--updates must be at least 1");
