@@ -85,34 +85,43 @@ fn the_package_installs_enables_keeps_an_edited_config_and_purges_clean() {
         "{name}"
     );
 
-    let info = text(&run(Command::new("dpkg-deb").arg("--info").arg(&deb)));
-    for field in [
-        "Package: falcon-companion",
-        "Depends: libc6",
-        "systemd",
-        "conffiles",
-        "postinst",
-        "prerm",
-        "postrm",
-    ] {
-        assert!(info.contains(field), "no {field:?} in\n{info}");
-    }
-    let contents = text(&run(Command::new("dpkg-deb").arg("--contents").arg(&deb)));
-    for file in [
-        "./usr/bin/falcon-companion",
-        "./usr/lib/systemd/system/falcon-companion.service",
-        "./usr/lib/sysusers.d/falcon-companion.conf",
-        "./usr/lib/tmpfiles.d/falcon-companion.conf",
-        "./etc/falcon-companion/config.toml",
-        "./usr/share/falcon-companion/firmware-params/px4-companion.params",
-        "./usr/share/falcon-companion/firmware-params/ardupilot-companion.parm",
-        "./usr/share/doc/falcon-companion/copyright",
-        "./usr/share/doc/falcon-companion/changelog.gz",
-        "./usr/share/doc/falcon-companion/README.md.gz",
-        "./usr/share/man/man1/falcon-companion.1.gz",
-    ] {
-        assert!(contents.contains(file), "no {file} in\n{contents}");
-    }
+    let dpkg_deb = |what: &str, holds: &[&str]| {
+        let shown = text(&run(Command::new("dpkg-deb").arg(what).arg(&deb)));
+        for each in holds {
+            assert!(
+                shown.contains(each),
+                "no {each:?} in dpkg-deb {what}:\n{shown}"
+            );
+        }
+    };
+    dpkg_deb(
+        "--info",
+        &[
+            "Package: falcon-companion",
+            "Depends: libc6",
+            "systemd",
+            "conffiles",
+            "postinst",
+            "prerm",
+            "postrm",
+        ],
+    );
+    dpkg_deb(
+        "--contents",
+        &[
+            "./usr/bin/falcon-companion",
+            "./usr/lib/systemd/system/falcon-companion.service",
+            "./usr/lib/sysusers.d/falcon-companion.conf",
+            "./usr/lib/tmpfiles.d/falcon-companion.conf",
+            "./etc/falcon-companion/config.toml",
+            "./usr/share/falcon-companion/firmware-params/px4-companion.params",
+            "./usr/share/falcon-companion/firmware-params/ardupilot-companion.parm",
+            "./usr/share/doc/falcon-companion/copyright",
+            "./usr/share/doc/falcon-companion/changelog.gz",
+            "./usr/share/doc/falcon-companion/README.md.gz",
+            "./usr/share/man/man1/falcon-companion.1.gz",
+        ],
+    );
     // Debian's own judge of a package: no errors (warnings and notes are advice).
     run(Command::new("lintian")
         .args(["--fail-on", "error"])

@@ -12,6 +12,11 @@ fn gathered(flight: &[Transition]) -> Gathered {
     .unwrap()
 }
 
+/// A synthetic flight of 150 s (one segment; 80-100 s is held out).
+fn flight() -> Vec<Transition> {
+    synthetic_buffer(3000).iter().copied().collect()
+}
+
 /// The next physics generation on `flight`, trained and judged.
 fn physics(
     data_dir: &Path,
@@ -79,7 +84,7 @@ fn a_generation_trained_on_corrupted_flight_is_refused_and_the_one_flying_flies_
     let settings = settings(scratch.path());
     let watched = Watched::default();
     let watch = watched.watch();
-    let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
+    let flight = flight();
     let mut ledger = Ledger::default();
     let first = physics(scratch.path(), &settings, &ledger, &flight, 150.0, &watch);
     assert!(first.verdict.promoted(), "{first:?}");
@@ -136,7 +141,7 @@ fn a_policy_generation_trains_in_the_flying_model_and_flies_only_if_it_imagines_
     settings.policy.updates = 40;
     let watched = Watched::default();
     let watch = watched.watch();
-    let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
+    let flight = flight();
     let mut ledger = Ledger::default();
     assert!(
         !policy::due(&ledger, &settings, 150.0),
@@ -199,7 +204,7 @@ fn a_sortie_is_predicted_live_only_on_flight_the_flying_model_never_trained_on()
     let settings = settings(scratch.path());
     let watched = Watched::default();
     let watch = watched.watch();
-    let flight: Vec<Transition> = synthetic_buffer(3000).iter().copied().collect();
+    let flight = flight();
     let (trained, later) = flight.split_at(2000);
     let mut ledger = Ledger::default();
     let first = physics(scratch.path(), &settings, &ledger, trained, 150.0, &watch);
