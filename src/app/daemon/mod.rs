@@ -17,10 +17,13 @@ use std::time::Instant;
 use anyhow::anyhow;
 
 mod evaluation;
+mod plan;
 mod policy;
 mod restart;
 
 use evaluation::{Flights, HELD_OUT_FILE, evaluate_all, fly_held_out, ground_results};
+pub(super) use plan::Plan;
+use plan::check_args;
 use restart::{engagement, finish, show_finished};
 
 use super::Failure;
@@ -30,13 +33,13 @@ use super::notify::Liveness;
 use super::run_state::{self, Phase, RunState};
 use super::say;
 use super::train::print_summary;
-use super::trainers::{PaceRates, Resumed, Trainers, training_failed};
+use super::trainers::{Resumed, Trainers, training_failed};
 use crate::config::Config;
 use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly, report};
 use crate::link::Address;
 use crate::link::tlog::utc_text;
+use crate::model::ModelKind;
 use crate::model::worker::TrainSummary;
-use crate::model::{ModelConfig, ModelKind, Window};
 use crate::policy::worker::PolicySummary;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
@@ -110,91 +113,6 @@ pub struct RunReport {
     #[serde(flatten)]
     pub policy: Option<PolicyComparison>,
     pub wall_s: f64,
-}
-
-/// `run`'s settings once flags and the config are merged (flags win).
-#[derive(Debug, Clone)]
-pub(super) struct Plan {
-    pub(super) fill: f64,
-    pub(super) updates: u64,
-    pub(super) models: Vec<ModelKind>,
-    pub(super) checkpoint_every: u64,
-    /// Members of the physics model's ensemble.
-    pub(super) ensemble: usize,
-    pub(super) seed: u64,
-    pub(super) speed: Option<f64>,
-    pub(super) ood: Option<PathBuf>,
-    pub(super) json: bool,
-    pub(super) vehicle: crate::config::VehicleSection,
-    /// The policy's hyperparameters and schedule (`updates` 0: no policy).
-    pub(super) policy: crate::policy::PolicyConfig,
-    /// The envelope's command limits, which the policy's outputs span.
-    pub(super) action_scale: crate::policy::task::ActionScale,
-    /// The envelope's limits on the state, which the policy's imagination charges for.
-    pub(super) bounds: crate::policy::task::Bounds,
-    /// When this run began: checkpoints older than this are an earlier run's.
-    pub(super) began: std::time::SystemTime,
-    /// The trainers' pace, with the built-in SITL in lockstep (`None`: unpaced).
-    pub(super) pace: Option<PaceRates>,
-}
-
-impl Plan {
-    /// `built_in`: the vehicle is the built-in SITL.
-    fn new(args: &RunArgs, config: &Config, built_in: bool) -> Self {
-        Self {
-            fill: args.fill.unwrap_or(config.run.fill_s),
-            updates: args.updates.unwrap_or(config.run.updates),
-            models: if args.models.is_empty() {
-                config.run.models.clone()
-            } else {
-                args.models.clone()
-            },
-            checkpoint_every: args.checkpoint_every.unwrap_or(config.run.checkpoint_every),
-            ensemble: config.run.ensemble,
-            seed: args.seed,
-            speed: args.speed,
-            ood: args.ood.clone(),
-            json: args.json,
-            vehicle: config.vehicle.clone(),
-            policy: config.policy.clone(),
-            action_scale: crate::policy::task::ActionScale::spanning(&config.limits().envelope),
-            bounds: crate::policy::task::Bounds::of(&config.limits()),
-            began: std::time::SystemTime::now(),
-            pace: (built_in && args.speed.is_none()).then(|| PaceRates::of(&config.run)),
-        }
-    }
-}
-
-fn check_args(address: &Address, args: &Plan) -> Result<(), Failure> {
-    let usage = |m: &str| Err(Failure::usage(anyhow::anyhow!("{m}")));
-    if !(args.fill.is_finite() && args.fill > 0.0) {
-        return usage("--fill must be above zero seconds");
-    }
-    // The report judges each model on the flight it trained on, 128 steps at a time: a
-    // fill shorter than one such window could only fail after all of the training.
-    let history = args
-        .models
-        .iter()
-        .map(|&kind| ModelConfig::new(kind).history);
-    let window = Window::length(history.max().unwrap_or(0), crate::eval::ID_STEPS);
-    let window_s = window as f64 / GRID_HZ;
-    if args.fill < window_s {
-        return usage(&format!(
-            "--fill (run.fill_s) of {} s records less than one {}-step evaluation rollout \
-             needs ({window_s:.2} s of flight): fill for {} s or more",
-            args.fill,
-            crate::eval::ID_STEPS,
-            window_s.ceil()
-        ));
-    }
-    if args.updates == 0 {
-        return usage("--updates must be at least 1");
-    }
-    if args.models.is_empty() {
-        return usage("--models needs at least one of physics, rnn");
-    }
-    super::vehicle::check_speed(address, args.speed)?;
-    Ok(())
 }
 
 pub(super) fn run_daemon(
