@@ -382,7 +382,7 @@ async fn identifies(name: &str, airframe: falcon_companion::sim::airframe::Airfr
 /// When the identified rate loop on `axis`, stepped on a grid of `period_s`, first reaches
 /// 90 % of a unit step in its setpoint (interpolated between grid points).
 fn rise_time_s(
-    nominal: &falcon_companion::model::identify::Nominal,
+    nominal: &falcon_companion::model::nominal::Nominal,
     axis: usize,
     period_s: f64,
 ) -> f64 {

@@ -21,7 +21,6 @@ mod serve;
 mod sim;
 mod status;
 mod train;
-mod trainers;
 mod vehicle;
 
 pub use benchmark::{BenchArgs, BenchTarget};
@@ -55,6 +54,8 @@ pub struct Cli {
     /// The configuration file (TOML; deploy/config.toml shows every key). Default:
     /// $FALCON_CONFIG, else the built-in defaults. FALCON_<SECTION>_<KEY> variables
     /// override it, flags override both.
+    // The comment above is the flag's --help, plain text: its <SECTION> is no HTML.
+    #[allow(rustdoc::invalid_html_tags)]
     #[arg(long, global = true, value_name = "FILE")]
     pub config: Option<PathBuf>,
     #[command(subcommand)]

@@ -9,7 +9,8 @@ use anyhow::Context;
 
 use super::Failure;
 use super::say;
-use crate::model::identify::{Nominal, identify};
+use crate::model::identify::identify;
+use crate::model::nominal::Nominal;
 use crate::replay::store::{Damage, Loaded, ReplayWriter, load};
 use crate::replay::{Coverage, Marks, ReplayBuffer, SPEED_BINS_M_S, TILT_BINS_DEG};
 

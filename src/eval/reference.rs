@@ -16,7 +16,7 @@
 use super::{Divergence, RmseTable, component_error, physical};
 use crate::dynamics::RigidBody;
 use crate::model::STATE;
-use crate::model::identify::Nominal;
+use crate::model::nominal::Nominal;
 use crate::model::start::{Observer, on_rates};
 use crate::replay::Sequence;
 

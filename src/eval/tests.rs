@@ -4,7 +4,7 @@ use crate::model::{ModelConfig, ModelKind, Scaling};
 use crate::telemetry::Measured;
 
 /// A one-member physics model of the synthetic flight on `nominal`.
-fn physics_model(nominal: crate::model::identify::Nominal, buffer: &ReplayBuffer) -> WorldModel {
+fn physics_model(nominal: crate::model::nominal::Nominal, buffer: &ReplayBuffer) -> WorldModel {
     let config = ModelConfig {
         hidden: 8,
         history: 4,
@@ -21,7 +21,7 @@ fn physics_model(nominal: crate::model::identify::Nominal, buffer: &ReplayBuffer
 fn a_rollout_that_runs_away_is_counted_and_left_out_of_the_table() {
     let buffer = synthetic_buffer(2000);
     // Negative quadratic drag: a speed that feeds itself, unbounded in a second.
-    let running_away = crate::model::identify::Nominal {
+    let running_away = crate::model::nominal::Nominal {
         drag_quadratic_n_s2_m2: [-5.0; 3],
         ..synthetic_nominal()
     };

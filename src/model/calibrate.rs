@@ -19,7 +19,7 @@ const CALIBRATION_WINDOWS: usize = 64;
 impl Trainer {
     /// Fits the ensemble's [`super::ModelConfig::spread_scale`] on `buffer` (recalibration, as in
     /// Kuleshov et al. 2018): on windows of the training horizon sampled uniformly, the
-    /// scale that puts [`COVERAGE`] of the errors (every component of every step) inside
+    /// scale that puts `COVERAGE` of the errors (every component of every step) inside
     /// twice the scaled spread. Returns it; `None` (nothing changed) for a single model or
     /// where no window fits or the members never differ.
     pub fn calibrate(&mut self, buffer: &ReplayBuffer) -> Option<f64> {

@@ -13,6 +13,7 @@ pub mod checkpoint;
 pub mod identify;
 pub(crate) mod kernel;
 pub(crate) mod layers;
+pub mod nominal;
 pub(crate) mod ops;
 pub mod physics;
 pub mod query;
@@ -117,13 +118,13 @@ pub struct ModelConfig {
     /// 0.069 / 0.063; 10: 0.142 / 0.132, 0.064 / 0.057; 16 (history 20): 0.130 / 0.133,
     /// 0.058 / 0.057, and the unseen climbing turn's attitude 0.022 -> 0.007 rad.
     pub action_memory: usize,
-    /// Vehicle mass [kg] and inertia [kg m^2], body FRD: the physics model's known part.
+    /// Vehicle mass \[kg] and inertia [kg m^2], body FRD: the physics model's known part.
     pub mass_kg: f64,
     pub inertia_kg_m2: [[f64; 3]; 3],
     /// The physics model's nominal part, identified from the replay before training
     /// ([`identify::identify`]); without one it holds only the weight.
     #[serde(default)]
-    pub nominal: Option<identify::Nominal>,
+    pub nominal: Option<nominal::Nominal>,
     /// Members of the physics model's ensemble ([`PhysicsModel`]): their mean is the
     /// prediction and their spread the model's own doubt. The baseline has one.
     #[serde(default = "one")]

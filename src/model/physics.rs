@@ -9,8 +9,8 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
 
-use super::identify::Nominal;
 use super::layers::EnsembleDense;
+use super::nominal::Nominal;
 use super::start::Observer;
 use super::{ACTION, ModelConfig, RigidBodyTensors, STATE, Scaling, Window};
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
@@ -164,7 +164,7 @@ impl PhysicsModel {
         Scaling::row(&self.residual_bound_values().map(|v| v as f32), device)
     }
 
-    /// [`PhysicsModel::residual_bound`] per axis: force F, R, D [N], moment [N m].
+    /// [`PhysicsModel::residual_bound`] per axis: force F, R, D \[N], moment [N m].
     pub(super) fn residual_bound_values(&self) -> [f64; 6] {
         let weight = self.body.mass_kg * STANDARD_GRAVITY_M_S2 * FORCE_UNIT_WEIGHTS;
         let j = self.body.inertia_kg_m2;

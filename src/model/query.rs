@@ -7,7 +7,7 @@
 //! is hundreds of ops, each microseconds of bookkeeping, while the arithmetic of one state
 //! through five small networks and an RK4 step is a few tens of thousands of flops.
 
-use super::identify::Nominal;
+use super::nominal::Nominal;
 use super::{ACTION, PhysicsModel, STATE};
 use crate::dynamics::{EulerState, Integrator, RigidBody, YawUnwrapper};
 

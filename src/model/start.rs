@@ -22,12 +22,9 @@
 use nalgebra::Vector3;
 
 use super::STATE;
-use super::identify::{Group, Nominal, Source};
+use super::nominal::{Group, Nominal, RECORDED_START, Source};
 use crate::dynamics::{EulerState, Integrator, RigidBody, Wrench, YawUnwrapper, wrap_pi};
 use crate::replay::Transition;
-
-/// The gain on each quantity that leaves the start as recorded.
-pub const RECORDED: [f64; 3] = [1.0; 3];
 
 /// The gains [`fit_gain`] tries, largest first.
 const CANDIDATES: [f64; 13] = [
@@ -175,12 +172,12 @@ impl<'a> Observer<'a> {
 /// The observer's gains for the flights of `transitions` (recorded order) under
 /// `nominal`: per quantity, the candidate that predicts the next recorded state best.
 /// Attitude is fitted first (its prediction needs only the rates), then velocity (which
-/// the attitude tilts), then position; [`RECORDED`] where there is nothing to fit.
+/// the attitude tilts), then position; [`RECORDED_START`] where there is nothing to fit.
 pub fn fit_gain(nominal: &Nominal, body: &RigidBody, transitions: &[Transition]) -> [f64; 3] {
     let newest = &transitions[transitions.len().saturating_sub(FIT_TRANSITIONS)..];
-    let mut gain = RECORDED;
+    let mut gain = RECORDED_START;
     for quantity in [2, 1, 0] {
-        let mut best = (f64::INFINITY, RECORDED[quantity]);
+        let mut best = (f64::INFINITY, RECORDED_START[quantity]);
         for candidate in CANDIDATES {
             gain[quantity] = candidate;
             let cost = Observer::with_gain(nominal, body, gain).innovation(newest)[quantity];
@@ -195,7 +192,7 @@ pub fn fit_gain(nominal: &Nominal, body: &RigidBody, transitions: &[Transition])
 
 /// [`fit_gain`] on the `seen` flight, judged on the `held_out` one: a quantity whose fitted
 /// gain predicts the held-out record worse than taking each state as recorded keeps
-/// [`RECORDED`]. Also the group's report.
+/// [`RECORDED_START`]. Also the group's report.
 pub fn judged_gain(
     nominal: &Nominal,
     body: &RigidBody,
@@ -204,13 +201,13 @@ pub fn judged_gain(
 ) -> ([f64; 3], Group) {
     let fitted = fit_gain(nominal, body, seen);
     let error = Observer::with_gain(nominal, body, fitted).innovation(held_out);
-    let recorded = Observer::with_gain(nominal, body, RECORDED).innovation(held_out);
+    let recorded = Observer::with_gain(nominal, body, RECORDED_START).innovation(held_out);
     let names = ["position", "velocity", "attitude"];
     let mut gain = fitted;
     let mut fell_back = Vec::new();
     for q in 0..3 {
         if error[q] > recorded[q] || error[q].is_nan() {
-            gain[q] = RECORDED[q];
+            gain[q] = RECORDED_START[q];
             fell_back.push(names[q]);
         }
     }

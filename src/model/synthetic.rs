@@ -73,8 +73,8 @@ pub fn synthetic_body() -> crate::dynamics::RigidBody {
 /// and thrust that holds its 2 kg at a command of 0.5 (its rate loop is not first order,
 /// so there is no rate response).
 #[cfg(test)]
-pub(crate) fn synthetic_nominal() -> crate::model::identify::Nominal {
-    crate::model::identify::Nominal {
+pub(crate) fn synthetic_nominal() -> crate::model::nominal::Nominal {
+    crate::model::nominal::Nominal {
         thrust_n: 2.0 * crate::dynamics::STANDARD_GRAVITY_M_S2 / 0.5,
         hover_thrust: 0.5,
         drag_linear_n_s_m: [0.2, 0.2, 0.0],
@@ -82,7 +82,7 @@ pub(crate) fn synthetic_nominal() -> crate::model::identify::Nominal {
         rate_time_constant_s: [f64::INFINITY; 3],
         rate_gain: [0.0; 3],
         rate_lag_gain: [0.0; 3],
-        start_gain: crate::model::start::RECORDED,
+        start_gain: crate::model::nominal::RECORDED_START,
         fit_r2: [0.0; 6],
         samples: 0,
         groups: Vec::new(),

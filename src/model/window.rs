@@ -15,7 +15,7 @@ pub struct Window {
     pub start: Tensor<2>,
     /// Actions applied at each step `[B, T, 4]`.
     pub actions: Tensor<3>,
-    /// Step lengths [s] `[B, T, 1]`.
+    /// Step lengths \[s] `[B, T, 1]`.
     pub dt: Tensor<3>,
     /// The true states after each step `[B, T, 12]`.
     pub targets: Tensor<3>,

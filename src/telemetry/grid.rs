@@ -5,7 +5,7 @@ use std::collections::VecDeque;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::measured::Measured;
-use super::observe::{Observation, Rank};
+use super::observe::{Action, Observation, Rank};
 use super::stats::StreamStats;
 use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
@@ -26,17 +26,10 @@ pub enum Stream {
     Action,
 }
 
-/// The action of the paper: body-rate setpoint [rad/s] and collective thrust (0..1).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Action {
-    pub rates_rad_s: Vector3<f64>,
-    pub thrust: f64,
-}
-
 /// One point of the model grid.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sample {
-    /// Vehicle time [s].
+    /// Vehicle time \[s].
     pub time_s: f64,
     pub state: EulerState,
     /// The action in force at `time_s`.
@@ -90,7 +83,7 @@ struct Position {
     velocity_ned: Vector3<f64>,
 }
 
-/// A clock that goes back more than this is a reboot, not reordering [s].
+/// A clock that goes back more than this is a reboot, not reordering \[s].
 const REBOOT_JUMP_S: f64 = 1.0;
 
 /// Turns messages into grid points at `rate_hz` on the vehicle's clock.

@@ -8,7 +8,8 @@ use crate::protocol::dialect::MavMessage;
 use super::GRID_HZ;
 use nalgebra::{UnitQuaternion, Vector3};
 
-use super::grid::{Action, GridPoint, Resampler, Sample};
+use super::grid::{GridPoint, Resampler, Sample};
+use super::observe::Action;
 use super::observe::{Observation, observe};
 use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
 
@@ -113,7 +114,7 @@ impl Intake {
         self.kept.as_mut().map(std::mem::take).unwrap_or_default()
     }
 
-    /// Vehicle time of the newest telemetry [ms].
+    /// Vehicle time of the newest telemetry \[ms].
     pub fn vehicle_time_ms(&self) -> u32 {
         self.vehicle_time_ms
     }

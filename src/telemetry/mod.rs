@@ -11,13 +11,13 @@ mod measured;
 mod observe;
 mod stats;
 
-pub use grid::{Action, GridPoint, Resampler, Sample, Stream};
+pub use grid::{GridPoint, Resampler, Sample, Stream};
 pub use intake::Intake;
 pub use measured::Measured;
-pub use observe::{Observation, Rank, observe};
+pub use observe::{Action, Observation, Rank, observe};
 pub use stats::StreamStats;
 
-/// The model grid's rate [Hz] (the paper's 20 Hz).
+/// The model grid's rate \[Hz] (the paper's 20 Hz).
 pub const GRID_HZ: f64 = 20.0;
 
 #[cfg(test)]

@@ -5,7 +5,12 @@
 use crate::protocol::dialect::MavMessage;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use super::grid::Action;
+/// The action of the paper: body-rate setpoint [rad/s] and collective thrust (0..1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Action {
+    pub rates_rad_s: Vector3<f64>,
+    pub thrust: f64,
+}
 
 /// Which carrier of a quantity the grid prefers when the autopilot streams several:
 /// ATTITUDE_QUATERNION over ODOMETRY over ATTITUDE for attitude, LOCAL_POSITION_NED over
@@ -44,7 +49,7 @@ pub enum Observation {
         rates_rad_s: Vector3<f64>,
         rank: Rank,
     },
-    /// Position [m] and velocity [m/s], both NED.
+    /// Position \[m] and velocity [m/s], both NED.
     Position {
         time_s: f64,
         position_ned_m: Vector3<f64>,

@@ -4,9 +4,9 @@
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct StreamStats {
     pub samples: u64,
-    /// Mean rate [Hz] over the intervals seen.
+    /// Mean rate \[Hz] over the intervals seen.
     pub rate_hz: f64,
-    /// Standard deviation of the interval [ms].
+    /// Standard deviation of the interval \[ms].
     pub jitter_ms: f64,
     /// Intervals longer than 1.5 times the mean: samples that went missing.
     pub dropouts: u64,

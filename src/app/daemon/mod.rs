@@ -20,6 +20,7 @@ mod evaluation;
 mod plan;
 mod policy;
 mod restart;
+mod trainers;
 
 use evaluation::{Flights, HELD_OUT_FILE, evaluate_all, fly_held_out, ground_results};
 pub(super) use plan::Plan;
@@ -33,7 +34,6 @@ use super::notify::Liveness;
 use super::run_state::{self, Phase, RunState};
 use super::say;
 use super::train::print_summary;
-use super::trainers::{Resumed, Trainers, training_failed};
 use crate::config::Config;
 use crate::flight::{FlightOptions, FlightSummary, PilotFeed, TrackPlan, fly, report};
 use crate::link::Address;
@@ -44,6 +44,7 @@ use crate::policy::worker::PolicySummary;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
 use crate::telemetry::GRID_HZ;
+use trainers::{Resumed, Trainers, training_failed};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -344,14 +345,6 @@ pub(super) fn run_daemon(
     }
     notifier.stopping();
     super::report(&report, plan.json, print_run)
-}
-
-/// The NAMED_VALUE_FLOAT name of a model's training loss (10 characters at most).
-pub(super) fn loss_gauge(kind: ModelKind) -> &'static str {
-    match kind {
-        ModelKind::Physics => "loss_phys",
-        ModelKind::Rnn => "loss_rnn",
-    }
 }
 
 fn names(models: &[ModelKind]) -> String {

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 use super::RunArgs;
 use crate::app::Failure;
-use crate::app::trainers::PaceRates;
 use crate::config::Config;
 use crate::link::Address;
 use crate::model::{ModelConfig, ModelKind, Window};
@@ -95,4 +94,35 @@ pub(in crate::app) fn check_args(address: &Address, args: &Plan) -> Result<(), F
     }
     crate::app::vehicle::check_speed(address, args.speed)?;
     Ok(())
+}
+
+/// Each trainer's updates per second of vehicle time in a paced run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(in crate::app) struct PaceRates {
+    pub physics: f64,
+    pub rnn: f64,
+    pub policy: f64,
+}
+
+impl PaceRates {
+    pub fn of(run: &crate::config::RunSection) -> Self {
+        Self {
+            physics: run.physics_updates_per_s,
+            rnn: run.rnn_updates_per_s,
+            policy: run.policy_updates_per_s,
+        }
+    }
+
+    pub(super) fn model(&self, kind: ModelKind) -> f64 {
+        match kind {
+            ModelKind::Physics => self.physics,
+            ModelKind::Rnn => self.rnn,
+        }
+    }
+}
+
+impl Default for PaceRates {
+    fn default() -> Self {
+        Self::of(&crate::config::RunSection::default())
+    }
 }

@@ -6,7 +6,7 @@ use nalgebra::DVector;
 use super::fit::{self, Parameter};
 use super::prior::{Prior, RATE_TIME_CONSTANT_S};
 use super::rows::Rows;
-use super::{Group, Source};
+use crate::model::nominal::{Group, Source};
 
 /// The rows a group is fitted on, judged on, and finally fitted on again.
 pub struct Parts<'a> {

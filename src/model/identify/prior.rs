@@ -8,7 +8,7 @@ use crate::dynamics::STANDARD_GRAVITY_M_S2;
 /// The hover thrust command a vehicle may have: at full command its thrust is between
 /// 1.1 and 10 times its weight.
 pub const HOVER_THRUST: [f64; 2] = [0.1, 0.9];
-/// The rate loop's time constant an autopilot's loop can have [s]: faster than the
+/// The rate loop's time constant an autopilot's loop can have \[s]: faster than the
 /// motors spin up is not a rate loop, slower than a second is not flying.
 pub const RATE_TIME_CONSTANT_S: [f64; 2] = [0.01, 1.0];
 
@@ -49,7 +49,7 @@ impl Prior {
         self.mass_kg * STANDARD_GRAVITY_M_S2
     }
 
-    /// Body-up force per unit of thrust command [N], within the thrust-to-weight range.
+    /// Body-up force per unit of thrust command \[N], within the thrust-to-weight range.
     pub fn thrust(&self) -> Parameter {
         let value = self.weight_n() / self.hover_thrust;
         Parameter {
@@ -83,7 +83,7 @@ impl Prior {
         }
     }
 
-    /// The rate loop's time constant on `axis` [s].
+    /// The rate loop's time constant on `axis` \[s].
     pub fn rate_time_constant_s(&self, axis: usize) -> f64 {
         RATE_TIME_CONSTANT_PRIOR_S[axis]
     }

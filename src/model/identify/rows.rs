@@ -18,9 +18,9 @@ const HELD_OUT_EVERY: usize = 5;
 pub struct Rows {
     /// Rows.
     pub n: usize,
-    /// The mean grid period [s].
+    /// The mean grid period \[s].
     pub period_s: f64,
-    /// Body force per axis that the velocity's change asks for [N].
+    /// Body force per axis that the velocity's change asks for \[N].
     pub force: [DVector<f64>; 3],
     /// The thrust command applied over the central difference's span.
     pub thrust: DVector<f64>,

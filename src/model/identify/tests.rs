@@ -1,5 +1,7 @@
 use super::*;
+use crate::model::nominal::Source;
 use crate::telemetry::Measured;
+use nalgebra::Vector3;
 
 /// A vehicle that obeys the identified equations exactly, on a grid of `dt`.
 fn flown(nominal: &Nominal, mass_kg: f64, steps: usize, dt: f64) -> Vec<Transition> {
@@ -163,7 +165,7 @@ fn small_truth() -> Nominal {
         rate_time_constant_s: [0.08, 0.10, 0.20],
         rate_gain: [1.0; 3],
         rate_lag_gain: [0.2, 0.3, 0.1],
-        start_gain: crate::model::start::RECORDED,
+        start_gain: crate::model::nominal::RECORDED_START,
         fit_r2: [1.0; 6],
         samples: 0,
         groups: Vec::new(),

@@ -14,8 +14,7 @@
 //! by member.
 
 use super::PhysicsModel;
-use super::rows::Nominal;
-use super::rows::Terms;
+use super::rows::{Nominal, RowPhysics, Terms};
 use crate::model::kernel::{self, Layer, Op, matmul};
 use crate::model::rigid_body::terms;
 use crate::model::{ACTION, STATE, WindowValues};
@@ -28,8 +27,7 @@ pub(in crate::model) struct Fused {
     pub(super) scale: Vec<f32>,
     pub(super) offset: Vec<f32>,
     pub(super) bound: [f32; 6],
-    pub(super) nominal: Nominal,
-    pub(super) terms: Terms,
+    pub(super) physics: RowPhysics,
     pub(super) action_memory: usize,
 }
 
@@ -62,16 +60,18 @@ impl Fused {
             scale,
             offset,
             bound: model.residual_bound_values().map(|v| v as f32),
-            nominal: Nominal {
-                thrust_n: nominal.thrust_n as f32,
-                drag_linear: f(nominal.drag_linear_n_s_m),
-                drag_quadratic: f(nominal.drag_quadratic_n_s2_m2),
-                rate_gain_now: f(nominal.rate_gain_now()),
-                rate_lag_gain: f(nominal.rate_lag_gain),
-                rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
-                inertia: std::array::from_fn(|r| std::array::from_fn(|c| j[(r, c)] as f32)),
+            physics: RowPhysics {
+                nominal: Nominal {
+                    thrust_n: nominal.thrust_n as f32,
+                    drag_linear: f(nominal.drag_linear_n_s_m),
+                    drag_quadratic: f(nominal.drag_quadratic_n_s2_m2),
+                    rate_gain_now: f(nominal.rate_gain_now()),
+                    rate_lag_gain: f(nominal.rate_lag_gain),
+                    rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
+                    inertia: std::array::from_fn(|r| std::array::from_fn(|c| j[(r, c)] as f32)),
+                },
+                terms: Terms::new(&terms(model.body().mass_kg, &j)),
             },
-            terms: Terms::new(&terms(model.body().mass_kg, &j)),
             action_memory: model.action_memory(),
         }
     }
@@ -203,7 +203,7 @@ impl Pass {
                     0 => now,
                     _ => action(row, t as isize - 1),
                 };
-                let (wrench, settled) = fused.prior(&x, now, before, dt);
+                let (wrench, settled) = fused.physics.prior(&x, now, before, dt);
                 prior.push(wrench);
                 pass.settled.push(settled);
                 pass.dt.push(dt);
@@ -234,7 +234,9 @@ impl Pass {
                 let wrench: [f32; 6] =
                     std::array::from_fn(|i| prior[r][i] + residual[i] * fused.bound[i]);
                 let mut stages = [[0.0; STATE]; 3];
-                let next = fused.rk4(&pass.states[at], &wrench, pass.dt[at], &mut stages);
+                let next = fused
+                    .physics
+                    .rk4(&pass.states[at], &wrench, pass.dt[at], &mut stages);
                 let at_target = (row * t_count + t) * STATE..(row * t_count + t + 1) * STATE;
                 let target = &window.targets[at_target.clone()];
                 let weight = &window.weights[at_target];
@@ -274,7 +276,7 @@ impl Pass {
                 let grad: [f32; STATE] =
                     std::array::from_fn(|i| grad_next[r][i] + self.grad_loss[at][i]);
                 let mut grad_wrench = [0.0; 6];
-                grad_next[r] = fused.rk4_backward(
+                grad_next[r] = fused.physics.rk4_backward(
                     &self.states[at],
                     &self.stages[at],
                     &self.wrench[at],
@@ -325,7 +327,7 @@ impl Pass {
                 for i in 0..STATE {
                     grad_next[r][i] += grad_input[r * STATE + i] * fused.scale[i];
                 }
-                fused.prior_backward(
+                fused.physics.prior_backward(
                     &self.states[at],
                     &self.settled[at],
                     &grad_prior[r],

@@ -3,7 +3,6 @@
 //! step. The fused training pass ([`super::fused`]) and the step of imagination
 //! ([`super::step`]) are both made of these.
 
-use super::fused::Fused;
 use crate::model::rigid_body::feature;
 use crate::model::{ACTION, STATE};
 
@@ -25,7 +24,15 @@ pub(super) struct Nominal {
     pub inertia: [[f32; 3]; 3],
 }
 
-impl Fused {
+/// The nominal model and the equations of motion of a [`super::PhysicsModel`], in `f32`:
+/// what the fused training pass and the imagination step both step with.
+#[derive(Debug, Clone)]
+pub(super) struct RowPhysics {
+    pub nominal: Nominal,
+    pub terms: Terms,
+}
+
+impl RowPhysics {
     /// The nominal wrench at `x` under `action` held over `dt` after `before` (the
     /// period before's action), and each axis's `settled` factor (see
     /// `NominalTensors::wrench`).
@@ -54,7 +61,7 @@ impl Fused {
         (wrench, settled)
     }
 
-    /// Adds the gradient through [`Fused::prior`] with respect to `x` to `grad_x`.
+    /// Adds the gradient through [`RowPhysics::prior`] with respect to `x` to `grad_x`.
     pub(super) fn prior_backward(
         &self,
         x: &[f32; STATE],
@@ -66,7 +73,7 @@ impl Fused {
         self.prior_backward_with_action(x, settled, grad, grad_x, &mut unused(), &mut unused());
     }
 
-    /// [`Fused::prior_backward`], and the gradient with respect to the action and to the
+    /// [`RowPhysics::prior_backward`], and the gradient with respect to the action and to the
     /// one before added to `grad_action` and `grad_before`.
     pub(super) fn prior_backward_with_action(
         &self,
@@ -100,7 +107,7 @@ impl Fused {
         out
     }
 
-    /// The gradient through [`Fused::derivative`] at `y` under `wrench`, added to `grad_y`
+    /// The gradient through [`RowPhysics::derivative`] at `y` under `wrench`, added to `grad_y`
     /// and `grad_wrench`.
     fn derivative_backward(
         &self,
@@ -158,7 +165,7 @@ impl Fused {
         std::array::from_fn(|i| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * (dt / 6.0))
     }
 
-    /// The gradient through [`Fused::rk4`]: from the next state's `grad`, the gradient
+    /// The gradient through [`RowPhysics::rk4`]: from the next state's `grad`, the gradient
     /// with respect to `x` (returned) and to the wrench (added to `grad_wrench`).
     pub(super) fn rk4_backward(
         &self,
@@ -296,7 +303,7 @@ mod tests {
     #[test]
     fn the_step_s_gradient_is_its_finite_difference() {
         let (model, _, _) = saturating_ensemble(1, 4, &crate::model::training_device());
-        let fused = Fused::new(&model);
+        let fused = super::super::fused::Fused::new(&model).physics;
         let x = [
             1.0, -2.0, -5.0, 3.0, -1.5, 0.8, 1.0, 1.1, 2.5, 2.0, -3.0, 1.5,
         ];

@@ -68,7 +68,7 @@ impl ImaginationStep {
             for (i, u) in into.iter_mut().enumerate() {
                 *u = row[i] * fused.scale[i] - fused.offset[i];
             }
-            let (wrench, s) = fused.prior(
+            let (wrench, s) = fused.physics.prior(
                 &Self::state(row),
                 &row[STATE..STATE + ACTION],
                 self.before(row),
@@ -147,7 +147,7 @@ impl RowOp for ImaginationStep {
         let mut out = Vec::with_capacity(rows * (STATE + 1));
         for (r, row) in input.chunks_exact(width).enumerate() {
             let mut stages = [[0.0; STATE]; 3];
-            let next = self.fused.rk4(
+            let next = self.fused.physics.rk4(
                 &Self::state(row),
                 &pass.wrench[r],
                 row[width - 1],
@@ -173,7 +173,7 @@ impl RowOp for ImaginationStep {
             let dt = row[width - 1];
             let upstream: [f32; STATE] = std::array::from_fn(|i| grad[r * (STATE + 1) + i]);
             let mut grad_wrench = [0.0; 6];
-            let grad_x = fused.rk4_backward(
+            let grad_x = fused.physics.rk4_backward(
                 &x,
                 &pass.stages[r],
                 &pass.wrench[r],
@@ -231,7 +231,7 @@ impl RowOp for ImaginationStep {
             }
             let mut grad_x = Self::state(g);
             let (mut grad_action, mut grad_before) = ([0.0; ACTION], [0.0; ACTION]);
-            fused.prior_backward_with_action(
+            fused.physics.prior_backward_with_action(
                 &Self::state(row),
                 &pass.settled[r],
                 &grad_prior[r],

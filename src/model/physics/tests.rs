@@ -26,7 +26,7 @@ fn small_vehicle() -> ModelConfig {
             rate_time_constant_s: [0.03, 0.04, 0.2],
             rate_gain: [1.0, 0.95, 1.1],
             rate_lag_gain: [0.2, 0.3, 0.1],
-            start_gain: crate::model::start::RECORDED,
+            start_gain: crate::model::nominal::RECORDED_START,
             fit_r2: [1.0; 6],
             samples: 0,
             groups: Vec::new(),

@@ -76,7 +76,7 @@ fn a_nominal_model_from_before_the_observer_starts_as_recorded() {
     let mut json = serde_json::to_value(nominal).unwrap();
     json.as_object_mut().unwrap().remove("start_gain");
     let old: Nominal = serde_json::from_value(json).unwrap();
-    assert_eq!(old.start_gain, RECORDED);
+    assert_eq!(old.start_gain, RECORDED_START);
 }
 
 #[test]

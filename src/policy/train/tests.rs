@@ -11,7 +11,7 @@ fn setup() -> (PolicyTrainer, PhysicsModel, ReplayBuffer) {
     let buffer = crate::model::synthetic::near_hover(400);
     let config = ModelConfig {
         members: 3,
-        nominal: Some(crate::model::identify::Nominal {
+        nominal: Some(crate::model::nominal::Nominal {
             thrust_n: 2.0 * crate::dynamics::STANDARD_GRAVITY_M_S2 / 0.5,
             hover_thrust: 0.5,
             drag_linear_n_s_m: [0.3, 0.3, 0.4],
@@ -19,7 +19,7 @@ fn setup() -> (PolicyTrainer, PhysicsModel, ReplayBuffer) {
             rate_time_constant_s: [0.05, 0.05, 0.1],
             rate_gain: [1.0; 3],
             rate_lag_gain: [0.25; 3],
-            start_gain: crate::model::start::RECORDED,
+            start_gain: crate::model::nominal::RECORDED_START,
             fit_r2: [1.0; 6],
             samples: 0,
             groups: Vec::new(),

@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use super::Action;
 use crate::telemetry::stats::StreamStats;
 
-/// A value and the vehicle time it was observed at [s].
+/// A value and the vehicle time it was observed at \[s].
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Timed<T> {
     pub t: f64,

@@ -5,9 +5,9 @@
 use anyhow::anyhow;
 use tokio_util::sync::CancellationToken;
 
-use super::Shutdown;
-use super::daemon::{Plan, loss_gauge};
-use super::notify::Liveness;
+use super::plan::Plan;
+use crate::app::Shutdown;
+use crate::app::notify::Liveness;
 use crate::flight::{Gauge, ModelFeed, PolicyFeed};
 use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError};
@@ -29,37 +29,6 @@ const FEED_CAPACITY: usize = 4096;
 /// policy training beside them: with one second of slack, 102 and 139 ms an update; with
 /// ten, 76 and 114). It is also how long after its update an actor starts to fly.
 const PACE_LAG: u64 = 10 * GRID_HZ as u64;
-
-/// Each trainer's updates per second of vehicle time in a paced run.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) struct PaceRates {
-    pub physics: f64,
-    pub rnn: f64,
-    pub policy: f64,
-}
-
-impl PaceRates {
-    pub fn of(run: &crate::config::RunSection) -> Self {
-        Self {
-            physics: run.physics_updates_per_s,
-            rnn: run.rnn_updates_per_s,
-            policy: run.policy_updates_per_s,
-        }
-    }
-
-    fn model(&self, kind: ModelKind) -> f64 {
-        match kind {
-            ModelKind::Physics => self.physics,
-            ModelKind::Rnn => self.rnn,
-        }
-    }
-}
-
-impl Default for PaceRates {
-    fn default() -> Self {
-        Self::of(&crate::config::RunSection::default())
-    }
-}
 
 /// What a run restarted in the middle had done before.
 #[derive(Debug)]
@@ -276,4 +245,12 @@ pub(super) fn training_failed(failures: &[(ModelKind, TrainFailure)]) -> String 
         ""
     };
     format!("training failed: {}{hint}", listed.join("; "))
+}
+
+/// The NAMED_VALUE_FLOAT name of a model's training loss (10 characters at most).
+fn loss_gauge(kind: ModelKind) -> &'static str {
+    match kind {
+        ModelKind::Physics => "loss_phys",
+        ModelKind::Rnn => "loss_rnn",
+    }
 }
