@@ -4,6 +4,9 @@
 //! The pure core ([`dynamics`], the controllers and vehicle model in [`sim`], the
 //! service's books in [`service`]) takes values and returns values; I/O lives at the
 //! edges ([`app`], [`link`], the replay's store).
+//!
+//! How to use it, from a first flight on the simulator to a service on a real vehicle, is
+//! the [`guide`].
 
 pub mod app;
 pub mod autopilot;
@@ -13,6 +16,7 @@ pub mod controller;
 pub mod dynamics;
 pub mod eval;
 pub mod flight;
+pub mod guide;
 pub mod link;
 pub mod model;
 pub mod policy;

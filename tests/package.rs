@@ -119,6 +119,8 @@ fn the_package_installs_enables_keeps_an_edited_config_and_purges_clean() {
             "./usr/share/doc/falcon-companion/copyright",
             "./usr/share/doc/falcon-companion/changelog.gz",
             "./usr/share/doc/falcon-companion/README.md.gz",
+            "./usr/share/doc/falcon-companion/guide/real-vehicle.md.gz",
+            "./usr/share/doc/falcon-companion/guide/cli.md.gz",
             "./usr/share/man/man1/falcon-companion.1.gz",
         ],
     );

@@ -54,21 +54,23 @@ pub struct SimArgs {
     /// refuse_mode_changes, tip_at_s, [motor_failure] at_s/motor/thrust_fraction, and a
     /// scripted pilot: [pilot] takeoff_at_s/takeoff_m/offboard_at_s/release_at_s/
     /// handover_every_s/stick_at_s/position_pattern_at_s/manual_pattern_at_s.
+    // The comment above is the flag's --help, plain text: its TOML sections are no links.
+    #[allow(rustdoc::broken_intra_doc_links)]
     #[arg(long, value_name = "FILE.toml")]
     pub faults: Option<PathBuf>,
     /// Drop this fraction of frames each way (0..1).
     #[arg(long, value_name = "FRACTION")]
     pub packet_loss: Option<f64>,
-    /// Delay every frame each way by this much [ms].
+    /// Delay every frame each way by this many milliseconds.
     #[arg(long, value_name = "MS")]
     pub latency_ms: Option<f64>,
     /// Refuse every mode change.
     #[arg(long)]
     pub refuse_mode_changes: bool,
-    /// Tip the vehicle past 45 degrees with a gust at this vehicle time [s].
+    /// Tip the vehicle past 45 degrees with a gust at this vehicle time, in seconds.
     #[arg(long, value_name = "SECONDS")]
     pub tip_at: Option<f64>,
-    /// Reboot the autopilot at this vehicle time [s].
+    /// Reboot the autopilot at this vehicle time, in seconds.
     #[arg(long, value_name = "SECONDS")]
     pub reboot_at: Option<f64>,
     /// What the sensors and the estimator show: `gazebo` (a well-converged EKF in PX4's

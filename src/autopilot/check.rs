@@ -38,7 +38,7 @@ pub struct CheckReport {
     pub component_id: u8,
     pub mode: &'static str,
     pub armed: bool,
-    /// Measured rates of the streams the model grid needs [Hz].
+    /// Measured rates of the streams the model grid needs \[Hz].
     pub message_rates_hz: BTreeMap<&'static str, f64>,
     pub params: BTreeMap<&'static str, f64>,
     pub findings: Vec<Finding>,

@@ -238,7 +238,7 @@ async fn udp_session(address: &str) -> Result<Session, BenchError> {
     Ok(Session::new(link))
 }
 
-/// CPU time of this process [s] and its resident set [MB], from /proc (Linux).
+/// CPU time of this process \[s] and its resident set [MB], from /proc (Linux).
 fn usage() -> Option<(f64, f64)> {
     let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
     let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();

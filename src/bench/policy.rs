@@ -33,7 +33,7 @@ pub struct PolicyBench {
     pub baseline_ms_per_update: f64,
     pub speedup: f64,
     pub updates_timed: usize,
-    /// One observation through the actor as the flight runs it [us].
+    /// One observation through the actor as the flight runs it \[us].
     pub act_us: f64,
     pub target_act_us: f64,
     /// The same through burn (one row).

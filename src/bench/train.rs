@@ -46,7 +46,7 @@ pub struct EnsembleBench {
     pub baseline_ms_per_update: f64,
     pub speedup: f64,
     /// One state's one-step query of the trained ensemble (mean, spread, disagreement) on
-    /// one core [us], against the same through burn (a one-window, one-step `predict`).
+    /// one core \[us], against the same through burn (a one-window, one-step `predict`).
     pub query_us: f64,
     pub target_query_us: f64,
     pub query_baseline_us: f64,
@@ -204,7 +204,7 @@ pub fn train(kind: ModelKind, updates: usize) -> TrainBench {
     }
 }
 
-/// The per-state query's target [us].
+/// The per-state query's target \[us].
 const QUERY_TARGET_US: f64 = 1000.0;
 
 /// Microseconds per one-state query of `model`: [`crate::model::query::Query`], then the

@@ -44,7 +44,7 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct VehicleSection {
-    /// Take-off mass [kg].
+    /// Take-off mass \[kg].
     pub mass_kg: f64,
     /// Inertia about the centre of mass, body FRD, row-major [kg m^2].
     pub inertia_kg_m2: [[f64; 3]; 3],
@@ -99,7 +99,7 @@ pub struct FlightSection {
     /// Left out: "auto" for the built-in SITL, "pilot" for any real link.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub engage: Option<Engage>,
-    /// A roll, pitch or yaw stick this far from where it was at hand-over [µs] gives the
+    /// A roll, pitch or yaw stick this far from where it was at hand-over \[µs] gives the
     /// vehicle back to the pilot.
     pub rc_deadband_us: f64,
 }

@@ -29,14 +29,14 @@ pub struct Chirp {
     /// Peak rate added on roll, pitch, yaw [rad/s], >= 0; 0 leaves an axis alone.
     /// Default (0.6, 0.6, 0.3).
     pub amplitude_rad_s: [f64; 3],
-    /// Band [Hz], 0 < min < max. Default 0.5..5.
+    /// Band \[Hz], 0 < min < max. Default 0.5..5.
     pub frequency_min_hz: f64,
     pub frequency_max_hz: f64,
-    /// Whole length [s]. Default 2.5 (the paper's).
+    /// Whole length \[s]. Default 2.5 (the paper's).
     pub duration_s: f64,
-    /// Raised-cosine fade at each end [s]. Default 0.25.
+    /// Raised-cosine fade at each end \[s]. Default 0.25.
     pub fade_s: f64,
-    /// Time held at the start frequency before the sweep [s]. Default 0.25.
+    /// Time held at the start frequency before the sweep \[s]. Default 0.25.
     pub dwell_s: f64,
 }
 
@@ -195,7 +195,7 @@ impl Chirp {
         }
     }
 
-    /// Instantaneous frequency of the sweep at `t_s` [Hz] (the band's centre for a
+    /// Instantaneous frequency of the sweep at `t_s` \[Hz] (the band's centre for a
     /// multisine, which has all its tones at once).
     pub fn frequency_hz(&self, t_s: f64) -> f64 {
         let (f_min, f_max) = (self.frequency_min_hz, self.frequency_max_hz);
@@ -260,7 +260,7 @@ impl Chirp {
         })
     }
 
-    /// The lowest frequency in play on `axis` at `t_s` [Hz]: what sets how far an axis's
+    /// The lowest frequency in play on `axis` at `t_s` \[Hz]: what sets how far an axis's
     /// attitude swings (a rate sine of amplitude `a` at `f` swings it `a / (2 pi f)`).
     pub fn lowest_hz(&self, axes: Axes, axis: usize, t_s: f64) -> f64 {
         match axes {

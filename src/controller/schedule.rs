@@ -22,22 +22,22 @@ use super::trim::TrimBox;
 pub struct Schedule {
     pub chirp: Chirp,
     pub trims: TrimBox,
-    /// Back at the origin means within this distance [m] and below this speed [m/s].
+    /// Back at the origin means within this distance \[m] and below this speed [m/s].
     pub home_radius_m: f64,
     pub home_speed_m_s: f64,
-    /// Time settled at the origin before the next chirp [s]. Default 1.
+    /// Time settled at the origin before the next chirp \[s]. Default 1.
     pub settle_s: f64,
-    /// Longest a return may take before the next chirp starts anyway [s]. Default 10.
+    /// Longest a return may take before the next chirp starts anyway \[s]. Default 10.
     pub max_return_s: f64,
     /// Chirps in a sortie, each on its own trim (1: the paper's one per trim). Default 3.
     pub legs: u32,
-    /// The envelope's tilt limit [rad]: the chirp's roll and pitch amplitudes shrink so
+    /// The envelope's tilt limit \[rad]: the chirp's roll and pitch amplitudes shrink so
     /// that the trim's tilt plus the chirp's swing stays well inside it.
     pub max_tilt_rad: f64,
-    /// The envelope's distance limit [m]: a trim is drawn so that its leg ends within
+    /// The envelope's distance limit \[m]: a trim is drawn so that its leg ends within
     /// half of it.
     pub max_distance_m: f64,
-    /// The envelope's height band [m]: a trim is drawn so that its leg ends
+    /// The envelope's height band \[m]: a trim is drawn so that its leg ends
     /// [`HEIGHT_MARGIN_M`] inside it.
     pub min_height_m: f64,
     pub max_height_m: f64,
@@ -88,12 +88,12 @@ pub enum Phase {
     },
 }
 
-/// How far inside the height band a leg must end [m] (the supervisor's re-engage band is
+/// How far inside the height band a leg must end \[m] (the supervisor's re-engage band is
 /// 1 m inside it at the default hysteresis: a leg that ends nearer the floor than that
 /// would leave a vehicle that cannot be taken again).
 pub const HEIGHT_MARGIN_M: f64 = 2.5;
 
-/// Longest a brake may take [s].
+/// Longest a brake may take \[s].
 const BRAKE_S: f64 = 4.0;
 
 /// Candidate trims drawn for each leg; the least-flown speed among those in reach wins.

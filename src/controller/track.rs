@@ -24,7 +24,7 @@ use crate::telemetry::Sample;
 
 /// Past this (before the tanh, `tanh(3.8) = 0.999`) an output presses its bound.
 const SATURATED_RAW: f64 = 3.8;
-/// An actor pressing a bound this long [s] is taken off the vehicle: it asks for more
+/// An actor pressing a bound this long \[s] is taken off the vehicle: it asks for more
 /// than the envelope gives, and what it flies is no longer what it learnt.
 const SATURATION_S: f64 = 0.5;
 

@@ -62,7 +62,7 @@ pub struct TrimGains {
     /// Rate per radian of attitude error [1/s]. Default 4.0 (roll/pitch), 2.0 (yaw).
     pub attitude_p: f64,
     pub yaw_p: f64,
-    /// Largest tilt asked for [rad]. Default 25 deg.
+    /// Largest tilt asked for \[rad]. Default 25 deg.
     pub max_tilt_rad: f64,
     /// Largest rate asked for [rad/s]. Default 1.5.
     pub max_rate_rad_s: f64,
@@ -93,7 +93,7 @@ pub fn hold_velocity(
     hold(gains, state, velocity_ned_m_s, yaw_rad).0
 }
 
-/// [`hold_velocity`], and the roll and pitch it steers to [rad].
+/// [`hold_velocity`], and the roll and pitch it steers to \[rad].
 fn hold(
     gains: &TrimGains,
     state: &EulerState,
@@ -139,13 +139,13 @@ pub struct Leg<'a> {
     pub axes: Axes,
     pub trim_ned_m_s: Vector3<f64>,
     pub yaw_rad: f64,
-    /// The envelope's tilt limit [rad].
+    /// The envelope's tilt limit \[rad].
     pub max_tilt_rad: f64,
 }
 
 /// The excitation command `t_s` seconds into `leg`: the trim hold plus the chirp on the
 /// rate axes. Roll and pitch get at most the amplitude whose swing (`a / (2 pi f)` at the
-/// lowest frequency in play) fits in what the trim's tilt leaves of [`TILT_BUDGET`] of
+/// lowest frequency in play) fits in what the trim's tilt leaves of `TILT_BUDGET` of
 /// the envelope's: a chirp's slow start on a steep trim was what tripped the tilt limit
 /// (an hour of collection: 79 interrupts, every one of them tilt).
 pub fn excite(gains: &TrimGains, leg: &Leg<'_>, state: &EulerState, t_s: f64) -> RateCommand {

@@ -6,13 +6,13 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use super::RigidBodyState;
 
-/// The paper's 12-D state: position NED [m], velocity body FRD [m/s], roll/pitch/yaw
-/// (ZYX Euler) [rad] with yaw unwrapped, body rates p/q/r [rad/s].
+/// The paper's 12-D state: position NED \[m], velocity body FRD [m/s], roll/pitch/yaw
+/// (ZYX Euler) \[rad] with yaw unwrapped, body rates p/q/r [rad/s].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EulerState {
     pub position_ned_m: Vector3<f64>,
     pub velocity_body_m_s: Vector3<f64>,
-    /// Roll, pitch, yaw [rad]. Yaw is continuous (may leave [-pi, pi]).
+    /// Roll, pitch, yaw \[rad]. Yaw is continuous (may leave [-pi, pi]).
     pub euler_rad: Vector3<f64>,
     pub rates_body_rad_s: Vector3<f64>,
 }

@@ -53,7 +53,7 @@ pub struct RigidBody {
 /// External force and moment on the body, gravity excluded (the dynamics add it).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Wrench {
-    /// Net non-gravitational force in body FRD [N].
+    /// Net non-gravitational force in body FRD \[N].
     pub force_body_n: Vector3<f64>,
     /// Net moment about the centre of mass in body FRD [N m].
     pub moment_body_nm: Vector3<f64>,
@@ -64,7 +64,7 @@ pub struct Wrench {
 /// renormalises after each step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RigidBodyState {
-    /// Position of the centre of mass, NED earth frame [m].
+    /// Position of the centre of mass, NED earth frame \[m].
     pub position_ned_m: Vector3<f64>,
     /// Velocity of the centre of mass in body FRD [m/s].
     pub velocity_body_m_s: Vector3<f64>,
@@ -199,7 +199,7 @@ impl RigidBody {
         next
     }
 
-    /// Kinetic energy of rotation `w^T J w / 2` [J].
+    /// Kinetic energy of rotation `w^T J w / 2` \[J].
     pub fn rotational_energy_j(&self, x: &RigidBodyState) -> f64 {
         0.5 * x
             .rates_body_rad_s

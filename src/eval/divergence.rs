@@ -9,7 +9,7 @@ const MAX_VELOCITY_ERROR_M_S: f64 = 50.0;
 /// Largest body-rate error [rad/s]: 2000 deg/s, the end of a flight controller's gyro
 /// range.
 const MAX_RATE_ERROR_RAD_S: f64 = 35.0;
-/// Largest position error [m].
+/// Largest position error \[m].
 const MAX_POSITION_ERROR_M: f64 = 1000.0;
 
 /// Whether a `predicted` state is still within the physical range of the `recorded` one:

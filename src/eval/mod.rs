@@ -57,11 +57,11 @@ pub struct Axes {
 /// the RMS of its three components.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct RmseTable {
-    /// Earth frame [m].
+    /// Earth frame \[m].
     pub position: Position,
     /// Body frame [m/s].
     pub velocity: BodyVelocity,
-    /// Roll, pitch, yaw [rad].
+    /// Roll, pitch, yaw \[rad].
     pub attitude: Axes,
     /// Body rates [rad/s].
     pub rates: Axes,

@@ -10,7 +10,7 @@ use nalgebra::Vector3;
 use crate::dynamics::EulerState;
 use crate::replay::{Sequence, Source, Transition};
 
-/// The model grid's period [s].
+/// The model grid's period \[s].
 pub const PERIOD_S: f64 = 1.0 / crate::telemetry::GRID_HZ;
 
 /// A flown sequence (time, state, applied action per grid step) as a test rollout.
@@ -31,7 +31,7 @@ pub fn sequence(flown: impl IntoIterator<Item = (f64, EulerState, [f64; 4])>) ->
 }
 
 /// The test window of a recorded flight, `history + steps + 1` transitions in one piece:
-/// the first one inside `within` (vehicle time [s], from and to) when given, else the
+/// the first one inside `within` (vehicle time \[s], from and to) when given, else the
 /// manoeuvre, the window over which the speed changes most (a log that starts on the
 /// ground scores its transition, not its climb). Returns it and the vehicle time it spans.
 ///

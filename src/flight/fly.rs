@@ -94,7 +94,7 @@ pub async fn fly(
     result
 }
 
-/// Below this height [m] a vehicle is on the ground (and takes off).
+/// Below this height \[m] a vehicle is on the ground (and takes off).
 const ON_GROUND_M: f64 = 0.5;
 /// The longest a climb back may take [s of vehicle time].
 const CLIMB_BACK_S: f64 = 30.0;

@@ -39,7 +39,7 @@ pub struct Flight {
     supervisor: Supervisor,
     controller: Controller,
     hold: Hold,
-    /// The sticks when the vehicle was handed over (RC_CHANNELS 1 to 4 [µs]).
+    /// The sticks when the vehicle was handed over (RC_CHANNELS 1 to 4 \[µs]).
     sticks: Option<[u16; 4]>,
     rc_deadband_us: f64,
     /// The world model the supervisor consults, while one is given and its limit is on.

@@ -53,7 +53,7 @@ pub struct FlightOptions {
     pub settings: Config,
     /// Seeds the trims.
     pub seed: u64,
-    /// Takeoff height when starting on the ground [m]. Default 5.
+    /// Takeoff height when starting on the ground \[m]. Default 5.
     pub takeoff_m: f64,
     /// Seconds that fill the replay before training (`run`): announced to the ground
     /// station when reached.

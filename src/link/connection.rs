@@ -31,9 +31,9 @@ pub struct LinkConfig {
     pub component_id: u8,
     /// Record every frame in and out here (rotated by size).
     pub tlog: Option<PathBuf>,
-    /// Rotate the tlog past this size [bytes]. Default 64 MiB.
+    /// Rotate the tlog past this size \[bytes]. Default 64 MiB.
     pub tlog_max_bytes: u64,
-    /// The daemon's tlogs in the tlog's directory together [bytes]: past it the oldest go.
+    /// The daemon's tlogs in the tlog's directory together \[bytes]: past it the oldest go.
     pub tlogs_max_bytes: Option<u64>,
     /// MAVLink 2 signing key; with it, unsigned frames from the vehicle are dropped.
     pub signing_key: Option<[u8; 32]>,

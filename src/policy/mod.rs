@@ -94,11 +94,11 @@ pub struct PolicyConfig {
     /// Where that penalty begins, before the tanh (below the flight's 3.8; at 2.5 the mean
     /// is 0.987 of its bound).
     pub saturation_from: f64,
-    /// The command schedule (`targets`): hover this long at the origin [s],
+    /// The command schedule (`targets`): hover this long at the origin \[s],
     pub hover_s: f64,
     /// then the hover -> forward transition the paper's models could not predict (a ramp at
     /// 2.5 m/s^2): this
-    /// speed along the heading [m/s] for `forward_s` [s],
+    /// speed along the heading [m/s] for `forward_s` \[s],
     pub forward_speed_m_s: f64,
     pub forward_s: f64,
     /// then `steps` random velocity steps of `step_s` each, at most `step_speed_m_s`,

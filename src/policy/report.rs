@@ -16,9 +16,9 @@ pub struct Tick {
     pub part: Part,
     pub commanded_m_s: Vector3<f64>,
     pub flown_m_s: Vector3<f64>,
-    /// Distance from the origin [m] (the hover's figure).
+    /// Distance from the origin \[m] (the hover's figure).
     pub offset_m: f64,
-    /// Flown heading less the commanded one, in `[-pi, pi]` [rad].
+    /// Flown heading less the commanded one, in `[-pi, pi]` \[rad].
     pub heading_error_rad: f64,
     /// The body-rate setpoint the autopilot reports flying [rad/s] (ATTITUDE_TARGET):
     /// the same measure whoever commands.
@@ -61,9 +61,9 @@ pub struct Figures {
     pub velocity_rmse_m_s: f64,
     /// RMS of the body-rate setpoint [rad/s].
     pub control_effort: f64,
-    /// RMS distance from the origin [m] (the hover's goal: within 0.3 m).
+    /// RMS distance from the origin \[m] (the hover's goal: within 0.3 m).
     pub position_rms_m: f64,
-    /// RMS of the heading error [deg] (the schedule holds one heading: a pilot that
+    /// RMS of the heading error \[deg] (the schedule holds one heading: a pilot that
     /// tracks the velocity flying sideways or backwards shows here).
     pub heading_rmse_deg: f64,
 }
@@ -106,7 +106,7 @@ pub struct Tracking {
 /// The vehicle at a pilot's first tick of the schedule.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct Start {
-    /// Distance from the origin [m].
+    /// Distance from the origin \[m].
     pub offset_m: f64,
     /// Speed [m/s].
     pub speed_m_s: f64,

@@ -63,7 +63,7 @@ pub struct Targets {
 }
 
 impl Targets {
-    /// One pass of the schedule [s].
+    /// One pass of the schedule \[s].
     pub fn duration_s(&self) -> f64 {
         self.hover_s + self.forward_s + f64::from(self.steps) * self.step_s
     }

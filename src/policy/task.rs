@@ -200,7 +200,7 @@ pub const ENVELOPE_MARGIN: f64 = 0.7;
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct Bounds {
-    /// Largest roll or pitch [rad].
+    /// Largest roll or pitch \[rad].
     pub max_tilt_rad: f64,
     /// Largest body rate measured, per axis [rad/s].
     pub max_rate_rad_s: f64,

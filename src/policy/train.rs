@@ -239,7 +239,7 @@ impl PolicyTrainer {
     }
 
     /// One update of the actor and the critic in `world` from `starts`, through the pass
-    /// written out by hand ([`fused`]).
+    /// written out by hand (`fused`).
     ///
     /// # Errors
     /// [`PolicyError::NonFinite`] when a loss is not finite (nothing is changed).

@@ -105,7 +105,7 @@ impl ReplayBuffer {
     /// Stores `transition`, evicting the oldest when full.
     ///
     /// # Errors
-    /// [`ReplayError::NonFinite`]: nothing non-finite is ever stored.
+    /// `ReplayError::NonFinite`: nothing non-finite is ever stored.
     pub fn push(&mut self, transition: Transition) -> Result<(), ReplayError> {
         if !transition.is_finite() {
             return Err(ReplayError::NonFinite(transition.time_s));

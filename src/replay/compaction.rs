@@ -38,7 +38,7 @@ pub struct Chunk {
 struct Open {
     segment: u32,
     held_out: bool,
-    /// When the next transition is due [s], and the latest it may come.
+    /// When the next transition is due \[s], and the latest it may come.
     due_by_s: f64,
     transitions: usize,
     cells: [u32; CELLS],

@@ -90,13 +90,13 @@ pub const FLAG_COLUMNS: [&str; 5] = [
 /// next state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Transition {
-    /// Vehicle time of `state` [s].
+    /// Vehicle time of `state` \[s].
     pub time_s: f64,
     /// The paper's 12-D state.
     pub state: [f64; 12],
     /// Body rates [rad/s] and thrust.
     pub action: [f64; 4],
-    /// Time to the next transition [s] (the grid period when nothing was missed).
+    /// Time to the next transition \[s] (the grid period when nothing was missed).
     pub dt_s: f64,
     pub source: Source,
     /// Contiguous stretch this transition belongs to; a new segment starts at every gap,

@@ -5,7 +5,7 @@
 //! Recording never stops the flight. A replay over its budget is compacted on a thread of
 //! its own while recording goes on ([`super::compaction`] says what stays); a write that
 //! fails (a full disk) stops recording, says so once, and is tried again every
-//! [`RETRY`] while the flight flies on.
+//! `RETRY` while the flight flies on.
 
 use std::sync::mpsc::{SyncSender, TrySendError};
 use std::thread::JoinHandle;

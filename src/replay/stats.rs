@@ -36,7 +36,7 @@ impl Normaliser {
 
 /// Lower edges of the speed bins of [`Coverage::speed_tilt_s`] [m/s] (the last is open).
 pub const SPEED_BINS_M_S: [f64; 6] = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0];
-/// Lower edges of its tilt bins [deg] (the last is open).
+/// Lower edges of its tilt bins \[deg] (the last is open).
 pub const TILT_BINS_DEG: [f64; 6] = [0.0, 5.0, 10.0, 15.0, 20.0, 30.0];
 
 /// The ranges a collection covered: what a reader checks before trusting a model.

@@ -14,20 +14,20 @@ use crate::telemetry::Sample;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Limits {
     pub envelope: Envelope,
-    /// Largest roll or pitch [rad]. Default 35 deg.
+    /// Largest roll or pitch \[rad]. Default 35 deg.
     pub max_tilt_rad: f64,
     /// Largest body rate measured [rad/s]. Default 4.0.
     pub max_measured_rate_rad_s: f64,
-    /// Height band above the origin [m]. Default 1.5..30.
+    /// Height band above the origin \[m]. Default 1.5..30.
     pub min_height_m: f64,
     pub max_height_m: f64,
-    /// Largest horizontal distance from the origin [m]. Default 25.
+    /// Largest horizontal distance from the origin \[m]. Default 25.
     pub max_distance_m: f64,
     /// Largest speed [m/s]. Default 6.
     pub max_speed_m_s: f64,
     /// Telemetry older than this is stale [s of vehicle time]. Default 0.3.
     pub max_telemetry_age_s: f64,
-    /// Re-engage only after this long inside the tighter envelope [s]. Default 2.
+    /// Re-engage only after this long inside the tighter envelope \[s]. Default 2.
     pub recover_after_s: f64,
     /// The tighter envelope for re-engaging, as a fraction of each limit. Default 0.6.
     pub hysteresis: f64,
@@ -130,7 +130,7 @@ pub enum Verdict {
     Wait,
 }
 
-/// An interrupt: when (vehicle time [s]) and why the vehicle was handed back; counted by
+/// An interrupt: when (vehicle time \[s]) and why the vehicle was handed back; counted by
 /// the supervisor, stored in the replay.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Interrupt {

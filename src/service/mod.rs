@@ -28,7 +28,7 @@ pub const GROUP_TOLERANCE: f64 = 1.10;
 pub struct Sortie {
     /// 1, 2, ... in the order flown.
     pub number: u32,
-    /// Vehicle time of its first transition [s] (the vehicle's clock restarts with it).
+    /// Vehicle time of its first transition \[s] (the vehicle's clock restarts with it).
     pub started_s: f64,
     /// Seconds flown by the daemon.
     pub seconds: f64,
@@ -59,7 +59,7 @@ pub struct Prediction {
 }
 
 /// A vehicle clock this far behind the transition before it restarted: the vehicle (or
-/// the built-in SITL with the daemon) was started anew [s].
+/// the built-in SITL with the daemon) was started anew \[s].
 const CLOCK_RESTART_S: f64 = 1.0;
 
 /// The sorties in `transitions` (recorded order): see [`Ledger::count`].

@@ -13,19 +13,19 @@ use crate::dynamics::{DynamicsError, RigidBody, STANDARD_GRAVITY_M_S2};
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Airframe {
-    /// Take-off mass [kg], > 0. Default 2.0.
+    /// Take-off mass \[kg], > 0. Default 2.0.
     pub mass_kg: f64,
     /// Inertia tensor about the centre of mass, body FRD, row-major [kg m^2]. Symmetric,
     /// positive definite. Default diag(0.0217, 0.0217, 0.040).
     pub inertia_kg_m2: [[f64; 3]; 3],
-    /// Distance from the centre of mass to each rotor hub [m], > 0. Default 0.25.
+    /// Distance from the centre of mass to each rotor hub \[m], > 0. Default 0.25.
     pub arm_length_m: f64,
     /// Rotor thrust per rotor speed squared, `T = k_T w^2` [N/(rad/s)^2], > 0. Default 8.1e-6.
     pub thrust_coefficient: f64,
     /// Rotor drag torque per rotor speed squared, `Q = k_Q w^2` [N m/(rad/s)^2], > 0.
     /// Default 1.3e-7 (k_Q / k_T = 16 mm).
     pub torque_coefficient: f64,
-    /// First-order motor time constant [s], > 0. Default 0.02.
+    /// First-order motor time constant \[s], > 0. Default 0.02.
     pub motor_time_constant_s: f64,
     /// Highest rotor speed [rad/s], > 0. Default 1100 (9.8 N per rotor).
     pub max_rotor_speed_rad_s: f64,
@@ -88,11 +88,11 @@ const ROTORS: [(f64, f64, f64); 4] = [
 pub struct Vehicle {
     pub airframe: Airframe,
     pub body: RigidBody,
-    /// Rotor hub positions in body FRD [m].
+    /// Rotor hub positions in body FRD \[m].
     pub rotor_positions_m: [Vector3<f64>; 4],
     /// Spin direction of each rotor, +1 clockwise seen from above.
     pub rotor_spin: [f64; 4],
-    /// Thrust of one rotor at full speed [N].
+    /// Thrust of one rotor at full speed \[N].
     pub max_rotor_thrust_n: f64,
     /// Maps normalised rotor thrusts (each 0..1) to `[L, M, N, T]`: body moments [N m]
     /// and collective thrust as a fraction of the total maximum (0..1).

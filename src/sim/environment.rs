@@ -11,11 +11,11 @@ use super::airframe::Vehicle;
 /// A discrete gust with the 1-cosine onset and decay of MIL-F-8785C.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gust {
-    /// Vehicle time at which the gust starts [s].
+    /// Vehicle time at which the gust starts \[s].
     pub start_s: f64,
-    /// Time from calm to full gust (and back) [s], > 0.
+    /// Time from calm to full gust (and back) \[s], > 0.
     pub ramp_s: f64,
-    /// Time at full strength [s], >= 0.
+    /// Time at full strength \[s], >= 0.
     pub hold_s: f64,
     /// Peak gust velocity added to the wind, NED [m/s].
     pub peak_ned_m_s: [f64; 3],
@@ -47,7 +47,7 @@ pub struct WindConfig {
     pub steady_ned_m_s: [f64; 3],
     /// Standard deviation of the turbulence per axis [m/s], >= 0. Default 0.
     pub turbulence_std_m_s: f64,
-    /// Correlation time of the turbulence (first-order Gauss-Markov) [s], > 0 when
+    /// Correlation time of the turbulence (first-order Gauss-Markov) \[s], > 0 when
     /// turbulence is on. Default 0 (no turbulence).
     pub turbulence_time_constant_s: f64,
     /// One scripted gust, for disturbance-rejection tests and fault injection.
@@ -163,7 +163,7 @@ impl Wind {
     }
 }
 
-/// Aerodynamic drag in body FRD [N] for the air-relative velocity `airspeed_body_m_s`
+/// Aerodynamic drag in body FRD \[N] for the air-relative velocity `airspeed_body_m_s`
 /// (vehicle velocity minus wind, in body axes) at the given rotor speeds.
 ///
 /// Two terms: rotor drag, linear in airspeed and in the sum of rotor speeds, acting in the

@@ -43,7 +43,7 @@ pub struct SimConfig {
     pub controllers: ControllerParams,
     pub wind: WindConfig,
     pub noise: SensorNoise,
-    /// Physics rate [Hz]. Default 1000.
+    /// Physics rate \[Hz]. Default 1000.
     pub physics_hz: u32,
     /// Default RK4.
     pub integrator: Integrator,
@@ -319,12 +319,12 @@ impl Sim {
         self.motors.set_efficiency(index, efficiency);
     }
 
-    /// Vehicle time since the start [s].
+    /// Vehicle time since the start \[s].
     pub fn time_s(&self) -> f64 {
         self.tick as f64 * self.dt_s
     }
 
-    /// Vehicle time since the start [us], as `time_usec` on the wire.
+    /// Vehicle time since the start \[us], as `time_usec` on the wire.
     pub fn time_us(&self) -> u64 {
         self.tick * 1_000_000 / u64::from(self.config.physics_hz)
     }

@@ -16,14 +16,14 @@ pub struct SensorNoise {
     pub gyro_std_rad_s: f64,
     /// Accelerometer noise per sample [m/s^2], >= 0. Default 0.03.
     pub accel_std_m_s2: f64,
-    /// Position estimate noise per axis [m], >= 0. Default 0.01.
+    /// Position estimate noise per axis \[m], >= 0. Default 0.01.
     pub position_std_m: f64,
     /// Velocity estimate noise per axis [m/s], >= 0. Default 0.02.
     pub velocity_std_m_s: f64,
-    /// Attitude estimate noise per axis [rad], >= 0. Default 0.002.
+    /// Attitude estimate noise per axis \[rad], >= 0. Default 0.002.
     pub attitude_std_rad: f64,
     /// Time constant of the first-order lag the position and velocity estimates follow
-    /// the truth with [s], >= 0. Default 0 (none).
+    /// the truth with \[s], >= 0. Default 0 (none).
     pub estimate_lag_s: f64,
     /// Growth of the position estimate's bias, a random walk per axis [m per sqrt(s)],
     /// >= 0. Default 0 (none).
@@ -31,7 +31,7 @@ pub struct SensorNoise {
     /// Growth of the velocity estimate's bias, a random walk per axis [m/s per sqrt(s)],
     /// >= 0. Default 0 (none).
     pub velocity_bias_walk: f64,
-    /// Correlation time of the position, velocity and attitude noise [s], >= 0: 0 draws
+    /// Correlation time of the position, velocity and attitude noise \[s], >= 0: 0 draws
     /// it afresh at every estimate (white, the default); above 0 it is a first-order
     /// Gauss-Markov process of the same deviation, as an EKF's output error is. An
     /// autopilot flying on white attitude and velocity noise at its loop rate turns it

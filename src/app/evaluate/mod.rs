@@ -31,10 +31,10 @@ pub struct EvalArgs {
     /// one inside --from/--to; the output says which.
     #[arg(long, value_name = "FILE")]
     pub ood: Option<PathBuf>,
-    /// With --ood: score the first window that starts at or after this vehicle time [s].
+    /// With --ood: score the first window that starts at or after this vehicle time, in seconds.
     #[arg(long, value_name = "S", requires = "ood")]
     pub from: Option<f64>,
-    /// With --ood: ... and ends by this vehicle time [s].
+    /// With --ood: ... and ends by this vehicle time, in seconds.
     #[arg(long, value_name = "S", requires = "ood")]
     pub to: Option<f64>,
     /// A held-out flight the model never saw (.tlog, .ulg, DataFlash .bin or a replay file): the
@@ -83,7 +83,7 @@ pub struct EvalReport {
     pub ood_steps: usize,
     /// Where the test flight came from.
     pub ood_flight: Option<String>,
-    /// The vehicle time [s] the scored out-of-distribution window spans, from and to.
+    /// The vehicle time \[s] the scored out-of-distribution window spans, from and to.
     pub ood_window_s: Option<[f64; 2]>,
     /// The in-distribution tables on a held-out flight (`--test`), both horizons.
     pub held_out: Option<HeldOut>,

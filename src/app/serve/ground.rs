@@ -34,7 +34,7 @@ const POLL: Duration = Duration::from_secs(2);
 /// The judgement's rollouts: the paper's short horizon, over this many held-out windows.
 const JUDGED_STEPS: usize = 15;
 const JUDGED_WINDOWS: usize = 64;
-/// The newest flight the flying model is judged on while a sortie goes on [s].
+/// The newest flight the flying model is judged on while a sortie goes on \[s].
 const PREDICTED_S: f64 = 30.0;
 /// The newest flight held for that [s]: a generation that comes late (a slow machine,
 /// a long training) still predicts the sorties it did not see (2 MB).
@@ -118,7 +118,7 @@ struct Watch<'a> {
 
 /// What the ground trainer shows the ground station (NAMED_VALUE_FLOAT, once a second
 /// while the flight loop runs): the generation flying, and how well it predicts the
-/// newest flight 15 steps ahead (position RMSE [m]).
+/// newest flight 15 steps ahead (position RMSE \[m]).
 #[derive(Debug)]
 pub(in crate::app) struct Gauges {
     pub generation: tokio::sync::watch::Sender<f64>,

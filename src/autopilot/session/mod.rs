@@ -27,9 +27,9 @@ const CONFIRM_TIMEOUT: Duration = Duration::from_secs(5);
 const PUMP_WAIT: Duration = Duration::from_millis(20);
 /// No heartbeat from the autopilot for this long means the link is down.
 pub const HEARTBEAT_LOSS: Duration = Duration::from_secs(3);
-/// Setpoint stream rate on the vehicle clock [Hz].
+/// Setpoint stream rate on the vehicle clock \[Hz].
 pub const STREAM_HZ: f64 = 50.0;
-/// Rate at which the streams behind the model grid are requested [Hz].
+/// Rate at which the streams behind the model grid are requested \[Hz].
 pub const TELEMETRY_HZ: f64 = 50.0;
 const ATTITUDE_QUATERNION: u32 =
     <crate::protocol::dialect::ATTITUDE_QUATERNION_DATA as mavlink::MessageData>::ID;
@@ -168,7 +168,7 @@ pub struct Session {
     turnarounds: Vec<Duration>,
     /// A ground station's parameter requests to us, waiting for the app.
     ground_requests: Vec<(u8, u8, MavMessage)>,
-    /// Roll, pitch, throttle, yaw of the newest RC_CHANNELS [µs], where the autopilot sends it.
+    /// Roll, pitch, throttle, yaw of the newest RC_CHANNELS \[µs], where the autopilot sends it.
     rc_sticks: Option<[u16; 4]>,
     /// Counts pumps: what a watchdog reads to know the loop is turning.
     pumps: std::sync::Arc<std::sync::atomic::AtomicU64>,
@@ -287,7 +287,7 @@ impl Session {
         self.intake.vehicle_time_ms()
     }
 
-    /// Vehicle time of the newest telemetry [s].
+    /// Vehicle time of the newest telemetry \[s].
     pub fn vehicle_time_s(&self) -> f64 {
         f64::from(self.vehicle_time_ms()) / 1000.0
     }
@@ -297,7 +297,7 @@ impl Session {
     }
 
     /// Roll, pitch, throttle and yaw of the transmitter as the autopilot last reported them
-    /// (RC_CHANNELS channels 1 to 4 [µs]); `None` before any report.
+    /// (RC_CHANNELS channels 1 to 4 \[µs]); `None` before any report.
     pub fn rc_sticks(&self) -> Option<[u16; 4]> {
         self.rc_sticks
     }

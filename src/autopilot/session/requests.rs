@@ -15,7 +15,7 @@ use super::{
 use crate::autopilot::VehicleStatus;
 use crate::autopilot::command::Outcome;
 
-/// Rate at which the pilot's sticks are asked for [Hz].
+/// Rate at which the pilot's sticks are asked for \[Hz].
 const RC_HZ: f64 = 10.0;
 /// Tries of a parameter read or write before giving up.
 const PARAM_ATTEMPTS: usize = 5;
@@ -25,7 +25,7 @@ const ADOPT_OTHER_AFTER: Duration = Duration::from_millis(2_100);
 
 impl Session {
     /// Waits for the autopilot: the one with the configured system id (`link.system_id`), or,
-    /// if none with that id has spoken after [`ADOPT_OTHER_AFTER`], the lowest-numbered
+    /// if none with that id has spoken after `ADOPT_OTHER_AFTER`, the lowest-numbered
     /// autopilot heard, with a warning that says how to choose.
     ///
     /// # Errors

@@ -93,7 +93,7 @@ pub(super) struct Builder {
     pending: Option<Sample>,
     segment: u32,
     period_s: f64,
-    /// What the log said of its motors' outputs: (time [s], any at its limit), in order.
+    /// What the log said of its motors' outputs: (time \[s], any at its limit), in order.
     actuators: std::collections::VecDeque<(f64, bool)>,
     /// Transitions whose horizontal position the estimator held still ([`position_held`]).
     held: usize,

@@ -116,7 +116,7 @@ impl Layout {
     }
 }
 
-/// One sample of a topic: its timestamp [us] and a reader of its fields.
+/// One sample of a topic: its timestamp \[us] and a reader of its fields.
 struct Row<'a> {
     topic: &'a str,
     layout: &'a Layout,

@@ -9,7 +9,7 @@ use super::transition::TRANSITION_V2_BYTES;
 use super::{FILE_MAGIC, FORMAT_VERSION, Record, ReplayWriter, StoreError, scan};
 use crate::replay::compaction::{Chunker, keep};
 
-/// A transition record of this format: header, payload, checksum [bytes].
+/// A transition record of this format: header, payload, checksum \[bytes].
 pub const TRANSITION_RECORD_BYTES: u64 = 9 + TRANSITION_V2_BYTES as u64 + 3 + 8;
 
 /// A compacted copy of the replay, not yet in its place.

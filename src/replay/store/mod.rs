@@ -65,7 +65,7 @@ pub struct Loaded {
 /// Bytes between good records that hold no good record: a bad sector, a flipped bit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct Damage {
-    /// Where it starts in the file [bytes].
+    /// Where it starts in the file \[bytes].
     pub offset: u64,
     pub bytes: u64,
     /// Records that began in it (by their start marker; at least one).
@@ -214,7 +214,7 @@ pub struct ReplayWriter {
     path: PathBuf,
     out: BufWriter<File>,
     last_flush: Instant,
-    /// How long the file is with everything written (buffered or not) [bytes].
+    /// How long the file is with everything written (buffered or not) \[bytes].
     bytes: u64,
 }
 
@@ -261,7 +261,7 @@ impl ReplayWriter {
         self.out = BufWriter::new(full);
     }
 
-    /// How long the file is with everything written so far [bytes].
+    /// How long the file is with everything written so far \[bytes].
     pub fn bytes(&self) -> u64 {
         self.bytes
     }

@@ -18,7 +18,7 @@ const PIECE: usize = 1 << 20;
 #[derive(Debug)]
 pub struct Found<'a> {
     pub record: Record,
-    /// Where it starts in the file [bytes].
+    /// Where it starts in the file \[bytes].
     pub offset: u64,
     /// All of its bytes, header and checksum included.
     pub bytes: &'a [u8],

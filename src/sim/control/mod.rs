@@ -124,7 +124,7 @@ impl Setpoint {
     }
 }
 
-/// How often each loop runs [Hz]. Each must divide the physics rate.
+/// How often each loop runs \[Hz]. Each must divide the physics rate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LoopRates {
     /// Rate loop and allocation. Default 500.

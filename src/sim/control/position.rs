@@ -25,7 +25,7 @@ pub struct PositionGains {
     pub max_speed_up_m_s: f64,
     /// Descent-rate limit [m/s]. Default 1.5 (`MPC_Z_VEL_MAX_DN`).
     pub max_speed_down_m_s: f64,
-    /// Largest tilt of the thrust axis [rad]. Default 45 deg (`MPC_TILTMAX_AIR`).
+    /// Largest tilt of the thrust axis \[rad]. Default 45 deg (`MPC_TILTMAX_AIR`).
     pub max_tilt_rad: f64,
     /// Collective thrust range (fractions of full thrust). Default 0.12..1 (`MPC_THR_MIN`,
     /// `MPC_THR_MAX`).
@@ -67,7 +67,7 @@ pub struct PositionController {
     accel_estimate_m_s2: Vector3<f64>,
 }
 
-/// Cut-off of the filter on the differentiated velocity [Hz].
+/// Cut-off of the filter on the differentiated velocity \[Hz].
 const VELOCITY_DERIVATIVE_CUTOFF_HZ: f64 = 5.0;
 
 impl PositionController {

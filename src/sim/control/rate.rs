@@ -21,7 +21,7 @@ pub struct RateGains {
     pub ff: Vector3<f64>,
     /// Bound on the integrator's contribution [rad/s^2]. Default (10, 10, 5).
     pub integrator_limit_rad_s2: Vector3<f64>,
-    /// Cut-off of the first-order filter on the differentiated gyro [Hz]. Default 30, as
+    /// Cut-off of the first-order filter on the differentiated gyro \[Hz]. Default 30, as
     /// PX4's `IMU_DGYRO_CUTOFF`.
     pub derivative_cutoff_hz: f64,
 }

@@ -8,7 +8,7 @@ use crate::sim::Sim;
 /// One rotor losing thrust.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
 pub struct MotorFailure {
-    /// Vehicle time at which it fails [s].
+    /// Vehicle time at which it fails \[s].
     pub at_s: f64,
     /// Which motor, 1..=4 in PX4's quad-X numbering.
     pub motor: usize,
@@ -22,14 +22,14 @@ pub struct MotorFailure {
 pub struct Faults {
     /// Fraction of frames dropped each way, 0..1 (seeded).
     pub packet_loss: f64,
-    /// Delay added to every frame each way [ms].
+    /// Delay added to every frame each way \[ms].
     pub latency_ms: f64,
     /// Refuse every mode change (DO_SET_MODE and SET_MODE get MAV_RESULT_DENIED).
     pub refuse_mode_changes: bool,
-    /// Vehicle time of a gust that rolls the vehicle past 45 degrees [s].
+    /// Vehicle time of a gust that rolls the vehicle past 45 degrees \[s].
     pub tip_at_s: Option<f64>,
     pub motor_failure: Option<MotorFailure>,
-    /// Vehicle time at which the autopilot reboots, once [s].
+    /// Vehicle time at which the autopilot reboots, once \[s].
     pub reboot_at_s: Option<f64>,
     /// A pilot on the transmitter (`[pilot]` in a faults file).
     pub pilot: super::pilot::PilotScript,

@@ -43,7 +43,7 @@ pub struct SitlConfig {
     /// The mode to boot in instead of the autopilot's default (ArduCopter's INITIAL_MODE):
     /// e.g. a vehicle left in GUIDED by a companion run that crashed.
     pub initial_mode: Option<Mode>,
-    /// The fastest each capped stream goes [Hz] (`telemetry::REAL_LOG_STREAMS` records like
+    /// The fastest each capped stream goes \[Hz] (`telemetry::REAL_LOG_STREAMS` records like
     /// a real log); none by default.
     pub stream_caps: &'static [(u32, f64)],
 }
@@ -122,11 +122,11 @@ pub struct Sitl {
     pilot: pilot::PilotState,
 }
 
-/// How often the autopilot's mode logic runs [s] (PX4's commander and navigator).
+/// How often the autopilot's mode logic runs \[s] (PX4's commander and navigator).
 const BEHAVIOUR_PERIOD_S: f64 = 0.02;
 /// PX4 needs its estimator to converge before it arms.
 const ESTIMATOR_INIT_S: f64 = 2.0;
-/// How long a rebooting autopilot is silent [s].
+/// How long a rebooting autopilot is silent \[s].
 const BOOT_S: f64 = 1.0;
 
 /// The mode the autopilot boots in: PX4 in Hold (AUTO.LOITER, as its SITL starts without

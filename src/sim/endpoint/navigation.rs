@@ -14,7 +14,7 @@ use super::{ESTIMATOR_INIT_S, Flavour, Mode, Sitl};
 pub struct Home {
     pub latitude_deg: f64,
     pub longitude_deg: f64,
-    /// Above mean sea level [m].
+    /// Above mean sea level \[m].
     pub altitude_m: f64,
 }
 
@@ -30,11 +30,11 @@ impl Default for Home {
     }
 }
 
-/// WGS84's equatorial radius [m].
+/// WGS84's equatorial radius \[m].
 const EARTH_RADIUS_M: f64 = 6_378_137.0;
 
 impl Home {
-    /// Latitude, longitude [deg] and altitude above mean sea level [m] of a point given in
+    /// Latitude, longitude \[deg] and altitude above mean sea level \[m] of a point given in
     /// the local NED frame. An equirectangular projection about home: within 1 cm of the
     /// ellipsoid over the few hundred metres a test flight covers.
     pub fn global(&self, ned_m: &Vector3<f64>) -> (f64, f64, f64) {
@@ -69,7 +69,7 @@ impl Home {
     }
 }
 
-/// When the simulated receiver gets its 3D fix after boot [s]; the estimator converges later,
+/// When the simulated receiver gets its 3D fix after boot \[s]; the estimator converges later,
 /// at [`ESTIMATOR_INIT_S`].
 const GPS_FIX_S: f64 = 1.0;
 
@@ -83,7 +83,7 @@ fn millimetres(metres: f64) -> i32 {
     (metres * 1000.0).round() as i32
 }
 
-/// Heading or course [rad] as centidegrees in 0..36000.
+/// Heading or course \[rad] as centidegrees in 0..36000.
 fn centidegrees(radians: f64) -> u16 {
     (radians.to_degrees().rem_euclid(360.0) * 100.0).round() as u16 % 36_000
 }
@@ -175,7 +175,7 @@ impl Sitl {
         }))
     }
 
-    /// Home's altitude above mean sea level [m], for PX4's NAV_TAKEOFF param7.
+    /// Home's altitude above mean sea level \[m], for PX4's NAV_TAKEOFF param7.
     pub(super) fn home_altitude_m(&self) -> f64 {
         let home_down = self.home_ned_m.map_or(0.0, |h| h.z);
         self.config.home.altitude_m - home_down

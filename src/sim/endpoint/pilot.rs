@@ -13,15 +13,15 @@ use crate::sim::control::{Setpoint, TrajectorySetpoint};
 
 use super::{Flavour, Mode, Sitl, Task};
 
-/// Stick centre and full deflection [µs].
+/// Stick centre and full deflection \[µs].
 const CENTRE_US: f64 = 1500.0;
 const FULL_US: f64 = 500.0;
-/// The roll deflection of [`PilotScript::stick_at_s`] (300 µs), and how long it lasts [s].
+/// The roll deflection of [`PilotScript::stick_at_s`] (300 µs), and how long it lasts \[s].
 const STICK: f64 = 0.6;
 const STICK_S: f64 = 1.0;
-/// How long each pattern lasts [s].
+/// How long each pattern lasts \[s].
 pub(super) const PATTERN_S: f64 = 16.0;
-/// The steepest tilt full stick asks for in Stabilized [rad] (PX4's MPC_MAN_TILT_MAX 35
+/// The steepest tilt full stick asks for in Stabilized \[rad] (PX4's MPC_MAN_TILT_MAX 35
 /// deg), and the fastest speed in Position [m/s] (a modest MPC_VEL_MANUAL).
 pub(super) const MAX_TILT_RAD: f64 = 0.61;
 pub(super) const MAX_SPEED_M_S: f64 = 5.0;
@@ -55,7 +55,7 @@ fn ramp(t: f64, length_s: f64) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PilotScript {
-    /// Arm and take off to `takeoff_m` [m] (default 5).
+    /// Arm and take off to `takeoff_m` \[m] (default 5).
     pub takeoff_at_s: Option<f64>,
     pub takeoff_m: Option<f64>,
     /// Flip the mode switch to Offboard (PX4) or GUIDED (ArduCopter). Refused, as the real
@@ -63,7 +63,7 @@ pub struct PilotScript {
     pub offboard_at_s: Option<f64>,
     /// Flip it back to Position (PX4 POSCTL, ArduCopter POSHOLD).
     pub release_at_s: Option<f64>,
-    /// Hand over again and again: both flips repeat this often [s], from their first
+    /// Hand over again and again: both flips repeat this often \[s], from their first
     /// times (the sorties of a pilot who lends the vehicle every few minutes).
     pub handover_every_s: Option<f64>,
     /// Deflect the roll stick by 300 µs for a second.
@@ -96,7 +96,7 @@ impl PilotScript {
         ]
     }
 
-    /// Where the sticks stand at `now` [s] (centred outside the script's stick inputs).
+    /// Where the sticks stand at `now` \[s] (centred outside the script's stick inputs).
     pub(super) fn sticks(&self, now: f64) -> Sticks {
         let since = |at: Option<f64>| {
             at.map(|at| now - at)

@@ -20,7 +20,7 @@ use crate::link::transport::{Route, Transport};
 use crate::link::{DecodeStats, Decoder, Frame, Link, LinkConfig, LinkError, encode};
 use crate::sim::SimError;
 
-/// Vehicle time advanced between looks at the link [s].
+/// Vehicle time advanced between looks at the link \[s].
 const SLICE_S: f64 = 0.004;
 
 /// How the vehicle's clock relates to the wall clock.
@@ -39,7 +39,7 @@ pub struct ServeOptions {
     pub pacing: Pacing,
     /// Record every frame in and out here.
     pub record: Option<PathBuf>,
-    /// Stop after this much vehicle time [s].
+    /// Stop after this much vehicle time \[s].
     pub duration_s: Option<f64>,
     /// Seeds the packet-loss draws.
     pub seed: u64,

@@ -97,11 +97,11 @@ struct Stream {
 pub struct Streams {
     personality: Flavour,
     entries: Vec<Stream>,
-    /// The fastest rate [Hz] of the streams that have one, whatever is asked for.
+    /// The fastest rate \[Hz] of the streams that have one, whatever is asked for.
     caps: &'static [(u32, f64)],
 }
 
-/// The shortest interval a stream can be set to [us].
+/// The shortest interval a stream can be set to \[us].
 const MIN_INTERVAL_US: u64 = 1000;
 
 fn interval_for(rate_hz: f64) -> u64 {

@@ -59,7 +59,7 @@ fn copter_mode(number: u32) -> String {
 /// log that first says NOT_LANDED was on the ground before it).
 #[derive(Debug, Default)]
 struct Phases {
-    /// (time [us], armed) and (time [us], landed), in order.
+    /// (time \[us], armed) and (time \[us], landed), in order.
     armed: Vec<(f64, bool)>,
     landed: Vec<(f64, bool)>,
     /// The firmware, as the log's first MSG (or VER) names it: "ArduCopter V4.6.2 (...)".
