@@ -8,6 +8,7 @@ use std::time::Duration;
 use crate::protocol::dialect::MavSeverity;
 use tokio_util::sync::CancellationToken;
 
+use super::engagement::Engagement;
 use super::ground::{OwnParams, named_value};
 use super::machine::Flight;
 use super::options::{FlightError, FlightOptions, FlightSummary, Gauge};
@@ -72,8 +73,7 @@ pub async fn fly(
         chirps: 0,
         ticks: Vec::new(),
         worst_step_s: 0.0,
-        seen_outside_offboard: false,
-        quiet_until_s: f64::NEG_INFINITY,
+        engagement: Engagement::new(options.engage),
         notices: options.notices.clone(),
         log_ticks: options.sorties.is_none(),
     };
@@ -152,13 +152,8 @@ struct Flying {
     ticks: Vec<Tick>,
     /// The longest a tick took to decide [s of wall time].
     worst_step_s: f64,
-    /// Seen outside offboard while standing by: only a switch *into* it is a hand-over,
-    /// so a vehicle left in GUIDED by a run that crashed is not taken again on restart.
-    seen_outside_offboard: bool,
-    /// After a take-over nothing streams until then (vehicle time): the pilot has the
-    /// vehicle, and the standby hold that makes a new hand-over possible waits out the
-    /// supervisor's recovery time.
-    quiet_until_s: f64,
+    /// Who has the vehicle between flights, and when it may be taken.
+    engagement: Engagement,
     /// [`FlightOptions::notices`], this flight's own view of them.
     notices: Option<tokio::sync::watch::Receiver<String>>,
     /// Whether the policy's ticks are kept for the summary's tracking report: not by the

@@ -12,6 +12,7 @@ use std::sync::atomic::Ordering;
 
 use super::Flying;
 use crate::controller::track::Pilot;
+use crate::flight::engagement::{Standby, Standing};
 use crate::flight::machine::{Flight, standby_hold};
 use crate::flight::options::{FlightError, FlightOptions};
 use crate::service::task::{Flown, choose};
@@ -28,31 +29,31 @@ impl Flying {
     ) -> Result<(), FlightError> {
         let now = session.vehicle_time_s();
         let status = session.status().copied();
-        let armed = status.is_some_and(|s| s.armed);
-        let in_offboard = status.and_then(|s| s.mode) == Some(offboard);
-        self.seen_outside_offboard |= !in_offboard;
-        let by_pilot = in_offboard && self.seen_outside_offboard;
-        // A vehicle found in offboard that nobody handed over (left there by a daemon that
-        // died) gets no setpoints from a pilot-engaged daemon: streaming would keep it in
-        // offboard under this daemon without a hand-over, where silence lets the
-        // autopilot's own offboard-loss failsafe take it.
-        let orphaned = in_offboard && !self.seen_outside_offboard;
-        let may_stream = !(orphaned && options.engage == Engage::Pilot);
-        let limits = self.params.settings().limits();
-        let hold = (armed && may_stream && now >= self.quiet_until_s)
-            .then(|| standby_hold(limits, latest, now, session.link_alive()))
-            .flatten();
-        match hold {
-            Some(hold) => session.stream(hold),
-            None => session.stop_stream(),
-        }
-        let handed = match options.engage {
-            Engage::Auto => hold.is_some(),
-            Engage::Pilot => hold.is_some() && (by_pilot || self.params.engage_requested()),
+        let standing = Standing {
+            now_s: now,
+            armed: status.is_some_and(|s| s.armed),
+            in_offboard: status.and_then(|s| s.mode) == Some(offboard),
+            requested: self.params.engage_requested(),
         };
-        if !handed {
-            return Ok(());
-        }
+        let limits = self.params.settings().limits();
+        let link_alive = session.link_alive();
+        let by_pilot = match self
+            .engagement
+            .stand_by(standing, || standby_hold(limits, latest, now, link_alive))
+        {
+            Standby::Silent => {
+                session.stop_stream();
+                return Ok(());
+            }
+            Standby::Hold(hold) => {
+                session.stream(hold);
+                return Ok(());
+            }
+            Standby::Take { hold, by_pilot } => {
+                session.stream(hold);
+                by_pilot
+            }
+        };
         if !by_pilot {
             // The daemon was asked (auto, or the ground station): it switches itself.
             if let Err(error) = session.enter_offboard().await {
@@ -129,15 +130,14 @@ impl Flying {
             .status()
             .and_then(|s| s.mode)
             .is_some_and(|m| m.follows_external_setpoints());
-        if still_ours {
-            let mode = if by_ground {
-                Mode::Hold
-            } else {
-                Mode::Position
-            };
-            if let Err(error) = session.set_mode(mode).await {
-                tracing::error!(%error, "could not switch to {mode} after the take-over");
-            }
+        let quiet_s = self.params.settings().envelope.recover_after_s;
+        let now = session.vehicle_time_s();
+        if let Some(mode) = self
+            .engagement
+            .released(now, quiet_s, still_ours, by_ground)
+            && let Err(error) = session.set_mode(mode).await
+        {
+            tracing::error!(%error, "could not switch to {mode} after the take-over");
         }
         session.stop_stream();
         session.announce(
@@ -149,9 +149,6 @@ impl Flying {
         if let Some(flight) = self.flight.take() {
             self.keep(flight);
         }
-        self.seen_outside_offboard = false;
-        self.quiet_until_s =
-            session.vehicle_time_s() + self.params.settings().envelope.recover_after_s;
         Ok(())
     }
 }
