@@ -13,6 +13,7 @@ pub mod autopilot;
 pub mod bench;
 pub mod config;
 pub mod controller;
+pub mod durable;
 pub mod dynamics;
 pub mod eval;
 pub mod flight;

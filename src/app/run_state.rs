@@ -9,7 +9,6 @@
 //! state at all on purpose: whatever the daemon was doing with the vehicle before, after a
 //! restart it is the pilot's until the pilot hands it over anew.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -135,23 +134,10 @@ impl RunState {
 /// # Errors
 /// [`StateError::Write`] naming the file.
 pub(super) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), StateError> {
-    let fail = |source| StateError::Write {
+    crate::durable::replace(path, bytes).map_err(|source| StateError::Write {
         path: path.to_owned(),
         source,
-    };
-    let partial = path.with_extension("json.partial");
-    let mut file = std::fs::File::create(&partial).map_err(fail)?;
-    file.write_all(bytes).map_err(fail)?;
-    file.sync_all().map_err(fail)?;
-    std::fs::rename(&partial, path).map_err(fail)?;
-    if let Some(dir) = path.parent()
-        && let Ok(dir) = std::fs::File::open(dir)
-    {
-        // Makes the rename durable; a filesystem that cannot sync a directory has the
-        // file's bytes synced still.
-        let _ = dir.sync_all();
-    }
-    Ok(())
+    })
 }
 
 /// Milliseconds since the Unix epoch, rounded down (integers survive JSON exactly).

@@ -123,16 +123,66 @@ pub struct Panel<'a> {
     pub lines: Vec<(&'a str, Vec<f64>)>,
 }
 
+impl Panel<'_> {
+    /// The values' range, zero included, with a twentieth of its span either side.
+    fn range(&self) -> (f64, f64) {
+        let values = || {
+            self.lines
+                .iter()
+                .flat_map(|(_, v)| v.iter().copied())
+                .filter(|v| v.is_finite())
+        };
+        let low = values().fold(0.0f64, f64::min);
+        let high = values().fold(0.0f64, f64::max);
+        let span = (high - low).max(1e-6);
+        (low - 0.05 * span, high + 0.05 * span)
+    }
+}
+
+/// From a panel's right edge to its legend's text (past the legend's line).
+const LEGEND_TEXT: usize = 36;
+
+/// Where a line chart's parts go: margins wide enough for its widest value label and
+/// legend, and a canvas wide enough for its title, so that no label is cut off.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Frame {
+    left: usize,
+    right: usize,
+    width: usize,
+}
+
+impl Frame {
+    fn of(title: &str, panels: &[Panel<'_>]) -> Self {
+        let widest = |texts: &mut dyn Iterator<Item = String>| {
+            texts.map(|t| Canvas::text_width(&t)).max().unwrap_or(0)
+        };
+        let values = widest(&mut panels.iter().flat_map(|p| {
+            let (low, high) = p.range();
+            [format!("{high:.2}"), format!("{low:.2}")]
+        }));
+        let legend = widest(
+            &mut panels
+                .iter()
+                .flat_map(|p| p.lines.iter().map(|(l, _)| l.to_string())),
+        );
+        let left = MARGIN_LEFT.max(values + 12);
+        let right = MARGIN_RIGHT.max(LEGEND_TEXT + legend + 8);
+        let width = WIDTH.max(left + Canvas::text_width(title) + 8);
+        Self { left, right, width }
+    }
+}
+
 /// Plots each panel's lines against time (`period_s` apart) into a PNG at `path`, panels
 /// stacked; a non-finite value leaves a gap.
 ///
 /// # Errors
 /// When the file cannot be written.
 pub fn lines(path: &Path, title: &str, panels: &[Panel<'_>], period_s: f64) -> std::io::Result<()> {
+    let frame = Frame::of(title, panels);
     let height = MARGIN_TOP + panels.len() * (PANEL_HEIGHT + GAP) + 30;
-    let mut canvas = Canvas::new(WIDTH, height);
-    canvas.text(MARGIN_LEFT, 10, title, BLACK);
-    let plot_width = (WIDTH - MARGIN_LEFT - MARGIN_RIGHT) as f64;
+    let mut canvas = Canvas::new(frame.width, height);
+    canvas.text(frame.left, 10, title, BLACK);
+    let plot_width = (frame.width - frame.left - frame.right) as f64;
     let steps = panels
         .iter()
         .flat_map(|p| p.lines.iter().map(|(_, v)| v.len()))
@@ -141,21 +191,11 @@ pub fn lines(path: &Path, title: &str, panels: &[Panel<'_>], period_s: f64) -> s
     let duration = (steps.max(2) - 1) as f64 * period_s;
     for (g, panel) in panels.iter().enumerate() {
         let top = MARGIN_TOP + g * (PANEL_HEIGHT + GAP);
-        let values = || {
-            panel
-                .lines
-                .iter()
-                .flat_map(|(_, v)| v.iter().copied())
-                .filter(|v| v.is_finite())
-        };
-        let low = values().fold(0.0f64, f64::min);
-        let high = values().fold(0.0f64, f64::max);
-        let span = (high - low).max(1e-6);
-        let (low, high) = (low - 0.05 * span, high + 0.05 * span);
+        let (low, high) = panel.range();
         let to_y = |v: f64| top as f64 + (high - v) / (high - low) * PANEL_HEIGHT as f64;
-        let to_x = |k: usize| MARGIN_LEFT as f64 + k as f64 * period_s / duration * plot_width;
+        let to_x = |k: usize| frame.left as f64 + k as f64 * period_s / duration * plot_width;
         // Frame, zero line, labels.
-        let (left, right) = (MARGIN_LEFT as f64, MARGIN_LEFT as f64 + plot_width);
+        let (left, right) = (frame.left as f64, frame.left as f64 + plot_width);
         let bottom = (top + PANEL_HEIGHT) as f64;
         for (a, b) in [
             ((left, top as f64), (right, top as f64)),
@@ -168,10 +208,10 @@ pub fn lines(path: &Path, title: &str, panels: &[Panel<'_>], period_s: f64) -> s
         if low < 0.0 && high > 0.0 {
             canvas.line((left, to_y(0.0)), (right, to_y(0.0)), GREY, false);
         }
-        canvas.text(MARGIN_LEFT + 6, top + 6, panel.name, BLACK);
+        canvas.text(frame.left + 6, top + 6, panel.name, BLACK);
         for value in [high, low] {
             let label = format!("{value:.2}");
-            let x = MARGIN_LEFT.saturating_sub(Canvas::text_width(&label) + 6);
+            let x = frame.left.saturating_sub(Canvas::text_width(&label) + 6);
             canvas.text(x, (to_y(value) as usize).saturating_sub(7), &label, BLACK);
         }
         for (c, (label, series)) in panel.lines.iter().enumerate() {
@@ -183,7 +223,7 @@ pub fn lines(path: &Path, title: &str, panels: &[Panel<'_>], period_s: f64) -> s
                 colour,
                 true,
             );
-            canvas.text(right as usize + 36, y, label, colour);
+            canvas.text(right as usize + LEGEND_TEXT, y, label, colour);
             let mut previous: Option<(f64, f64)> = None;
             for (k, &v) in series.iter().enumerate() {
                 if !v.is_finite() {
@@ -199,7 +239,7 @@ pub fn lines(path: &Path, title: &str, panels: &[Panel<'_>], period_s: f64) -> s
         }
     }
     let axis = format!("TIME [S], 0 TO {duration:.1}");
-    canvas.text(MARGIN_LEFT, height - 24, &axis, BLACK);
+    canvas.text(frame.left, height - 24, &axis, BLACK);
     write_png(path, &canvas)
 }
 
@@ -254,14 +294,9 @@ pub fn heat_map(
 }
 
 fn write_png(path: &Path, canvas: &Canvas) -> std::io::Result<()> {
-    let temporary = path.with_extension("png.partial");
+    let mut bytes = Vec::new();
     {
-        let file = std::fs::File::create(&temporary)?;
-        let mut encoder = png::Encoder::new(
-            std::io::BufWriter::new(file),
-            canvas.width as u32,
-            canvas.height as u32,
-        );
+        let mut encoder = png::Encoder::new(&mut bytes, canvas.width as u32, canvas.height as u32);
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
@@ -270,7 +305,7 @@ fn write_png(path: &Path, canvas: &Canvas) -> std::io::Result<()> {
             .map_err(std::io::Error::other)?;
         writer.finish().map_err(std::io::Error::other)?;
     }
-    std::fs::rename(&temporary, path)
+    crate::durable::replace(path, &bytes)
 }
 
 /// 5x7 glyphs, one byte per row, the high five bits of the low byte used left to right.
@@ -352,6 +387,40 @@ mod tests {
         assert_eq!(at(0, 0), [255; 3], "no seconds: white");
         assert_eq!(at(1, 0), [31, 119, 180], "the fullest cell: full colour");
         assert!(at(0, 2)[0] < at(0, 1)[0], "more seconds, darker");
+    }
+
+    /// The policy's plot names a line AUTOPILOT, which the fixed margin cut to AUTOPILO.
+    #[test]
+    fn every_label_of_a_line_chart_fits_on_its_canvas() {
+        let panels = [Panel {
+            name: "VELOCITY N",
+            lines: vec![
+                ("COMMANDED", vec![0.0, 1.0]),
+                ("AUTOPILOT", vec![-1234.5, 2.0]),
+            ],
+        }];
+        let title = "POLICY AGAINST THE AUTOPILOT'S VELOCITY CONTROLLER, THE SAME SCHEDULE";
+        let frame = Frame::of(title, &panels);
+        let plot_right = frame.width - frame.right;
+        assert!(plot_right + LEGEND_TEXT + Canvas::text_width("AUTOPILOT") <= frame.width);
+        assert!(
+            Canvas::text_width("-1296.23") + 6 <= frame.left,
+            "{frame:?}"
+        );
+        assert!(
+            frame.left + Canvas::text_width(title) <= frame.width,
+            "{frame:?}"
+        );
+        // Short labels keep the usual layout.
+        let short = [Panel {
+            name: "P",
+            lines: vec![("N", vec![0.5])],
+        }];
+        let usual = Frame::of("T", &short);
+        assert_eq!(
+            (usual.left, usual.right, usual.width),
+            (MARGIN_LEFT, MARGIN_RIGHT, WIDTH)
+        );
     }
 
     #[test]

@@ -8,7 +8,6 @@
 //! that looks complete. Weights that are not finite are refused before anything is written.
 
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
@@ -76,9 +75,7 @@ fn write_err(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let mut file = fs::File::create(path).map_err(write_err(path))?;
-    file.write_all(bytes).map_err(write_err(path))?;
-    file.sync_all().map_err(write_err(path))
+    crate::durable::write_synced(path, bytes).map_err(write_err(path))
 }
 
 /// Saves `trainer`'s model and optimizer under `data_dir/models/`; returns the directory.
@@ -154,11 +151,7 @@ pub(crate) fn write_dir(
         fs::remove_dir_all(&target).map_err(write_err(&target))?;
     }
     fs::rename(&partial, &target).map_err(write_err(&target))?;
-    if let Ok(dir) = fs::File::open(root) {
-        // Makes the rename itself durable; a filesystem that cannot sync a directory
-        // still has the data synced.
-        let _ = dir.sync_all();
-    }
+    crate::durable::sync_dir(root);
     Ok(target)
 }
 

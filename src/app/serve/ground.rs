@@ -70,20 +70,11 @@ fn count_anew_if_older(mut ledger: Ledger) -> Ledger {
     ledger
 }
 
-/// Writes `value` as JSON to `path` all or nothing: a temporary file, synced, renamed.
+/// Writes `value` as JSON to `path` all or nothing ([`crate::durable::replace`]).
 pub(super) fn write_json(path: &Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
-    let partial = path.with_extension("json.partial");
     let bytes = serde_json::to_vec_pretty(value).expect("the books serialise");
-    (|| {
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir)?;
-        }
-        let mut file = std::fs::File::create(&partial)?;
-        std::io::Write::write_all(&mut file, &bytes)?;
-        file.sync_all()?;
-        std::fs::rename(&partial, path)
-    })()
-    .with_context(|| format!("cannot write {}", path.display()))
+    crate::durable::replace(path, &bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Starts the ground trainer; it returns once `stop` is cancelled. It counts its turns on
