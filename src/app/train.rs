@@ -67,7 +67,7 @@ fn fit_for_training(data_dir: &Path, args: &TrainArgs) -> Result<(), Failure> {
 /// The transitions `args` names (`--from`, else the replay in `data_dir`).
 fn recorded(data_dir: &Path, args: &TrainArgs) -> Result<Vec<Transition>, Failure> {
     let source = args.from.clone().unwrap_or_else(|| data_dir.to_owned());
-    crate::replay::read_recorded(&source).map_err(Failure::usage)
+    crate::replay::read_recorded(&source).map_err(|e| Failure::usage(e.into()))
 }
 
 pub(super) fn run_train(

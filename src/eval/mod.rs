@@ -19,7 +19,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::dynamics::wrap_pi;
-use crate::model::{STATE, Window, WorldModel};
+use crate::model::{STATE, Window, WorldModel, numbers};
 use crate::replay::{ReplayBuffer, Sequence};
 pub use calibration::Calibration;
 pub use divergence::{Divergence, physical};
@@ -249,14 +249,9 @@ pub fn evaluate(model: &WorldModel, sequences: &[Sequence], history: usize) -> E
     let window = model.window(sequences, history, &crate::model::device());
     let (b, t) = (window.batch(), window.horizon());
     let prediction = model.predict(&window);
-    let values = |t: burn::tensor::Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-    let predicted = values(prediction.mean);
-    let spread = prediction.spread.map(values);
-    let truth = window
-        .targets
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap_or_default();
+    let predicted = numbers(prediction.mean);
+    let spread = prediction.spread.map(numbers);
+    let truth = numbers(window.targets);
     let finite = predicted.iter().all(|v| v.is_finite());
     let state = |values: &[f32], i: usize, k: usize| -> [f64; STATE] {
         std::array::from_fn(|c| f64::from(values[(i * t + k) * STATE + c]))

@@ -30,21 +30,38 @@ pub fn sequence(flown: impl IntoIterator<Item = (f64, EulerState, [f64; 4])>) ->
         .collect()
 }
 
+/// Why a recorded test flight cannot be scored.
+#[derive(Debug, thiserror::Error)]
+pub enum TestFlightError {
+    #[error("the test flight")]
+    Read(#[from] crate::replay::ReadError),
+    #[error(
+        "{} holds no contiguous stretch of {steps} steps ({seconds:.1} s){inside} for the test rollout",
+        path.display()
+    )]
+    TooShort {
+        path: std::path::PathBuf,
+        steps: usize,
+        seconds: f64,
+        inside: String,
+    },
+}
+
 /// The test window of a recorded flight, `history + steps + 1` transitions in one piece:
 /// the first one inside `within` (vehicle time \[s], from and to) when given, else the
 /// manoeuvre, the window over which the speed changes most (a log that starts on the
 /// ground scores its transition, not its climb). Returns it and the vehicle time it spans.
 ///
 /// # Errors
-/// A message naming the file when it holds no such window (inside `within`).
+/// [`TestFlightError`]: the file could not be read, or holds no such window (inside
+/// `within`).
 pub fn from_log(
     path: &Path,
     history: usize,
     steps: usize,
     within: Option<[f64; 2]>,
-) -> anyhow::Result<(Sequence, [f64; 2])> {
-    use anyhow::Context;
-    let transitions = crate::replay::read_recorded(path).context("the test flight")?;
+) -> Result<(Sequence, [f64; 2]), TestFlightError> {
+    let transitions = crate::replay::read_recorded(path)?;
     let length = history + steps + 1;
     let buffer = crate::replay::ReplayBuffer::holding(transitions);
     let chosen = match within {
@@ -64,15 +81,13 @@ pub fn from_log(
             )
             .map(|(_, w)| w),
     };
-    let window = chosen.with_context(|| {
-        let inside = within
+    let window = chosen.ok_or_else(|| TestFlightError::TooShort {
+        path: path.to_owned(),
+        steps: length,
+        seconds: length as f64 * PERIOD_S,
+        inside: within
             .map(|[from, to]| format!(" between {from} s and {to} s"))
-            .unwrap_or_default();
-        format!(
-            "{} holds no contiguous stretch of {length} steps ({:.1} s){inside} for the test rollout",
-            path.display(),
-            length as f64 * PERIOD_S
-        )
+            .unwrap_or_default(),
     })?;
     let span = [window[history].time_s, window[length - 1].time_s];
     Ok((window, span))

@@ -3,12 +3,11 @@
 //! normal deviation would.
 
 use burn::module::Module;
-use burn::tensor::Tensor;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::train::Trainer;
-use super::{STATE, Window};
+use super::{STATE, Window, numbers};
 use crate::replay::ReplayBuffer;
 
 /// Share of the errors the calibrated two-sigma band holds: a normal error's.
@@ -42,9 +41,8 @@ impl Trainer {
         let model = self.model().valid();
         let window = model.window(&sequences, history, &crate::model::device());
         let prediction = model.predict(&window);
-        let values = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-        let (mean, truth) = (values(prediction.mean), values(window.targets));
-        let spread = values(prediction.spread?);
+        let (mean, truth) = (numbers(prediction.mean), numbers(window.targets));
+        let spread = numbers(prediction.spread?);
         let current = self.model().spread_scale();
         let mut ratios: Vec<f64> = mean
             .iter()

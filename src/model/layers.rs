@@ -52,10 +52,9 @@ impl Dense {
 
     /// The weights `[in * out]` row-major and the bias `[out]`, as numbers.
     pub fn values(&self) -> (Vec<f32>, Vec<f32>) {
-        let numbers = |data: burn::tensor::TensorData| data.try_to_vec::<f32>().unwrap_or_default();
         (
-            numbers(self.weight.val().into_data()),
-            numbers(self.bias.val().into_data()),
+            super::numbers(self.weight.val()),
+            super::numbers(self.bias.val()),
         )
     }
 

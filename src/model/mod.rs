@@ -48,6 +48,16 @@ pub fn training_device() -> Device {
     device().autodiff()
 }
 
+/// A tensor's numbers, as `f32` whatever float type the backend keeps them in. Failing
+/// to read a model's own tensors on the CPU is a fault of the backend, and it stops here
+/// rather than passing on as an empty vector (as weights of nothing, or a score of none).
+pub fn numbers<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
+    tensor
+        .into_data()
+        .try_into_vec_as::<f32>()
+        .unwrap_or_else(|e| panic!("reading a tensor's numbers failed: {e:?}"))
+}
+
 /// State (12) and action (4) widths.
 pub const STATE: usize = 12;
 pub const ACTION: usize = 4;

@@ -187,8 +187,7 @@ impl PhysicsModel {
             .map(|layer| {
                 let (w, b) = layer.parts();
                 let dims = w.dims();
-                let values = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap_or_default();
-                (values(w), values(b), dims)
+                (super::numbers(w), super::numbers(b), dims)
             })
             .collect();
         (0..self.members)

@@ -60,9 +60,7 @@ impl Mlp {
     /// Each layer's weights `[in][out]` row-major and bias, as numbers.
     fn values(&self) -> Vec<(Vec<f64>, Vec<f64>)> {
         let numbers = |t: Tensor<2>| -> Vec<f64> {
-            t.into_data()
-                .try_to_vec::<f32>()
-                .unwrap_or_default()
+            crate::model::numbers(t)
                 .into_iter()
                 .map(f64::from)
                 .collect()

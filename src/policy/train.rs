@@ -288,11 +288,7 @@ impl PolicyTrainer {
             self.config.discount,
             self.config.lambda,
         );
-        let returned = returns
-            .clone()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap_or_default();
+        let returned = crate::model::numbers(returns.clone());
         let mut return_scale = self.return_scale;
         return_scale.update(&returned);
         let entropy = Tensor::cat(imagined.entropy, 1).mean();

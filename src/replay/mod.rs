@@ -20,8 +20,6 @@ pub use stats::{Coverage, Normaliser, SPEED_BINS_M_S, TILT_BINS_DEG, cell};
 
 use std::path::Path;
 
-use anyhow::Context;
-
 use crate::dynamics::EulerState;
 use crate::telemetry::{Action, Measured, Sample};
 
@@ -217,15 +215,38 @@ fn state_array(state: &EulerState) -> [f64; 12] {
     state.to_array()
 }
 
+/// Why recorded flight could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("cannot read {}", path.display())]
+    Log {
+        path: std::path::PathBuf,
+        source: import::ImportError,
+    },
+    #[error(
+        "no recorded data at {}; record some with `falcon-companion collect`, or bring a \
+         flight log in with `falcon-companion replay import FILE`",
+        path.display()
+    )]
+    Nothing { path: std::path::PathBuf },
+    #[error("cannot read the replay {}", path.display())]
+    Replay {
+        path: std::path::PathBuf,
+        source: store::StoreError,
+    },
+}
+
 /// The transitions recorded at `source`: a data directory (its replay), a replay file, or
 /// a flight log (`.tlog`, `.ulg`, DataFlash `.bin`, imported on the model grid).
 ///
 /// # Errors
-/// A message naming the file and what to do when there is nothing to read.
-pub fn read_recorded(source: &Path) -> anyhow::Result<Vec<Transition>> {
+/// [`ReadError`], naming the file, and what to do when there is nothing to read.
+pub fn read_recorded(source: &Path) -> Result<Vec<Transition>, ReadError> {
     if import::is_log(source) {
-        let (transitions, report) = import::import(source, 0)
-            .with_context(|| format!("cannot read {}", source.display()))?;
+        let (transitions, report) = import::import(source, 0).map_err(|e| ReadError::Log {
+            path: source.to_owned(),
+            source: e,
+        })?;
         tracing::info!(?report, "imported {}", source.display());
         return Ok(transitions);
     }
@@ -235,14 +256,12 @@ pub fn read_recorded(source: &Path) -> anyhow::Result<Vec<Transition>> {
         source.to_owned()
     };
     if !file.exists() {
-        anyhow::bail!(
-            "no recorded data at {}; record some with `falcon-companion collect`, or bring a \
-             flight log in with `falcon-companion replay import FILE`",
-            file.display()
-        );
+        return Err(ReadError::Nothing { path: file });
     }
-    let loaded =
-        store::load(&file).with_context(|| format!("cannot read the replay {}", file.display()))?;
+    let loaded = store::load(&file).map_err(|e| ReadError::Replay {
+        path: file.clone(),
+        source: e,
+    })?;
     warn_of_damage(&file, &loaded.scanned());
     Ok(loaded.transitions)
 }

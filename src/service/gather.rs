@@ -21,9 +21,12 @@ pub struct Gathered {
 /// held-out share, within [`TRAINED_MOST`] transitions chosen by coverage as compaction
 /// chooses; and what it is judged on: the newest [`JUDGED_MOST`] of the held-out share.
 /// The memory it takes is bounded by those, not by the history.
-pub fn gather(
-    read: impl Fn(&mut dyn FnMut(&Transition)) -> anyhow::Result<()>,
-) -> anyhow::Result<Gathered> {
+///
+/// # Errors
+/// What `read` returned.
+pub fn gather<E>(
+    read: impl Fn(&mut dyn FnMut(&Transition)) -> Result<(), E>,
+) -> Result<Gathered, E> {
     let mut chunker = Chunker::default();
     read(&mut |t| {
         chunker.add(t);

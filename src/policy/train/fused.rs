@@ -129,12 +129,7 @@ fn symlog(x: f32) -> f32 {
 impl PolicyTrainer {
     /// The losses and gradients of an update, by hand.
     pub(super) fn fused_pass(&mut self, world: &PhysicsModel, starts: &Starts) -> Computed {
-        let numbers = |t: &burn::tensor::Tensor<2>| {
-            t.clone()
-                .into_data()
-                .try_to_vec::<f32>()
-                .unwrap_or_default()
-        };
+        let numbers = |t: &burn::tensor::Tensor<2>| crate::model::numbers(t.clone());
         let (b, horizon) = (starts.batch(), self.config.horizon);
         let n = (b * horizon) as f32;
         let actor = Net {

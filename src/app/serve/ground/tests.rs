@@ -7,7 +7,7 @@ use crate::replay::compaction::held_out;
 fn gathered(flight: &[Transition]) -> Gathered {
     gather(|each| {
         flight.iter().for_each(each);
-        Ok(())
+        Ok::<(), std::convert::Infallible>(())
     })
     .unwrap()
 }
