@@ -1,7 +1,6 @@
 //! Scratch directories for tests: a fresh, empty directory in the temp dir, removed when
-//! its test passes and kept (named on stderr) when it fails, for what was left there. Each
-//! run of the suite used to leave all of its directories behind (4 GB of them in one
-//! machine's temp dir after a few days of runs). The unit tests compile this file into the
+//! its test passes and kept (named on stderr) when it fails, for what was left there, so
+//! a suite run often does not fill the temp dir. The unit tests compile this file into the
 //! library; the integration tests include the same file (`tests/common`).
 //!
 //! Written here rather than taken from `tempfile`: as a dev-dependency it turns on

@@ -86,7 +86,7 @@ impl VehicleSection {
 #[serde(rename_all = "lowercase")]
 pub enum Engage {
     /// The daemon takes off and takes the vehicle itself: the built-in SITL's default, so
-    /// the main job runs unattended.
+    /// `run` on it needs nobody at a transmitter.
     Auto,
     /// The pilot (Offboard/GUIDED on the transmitter) or the ground station (`FC_ENGAGE`)
     /// hands it over; the daemon never arms or takes off. Any real link's default.
@@ -178,9 +178,8 @@ pub struct RunSection {
     pub ensemble: usize,
     /// With the built-in SITL in lockstep, each trainer's updates per second of vehicle
     /// time: the flight waits for them, so that a seed gives the same run on any machine
-    /// (`replay::pace`). The defaults are what each did at wall-clock pace on the 2-core
-    /// machine the main job is measured on (21, 4.7 and 29 ms an update, sharing it, in
-    /// `run --speed 1` with the fused training passes; before them 71, 28 and 87 ms).
+    /// (`replay::pace`). The defaults are about what each trains at wall-clock pace on two
+    /// cores shared by all three, so a paced run takes about as long as a real one.
     pub physics_updates_per_s: f64,
     pub rnn_updates_per_s: f64,
     pub policy_updates_per_s: f64,

@@ -30,8 +30,7 @@ const SATURATION_S: f64 = 0.5;
 
 /// Past this rate of change [m/s^2] the command is slewing (a step, the transition's ramp:
 /// 2.5 m/s^2) and the offset hold stops integrating: the lag behind a ramp is not an offset,
-/// and integrated it overshoots the ramp's end (measured on the main job's replay with a
-/// freshly trained policy: past the envelope's speed at the transition's 5 m/s, twice).
+/// and integrated it overshoots the ramp's end, past the envelope's speed.
 /// Below the ramp's rate, above what the hover's pull toward the origin changes by.
 const SLEWING_M_S2: f64 = 2.0;
 

@@ -7,11 +7,7 @@
 //!
 //! It is what a model whose rate response were perfect at every grid point would reach
 //! with the nominal forces, so it tells how much of a model's position and velocity error
-//! its rate response is to blame for. On the main job (seed 0) it is 0.10 m, 0.044 m/s
-//! and 0.003 rad over the paper's 128 steps, where the physics model is at 0.13 m,
-//! 0.058 m/s and 0.004 rad. Started from the recorded state it was 0.16 m and 0.062 m/s:
-//! most of that was the start's noise (a tilt error of the estimate held for 6.4 s), which
-//! is why rollouts start from the observer's estimate.
+//! its rate response is to blame for.
 
 use super::{Divergence, RmseTable, component_error, physical};
 use crate::dynamics::RigidBody;

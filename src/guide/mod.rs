@@ -27,6 +27,9 @@ pub mod logs {}
 #[doc = include_str!("simulator.md")]
 pub mod simulator {}
 
+#[doc = include_str!("design.md")]
+pub mod design {}
+
 #[doc = include_str!("internals.md")]
 pub mod internals {}
 

@@ -119,14 +119,8 @@ pub struct ModelConfig {
     /// Why 16 (0.8 s): an autopilot's rate loop is PI (PX4's, the SITL's: integral 1.3
     /// times the proportional gain), so its answer to a change of setpoint has a slow
     /// part, the integrator's, that the nominal first-order response lacks: poles near
-    /// 1.4 rad/s in roll and pitch, 2 and 3 rad/s in yaw. In numpy on the main job's
-    /// replay, a 128-step simulation of the nominal rate response with an overshoot
-    /// `0.08 (sp - lowpass(sp, 0.4 s))` added cut the roll angle's drift from 0.012 to
-    /// 0.007 rad. The network learns that part from the commands it remembers. On the
-    /// main job (seed 0), 128-step replay / held-out position and velocity:
-    /// 2 remembered (history 10) 0.236 / 0.201 m, 0.104 / 0.081 m/s; 6: 0.158 / 0.144,
-    /// 0.069 / 0.063; 10: 0.142 / 0.132, 0.064 / 0.057; 16 (history 20): 0.130 / 0.133,
-    /// 0.058 / 0.057, and the unseen climbing turn's attitude 0.022 -> 0.007 rad.
+    /// 1.4 rad/s in roll and pitch, 2 and 3 rad/s in yaw. The network learns that part
+    /// from the commands it remembers, and 0.8 s holds most of it.
     pub action_memory: usize,
     /// Vehicle mass \[kg] and inertia [kg m^2], body FRD: the physics model's known part.
     pub mass_kg: f64,

@@ -132,9 +132,7 @@ impl PhysicsModel {
     /// does not depend on where it is or how it is tilted (gravity is the equations'),
     /// and its dependence on airspeed is the nominal model's drag: a residual that sees
     /// the velocity learns correlations of the hover-heavy replay that it then
-    /// extrapolates in forward flight. Measured on the main job's replay (1500 updates):
-    /// with velocity and attitude seen, out-of-distribution position/velocity RMSE was
-    /// 1.21/1.33 (the nominal model alone: 0.71/0.61); masked, 0.61/0.68.
+    /// extrapolates in forward flight (the guide's `design` page has the figures).
     fn input_normalisation(&self, device: &Device) -> (Tensor<2>, Tensor<2>) {
         let (scale, offset) = self.input_normalisation_values();
         (Scaling::row(&scale, device), Scaling::row(&offset, device))

@@ -1,23 +1,18 @@
 //! Where a physics rollout starts: the state estimate the vehicle reported, filtered over
 //! the window's history by the nominal model flown on the recorded rates.
 //!
-//! A rollout carries the error of its first state to its end. The autopilot's estimate of
-//! tilt is off by its noise (0.002 rad per axis on the SITL, as on PX4's Gazebo), and a
-//! tilt error of `e` turns the thrust into a sideways acceleration of `g e`: over the
-//! paper's 128 steps (6.4 s) that alone is 0.12 m RMS, the velocity's own noise adds
-//! `0.02 t`, and together they are what [`crate::eval::reference`] measured on the main
-//! job (0.16 m, 0.062 m/s) from a perfect rate response. Every recorded state of the
-//! history says something about the start, so the start is estimated from all of them:
-//! a constant-gain observer (a steady-state Kalman filter) that predicts each recorded
-//! state from its estimate of the one before and moves towards the record by a gain per
-//! quantity (position, velocity, attitude; the rates are taken as recorded).
+//! A rollout carries the error of its first state to its end: a tilt error `e` turns the
+//! thrust into a sideways acceleration `g e`, over all 128 steps. Every recorded state of
+//! the history says something about the start, so the start is estimated from all of them
+//! by a constant-gain observer (a steady-state Kalman filter): it predicts each recorded
+//! state from its estimate of the one before ([`on_rates`]: the nominal forces, and the
+//! moment that takes the recorded rate to the next) and moves towards the record by a gain
+//! per quantity (position, velocity, attitude; the rates are taken as recorded).
 //!
-//! The prediction is [`on_rates`]: the nominal forces, and the moment that takes the
-//! recorded rate to the next recorded one. The gains are fitted on the replay with the
-//! nominal model ([`fit_gain`]): the ones that predict the next recorded state best, which
-//! for a linear system with white noise is the Kalman gain. Where an estimate's errors are
-//! slow (an EKF on a real vehicle), the fit finds high gains and the start stays close to
-//! what was recorded, which is then what the rollout is judged against too.
+//! The gains are fitted on the replay ([`fit_gain`]): those that predict the next recorded
+//! state best, which for a linear system with white noise is the Kalman gain. Where the
+//! estimate's errors are slow (an EKF on a real vehicle), the fit finds high gains and the
+//! start stays close to what was recorded.
 
 use nalgebra::Vector3;
 

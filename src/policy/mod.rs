@@ -47,22 +47,18 @@ pub struct PolicyConfig {
     /// Weight of the critic's pull toward the slow critic (DreamerV3: 1).
     pub slow_critic_weight: f64,
     /// Adam's learning rates. DreamerV3 uses 3e-5 over a million updates; a run here has
-    /// a few thousand, so ten times that (measured on the main job: at 3e-5 the
-    /// actor had not left its initial hover in 1500 updates).
+    /// a few thousand, so ten times that.
     pub actor_learning_rate: f64,
     pub critic_learning_rate: f64,
     /// Global gradient-norm clip, each network (DreamerV2/V3: 100).
     pub clip_norm: f64,
     /// Imagined starts per update: every state of a sampled batch (DreamerV3: 16 x 64 =
-    /// 1024, what `bench policy` times; 128 here: an update at 1024 costs about half a
-    /// second on one core of this machine, and the main job's two cores also train both
-    /// world models and fly the vehicle; measured with 256 and 1000 updates, the world
-    /// models' updates slowed threefold and the main job passed 12 minutes).
+    /// 1024, what `bench policy` times). 128 here, because on a companion computer the
+    /// same cores also train both world models and fly the vehicle.
     pub batch: usize,
-    /// Updates `run` trains the policy for (the main job's budget; the actor flies from a
-    /// half of them on). 2000: on the main job the policy's thread starts when the physics
-    /// model has warmed up, and 500 updates (45 s) left it idle for the 195 s the model
-    /// still trained; 2000 take about that long beside it, in newer and newer models.
+    /// Updates `run` trains the policy for (the actor flies from a half of them on): about
+    /// as long as the physics model still trains after its warm-up, so the policy keeps
+    /// training in newer and newer models rather than idling.
     pub updates: u64,
     /// The physics model's updates before the policy starts training in it (the world
     /// model's warm-up: imagination in an untrained model teaches nothing).
@@ -70,11 +66,8 @@ pub struct PolicyConfig {
     /// The task's costs per step: velocity error, heading error, control effort,
     /// roughness, the model's disagreement.
     pub velocity_cost: f64,
-    /// Per unit of `1 - cos(heading error)`. 10: at 1, a 36-degree heading error cost
-    /// what 0.44 m/s of velocity error does, and the policy traded its heading for speed
-    /// (measured offline on a main job's replay and physics model, 2000 updates: 23
-    /// degrees RMS over the schedule at 1, 9.5 at 10, with half the rate effort, the
-    /// velocity RMSE 0.67 -> 0.71 m/s).
+    /// Per unit of `1 - cos(heading error)`. At 1, a 36-degree heading error costs what
+    /// 0.44 m/s of velocity error does, and the policy trades its heading for speed.
     pub heading_cost: f64,
     pub effort_cost: f64,
     pub roughness_cost: f64,
@@ -82,14 +75,12 @@ pub struct PolicyConfig {
     /// per unit of the squared share by which roll, pitch, a body rate or the speed passes
     /// [`task::ENVELOPE_MARGIN`] of the envelope's limit toward it (1 at the limit): the
     /// supervisor's hand-back is not in the world model, so without this the actor learns
-    /// to tilt past it for speed (measured on the main job's replay, 3000 offline
-    /// updates without it: 13 tilt hand-backs in the first 5.5 s of the hover).
+    /// to tilt past it for speed.
     pub envelope_cost: f64,
     /// Weight on the actor of the squared amount by which its mean, before the tanh, passes
     /// `saturation_from`: the flight hands back an actor that presses its bounds (past 3.8,
     /// `tanh` = 0.999, for 0.5 s), and nothing in the returns pulls a saturated mean
-    /// back, since the tanh's gradient vanishes there (measured on the main job's replay,
-    /// 1500 offline updates without it: 11 such hand-backs in 15.6 s of hover).
+    /// back, since the tanh's gradient vanishes there.
     pub saturation_cost: f64,
     /// Where that penalty begins, before the tanh (below the flight's 3.8; at 2.5 the mean
     /// is 0.987 of its bound).
@@ -112,11 +103,7 @@ pub struct PolicyConfig {
     /// this gain while the command holds still, is added to the command it is given. The
     /// actor learnt in the world model, whose bias shows on the vehicle as a steady offset
     /// the actor cannot see (PX4's and ArduPilot's velocity loops carry an integrator for
-    /// the same reason). Measured on a main job's replay and physics model, a policy
-    /// trained offline (2000 updates, seed 0): at 0, two speed hand-backs in the
-    /// transition and the hover 4.5 m RMS off the origin; at 0.5, none, 0.15 m, and the
-    /// transition's velocity RMSE 0.79 m/s; at 1, 0.12 m and 0.75; at 2, 0.16 m and 0.77
-    /// for more effort. 0 flies the actor alone.
+    /// the same reason). 0 flies the actor alone.
     pub offset_gain_per_s: f64,
     /// The largest offset the integral adds [m/s].
     pub offset_max_m_s: f64,

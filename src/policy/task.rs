@@ -204,8 +204,8 @@ pub struct Bounds {
     pub max_tilt_rad: f64,
     /// Largest body rate measured, per axis [rad/s].
     pub max_rate_rad_s: f64,
-    /// Largest speed [m/s] (measured on the main job with tilt and rates charged: the
-    /// policy overshot its steps past it 12 times in `run`).
+    /// Largest speed [m/s]: charged like tilt and rates, or the policy overshoots its
+    /// steps past it.
     pub max_speed_m_s: f64,
 }
 

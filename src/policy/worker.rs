@@ -323,8 +323,7 @@ fn train(plan: PolicyPlan, mut links: PolicyLinks) -> Result<PolicySummary, Poli
     let mut saved = None;
     let paced = links.feed.pacer().is_some();
     // An actor that has not trained stays off the vehicle: the first one flies after half
-    // of the updates (measured on the main job: published at once, the untrained actor
-    // drifted 25 m from the origin within 7 s; after 150 of 500, it sank 3.5 m in 6 s).
+    // of the updates (one published at once drifts away from the origin within seconds).
     let fly_from = plan.config.updates / 2;
     while trainer.updates() < plan.config.updates && !links.stop.is_cancelled() {
         links

@@ -1,10 +1,10 @@
 //! A lockstep run paced by its training, so that a seed gives the same run on any machine.
 //!
-//! With the built-in SITL in lockstep, `run` used to fly on at wall-clock speed once the
-//! replay was full, and each trainer took whatever had been recorded when it looked: which
-//! transitions an update saw, which world model the policy imagined in and when the flight
-//! swapped in a new actor all hung on thread timing, so two runs with one seed differed.
-//! Here the vehicle's clock waits for the trainers instead. Each trainer says how many
+//! A lockstep vehicle that flew on at wall-clock speed would leave each trainer whatever
+//! had been recorded when it looked: which transitions an update saw, which world model
+//! the policy imagined in and when the flight swapped in a new actor would hang on thread
+//! timing, and two runs with one seed would differ. So the vehicle's clock waits for the
+//! trainers. Each trainer says how many
 //! transitions its next update needs ([`Pacer::hold`]); the flight records at most `lag`
 //! more than the slowest trainer's need ([`Pace::admit`]); and a trainer takes exactly the
 //! transitions its update is due ([`Feed`]): the `k`-th update after the first trains on

@@ -41,9 +41,7 @@ pub struct Sample {
     /// Setpoints change faster than the grid (PX4's attitude loop at hundreds of hertz,
     /// this daemon's chirps at every tick), so the action in force at the grid point
     /// before is a stale sample of what was flown: a setpoint sent just after a grid
-    /// point flies nearly the whole period under it. Measured on the main job's replay,
-    /// the least-squares fit of the pitch rate one period on left a residual of 0.080
-    /// rad/s with the action in force at the period's start, and 0.020 with this mean.
+    /// point flies nearly the whole period under it. The mean is what the rates answer.
     pub period_action: Action,
     /// What of `state` was measured near `time_s` rather than interpolated.
     pub measured: Measured,

@@ -150,7 +150,7 @@ pub(super) fn run_daemon(
             (state, Some(resumed))
         }
         // No run yet, `--new`, or a finished run on the built-in SITL, whose vehicle is
-        // born with this process: the main job stays one command that can be run again.
+        // born with this process: `run` on it stays one command that can be run again.
         _ => {
             let mut state = RunState::begin(loaded.next_segment());
             state

@@ -49,8 +49,8 @@ fn the_start_is_estimated_closer_to_the_truth_than_the_noisy_record() {
     let [v0, a0] = start_error(&Observer::new(&nominal, &body), &exact, &noisy);
     // Started as recorded, the error is the noise (0.02 m/s, 0.002 rad); the observer
     // takes it to 0.013 m/s and 0.0008 rad. (This flight's velocities reach 20 m/s, where
-    // the rates' noise turns in `w x v`: the SITL's main job fits a velocity gain of
-    // 0.12, this one 0.5.)
+    // the rates' noise turns in `w x v`, so the fit keeps more of the record here than
+    // on the reference SITL's flights.)
     assert!(
         (0.018..0.022).contains(&v0) && (0.0018..0.0022).contains(&a0),
         "{v0} {a0}"
