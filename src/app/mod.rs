@@ -331,8 +331,8 @@ pub(super) fn link_config(
     settings: &Config,
 ) -> Result<LinkConfig, Failure> {
     let mut config = LinkConfig::new(address);
-    config.system_id = settings.link.system_id;
-    config.component_id = settings.link.component_id;
+    config.system_id = crate::protocol::SystemId(settings.link.system_id);
+    config.component_id = crate::protocol::ComponentId(settings.link.component_id);
     let (tlog, tlogs) = settings.link.tlog_bytes();
     config.tlog_max_bytes = tlog;
     config.tlogs_max_bytes = Some(tlogs);

@@ -9,6 +9,7 @@ use serde::Serialize;
 use super::param_file::ParamFile;
 use super::session::{Session, SessionError, TELEMETRY_HZ};
 use super::{Flavour, VehicleStatus};
+use crate::protocol::{ComponentId, SystemId};
 use crate::telemetry::{Sample, Stream};
 use nalgebra::Vector3;
 
@@ -34,8 +35,8 @@ pub struct Finding {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CheckReport {
     pub autopilot: Flavour,
-    pub system_id: u8,
-    pub component_id: u8,
+    pub system_id: SystemId,
+    pub component_id: ComponentId,
     pub mode: &'static str,
     pub armed: bool,
     /// Measured rates of the streams the model grid needs \[Hz].

@@ -13,13 +13,14 @@ pub use crate::protocol::{Flavour, Mode};
 pub use command::{CommandError, CommandTracker, Outcome};
 
 use crate::protocol::dialect::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavType};
+use crate::protocol::{ComponentId, SystemId};
 
 /// What the latest heartbeat of the autopilot said.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct VehicleStatus {
     pub flavour: Flavour,
-    pub system_id: u8,
-    pub component_id: u8,
+    pub system_id: SystemId,
+    pub component_id: ComponentId,
     pub custom_mode: u32,
     /// The mode, if it is one this daemon knows.
     #[serde(skip)]
@@ -33,16 +34,16 @@ pub struct VehicleStatus {
 pub enum IdentifyError {
     #[error("system {system_id} component {component_id} is a {kind:?}, not a flight controller")]
     NotAnAutopilot {
-        system_id: u8,
-        component_id: u8,
+        system_id: SystemId,
+        component_id: ComponentId,
         kind: MavType,
     },
     #[error(
         "system {system_id} component {component_id} is autopilot {autopilot:?}, neither PX4 nor ArduPilot; falcon-companion flies only those"
     )]
     Unsupported {
-        system_id: u8,
-        component_id: u8,
+        system_id: SystemId,
+        component_id: ComponentId,
         autopilot: MavAutopilot,
     },
 }
@@ -54,8 +55,8 @@ impl VehicleStatus {
     /// [`IdentifyError`] for heartbeats of ground stations, companions, gimbals, or
     /// autopilots other than PX4 and ArduPilot.
     pub fn from_heartbeat(
-        system_id: u8,
-        component_id: u8,
+        system_id: SystemId,
+        component_id: ComponentId,
         heartbeat: &HEARTBEAT_DATA,
     ) -> Result<Self, IdentifyError> {
         let flavour = match heartbeat.autopilot {
@@ -132,7 +133,7 @@ mod tests {
             custom_mode: 6 << 16,
             ..Default::default()
         };
-        let status = VehicleStatus::from_heartbeat(1, 1, &px4).unwrap();
+        let status = VehicleStatus::from_heartbeat(SystemId(1), ComponentId(1), &px4).unwrap();
         assert_eq!(
             (status.flavour, status.mode),
             (Flavour::Px4, Some(Mode::Offboard))
@@ -144,7 +145,7 @@ mod tests {
             base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
             ..Default::default()
         };
-        let status = VehicleStatus::from_heartbeat(1, 1, &copter).unwrap();
+        let status = VehicleStatus::from_heartbeat(SystemId(1), ComponentId(1), &copter).unwrap();
         assert_eq!(
             (status.flavour, status.mode, status.armed),
             (Flavour::Ardupilot, Some(Mode::Hold), true)
@@ -155,7 +156,7 @@ mod tests {
             ..Default::default()
         };
         assert!(matches!(
-            VehicleStatus::from_heartbeat(255, 190, &gcs),
+            VehicleStatus::from_heartbeat(SystemId(255), ComponentId(190), &gcs),
             Err(IdentifyError::NotAnAutopilot { .. })
         ));
     }

@@ -13,6 +13,7 @@ use crate::protocol::dialect::{
 
 use crate::config::Config;
 use crate::config::tunables::{self, Tunable};
+use crate::protocol::SystemId;
 
 /// 1 while the supervisor lets the controller fly, 0 while the autopilot has the vehicle.
 /// Read-only, and not a tunable: it is the flight's state.
@@ -118,9 +119,9 @@ impl OwnParams {
 
     /// Answers `request` from `system`: anyone may read, only the configured ground
     /// stations (`link.ground_system_ids`) may set.
-    pub fn answer_from(&mut self, system: u8, request: &MavMessage) -> Answer {
-        let allowed = self.settings.link.ground_system_ids.contains(&system);
-        self.answer(request, allowed.then_some(()).ok_or(system))
+    pub fn answer_from(&mut self, system: SystemId, request: &MavMessage) -> Answer {
+        let allowed = self.settings.link.ground_system_ids.contains(&system.0);
+        self.answer(request, allowed.then_some(()).ok_or(system.0))
     }
 
     /// Answers a PARAM_REQUEST_LIST, PARAM_REQUEST_READ or PARAM_SET; `may_set` is

@@ -14,7 +14,7 @@ use tokio::time::Instant;
 use super::tlog::TlogWriter;
 use super::transport::{Transport, TransportError};
 use super::{Address, Decoder, Frame, LinkStats, Rejection, Signer, encode};
-use crate::protocol::COMPANION_COMPONENT_ID;
+use crate::protocol::{COMPANION_COMPONENT_ID, ComponentId, SystemId};
 use crate::safety::Approved;
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
@@ -26,9 +26,9 @@ const BACKOFF_MAX: Duration = Duration::from_secs(4);
 pub struct LinkConfig {
     pub address: Address,
     /// Our system id: a companion computer shares its autopilot's. Default 1.
-    pub system_id: u8,
+    pub system_id: SystemId,
     /// Default 191 (MAV_COMP_ID_ONBOARD_COMPUTER).
-    pub component_id: u8,
+    pub component_id: ComponentId,
     /// Record every frame in and out here (rotated by size).
     pub tlog: Option<PathBuf>,
     /// Rotate the tlog past this size \[bytes]. Default 64 MiB.
@@ -43,8 +43,8 @@ impl LinkConfig {
     pub fn new(address: Address) -> Self {
         Self {
             address,
-            system_id: 1,
-            component_id: COMPANION_COMPONENT_ID,
+            system_id: SystemId(1),
+            component_id: ComponentId(COMPANION_COMPONENT_ID),
             tlog: None,
             tlog_max_bytes: 64 << 20,
             tlogs_max_bytes: None,
@@ -181,12 +181,12 @@ impl Link {
     }
 
     /// The (system, component) ids we send as.
-    pub fn own_ids(&self) -> (u8, u8) {
+    pub fn own_ids(&self) -> (SystemId, ComponentId) {
         (self.config.system_id, self.config.component_id)
     }
 
     /// Sets the system id we send as (once the autopilot's is known).
-    pub fn set_system_id(&mut self, system_id: u8) {
+    pub fn set_system_id(&mut self, system_id: SystemId) {
         self.config.system_id = system_id;
     }
 
@@ -282,14 +282,19 @@ impl Link {
 
     /// Sends a setpoint the safety supervisor approved, to the autopilot's
     /// (`target_system`, `target_component`), stamped `time_boot_ms`.
-    pub fn send_setpoint(&mut self, setpoint: &Approved, target: (u8, u8), time_boot_ms: u32) {
-        self.send_frame(&setpoint.to_message(target.0, target.1, time_boot_ms));
+    pub fn send_setpoint(
+        &mut self,
+        setpoint: &Approved,
+        (system, component): (SystemId, ComponentId),
+        time_boot_ms: u32,
+    ) {
+        self.send_frame(&setpoint.to_message(system.0, component.0, time_boot_ms));
     }
 
     fn send_frame(&mut self, message: &MavMessage) {
         let header = MavHeader {
-            system_id: u32::from(self.config.system_id),
-            component_id: self.config.component_id,
+            system_id: u32::from(self.config.system_id.0),
+            component_id: self.config.component_id.0,
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);

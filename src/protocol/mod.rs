@@ -2,7 +2,7 @@
 //! their modes and custom_mode encodings, component ids, and the bits of the masks and
 //! options the numbers depend on (ARCHITECTURE.md, "Protocol facts").
 //!
-//! A leaf: it depends on the `mavlink` crate alone and never on another module of this
+//! A leaf: it depends on the `mavlink` crate (and serde) alone and never on another module of this
 //! crate, so the daemon's layers and the simulator can share it without importing each
 //! other.
 
@@ -17,6 +17,30 @@ pub use modes::{Flavour, Mode, UnknownFlavour};
 pub use mavlink::dialects::ardupilotmega as dialect;
 
 use dialect::{AttitudeTargetTypemask, PositionTargetTypemask};
+
+/// A MAVLink system id: which vehicle (or ground station) a frame is from or for. A
+/// companion computer shares its autopilot's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(transparent)]
+pub struct SystemId(pub u8);
+
+/// A MAVLink component id: which part of a system (the autopilot 1, a companion 191). Its
+/// own type, so that a system and a component cannot be passed in each other's place.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(transparent)]
+pub struct ComponentId(pub u8);
+
+impl std::fmt::Display for SystemId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+impl std::fmt::Display for ComponentId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
 
 /// MAV_COMP_ID_ONBOARD_COMPUTER: the component a companion computer sends as.
 pub const COMPANION_COMPONENT_ID: u8 = 191;

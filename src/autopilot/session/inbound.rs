@@ -6,13 +6,19 @@ use crate::protocol::dialect::{COMMAND_LONG_DATA, MavCmd, MavMessage};
 
 use super::Session;
 use crate::autopilot::VehicleStatus;
+use crate::protocol::{ComponentId, SystemId};
 use crate::telemetry::GridPoint;
 
 impl Session {
     /// Whether `message` from (`system_id`, `component_id`) asks this daemon something: a
     /// ground station's parameter request to our component (or to every component), not
     /// our own frame heard back.
-    fn addressed_to_us(&self, system_id: u8, component_id: u8, message: &MavMessage) -> bool {
+    fn addressed_to_us(
+        &self,
+        system_id: SystemId,
+        component_id: ComponentId,
+        message: &MavMessage,
+    ) -> bool {
         use mavlink::Message;
         let (own_system, own_component) = self.link.own_ids();
         if (system_id, component_id) == (own_system, own_component) {
@@ -20,17 +26,20 @@ impl Session {
         }
         let system = message.target_system_id().unwrap_or(0);
         let component = message.target_component_id().unwrap_or(0);
-        (system == own_system || system == 0) && (component == own_component || component == 0)
+        (system == own_system.0 || system == 0) && (component == own_component.0 || component == 0)
     }
 
     /// Remembers an autopilot heard, warning when a second one speaks on the link.
     fn note_autopilot(&mut self, status: VehicleStatus) {
         let new = self.autopilots.insert(status.system_id, status).is_none();
         if new && self.autopilots.len() > 1 {
-            let systems: Vec<u8> = self.autopilots.keys().copied().collect();
+            let systems: Vec<u8> = self.autopilots.keys().map(|s| s.0).collect();
             tracing::warn!(
                 ?systems,
-                flying = self.status.map_or(self.configured_system, |s| s.system_id),
+                flying = self
+                    .status
+                    .map_or(self.configured_system, |s| s.system_id)
+                    .0,
                 "several autopilots on this link; the one flown is link.system_id's"
             );
         }
@@ -38,13 +47,18 @@ impl Session {
 
     /// Takes `status`'s autopilot as the vehicle this session flies.
     pub(super) fn adopt(&mut self, status: VehicleStatus) {
-        tracing::info!(flavour = %status.flavour, system_id = status.system_id, mode = status.mode_name, "autopilot found");
+        tracing::info!(flavour = %status.flavour, system_id = status.system_id.0, mode = status.mode_name, "autopilot found");
         self.link.set_system_id(status.system_id);
         self.status = Some(status);
         self.last_heartbeat = Some(self.now());
     }
 
-    pub(super) fn handle(&mut self, system_id: u8, component_id: u8, message: &MavMessage) {
+    pub(super) fn handle(
+        &mut self,
+        system_id: SystemId,
+        component_id: ComponentId,
+        message: &MavMessage,
+    ) {
         let from_target = self
             .status
             .is_none_or(|s| s.system_id == system_id && s.component_id == component_id);
@@ -156,8 +170,8 @@ impl Session {
 }
 
 pub(super) fn interval_command(
-    target_system: u8,
-    target_component: u8,
+    target_system: SystemId,
+    target_component: ComponentId,
     message_id: u32,
     hz: f64,
 ) -> COMMAND_LONG_DATA {
@@ -166,8 +180,8 @@ pub(super) fn interval_command(
         param1: message_id as f32,
         param2: interval_us,
         command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        target_system,
-        target_component,
+        target_system: target_system.0,
+        target_component: target_component.0,
         ..Default::default()
     }
 }

@@ -19,6 +19,7 @@ use super::command::{CommandError, CommandTracker};
 use super::{IdentifyError, Mode, VehicleStatus};
 
 use crate::link::{Link, LinkError};
+use crate::protocol::{AUTOPILOT_COMPONENT_ID, ComponentId, SystemId};
 use crate::safety::Approved;
 use crate::telemetry::{Intake, Resampler, Sample};
 
@@ -149,9 +150,9 @@ pub struct Session {
     heard_other: Option<IdentifyError>,
     /// The system id configured for the vehicle (`link.system_id`: a companion shares its
     /// autopilot's), which [`Session::identify`] looks for first.
-    configured_system: u8,
+    configured_system: SystemId,
     /// Every autopilot heard, by system id.
-    autopilots: std::collections::BTreeMap<u8, VehicleStatus>,
+    autopilots: std::collections::BTreeMap<SystemId, VehicleStatus>,
     tracker: CommandTracker,
     intake: Intake,
     params: HashMap<String, f32>,
@@ -167,7 +168,7 @@ pub struct Session {
     measure_turnaround: bool,
     turnarounds: Vec<Duration>,
     /// A ground station's parameter requests to us, waiting for the app.
-    ground_requests: Vec<(u8, u8, MavMessage)>,
+    ground_requests: Vec<(SystemId, ComponentId, MavMessage)>,
     /// Roll, pitch, throttle, yaw of the newest RC_CHANNELS \[µs], where the autopilot sends it.
     rc_sticks: Option<[u16; 4]>,
     /// Counts pumps: what a watchdog reads to know the loop is turning.
@@ -204,7 +205,7 @@ impl Session {
 
     /// Parameter requests from a ground station to this daemon since the last call, with
     /// who sent them.
-    pub fn take_ground_requests(&mut self) -> Vec<(u8, u8, MavMessage)> {
+    pub fn take_ground_requests(&mut self) -> Vec<(SystemId, ComponentId, MavMessage)> {
         std::mem::take(&mut self.ground_requests)
     }
 
@@ -363,9 +364,11 @@ impl Session {
         self.stream.is_some()
     }
 
-    fn target(&self) -> (u8, u8) {
+    fn target(&self) -> (SystemId, ComponentId) {
         self.status
-            .map_or((1, 1), |s| (s.system_id, s.component_id))
+            .map_or((SystemId(1), ComponentId(AUTOPILOT_COMPONENT_ID)), |s| {
+                (s.system_id, s.component_id)
+            })
     }
 
     /// One turn: receive, handle, keep the stream going, and let a lockstep SITL go on.
@@ -379,8 +382,8 @@ impl Session {
         let received_at = std::time::Instant::now();
         for frame in &frames {
             self.handle(
-                frame.header.system_id as u8,
-                frame.header.component_id,
+                SystemId(frame.header.system_id as u8),
+                ComponentId(frame.header.component_id),
                 &frame.message,
             );
         }

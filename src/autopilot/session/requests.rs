@@ -42,8 +42,8 @@ impl Session {
                 && let Some(&other) = self.autopilots.values().next()
             {
                 tracing::warn!(
-                    configured = self.configured_system,
-                    flying = other.system_id,
+                    configured = self.configured_system.0,
+                    flying = other.system_id.0,
                     "no autopilot with the configured system id on this link; flying the one heard (set link.system_id to choose)"
                 );
                 self.adopt(other);
@@ -82,8 +82,8 @@ impl Session {
             param6,
             param7,
             command,
-            target_system: system,
-            target_component: component,
+            target_system: system.0,
+            target_component: component.0,
             confirmation: 0,
         };
         let first = self.tracker.start(data, self.now().into_std());
@@ -155,8 +155,8 @@ impl Session {
             self.link
                 .send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
                     param_index: -1,
-                    target_system: system,
-                    target_component: component,
+                    target_system: system.0,
+                    target_component: component.0,
                     param_id: name.into(),
                 }))?;
             let deadline = self.now() + Duration::from_secs(1);
@@ -187,8 +187,8 @@ impl Session {
             let (system, component) = self.target();
             self.link.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
                 param_value: wire_value,
-                target_system: system,
-                target_component: component,
+                target_system: system.0,
+                target_component: component.0,
                 param_id: name.into(),
                 param_type,
             }))?;
