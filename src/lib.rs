@@ -28,4 +28,5 @@ pub mod safety;
 pub(crate) mod scratch;
 pub mod service;
 pub mod sim;
+pub mod systemd;
 pub mod telemetry;

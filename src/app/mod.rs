@@ -13,7 +13,7 @@ mod collect;
 mod daemon;
 mod demo;
 mod evaluate;
-mod notify;
+
 mod preflight;
 mod replay;
 mod run_state;

@@ -13,7 +13,6 @@ use std::time::Duration;
 
 use tokio_util::sync::CancellationToken;
 
-use super::notify::Liveness;
 use super::{Failure, Shutdown};
 use crate::autopilot::session::Session;
 use crate::config::Config;
@@ -21,6 +20,7 @@ use crate::flight::{FlightOptions, fly};
 use crate::link::Address;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
+use crate::systemd::Liveness;
 
 mod ground;
 
@@ -126,7 +126,7 @@ pub(super) fn run_serve(
         }
     );
     training_threads(settings.serve.train_threads);
-    let notifier = super::notify::Notifier::from_env();
+    let notifier = crate::systemd::Notifier::from_env();
     super::runtime()?.block_on(async {
         let shutdown = Shutdown::default();
         super::cancel_on_signal(
@@ -134,7 +134,7 @@ pub(super) fn run_serve(
             "handing the vehicle back and stopping the service",
         );
         let liveness = Liveness::default();
-        notifier.watch(liveness.clone(), &shutdown);
+        notifier.watch(liveness.clone(), &shutdown.token, &shutdown.tasks);
         let turns = std::sync::Arc::default();
         liveness.watch("ground trainer", &turns);
         let gauges = std::sync::Arc::new(ground::Gauges::new());
@@ -226,7 +226,7 @@ struct Connection<'a> {
     data_dir: &'a Path,
     settings: &'a Config,
     args: &'a ServeArgs,
-    notifier: &'a super::notify::Notifier,
+    notifier: &'a crate::systemd::Notifier,
     liveness: &'a Liveness,
     /// What the ground trainer shows the ground station.
     gauges: &'a [crate::flight::Gauge],

@@ -30,7 +30,6 @@ use restart::{engagement, finish, show_finished};
 use super::Failure;
 use super::evaluate::policy::PolicyComparison;
 use super::evaluate::{EvalReport, print_report};
-use super::notify::Liveness;
 use super::run_state::{self, Phase, RunState};
 use super::say;
 use super::train::print_summary;
@@ -43,6 +42,7 @@ use crate::model::worker::TrainSummary;
 use crate::policy::worker::PolicySummary;
 use crate::replay::recorder::Recorder;
 use crate::replay::store::ReplayWriter;
+use crate::systemd::Liveness;
 use crate::telemetry::GRID_HZ;
 use trainers::{Resumed, Trainers, training_failed};
 
@@ -210,7 +210,7 @@ pub(super) fn run_daemon(
             .unwrap_or_default(),
         ..FlightOptions::default()
     };
-    let notifier = super::notify::Notifier::from_env();
+    let notifier = crate::systemd::Notifier::from_env();
     let (collect, training, eval, policy_training, policy) = super::with_vehicle(
         config,
         built_in,
@@ -220,7 +220,7 @@ pub(super) fn run_daemon(
             if let Some(reader) = session.link().reader_turns() {
                 liveness.watch("link", &reader);
             }
-            notifier.watch(liveness.clone(), shutdown);
+            notifier.watch(liveness.clone(), &shutdown.token, &shutdown.tasks);
             let mut policy_training = None;
             let (collected, training) = match &state.phase {
                 Phase::Evaluating { training } => {

@@ -58,7 +58,7 @@ pub(super) fn show_finished(data_dir: &Path, state: &RunState, json: bool) -> Re
         }
         _ => "earlier".into(),
     };
-    let notifier = crate::app::notify::Notifier::from_env();
+    let notifier = crate::systemd::Notifier::from_env();
     notifier.ready(&format!("the run finished at {finished}; nothing to do"));
     notifier.stopping();
     if json {

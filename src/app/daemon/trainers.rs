@@ -7,7 +7,6 @@ use tokio_util::sync::CancellationToken;
 
 use super::plan::Plan;
 use crate::app::Shutdown;
-use crate::app::notify::Liveness;
 use crate::flight::{Gauge, ModelFeed, PolicyFeed};
 use crate::model::checkpoint;
 use crate::model::train::{TrainConfig, TrainError};
@@ -17,6 +16,7 @@ use crate::policy::worker::{PolicyFailure, PolicyLinks, PolicyPlan, PolicySummar
 use crate::replay::Transition;
 use crate::replay::pace::{Feed, Pace};
 use crate::replay::recorder::Recorder;
+use crate::systemd::Liveness;
 use crate::telemetry::GRID_HZ;
 
 /// Transitions a trainer's feed holds before the recorder drops (and counts) the newest:

@@ -61,9 +61,14 @@ impl Notifier {
     /// Pings the watchdog at half its interval (`$WATCHDOG_USEC`) for as long as every loop
     /// `liveness` watches keeps turning: in every phase (waiting, flying, handed back,
     /// training, evaluating), since a phase without a watched loop stalls nothing. A loop
-    /// that stops turning stops the pings, and is named in the log. The task is
-    /// `shutdown`'s and ends with it.
-    pub(super) fn watch(&self, liveness: Liveness, shutdown: &super::Shutdown) {
+    /// that stops turning stops the pings, and is named in the log. The task runs on
+    /// `tasks` and ends when `token` is cancelled.
+    pub fn watch(
+        &self,
+        liveness: Liveness,
+        token: &tokio_util::sync::CancellationToken,
+        tasks: &tokio_util::task::TaskTracker,
+    ) {
         let Some(interval) = std::env::var("WATCHDOG_USEC")
             .ok()
             .and_then(|v| v.parse::<u64>().ok())
@@ -72,8 +77,8 @@ impl Notifier {
             return;
         };
         let notifier = self.clone();
-        let token = shutdown.token.clone();
-        shutdown.tasks.spawn(async move {
+        let token = token.clone();
+        tasks.spawn(async move {
             let mut last = HashMap::new();
             liveness.stalled(&mut last);
             loop {
@@ -99,7 +104,7 @@ impl Notifier {
 /// has ended drops its counter and so leaves the watch by itself (the registry holds only
 /// a weak reference); one that lives on past its work is [`Liveness::forget`]ten.
 #[derive(Debug, Clone, Default)]
-pub(super) struct Liveness {
+pub struct Liveness {
     loops: Arc<Mutex<Vec<Watched>>>,
 }
 
