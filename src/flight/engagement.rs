@@ -1,6 +1,6 @@
-//! Who has the vehicle between flights: the rules by which the daemon stands by, is
-//! handed the vehicle, and lets it go. Pure: the flight loop tells it what the autopilot
-//! reports, and does what it answers.
+//! Who has the vehicle: the rules by which the daemon stands by, is handed the vehicle and
+//! lets it go, and who flies the command schedule once it has it ([`schedule`]). Pure: the
+//! flight loop tells it what the autopilot reports, and does what it answers.
 //!
 //! Only a switch *into* Offboard (GUIDED) hands the vehicle over: one found there that
 //! nobody handed over (left by a daemon that died) is not taken, and under the pilot's
@@ -96,6 +96,58 @@ impl Engagement {
         } else {
             Mode::Position
         })
+    }
+}
+
+/// Who may fly the command schedule ([`crate::flight::options::PilotFeed`]), with the
+/// policy's newest actor that is due, if any.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Offer<A> {
+    Autopilot,
+    Policy(Option<A>),
+}
+
+/// What the flight does with the schedule this tick.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Schedule<A> {
+    /// Nothing changes.
+    Keep,
+    /// The autopilot's velocity controller takes the schedule.
+    Autopilot,
+    /// The policy takes over from the excitation with this actor.
+    Policy(A),
+    /// The policy flying the schedule goes on with this newer actor.
+    Swap(A),
+}
+
+/// The schedule's hand-over rules: the autopilot's velocity controller takes it at once;
+/// the policy takes over only between sorties (while the excitation returns home), since
+/// cutting into a chirp would fly a command the excitation did not plan for; with a
+/// `settled_start`, either waits until the vehicle has settled at home. Once a policy
+/// flies, each newer actor that falls due is swapped in.
+pub fn schedule<A>(
+    phase: Option<crate::controller::schedule::Phase>,
+    tracking: bool,
+    settled_start: bool,
+    offer: Offer<A>,
+) -> Schedule<A> {
+    use crate::controller::schedule::Phase;
+    let returning = matches!(phase, Some(Phase::Return { .. }));
+    let settled = matches!(
+        phase,
+        Some(Phase::Return {
+            settled_since_s: Some(_),
+            ..
+        })
+    );
+    if settled_start && !settled && !tracking {
+        return Schedule::Keep;
+    }
+    match (offer, tracking) {
+        (Offer::Autopilot, false) => Schedule::Autopilot,
+        (Offer::Policy(Some(actor)), false) if returning => Schedule::Policy(actor),
+        (Offer::Policy(Some(actor)), true) => Schedule::Swap(actor),
+        _ => Schedule::Keep,
     }
 }
 
@@ -223,5 +275,77 @@ mod tests {
         let mut rules = Engagement::new(Engage::Pilot);
         assert_eq!(rules.released(0.0, 3.0, true, true), Some(Mode::Hold));
         assert_eq!(rules.released(0.0, 3.0, false, false), None);
+    }
+
+    use crate::controller::schedule::Phase;
+
+    fn returning(settled: bool) -> Option<Phase> {
+        Some(Phase::Return {
+            since_s: 0.0,
+            settled_since_s: settled.then_some(1.0),
+        })
+    }
+
+    const CHIRPING: Option<Phase> = Some(Phase::Chirp {
+        index: 0,
+        leg: 0,
+        trim_ned_m_s: nalgebra::Vector3::new(0.0, 0.0, 0.0),
+        start_s: 0.0,
+    });
+
+    #[test]
+    fn the_policy_takes_over_only_between_sorties_and_newer_actors_are_swapped_in() {
+        let offer = |a: Option<u32>| Offer::Policy(a);
+        assert_eq!(
+            schedule(CHIRPING, false, false, offer(Some(1))),
+            Schedule::Keep
+        );
+        let brake = Some(Phase::Brake { since_s: 0.0 });
+        assert_eq!(
+            schedule(brake, false, false, offer(Some(1))),
+            Schedule::Keep
+        );
+        assert_eq!(
+            schedule(returning(false), false, false, offer(None)),
+            Schedule::Keep
+        );
+        assert_eq!(
+            schedule(returning(false), false, false, offer(Some(1))),
+            Schedule::Policy(1)
+        );
+        // Flying the schedule, wherever the excitation would be: the newer actor, or none.
+        assert_eq!(
+            schedule(CHIRPING, true, false, offer(Some(2))),
+            Schedule::Swap(2)
+        );
+        assert_eq!(schedule(CHIRPING, true, false, offer(None)), Schedule::Keep);
+    }
+
+    #[test]
+    fn the_autopilot_takes_the_schedule_at_once_or_once_settled() {
+        assert_eq!(
+            schedule(CHIRPING, false, false, Offer::<u32>::Autopilot),
+            Schedule::Autopilot
+        );
+        assert_eq!(
+            schedule(CHIRPING, true, false, Offer::<u32>::Autopilot),
+            Schedule::Keep
+        );
+        assert_eq!(
+            schedule(returning(false), false, true, Offer::<u32>::Autopilot),
+            Schedule::Keep
+        );
+        assert_eq!(
+            schedule(returning(true), false, true, Offer::<u32>::Autopilot),
+            Schedule::Autopilot
+        );
+        assert_eq!(
+            schedule(returning(false), false, true, Offer::Policy(Some(1))),
+            Schedule::Keep
+        );
+        assert_eq!(
+            schedule(returning(true), false, true, Offer::Policy(Some(1))),
+            Schedule::Policy(1)
+        );
     }
 }

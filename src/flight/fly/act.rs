@@ -8,15 +8,13 @@ use crate::controller::track::Pilot;
 use crate::protocol::dialect::MavSeverity;
 use crate::replay::recorder::Recorder;
 
+use crate::flight::engagement::{Offer, Schedule, schedule};
 use crate::flight::machine::{Decision, Flight};
 use crate::flight::options::{FlightError, PilotFeed, TrackPlan};
 
-/// Hands the flight to the policy's schedule as `plan` says: the autopilot's velocity
-/// controller at once; the policy once an actor is due (with `recorded` transitions
-/// recorded) and the excitation is between sorties (returning home); either only once
-/// settled at home when the plan's start is settled; then each newer actor
-/// as it falls due, without waiting on the trainer (reading the feed takes no lock the
-/// trainer holds while it trains).
+/// Hands the command schedule over as `plan` says and [`schedule`] rules (the policy's
+/// actor read from its feed without waiting on the trainer: reading it takes no lock the
+/// trainer holds while it trains), saying so in the log and to the ground station.
 pub(super) fn follow(
     session: &mut Session,
     flight: &mut Flight,
@@ -24,37 +22,27 @@ pub(super) fn follow(
     now_s: f64,
     recorded: u64,
 ) -> Result<(), FlightError> {
-    let settled = matches!(
-        flight.phase(),
-        Some(Phase::Return {
-            settled_since_s: Some(_),
-            ..
-        })
-    );
-    if plan.settled_start && !settled && flight.track_mut().is_none() {
-        return Ok(());
-    }
-    match (&plan.pilot, flight.track_mut()) {
-        (PilotFeed::Autopilot, None) => {
+    let offer = match &plan.pilot {
+        PilotFeed::Autopilot => Offer::Autopilot,
+        PilotFeed::Policy(actor) => Offer::Policy(actor.borrow().due(recorded).cloned()),
+    };
+    let tracking = flight.track_mut().is_some();
+    match schedule(flight.phase(), tracking, plan.settled_start, offer) {
+        Schedule::Keep => {}
+        Schedule::Autopilot => {
             tracing::info!("following the schedule with the autopilot's velocity controller");
             flight.follow(plan.targets, Pilot::Autopilot, now_s);
         }
-        (PilotFeed::Policy(actor), None) => {
-            let between = matches!(flight.phase(), Some(Phase::Return { .. }));
-            let due = actor.borrow().due(recorded).cloned();
-            if let Some(actor) = due.filter(|_| between) {
-                tracing::info!("the policy takes over from the excitation");
-                session.announce(MavSeverity::MAV_SEVERITY_INFO, "policy flying")?;
-                flight.follow(plan.targets, Pilot::Policy(actor), now_s);
+        Schedule::Policy(actor) => {
+            tracing::info!("the policy takes over from the excitation");
+            session.announce(MavSeverity::MAV_SEVERITY_INFO, "policy flying")?;
+            flight.follow(plan.targets, Pilot::Policy(actor), now_s);
+        }
+        Schedule::Swap(actor) => {
+            if let Some(track) = flight.track_mut() {
+                track.set_actor(actor);
             }
         }
-        (PilotFeed::Policy(actor), Some(track)) => {
-            let due = actor.borrow().due(recorded).cloned();
-            if let Some(due) = due {
-                track.set_actor(due);
-            }
-        }
-        (PilotFeed::Autopilot, Some(_)) => {}
     }
     Ok(())
 }
