@@ -1,20 +1,24 @@
-//! A reference beside the in-distribution tables: the nominal model flown on the recorded
-//! body rates. At each grid step the moment is the one that takes the rates from their
-//! recorded value to the next one, and the force is the nominal model's (drag and thrust);
-//! position, velocity and attitude are integrated as the physics model integrates them
-//! (RK4, the wrench held over the period), from the start the physics model's observer
-//! estimates ([`crate::model::start`]).
+//! References beside the in-distribution tables, each flown over the same rollouts from
+//! the start the physics model's observer estimates ([`crate::model::start`]), position,
+//! velocity and attitude integrated as the physics model integrates them (RK4, the wrench
+//! held over the period):
 //!
-//! It is what a model whose rate response were perfect at every grid point would reach
-//! with the nominal forces, so it tells how much of a model's position and velocity error
-//! its rate response is to blame for.
+//! - [`on_recorded_rates`]: the nominal model flown on the recorded body rates. At each
+//!   grid step the moment is the one that takes the rates from their recorded value to the
+//!   next one, and the force is the nominal model's (drag and thrust). It is what a model
+//!   whose rate response were perfect at every grid point would reach with the nominal
+//!   forces, so it tells how much of a model's position and velocity error its rate
+//!   response is to blame for.
+//! - [`nominal_alone`]: the nominal model flown on the recorded commands, its rate loop's
+//!   identified response included, with no learned residual: what the identified physics
+//!   predicts by itself, so what training added to it (or took from it) shows.
 
 use super::{Divergence, RmseTable, component_error, physical};
-use crate::dynamics::RigidBody;
+use crate::dynamics::{EulerState, Integrator, RigidBody, YawUnwrapper};
 use crate::model::STATE;
 use crate::model::nominal::Nominal;
 use crate::model::start::{Observer, on_rates};
-use crate::replay::Sequence;
+use crate::replay::{Sequence, Transition};
 
 /// The RMSE of the nominal model of `body` flown on the recorded rates over `sequences`
 /// (each `history + steps + 1` long, the rollouts of [`super::evaluate`]), each from the
@@ -25,16 +29,58 @@ pub fn on_recorded_rates(
     sequences: &[Sequence],
     history: usize,
 ) -> RmseTable {
+    scored(nominal, body, sequences, history, |x, _, here, next| {
+        on_rates(nominal, body, x, &here.action, &next.state[9..], here.dt_s)
+    })
+}
+
+/// The RMSE of the nominal model of `body` alone, flown on the recorded commands over
+/// `sequences` as [`on_recorded_rates`] is.
+pub fn nominal_alone(
+    nominal: &Nominal,
+    body: &RigidBody,
+    sequences: &[Sequence],
+    history: usize,
+) -> RmseTable {
+    scored(nominal, body, sequences, history, |x, before, here, _| {
+        let wrench = nominal.wrench(
+            body.inertia_kg_m2(),
+            x,
+            &here.action,
+            &before.action,
+            here.dt_s,
+        );
+        let stepped = body.step(
+            &EulerState::from_array(x).to_rigid_body(),
+            &wrench,
+            here.dt_s,
+            Integrator::Rk4,
+        );
+        let mut unwrap = YawUnwrapper::default();
+        unwrap.unwrap(x[8]);
+        EulerState::from_rigid_body(&stepped, &mut unwrap).to_array()
+    })
+}
+
+/// Rollouts of `step(x, before, here, next)` (the transition before `here`, `here`
+/// itself and the one after it) over `sequences`, scored on what was measured, each up to
+/// where it left the physical range.
+fn scored(
+    nominal: &Nominal,
+    body: &RigidBody,
+    sequences: &[Sequence],
+    history: usize,
+    step: impl Fn(&[f64; STATE], &Transition, &Transition, &Transition) -> [f64; STATE],
+) -> RmseTable {
     let observer = Observer::new(nominal, body);
-    // Each rollout's errors, up to where it left the physical range.
     let rollouts: Vec<Vec<[f64; STATE]>> = sequences
         .iter()
         .map(|sequence| {
             let mut x = observer.estimate(&sequence[..=history]);
             let mut errors = Vec::new();
-            for pair in sequence[history..].windows(2) {
-                let (here, next) = (&pair[0], &pair[1]);
-                x = on_rates(nominal, body, &x, &here.action, &next.state[9..], here.dt_s);
+            for k in history..sequence.len() - 1 {
+                let (here, next) = (&sequence[k], &sequence[k + 1]);
+                x = step(&x, &sequence[k.saturating_sub(1)], here, next);
                 if !physical(&x, &next.state) {
                     break;
                 }

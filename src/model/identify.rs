@@ -9,7 +9,9 @@
 //! - rates: `dw_i/dt = (K_i w_sp,i - w_i) / tau_i`, fitted step to step on the grid, the
 //!   setpoint a mix of the period's and the one before (`K_i` split between them: the
 //!   loop lags its setpoint by its motors and filters, a second order the first-order
-//!   response alone would push into its gain). `K_i` is 1: the loop tracks.
+//!   response alone would push into its gain). `K_i` is at most 1 ([`prior::RATE_GAIN`]):
+//!   1 where the loop integrates its error, less where the airframe's damping holds a
+//!   proportional loop back.
 //!
 //! A real log is not a chirp flight: the estimate lags, the thrust barely moves, a
 //! least-squares fit happily finds negative drag (energy from nowhere, and a rollout that
@@ -109,11 +111,13 @@ pub fn identify(transitions: &[Transition], body: &RigidBody) -> Result<Nominal,
     [drag_linear[2], drag_quadratic[2]] = [b[1], b[2]];
     report.push(group);
     let mut rate_time_constant_s = [0.0; 3];
+    let mut rate_gain = [0.0; 3];
     let mut rate_lag_gain = [0.0; 3];
     for axis in 0..3 {
         let (rate, group) = groups::rate(&parts, axis, &prior);
         rate_time_constant_s[axis] = rate.time_constant_s;
-        rate_lag_gain[axis] = rate.lag_share;
+        rate_gain[axis] = rate.gain;
+        rate_lag_gain[axis] = rate.gain * rate.lag_share;
         report.push(group);
     }
     let mut nominal = Nominal {
@@ -122,7 +126,7 @@ pub fn identify(transitions: &[Transition], body: &RigidBody) -> Result<Nominal,
         drag_linear_n_s_m: drag_linear,
         drag_quadratic_n_s2_m2: drag_quadratic,
         rate_time_constant_s,
-        rate_gain: [1.0; 3],
+        rate_gain,
         rate_lag_gain,
         start_gain: super::nominal::RECORDED_START,
         fit_r2: [0.0; 6],
@@ -161,9 +165,15 @@ fn explained(nominal: &Nominal, rows: &Rows) -> [f64; 6] {
         let residual =
             fit::mean_squared_error(&rows.translation(axis), &rows.force[axis], &b) * rows.n as f64;
         out[axis] = r2(residual, &rows.force[axis]);
+        let gain = nominal.rate_gain[axis];
         let rate = groups::Rate {
             time_constant_s: nominal.rate_time_constant_s[axis],
-            lag_share: nominal.rate_lag_gain[axis],
+            gain,
+            lag_share: if gain > 0.0 {
+                nominal.rate_lag_gain[axis] / gain
+            } else {
+                0.0
+            },
         };
         out[3 + axis] = r2(
             rate.error(rows, axis) * rows.n as f64,

@@ -22,8 +22,9 @@ pub struct Nominal {
     pub drag_quadratic_n_s2_m2: [f64; 3],
     /// First-order time constant of each body rate's response to its setpoint \[s].
     pub rate_time_constant_s: [f64; 3],
-    /// Steady-state gain of each body rate on its setpoint: 1 as identified (a loop
-    /// that tracks, see [`identify`](super::identify)), 0 where nothing could be.
+    /// Steady-state gain of each body rate on its setpoint: 1 for a loop that tracks, less
+    /// for one the airframe's damping holds back (see [`identify`](super::identify)), 0
+    /// where nothing could be identified.
     pub rate_gain: [f64; 3],
     /// The part of [`Nominal::rate_gain`] that acts through the setpoint one grid period
     /// before; the period's own setpoint carries the rest. Zero in a checkpoint from

@@ -54,10 +54,16 @@ async fn identifies(name: &str, airframe: falcon_companion::sim::airframe::Airfr
         "forward linear drag",
     );
     within(found.drag_linear_n_s_m[1], rotor_drag, "right linear drag");
-    // The rate loop tracks its setpoint (an integrator: the gain is taken as 1), lagging
+    // The rate loop tracks its setpoint (an integrator: a held setpoint is met), lagging
     // by the motors' 20 ms and its own dynamics: the identified response to a step rises
     // as the loop was designed to, within half a grid period.
     let gains = falcon_companion::sim::control::RateGains::default();
+    for axis in 0..3 {
+        assert!(
+            found.rate_gain[axis] >= 0.95,
+            "{name}: axis {axis}\n{found}"
+        );
+    }
     for axis in 0..2 {
         let designed =
             gains.designed_rise_time_s(axis, airframe.motor_time_constant_s, 0.002, 0.001);
@@ -160,6 +166,7 @@ fn trained_from_a_log_stays_physical_and_finite(dir: &Path, log: &str) {
         );
     }
     assert_table(&report["id_on_recorded_rates"]);
+    assert_table(&report["id_nominal"]);
 }
 
 #[test]
@@ -221,4 +228,87 @@ fn a_sitl_recording_like_a_real_log_trains_a_model_that_stays_physical_and_finit
         "{imported}"
     );
     trained_from_a_log_stays_physical_and_finite(&dir, log.to_str().unwrap());
+}
+
+/// A flight of RotorPy's AscTec Hummingbird (`tests/data/rotorpy-hummingbird.tlog`, made
+/// by `scripts/rotorpy-flight.py`): a simulator this project did not write, whose body-rate
+/// abstraction is a proportional loop (`dw/dt = k_w (w_sp - w)`, `k_w` = 1) that the rotors'
+/// inflow and drag damp as the vehicle turns. Its rate loop is identified with the gain
+/// and time constant those make, so the identified physics alone flies its 128 steps.
+#[test]
+fn a_rotorpy_flight_is_identified_with_the_rate_loop_its_aerodynamics_make() {
+    let dir = temp_dir("rotorpy");
+    let config = dir.join("config.toml");
+    std::fs::write(
+        &config,
+        "[vehicle]\nmass_kg = 0.5\n\
+         inertia_kg_m2 = [[0.00365, 0.0, 0.0], [0.0, 0.00368, 0.0], [0.0, 0.0, 0.00703]]\n",
+    )
+    .unwrap();
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/rotorpy-hummingbird.tlog");
+    let (config, log) = (config.to_str().unwrap(), log.to_str().unwrap());
+    let trained = json(&falcon(
+        &dir,
+        &[
+            "--config",
+            config,
+            "train",
+            "--model",
+            "physics",
+            "--updates",
+            "1",
+            "--ensemble",
+            "1",
+            "--from",
+            log,
+            "--json",
+        ],
+    ));
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(Path::new(trained["checkpoint"].as_str().unwrap()).join("checkpoint.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let nominal = &meta["model"]["nominal"];
+    let number = |key: &str, axis: usize| nominal[key][axis].as_f64().unwrap();
+    // RotorPy's hummingbird_params: k_eta 5.57e-6 N/(rad/s)^2, k_d 1.19e-4 and k_z
+    // 2.32e-4 kg/rad, arms of 0.17 m on the diagonals, mass 0.5 kg. At hover each rotor
+    // turns at w_h = sqrt(m g / (4 k_eta)); turning at p moves the rotors through the air,
+    // and the inflow (k_z, roll and pitch) or the rotor drag (k_d, yaw) opposes it with a
+    // damping of 4 k w_h r^2 / I per unit rate.
+    let hover_speed = (0.5 * 9.81 / (4.0 * 5.57e-6_f64)).sqrt();
+    let arm = 0.17 * std::f64::consts::FRAC_1_SQRT_2;
+    let damping = [
+        4.0 * 2.32e-4 * hover_speed * arm * arm / 0.00365,
+        4.0 * 2.32e-4 * hover_speed * arm * arm / 0.00368,
+        4.0 * 1.19e-4 * hover_speed * 0.17 * 0.17 / 0.00703,
+    ];
+    for (axis, d) in damping.iter().enumerate() {
+        // dw/dt = k_w w_sp - (k_w + d) w: gain and time constant both 1 / (1 + d).
+        let want = 1.0 / (1.0 + d);
+        for key in ["rate_gain", "rate_time_constant_s"] {
+            let got = number(key, axis);
+            assert!(
+                (got - want).abs() <= 0.08 * want,
+                "{key}[{axis}]: {got:.3}, RotorPy's {want:.3}\n{nominal}"
+            );
+        }
+    }
+    // The log's thrust command is a share of 2.5 weights.
+    let thrust = nominal["thrust_n"].as_f64().unwrap();
+    assert!(
+        (thrust / (2.5 * 0.5 * 9.81) - 1.0).abs() < 0.03,
+        "{nominal}"
+    );
+    let report = json(&falcon(
+        &dir,
+        &[
+            "--config", config, "eval", "--model", "physics", "--json", "--test", log,
+        ],
+    ));
+    // With the rate loop's gain held at 1 the nominal model is 6 m off here.
+    let alone = &report["held_out"]["nominal"];
+    assert_table(alone);
+    let position = alone["position"]["overall"].as_f64().unwrap();
+    assert!(position < 0.4, "the nominal model alone: {alone}");
 }

@@ -71,6 +71,9 @@ pub struct EvalReport {
     /// A physics model's nominal part flown on the recorded body rates over the same
     /// rollouts ([`eval::reference`]): how much of the error the grid leaves.
     pub id_on_recorded_rates: Option<RmseTable>,
+    /// A physics model's nominal part alone, flown on the recorded commands over the same
+    /// rollouts ([`eval::reference::nominal_alone`]): what training added to.
+    pub id_nominal: Option<RmseTable>,
     /// None when there was no test flight (a real vehicle and no --ood).
     pub ood: Option<RmseTable>,
     pub id_rollouts: usize,
@@ -121,6 +124,7 @@ pub struct HeldOut {
     pub id: RmseTable,
     pub id_short: RmseTable,
     pub on_recorded_rates: Option<RmseTable>,
+    pub nominal: Option<RmseTable>,
     pub rollouts: usize,
 }
 
@@ -210,7 +214,10 @@ pub fn evaluate_checkpoint(
         let windows = eval::id_windows(buffer, history, ID_STEPS, rollouts, seed)?;
         let long = eval::evaluate(&model, &windows, history);
         let reference = physics.as_ref().map(|(nominal, body)| {
-            eval::reference::on_recorded_rates(nominal, body, &windows, history)
+            (
+                eval::reference::on_recorded_rates(nominal, body, &windows, history),
+                eval::reference::nominal_alone(nominal, body, &windows, history),
+            )
         });
         progress();
         let windows = eval::id_windows(buffer, history, SHORT_STEPS, rollouts, seed)?;
@@ -218,20 +225,23 @@ pub fn evaluate_checkpoint(
         progress();
         Ok((long, short, reference))
     };
-    let (id, id_short, id_on_recorded_rates) = both_horizons(&buffer)?;
+    let (id, id_short, references) = both_horizons(&buffer)?;
+    let (id_on_recorded_rates, id_nominal) = references.unzip();
     let held_out = match inputs.held_out {
         Some(path) => {
             let flight = ReplayBuffer::holding(
                 crate::replay::read_recorded(path).context("the held-out flight (--test)")?,
             );
-            let (long, short, reference) = both_horizons(&flight)
+            let (long, short, references) = both_horizons(&flight)
                 .with_context(|| format!("the held-out flight {}", path.display()))?;
+            let (on_recorded_rates, nominal) = references.unzip();
             Some((
                 HeldOut {
                     flight: path.to_owned(),
                     id: long.table,
                     id_short: short.table,
-                    on_recorded_rates: reference,
+                    on_recorded_rates,
+                    nominal,
                     rollouts: long.rollouts,
                 },
                 long.calibration,
@@ -332,6 +342,7 @@ pub fn evaluate_checkpoint(
         id: id.table,
         id_short: id_short.table,
         id_on_recorded_rates,
+        id_nominal,
         ood: ood.as_ref().map(|o| o.table),
         id_rollouts: id.rollouts,
         id_transitions,

@@ -45,6 +45,9 @@ pub(in crate::app) fn print_report(report: &EvalReport, out: &mut String) {
     if let Some(reference) = &report.id_on_recorded_rates {
         recorded_rates_line(reference, out);
     }
+    if let Some(nominal) = &report.id_nominal {
+        nominal_line(nominal, out);
+    }
     let paper = PAPER_ID
         .iter()
         .find(|(kind, _)| *kind == report.model)
@@ -93,6 +96,9 @@ pub(in crate::app) fn print_report(report: &EvalReport, out: &mut String) {
         );
         if let Some(reference) = &held_out.on_recorded_rates {
             recorded_rates_line(reference, out);
+        }
+        if let Some(nominal) = &held_out.nominal {
+            nominal_line(nominal, out);
         }
     }
     match (&report.ood, &report.ood_flight) {
@@ -169,6 +175,15 @@ fn recorded_rates_line(reference: &RmseTable, out: &mut String) {
         out,
         "  the nominal model on the recorded rates (what the grid leaves of a perfect rate \
          model): position {position:.3} m, velocity {velocity:.3} m/s, attitude {attitude:.3} rad"
+    );
+}
+
+/// [`crate::eval::reference::nominal_alone`]'s figures.
+fn nominal_line(nominal: &RmseTable, out: &mut String) {
+    say!(
+        out,
+        "  the nominal model alone (the identified physics, no residual): {}",
+        overall_line(nominal)
     );
 }
 

@@ -4,7 +4,7 @@
 use nalgebra::DVector;
 
 use super::fit::{self, Parameter};
-use super::prior::{Prior, RATE_TIME_CONSTANT_S};
+use super::prior::{Prior, RATE_GAIN, RATE_TIME_CONSTANT_S};
 use super::rows::Rows;
 use crate::model::nominal::{Group, Source};
 
@@ -75,10 +75,13 @@ pub fn linear(
     }
 }
 
-/// A rate axis's first-order response: time constant and the share of it a period late.
+/// A rate axis's first-order response: time constant, steady-state gain and the share of
+/// it a period late.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rate {
     pub time_constant_s: f64,
+    /// The rate a held setpoint settles at, per unit of setpoint, inside [`RATE_GAIN`].
+    pub gain: f64,
     pub lag_share: f64,
 }
 
@@ -89,6 +92,7 @@ impl Rate {
     fn prior(prior: &Prior, axis: usize) -> Self {
         Self {
             time_constant_s: prior.rate_time_constant_s(axis),
+            gain: 1.0,
             lag_share: prior.rate_lag_share(),
         }
     }
@@ -98,8 +102,8 @@ impl Rate {
         1.0 - (-period_s / self.time_constant_s).exp()
     }
 
-    /// The next rates it predicts for `rows`' `axis`: `w' = w + s (sp - w) + s l (sp_before
-    /// - sp)`, the discrete response to the setpoint held over the period.
+    /// The next rates it predicts for `rows`' `axis`: `w' = w + s (K (sp + l (sp_before -
+    /// sp)) - w)`, the discrete response to the setpoint held over the period.
     fn predict(&self, rows: &Rows, axis: usize) -> DVector<f64> {
         let s = self.settle(rows.period_s);
         let (w, sp, before) = (
@@ -107,7 +111,8 @@ impl Rate {
             &rows.setpoint[axis],
             &rows.previous_setpoint[axis],
         );
-        w + (sp - w) * s + (before - sp) * (s * self.lag_share)
+        let setpoint = sp + (before - sp) * self.lag_share;
+        w + (setpoint * self.gain - w) * s
     }
 
     /// The mean squared error of the next rates it predicts.
@@ -117,9 +122,14 @@ impl Rate {
 }
 
 /// The rate response of `axis`, fitted on `rows`: for each candidate time constant the
-/// lag share (inside [0, 1]) and a bias are a linear fit, and the prior on the time
-/// constant (log-normal, a factor of e wide) is added to its cost. Also the 68 % range of
-/// the time constant (where the cost is within 1 of its least).
+/// gain, the lag share (inside [0, 1]) and a bias are a linear fit, and the prior on the
+/// time constant (log-normal, a factor of e wide) is added to its cost. Also the 68 %
+/// range of the time constant (where the cost is within 1 of its least).
+///
+/// With `s` the share of the way a period settles, the step is linear in the setpoint's
+/// two parts: `w' - w + s w = a sp + b sp_before + c`, `a = s K (1 - l)`, `b = s K l`.
+/// The gain is bounded on both sides ([`RATE_GAIN`]): a fit whose `a + b` leaves
+/// `[s K_min, s]` is solved again on that bound, where it is one parameter fewer.
 fn fit_rate(rows: &Rows, axis: usize, prior: &Prior) -> Option<(Rate, [f64; 2], bool)> {
     let (w, sp, before) = (
         &rows.rate[axis],
@@ -133,29 +143,63 @@ fn fit_rate(rows: &Rows, axis: usize, prior: &Prior) -> Option<(Rate, [f64; 2], 
     );
     let tau_prior = prior.rate_time_constant_s(axis);
     let [low, high] = RATE_TIME_CONSTANT_S.map(f64::ln);
+    let ones = DVector::from_element(rows.n, 1.0);
+    let bias = Parameter {
+        prior: 0.0,
+        width: 10.0,
+        low: f64::NEG_INFINITY,
+        high: f64::INFINITY,
+    };
+    let lag_prior = prior.rate_lag_share();
     let cost = |tau: f64| {
         let s = 1.0 - (-rows.period_s / tau).exp();
-        let y = &step - (sp - w) * s;
-        let lag = Parameter {
-            prior: s * prior.rate_lag_share(),
+        let y = &step + w * s;
+        // Both parts of the setpoint free; the prior is a unit gain.
+        let part = |share: f64| Parameter {
+            prior: s * share,
             width: 0.5 * s,
             low: 0.0,
             high: s,
         };
-        let bias = Parameter {
-            prior: 0.0,
-            width: 10.0,
-            low: f64::NEG_INFINITY,
-            high: f64::INFINITY,
+        let columns = [sp.clone(), before.clone(), ones.clone()];
+        let free = fit::constrained(
+            &columns,
+            &y,
+            &[part(1.0 - lag_prior), part(lag_prior), bias],
+            noise,
+        )
+        .map(|fit| (fit.cost, fit.value[0], fit.value[1]))
+        .filter(|(_, a, b)| (RATE_GAIN[0] * s..=s).contains(&(a + b)));
+        // On a bound of the gain: `y - s K sp = s K l (sp_before - sp) + c`.
+        let on = |gain: f64| {
+            let lag = Parameter {
+                prior: s * gain * lag_prior,
+                width: 0.5 * s,
+                low: 0.0,
+                high: s * gain,
+            };
+            let fit = fit::constrained(
+                &[before - sp, ones.clone()],
+                &(&y - sp * (s * gain)),
+                &[lag, bias],
+                noise,
+            )?;
+            let b = fit.value[0];
+            Some((fit.cost, s * gain - b, b))
         };
-        let columns = [before - sp, DVector::from_element(rows.n, 1.0)];
-        let fit = fit::constrained(&columns, &y, &[lag, bias], noise)?;
-        let cost = fit.cost + (tau / tau_prior).ln().powi(2);
+        let (cost, a, b) = match free {
+            Some(fit) => fit,
+            None => [on(RATE_GAIN[0]), on(RATE_GAIN[1])]
+                .into_iter()
+                .flatten()
+                .min_by(|x, y| x.0.total_cmp(&y.0))?,
+        };
         let rate = Rate {
             time_constant_s: tau,
-            lag_share: fit.value[0] / s,
+            gain: (a + b) / s,
+            lag_share: b / (a + b),
         };
-        Some((cost, rate))
+        Some((cost + (tau / tau_prior).ln().powi(2), rate))
     };
     let grid: Vec<(f64, Rate)> = (0..TIME_CONSTANTS)
         .filter_map(|k| {
@@ -233,10 +277,11 @@ pub fn rate(parts: &Parts, axis: usize, prior: &Prior) -> (Rate, Group) {
     };
     let group = Group {
         name,
-        value: vec![rate.time_constant_s, rate.lag_share],
+        value: vec![rate.time_constant_s, rate.gain, rate.lag_share],
         // The time constant's 68 % range, as half its width.
-        std: vec![Some(0.5 * (range[1] - range[0])), None],
-        at_bound: vec![at_bound, false],
+        std: vec![Some(0.5 * (range[1] - range[0])), None, None],
+        // A unit gain is a tracking loop's, not a bound the fit ran into.
+        at_bound: vec![at_bound, rate.gain <= RATE_GAIN[0] * 1.0001, false],
         held_out_error: error,
         prior_error,
         source,

@@ -12,6 +12,13 @@ pub const HOVER_THRUST: [f64; 2] = [0.1, 0.9];
 /// motors spin up is not a rate loop, slower than a second is not flying.
 pub const RATE_TIME_CONSTANT_S: [f64; 2] = [0.01, 1.0];
 
+/// The steady-state gain a rate loop can have: 1 where it integrates its error (PX4's and
+/// ArduPilot's loops do, so a held setpoint is met), less where it is proportional only
+/// and the airframe's own damping (the rotors' inflow when it turns) holds the rate back,
+/// as in RotorPy's body-rate abstraction; never more, which a loop's overshoot at the
+/// chirps' frequencies would otherwise read as gain.
+pub const RATE_GAIN: [f64; 2] = [0.1, 1.0];
+
 /// Linear drag per unit mass [1/s]: PX4's `EKF2_MCOEF` default (rotor momentum drag).
 const DRAG_LINEAR_PER_KG: f64 = 0.15;
 /// Quadratic drag per unit mass [1/m]: `rho / (2 EKF2_BCOEF)` with PX4's default ballistic

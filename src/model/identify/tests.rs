@@ -95,6 +95,45 @@ fn a_vehicle_that_obeys_the_equations_is_identified_to_its_parameters() {
     }
 }
 
+#[test]
+fn a_proportional_rate_loop_is_identified_with_the_gain_its_damping_leaves() {
+    // RotorPy's body-rate abstraction: a proportional loop that the rotors' inflow damps,
+    // so a held setpoint settles at a third of itself in roll; yaw tracks.
+    let truth = Nominal {
+        rate_time_constant_s: [0.36, 0.5, 0.2],
+        rate_gain: [0.36, 0.5, 1.0],
+        rate_lag_gain: [0.036, 0.05, 0.1],
+        ..small_truth()
+    };
+    let found = identify(&flown(&truth, 0.5, 3000, 0.01), &small_body()).unwrap();
+    for axis in 0..3 {
+        let (got, want) = (found.rate_gain[axis], truth.rate_gain[axis]);
+        assert!(
+            (got - want).abs() <= 0.05 * want,
+            "gain {axis}: {got}, true {want}\n{found}"
+        );
+        let (got, want) = (
+            found.rate_time_constant_s[axis],
+            truth.rate_time_constant_s[axis],
+        );
+        assert!(
+            (got - want).abs() <= 0.05 * want,
+            "tau {axis}: {got}, true {want}\n{found}"
+        );
+    }
+}
+
+#[test]
+fn no_rate_loop_is_identified_as_outrunning_its_setpoint() {
+    let truth = Nominal {
+        rate_gain: [1.3, 1.0, 1.0],
+        rate_lag_gain: [0.26, 0.3, 0.1],
+        ..small_truth()
+    };
+    let found = identify(&flown(&truth, 0.5, 3000, 0.01), &small_body()).unwrap();
+    assert_eq!(found.rate_gain[0], prior::RATE_GAIN[1], "{found}");
+}
+
 /// A 0.5 kg quad.
 fn small_body() -> RigidBody {
     RigidBody::new(
