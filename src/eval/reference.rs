@@ -14,9 +14,10 @@
 //!   predicts by itself, so what training added to it (or took from it) shows.
 
 use super::{Divergence, RmseTable, component_error, physical};
-use crate::dynamics::{EulerState, Integrator, RigidBody, YawUnwrapper};
+use crate::dynamics::RigidBody;
 use crate::model::STATE;
 use crate::model::nominal::Nominal;
+use crate::model::physics::rows::RowPhysics;
 use crate::model::start::{Observer, on_rates};
 use crate::replay::{Sequence, Transition};
 
@@ -29,9 +30,13 @@ pub fn on_recorded_rates(
     sequences: &[Sequence],
     history: usize,
 ) -> RmseTable {
-    scored(nominal, body, sequences, history, |x, _, here, next| {
-        on_rates(nominal, body, x, &here.action, &next.state[9..], here.dt_s)
-    })
+    scored(
+        nominal,
+        body,
+        sequences,
+        history,
+        |physics, x, _, here, next| on_rates(physics, x, &here.action, &next.state[9..], here.dt_s),
+    )
 }
 
 /// The RMSE of the nominal model of `body` alone, flown on the recorded commands over
@@ -42,35 +47,33 @@ pub fn nominal_alone(
     sequences: &[Sequence],
     history: usize,
 ) -> RmseTable {
-    scored(nominal, body, sequences, history, |x, before, here, _| {
-        let wrench = nominal.wrench(
-            body.inertia_kg_m2(),
-            x,
-            &here.action,
-            &before.action,
-            here.dt_s,
-        );
-        let stepped = body.step(
-            &EulerState::from_array(x).to_rigid_body(),
-            &wrench,
-            here.dt_s,
-            Integrator::Rk4,
-        );
-        let mut unwrap = YawUnwrapper::default();
-        unwrap.unwrap(x[8]);
-        EulerState::from_rigid_body(&stepped, &mut unwrap).to_array()
-    })
+    scored(
+        nominal,
+        body,
+        sequences,
+        history,
+        |physics, x, before, here, _| {
+            let (wrench, _) = physics.prior(x, &here.action, &before.action, here.dt_s);
+            physics.rk4(x, &wrench, here.dt_s, &mut [[0.0; STATE]; 3])
+        },
+    )
 }
 
-/// Rollouts of `step(x, before, here, next)` (the transition before `here`, `here`
-/// itself and the one after it) over `sequences`, scored on what was measured, each up to
-/// where it left the physical range.
+/// Rollouts of `step(physics, x, before, here, next)` (the transition before `here`,
+/// `here` itself and the one after it) over `sequences`, scored on what was measured,
+/// each up to where it left the physical range.
 fn scored(
     nominal: &Nominal,
     body: &RigidBody,
     sequences: &[Sequence],
     history: usize,
-    step: impl Fn(&[f64; STATE], &Transition, &Transition, &Transition) -> [f64; STATE],
+    step: impl Fn(
+        &RowPhysics<f64>,
+        &[f64; STATE],
+        &Transition,
+        &Transition,
+        &Transition,
+    ) -> [f64; STATE],
 ) -> RmseTable {
     let observer = Observer::new(nominal, body);
     let rollouts: Vec<Vec<[f64; STATE]>> = sequences
@@ -80,7 +83,13 @@ fn scored(
             let mut errors = Vec::new();
             for k in history..sequence.len() - 1 {
                 let (here, next) = (&sequence[k], &sequence[k + 1]);
-                x = step(&x, &sequence[k.saturating_sub(1)], here, next);
+                x = step(
+                    observer.physics(),
+                    &x,
+                    &sequence[k.saturating_sub(1)],
+                    here,
+                    next,
+                );
                 if !physical(&x, &next.state) {
                     break;
                 }

@@ -7,6 +7,13 @@
 //! model's estimate of it from the window's history, [`start`]), on the recorded actions,
 //! on their own predictions. Maths only: the files a checkpoint lives
 //! in are [`checkpoint`]'s business.
+//!
+//! The physics model's maths is written once, in `physics::rows`, generic over the
+//! float: in `f32` the training pass and the policy's imagination step are made of it; in
+//! `f64` the control loop's [`query`], the rollout start's observer ([`start`]) and the
+//! evaluation's references. Its burn tensor version ([`PhysicsModel::rollout`],
+//! [`RigidBodyTensors`]) is the reference the tests hold those to, and what `eval` rolls
+//! out a batch of windows with; the LSTM is tensors throughout, its training pass aside.
 
 mod calibrate;
 pub mod checkpoint;

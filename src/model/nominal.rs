@@ -1,9 +1,8 @@
 //! The nominal model: the constants a physics prior needs besides the configured mass and
 //! inertia (thrust per unit command, drag per body axis, each body rate's response to its
-//! setpoint, the start observer's gains), what flies them ([`Nominal::wrench`]), and where
-//! each group came from. [`super::identify`] fits them from recorded flight.
-
-use nalgebra::Vector3;
+//! setpoint, the start observer's gains) and where each group came from; the model's
+//! physics (`physics::rows`) flies them. [`super::identify`] fits them from recorded
+//! flight.
 
 use crate::dynamics::STANDARD_GRAVITY_M_S2;
 
@@ -75,35 +74,6 @@ impl Nominal {
     /// [`Nominal::rate_gain`] acts through the one before).
     pub fn rate_gain_now(&self) -> [f64; 3] {
         std::array::from_fn(|i| self.rate_gain[i] - self.rate_lag_gain[i])
-    }
-
-    /// The nominal force and moment at Euler state `x` under `action` held over `dt`,
-    /// `before` the action of the period before, for a body of `inertia` (what the
-    /// physics model's tensors compute for a batch).
-    pub fn wrench(
-        &self,
-        inertia: &nalgebra::Matrix3<f64>,
-        x: &[f64; super::STATE],
-        action: &[f64; super::ACTION],
-        before: &[f64; super::ACTION],
-        dt: f64,
-    ) -> crate::dynamics::Wrench {
-        let mut force = Vector3::zeros();
-        let mut acceleration = Vector3::zeros();
-        let now = self.rate_gain_now();
-        for i in 0..3 {
-            let v = x[3 + i];
-            force[i] =
-                -self.drag_linear_n_s_m[i] * v - self.drag_quadratic_n_s2_m2[i] * v * v.abs();
-            let settled = (1.0 - (-dt / self.rate_time_constant_s[i]).exp()) / dt;
-            let setpoint = now[i] * action[i] + self.rate_lag_gain[i] * before[i];
-            acceleration[i] = (setpoint - x[9 + i]) * settled;
-        }
-        force.z -= self.thrust_n * action[3];
-        crate::dynamics::Wrench {
-            force_body_n: force,
-            moment_body_nm: inertia * acceleration,
-        }
     }
 }
 

@@ -18,7 +18,7 @@ use crate::replay::Sequence;
 
 mod fused;
 mod imagination;
-mod rows;
+pub(crate) mod rows;
 mod step;
 #[cfg(test)]
 mod testing;

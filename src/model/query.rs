@@ -1,15 +1,15 @@
 //! The physics ensemble one state at a time, in plain `f64` without burn: what the control
 //! loop can afford every period (the supervisor's "model uncertain", a policy's step of
-//! imagination). The same maths as the batched rollout in [`super::physics`]: a test
-//! holds the two together.
+//! imagination). Its physics is the model's own (`physics::rows`, in `f64`),
+//! the same maths as the batched rollout in [`super::physics`]: a test holds the two
+//! together.
 //!
 //! A tensor library's per-op cost is the wrong tool for one state: a batched rollout step
 //! is hundreds of ops, each microseconds of bookkeeping, while the arithmetic of one state
 //! through five small networks and an RK4 step is a few tens of thousands of flops.
 
-use super::nominal::Nominal;
+use super::physics::rows::RowPhysics;
 use super::{ACTION, PhysicsModel, STATE};
-use crate::dynamics::{EulerState, Integrator, RigidBody, YawUnwrapper};
 
 /// One layer of one member: weights row-major `[in][out]`, bias `[out]`.
 #[derive(Debug, Clone)]
@@ -43,8 +43,7 @@ pub struct Query {
     scale: Vec<f64>,
     offset: Vec<f64>,
     bound: [f64; 6],
-    nominal: Nominal,
-    body: RigidBody,
+    physics: RowPhysics<f64>,
     action_memory: usize,
     spread_scale: f64,
 }
@@ -64,9 +63,6 @@ pub struct OneStep {
 }
 
 impl Query {
-    /// # Panics
-    /// If `model`'s mass properties are not a rigid body's (a [`super::ModelConfig`] that
-    /// validated never is).
     pub fn new(model: &PhysicsModel) -> Self {
         let (scale, offset) = model.input_normalisation_values();
         let widen = |v: Vec<f32>| v.into_iter().map(f64::from).collect::<Vec<f64>>();
@@ -88,8 +84,7 @@ impl Query {
             scale: widen(scale),
             offset: widen(offset),
             bound: model.residual_bound_values(),
-            nominal: model.nominal().clone(),
-            body: body.rigid_body().expect("a validated model's body"),
+            physics: RowPhysics::new(model.nominal(), body.mass_kg, &body.inertia_kg_m2),
             action_memory: model.action_memory(),
             spread_scale: model.spread_scale(),
         }
@@ -128,10 +123,7 @@ impl Query {
             0 => action,
             _ => previous.first().unwrap_or(action),
         };
-        let prior = self
-            .nominal
-            .wrench(self.body.inertia_kg_m2(), state, action, before, dt);
-        let start = EulerState::from_array(state);
+        let (prior, _) = self.physics.prior(state, action, before, dt);
         let n = self.members() as f64;
         let (mut sum, mut square) = ([0.0; STATE], [0.0; STATE]);
         let (mut r_sum, mut r_square) = ([0.0; 6], [0.0; 6]);
@@ -146,21 +138,12 @@ impl Query {
                 }
                 std::mem::swap(&mut h, &mut next);
             }
-            let mut wrench = prior;
-            for axis in 0..3 {
-                wrench.force_body_n[axis] += h[axis] * self.bound[axis];
-                wrench.moment_body_nm[axis] += h[3 + axis] * self.bound[3 + axis];
-            }
+            let wrench: [f64; 6] = std::array::from_fn(|a| prior[a] + h[a] * self.bound[a]);
             for (axis, r) in h.iter().enumerate() {
                 r_sum[axis] += r;
                 r_square[axis] += r * r;
             }
-            let stepped = self
-                .body
-                .step(&start.to_rigid_body(), &wrench, dt, Integrator::Rk4);
-            let mut unwrap = YawUnwrapper::default();
-            unwrap.unwrap(state[8]);
-            let after = EulerState::from_rigid_body(&stepped, &mut unwrap).to_array();
+            let after = self.physics.rk4(state, &wrench, dt, &mut [[0.0; STATE]; 3]);
             for c in 0..STATE {
                 sum[c] += after[c];
                 square[c] += after[c] * after[c];

@@ -5,7 +5,7 @@
 //! thrust into a sideways acceleration `g e`, over all 128 steps. Every recorded state of
 //! the history says something about the start, so the start is estimated from all of them
 //! by a constant-gain observer (a steady-state Kalman filter): it predicts each recorded
-//! state from its estimate of the one before ([`on_rates`]: the nominal forces, and the
+//! state from its estimate of the one before (`on_rates`: the nominal forces, and the
 //! moment that takes the recorded rate to the next) and moves towards the record by a gain
 //! per quantity (position, velocity, attitude; the rates are taken as recorded).
 //!
@@ -18,7 +18,8 @@ use nalgebra::Vector3;
 
 use super::STATE;
 use super::nominal::{Group, Nominal, RECORDED_START, Source};
-use crate::dynamics::{EulerState, Integrator, RigidBody, Wrench, YawUnwrapper, wrap_pi};
+use super::physics::rows::RowPhysics;
+use crate::dynamics::{RigidBody, wrap_pi};
 use crate::replay::Transition;
 
 /// The gains [`fit_gain`] tries, largest first.
@@ -30,60 +31,58 @@ const CANDIDATES: [f64; 13] = [
 /// is plenty for three numbers, and keeps an hour-long replay's identification quick.
 const FIT_TRANSITIONS: usize = 20_000;
 
-/// One grid step of the nominal model of `body` from `x` under `action` held over `dt`,
-/// with the rates carried to `next_rates` by the moment that does it (gyroscopic term
-/// included) and then set to them.
-pub fn on_rates(
-    nominal: &Nominal,
-    body: &RigidBody,
+/// One grid step of the model's physics from `x` under `action` held over `dt`, the force
+/// the nominal model's and the moment the one that carries the rates to `next_rates`
+/// (gyroscopic term included), which they are then set to.
+pub(crate) fn on_rates(
+    physics: &RowPhysics<f64>,
     x: &[f64; STATE],
     action: &[f64; 4],
     next_rates: &[f64],
     dt: f64,
 ) -> [f64; STATE] {
-    let inertia = body.inertia_kg_m2();
-    let rates = Vector3::new(x[9], x[10], x[11]);
-    let recorded = Vector3::new(next_rates[0], next_rates[1], next_rates[2]);
     // The force does not depend on the setpoint before; the moment is replaced.
-    let force = nominal.wrench(inertia, x, action, action, dt).force_body_n;
-    let wrench = Wrench {
-        force_body_n: force,
-        moment_body_nm: inertia * (recorded - rates) / dt + rates.cross(&(inertia * rates)),
-    };
-    let stepped = body.step(
-        &EulerState::from_array(x).to_rigid_body(),
-        &wrench,
-        dt,
-        Integrator::Rk4,
-    );
-    let mut unwrap = YawUnwrapper::default();
-    unwrap.unwrap(x[8]);
-    let mut next = EulerState::from_rigid_body(&stepped, &mut unwrap).to_array();
+    let (prior, _) = physics.prior(x, action, action, dt);
+    let rates = [x[9], x[10], x[11]];
+    let change = physics.moment(&std::array::from_fn(|i| (next_rates[i] - rates[i]) / dt));
+    let momentum = physics.moment(&rates);
+    let gyroscopic = Vector3::from(rates).cross(&Vector3::from(momentum));
+    let wrench: [f64; 6] = std::array::from_fn(|a| {
+        if a < 3 {
+            prior[a]
+        } else {
+            change[a - 3] + gyroscopic[a - 3]
+        }
+    });
+    let mut next = physics.rk4(x, &wrench, dt, &mut [[0.0; STATE]; 3]);
     next[9..].copy_from_slice(&next_rates[..3]);
     next
 }
 
 /// The observer of a nominal model.
-#[derive(Debug, Clone, Copy)]
-pub struct Observer<'a> {
-    nominal: &'a Nominal,
-    body: &'a RigidBody,
+#[derive(Debug, Clone)]
+pub struct Observer {
+    physics: RowPhysics<f64>,
     /// Position, velocity, attitude.
     gain: [f64; 3],
 }
 
-impl<'a> Observer<'a> {
+impl Observer {
     /// With the gains `nominal` was identified with.
-    pub fn new(nominal: &'a Nominal, body: &'a RigidBody) -> Self {
+    pub fn new(nominal: &Nominal, body: &RigidBody) -> Self {
         Self::with_gain(nominal, body, nominal.start_gain)
     }
 
-    fn with_gain(nominal: &'a Nominal, body: &'a RigidBody, gain: [f64; 3]) -> Self {
+    fn with_gain(nominal: &Nominal, body: &RigidBody, gain: [f64; 3]) -> Self {
         Self {
-            nominal,
-            body,
+            physics: RowPhysics::new(nominal, body.mass_kg(), body.inertia_kg_m2()),
             gain,
         }
+    }
+
+    /// The physics it predicts with.
+    pub(crate) fn physics(&self) -> &RowPhysics<f64> {
+        &self.physics
     }
 
     /// The estimate of the last state of `past` (consecutive transitions of one flight,
@@ -113,14 +112,7 @@ impl<'a> Observer<'a> {
         updates: usize,
     ) -> ([f64; STATE], [f64; 3]) {
         let (measured, next) = (next.measured, &next.state);
-        let predicted = on_rates(
-            self.nominal,
-            self.body,
-            estimate,
-            &here.action,
-            &next[9..],
-            here.dt_s,
-        );
+        let predicted = on_rates(&self.physics, estimate, &here.action, &next[9..], here.dt_s);
         let mut updated = predicted;
         let mut innovation = [0.0; 3];
         for c in (0..9).filter(|&c| measured.component(c)) {

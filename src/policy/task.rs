@@ -1,6 +1,7 @@
 //! The task the policy learns and flies: follow a commanded velocity (NED) and heading. What
-//! it sees ([`observe`]) is the same in the world model's imagination (tensors, a batch at
-//! once) and on the vehicle (one state in `f64`): a test holds the two together.
+//! it sees ([`observe`]) is one implementation ([`rows::observe`]) in the hand-written
+//! update (`f32`) and on the vehicle (`f64`); the tensor version is the reference a test
+//! holds it to.
 //!
 //! The observation is in the heading frame (the NED frame turned by the vehicle's yaw), so
 //! that a policy that learnt to fly north flies east as well.
@@ -109,24 +110,14 @@ pub fn observe(
     command: &Command,
     previous: &[f64; ACTION],
 ) -> [f64; OBSERVATION] {
-    let e = state.euler_rad;
-    let level = UnitQuaternion::from_euler_angles(e.x, e.y, 0.0);
-    let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, -e.z);
-    let velocity = level * state.velocity_body_m_s;
-    let wanted = heading * command.velocity_ned_m_s;
-    let error = (velocity - wanted) / VELOCITY_ERROR_M_S;
-    let wanted = wanted / COMMAND_M_S;
-    let rates = state.rates_body_rad_s / RATE_RAD_S;
-    let yaw_error = e.z - command.yaw_rad;
+    let v = command.velocity_ned_m_s;
     let mut out = [0.0; OBSERVATION];
-    out[..3].copy_from_slice(error.as_slice());
-    out[3..6].copy_from_slice(wanted.as_slice());
-    out[6] = e.x;
-    out[7] = e.y;
-    out[8] = yaw_error.sin();
-    out[9] = yaw_error.cos();
-    out[10..13].copy_from_slice(rates.as_slice());
-    out[13..].copy_from_slice(previous);
+    rows::observe(
+        &state.to_array(),
+        &[v.x, v.y, v.z, command.yaw_rad],
+        previous,
+        &mut out,
+    );
     out
 }
 

@@ -6,17 +6,16 @@
 //! microseconds of bookkeeping whatever its size, and a step of the tensor rollout is
 //! about a hundred of them forward and as many backward. Here the three layers of a step
 //! are three matrix products each way, the nominal model and the RK4 stages are loops
-//! over a row's twelve numbers ([`super::rows`]), and the weight gradients are one product per layer over
-//! every step at once. The maths is the tensor rollout's, term for term; a test holds the
+//! over a row's twelve numbers ([`super::rows`]), and the weight gradients are one product
+//! per layer over every step at once. The maths is the tensor rollout's, term for term; a test holds the
 //! two together, value and gradient.
 //!
 //! Members train apart (each flies its own block of the batch), so the pass runs member
 //! by member.
 
 use super::PhysicsModel;
-use super::rows::{Nominal, RowPhysics, Terms};
+use super::rows::RowPhysics;
 use crate::model::kernel::{self, Layer, Op, matmul};
-use crate::model::rigid_body::terms;
 use crate::model::{ACTION, STATE, WindowValues};
 
 /// A snapshot of a [`PhysicsModel`]'s weights and constants, for one update.
@@ -27,7 +26,7 @@ pub(in crate::model) struct Fused {
     pub(super) scale: Vec<f32>,
     pub(super) offset: Vec<f32>,
     pub(super) bound: [f32; 6],
-    pub(super) physics: RowPhysics,
+    pub(super) physics: RowPhysics<f32>,
     pub(super) action_memory: usize,
 }
 
@@ -52,26 +51,16 @@ impl Fused {
                     .collect()
             })
             .collect();
-        let nominal = model.nominal();
-        let j = model.body().inertia_kg_m2;
-        let f = |v: [f64; 3]| v.map(|x| x as f32);
         Self {
             members,
             scale,
             offset,
             bound: model.residual_bound_values().map(|v| v as f32),
-            physics: RowPhysics {
-                nominal: Nominal {
-                    thrust_n: nominal.thrust_n as f32,
-                    drag_linear: f(nominal.drag_linear_n_s_m),
-                    drag_quadratic: f(nominal.drag_quadratic_n_s2_m2),
-                    rate_gain_now: f(nominal.rate_gain_now()),
-                    rate_lag_gain: f(nominal.rate_lag_gain),
-                    rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
-                    inertia: std::array::from_fn(|r| std::array::from_fn(|c| j[(r, c)] as f32)),
-                },
-                terms: Terms::new(&terms(model.body().mass_kg, &j)),
-            },
+            physics: RowPhysics::new(
+                model.nominal(),
+                model.body().mass_kg,
+                &model.body().inertia_kg_m2,
+            ),
             action_memory: model.action_memory(),
         }
     }

@@ -1,75 +1,130 @@
-//! One row's physics, forward and backward, on plain `f32`: the nominal model's wrench,
-//! the rigid-body derivative (the term table of [`crate::model::rigid_body`]) and an RK4
-//! step. The fused training pass ([`super::fused`]) and the step of imagination
-//! ([`super::step`]) are both made of these.
+//! One row's physics, forward and backward: the nominal model's wrench, the rigid-body
+//! derivative (the term table of [`crate::model::rigid_body`]) and an RK4 step. It is the
+//! one implementation of the model's physics that flies: the fused training pass
+//! ([`super::fused`]) and the step of imagination ([`super::step`]) are made of it in
+//! `f32`, the control loop's per-state query ([`crate::model::query`]) and the
+//! evaluation's references ([`crate::eval::reference`]) in `f64`. The tensor rollout of
+//! [`super::PhysicsModel`] is the reference the tests hold it to.
 
-use crate::model::rigid_body::feature;
+use crate::model::rigid_body::{feature, terms};
 use crate::model::{ACTION, STATE};
 
+/// The float a row is computed in.
+pub trait Real:
+    num_traits::Float
+    + std::iter::Sum
+    + std::iter::Product
+    + std::ops::AddAssign
+    + std::ops::SubAssign
+    + std::fmt::Debug
+{
+    /// `x` in this type (rounded where it is narrower).
+    fn of(x: f64) -> Self;
+}
+
+impl Real for f32 {
+    fn of(x: f64) -> Self {
+        x as f32
+    }
+}
+
+impl Real for f64 {
+    fn of(x: f64) -> Self {
+        x
+    }
+}
+
 /// A row of the derivative's features.
-type Features = [f32; feature::COUNT];
+type Features<F> = [F; feature::COUNT];
 
 /// The nominal model's constants, per axis.
 #[derive(Debug, Clone)]
-pub(super) struct Nominal {
-    pub thrust_n: f32,
-    pub drag_linear: [f32; 3],
-    pub drag_quadratic: [f32; 3],
+pub(crate) struct Constants<F> {
+    pub thrust_n: F,
+    pub drag_linear: [F; 3],
+    pub drag_quadratic: [F; 3],
     /// The rate loop's gain on the period's setpoint, and on the one before.
-    pub rate_gain_now: [f32; 3],
-    pub rate_lag_gain: [f32; 3],
+    pub rate_gain_now: [F; 3],
+    pub rate_lag_gain: [F; 3],
     /// `1 / tau`.
-    pub rate_bandwidth: [f32; 3],
+    pub rate_bandwidth: [F; 3],
     /// Row-major.
-    pub inertia: [[f32; 3]; 3],
+    pub inertia: [[F; 3]; 3],
 }
 
-/// The nominal model and the equations of motion of a [`super::PhysicsModel`], in `f32`:
-/// what the fused training pass and the imagination step both step with.
+/// The nominal model and the equations of motion of a [`super::PhysicsModel`].
 #[derive(Debug, Clone)]
-pub(super) struct RowPhysics {
-    pub nominal: Nominal,
-    pub terms: Terms,
+pub(crate) struct RowPhysics<F> {
+    pub nominal: Constants<F>,
+    pub terms: Terms<F>,
 }
 
-impl RowPhysics {
+impl<F: Real> RowPhysics<F> {
+    /// The physics of `nominal` on a body of `mass_kg` and `inertia`.
+    pub(crate) fn new(
+        nominal: &crate::model::nominal::Nominal,
+        mass_kg: f64,
+        inertia: &nalgebra::Matrix3<f64>,
+    ) -> Self {
+        let f = |v: [f64; 3]| v.map(F::of);
+        Self {
+            nominal: Constants {
+                thrust_n: F::of(nominal.thrust_n),
+                drag_linear: f(nominal.drag_linear_n_s_m),
+                drag_quadratic: f(nominal.drag_quadratic_n_s2_m2),
+                rate_gain_now: f(nominal.rate_gain_now()),
+                rate_lag_gain: f(nominal.rate_lag_gain),
+                rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
+                inertia: std::array::from_fn(|r| std::array::from_fn(|c| F::of(inertia[(r, c)]))),
+            },
+            terms: Terms::new(&terms(mass_kg, inertia)),
+        }
+    }
+
+    /// The mass properties' moment of `acceleration` (angular, per body axis).
+    pub(crate) fn moment(&self, acceleration: &[F; 3]) -> [F; 3] {
+        self.nominal
+            .inertia
+            .map(|row| (0..3).map(|j| row[j] * acceleration[j]).sum())
+    }
+
     /// The nominal wrench at `x` under `action` held over `dt` after `before` (the
     /// period before's action), and each axis's `settled` factor (see
     /// `NominalTensors::wrench`).
-    pub(super) fn prior(
+    pub(crate) fn prior(
         &self,
-        x: &[f32; STATE],
-        action: &[f32],
-        before: &[f32],
-        dt: f32,
-    ) -> ([f32; 6], [f32; 3]) {
+        x: &[F; STATE],
+        action: &[F],
+        before: &[F],
+        dt: F,
+    ) -> ([F; 6], [F; 3]) {
         let c = &self.nominal;
-        let mut wrench = [0.0; 6];
-        let mut settled = [0.0; 3];
-        let mut acceleration = [0.0; 3];
+        let zero = F::zero();
+        let mut wrench = [zero; 6];
+        let mut settled = [zero; 3];
+        let mut acceleration = [zero; 3];
         for i in 0..3 {
             let v = x[3 + i];
             wrench[i] = -v * c.drag_linear[i] - v * v.abs() * c.drag_quadratic[i];
-            settled[i] = (1.0 - (-(dt * c.rate_bandwidth[i])).exp()) / dt;
+            settled[i] = (F::one() - (-(dt * c.rate_bandwidth[i])).exp()) / dt;
             let setpoint = action[i] * c.rate_gain_now[i] + before[i] * c.rate_lag_gain[i];
             acceleration[i] = (setpoint - x[9 + i]) * settled[i];
         }
         wrench[2] += action[3] * -c.thrust_n;
-        for (i, row) in c.inertia.iter().enumerate() {
-            wrench[3 + i] = (0..3).map(|j| row[j] * acceleration[j]).sum();
-        }
+        let moment = self.moment(&acceleration);
+        wrench[3..].copy_from_slice(&moment);
         (wrench, settled)
     }
 
     /// Adds the gradient through [`RowPhysics::prior`] with respect to `x` to `grad_x`.
     pub(super) fn prior_backward(
         &self,
-        x: &[f32; STATE],
-        settled: &[f32; 3],
-        grad: &[f32; 6],
-        grad_x: &mut [f32; STATE],
+        x: &[F; STATE],
+        settled: &[F; 3],
+        grad: &[F; 6],
+        grad_x: &mut [F; STATE],
     ) {
-        let unused = || [0.0; ACTION];
+        let unused = || [F::zero(); ACTION];
         self.prior_backward_with_action(x, settled, grad, grad_x, &mut unused(), &mut unused());
     }
 
@@ -77,18 +132,19 @@ impl RowPhysics {
     /// one before added to `grad_action` and `grad_before`.
     pub(super) fn prior_backward_with_action(
         &self,
-        x: &[f32; STATE],
-        settled: &[f32; 3],
-        grad: &[f32; 6],
-        grad_x: &mut [f32; STATE],
-        grad_action: &mut [f32; ACTION],
-        grad_before: &mut [f32; ACTION],
+        x: &[F; STATE],
+        settled: &[F; 3],
+        grad: &[F; 6],
+        grad_x: &mut [F; STATE],
+        grad_action: &mut [F; ACTION],
+        grad_before: &mut [F; ACTION],
     ) {
         let c = &self.nominal;
+        let two = F::of(2.0);
         for i in 0..3 {
             let v = x[3 + i];
-            grad_x[3 + i] -= grad[i] * (c.drag_linear[i] + 2.0 * v.abs() * c.drag_quadratic[i]);
-            let acceleration: f32 = (0..3).map(|r| c.inertia[r][i] * grad[3 + r]).sum();
+            grad_x[3 + i] -= grad[i] * (c.drag_linear[i] + two * v.abs() * c.drag_quadratic[i]);
+            let acceleration: F = (0..3).map(|r| c.inertia[r][i] * grad[3 + r]).sum();
             grad_x[9 + i] -= acceleration * settled[i];
             grad_action[i] += acceleration * settled[i] * c.rate_gain_now[i];
             grad_before[i] += acceleration * settled[i] * c.rate_lag_gain[i];
@@ -97,8 +153,8 @@ impl RowPhysics {
     }
 
     /// `dx/dt` from a row's features.
-    fn derivative(&self, phi: &Features) -> [f32; STATE] {
-        let mut out = [0.0; STATE];
+    fn derivative(&self, phi: &Features<F>) -> [F; STATE] {
+        let mut out = [F::zero(); STATE];
         let t = &self.terms;
         forward(&t.one, phi, &mut out);
         forward(&t.two, phi, &mut out);
@@ -111,14 +167,14 @@ impl RowPhysics {
     /// and `grad_wrench`.
     fn derivative_backward(
         &self,
-        y: &[f32; STATE],
-        wrench: &[f32; 6],
-        grad: &[f32; STATE],
-        grad_y: &mut [f32; STATE],
-        grad_wrench: &mut [f32; 6],
+        y: &[F; STATE],
+        wrench: &[F; 6],
+        grad: &[F; STATE],
+        grad_y: &mut [F; STATE],
+        grad_wrench: &mut [F; 6],
     ) {
         let phi = features(y, wrench);
-        let mut g = [0.0f32; feature::COUNT];
+        let mut g = [F::zero(); feature::COUNT];
         let t = &self.terms;
         backward(&t.one, &phi, grad, &mut g);
         backward(&t.two, &phi, grad, &mut g);
@@ -144,17 +200,16 @@ impl RowPhysics {
 
     /// One RK4 step of `dt` from `x` under `wrench`; the stages' states after the first
     /// (`x` itself) go to `stages`.
-    pub(super) fn rk4(
+    pub(crate) fn rk4(
         &self,
-        x: &[f32; STATE],
-        wrench: &[f32; 6],
-        dt: f32,
-        stages: &mut [[f32; STATE]; 3],
-    ) -> [f32; STATE] {
-        let half = dt * 0.5;
-        let shift = |k: &[f32; STATE], by: f32| -> [f32; STATE] {
-            std::array::from_fn(|i| x[i] + k[i] * by)
-        };
+        x: &[F; STATE],
+        wrench: &[F; 6],
+        dt: F,
+        stages: &mut [[F; STATE]; 3],
+    ) -> [F; STATE] {
+        let half = dt * F::of(0.5);
+        let shift =
+            |k: &[F; STATE], by: F| -> [F; STATE] { std::array::from_fn(|i| x[i] + k[i] * by) };
         let k1 = self.derivative(&features(x, wrench));
         stages[0] = shift(&k1, half);
         let k2 = self.derivative(&features(&stages[0], wrench));
@@ -162,33 +217,36 @@ impl RowPhysics {
         let k3 = self.derivative(&features(&stages[1], wrench));
         stages[2] = shift(&k3, dt);
         let k4 = self.derivative(&features(&stages[2], wrench));
-        std::array::from_fn(|i| x[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * (dt / 6.0))
+        let (two, sixth) = (F::of(2.0), dt / F::of(6.0));
+        std::array::from_fn(|i| x[i] + (k1[i] + (k2[i] + k3[i]) * two + k4[i]) * sixth)
     }
 
     /// The gradient through [`RowPhysics::rk4`]: from the next state's `grad`, the gradient
     /// with respect to `x` (returned) and to the wrench (added to `grad_wrench`).
     pub(super) fn rk4_backward(
         &self,
-        x: &[f32; STATE],
-        stages: &[[f32; STATE]; 3],
-        wrench: &[f32; 6],
-        dt: f32,
-        grad: &[f32; STATE],
-        grad_wrench: &mut [f32; 6],
-    ) -> [f32; STATE] {
-        let sixth = dt / 6.0;
+        x: &[F; STATE],
+        stages: &[[F; STATE]; 3],
+        wrench: &[F; 6],
+        dt: F,
+        grad: &[F; STATE],
+        grad_wrench: &mut [F; 6],
+    ) -> [F; STATE] {
+        let sixth = dt / F::of(6.0);
+        let double = F::of(2.0) * sixth;
         let mut grad_x = *grad;
-        let mut grad_k: [[f32; STATE]; 4] = [
+        let mut grad_k: [[F; STATE]; 4] = [
             grad.map(|g| g * sixth),
-            grad.map(|g| g * 2.0 * sixth),
-            grad.map(|g| g * 2.0 * sixth),
+            grad.map(|g| g * double),
+            grad.map(|g| g * double),
             grad.map(|g| g * sixth),
         ];
         // Stage s + 1's state is x + k_s * by[s].
-        let by = [dt * 0.5, dt * 0.5, dt];
+        let half = dt * F::of(0.5);
+        let by = [half, half, dt];
         for s in (0..4).rev() {
             let y = if s == 0 { x } else { &stages[s - 1] };
-            let mut grad_y = [0.0; STATE];
+            let mut grad_y = [F::zero(); STATE];
             self.derivative_backward(y, wrench, &grad_k[s], &mut grad_y, grad_wrench);
             for i in 0..STATE {
                 grad_x[i] += grad_y[i];
@@ -202,22 +260,22 @@ impl RowPhysics {
 }
 
 /// One term of the derivative: its output, coefficient and `N` factors (features).
-type Term<const N: usize> = (usize, f32, [usize; N]);
+type Term<F, const N: usize> = (usize, F, [usize; N]);
 
 /// [`crate::model::rigid_body::terms`] grouped by how many factors each term has, the
 /// padding ones left out. A padded term's backward added to the constant's gradient
 /// again and again, a chain of stores to one address that was most of the step's
 /// backward.
 #[derive(Debug, Clone)]
-pub(super) struct Terms {
-    one: Vec<Term<1>>,
-    two: Vec<Term<2>>,
-    three: Vec<Term<3>>,
-    four: Vec<Term<4>>,
+pub(crate) struct Terms<F> {
+    one: Vec<Term<F, 1>>,
+    two: Vec<Term<F, 2>>,
+    three: Vec<Term<F, 3>>,
+    four: Vec<Term<F, 4>>,
 }
 
-impl Terms {
-    pub(super) fn new(table: &[crate::model::rigid_body::Term]) -> Self {
+impl<F: Real> Terms<F> {
+    fn new(table: &[crate::model::rigid_body::Term]) -> Self {
         let mut terms = Self {
             one: Vec::new(),
             two: Vec::new(),
@@ -231,7 +289,7 @@ impl Terms {
                 .copied()
                 .filter(|&f| f != feature::ONE)
                 .collect();
-            let (output, coefficient) = (term.output, term.coefficient as f32);
+            let (output, coefficient) = (term.output, F::of(term.coefficient));
             let factor = |k: usize| factors[k];
             match factors.len() {
                 1 => terms.one.push((output, coefficient, [factor(0)])),
@@ -252,22 +310,22 @@ impl Terms {
     }
 }
 
-fn forward<const N: usize>(terms: &[Term<N>], phi: &Features, out: &mut [f32; STATE]) {
+fn forward<F: Real, const N: usize>(terms: &[Term<F, N>], phi: &Features<F>, out: &mut [F; STATE]) {
     for &(output, coefficient, factors) in terms {
-        out[output] += coefficient * factors.iter().map(|&f| phi[f]).product::<f32>();
+        out[output] += coefficient * factors.iter().map(|&f| phi[f]).product::<F>();
     }
 }
 
-fn backward<const N: usize>(
-    terms: &[Term<N>],
-    phi: &Features,
-    grad: &[f32; STATE],
-    g: &mut Features,
+fn backward<F: Real, const N: usize>(
+    terms: &[Term<F, N>],
+    phi: &Features<F>,
+    grad: &[F; STATE],
+    g: &mut Features<F>,
 ) {
     for &(output, coefficient, factors) in terms {
         let upstream = grad[output] * coefficient;
         for k in 0..N {
-            let others: f32 = (0..N)
+            let others: F = (0..N)
                 .filter(|&j| j != k)
                 .map(|j| phi[factors[j]])
                 .product();
@@ -277,14 +335,14 @@ fn backward<const N: usize>(
 }
 
 /// A row's features: 1, the angles' sines, cosines and secants, the state, the wrench.
-fn features(y: &[f32; STATE], wrench: &[f32; 6]) -> Features {
-    let mut phi = [0.0; feature::COUNT];
-    phi[feature::ONE] = 1.0;
+fn features<F: Real>(y: &[F; STATE], wrench: &[F; 6]) -> Features<F> {
+    let mut phi = [F::zero(); feature::COUNT];
+    phi[feature::ONE] = F::one();
     for j in 0..3 {
         let (sin, cos) = y[6 + j].sin_cos();
         phi[feature::SIN + j] = sin;
         phi[feature::COS + j] = cos;
-        phi[feature::SEC + j] = 1.0 / cos;
+        phi[feature::SEC + j] = F::one() / cos;
     }
     phi[feature::STATE..feature::STATE + STATE].copy_from_slice(y);
     phi[feature::FORCE..feature::FORCE + 3].copy_from_slice(&wrench[..3]);

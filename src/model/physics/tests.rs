@@ -86,6 +86,7 @@ fn with_the_residual_at_zero_the_model_is_the_nominal_model() {
     let inertia = nalgebra::Matrix3::from_fn(|r, c| config.inertia_kg_m2[r][c]);
     let body = RigidBody::new(config.mass_kg, inertia).unwrap();
     let nominal = config.nominal.as_ref().unwrap();
+    let physics = super::rows::RowPhysics::<f64>::new(nominal, config.mass_kg, &inertia);
     let v3 = |i: usize| Vector3::new(start[i], start[i + 1], start[i + 2]);
     let mut x = EulerState {
         position_ned_m: v3(0),
@@ -98,7 +99,11 @@ fn with_the_residual_at_zero_the_model_is_the_nominal_model() {
     for (k, a) in actions.iter().enumerate() {
         // The window's history holds actions of zero.
         let before = k.checked_sub(1).map_or([0.0; ACTION], |j| actions[j]);
-        let wrench = nominal.wrench(&inertia, &x.to_array(), a, &before, dt);
+        let (w, _) = physics.prior(&x.to_array(), a, &before, dt);
+        let wrench = crate::dynamics::Wrench {
+            force_body_n: Vector3::new(w[0], w[1], w[2]),
+            moment_body_nm: Vector3::new(w[3], w[4], w[5]),
+        };
         let next = body.step(&x.to_rigid_body(), &wrench, dt, Integrator::Rk4);
         x = EulerState::from_rigid_body(&next, &mut unwrap);
         for (i, want) in x.to_array().iter().enumerate() {

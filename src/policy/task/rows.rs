@@ -8,6 +8,7 @@ use super::{
     VELOCITY_ERROR_M_S,
 };
 use crate::model::ACTION;
+use crate::model::physics::rows::Real;
 
 /// The velocity error, the command's velocity and the body rates are these shares of the
 /// observation: what the backward pass scales their gradients by.
@@ -16,22 +17,22 @@ const COMMAND_SCALE: f32 = 1.0 / COMMAND_M_S as f32;
 const RATE_SCALE: f32 = 1.0 / RATE_RAD_S as f32;
 
 /// The command's velocity turned into the heading frame of yaw `(sin, cos)`.
-fn wanted(command: &[f32], (s, c): (f32, f32)) -> [f32; 3] {
+fn wanted<F: Real>(command: &[F], (s, c): (F, F)) -> [F; 3] {
     let (n, e, d) = (command[0], command[1], command[2]);
     [c * n + s * e, c * e - s * n, d]
 }
 
 /// The velocity `x[3..6]` turned by roll and pitch only, and the roll-turned vertical
 /// component the pitch turn reads (`Ry(pitch) Rx(roll) v`).
-struct Heading {
-    h: [f32; 3],
-    uz: f32,
-    roll: (f32, f32),
-    pitch: (f32, f32),
+struct Heading<F> {
+    h: [F; 3],
+    uz: F,
+    roll: (F, F),
+    pitch: (F, F),
 }
 
-impl Heading {
-    fn of(x: &[f32]) -> Self {
+impl<F: Real> Heading<F> {
+    fn of(x: &[F]) -> Self {
         let (vx, vy, vz) = (x[3], x[4], x[5]);
         let (sr, cr) = x[6].sin_cos();
         let (sp, cp) = x[7].sin_cos();
@@ -47,15 +48,21 @@ impl Heading {
 }
 
 /// [`super::observe`] of one row: state `x` (12), command (NED velocity, yaw), previous
-/// outputs (4), into `out` (17).
-pub fn observe(x: &[f32], command: &[f32], previous: &[f32], out: &mut [f32]) {
+/// outputs (4), into `out` (17). In `f32` for the policy's training, in `f64` on the
+/// vehicle.
+pub fn observe<F: Real>(x: &[F], command: &[F], previous: &[F], out: &mut [F]) {
     let yaw = x[8].sin_cos();
     let wanted = wanted(command, yaw);
     let heading = Heading::of(x);
+    let (error, speed, rate) = (
+        F::of(1.0 / VELOCITY_ERROR_M_S),
+        F::of(1.0 / COMMAND_M_S),
+        F::of(1.0 / RATE_RAD_S),
+    );
     for i in 0..3 {
-        out[i] = (heading.h[i] - wanted[i]) * ERROR_SCALE;
-        out[3 + i] = wanted[i] * COMMAND_SCALE;
-        out[10 + i] = x[9 + i] * RATE_SCALE;
+        out[i] = (heading.h[i] - wanted[i]) * error;
+        out[3 + i] = wanted[i] * speed;
+        out[10 + i] = x[9 + i] * rate;
     }
     out[6] = x[6];
     out[7] = x[7];
