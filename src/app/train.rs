@@ -238,7 +238,7 @@ fn print_policy_summary(summary: &crate::policy::worker::PolicySummary, out: &mu
 pub(super) fn print_summary(summary: &TrainSummary, out: &mut String) {
     say!(
         out,
-        "trained the {} model to {} updates{} on {} transitions in {:.1} s ({:.1} ms/update), loss {:.4} -> {:.4}{}",
+        "trained the {} model to {} updates{} on {} transitions in {:.1} s ({:.1} ms/update), loss {:.4} -> {:.4}{}{}",
         summary.model,
         summary.updates,
         on_from(summary.from_update),
@@ -247,6 +247,18 @@ pub(super) fn print_summary(summary: &TrainSummary, out: &mut String) {
         summary.ms_per_update,
         summary.first_loss.unwrap_or(f64::NAN),
         summary.final_loss.unwrap_or(f64::NAN),
+        residual(summary.residual_scale),
         saved_in(summary.checkpoint.as_deref())
     );
+}
+
+/// Where the residual flies at less than its whole bound, how much of it.
+fn residual(scale: Option<f64>) -> String {
+    match scale {
+        Some(share) if share < 1.0 => format!(
+            ", residual flown at {share} of its bound (the replay's 128-step rollouts were \
+             better with less)"
+        ),
+        _ => String::new(),
+    }
 }

@@ -145,6 +145,12 @@ pub struct ModelConfig {
     /// members trained on the same data agree more than their error warrants.
     #[serde(default = "unit")]
     pub spread_scale: f64,
+    /// The share of its bound the physics model's residual flies at, judged on the replay
+    /// once training ends ([`train::Trainer::judge_residual`]): 1 where the residual
+    /// earns its place at the evaluation's horizon, less where it learnt what does not
+    /// hold over it (a recording's noise). Training always fits it whole.
+    #[serde(default = "unit")]
+    pub residual_scale: f64,
     /// Seed of the initial weights.
     pub seed: u64,
 }
@@ -179,6 +185,7 @@ impl ModelConfig {
                 ModelKind::Rnn => 1,
             },
             spread_scale: 1.0,
+            residual_scale: 1.0,
             seed: 0,
         }
     }
@@ -229,6 +236,12 @@ impl ModelConfig {
                 ));
             }
             _ => {}
+        }
+        if !(0.0..=1.0).contains(&self.residual_scale) {
+            return Err(format!(
+                "residual_scale must be 0..=1, got {}",
+                self.residual_scale
+            ));
         }
         if self.action_memory > self.history {
             return Err(format!(

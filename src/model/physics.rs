@@ -64,6 +64,8 @@ pub struct PhysicsModel {
     members: usize,
     #[module(skip)]
     spread_scale: f64,
+    #[module(skip)]
+    residual_scale: f64,
 }
 
 impl PhysicsModel {
@@ -92,6 +94,7 @@ impl PhysicsModel {
             layers,
             members: n,
             spread_scale: config.spread_scale,
+            residual_scale: config.residual_scale,
             action_memory: config.action_memory,
             scaling: scaling.clone(),
             body: Body {
@@ -117,6 +120,15 @@ impl PhysicsModel {
 
     pub(super) fn set_spread_scale(&mut self, scale: f64) {
         self.spread_scale = scale;
+    }
+
+    /// The share of its bound the residual flies at ([`ModelConfig::residual_scale`]).
+    pub fn residual_scale(&self) -> f64 {
+        self.residual_scale
+    }
+
+    pub(super) fn set_residual_scale(&mut self, scale: f64) {
+        self.residual_scale = scale;
     }
 
     /// The nominal model under the residual.
@@ -162,10 +174,12 @@ impl PhysicsModel {
         Scaling::row(&self.residual_bound_values().map(|v| v as f32), device)
     }
 
-    /// [`PhysicsModel::residual_bound`] per axis: force F, R, D \[N], moment [N m].
+    /// [`PhysicsModel::residual_bound`] per axis: force F, R, D \[N], moment [N m], at the
+    /// [`PhysicsModel::residual_scale`] it flies at.
     pub(super) fn residual_bound_values(&self) -> [f64; 6] {
-        let weight = self.body.mass_kg * STANDARD_GRAVITY_M_S2 * FORCE_UNIT_WEIGHTS;
-        let j = self.body.inertia_kg_m2;
+        let share = self.residual_scale;
+        let weight = self.body.mass_kg * STANDARD_GRAVITY_M_S2 * FORCE_UNIT_WEIGHTS * share;
+        let j = self.body.inertia_kg_m2 * share;
         [
             weight,
             weight,

@@ -280,6 +280,10 @@ impl Trainer {
         // Each update draws from its own place in the stream, so a resumed run samples
         // what the uninterrupted one would have.
         self.rng.set_word_pos(u128::from(self.updates) << 20);
+        // Training fits the residual whole; how much of it flies is judged once it ends.
+        if self.model_config.residual_scale != 1.0 {
+            self.set_residual_scale(1.0);
+        }
         let history = self.model_config.history;
         let horizon = self.config.horizon_at(self.updates);
         let length = Window::length(history, horizon);
@@ -330,6 +334,15 @@ impl Trainer {
         self.model_config.spread_scale = scale;
         if let WorldModel::Physics(model) = &mut self.model {
             model.set_spread_scale(scale);
+        }
+    }
+
+    /// Sets the physics model's [`ModelConfig::residual_scale`], in the config a checkpoint
+    /// saves and in the model.
+    pub(super) fn set_residual_scale(&mut self, scale: f64) {
+        self.model_config.residual_scale = scale;
+        if let WorldModel::Physics(model) = &mut self.model {
+            model.set_residual_scale(scale);
         }
     }
 }

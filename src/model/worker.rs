@@ -32,6 +32,8 @@ pub struct TrainSummary {
     pub trained_on: Option<crate::replay::Stretch>,
     pub wall_s: f64,
     pub ms_per_update: f64,
+    /// The share of its bound the physics model's residual flies at (none for the LSTM).
+    pub residual_scale: Option<f64>,
     pub checkpoint: Option<PathBuf>,
 }
 
@@ -79,7 +81,20 @@ pub fn train_loop(
         }
     }
     if trainer.updates() > first_update {
-        // Stopped early or not, the checkpoint's spread is calibrated to its weights.
+        // Stopped early or not, the checkpoint's residual is judged and its spread
+        // calibrated to its weights.
+        if let Some(judged) = trainer.judge_residual(buffer) {
+            let scores: Vec<String> = judged
+                .scores
+                .iter()
+                .map(|(share, score)| format!("{share}: {score:.3}"))
+                .collect();
+            tracing::info!(
+                share = judged.share,
+                scores = %scores.join(", "),
+                "judged the residual on the replay's 128-step rollouts (score: error over the whole residual's)"
+            );
+        }
         if let Some(scale) = trainer.calibrate(buffer) {
             tracing::info!(scale, "calibrated the ensemble's spread on the replay");
         }
@@ -101,6 +116,8 @@ pub fn train_loop(
         } else {
             0.0
         },
+        residual_scale: (trainer.model_config.kind == ModelKind::Physics)
+            .then_some(trainer.model_config.residual_scale),
         checkpoint,
     })
 }
