@@ -35,7 +35,7 @@ pub struct ResidualJudgement {
 
 impl Trainer {
     /// Fits the physics model's [`super::ModelConfig::residual_scale`] on `buffer`: on
-    /// windows of [`JUDGED_STEPS`] sampled uniformly, the share of [`RESIDUAL_SHARES`]
+    /// 128-step windows sampled uniformly, the share of its bound (1, 0.5, 0.25 or 0)
     /// whose rollouts are best on balance over the four groups. A residual trained on a
     /// recording whose estimate wanders (a real log's) can fit the noise of its 64 steps
     /// and carry the vehicle off over 128, where the identified physics alone holds; the
