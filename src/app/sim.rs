@@ -51,9 +51,13 @@ pub struct SimArgs {
     #[arg(long, value_name = "FILE.toml")]
     pub airframe: Option<PathBuf>,
     /// Faults to inject, as a TOML file with keys packet_loss, latency_ms,
-    /// refuse_mode_changes, tip_at_s, [motor_failure] at_s/motor/thrust_fraction, and a
+    /// refuse_mode_changes, tip_at_s, [motor_failure] at_s/motor/thrust_fraction, a
     /// scripted pilot: [pilot] takeoff_at_s/takeoff_m/offboard_at_s/release_at_s/
-    /// handover_every_s/stick_at_s/position_pattern_at_s/manual_pattern_at_s.
+    /// handover_every_s/stick_at_s/position_pattern_at_s/manual_pattern_at_s, and changes
+    /// to the vehicle: [payload] at_s/mass_fraction/offset_m, [motor_wear]
+    /// start_s/ramp_s/motor/thrust_fraction, [efficiency_loss] at_s/thrust_fraction,
+    /// [battery_sag] start_s/thrust_loss_per_min/min_thrust_fraction, [wind_change]
+    /// at_s/steady_ned_m_s/ramp_s.
     // The comment above is the flag's --help, plain text: its TOML sections are no links.
     #[allow(rustdoc::broken_intra_doc_links)]
     #[arg(long, value_name = "FILE.toml")]

@@ -149,6 +149,11 @@ impl Wind {
         }
     }
 
+    /// Sets the steady wind, NED [m/s] (a scripted change of it).
+    pub fn set_steady(&mut self, steady_ned_m_s: [f64; 3]) {
+        self.config.steady_ned_m_s = steady_ned_m_s;
+    }
+
     /// Advances the turbulence one step and returns the wind at vehicle time `t_s`, NED [m/s].
     pub fn step(&mut self, t_s: f64, rng: &mut ChaCha8Rng) -> Vector3<f64> {
         if self.drive_m_s > 0.0 {

@@ -8,6 +8,7 @@
 //! touch I/O; serving it over MAVLink is the endpoint's job.
 
 pub mod airframe;
+pub mod changes;
 pub mod control;
 pub mod endpoint;
 pub mod environment;
@@ -20,8 +21,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::dynamics::{Integrator, RigidBodyState, STANDARD_GRAVITY_M_S2, Wrench};
+use crate::dynamics::{Integrator, RigidBody, RigidBodyState, STANDARD_GRAVITY_M_S2, Wrench};
 use airframe::{Airframe, AirframeError, Vehicle};
+use changes::{ChangeError, Changes};
 use control::{Autopilot, ControllerParams, Setpoint, SetpointError, TrajectorySetpoint};
 use environment::{Wind, WindConfig, WindError, drag_body_n};
 use motors::Motors;
@@ -51,6 +53,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Default on the ground.
     pub start: Start,
+    /// What changes about the vehicle as it flies. Default nothing.
+    pub changes: Changes,
 }
 
 impl Default for SimConfig {
@@ -64,6 +68,7 @@ impl Default for SimConfig {
             integrator: Integrator::Rk4,
             seed: 0,
             start: Start::OnGround,
+            changes: Changes::default(),
         }
     }
 }
@@ -77,6 +82,12 @@ pub enum SimError {
     Wind(#[from] WindError),
     #[error(transparent)]
     Sensors(#[from] SensorError),
+    #[error(transparent)]
+    Change(#[from] ChangeError),
+    #[error(
+        "with the payload on board the vehicle weighs {weight_n:.1} N and its rotors give at most {max_thrust_n:.1} N: it could not hover"
+    )]
+    PayloadTooHeavy { weight_n: f64, max_thrust_n: f64 },
     #[error("physics rate must be between 100 and 100000 Hz, got {0}")]
     PhysicsRate(u32),
     #[error(
@@ -117,6 +128,12 @@ pub struct Sim {
     landed: bool,
     /// External wrench injected by fault injection (a gust's moment).
     disturbance: Wrench,
+    /// Each rotor's thrust share left by fault injection (a failed motor), under the
+    /// scripted changes'.
+    fault_efficiency: [f64; 4],
+    /// The body with the scripted payload on board and how far its centre of gravity
+    /// moved, body FRD \[m].
+    loaded: Option<(RigidBody, Vector3<f64>)>,
 }
 
 impl Sim {
@@ -126,6 +143,22 @@ impl Sim {
         let vehicle = config.airframe.validate()?;
         config.wind.validate()?;
         config.noise.validate()?;
+        config.changes.validate()?;
+        let loaded = match config.changes.payload {
+            Some(payload) => {
+                let (body, shift) = payload.loaded(&vehicle.body)?;
+                let weight_n = body.mass_kg() * STANDARD_GRAVITY_M_S2;
+                let max_thrust_n = 4.0 * vehicle.max_rotor_thrust_n;
+                if weight_n >= max_thrust_n {
+                    return Err(SimError::PayloadTooHeavy {
+                        weight_n,
+                        max_thrust_n,
+                    });
+                }
+                Some((body, shift))
+            }
+            None => None,
+        };
         let physics_hz = config.physics_hz;
         if !(100..=100_000).contains(&physics_hz) {
             return Err(SimError::PhysicsRate(physics_hz));
@@ -197,6 +230,8 @@ impl Sim {
             specific_force_body_m_s2: Vector3::new(0.0, 0.0, -STANDARD_GRAVITY_M_S2),
             landed,
             disturbance: Wrench::default(),
+            fault_efficiency: [1.0; 4],
+            loaded,
         })
     }
 
@@ -230,8 +265,15 @@ impl Sim {
                     .run(due, &self.vehicle, &self.estimate, self.landed);
         }
 
-        let rotor_speeds = self.motors.step(&self.vehicle, &self.motor_commands);
         let t = self.time_s();
+        let changes = self.config.changes;
+        for (i, share) in changes.motor_efficiency(t).into_iter().enumerate() {
+            self.motors
+                .set_efficiency(i, share * self.fault_efficiency[i]);
+        }
+        self.wind
+            .set_steady(changes.steady_wind_ned_m_s(t, self.config.wind.steady_ned_m_s));
+        let rotor_speeds = self.motors.step(&self.vehicle, &self.motor_commands);
         self.wind_ned_m_s = self.wind.step(t, &mut self.wind_rng);
         let attitude = self.state.attitude_unit();
         let airspeed_body =
@@ -240,11 +282,12 @@ impl Sim {
         wrench.force_body_n += drag_body_n(&self.vehicle, &airspeed_body, &rotor_speeds)
             + self.disturbance.force_body_n;
         wrench.moment_body_nm += self.disturbance.moment_body_nm;
+        let (body, shift) = self.body();
+        // The forces act where they did; about the moved centre of gravity they turn the
+        // body by the lever arm between the two.
+        wrench.moment_body_nm -= shift.cross(&wrench.force_body_n);
 
-        let mut next =
-            self.vehicle
-                .body
-                .step(&self.state, &wrench, self.dt_s, self.config.integrator);
+        let mut next = body.step(&self.state, &wrench, self.dt_s, self.config.integrator);
         self.landed = self.ground_contact(&mut next, &wrench);
         if !next.is_finite() {
             return Err(SimError::Diverged { time_s: t });
@@ -256,7 +299,7 @@ impl Sim {
                 -STANDARD_GRAVITY_M_S2,
             ))
         } else {
-            wrench.force_body_n / self.vehicle.body.mass_kg()
+            wrench.force_body_n / body.mass_kg()
         };
         self.state = next;
         self.tick += 1;
@@ -274,7 +317,7 @@ impl Sim {
         next.position_ned_m.z = 0.0;
         let attitude = next.attitude_unit();
         let lift_n = -(attitude * wrench.force_body_n).z;
-        if lift_n < self.vehicle.body.mass_kg() * STANDARD_GRAVITY_M_S2 {
+        if lift_n < self.body().0.mass_kg() * STANDARD_GRAVITY_M_S2 {
             if self.landed {
                 next.position_ned_m.x = self.state.position_ned_m.x;
                 next.position_ned_m.y = self.state.position_ned_m.y;
@@ -316,7 +359,30 @@ impl Sim {
     /// Scales the thrust (and drag torque) of rotor `index` (0-based) by `efficiency`,
     /// clamped to 0..=1: a damaged propeller or failing ESC.
     pub fn set_motor_efficiency(&mut self, index: usize, efficiency: f64) {
-        self.motors.set_efficiency(index, efficiency);
+        if let Some(e) = self.fault_efficiency.get_mut(index) {
+            *e = efficiency.clamp(0.0, 1.0);
+        }
+    }
+
+    /// The body as it flies now (the payload's on board once picked up) and how far its
+    /// centre of gravity has moved from the airframe's, body FRD \[m].
+    pub fn body(&self) -> (RigidBody, Vector3<f64>) {
+        match self.loaded {
+            Some(loaded) if self.config.changes.payload_on(self.time_s()) => loaded,
+            _ => (self.vehicle.body, Vector3::zeros()),
+        }
+    }
+
+    /// Each rotor's thrust per command now, a share of its nominal: the scripted changes'
+    /// and any injected failure's together.
+    pub fn motor_efficiency(&self) -> [f64; 4] {
+        let scripted = self.config.changes.motor_efficiency(self.time_s());
+        std::array::from_fn(|i| scripted[i] * self.fault_efficiency[i])
+    }
+
+    /// What the autopilot commands each motor, normalised thrust 0..1.
+    pub fn motor_commands(&self) -> [f64; 4] {
+        self.motor_commands
     }
 
     /// Vehicle time since the start \[s].

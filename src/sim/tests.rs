@@ -271,3 +271,144 @@ fn demo_flight_lands_where_it_went() {
         assert!(phase.position_rms_m < 0.5, "{phase:?}");
     }
 }
+
+/// A hover at 5 m under `changes`, seeded.
+fn hovering_with(changes: Changes) -> Sim {
+    Sim::new(SimConfig {
+        seed: 5,
+        start: Start::Hovering { altitude_m: 5.0 },
+        changes,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+/// The mean over `seconds` of each motor's command, and the lowest the vehicle went
+/// (the largest D) meanwhile.
+fn commands_over(sim: &mut Sim, seconds: f64) -> ([f64; 4], f64) {
+    let steps = (seconds / sim.dt_s()).round() as usize;
+    let mut sum = [0.0; 4];
+    let mut lowest = f64::NEG_INFINITY;
+    for _ in 0..steps {
+        sim.step().unwrap();
+        for (s, c) in sum.iter_mut().zip(sim.motor_commands()) {
+            *s += c;
+        }
+        lowest = lowest.max(sim.truth().position_ned_m.z);
+    }
+    (sum.map(|s| s / steps as f64), lowest)
+}
+
+fn mean(commands: [f64; 4]) -> f64 {
+    commands.iter().sum::<f64>() / 4.0
+}
+
+#[test]
+fn a_payload_picked_up_in_hover_sinks_the_vehicle_until_the_autopilot_carries_it() {
+    use changes::Payload;
+    let mut sim = hovering_with(Changes {
+        payload: Some(Payload {
+            at_s: 10.0,
+            mass_fraction: 0.3,
+            offset_m: [0.02, 0.0, 0.05],
+        }),
+        ..Changes::default()
+    });
+    let mass = sim.vehicle().body.mass_kg();
+    let (_, _) = commands_over(&mut sim, 9.0);
+    assert_eq!(sim.body().0.mass_kg(), mass, "nothing on board before 10 s");
+    let (before, _) = commands_over(&mut sim, 1.0);
+    // The autopilot is not told: the vehicle sinks until its velocity integrator has
+    // found the thrust the new weight needs.
+    let (_, lowest) = commands_over(&mut sim, 10.0);
+    assert!(lowest > -5.0 + 0.05, "sank only to D = {lowest:.3} m");
+    let (_, _) = commands_over(&mut sim, 19.0);
+    let (after, _) = commands_over(&mut sim, 1.0);
+    assert!((sim.body().0.mass_kg() / mass - 1.3).abs() < 1e-12);
+    let ratio = mean(after) / mean(before);
+    assert!((ratio - 1.3).abs() < 0.03, "hover command rose {ratio:.3}x");
+    // The payload hangs ahead of the centre: the front motors carry more of it.
+    assert!(after[0] + after[2] > after[1] + after[3], "{after:?}");
+    let altitude = sim.truth().position_ned_m.z;
+    assert!((altitude + 5.0).abs() < 0.1, "back at D = {altitude:.3} m");
+}
+
+#[test]
+fn a_lost_efficiency_a_sagging_battery_and_a_worn_motor_ask_for_more_command() {
+    use changes::{BatterySag, EfficiencyLoss, MotorWear};
+    let hover_ratio = |changes: Changes, settle_s: f64| {
+        let mut sim = hovering_with(changes);
+        let (_, _) = commands_over(&mut sim, 4.0);
+        let (before, _) = commands_over(&mut sim, 1.0);
+        let (_, _) = commands_over(&mut sim, settle_s);
+        let (after, _) = commands_over(&mut sim, 1.0);
+        (before, after, sim.motor_efficiency())
+    };
+    let loss = Changes {
+        efficiency_loss: Some(EfficiencyLoss {
+            at_s: 5.0,
+            thrust_fraction: 0.8,
+        }),
+        ..Changes::default()
+    };
+    let (before, after, efficiency) = hover_ratio(loss, 20.0);
+    assert_eq!(efficiency, [0.8; 4]);
+    let ratio = mean(after) / mean(before);
+    assert!((ratio - 1.25).abs() < 0.03, "{ratio:.3}");
+    // 6 % a minute for two minutes.
+    let sag = Changes {
+        battery_sag: Some(BatterySag {
+            start_s: 5.0,
+            thrust_loss_per_min: 0.06,
+            min_thrust_fraction: 0.7,
+        }),
+        ..Changes::default()
+    };
+    let (before, after, efficiency) = hover_ratio(sag, 119.5);
+    let expected = 1.0 - 0.06 * 120.5 / 60.0;
+    assert!((efficiency[0] - expected).abs() < 1e-9, "{efficiency:?}");
+    let ratio = mean(after) / mean(before);
+    assert!((ratio - 1.0 / expected).abs() < 0.03, "{ratio:.3}");
+    // Motor 1 down to 70 % over 20 s: the autopilot holds the attitude by commanding it
+    // what gives the others' thrust.
+    let wear = Changes {
+        motor_wear: Some(MotorWear {
+            start_s: 5.0,
+            ramp_s: 20.0,
+            motor: 1,
+            thrust_fraction: 0.7,
+        }),
+        ..Changes::default()
+    };
+    let (_, after, efficiency) = hover_ratio(wear, 30.0);
+    assert_eq!(efficiency, [0.7, 1.0, 1.0, 1.0]);
+    let others = (after[1] + after[2] + after[3]) / 3.0;
+    let ratio = after[0] / others;
+    assert!(
+        (ratio - 1.0 / 0.7).abs() < 0.05,
+        "motor 1 at {ratio:.3}x the others"
+    );
+}
+
+#[test]
+fn a_wind_change_blows_from_its_time_on_and_the_vehicle_holds_its_place() {
+    let mut sim = hovering_with(Changes {
+        wind_change: Some(changes::WindChange {
+            at_s: 5.0,
+            steady_ned_m_s: [5.0, 0.0, 0.0],
+            ramp_s: 0.0,
+        }),
+        ..Changes::default()
+    });
+    sim.run_for(4.9).unwrap();
+    assert_eq!(sim.wind_ned_m_s(), Vector3::zeros());
+    sim.run_for(0.2).unwrap();
+    assert_eq!(sim.wind_ned_m_s(), Vector3::new(5.0, 0.0, 0.0));
+    // Air moving north pushes it north: nose up, it leans back against the push, and is
+    // back over its place within 20 s.
+    sim.run_for(20.0).unwrap();
+    let (_, pitch, _) = sim.truth().attitude_unit().euler_angles();
+    assert!(pitch > 0.01, "leans against the push: pitch {pitch:.3} rad");
+    let drift = sim.truth().position_ned_m.xy().norm();
+    assert!(drift < 0.2, "{drift:.3} m off its place");
+}

@@ -3,7 +3,7 @@
 use nalgebra::Vector3;
 
 use crate::dynamics::Wrench;
-use crate::sim::Sim;
+use crate::sim::{Sim, changes};
 
 /// One rotor losing thrust.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
@@ -33,6 +33,13 @@ pub struct Faults {
     pub reboot_at_s: Option<f64>,
     /// A pilot on the transmitter (`[pilot]` in a faults file).
     pub pilot: super::pilot::PilotScript,
+    /// What changes about the vehicle as it flies (`[payload]`, `[motor_wear]`,
+    /// `[efficiency_loss]`, `[battery_sag]`, `[wind_change]` in a faults file).
+    pub payload: Option<changes::Payload>,
+    pub motor_wear: Option<changes::MotorWear>,
+    pub efficiency_loss: Option<changes::EfficiencyLoss>,
+    pub battery_sag: Option<changes::BatterySag>,
+    pub wind_change: Option<changes::WindChange>,
 }
 
 /// The tipping gust: a roll moment beyond the motors' authority, briefly.
@@ -52,6 +59,8 @@ pub enum FaultError {
     Motor { motor: usize, fraction: f64 },
     #[error("fault times must be finite, got {0}")]
     Time(f64),
+    #[error(transparent)]
+    Change(#[from] changes::ChangeError),
 }
 
 impl Faults {
@@ -72,6 +81,7 @@ impl Faults {
         {
             return Err(FaultError::Time(t));
         }
+        self.changes().validate()?;
         if let Some(m) = self.motor_failure {
             if !(1..=4).contains(&m.motor) || !(0.0..=1.0).contains(&m.thrust_fraction) {
                 return Err(FaultError::Motor {
@@ -84,6 +94,17 @@ impl Faults {
             }
         }
         Ok(())
+    }
+
+    /// The vehicle changes the file scripts, for [`crate::sim::SimConfig::changes`].
+    pub fn changes(&self) -> changes::Changes {
+        changes::Changes {
+            payload: self.payload,
+            motor_wear: self.motor_wear,
+            efficiency_loss: self.efficiency_loss,
+            battery_sag: self.battery_sag,
+            wind_change: self.wind_change,
+        }
     }
 
     /// Applies the vehicle faults due at the simulator's present time.

@@ -25,6 +25,7 @@ use mavlink::MavHeader;
 use nalgebra::Vector3;
 
 use crate::link::Frame;
+use crate::sim::changes::Changes;
 use crate::sim::{Sim, SimConfig, SimError};
 use params::Params;
 use setpoints::ExternalStream;
@@ -143,7 +144,12 @@ fn boot_mode(config: &SitlConfig) -> Mode {
 impl Sitl {
     /// # Errors
     /// [`SimError`] for a bad vehicle configuration.
-    pub fn new(config: SitlConfig) -> Result<Self, SimError> {
+    pub fn new(mut config: SitlConfig) -> Result<Self, SimError> {
+        // A faults file's vehicle changes are the simulation's.
+        let scripted = config.faults.changes();
+        if scripted != Changes::default() {
+            config.sim.changes = scripted;
+        }
         let sim = Sim::new(config.sim)?;
         Ok(Self {
             params: Params::new(config.personality),

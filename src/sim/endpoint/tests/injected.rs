@@ -82,6 +82,36 @@ fn wind_reaches_the_vehicle_through_the_sitl() {
 }
 
 #[test]
+fn a_faults_file_s_vehicle_changes_happen_to_the_sitl_s_vehicle() {
+    let text = "[payload]\nat_s = 30\nmass_fraction = 0.3\n\
+                [wind_change]\nat_s = 30\nsteady_ned_m_s = [0, 4, 0]\n";
+    let faults: Faults = toml::from_str(text).unwrap();
+    faults.validate().unwrap();
+    let mut px4 = Sitl::new(SitlConfig {
+        faults,
+        ..Default::default()
+    })
+    .unwrap();
+    let mass = px4.sim().vehicle().body.mass_kg();
+    arm_and_climb(&mut px4, 5.0);
+    assert!(px4.sim().time_s() < 30.0);
+    assert_eq!(px4.sim().body().0.mass_kg(), mass);
+    let until = 30.1 - px4.sim().time_s();
+    run(&mut px4, until);
+    assert!((px4.sim().body().0.mass_kg() - 1.3 * mass).abs() < 1e-9);
+    assert_eq!(
+        px4.sim().wind_ned_m_s(),
+        nalgebra::Vector3::new(0.0, 4.0, 0.0)
+    );
+    let bad: Faults = toml::from_str("[battery_sag]\nthrust_loss_per_min = 2\n").unwrap();
+    let refused = bad.validate().unwrap_err().to_string();
+    assert!(
+        refused.contains("battery_sag.thrust_loss_per_min"),
+        "{refused}"
+    );
+}
+
+#[test]
 fn a_reboot_restarts_the_clock_silently_and_forgets_the_streams() {
     let mut px4 = sitl(Flavour::Px4);
     run(&mut px4, 3.0);
