@@ -141,6 +141,34 @@ fn bench_sim_json_reports_the_figure_beside_its_baseline() {
 }
 
 #[test]
+fn bench_adapt_json_reports_the_online_step_beside_a_refit_and_agrees_with_it() {
+    let output = falcon(&["bench", "adapt", "--json", "--seconds", "30", "--runs", "1"]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+    assert!(json["online_us_per_step"].as_f64().unwrap() > 0.0);
+    assert!(json["refit_us_per_step"].as_f64().unwrap() > 0.0);
+    // Online, refitted and the SITL's thrust per command within 5 % of each other.
+    let thrust: Vec<f64> = json["thrust_n"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(
+        thrust.iter().all(|t| (t / thrust[2] - 1.0).abs() < 0.05),
+        "{thrust:?}"
+    );
+    let short = falcon(&["bench", "adapt", "--seconds", "5"]);
+    assert!(!short.status.success());
+    let said = String::from_utf8_lossy(&short.stderr);
+    assert!(said.contains("shorter than the refit's window"), "{said}");
+}
+
+#[test]
 fn bench_refuses_a_nonsense_duration() {
     let output = falcon(&["bench", "sim", "--seconds=0"]);
     assert_eq!(output.status.code(), Some(2));

@@ -11,7 +11,8 @@ pub struct BenchArgs {
     /// What to measure.
     pub target: BenchTarget,
     /// Vehicle seconds per timed run (sim: default 300; link: seconds of offboard hover
-    /// whose turnarounds are timed, default 10).
+    /// whose turnarounds are timed, default 10; adapt: seconds of flight fed in, default
+    /// 120).
     #[arg(long)]
     pub seconds: Option<f64>,
     /// link: wall seconds of real-time flight whose CPU and memory cost is measured
@@ -21,7 +22,7 @@ pub struct BenchArgs {
     /// train: which world model.
     #[arg(long, value_enum, default_value_t = crate::model::ModelKind::Physics)]
     pub model: crate::model::ModelKind,
-    /// Timed runs per figure, the median reported (sim: default 5; train: timed
+    /// Timed runs per figure, the median reported (sim, adapt: default 5; train: timed
     /// updates, default 20; policy: timed updates, default 10).
     #[arg(long)]
     pub runs: Option<usize>,
@@ -41,6 +42,9 @@ pub enum BenchTarget {
     /// The policy's actor-critic update in imagination (1024 starts x 15 steps), and the
     /// actor's inference for one state.
     Policy,
+    /// One grid step of the online identification and change detection, beside a
+    /// least-squares refit of the same windows.
+    Adapt,
 }
 
 pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
@@ -66,6 +70,11 @@ pub(super) fn run_bench(args: &BenchArgs) -> Result<(), Failure> {
         }
         BenchTarget::Policy => {
             let result = bench::policy::policy(args.runs.unwrap_or(10));
+            super::report(&result, args.json, |r, out| say!(out, "{r}"))?;
+        }
+        BenchTarget::Adapt => {
+            let result = bench::adapt::adapt(args.seconds.unwrap_or(120.0), args.runs.unwrap_or(5))
+                .map_err(|e| Failure::runtime(e.into()))?;
             super::report(&result, args.json, |r, out| say!(out, "{r}"))?;
         }
         BenchTarget::Link => {

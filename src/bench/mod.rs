@@ -1,6 +1,7 @@
 //! `falcon-companion bench`: figures measured beside their baseline in the same run, so a
 //! user can run them on their own companion computer and see the ratio.
 
+pub mod adapt;
 pub mod link;
 pub mod policy;
 pub mod sim;

@@ -22,7 +22,7 @@
 mod fit;
 mod groups;
 pub mod prior;
-mod rows;
+pub(super) mod rows;
 
 use nalgebra::DVector;
 

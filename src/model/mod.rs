@@ -21,6 +21,7 @@ pub mod identify;
 pub(crate) mod kernel;
 pub(crate) mod layers;
 pub mod nominal;
+pub mod online;
 pub(crate) mod ops;
 pub mod physics;
 pub mod query;

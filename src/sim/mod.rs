@@ -14,6 +14,7 @@ pub mod endpoint;
 pub mod environment;
 pub mod mission;
 pub mod motors;
+pub mod recorded;
 pub mod sensors;
 pub mod transition;
 

@@ -31,6 +31,64 @@ pub struct Rows {
     pub previous_setpoint: [DVector<f64>; 3],
 }
 
+/// One transition's regressors (see [`Rows`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// The period the transition spans to the next \[s].
+    pub period_s: f64,
+    pub force: [f64; 3],
+    pub thrust: f64,
+    pub velocity: [f64; 3],
+    pub rate: [f64; 3],
+    pub rate_next: [f64; 3],
+    pub setpoint: [f64; 3],
+    pub previous_setpoint: [f64; 3],
+}
+
+impl Row {
+    /// The row of the `k`-th of `transitions` (recorded order) for a vehicle of
+    /// `mass_kg`, where it has one (see [`Rows::new`]).
+    pub fn at(transitions: &[Transition], k: usize, mass_kg: f64) -> Option<Self> {
+        if k == 0 || k + 1 >= transitions.len() {
+            return None;
+        }
+        let (b, a) = span(transitions, k)?;
+        let velocity = |t: &Transition| Vector3::new(t.state[3], t.state[4], t.state[5]);
+        let (before, here, next) = (&transitions[k - 1], &transitions[k], &transitions[k + 1]);
+        let held = &transitions[b..a];
+        let span_s: f64 = held.iter().map(|t| t.dt_s).sum();
+        // An unmeasured velocity here is where the two measured ones put it.
+        let v = match here.measured.all_of(Measured::VELOCITY) {
+            true => velocity(here),
+            false => {
+                let share = held[..k - b].iter().map(|t| t.dt_s).sum::<f64>() / span_s;
+                velocity(&transitions[b]).lerp(&velocity(&transitions[a]), share)
+            }
+        };
+        let rates = Vector3::new(here.state[9], here.state[10], here.state[11]);
+        let (roll, pitch) = (here.state[6], here.state[7]);
+        let gravity_body = STANDARD_GRAVITY_M_S2
+            * Vector3::new(
+                -pitch.sin(),
+                roll.sin() * pitch.cos(),
+                roll.cos() * pitch.cos(),
+            );
+        let coriolis = rates.cross(&v);
+        let dv = (velocity(&transitions[a]) - velocity(&transitions[b])) / span_s;
+        Some(Self {
+            period_s: here.dt_s,
+            force: std::array::from_fn(|i| mass_kg * (dv[i] + coriolis[i] - gravity_body[i])),
+            // An action holds from its sample to the next: the thrust over the span.
+            thrust: held.iter().map(|t| t.action[3] * t.dt_s).sum::<f64>() / span_s,
+            velocity: v.into(),
+            rate: rates.into(),
+            rate_next: std::array::from_fn(|i| next.state[9 + i]),
+            setpoint: std::array::from_fn(|i| here.action[i]),
+            previous_setpoint: std::array::from_fn(|i| before.action[i]),
+        })
+    }
+}
+
 impl Rows {
     /// The rows of `transitions` (recorded order) for a vehicle of `mass_kg`.
     ///
@@ -42,61 +100,24 @@ impl Rows {
     /// where the actuators had no authority to spare (saturated, the rate loop cannot
     /// follow its setpoint) or of rates and attitude that were not measured.
     pub fn new(transitions: &[Transition], mass_kg: f64) -> Self {
-        let spans: Vec<(usize, usize, usize)> = (1..transitions.len().saturating_sub(1))
-            .filter_map(|k| span(transitions, k).map(|(b, a)| (b, k, a)))
+        let rows: Vec<Row> = (1..transitions.len().saturating_sub(1))
+            .filter_map(|k| Row::at(transitions, k, mass_kg))
             .collect();
-        let n = spans.len();
-        let column = || [DVector::zeros(n), DVector::zeros(n), DVector::zeros(n)];
-        let mut rows = Self {
+        let n = rows.len();
+        let column = |f: &dyn Fn(&Row) -> f64| DVector::from_iterator(n, rows.iter().map(f));
+        let axes =
+            |f: &dyn Fn(&Row) -> [f64; 3]| std::array::from_fn(|i| column(&|r: &Row| f(r)[i]));
+        Self {
             n,
-            period_s: spans
-                .iter()
-                .map(|&(_, k, _)| transitions[k].dt_s)
-                .sum::<f64>()
-                / n.max(1) as f64,
-            force: column(),
-            thrust: DVector::zeros(n),
-            velocity: column(),
-            rate: column(),
-            rate_next: column(),
-            setpoint: column(),
-            previous_setpoint: column(),
-        };
-        let velocity = |t: &Transition| Vector3::new(t.state[3], t.state[4], t.state[5]);
-        for (row, &(b, k, a)) in spans.iter().enumerate() {
-            let (before, here, next) = (&transitions[k - 1], &transitions[k], &transitions[k + 1]);
-            let held = &transitions[b..a];
-            let span_s: f64 = held.iter().map(|t| t.dt_s).sum();
-            // An unmeasured velocity here is where the two measured ones put it.
-            let v = match here.measured.all_of(Measured::VELOCITY) {
-                true => velocity(here),
-                false => {
-                    let share = held[..k - b].iter().map(|t| t.dt_s).sum::<f64>() / span_s;
-                    velocity(&transitions[b]).lerp(&velocity(&transitions[a]), share)
-                }
-            };
-            let rates = Vector3::new(here.state[9], here.state[10], here.state[11]);
-            let (roll, pitch) = (here.state[6], here.state[7]);
-            let gravity_body = STANDARD_GRAVITY_M_S2
-                * Vector3::new(
-                    -pitch.sin(),
-                    roll.sin() * pitch.cos(),
-                    roll.cos() * pitch.cos(),
-                );
-            let coriolis = rates.cross(&v);
-            let dv = (velocity(&transitions[a]) - velocity(&transitions[b])) / span_s;
-            for axis in 0..3 {
-                rows.force[axis][row] = mass_kg * (dv[axis] + coriolis[axis] - gravity_body[axis]);
-                rows.velocity[axis][row] = v[axis];
-                rows.rate_next[axis][row] = next.state[9 + axis];
-                rows.rate[axis][row] = rates[axis];
-                rows.setpoint[axis][row] = here.action[axis];
-                rows.previous_setpoint[axis][row] = before.action[axis];
-            }
-            // An action holds from its sample to the next: the thrust over the span.
-            rows.thrust[row] = held.iter().map(|t| t.action[3] * t.dt_s).sum::<f64>() / span_s;
+            period_s: rows.iter().map(|r| r.period_s).sum::<f64>() / n.max(1) as f64,
+            force: axes(&|r| r.force),
+            thrust: column(&|r| r.thrust),
+            velocity: axes(&|r| r.velocity),
+            rate: axes(&|r| r.rate),
+            rate_next: axes(&|r| r.rate_next),
+            setpoint: axes(&|r| r.setpoint),
+            previous_setpoint: axes(&|r| r.previous_setpoint),
         }
-        rows
     }
 
     /// The translation regressors of `axis` (the thrust first on D), all with the sign

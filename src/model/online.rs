@@ -1,0 +1,355 @@
+//! The nominal model re-estimated in flight at every grid step, and a change of the
+//! vehicle detected from it.
+//!
+//! Each group of the nominal model is tracked by recursive least squares on the same
+//! regressors the batch identification fits ([`super::identify`]'s rows): the thrust per
+//! unit command (with the identified drag along D held), linear and quadratic drag on F
+//! and R, and each body rate's response to its setpoint. Each forgets at its own memory:
+//! the thrust in a second (a payload or a failing motor changes it at once), the rates in
+//! two, drag in ten (it needs speed to be seen). Estimates stay in the range physics
+//! allows (the identification's bounds). With the configured mass held, what a payload
+//! changes is the thrust per command: the acceleration a command gives is what is
+//! identifiable.
+//!
+//! Change detection is a two-sided CUSUM on each monitored parameter's relative
+//! departure from its reference: the estimate once it has warmed up, and again once it
+//! has settled after each change it reports.
+
+mod refit;
+mod rls;
+
+pub use refit::refit;
+
+use super::identify::prior::{HOVER_THRUST, Prior, RATE_GAIN, RATE_TIME_CONSTANT_S};
+use super::identify::rows::Row;
+use super::nominal::Nominal;
+use crate::dynamics::STANDARD_GRAVITY_M_S2;
+use crate::replay::Transition;
+use rls::Rls;
+
+/// How long each group remembers \[s].
+pub(crate) const THRUST_MEMORY_S: f64 = 0.5;
+pub(crate) const RATE_MEMORY_S: f64 = 2.0;
+pub(crate) const DRAG_MEMORY_S: f64 = 10.0;
+/// One standard deviation of a row's force noise per kg \[N/kg]: the central difference
+/// of a 0.02 m/s velocity noise over 0.1 s.
+const FORCE_NOISE_PER_KG: f64 = 0.3;
+/// One standard deviation of a row's rate step noise \[rad/s].
+const RATE_NOISE_RAD_S: f64 = 0.02;
+/// Rows before the detector takes its first reference: the estimates' start is the
+/// checkpoint's, and they need a few memories to leave it.
+const WARM_UP_S: f64 = 5.0;
+/// Relative departures below this are noise (the CUSUM's drift).
+const DRIFT: f64 = 0.05;
+/// The CUSUM's alarm threshold (sum of relative departures beyond the drift).
+const THRESHOLD: f64 = 0.4;
+/// After an alarm, the time the estimates are given to settle before the reference is
+/// taken again \[s]; no second alarm comes meanwhile.
+const SETTLE_S: f64 = 3.0;
+
+/// What the online identification estimates now.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Body-up force per unit of thrust command at the configured mass \[N].
+    pub thrust_n: f64,
+    /// Linear and quadratic drag on F and R (D's is the checkpoint's).
+    pub drag_linear_n_s_m: [f64; 2],
+    pub drag_quadratic_n_s2_m2: [f64; 2],
+    /// Each body rate's first-order time constant \[s], gain, and the share of it that
+    /// acts through the setpoint a period before.
+    pub rate_time_constant_s: [f64; 3],
+    pub rate_gain: [f64; 3],
+    pub rate_lag_share: [f64; 3],
+}
+
+/// The parameters change detection watches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Watched {
+    Thrust,
+    RateGain(usize),
+}
+
+impl std::fmt::Display for Watched {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Watched::Thrust => f.write_str("thrust per command"),
+            Watched::RateGain(axis) => write!(f, "{} rate gain", ["roll", "pitch", "yaw"][*axis]),
+        }
+    }
+}
+
+/// Thrust, roll and pitch: yaw's response is seen only where the heading is asked to
+/// change, which most flight does not do, and its estimate wanders where it is not.
+const WATCHED: [Watched; 3] = [Watched::Thrust, Watched::RateGain(0), Watched::RateGain(1)];
+
+/// A change of the vehicle the detector found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Change {
+    /// Vehicle time of the row that raised the alarm \[s].
+    pub at_s: f64,
+    pub parameter: Watched,
+    /// Its relative departure from the reference when the alarm was raised (-0.23 is
+    /// 23 % less).
+    pub relative: f64,
+}
+
+impl std::fmt::Display for Change {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "vehicle changed: {} {:+.0} %",
+            self.parameter,
+            100.0 * self.relative
+        )
+    }
+}
+
+/// A two-sided CUSUM.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Cusum {
+    up: f64,
+    down: f64,
+}
+
+impl Cusum {
+    fn step(&mut self, departure: f64) -> bool {
+        self.up = (self.up + departure - DRIFT).max(0.0);
+        self.down = (self.down - departure - DRIFT).max(0.0);
+        self.up > THRESHOLD || self.down > THRESHOLD
+    }
+}
+
+/// The detector's state: warming up, watching against a reference, or letting the
+/// estimates settle after a change.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    WarmingUp {
+        until_s: f64,
+    },
+    Watching {
+        reference: [f64; WATCHED.len()],
+        sums: [Cusum; WATCHED.len()],
+    },
+    Settling {
+        until_s: f64,
+    },
+}
+
+/// The online identification and its change detector, fed one transition at a time.
+#[derive(Debug, Clone)]
+pub struct OnlineIdentifier {
+    mass_kg: f64,
+    /// Along D, the drag the thrust's regression holds (the checkpoint's).
+    drag_d: [f64; 2],
+    thrust: Rls<1>,
+    drag: [Rls<2>; 2],
+    /// Per axis `w' - w = a sp + b sp_before - s w + c`.
+    rates: [Rls<4>; 3],
+    /// The newest three transitions, oldest first: a row needs a neighbour each side.
+    recent: Vec<Transition>,
+    phase: Option<Phase>,
+    rows: u64,
+}
+
+/// The share of the way to its setpoint a rate goes in `period_s`.
+fn settle(time_constant_s: f64, period_s: f64) -> f64 {
+    1.0 - (-period_s / time_constant_s).exp()
+}
+
+impl OnlineIdentifier {
+    /// Starting from the checkpoint's `nominal`, for a vehicle of `mass_kg` flown on a
+    /// grid of `period_s`.
+    pub fn new(nominal: &Nominal, mass_kg: f64, period_s: f64) -> Self {
+        let prior = Prior::new(mass_kg, nominal.hover_thrust);
+        let force_noise = FORCE_NOISE_PER_KG * mass_kg;
+        let thrust = prior.thrust();
+        let (linear, quadratic) = (prior.drag_linear(), prior.drag_quadratic());
+        let drag = std::array::from_fn(|axis| {
+            Rls::new(
+                [
+                    nominal.drag_linear_n_s_m[axis],
+                    nominal.drag_quadratic_n_s2_m2[axis],
+                ],
+                [linear.width, quadratic.width],
+                force_noise,
+            )
+        });
+        let rates = std::array::from_fn(|axis| {
+            let tau = nominal.rate_time_constant_s[axis];
+            let (tau, gain, lag) = if tau.is_finite() && nominal.rate_gain[axis] > 0.0 {
+                let gain = nominal.rate_gain[axis];
+                (tau, gain, nominal.rate_lag_gain[axis] / gain)
+            } else {
+                (
+                    prior.rate_time_constant_s(axis),
+                    1.0,
+                    prior.rate_lag_share(),
+                )
+            };
+            let s = settle(tau, period_s);
+            Rls::new(
+                [s * gain * (1.0 - lag), s * gain * lag, s, 0.0],
+                [0.3, 0.3, 0.3, 0.05],
+                RATE_NOISE_RAD_S,
+            )
+        });
+        Self {
+            mass_kg,
+            drag_d: [
+                nominal.drag_linear_n_s_m[2],
+                nominal.drag_quadratic_n_s2_m2[2],
+            ],
+            thrust: Rls::new([nominal.thrust_n], [thrust.width], force_noise),
+            drag,
+            rates,
+            recent: Vec::with_capacity(3),
+            phase: None,
+            rows: 0,
+        }
+    }
+
+    /// Takes the newest transition in; returns the change it revealed, if any.
+    pub fn step(&mut self, transition: &Transition) -> Option<Change> {
+        if self.recent.len() == 3 {
+            self.recent.remove(0);
+        }
+        self.recent.push(*transition);
+        let row = Row::at(&self.recent, 1, self.mass_kg)?;
+        let at_s = self.recent[1].time_s;
+        self.learn(&row);
+        self.rows += 1;
+        self.detect(at_s)
+    }
+
+    fn learn(&mut self, row: &Row) {
+        let fade = |memory_s: f64| (-row.period_s / memory_s).exp();
+        let [low, high] = self.thrust_range();
+        let v = row.velocity;
+        let drag_d = self.drag_d[0] * v[2] + self.drag_d[1] * v[2] * v[2].abs();
+        self.thrust
+            .update([-row.thrust], row.force[2] + drag_d, fade(THRUST_MEMORY_S));
+        self.thrust.clamp([low], [high]);
+        for (axis, rls) in self.drag.iter_mut().enumerate() {
+            let phi = [-v[axis], -v[axis] * v[axis].abs()];
+            rls.update(phi, row.force[axis], fade(DRAG_MEMORY_S));
+            rls.clamp([0.0; 2], [2.0 * self.mass_kg, 0.5 * self.mass_kg]);
+        }
+        let s_range = [
+            settle(RATE_TIME_CONSTANT_S[1], row.period_s),
+            settle(RATE_TIME_CONSTANT_S[0], row.period_s),
+        ];
+        for (axis, rls) in self.rates.iter_mut().enumerate() {
+            let (w, sp, before) = (
+                row.rate[axis],
+                row.setpoint[axis],
+                row.previous_setpoint[axis],
+            );
+            rls.update(
+                [sp, before, -w, 1.0],
+                row.rate_next[axis] - w,
+                fade(RATE_MEMORY_S),
+            );
+            rls.clamp([-1.0, -1.0, s_range[0], -1.0], [1.0, 1.0, s_range[1], 1.0]);
+        }
+    }
+
+    fn thrust_range(&self) -> [f64; 2] {
+        let weight = self.mass_kg * STANDARD_GRAVITY_M_S2;
+        [weight / HOVER_THRUST[1], weight / HOVER_THRUST[0]]
+    }
+
+    fn watched(&self) -> [f64; WATCHED.len()] {
+        let estimate = self.estimate();
+        WATCHED.map(|watched| match watched {
+            Watched::Thrust => estimate.thrust_n,
+            Watched::RateGain(axis) => estimate.rate_gain[axis],
+        })
+    }
+
+    fn detect(&mut self, now_s: f64) -> Option<Change> {
+        let values = self.watched();
+        let phase = self.phase.get_or_insert(Phase::WarmingUp {
+            until_s: now_s + WARM_UP_S,
+        });
+        match phase {
+            Phase::WarmingUp { until_s } | Phase::Settling { until_s } => {
+                if now_s >= *until_s {
+                    *phase = Phase::Watching {
+                        reference: values,
+                        sums: [Cusum::default(); WATCHED.len()],
+                    };
+                }
+                None
+            }
+            Phase::Watching { reference, sums } => {
+                let mut alarm = None;
+                for i in 0..WATCHED.len() {
+                    let relative = values[i] / reference[i] - 1.0;
+                    if sums[i].step(relative) && alarm.is_none() {
+                        alarm = Some(Change {
+                            at_s: now_s,
+                            parameter: WATCHED[i],
+                            relative,
+                        });
+                    }
+                }
+                if alarm.is_some() {
+                    *phase = Phase::Settling {
+                        until_s: now_s + SETTLE_S,
+                    };
+                }
+                alarm
+            }
+        }
+    }
+
+    /// What the identification estimates now, in the range physics allows.
+    pub fn estimate(&self) -> Estimate {
+        let period_s = self.recent.get(1).map_or(0.05, |t| t.dt_s.max(1e-3));
+        let mut estimate = Estimate {
+            thrust_n: self.thrust.theta()[0],
+            drag_linear_n_s_m: [self.drag[0].theta()[0], self.drag[1].theta()[0]],
+            drag_quadratic_n_s2_m2: [self.drag[0].theta()[1], self.drag[1].theta()[1]],
+            rate_time_constant_s: [0.0; 3],
+            rate_gain: [0.0; 3],
+            rate_lag_share: [0.0; 3],
+        };
+        for (axis, rls) in self.rates.iter().enumerate() {
+            let [a, b, s, _] = rls.theta();
+            estimate.rate_time_constant_s[axis] = -period_s / (1.0 - s).ln();
+            estimate.rate_gain[axis] = ((a + b) / s).clamp(RATE_GAIN[0], RATE_GAIN[1]);
+            estimate.rate_lag_share[axis] = if a + b > 0.0 {
+                (b / (a + b)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+        }
+        estimate
+    }
+
+    /// The checkpoint's `nominal` with what is estimated now in place of what it
+    /// identified, for the model to fly.
+    pub fn nominal(&self, nominal: &Nominal) -> Nominal {
+        let estimate = self.estimate();
+        let mut now = nominal.clone();
+        now.thrust_n = estimate.thrust_n;
+        now.hover_thrust = self.mass_kg * STANDARD_GRAVITY_M_S2 / estimate.thrust_n;
+        for axis in 0..2 {
+            now.drag_linear_n_s_m[axis] = estimate.drag_linear_n_s_m[axis];
+            now.drag_quadratic_n_s2_m2[axis] = estimate.drag_quadratic_n_s2_m2[axis];
+        }
+        now.rate_time_constant_s = estimate.rate_time_constant_s;
+        now.rate_gain = estimate.rate_gain;
+        now.rate_lag_gain =
+            std::array::from_fn(|i| estimate.rate_gain[i] * estimate.rate_lag_share[i]);
+        now
+    }
+
+    /// Rows taken in so far.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+}
+
+#[cfg(test)]
+mod tests;
