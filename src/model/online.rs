@@ -28,9 +28,9 @@ use crate::replay::Transition;
 use rls::Rls;
 
 /// How long each group remembers \[s].
-pub(crate) const THRUST_MEMORY_S: f64 = 0.5;
-pub(crate) const RATE_MEMORY_S: f64 = 2.0;
-pub(crate) const DRAG_MEMORY_S: f64 = 10.0;
+pub const THRUST_MEMORY_S: f64 = 0.5;
+pub const RATE_MEMORY_S: f64 = 2.0;
+pub const DRAG_MEMORY_S: f64 = 10.0;
 /// One standard deviation of a row's force noise per kg \[N/kg]: the central difference
 /// of a 0.02 m/s velocity noise over 0.1 s.
 const FORCE_NOISE_PER_KG: f64 = 0.3;
