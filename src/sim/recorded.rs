@@ -2,7 +2,7 @@
 //! on the daemon's grid as the daemon records it (the estimator's state, and the rate
 //! setpoints and thrust the rate loop flew over each period, as ATTITUDE_TARGET reports).
 
-use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
+use crate::dynamics::{EulerState, YawUnwrapper};
 use crate::replay::{Source, Transition};
 use crate::sim::control::{Setpoint, TrajectorySetpoint};
 use crate::sim::{Sim, SimConfig, SimError, Start};
@@ -31,18 +31,7 @@ pub fn square(config: SimConfig, seconds: f64) -> Result<(Sim, Vec<Transition>),
         let hold = TrajectorySetpoint::hold([n, e, -5.0], 0.0);
         sim.set_setpoint(Setpoint::Trajectory(hold))
             .expect("a hold at a finite place is a valid setpoint");
-        let estimate = *sim.estimate();
-        let state = EulerState::from_rigid_body(
-            &RigidBodyState {
-                position_ned_m: estimate.position_ned_m,
-                velocity_body_m_s: estimate
-                    .attitude
-                    .inverse_transform_vector(&estimate.velocity_ned_m_s),
-                attitude: *estimate.attitude.quaternion(),
-                rates_body_rad_s: estimate.rates_body_rad_s,
-            },
-            &mut unwrap,
-        );
+        let state = EulerState::from_rigid_body(&sim.estimate().rigid_body(), &mut unwrap);
         let mut action = [0.0; 4];
         for _ in 0..steps {
             sim.step()?;

@@ -134,6 +134,18 @@ pub struct Estimate {
 }
 
 impl Estimate {
+    /// The estimate as a rigid-body state (velocity in body axes).
+    pub fn rigid_body(&self) -> RigidBodyState {
+        RigidBodyState {
+            position_ned_m: self.position_ned_m,
+            velocity_body_m_s: self
+                .attitude
+                .inverse_transform_vector(&self.velocity_ned_m_s),
+            attitude: *self.attitude.quaternion(),
+            rates_body_rad_s: self.rates_body_rad_s,
+        }
+    }
+
     /// The truth, without noise.
     pub fn exact(x: &RigidBodyState) -> Self {
         Self {

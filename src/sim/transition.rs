@@ -6,7 +6,7 @@
 
 use super::control::{Setpoint, TrajectorySetpoint};
 use super::{Sim, SimConfig, SimError, Start};
-use crate::dynamics::{EulerState, RigidBodyState, YawUnwrapper};
+use crate::dynamics::{EulerState, YawUnwrapper};
 
 /// Hover at 5 m, then a step to 5 m/s north.
 const ALTITUDE_M: f64 = 5.0;
@@ -133,15 +133,7 @@ pub fn fly(
                 last.action = applied.map(|sum| sum / f64::from(steps_since));
             }
             (applied, steps_since) = ([0.0; 4], 0);
-            let estimate = sim.estimate();
-            let x = RigidBodyState {
-                position_ned_m: estimate.position_ned_m,
-                velocity_body_m_s: estimate
-                    .attitude
-                    .inverse_transform_vector(&estimate.velocity_ned_m_s),
-                attitude: *estimate.attitude.quaternion(),
-                rates_body_rad_s: estimate.rates_body_rad_s,
-            };
+            let x = sim.estimate().rigid_body();
             let (rates, thrust) = sim.autopilot().rate_target();
             flown.push(Flown {
                 time_s: now,
