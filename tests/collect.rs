@@ -31,6 +31,8 @@ async fn a_hundred_seconds_of_chirps_across_trims_fill_the_replay() {
     let dir = temp_dir("px4");
     let summary = run(&dir, SitlConfig::default(), 100.0, false).await;
     assert!(summary.interrupts.is_empty(), "{:?}", summary.interrupts);
+    // Chirps across trims are flight, not a change of the vehicle.
+    assert_eq!(summary.vehicle_changes, [], "false alarms");
     assert!(
         (1900..=2100).contains(&summary.recorded.transitions),
         "{} transitions at 20 Hz for 100 s",
@@ -96,6 +98,42 @@ fn tlog_frames(path: &Path) -> Vec<(u8, MavMessage)> {
     std::iter::from_fn(|| decoder.next_frame())
         .map(|f| (f.header.component_id, f.message))
         .collect()
+}
+
+#[tokio::test]
+async fn a_payload_picked_up_while_collecting_is_told_to_the_log_and_the_ground_station() {
+    let dir = temp_dir("payload");
+    let faults: Faults = toml::from_str("[payload]\nat_s = 40\nmass_fraction = 0.3\n").unwrap();
+    let summary = run(
+        &dir,
+        SitlConfig {
+            faults,
+            ..Default::default()
+        },
+        50.0,
+        false,
+    )
+    .await;
+    let thrust: Vec<_> = summary
+        .vehicle_changes
+        .iter()
+        .filter(|c| c.to_string().contains("thrust per command"))
+        .collect();
+    let [change] = thrust[..] else {
+        panic!("one change of thrust: {:?}", summary.vehicle_changes);
+    };
+    // Vehicle time on the grid: within a second of the pickup, and less thrust per
+    // command (the configured mass is held).
+    assert!((40.0..41.0).contains(&change.at_s), "{change:?}");
+    assert!(change.relative < -0.1, "{change}");
+    let told = tlog_frames(&dir.join("link.tlog"))
+        .into_iter()
+        .any(|(c, m)| {
+            c == 191
+                && matches!(&m, MavMessage::STATUSTEXT(t)
+                if t.text.to_str().unwrap_or("").contains("vehicle changed: thrust per command -"))
+        });
+    assert!(told, "no STATUSTEXT said so");
 }
 
 #[tokio::test]

@@ -97,4 +97,7 @@ pub(super) fn print_summary(verb: &str, summary: &FlightSummary, out: &mut Strin
             interrupt.cause
         );
     }
+    for change in &summary.vehicle_changes {
+        say!(out, "  at t = {:.1} s: {change}", change.at_s);
+    }
 }

@@ -3,6 +3,7 @@
 //! with `engage = "auto"`), flies [`Flight`] while the daemon has the vehicle, and stands
 //! by again when the pilot takes it back.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use crate::protocol::dialect::MavSeverity;
@@ -15,10 +16,12 @@ use super::options::{FlightError, FlightOptions, FlightSummary, Gauge};
 use crate::autopilot::Mode;
 use crate::autopilot::session::{Report, Session};
 use crate::config::Engage;
+use crate::model::online::{Change, OnlineIdentifier};
+use crate::model::query::Query;
 use crate::policy::report::{Tick, Tracking};
-use crate::replay::Source;
 use crate::replay::pace::Admit;
 use crate::replay::recorder::Recorder;
+use crate::replay::{Source, Transition};
 use crate::safety::supervisor::Interrupt;
 
 mod act;
@@ -76,6 +79,9 @@ pub async fn fly(
         engagement: Engagement::new(options.engage),
         notices: options.notices.clone(),
         log_ticks: options.sorties.is_none(),
+        online: None,
+        adapted: None,
+        vehicle_changes: Vec::new(),
     };
     let result = flying.fly(session, recorder, options, gauges, stop).await;
     let flying_us = session
@@ -92,6 +98,27 @@ pub async fn fly(
     session.stop_stream();
     recorder.flush()?;
     result
+}
+
+/// `query` over the online identification's estimate once it has warmed up (made again
+/// from a new release, or a second after the last), else as released.
+fn adapted(
+    kept: &mut Option<(Arc<Query>, Arc<Query>, u64)>,
+    online: Option<&OnlineIdentifier>,
+    query: Arc<Query>,
+) -> Arc<Query> {
+    let Some(online) = online.filter(|online| online.warm()) else {
+        return query;
+    };
+    if let Some((source, adapted, rows)) = kept.as_ref()
+        && Arc::ptr_eq(source, &query)
+        && online.rows() < rows + ADAPT_EVERY_ROWS
+    {
+        return adapted.clone();
+    }
+    let adapted = Arc::new(query.with_nominal(&online.nominal(query.nominal())));
+    *kept = Some((query, adapted.clone(), online.rows()));
+    adapted
 }
 
 /// Below this height \[m] a vehicle is on the ground (and takes off).
@@ -159,7 +186,18 @@ struct Flying {
     /// Whether the policy's ticks are kept for the summary's tracking report: not by the
     /// service, whose connections last for days.
     log_ticks: bool,
+    /// The nominal model tracked on every transition recorded, from the first.
+    online: Option<OnlineIdentifier>,
+    /// The world model the supervisor consults over the online estimate: the release it
+    /// was made from, and the rows the estimate had then.
+    adapted: Option<(Arc<Query>, Arc<Query>, u64)>,
+    /// The changes of the vehicle the online identification found.
+    vehicle_changes: Vec<Change>,
 }
+
+/// Grid steps between two updates of the supervisor's world model to the online
+/// estimate (a second: each is a copy of the model's weights).
+const ADAPT_EVERY_ROWS: u64 = 20;
 
 impl Flying {
     async fn fly(
@@ -238,7 +276,9 @@ impl Flying {
                 None => Source::Autopilot,
             };
             for sample in session.take_samples() {
-                recorder.record(sample, source);
+                if let Some(transition) = recorder.record(sample, source) {
+                    self.learn_online(session, options, &transition)?;
+                }
             }
             if let Some(notice) = recorder.take_notice() {
                 session.announce(MavSeverity::MAV_SEVERITY_WARNING, &notice)?;
@@ -273,7 +313,7 @@ impl Flying {
                 .as_ref()
                 .and_then(|feed| feed.borrow().due(recorded).cloned())
             {
-                flight.set_model(query);
+                flight.set_model(adapted(&mut self.adapted, self.online.as_ref(), query));
             }
             let deciding = std::time::Instant::now();
             if let Some(plan) = &options.track {
@@ -313,11 +353,42 @@ impl Flying {
             ticks,
             worst_step_ms: self.worst_step_s * 1e3,
             interrupts: std::mem::take(&mut self.interrupts),
+            vehicle_changes: std::mem::take(&mut self.vehicle_changes),
             vehicle_time_s: self
                 .started_s
                 .map_or(0.0, |start| session.vehicle_time_s() - start),
             replay: recorder.writer().path().to_owned(),
         })
+    }
+
+    /// Takes a recorded transition into the online identification (started on the first,
+    /// from the world model's nominal model where there is one, else the prior of
+    /// `[vehicle]`), and tells the log and the ground station of a change it finds.
+    fn learn_online(
+        &mut self,
+        session: &mut Session,
+        options: &FlightOptions,
+        transition: &Transition,
+    ) -> Result<(), FlightError> {
+        let online = self.online.get_or_insert_with(|| {
+            let mass_kg = options.settings.vehicle.mass_kg;
+            let period_s = 1.0 / crate::telemetry::GRID_HZ;
+            let model = options.model.as_ref().and_then(|feed| {
+                feed.borrow()
+                    .due(u64::MAX)
+                    .map(|query| query.nominal().clone())
+            });
+            match model {
+                Some(nominal) => OnlineIdentifier::new(&nominal, mass_kg, period_s),
+                None => OnlineIdentifier::from_prior(mass_kg, transition.action[3], period_s),
+            }
+        });
+        if let Some(change) = online.step(transition) {
+            tracing::warn!(at_s = change.at_s, "{change}");
+            session.announce(MavSeverity::MAV_SEVERITY_WARNING, &change.to_string())?;
+            self.vehicle_changes.push(change);
+        }
+        Ok(())
     }
 
     /// What a finished flight counted.

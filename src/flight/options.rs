@@ -154,4 +154,7 @@ pub struct FlightSummary {
     /// controller (the actor's inference) and the supervisor. The setpoint stream's period
     /// (20 ms at 50 Hz) is the budget.
     pub worst_step_ms: f64,
+    /// The changes of the vehicle the online identification found in flight, oldest
+    /// first.
+    pub vehicle_changes: Vec<crate::model::online::Change>,
 }

@@ -63,7 +63,8 @@ pub struct Estimate {
 }
 
 /// The parameters change detection watches.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Watched {
     Thrust,
     RateGain(usize),
@@ -83,7 +84,7 @@ impl std::fmt::Display for Watched {
 const WATCHED: [Watched; 3] = [Watched::Thrust, Watched::RateGain(0), Watched::RateGain(1)];
 
 /// A change of the vehicle the detector found.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Change {
     /// Vehicle time of the row that raised the alarm \[s].
     pub at_s: f64,
@@ -206,6 +207,37 @@ impl OnlineIdentifier {
             phase: None,
             rows: 0,
         }
+    }
+
+    /// Starting from the prior of a vehicle of `mass_kg` that hovers near `hover_thrust`
+    /// (identification's: PX4's default drag, tuned rate loops), where no checkpoint has
+    /// a nominal model yet.
+    pub fn from_prior(mass_kg: f64, hover_thrust: f64, period_s: f64) -> Self {
+        let prior = Prior::new(mass_kg, hover_thrust);
+        let lag = prior.rate_lag_share();
+        let nominal = Nominal {
+            thrust_n: prior.thrust().prior,
+            hover_thrust: prior.hover_thrust,
+            drag_linear_n_s_m: [prior.drag_linear().prior; 3],
+            drag_quadratic_n_s2_m2: [prior.drag_quadratic().prior; 3],
+            rate_time_constant_s: std::array::from_fn(|axis| prior.rate_time_constant_s(axis)),
+            rate_gain: [1.0; 3],
+            rate_lag_gain: [lag; 3],
+            start_gain: super::nominal::RECORDED_START,
+            fit_r2: [0.0; 6],
+            samples: 0,
+            groups: Vec::new(),
+        };
+        Self::new(&nominal, mass_kg, period_s)
+    }
+
+    /// Whether the estimates have warmed up (their start is forgotten): from then on they
+    /// may stand in for the checkpoint's.
+    pub fn warm(&self) -> bool {
+        matches!(
+            self.phase,
+            Some(Phase::Watching { .. } | Phase::Settling { .. })
+        )
     }
 
     /// Takes the newest transition in; returns the change it revealed, if any.

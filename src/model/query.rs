@@ -44,6 +44,9 @@ pub struct Query {
     offset: Vec<f64>,
     bound: [f64; 6],
     physics: RowPhysics<f64>,
+    /// What `physics` flies, and on which body (to fly another nominal model).
+    nominal: super::nominal::Nominal,
+    body: super::physics::Body,
     action_memory: usize,
     spread_scale: f64,
 }
@@ -85,8 +88,25 @@ impl Query {
             offset: widen(offset),
             bound: model.residual_bound_values(),
             physics: RowPhysics::new(model.nominal(), body.mass_kg, &body.inertia_kg_m2),
+            nominal: model.nominal().clone(),
+            body: body.clone(),
             action_memory: model.action_memory(),
             spread_scale: model.spread_scale(),
+        }
+    }
+
+    /// The nominal model under the residual.
+    pub fn nominal(&self) -> &super::nominal::Nominal {
+        &self.nominal
+    }
+
+    /// The same residual over `nominal` (the online identification's estimate) in place
+    /// of the one the model was trained over.
+    pub fn with_nominal(&self, nominal: &super::nominal::Nominal) -> Self {
+        Self {
+            physics: RowPhysics::new(nominal, self.body.mass_kg, &self.body.inertia_kg_m2),
+            nominal: nominal.clone(),
+            ..self.clone()
         }
     }
 

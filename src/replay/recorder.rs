@@ -117,8 +117,11 @@ impl Recorder {
         self.segment += 1;
     }
 
-    /// Records `sample`, flown by `source`.
-    pub fn record(&mut self, sample: Sample, source: Source) {
+    /// Records `sample`, flown by `source`; returns the transition it completed, if any,
+    /// whether or not the disk took it (what is learnt in flight goes on when recording
+    /// cannot).
+    pub fn record(&mut self, sample: Sample, source: Source) -> Option<Transition> {
+        let mut made = None;
         if let Some((previous, previous_source)) = self.pending.take() {
             let dt = sample.time_s - previous.time_s;
             // A change of who flies (chirp to return) does not cut the segment: the vehicle
@@ -129,6 +132,7 @@ impl Recorder {
                     Transition::between(&previous, &sample, previous_source, self.segment);
                 if transition.is_finite() {
                     self.write(transition);
+                    made = Some(transition);
                 }
             } else {
                 self.segment += 1;
@@ -136,6 +140,7 @@ impl Recorder {
         }
         self.pending = Some((sample, source));
         self.keep_within_budget();
+        made
     }
 
     /// Writes `transition` and offers it to the taps; only what was written is offered,
