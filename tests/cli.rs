@@ -169,6 +169,39 @@ fn bench_adapt_json_reports_the_online_step_beside_a_refit_and_agrees_with_it() 
 }
 
 #[test]
+fn eval_adapt_json_reports_each_scripted_change_and_the_payload_is_caught() {
+    let output = falcon(&["eval", "--adapt", "--seeds", "1", "--json"]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+    let report = &json["adaptation"];
+    let changes = report["changes"].as_array().unwrap();
+    assert_eq!(changes.len(), 4, "{report}");
+    let payload = &changes[0];
+    assert_eq!(payload["name"], "payload +30 %");
+    assert!(
+        payload["detected_s"]["median"].as_f64().unwrap() <= 1.0,
+        "{payload}"
+    );
+    // The model of before is worse after the payload; the online estimate is not.
+    let number = |key: &str| payload[key].as_f64().unwrap();
+    assert!(
+        number("error_after_fixed_m") > 2.0 * number("error_after_online_m"),
+        "{payload}"
+    );
+    assert_eq!(
+        report["false_alarms"].as_array().unwrap().len(),
+        0,
+        "{report}"
+    );
+    let none = falcon(&["eval", "--adapt", "--seeds", "0"]);
+    assert_eq!(none.status.code(), Some(2));
+}
+
+#[test]
 fn bench_refuses_a_nonsense_duration() {
     let output = falcon(&["bench", "sim", "--seconds=0"]);
     assert_eq!(output.status.code(), Some(2));

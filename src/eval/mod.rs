@@ -8,6 +8,7 @@
 //! diverged: it is stopped there and counted, and the table is the RMSE over the rollouts that did not,
 //! so a table is always numbers and says how many it left out.
 
+pub mod adapt;
 mod calibration;
 mod divergence;
 pub mod ood;

@@ -52,9 +52,25 @@ pub struct EvalArgs {
     /// them side by side (on the built-in SITL unless --connect names a vehicle).
     #[arg(long)]
     pub policy: bool,
+    /// How the model follows a change of the vehicle: the built-in SITL flies a payload
+    /// pick-up, a motor losing 30 % (a step and a 60 s ramp) and a change of the steady
+    /// wind, each over --seeds seeds, and the report says when each was detected and
+    /// how the 15-step error of the model identified before and of the online estimate
+    /// went (`adaptation` in --json). Needs no checkpoint.
+    #[arg(long, conflicts_with_all = ["policy", "ood", "test", "checkpoint"])]
+    pub adapt: bool,
+    /// --adapt: the seeds each change is flown with.
+    #[arg(long, default_value_t = 20, requires = "adapt")]
+    pub seeds: u64,
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `eval --adapt --json`'s object.
+#[derive(Debug, serde::Serialize)]
+struct Adaptation {
+    adaptation: eval::adapt::AdaptReport,
 }
 
 /// What `eval` reports.
@@ -386,6 +402,17 @@ pub(super) fn run_eval(
 ) -> Result<(), Failure> {
     if args.policy {
         return policy::run(address, settings, args);
+    }
+    if args.adapt {
+        if args.seeds == 0 {
+            return Err(Failure::usage(anyhow::anyhow!(
+                "--seeds must be at least 1"
+            )));
+        }
+        let adaptation = eval::adapt::report(args.seeds).map_err(|e| Failure::runtime(e.into()))?;
+        return super::report(&Adaptation { adaptation }, args.json, |r, out| {
+            super::say!(out, "{}", r.adaptation)
+        });
     }
     let data_dir = &settings.data_dir;
     if args.rollouts == 0 {

@@ -1,0 +1,475 @@
+//! How the model follows a change of the vehicle: second by second across a flight, the
+//! 15-step error of the nominal model as identified before the change and as the online
+//! identification has it at each start, and the changes it told.
+
+use crate::dynamics::RigidBody;
+use crate::model::nominal::Nominal;
+use crate::model::online::{Change, OnlineIdentifier};
+use crate::replay::Transition;
+
+/// The horizon judged: what a policy imagines.
+pub const STEPS: usize = 15;
+
+/// One flight's trace.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Trace {
+    /// Vehicle time each bin starts at \[s] (a second each).
+    pub second_s: Vec<f64>,
+    /// The 15-step position RMSE of rollouts starting in each bin \[m]: with the nominal
+    /// model identified before the change, and with the online estimate at each start.
+    pub fixed_m: Vec<f64>,
+    pub online_m: Vec<f64>,
+    /// The online estimate's thrust per command at the end of each bin \[N].
+    pub thrust_n: Vec<f64>,
+    pub changes: Vec<Change>,
+}
+
+/// The trace of `flight` (one segment, on the grid) for a vehicle of `body` whose nominal
+/// model identified before is `before`; each rollout's start estimated from the
+/// `history` transitions before it, as the evaluation's are.
+pub fn trace(flight: &[Transition], body: &RigidBody, before: &Nominal, history: usize) -> Trace {
+    let period_s = flight.first().map_or(0.05, |t| t.dt_s);
+    let mut online = OnlineIdentifier::new(before, body.mass_kg(), period_s);
+    // What the online identification knew at each transition (from its state and what
+    // came before).
+    let mut known = Vec::with_capacity(flight.len());
+    let mut changes = Vec::new();
+    for t in flight {
+        changes.extend(online.step(t));
+        known.push((online.nominal(before), online.estimate().thrust_n));
+    }
+    let error = |nominal: &Nominal, start: usize| {
+        let window = flight[start - history..=start + STEPS].to_vec();
+        super::reference::nominal_alone(nominal, body, &[window], history)
+            .position
+            .overall
+    };
+    let first_s = flight.first().map_or(0.0, |t| t.time_s);
+    let mut trace = Trace {
+        second_s: Vec::new(),
+        fixed_m: Vec::new(),
+        online_m: Vec::new(),
+        thrust_n: Vec::new(),
+        changes,
+    };
+    let starts: Vec<usize> = (history..flight.len().saturating_sub(STEPS + 1)).collect();
+    for bin in starts.chunk_by(|a, b| {
+        (flight[*a].time_s - first_s).floor() == (flight[*b].time_s - first_s).floor()
+    }) {
+        let rms = |errors: Vec<f64>| {
+            (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt()
+        };
+        trace
+            .second_s
+            .push((flight[bin[0]].time_s - first_s).floor() + first_s);
+        trace
+            .fixed_m
+            .push(rms(bin.iter().map(|&k| error(before, k)).collect()));
+        trace
+            .online_m
+            .push(rms(bin.iter().map(|&k| error(&known[k].0, k)).collect()));
+        trace
+            .thrust_n
+            .push(known[*bin.last().expect("a bin is never empty")].1);
+    }
+    trace
+}
+
+impl Trace {
+    /// The mean error of the online estimate's rollouts over the bins in `from_s..to_s`.
+    pub fn level(&self, from_s: f64, to_s: f64) -> f64 {
+        let inside: Vec<f64> = self
+            .second_s
+            .iter()
+            .zip(&self.online_m)
+            .filter(|(t, _)| (from_s..to_s).contains(*t))
+            .map(|(_, e)| *e)
+            .collect();
+        inside.iter().sum::<f64>() / inside.len().max(1) as f64
+    }
+
+    /// Seconds from `change_s` until the online error is back within `factor` of `level`
+    /// to stay: the first second from which its mean over each later [`HOLD_S`] is. A
+    /// mean, because one second's rollouts are too few to judge on and turbulence moves
+    /// the error from second to second as much as a small change does. `None` if it
+    /// never is.
+    pub fn back_within(&self, change_s: f64, level: f64, factor: f64) -> Option<f64> {
+        let means: Vec<(f64, f64)> = self
+            .second_s
+            .iter()
+            .zip(&self.online_m)
+            .filter(|(t, _)| **t >= change_s)
+            .map(|(t, e)| (*t, *e))
+            .collect::<Vec<_>>()
+            .windows(HOLD_S)
+            .map(|w| {
+                (
+                    w[0].0,
+                    w.iter().map(|(_, e)| e).sum::<f64>() / HOLD_S as f64,
+                )
+            })
+            .collect();
+        let back_from = means
+            .iter()
+            .rposition(|(_, mean)| *mean > factor * level)
+            .map_or(0, |last_above| last_above + 1);
+        means.get(back_from).map(|(t, _)| t - change_s)
+    }
+}
+
+/// Seconds of bins averaged when judging whether the error is back.
+pub const HOLD_S: usize = 10;
+
+/// A change the report scripts, at [`CHANGE_AT_S`] of a square flown on the SITL.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scripted {
+    pub name: &'static str,
+    pub changes: crate::sim::changes::Changes,
+    /// What a detection may take at most \[s]; `None` where telling it is not asked
+    /// (a change of the wind is a disturbance to fly through, not a vehicle changed).
+    pub detect_within_s: Option<f64>,
+}
+
+/// Vehicle time of each scripted change \[s]; what comes before identifies the model
+/// of before (the 35 s up to 5 s before it).
+pub const CHANGE_AT_S: f64 = 40.0;
+/// Each flight's length \[s].
+pub const FLIGHT_S: f64 = 130.0;
+
+/// The changes [`report`] flies: the adaptive-control benchmarks' payload and motor
+/// loss, and a change of the steady wind.
+pub fn scripted() -> Vec<Scripted> {
+    use crate::sim::changes::{Changes, MotorWear, Payload, WindChange};
+    let wear = |ramp_s| MotorWear {
+        start_s: CHANGE_AT_S,
+        ramp_s,
+        motor: 1,
+        thrust_fraction: 0.7,
+    };
+    vec![
+        Scripted {
+            name: "payload +30 %",
+            changes: Changes {
+                payload: Some(Payload {
+                    at_s: CHANGE_AT_S,
+                    mass_fraction: 0.3,
+                    offset_m: [0.0; 3],
+                }),
+                ..Changes::default()
+            },
+            detect_within_s: Some(1.0),
+        },
+        Scripted {
+            name: "motor 1 to 70 %, a step",
+            changes: Changes {
+                motor_wear: Some(wear(0.05)),
+                ..Changes::default()
+            },
+            detect_within_s: Some(1.0),
+        },
+        Scripted {
+            name: "motor 1 to 70 % over 60 s",
+            changes: Changes {
+                motor_wear: Some(wear(60.0)),
+                ..Changes::default()
+            },
+            detect_within_s: Some(10.0),
+        },
+        Scripted {
+            name: "steady wind +5 m/s",
+            changes: Changes {
+                wind_change: Some(WindChange {
+                    at_s: CHANGE_AT_S,
+                    steady_ned_m_s: [5.0, 0.0, 0.0],
+                    ramp_s: 0.0,
+                }),
+                ..Changes::default()
+            },
+            detect_within_s: None,
+        },
+    ]
+}
+
+/// The median and the worst of some seconds (`None` where a seed never got there).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Spread {
+    pub median: Option<f64>,
+    pub worst: Option<f64>,
+    /// Seeds within the goal, where there is one.
+    pub within_goal: Option<usize>,
+}
+
+impl Spread {
+    fn of(values: &[Option<f64>], goal: Option<f64>) -> Self {
+        let mut found: Vec<f64> = values.iter().flatten().copied().collect();
+        found.sort_by(f64::total_cmp);
+        let missing = values.len() - found.len();
+        Self {
+            median: (found.len() * 2 > values.len()).then(|| found[values.len() / 2]),
+            worst: if missing > 0 {
+                None
+            } else {
+                found.last().copied()
+            },
+            within_goal: goal.map(|goal| found.iter().filter(|v| **v <= goal).count()),
+        }
+    }
+}
+
+/// What one scripted change did over the seeds.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ChangeReport {
+    pub name: &'static str,
+    /// Seconds from the change to its first detection.
+    pub detected_s: Spread,
+    /// Medians over the seeds of the 15-step position error \[m]: before the change;
+    /// 10 to 40 s after it with the model of before, and with the online estimate.
+    pub error_before_m: f64,
+    pub error_after_fixed_m: f64,
+    pub error_after_online_m: f64,
+    /// Seconds until the online error is back within 1.2x and 1.0x of its level before
+    /// (goals 3 s and 60 s), as [`Trace::back_within`] judges.
+    pub back_within_1_2_s: Spread,
+    pub back_within_1_0_s: Spread,
+}
+
+/// The whole report: each scripted change over `seeds`, and the alarms the same seeds
+/// raise flying with no change at all, through a gust.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct AdaptReport {
+    pub seeds: u64,
+    pub changes: Vec<ChangeReport>,
+    pub nominal_hours: f64,
+    pub false_alarms: Vec<FalseAlarm>,
+}
+
+/// A change told on a flight where nothing changed.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FalseAlarm {
+    pub seed: u64,
+    pub change: Change,
+}
+
+/// The gust the flights with no change fly through: 3 m/s across the square for 4 s.
+const GUST: crate::sim::environment::Gust = crate::sim::environment::Gust {
+    start_s: 70.0,
+    ramp_s: 1.0,
+    hold_s: 2.0,
+    peak_ned_m_s: [0.0, 3.0, 0.0],
+};
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Flies every scripted change and a flight with none on the SITL for each of `seeds`
+/// (in turbulence), identifies the model of before on each, and traces it.
+///
+/// # Errors
+/// [`AdaptError`] where a flight cannot be flown or identified.
+pub fn report(seeds: u64) -> Result<AdaptReport, AdaptError> {
+    use crate::sim::environment::WindConfig;
+    let config = |seed, changes, gust| crate::sim::SimConfig {
+        seed,
+        changes,
+        wind: WindConfig {
+            turbulence_std_m_s: 0.5,
+            turbulence_time_constant_s: 2.0,
+            gust,
+            ..WindConfig::default()
+        },
+        ..crate::sim::SimConfig::default()
+    };
+    let history = crate::model::ModelConfig::new(crate::model::ModelKind::Physics).history;
+    let fly = |seed, changes, gust| -> Result<Trace, AdaptError> {
+        let (sim, flight) = crate::sim::recorded::square(config(seed, changes, gust), FLIGHT_S)?;
+        let body = sim.vehicle().body;
+        let before_end = ((CHANGE_AT_S - 5.0) / crate::sim::recorded::PERIOD_S) as usize;
+        let before = crate::model::identify::identify(&flight[..before_end], &body)?;
+        Ok(trace(&flight, &body, &before, history))
+    };
+    let mut changes = Vec::new();
+    for scripted in scripted() {
+        let mut detected = Vec::new();
+        let (mut before, mut fixed, mut online) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut within_1_2, mut within_1_0) = (Vec::new(), Vec::new());
+        for seed in 0..seeds {
+            let trace = fly(seed, scripted.changes, None)?;
+            detected.push(
+                trace
+                    .changes
+                    .iter()
+                    .find(|c| c.at_s >= CHANGE_AT_S)
+                    .map(|c| c.at_s - CHANGE_AT_S),
+            );
+            let level = trace.level(CHANGE_AT_S - 20.0, CHANGE_AT_S - 1.0);
+            let after = |errors: &[f64]| {
+                let inside: Vec<f64> = trace
+                    .second_s
+                    .iter()
+                    .zip(errors)
+                    .filter(|(t, _)| (CHANGE_AT_S + 10.0..CHANGE_AT_S + 40.0).contains(*t))
+                    .map(|(_, e)| *e)
+                    .collect();
+                inside.iter().sum::<f64>() / inside.len().max(1) as f64
+            };
+            before.push(level);
+            fixed.push(after(&trace.fixed_m));
+            online.push(after(&trace.online_m));
+            within_1_2.push(trace.back_within(CHANGE_AT_S, level, 1.2));
+            within_1_0.push(trace.back_within(CHANGE_AT_S, level, 1.0));
+        }
+        changes.push(ChangeReport {
+            name: scripted.name,
+            detected_s: Spread::of(&detected, scripted.detect_within_s),
+            error_before_m: median(before),
+            error_after_fixed_m: median(fixed),
+            error_after_online_m: median(online),
+            back_within_1_2_s: Spread::of(&within_1_2, Some(3.0)),
+            back_within_1_0_s: Spread::of(&within_1_0, Some(60.0)),
+        });
+    }
+    let mut false_alarms = Vec::new();
+    for seed in 0..seeds {
+        let trace = fly(seed, crate::sim::changes::Changes::default(), Some(GUST))?;
+        false_alarms.extend(
+            trace
+                .changes
+                .into_iter()
+                .map(|change| FalseAlarm { seed, change }),
+        );
+    }
+    Ok(AdaptReport {
+        seeds,
+        changes,
+        nominal_hours: seeds as f64 * FLIGHT_S / 3600.0,
+        false_alarms,
+    })
+}
+
+/// Why the adaptation report could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum AdaptError {
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    #[error(transparent)]
+    Identify(#[from] crate::model::identify::IdentifyError),
+}
+
+impl std::fmt::Display for AdaptReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let seconds = |v: Option<f64>| v.map_or_else(|| "never".to_owned(), |s| format!("{s:.2}"));
+        writeln!(
+            f,
+            "adaptation: the SITL holding a square in turbulence, each change at {CHANGE_AT_S} s, {} seeds; the nominal model identified before the change, and tracked online",
+            self.seeds
+        )?;
+        writeln!(
+            f,
+            "{:<28} {:>16} {:>9} {:>9} {:>9} {:>16} {:>16}",
+            "change", "detected s", "15-step", "fixed", "online", "<=1.2x s", "<=1.0x s"
+        )?;
+        writeln!(
+            f,
+            "{:<28} {:>16} {:>9} {:>9} {:>9} {:>16} {:>16}",
+            "", "median/worst", "before m", "after m", "after m", "median/worst", "median/worst"
+        )?;
+        for c in &self.changes {
+            let spread = |s: &Spread| format!("{}/{}", seconds(s.median), seconds(s.worst));
+            writeln!(
+                f,
+                "{:<28} {:>16} {:>9.4} {:>9.4} {:>9.4} {:>16} {:>16}",
+                c.name,
+                spread(&c.detected_s),
+                c.error_before_m,
+                c.error_after_fixed_m,
+                c.error_after_online_m,
+                spread(&c.back_within_1_2_s),
+                spread(&c.back_within_1_0_s),
+            )?;
+        }
+        let count = |s: &Spread| s.within_goal.unwrap_or_default();
+        for c in &self.changes {
+            let detected = c.detected_s.within_goal.map_or_else(
+                || "no detection asked".to_owned(),
+                |n| format!("detected within the goal on {n}/{} seeds", self.seeds),
+            );
+            writeln!(
+                f,
+                "  {}: {detected}; back within 1.2x in 3 s on {}, within 1.0x in 60 s on {}",
+                c.name,
+                count(&c.back_within_1_2_s),
+                count(&c.back_within_1_0_s)
+            )?;
+        }
+        write!(
+            f,
+            "false alarms: {} in {:.2} h of flight with no change, in turbulence and a 3 m/s gust ({:.1} per hour)",
+            self.false_alarms.len(),
+            self.nominal_hours,
+            self.false_alarms.len() as f64 / self.nominal_hours.max(1e-9)
+        )?;
+        for alarm in &self.false_alarms {
+            write!(
+                f,
+                "\n  seed {}: {} at {:.2} s",
+                alarm.seed, alarm.change, alarm.change.at_s
+            )?;
+        }
+        write!(f, "\nthe policy under change is not in this report yet")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::identify::identify;
+    use crate::sim::changes::{Changes, Payload};
+    use crate::sim::recorded::square;
+    use crate::sim::{SimConfig, SimError};
+
+    #[test]
+    fn after_a_payload_the_online_estimate_brings_the_15_step_error_back_within_seconds() {
+        let config = SimConfig {
+            seed: 11,
+            changes: Changes {
+                payload: Some(Payload {
+                    at_s: 40.0,
+                    mass_fraction: 0.3,
+                    offset_m: [0.0; 3],
+                }),
+                ..Changes::default()
+            },
+            ..SimConfig::default()
+        };
+        let (sim, flight) = square(config, 110.0)
+            .map_err(|e: SimError| e.to_string())
+            .unwrap();
+        let body = sim.vehicle().body;
+        let before = identify(&flight[..700], &body).unwrap();
+        let trace = trace(&flight, &body, &before, 10);
+        let level = trace.level(20.0, 39.0);
+        let fixed_after = trace
+            .fixed_m
+            .iter()
+            .zip(&trace.second_s)
+            .filter(|(_, t)| **t >= 50.0)
+            .map(|(e, _)| *e)
+            .sum::<f64>()
+            / 60.0;
+        // The change matters: the model of before is several times worse after it.
+        assert!(fixed_after > 2.0 * level, "{fixed_after} against {level}");
+        let within = |factor| trace.back_within(40.0, level, factor);
+        assert!(
+            within(1.2).is_some_and(|s| s <= 3.0),
+            "{:?} ({level} m)",
+            within(1.2)
+        );
+        assert!(
+            trace.changes.iter().any(|c| (40.0..41.0).contains(&c.at_s)),
+            "{:?}",
+            trace.changes
+        );
+    }
+}
