@@ -88,32 +88,27 @@ impl Trace {
         inside.iter().sum::<f64>() / inside.len().max(1) as f64
     }
 
-    /// Seconds from `change_s` until the online error is back within `factor` of `level`
-    /// to stay: the first second from which its mean over each later [`HOLD_S`] is. A
-    /// mean, because one second's rollouts are too few to judge on and turbulence moves
-    /// the error from second to second as much as a small change does. `None` if it
-    /// never is.
+    /// Seconds from `change_s` until the online error is back within `factor` of `level`:
+    /// the first second from which both its mean over the next [`HOLD_S`] and its mean
+    /// over the rest of the flight are. Means, because one second's rollouts are too few
+    /// to judge on and turbulence moves the error from second to second as much as a
+    /// small change does; the rest of the flight too, because an error that is back for
+    /// a moment (or not yet away, early in a slow change) is not back. `None` if it never
+    /// is.
     pub fn back_within(&self, change_s: f64, level: f64, factor: f64) -> Option<f64> {
-        let means: Vec<(f64, f64)> = self
+        let after: Vec<(f64, f64)> = self
             .second_s
             .iter()
             .zip(&self.online_m)
             .filter(|(t, _)| **t >= change_s)
             .map(|(t, e)| (*t, *e))
-            .collect::<Vec<_>>()
-            .windows(HOLD_S)
-            .map(|w| {
-                (
-                    w[0].0,
-                    w.iter().map(|(_, e)| e).sum::<f64>() / HOLD_S as f64,
-                )
-            })
             .collect();
-        let back_from = means
-            .iter()
-            .rposition(|(_, mean)| *mean > factor * level)
-            .map_or(0, |last_above| last_above + 1);
-        means.get(back_from).map(|(t, _)| t - change_s)
+        let mean =
+            |bins: &[(f64, f64)]| bins.iter().map(|(_, e)| e).sum::<f64>() / bins.len() as f64;
+        let bound = factor * level;
+        (0..after.len().saturating_sub(HOLD_S - 1))
+            .find(|&i| mean(&after[i..i + HOLD_S]) <= bound && mean(&after[i..]) <= bound)
+            .map(|i| after[i].0 - change_s)
     }
 }
 
@@ -471,5 +466,43 @@ mod tests {
             "{:?}",
             trace.changes
         );
+    }
+
+    /// A weak motor and a change of the wind are a moment and a force no vehicle
+    /// parameter carries: the online estimate's steady offsets fly them.
+    #[test]
+    fn after_a_weak_motor_or_a_wind_change_the_online_offsets_hold_the_error_down() {
+        for scripted in scripted().into_iter().filter(|s| {
+            s.changes.wind_change.is_some()
+                || s.changes.motor_wear.is_some_and(|wear| wear.ramp_s < 1.0)
+        }) {
+            let config = SimConfig {
+                seed: 5,
+                changes: scripted.changes,
+                ..SimConfig::default()
+            };
+            let (sim, flight) = square(config, 90.0)
+                .map_err(|e: SimError| e.to_string())
+                .unwrap();
+            let body = sim.vehicle().body;
+            let before = identify(&flight[..700], &body).unwrap();
+            let trace = trace(&flight, &body, &before, 10);
+            let after = |errors: &[f64]| {
+                let inside: Vec<f64> = errors
+                    .iter()
+                    .zip(&trace.second_s)
+                    .filter(|(_, t)| (50.0..80.0).contains(*t))
+                    .map(|(e, _)| *e)
+                    .collect();
+                inside.iter().sum::<f64>() / inside.len() as f64
+            };
+            let (fixed, online) = (after(&trace.fixed_m), after(&trace.online_m));
+            let level = trace.level(20.0, 39.0);
+            assert!(
+                online < 0.5 * fixed && online < 1.5 * level,
+                "{}: online {online} m, fixed {fixed} m, before {level} m",
+                scripted.name
+            );
+        }
     }
 }

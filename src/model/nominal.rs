@@ -35,6 +35,16 @@ pub struct Nominal {
     /// identified (the start as recorded, as then).
     #[serde(default = "recorded_start")]
     pub start_gain: [f64; 3],
+    /// A steady disturbance per body axis as the online identification
+    /// ([`super::online`]) estimates it in flight: a force \[N] (mostly the drag of the
+    /// air's own motion, which the drag of the vehicle's ground velocity leaves out), and
+    /// the rate each loop settles at beside its setpoint \[rad/s] (a weak motor, until the
+    /// integrator takes it up). Zero from the batch identification and in a checkpoint:
+    /// one flight's wind is not the vehicle's.
+    #[serde(default)]
+    pub force_offset_n: [f64; 3],
+    #[serde(default)]
+    pub rate_offset_rad_s: [f64; 3],
     /// Share of the variance each fit explains (R^2): translation F, R, D; rates p, q, r.
     pub fit_r2: [f64; 6],
     /// Transitions the fits used.
@@ -64,6 +74,8 @@ impl Nominal {
             rate_gain: [0.0; 3],
             rate_lag_gain: [0.0; 3],
             start_gain: RECORDED_START,
+            force_offset_n: [0.0; 3],
+            rate_offset_rad_s: [0.0; 3],
             fit_r2: [0.0; 6],
             samples: 0,
             groups: Vec::new(),

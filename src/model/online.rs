@@ -31,14 +31,22 @@ use rls::Rls;
 pub const THRUST_MEMORY_S: f64 = 0.5;
 pub const RATE_MEMORY_S: f64 = 2.0;
 pub const DRAG_MEMORY_S: f64 = 10.0;
+/// The steady force on F and R forgets in a second: a change of the wind is felt at once.
+pub const OFFSET_MEMORY_S: f64 = 1.0;
 /// One standard deviation of a row's force noise per kg \[N/kg]: the central difference
 /// of a 0.02 m/s velocity noise over 0.1 s.
 const FORCE_NOISE_PER_KG: f64 = 0.3;
+/// The steady force's prior width and its bound, per kg \[N/kg]: the bound is the
+/// force a tilt of 17 degrees holds against.
+const OFFSET_WIDTH_PER_KG: f64 = 1.0;
+const OFFSET_BOUND_PER_KG: f64 = 3.0;
+/// The bound of a rate's offset from its setpoint \[rad/s].
+const RATE_OFFSET_BOUND_RAD_S: f64 = 1.0;
 /// One standard deviation of a row's rate step noise \[rad/s].
 const RATE_NOISE_RAD_S: f64 = 0.02;
 /// Rows before the detector takes its first reference: the estimates' start is the
 /// checkpoint's, and they need a few memories to leave it.
-const WARM_UP_S: f64 = 5.0;
+const WARM_UP_S: f64 = 10.0;
 /// Relative departures below this are noise (the CUSUM's drift).
 const DRIFT: f64 = 0.05;
 /// The CUSUM's alarm threshold (sum of relative departures beyond the drift).
@@ -55,6 +63,11 @@ pub struct Estimate {
     /// Linear and quadratic drag on F and R (D's is the checkpoint's).
     pub drag_linear_n_s_m: [f64; 2],
     pub drag_quadratic_n_s2_m2: [f64; 2],
+    /// The steady force on F and R that the drag of the ground velocity leaves out \[N]:
+    /// the air's own motion, mostly.
+    pub force_offset_n: [f64; 2],
+    /// The rate each loop settles at beside its setpoint \[rad/s].
+    pub rate_offset_rad_s: [f64; 3],
     /// Each body rate's first-order time constant \[s], gain, and the share of it that
     /// acts through the setpoint a period before.
     pub rate_time_constant_s: [f64; 3],
@@ -144,6 +157,11 @@ pub struct OnlineIdentifier {
     drag_d: [f64; 2],
     thrust: Rls<1>,
     drag: [Rls<2>; 2],
+    /// The steady force on F and R: what the drag leaves of the force, remembered for
+    /// [`OFFSET_MEMORY_S`] (the drag learns from what the offset leaves, over
+    /// [`DRAG_MEMORY_S`], so a steady cruise is shared between them, and its prediction
+    /// is right either way).
+    offset: [Rls<1>; 2],
     /// Per axis `w' - w = a sp + b sp_before - s w + c`.
     rates: [Rls<4>; 3],
     /// The newest three transitions, oldest first: a row needs a neighbour each side.
@@ -202,6 +220,7 @@ impl OnlineIdentifier {
             ],
             thrust: Rls::new([nominal.thrust_n], [thrust.width], force_noise),
             drag,
+            offset: [Rls::new([0.0], [OFFSET_WIDTH_PER_KG * mass_kg], force_noise); 2],
             rates,
             recent: Vec::with_capacity(3),
             phase: None,
@@ -224,6 +243,8 @@ impl OnlineIdentifier {
             rate_gain: [1.0; 3],
             rate_lag_gain: [lag; 3],
             start_gain: super::nominal::RECORDED_START,
+            force_offset_n: [0.0; 3],
+            rate_offset_rad_s: [0.0; 3],
             fit_r2: [0.0; 6],
             samples: 0,
             groups: Vec::new(),
@@ -261,10 +282,23 @@ impl OnlineIdentifier {
         self.thrust
             .update([-row.thrust], row.force[2] + drag_d, fade(THRUST_MEMORY_S));
         self.thrust.clamp([low], [high]);
-        for (axis, rls) in self.drag.iter_mut().enumerate() {
-            let phi = [-v[axis], -v[axis] * v[axis].abs()];
-            rls.update(phi, row.force[axis], fade(DRAG_MEMORY_S));
-            rls.clamp([0.0; 2], [2.0 * self.mass_kg, 0.5 * self.mass_kg]);
+        let bound = OFFSET_BOUND_PER_KG * self.mass_kg;
+        for ((drag, offset), (v, force)) in self
+            .drag
+            .iter_mut()
+            .zip(&mut self.offset)
+            .zip(v.iter().zip(&row.force))
+        {
+            let phi = [-v, -v * v.abs()];
+            let [linear, quadratic] = drag.theta();
+            offset.update(
+                [1.0],
+                force - linear * phi[0] - quadratic * phi[1],
+                fade(OFFSET_MEMORY_S),
+            );
+            offset.clamp([-bound], [bound]);
+            drag.update(phi, force - offset.theta()[0], fade(DRAG_MEMORY_S));
+            drag.clamp([0.0; 2], [2.0 * self.mass_kg, 0.5 * self.mass_kg]);
         }
         let s_range = [
             settle(RATE_TIME_CONSTANT_S[1], row.period_s),
@@ -342,13 +376,17 @@ impl OnlineIdentifier {
             thrust_n: self.thrust.theta()[0],
             drag_linear_n_s_m: [self.drag[0].theta()[0], self.drag[1].theta()[0]],
             drag_quadratic_n_s2_m2: [self.drag[0].theta()[1], self.drag[1].theta()[1]],
+            force_offset_n: self.offset.map(|rls| rls.theta()[0]),
+            rate_offset_rad_s: [0.0; 3],
             rate_time_constant_s: [0.0; 3],
             rate_gain: [0.0; 3],
             rate_lag_share: [0.0; 3],
         };
         for (axis, rls) in self.rates.iter().enumerate() {
-            let [a, b, s, _] = rls.theta();
+            let [a, b, s, c] = rls.theta();
             estimate.rate_time_constant_s[axis] = -period_s / (1.0 - s).ln();
+            estimate.rate_offset_rad_s[axis] =
+                (c / s).clamp(-RATE_OFFSET_BOUND_RAD_S, RATE_OFFSET_BOUND_RAD_S);
             estimate.rate_gain[axis] = ((a + b) / s).clamp(RATE_GAIN[0], RATE_GAIN[1]);
             estimate.rate_lag_share[axis] = if a + b > 0.0 {
                 (b / (a + b)).clamp(0.0, 1.0)
@@ -369,7 +407,9 @@ impl OnlineIdentifier {
         for axis in 0..2 {
             now.drag_linear_n_s_m[axis] = estimate.drag_linear_n_s_m[axis];
             now.drag_quadratic_n_s2_m2[axis] = estimate.drag_quadratic_n_s2_m2[axis];
+            now.force_offset_n[axis] = estimate.force_offset_n[axis];
         }
+        now.rate_offset_rad_s = estimate.rate_offset_rad_s;
         now.rate_time_constant_s = estimate.rate_time_constant_s;
         now.rate_gain = estimate.rate_gain;
         now.rate_lag_gain =

@@ -352,6 +352,9 @@ struct NominalTensors {
     rate_lag_gain: Tensor<2>,
     /// `1 / tau` per axis.
     rate_bandwidth: Tensor<2>,
+    /// The steady disturbance ([`Nominal::force_offset_n`], [`Nominal::rate_offset_rad_s`]).
+    force_offset: Tensor<2>,
+    rate_offset: Tensor<2>,
     /// The inertia, transposed, so a row of angular accelerations times it is the moment.
     inertia_t: Tensor<2>,
 }
@@ -370,6 +373,8 @@ impl NominalTensors {
             rate_gain_now: row(nominal.rate_gain_now()),
             rate_lag_gain: row(nominal.rate_lag_gain),
             rate_bandwidth: row(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
+            force_offset: row(nominal.force_offset_n),
+            rate_offset: row(nominal.rate_offset_rad_s),
             inertia_t: Scaling::row(&inertia, device).reshape([3, 3]),
         }
     }
@@ -389,9 +394,10 @@ impl NominalTensors {
         let v = x.clone().narrow(1, 3, 3);
         let rates = x.clone().narrow(1, 9, 3);
         let setpoint = action.clone().narrow(1, 0, 3) * self.rate_gain_now.clone()
-            + before.clone().narrow(1, 0, 3) * self.rate_lag_gain.clone();
+            + before.clone().narrow(1, 0, 3) * self.rate_lag_gain.clone()
+            + self.rate_offset.clone();
         let thrust = action.clone().narrow(1, 3, 1);
-        let force = thrust.matmul(self.thrust.clone())
+        let force = thrust.matmul(self.thrust.clone()) + self.force_offset.clone()
             - v.clone() * self.drag_linear.clone()
             - v.clone() * v.abs() * self.drag_quadratic.clone();
         let settled = (dt

@@ -83,6 +83,8 @@ pub(crate) fn synthetic_nominal() -> crate::model::nominal::Nominal {
         rate_gain: [0.0; 3],
         rate_lag_gain: [0.0; 3],
         start_gain: crate::model::nominal::RECORDED_START,
+        force_offset_n: [0.0; 3],
+        rate_offset_rad_s: [0.0; 3],
         fit_r2: [0.0; 6],
         samples: 0,
         groups: Vec::new(),

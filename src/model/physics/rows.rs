@@ -48,6 +48,9 @@ pub(crate) struct Constants<F> {
     pub rate_lag_gain: [F; 3],
     /// `1 / tau`.
     pub rate_bandwidth: [F; 3],
+    /// The steady disturbance: a body force, and a rate beside each setpoint.
+    pub force_offset: [F; 3],
+    pub rate_offset: [F; 3],
     /// Row-major.
     pub inertia: [[F; 3]; 3],
 }
@@ -75,6 +78,8 @@ impl<F: Real> RowPhysics<F> {
                 rate_gain_now: f(nominal.rate_gain_now()),
                 rate_lag_gain: f(nominal.rate_lag_gain),
                 rate_bandwidth: f(nominal.rate_time_constant_s.map(|tau| 1.0 / tau)),
+                force_offset: f(nominal.force_offset_n),
+                rate_offset: f(nominal.rate_offset_rad_s),
                 inertia: std::array::from_fn(|r| std::array::from_fn(|c| F::of(inertia[(r, c)]))),
             },
             terms: Terms::new(&terms(mass_kg, inertia)),
@@ -105,9 +110,11 @@ impl<F: Real> RowPhysics<F> {
         let mut acceleration = [zero; 3];
         for i in 0..3 {
             let v = x[3 + i];
-            wrench[i] = -v * c.drag_linear[i] - v * v.abs() * c.drag_quadratic[i];
+            wrench[i] =
+                c.force_offset[i] - v * c.drag_linear[i] - v * v.abs() * c.drag_quadratic[i];
             settled[i] = (F::one() - (-(dt * c.rate_bandwidth[i])).exp()) / dt;
-            let setpoint = action[i] * c.rate_gain_now[i] + before[i] * c.rate_lag_gain[i];
+            let setpoint =
+                action[i] * c.rate_gain_now[i] + before[i] * c.rate_lag_gain[i] + c.rate_offset[i];
             acceleration[i] = (setpoint - x[9 + i]) * settled[i];
         }
         wrench[2] += action[3] * -c.thrust_n;

@@ -27,6 +27,8 @@ fn small_vehicle() -> ModelConfig {
             rate_gain: [1.0, 0.95, 1.1],
             rate_lag_gain: [0.2, 0.3, 0.1],
             start_gain: crate::model::nominal::RECORDED_START,
+            force_offset_n: [0.0; 3],
+            rate_offset_rad_s: [0.0; 3],
             fit_r2: [1.0; 6],
             samples: 0,
             groups: Vec::new(),
@@ -128,6 +130,8 @@ fn a_physics_window_starts_from_the_observer_s_estimate_and_the_rnn_s_from_the_r
     let scaling = Scaling::from_normaliser(buffer.normaliser());
     let nominal = Nominal {
         start_gain: [0.2; 3],
+        force_offset_n: [0.0; 3],
+        rate_offset_rad_s: [0.0; 3],
         ..synthetic_nominal()
     };
     let config = ModelConfig {

@@ -43,6 +43,8 @@ fn the_start_is_estimated_closer_to_the_truth_than_the_noisy_record() {
     assert!(gain.iter().all(|&g| g < 1.0), "gains {gain:?}");
     let fitted = Nominal {
         start_gain: gain,
+        force_offset_n: [0.0; 3],
+        rate_offset_rad_s: [0.0; 3],
         ..nominal.clone()
     };
     let [velocity, attitude] = start_error(&Observer::new(&fitted, &body), &exact, &noisy);
@@ -85,6 +87,8 @@ fn a_quantity_interpolated_between_measurements_corrects_no_estimate() {
     // A filtering observer: each estimate carries what the ones before it saw.
     let nominal = Nominal {
         start_gain: [0.3; 3],
+        force_offset_n: [0.0; 3],
+        rate_offset_rad_s: [0.0; 3],
         ..synthetic_nominal()
     };
     let body = synthetic_body();

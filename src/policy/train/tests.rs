@@ -20,6 +20,8 @@ fn setup() -> (PolicyTrainer, PhysicsModel, ReplayBuffer) {
             rate_gain: [1.0; 3],
             rate_lag_gain: [0.25; 3],
             start_gain: crate::model::nominal::RECORDED_START,
+            force_offset_n: [0.0; 3],
+            rate_offset_rad_s: [0.0; 3],
             fit_r2: [1.0; 6],
             samples: 0,
             groups: Vec::new(),
