@@ -23,6 +23,8 @@ fn falcon_with(dir: &Path, args: &[&str], env: &[(&str, &str)]) -> Output {
         .env("FALCON_POLICY_UPDATES", "60")
         .env("FALCON_POLICY_WARMUP_UPDATES", "100")
         .env("FALCON_POLICY_BATCH", "64")
+        // The scripted changes of the vehicle have their own test (eval --adapt).
+        .env("FALCON_RUN_ADAPT_SEEDS", "0")
         .envs(env.iter().copied())
         .output()
         .expect("the binary runs")

@@ -28,6 +28,8 @@ fn daemon(dir: &Path, address: &str, json: bool) -> Command {
         .env("FALCON_LOG", "warn")
         // The policy has its own test; here only the world models train.
         .env("FALCON_POLICY_UPDATES", "0")
+        // The scripted changes of the vehicle have their own test (eval --adapt).
+        .env("FALCON_RUN_ADAPT_SEEDS", "0")
         .env("FALCON_FLIGHT_ENGAGE", "auto");
     if json {
         command.arg("--json");

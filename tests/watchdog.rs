@@ -32,6 +32,8 @@ fn systemd_hears_ready_then_pings_before_and_after_the_hand_back_then_stopping()
         .env("FALCON_LOG", "warn")
         // The policy has its own test; here only the world models train.
         .env("FALCON_POLICY_UPDATES", "0")
+        // The scripted changes of the vehicle have their own test (eval --adapt).
+        .env("FALCON_RUN_ADAPT_SEEDS", "0")
         .env("NOTIFY_SOCKET", &socket_path)
         // A ping every 50 ms.
         .env("WATCHDOG_USEC", "100000")
@@ -89,6 +91,8 @@ fn a_stalled_trainer_stops_the_pings_and_is_named_at_every_look() {
         .env("FALCON_LOG", "warn")
         // The policy has its own test; here only the world models train.
         .env("FALCON_POLICY_UPDATES", "0")
+        // The scripted changes of the vehicle have their own test (eval --adapt).
+        .env("FALCON_RUN_ADAPT_SEEDS", "0")
         .env("FALCON_DEBUG_STALL_TRAINER", "physics")
         .env("NOTIFY_SOCKET", &socket_path)
         // A look every 0.5 s.

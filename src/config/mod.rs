@@ -184,6 +184,9 @@ pub struct RunSection {
     pub physics_updates_per_s: f64,
     pub rnn_updates_per_s: f64,
     pub policy_updates_per_s: f64,
+    /// With the built-in SITL, the seeds `run` flies each scripted change of the vehicle
+    /// with at the end (`eval --adapt`'s report; 0 leaves it out).
+    pub adapt_seeds: u64,
 }
 
 /// The replay on disk.
@@ -328,6 +331,7 @@ impl Default for RunSection {
             physics_updates_per_s: 47.0,
             rnn_updates_per_s: 210.0,
             policy_updates_per_s: 34.0,
+            adapt_seeds: 3,
         }
     }
 }

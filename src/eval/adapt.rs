@@ -259,11 +259,12 @@ fn median(mut values: Vec<f64>) -> f64 {
 }
 
 /// Flies every scripted change and a flight with none on the SITL for each of `seeds`
-/// (in turbulence), identifies the model of before on each, and traces it.
+/// (in turbulence), identifies the model of before on each, and traces it; `turn` is
+/// called after each flight (the watchdog's sign of progress).
 ///
 /// # Errors
 /// [`AdaptError`] where a flight cannot be flown or identified.
-pub fn report(seeds: u64) -> Result<AdaptReport, AdaptError> {
+pub fn report(seeds: u64, turn: &dyn Fn()) -> Result<AdaptReport, AdaptError> {
     use crate::sim::environment::WindConfig;
     let config = |seed, changes, gust| crate::sim::SimConfig {
         seed,
@@ -282,7 +283,9 @@ pub fn report(seeds: u64) -> Result<AdaptReport, AdaptError> {
         let body = sim.vehicle().body;
         let before_end = ((CHANGE_AT_S - 5.0) / crate::sim::recorded::PERIOD_S) as usize;
         let before = crate::model::identify::identify(&flight[..before_end], &body)?;
-        Ok(trace(&flight, &body, &before, history))
+        let trace = trace(&flight, &body, &before, history);
+        turn();
+        Ok(trace)
     };
     let mut changes = Vec::new();
     for scripted in scripted() {

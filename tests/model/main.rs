@@ -21,6 +21,8 @@ fn falcon_with(dir: &Path, env: &[(&str, &str)], args: &[&str]) -> Output {
         .env("FALCON_LOG", "warn")
         // The policy has its own test; here only the world models train.
         .env("FALCON_POLICY_UPDATES", "0")
+        // The scripted changes of the vehicle have their own test (eval --adapt).
+        .env("FALCON_RUN_ADAPT_SEEDS", "0")
         // A SITL over UDP is a real link to the daemon: it would wait for a pilot.
         .env("FALCON_FLIGHT_ENGAGE", "auto")
         .envs(env.iter().copied())
@@ -137,8 +139,9 @@ fn run_collects_trains_both_models_while_flying_and_reports_both_tables() {
 #[test]
 fn the_main_job_says_it_flies_the_built_in_sitl_and_prints_the_tables() {
     let dir = temp_dir("text");
-    let output = falcon(
+    let output = falcon_with(
         &dir,
+        &[("FALCON_RUN_ADAPT_SEEDS", "1")],
         &[
             "run",
             "--fill",
@@ -166,6 +169,8 @@ fn the_main_job_says_it_flies_the_built_in_sitl_and_prints_the_tables() {
         "Angular velocity [rad/s]",
         "In-distribution",
         "Out-of-distribution",
+        "adaptation: the SITL holding a square",
+        "payload +30 %",
     ] {
         assert!(text.contains(row), "no {row} in:\n{text}");
     }

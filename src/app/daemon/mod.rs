@@ -113,6 +113,10 @@ pub struct RunReport {
     /// the built-in SITL, once the policy has trained): `policy` and `autopilot`.
     #[serde(flatten)]
     pub policy: Option<PolicyComparison>,
+    /// How the model follows a change of the vehicle (with the built-in SITL,
+    /// `run.adapt_seeds` of them): `eval --adapt`'s report.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub adaptation: Option<crate::eval::adapt::AdaptReport>,
     pub wall_s: f64,
 }
 
@@ -211,7 +215,7 @@ pub(super) fn run_daemon(
         ..FlightOptions::default()
     };
     let notifier = crate::systemd::Notifier::from_env();
-    let (collect, training, eval, policy_training, policy) = super::with_vehicle(
+    let (collect, training, eval, policy_training, policy, adaptation) = super::with_vehicle(
         config,
         built_in,
         "checkpointing the models and handing the vehicle back",
@@ -328,7 +332,28 @@ pub(super) fn run_daemon(
                 }
                 _ => None,
             };
-            Ok((collected, training, eval, policy_training, policy))
+            let seeds = settings.run.adapt_seeds;
+            let adaptation = if built_in_vehicle && seeds > 0 {
+                notifier.status("flying the scripted changes of the vehicle");
+                let turns = std::sync::Arc::<std::sync::atomic::AtomicU64>::default();
+                liveness.watch("adaptation", &turns);
+                let report = tokio::task::spawn_blocking(move || {
+                    crate::eval::adapt::report(seeds, &|| {
+                        turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    })
+                });
+                Some(session.idle_until(report).await??)
+            } else {
+                None
+            };
+            Ok((
+                collected,
+                training,
+                eval,
+                policy_training,
+                policy,
+                adaptation,
+            ))
         },
     )?;
     let report = RunReport {
@@ -338,6 +363,7 @@ pub(super) fn run_daemon(
         eval,
         policy_training,
         policy,
+        adaptation,
         wall_s: wall.elapsed().as_secs_f64(),
     };
     if matches!(state.phase, Phase::Evaluating { .. }) {
@@ -365,5 +391,8 @@ fn print_run(report: &RunReport, out: &mut String) {
         print_report(eval, out);
     }
     policy::print(report.policy_training.as_ref(), report.policy.as_ref(), out);
+    if let Some(adaptation) = &report.adaptation {
+        say!(out, "\n{adaptation}");
+    }
     say!(out, "\ndone in {:.0} s", report.wall_s);
 }

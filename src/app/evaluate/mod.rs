@@ -409,7 +409,8 @@ pub(super) fn run_eval(
                 "--seeds must be at least 1"
             )));
         }
-        let adaptation = eval::adapt::report(args.seeds).map_err(|e| Failure::runtime(e.into()))?;
+        let adaptation =
+            eval::adapt::report(args.seeds, &|| {}).map_err(|e| Failure::runtime(e.into()))?;
         return super::report(&Adaptation { adaptation }, args.json, |r, out| {
             super::say!(out, "{}", r.adaptation)
         });

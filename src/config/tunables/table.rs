@@ -47,7 +47,7 @@ macro_rules! tunable {
 const EVERY: f64 = f64::INFINITY;
 
 /// Every tunable number. The ground station's parameter indices follow this order.
-pub static TUNABLES: [Tunable; 73] = [
+pub static TUNABLES: [Tunable; 74] = [
     tunable!(
         "link.system_id",
         None,
@@ -634,5 +634,14 @@ pub static TUNABLES: [Tunable; 73] = [
         Range::closed(0.0, 10.0),
         "The largest offset that integral adds",
         field!(policy.offset_max_m_s)
+    ),
+    // Last, so that the ground station's indices of the keys before it stay.
+    tunable!(
+        "run.adapt_seeds",
+        None,
+        "",
+        Range::whole(0.0, 1000.0),
+        "With the built-in SITL: seeds each scripted change of the vehicle is flown with after the run (0: none)",
+        field!(run.adapt_seeds as u64)
     ),
 ];
