@@ -104,16 +104,17 @@ fn tlog_frames(path: &Path) -> Vec<(u8, MavMessage)> {
 async fn a_payload_picked_up_while_collecting_is_told_to_the_log_and_the_ground_station() {
     let dir = temp_dir("payload");
     let faults: Faults = toml::from_str("[payload]\nat_s = 40\nmass_fraction = 0.3\n").unwrap();
-    let summary = run(
-        &dir,
-        SitlConfig {
-            faults,
-            ..Default::default()
-        },
-        50.0,
-        false,
-    )
-    .await;
+    let vehicle = std::sync::Arc::new(tokio::sync::watch::channel(None).0);
+    let options = FlightOptions {
+        duration_s: 50.0,
+        vehicle: Some(vehicle.clone()),
+        ..Default::default()
+    };
+    let sitl = SitlConfig {
+        faults,
+        ..Default::default()
+    };
+    let summary = common::fly_in_process(&dir, sitl, &options, false).await;
     let thrust: Vec<_> = summary
         .vehicle_changes
         .iter()
@@ -134,6 +135,25 @@ async fn a_payload_picked_up_while_collecting_is_told_to_the_log_and_the_ground_
                 if t.text.to_str().unwrap_or("").contains("vehicle changed: thrust per command -"))
         });
     assert!(told, "no STATUSTEXT said so");
+    // Once settled, the trainers are told of the new vehicle: its thrust per command at
+    // the configured mass is the SITL's over 1.3, within 10 %.
+    let new = vehicle
+        .borrow()
+        .clone()
+        .expect("the new vehicle was published");
+    assert_eq!(new.since_s, change.at_s);
+    let airframe = falcon_companion::sim::airframe::Airframe::default();
+    let sitl_thrust_n = 4.0 * airframe.validate().unwrap().max_rotor_thrust_n;
+    let ratio = new.nominal.thrust_n / (sitl_thrust_n / 1.3);
+    assert!(
+        (0.9..1.1).contains(&ratio),
+        "{} N: {ratio}",
+        new.nominal.thrust_n
+    );
+    assert_eq!(
+        new.nominal.force_offset_n, [0.0; 3],
+        "no wind in a checkpoint"
+    );
 }
 
 #[tokio::test]

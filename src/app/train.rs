@@ -125,7 +125,7 @@ pub(super) fn run_train(
         &stop,
         {
             let mut bar = progress_reporter(args.updates, true);
-            move |t: &Trainer, _: Option<&crate::replay::pace::Feed>| bar(t)
+            move |t: &mut Trainer, _: Option<&crate::replay::pace::Feed>| bar(t)
         },
     )
     .map_err(|e| match e {
@@ -250,6 +250,17 @@ pub(super) fn print_summary(summary: &TrainSummary, out: &mut String) {
         residual(summary.residual_scale),
         saved_in(summary.checkpoint.as_deref())
     );
+    for adopted in &summary.adopted {
+        let thrust = adopted
+            .thrust_n
+            .map_or_else(String::new, |n| format!(" (thrust per command {n:.1} N)"));
+        say!(
+            out,
+            "  the vehicle changed at {:.1} s: from update {} it flew the new vehicle{thrust} and trained on what came after",
+            adopted.since_s,
+            adopted.update
+        );
+    }
 }
 
 /// Where the residual flies at less than its whole bound, how much of it.

@@ -16,7 +16,7 @@ use super::options::{FlightError, FlightOptions, FlightSummary, Gauge};
 use crate::autopilot::Mode;
 use crate::autopilot::session::{Report, Session};
 use crate::config::Engage;
-use crate::model::online::{Change, OnlineIdentifier};
+use crate::model::online::{Change, NewVehicle, OnlineIdentifier, SETTLE_S};
 use crate::model::query::Query;
 use crate::policy::report::{Tick, Tracking};
 use crate::replay::pace::Admit;
@@ -82,6 +82,7 @@ pub async fn fly(
         online: None,
         adapted: None,
         vehicle_changes: Vec::new(),
+        settling: None,
     };
     let result = flying.fly(session, recorder, options, gauges, stop).await;
     let flying_us = session
@@ -193,6 +194,9 @@ struct Flying {
     adapted: Option<(Arc<Query>, Arc<Query>, u64)>,
     /// The changes of the vehicle the online identification found.
     vehicle_changes: Vec<Change>,
+    /// The last change, until its estimate has settled and is published
+    /// ([`FlightOptions::vehicle`]).
+    settling: Option<Change>,
 }
 
 /// Grid steps between two updates of the supervisor's world model to the online
@@ -363,7 +367,8 @@ impl Flying {
 
     /// Takes a recorded transition into the online identification (started on the first,
     /// from the world model's nominal model where there is one, else the prior of
-    /// `[vehicle]`), and tells the log and the ground station of a change it finds.
+    /// `[vehicle]`), tells the log and the ground station of a change it finds, and
+    /// publishes the vehicle to the trainers once the estimate has settled after it.
     fn learn_online(
         &mut self,
         session: &mut Session,
@@ -387,6 +392,23 @@ impl Flying {
             tracing::warn!(at_s = change.at_s, "{change}");
             session.announce(MavSeverity::MAV_SEVERITY_WARNING, &change.to_string())?;
             self.vehicle_changes.push(change);
+            self.settling = Some(change);
+        }
+        if let Some(change) = self.settling
+            && transition.time_s >= change.at_s + SETTLE_S
+        {
+            self.settling = None;
+            if let Some(vehicle) = &options.vehicle {
+                let nominal = online.vehicle();
+                tracing::info!(
+                    thrust_n = nominal.thrust_n,
+                    "the vehicle settled after the change: the trainers adopt it"
+                );
+                vehicle.send_replace(Some(NewVehicle {
+                    since_s: change.at_s,
+                    nominal,
+                }));
+            }
         }
         Ok(())
     }

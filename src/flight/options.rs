@@ -2,6 +2,7 @@
 
 use crate::autopilot::session::SessionError;
 use crate::config::{Config, Engage};
+use crate::model::online::NewVehicle;
 use crate::model::query::Query;
 use crate::policy::nets::ActorSnapshot;
 use crate::policy::report::{Tick, Tracking};
@@ -76,6 +77,9 @@ pub struct FlightOptions {
     pub notices: Option<tokio::sync::watch::Receiver<String>>,
     /// The service's sorties: each hand-over chooses what it flies (`serve.task`).
     pub sorties: Option<SortiePlan>,
+    /// Where the vehicle as the online identification has it is published after each
+    /// change it tells, once the estimate has settled: the trainers adopt it.
+    pub vehicle: Option<std::sync::Arc<tokio::sync::watch::Sender<Option<NewVehicle>>>>,
 }
 
 /// The policy the service offers the sorties: the generation that flies, and its actor.
@@ -110,6 +114,7 @@ impl Default for FlightOptions {
             track: None,
             notices: None,
             sorties: None,
+            vehicle: None,
         }
     }
 }

@@ -53,7 +53,7 @@ const DRIFT: f64 = 0.05;
 const THRESHOLD: f64 = 0.4;
 /// After an alarm, the time the estimates are given to settle before the reference is
 /// taken again \[s]; no second alarm comes meanwhile.
-const SETTLE_S: f64 = 3.0;
+pub const SETTLE_S: f64 = 3.0;
 
 /// What the online identification estimates now.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -118,6 +118,17 @@ impl std::fmt::Display for Change {
     }
 }
 
+/// The vehicle after a change, as estimated once the estimate has settled
+/// ([`SETTLE_S`] after the alarm): what the trainers adopt.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewVehicle {
+    /// Vehicle time of the change \[s]: what was recorded from here on is the new
+    /// vehicle's.
+    pub since_s: f64,
+    /// [`OnlineIdentifier::vehicle`] then.
+    pub nominal: Nominal,
+}
+
 /// A two-sided CUSUM.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 struct Cusum {
@@ -168,6 +179,8 @@ pub struct OnlineIdentifier {
     recent: Vec<Transition>,
     phase: Option<Phase>,
     rows: u64,
+    /// The nominal model it started from: what it does not estimate comes from there.
+    start: Nominal,
 }
 
 /// The share of the way to its setpoint a rate goes in `period_s`.
@@ -225,6 +238,7 @@ impl OnlineIdentifier {
             recent: Vec::with_capacity(3),
             phase: None,
             rows: 0,
+            start: nominal.clone(),
         }
     }
 
@@ -415,6 +429,16 @@ impl OnlineIdentifier {
         now.rate_lag_gain =
             std::array::from_fn(|i| estimate.rate_gain[i] * estimate.rate_lag_share[i]);
         now
+    }
+
+    /// The vehicle as estimated now, over the nominal model it started from, without the
+    /// steady disturbance: what a checkpoint may keep (one flight's wind is not the
+    /// vehicle's).
+    pub fn vehicle(&self) -> Nominal {
+        let mut vehicle = self.nominal(&self.start);
+        vehicle.force_offset_n = [0.0; 3];
+        vehicle.rate_offset_rad_s = [0.0; 3];
+        vehicle
     }
 
     /// Rows taken in so far.

@@ -131,6 +131,10 @@ impl PhysicsModel {
         self.residual_scale = scale;
     }
 
+    pub(super) fn set_nominal(&mut self, nominal: Nominal) {
+        self.nominal = nominal;
+    }
+
     /// The nominal model under the residual.
     pub fn nominal(&self) -> &Nominal {
         &self.nominal

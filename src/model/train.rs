@@ -171,11 +171,37 @@ pub struct Trainer {
     pub trained_from: Option<std::path::PathBuf>,
     /// The service's generation it is (`serve`), saved with its checkpoints.
     pub generation: Option<u32>,
+    /// The vehicles adopted after a change (see [`Trainer::adopt`]), oldest first.
+    pub adopted: Vec<Adoption>,
+    /// While the batches come from after the last change only.
+    recent_first: Option<RecentFirst>,
     rng: ChaCha8Rng,
     updates: u64,
     last_loss: Option<f64>,
     device: Device,
 }
+
+/// A vehicle the trainer adopted after a change.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Adoption {
+    /// The update it was adopted after.
+    pub update: u64,
+    /// Vehicle time of the change \[s].
+    pub since_s: f64,
+    /// The thrust per command adopted \[N] (the physics model's; none for the LSTM).
+    pub thrust_n: Option<f64>,
+}
+
+/// Batches drawn from what was recorded since `since_s` until `until_update`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RecentFirst {
+    since_s: f64,
+    until_update: u64,
+}
+
+/// Updates after a change whose batches come from after it alone: at the pace the
+/// built-in SITL trains the physics model, ten seconds of flight.
+pub const RECENT_FIRST_UPDATES: u64 = 500;
 
 pub(super) fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
     AdamConfig::new()
@@ -218,6 +244,8 @@ impl Trainer {
             scaling,
             trained_from: None,
             generation: None,
+            adopted: Vec::new(),
+            recent_first: None,
             rng,
             updates,
             last_loss: None,
@@ -288,7 +316,13 @@ impl Trainer {
         let horizon = self.config.horizon_at(self.updates);
         let length = Window::length(history, horizon);
         let members = self.model.members();
-        let sequences = buffer.sample(length, self.config.batch * members, &mut self.rng);
+        let batch = self.config.batch * members;
+        let sequences = match self.recent_first {
+            Some(recent) if self.updates < recent.until_update => {
+                buffer.sample_since(length, batch, recent.since_s, &mut self.rng)
+            }
+            _ => buffer.sample(length, batch, &mut self.rng),
+        };
         if sequences.is_empty() {
             return Err(TrainError::NotEnoughData {
                 steps: length,
@@ -328,6 +362,32 @@ impl Trainer {
 }
 
 impl Trainer {
+    /// The vehicle changed (`vehicle`: the online identification's estimate once it
+    /// settled). The physics model flies its nominal model under the residual from the
+    /// next update on (and its checkpoints keep it), and the next
+    /// [`RECENT_FIRST_UPDATES`] batches of either model come from what was recorded since
+    /// the change: the model learns the vehicle as it is before the older flights weigh
+    /// in again.
+    pub fn adopt(&mut self, vehicle: &crate::model::online::NewVehicle) {
+        let thrust_n = match &mut self.model {
+            WorldModel::Physics(model) => {
+                model.set_nominal(vehicle.nominal.clone());
+                self.model_config.nominal = Some(vehicle.nominal.clone());
+                Some(vehicle.nominal.thrust_n)
+            }
+            WorldModel::Rnn(_) => None,
+        };
+        self.recent_first = Some(RecentFirst {
+            since_s: vehicle.since_s,
+            until_update: self.updates + RECENT_FIRST_UPDATES,
+        });
+        self.adopted.push(Adoption {
+            update: self.updates,
+            since_s: vehicle.since_s,
+            thrust_n,
+        });
+    }
+
     /// Sets the ensemble's [`ModelConfig::spread_scale`], in the config a checkpoint saves
     /// and in the model.
     pub(super) fn set_spread_scale(&mut self, scale: f64) {

@@ -34,6 +34,9 @@ pub struct TrainSummary {
     pub ms_per_update: f64,
     /// The share of its bound the physics model's residual flies at (none for the LSTM).
     pub residual_scale: Option<f64>,
+    /// The vehicles it adopted after a change while it trained.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub adopted: Vec<super::train::Adoption>,
     pub checkpoint: Option<PathBuf>,
 }
 
@@ -50,7 +53,8 @@ pub enum TrainFailure {
 /// Trains `trainer` to its configured updates on `buffer`, taking from `feed` what each
 /// update is due (the daemon's recorder feeds it while flying), checkpointing every
 /// `every` updates and at the end; stops early, with a checkpoint, when `stop` is
-/// cancelled. `progress` sees every update, and the feed.
+/// cancelled. `progress` sees every update, and the feed (and may tell the trainer what
+/// changed meanwhile).
 ///
 /// # Errors
 /// [`TrainFailure`]; the checkpoints already written are kept, and none is written from
@@ -62,7 +66,7 @@ pub fn train_loop(
     every: u64,
     mut feed: Option<&mut Feed>,
     stop: &CancellationToken,
-    mut progress: impl FnMut(&Trainer, Option<&Feed>),
+    mut progress: impl FnMut(&mut Trainer, Option<&Feed>),
 ) -> Result<TrainSummary, TrainFailure> {
     let start = Instant::now();
     let first_update = trainer.updates();
@@ -118,6 +122,7 @@ pub fn train_loop(
         },
         residual_scale: (trainer.model_config.kind == ModelKind::Physics)
             .then_some(trainer.model_config.residual_scale),
+        adopted: trainer.adopted.clone(),
         checkpoint,
     })
 }
@@ -191,6 +196,8 @@ pub struct WorkerLinks {
     /// Where the physics worker releases its model to the policy's trainer, every
     /// [`PUBLISH_EVERY`] updates and at the end.
     pub world: Option<std::sync::mpsc::Sender<WorldRelease>>,
+    /// The vehicle after each change the flight tells ([`Trainer::adopt`]).
+    pub vehicle: Option<tokio::sync::watch::Receiver<Option<super::online::NewVehicle>>>,
 }
 
 /// The physics model as the policy's trainer imagines in it: the weights after `updates`,
@@ -296,8 +303,15 @@ fn train_after_fill(
         plan.checkpoint_every,
         Some(feed),
         &links.stop,
-        |t: &Trainer, fed: Option<&Feed>| {
+        |t: &mut Trainer, fed: Option<&Feed>| {
             turn();
+            if let Some(vehicle) = &mut links.vehicle
+                && vehicle.has_changed().unwrap_or(false)
+                && let Some(new) = vehicle.borrow_and_update().clone()
+            {
+                tracing::info!(model = %kind, since_s = new.since_s, update = t.updates(), "the vehicle changed: training on what was recorded since");
+                t.adopt(&new);
+            }
             // The flight loop shows it to the ground station.
             links.loss.send_replace(t.last_loss().unwrap_or(f64::NAN));
             if t.updates().is_multiple_of(PUBLISH_EVERY) {

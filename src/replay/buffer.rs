@@ -180,6 +180,42 @@ impl ReplayBuffer {
         self.sample_with(length, batch, RECENT_FRACTION, rng)
     }
 
+    /// `batch` sequences of `length` from what this flight recorded at or after vehicle
+    /// time `since_s` (the vehicle since it changed), or from the newest data while no
+    /// window of that exists yet.
+    pub fn sample_since(
+        &self,
+        length: usize,
+        batch: usize,
+        since_s: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Sequence> {
+        let starts = self.valid_starts(length);
+        // Newest first, back to the change: vehicle time runs forward within a flight.
+        let after = starts
+            .iter()
+            .rev()
+            .take_while(|&&start| self.ring[start].time_s >= since_s)
+            .count();
+        let from = if after > 0 {
+            starts.len() - after
+        } else {
+            starts
+                .len()
+                .saturating_sub(RECENT_WINDOW_SEQUENCES * length)
+        };
+        let pool = &starts[from..];
+        if pool.is_empty() {
+            return Vec::new();
+        }
+        (0..batch)
+            .map(|_| {
+                let start = pool[rng.random_range(0..pool.len())];
+                self.ring.range(start..start + length).copied().collect()
+            })
+            .collect()
+    }
+
     /// As [`ReplayBuffer::sample`], uniform over all the data (what an evaluation wants).
     pub fn sample_uniform(
         &self,
@@ -253,6 +289,28 @@ mod tests {
         // A replay without those transitions (replaced since) has no such stretch.
         assert_eq!(stretch.cut(replay[..200].to_vec()), None);
         assert_eq!(ReplayBuffer::new(10).stretch(), None);
+    }
+
+    #[test]
+    fn since_a_change_only_what_was_recorded_after_it_is_drawn() {
+        let mut buffer = ReplayBuffer::new(1000);
+        for i in 0..400 {
+            buffer.push(transition(i, 0)).unwrap();
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        // From t = 15 s: transitions 300.. start every window drawn.
+        let drawn = buffer.sample_since(10, 64, 15.0, &mut rng);
+        assert_eq!(drawn.len(), 64);
+        assert!(drawn.iter().all(|s| s[0].time_s >= 15.0 - 1e-9));
+        assert!(drawn.iter().any(|s| s[0].time_s < 16.0));
+        // Too soon after the change for a window: the newest data.
+        let soon = buffer.sample_since(10, 64, 19.8, &mut rng);
+        assert_eq!(soon.len(), 64);
+        let newest = 400 - 4 * 10 - 10;
+        assert!(
+            soon.iter()
+                .all(|s| s[0].time_s >= newest as f64 * 0.05 - 1e-9)
+        );
     }
 
     #[test]

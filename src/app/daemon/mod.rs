@@ -251,6 +251,7 @@ pub(super) fn run_daemon(
                     let options = FlightOptions {
                         model: trainers.model.clone(),
                         pace: trainers.pace.clone(),
+                        vehicle: Some(trainers.vehicle.clone()),
                         track: trainers.policy.as_ref().map(|p| TrackPlan {
                             targets: plan.policy.targets(),
                             pilot: PilotFeed::Policy(p.actor.clone()),

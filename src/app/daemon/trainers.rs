@@ -9,6 +9,7 @@ use super::plan::Plan;
 use crate::app::Shutdown;
 use crate::flight::{Gauge, ModelFeed, PolicyFeed};
 use crate::model::checkpoint;
+use crate::model::online::NewVehicle;
 use crate::model::train::{TrainConfig, TrainError};
 use crate::model::worker::{self, TrainFailure, TrainSummary, WorkerLinks, WorkerPlan};
 use crate::model::{ModelConfig, ModelKind};
@@ -54,6 +55,8 @@ pub(super) struct Trainers {
     pub policy: Option<PolicyThread>,
     /// How far the trainers let a paced flight record (a lockstep built-in SITL).
     pub pace: Option<Pace>,
+    /// Where the flight tells the trainers of the vehicle after a change.
+    pub vehicle: std::sync::Arc<tokio::sync::watch::Sender<Option<NewVehicle>>>,
 }
 
 /// The policy's trainer thread and its actor feed.
@@ -99,6 +102,7 @@ impl Trainers {
             model: None,
             policy: None,
             pace: pace.clone(),
+            vehicle: std::sync::Arc::new(tokio::sync::watch::channel(None).0),
         };
         for &kind in &plan.models {
             let (tap, incoming) = std::sync::mpsc::sync_channel(FEED_CAPACITY);
@@ -148,6 +152,7 @@ impl Trainers {
                 } else {
                     None
                 },
+                vehicle: Some(trainers.vehicle.subscribe()),
             };
             let handle = worker::spawn(worker_plan, links)
                 .map_err(|e| anyhow!("cannot start the {kind} trainer's thread: {e}"))?;

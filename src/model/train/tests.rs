@@ -146,6 +146,44 @@ fn the_same_seed_trains_the_same_model() {
 }
 
 #[test]
+fn a_changed_vehicle_is_flown_and_trained_on_what_came_after_it() {
+    let buffer = synthetic_buffer(600);
+    let (model, train) = small(ModelKind::Physics);
+    let scaling = Scaling::from_normaliser(buffer.normaliser());
+    let mut after = Trainer::new(model.clone(), train.clone(), scaling.clone());
+    let WorldModel::Physics(physics) = after.model() else {
+        unreachable!("a physics trainer");
+    };
+    let mut nominal = physics.nominal().clone();
+    nominal.thrust_n *= 0.8;
+    let since_s = buffer.iter().nth(500).unwrap().time_s;
+    after.adopt(&crate::model::online::NewVehicle {
+        since_s,
+        nominal: nominal.clone(),
+    });
+    let WorldModel::Physics(physics) = after.model() else {
+        unreachable!("a physics trainer");
+    };
+    assert_eq!(physics.nominal(), &nominal);
+    assert_eq!(after.model_config.nominal.as_ref(), Some(&nominal));
+    assert_eq!(after.adopted.len(), 1);
+    assert_eq!(after.adopted[0].thrust_n, Some(nominal.thrust_n));
+    // The same vehicle from the start, trained on all the data: other batches.
+    let mut all_along = Trainer::new(
+        ModelConfig {
+            nominal: Some(nominal),
+            ..model
+        },
+        train,
+        scaling,
+    );
+    assert_ne!(
+        all_along.step(&buffer).unwrap(),
+        after.step(&buffer).unwrap()
+    );
+}
+
+#[test]
 fn too_little_data_is_named() {
     let buffer = synthetic_buffer(5);
     let (model, train) = small(ModelKind::Rnn);
