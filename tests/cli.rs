@@ -170,7 +170,17 @@ fn bench_adapt_json_reports_the_online_step_beside_a_refit_and_agrees_with_it() 
 
 #[test]
 fn eval_adapt_json_reports_each_scripted_change_and_the_payload_is_caught() {
-    let output = falcon(&["eval", "--adapt", "--seeds", "1", "--json"]);
+    let dir = temp_dir("adapt");
+    let data_dir = dir.to_str().unwrap();
+    let output = falcon(&[
+        "--data-dir",
+        data_dir,
+        "eval",
+        "--adapt",
+        "--seeds",
+        "1",
+        "--json",
+    ]);
     assert!(
         output.status.success(),
         "{}",
@@ -197,6 +207,12 @@ fn eval_adapt_json_reports_each_scripted_change_and_the_payload_is_caught() {
         0,
         "{report}"
     );
+    // The first seed's flight of each change, plotted.
+    for change in changes {
+        let plot = change["plot"].as_str().unwrap();
+        let bytes = std::fs::read(plot).unwrap();
+        assert!(bytes.starts_with(b"\x89PNG"), "{plot}");
+    }
     let none = falcon(&["eval", "--adapt", "--seeds", "0"]);
     assert_eq!(none.status.code(), Some(2));
 }

@@ -19,8 +19,11 @@ pub struct Trace {
     /// model identified before the change, and with the online estimate at each start.
     pub fixed_m: Vec<f64>,
     pub online_m: Vec<f64>,
-    /// The online estimate's thrust per command at the end of each bin \[N].
+    /// The online estimate at the end of each bin: thrust per command \[N], the steady
+    /// force on F and R \[N], and the roll and pitch rates' offsets \[rad/s].
     pub thrust_n: Vec<f64>,
+    pub force_offset_n: Vec<[f64; 2]>,
+    pub rate_offset_rad_s: Vec<[f64; 2]>,
     pub changes: Vec<Change>,
 }
 
@@ -36,7 +39,7 @@ pub fn trace(flight: &[Transition], body: &RigidBody, before: &Nominal, history:
     let mut changes = Vec::new();
     for t in flight {
         changes.extend(online.step(t));
-        known.push((online.nominal(before), online.estimate().thrust_n));
+        known.push((online.nominal(before), online.estimate()));
     }
     let error = |nominal: &Nominal, start: usize| {
         let window = flight[start - history..=start + STEPS].to_vec();
@@ -50,6 +53,8 @@ pub fn trace(flight: &[Transition], body: &RigidBody, before: &Nominal, history:
         fixed_m: Vec::new(),
         online_m: Vec::new(),
         thrust_n: Vec::new(),
+        force_offset_n: Vec::new(),
+        rate_offset_rad_s: Vec::new(),
         changes,
     };
     let starts: Vec<usize> = (history..flight.len().saturating_sub(STEPS + 1)).collect();
@@ -68,14 +73,53 @@ pub fn trace(flight: &[Transition], body: &RigidBody, before: &Nominal, history:
         trace
             .online_m
             .push(rms(bin.iter().map(|&k| error(&known[k].0, k)).collect()));
-        trace
-            .thrust_n
-            .push(known[*bin.last().expect("a bin is never empty")].1);
+        let estimate = known[*bin.last().expect("a bin is never empty")].1;
+        trace.thrust_n.push(estimate.thrust_n);
+        trace.force_offset_n.push(estimate.force_offset_n);
+        let [p, q, _] = estimate.rate_offset_rad_s;
+        trace.rate_offset_rad_s.push([p, q]);
     }
     trace
 }
 
 impl Trace {
+    /// The trace as a PNG at `path`: both errors, and the estimates, second by second.
+    ///
+    /// # Errors
+    /// The file's.
+    pub fn plot(&self, path: &std::path::Path, title: &str) -> std::io::Result<()> {
+        use super::plot::{Panel, lines};
+        let pair = |values: &[[f64; 2]], i: usize| values.iter().map(|v| v[i]).collect();
+        let panels = [
+            Panel {
+                name: "15-STEP POSITION ERROR [M]",
+                lines: vec![
+                    ("MODEL OF BEFORE", self.fixed_m.clone()),
+                    ("ONLINE", self.online_m.clone()),
+                ],
+            },
+            Panel {
+                name: "THRUST PER COMMAND [N]",
+                lines: vec![("ONLINE", self.thrust_n.clone())],
+            },
+            Panel {
+                name: "STEADY FORCE [N]",
+                lines: vec![
+                    ("FORWARD", pair(&self.force_offset_n, 0)),
+                    ("RIGHT", pair(&self.force_offset_n, 1)),
+                ],
+            },
+            Panel {
+                name: "RATE OFFSET [RAD/S]",
+                lines: vec![
+                    ("ROLL", pair(&self.rate_offset_rad_s, 0)),
+                    ("PITCH", pair(&self.rate_offset_rad_s, 1)),
+                ],
+            },
+        ];
+        lines(path, title, &panels, 1.0)
+    }
+
     /// The mean error of the online estimate's rollouts over the bins in `from_s..to_s`.
     pub fn level(&self, from_s: f64, to_s: f64) -> f64 {
         let inside: Vec<f64> = self
@@ -119,6 +163,8 @@ pub const HOLD_S: usize = 10;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Scripted {
     pub name: &'static str,
+    /// Its plot's file name, less `.png`.
+    pub file: &'static str,
     pub changes: crate::sim::changes::Changes,
     /// What a detection may take at most \[s]; `None` where telling it is not asked
     /// (a change of the wind is a disturbance to fly through, not a vehicle changed).
@@ -144,6 +190,7 @@ pub fn scripted() -> Vec<Scripted> {
     vec![
         Scripted {
             name: "payload +30 %",
+            file: "adapt-payload",
             changes: Changes {
                 payload: Some(Payload {
                     at_s: CHANGE_AT_S,
@@ -156,6 +203,7 @@ pub fn scripted() -> Vec<Scripted> {
         },
         Scripted {
             name: "motor 1 to 70 %, a step",
+            file: "adapt-motor-step",
             changes: Changes {
                 motor_wear: Some(wear(0.05)),
                 ..Changes::default()
@@ -164,6 +212,7 @@ pub fn scripted() -> Vec<Scripted> {
         },
         Scripted {
             name: "motor 1 to 70 % over 60 s",
+            file: "adapt-motor-ramp",
             changes: Changes {
                 motor_wear: Some(wear(60.0)),
                 ..Changes::default()
@@ -172,6 +221,7 @@ pub fn scripted() -> Vec<Scripted> {
         },
         Scripted {
             name: "steady wind +5 m/s",
+            file: "adapt-wind",
             changes: Changes {
                 wind_change: Some(WindChange {
                     at_s: CHANGE_AT_S,
@@ -226,6 +276,8 @@ pub struct ChangeReport {
     /// (goals 3 s and 60 s), as [`Trace::back_within`] judges.
     pub back_within_1_2_s: Spread,
     pub back_within_1_0_s: Spread,
+    /// The first seed's flight, plotted, where a folder for plots was given and took it.
+    pub plot: Option<std::path::PathBuf>,
 }
 
 /// The whole report: each scripted change over `seeds`, and the alarms the same seeds
@@ -259,12 +311,17 @@ fn median(mut values: Vec<f64>) -> f64 {
 }
 
 /// Flies every scripted change and a flight with none on the SITL for each of `seeds`
-/// (in turbulence), identifies the model of before on each, and traces it; `turn` is
-/// called after each flight (the watchdog's sign of progress).
+/// (in turbulence), identifies the model of before on each, and traces it (the first
+/// seed's plotted into `plots`, when given); `turn` is called after each flight (the
+/// watchdog's sign of progress). A plot that cannot be written is only logged.
 ///
 /// # Errors
 /// [`AdaptError`] where a flight cannot be flown or identified.
-pub fn report(seeds: u64, turn: &dyn Fn()) -> Result<AdaptReport, AdaptError> {
+pub fn report(
+    seeds: u64,
+    plots: Option<&std::path::Path>,
+    turn: &dyn Fn(),
+) -> Result<AdaptReport, AdaptError> {
     use crate::sim::environment::WindConfig;
     let config = |seed, changes, gust| crate::sim::SimConfig {
         seed,
@@ -292,8 +349,17 @@ pub fn report(seeds: u64, turn: &dyn Fn()) -> Result<AdaptReport, AdaptError> {
         let mut detected = Vec::new();
         let (mut before, mut fixed, mut online) = (Vec::new(), Vec::new(), Vec::new());
         let (mut within_1_2, mut within_1_0) = (Vec::new(), Vec::new());
+        let mut plot = None;
         for seed in 0..seeds {
             let trace = fly(seed, scripted.changes, None)?;
+            if let Some(dir) = plots.filter(|_| seed == 0) {
+                let path = dir.join(format!("{}.png", scripted.file));
+                let title = format!("{} AT {CHANGE_AT_S} S (SEED 0)", scripted.name);
+                match trace.plot(&path, &title) {
+                    Ok(()) => plot = Some(path),
+                    Err(error) => tracing::warn!(%error, "could not write {}", path.display()),
+                }
+            }
             detected.push(
                 trace
                     .changes
@@ -326,6 +392,7 @@ pub fn report(seeds: u64, turn: &dyn Fn()) -> Result<AdaptReport, AdaptError> {
             error_after_online_m: median(online),
             back_within_1_2_s: Spread::of(&within_1_2, Some(3.0)),
             back_within_1_0_s: Spread::of(&within_1_0, Some(60.0)),
+            plot,
         });
     }
     let mut false_alarms = Vec::new();
@@ -388,6 +455,11 @@ impl std::fmt::Display for AdaptReport {
             )?;
         }
         let count = |s: &Spread| s.within_goal.unwrap_or_default();
+        for c in &self.changes {
+            if let Some(plot) = &c.plot {
+                writeln!(f, "  plot of {}: {}", c.name, plot.display())?;
+            }
+        }
         for c in &self.changes {
             let detected = c.detected_s.within_goal.map_or_else(
                 || "no detection asked".to_owned(),

@@ -338,8 +338,9 @@ pub(super) fn run_daemon(
                 notifier.status("flying the scripted changes of the vehicle");
                 let turns = std::sync::Arc::<std::sync::atomic::AtomicU64>::default();
                 liveness.watch("adaptation", &turns);
+                let data_dir = data_dir.clone();
                 let report = tokio::task::spawn_blocking(move || {
-                    crate::eval::adapt::report(seeds, &|| {
+                    crate::app::evaluate::adaptation(seeds, &data_dir, &|| {
                         turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     })
                 });

@@ -67,6 +67,27 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
+/// [`eval::adapt::report`] on `seeds`, its plots in `data_dir`'s `plots/` (none where
+/// that folder cannot be made: the figures matter more).
+///
+/// # Errors
+/// [`eval::adapt::AdaptError`].
+pub(super) fn adaptation(
+    seeds: u64,
+    data_dir: &std::path::Path,
+    turn: &dyn Fn(),
+) -> Result<eval::adapt::AdaptReport, eval::adapt::AdaptError> {
+    let plots = data_dir.join("plots");
+    let plots = match std::fs::create_dir_all(&plots) {
+        Ok(()) => Some(plots),
+        Err(error) => {
+            tracing::warn!(%error, "cannot create {}: no plots", plots.display());
+            None
+        }
+    };
+    eval::adapt::report(seeds, plots.as_deref(), turn)
+}
+
 /// `eval --adapt --json`'s object.
 #[derive(Debug, serde::Serialize)]
 struct Adaptation {
@@ -409,8 +430,8 @@ pub(super) fn run_eval(
                 "--seeds must be at least 1"
             )));
         }
-        let adaptation =
-            eval::adapt::report(args.seeds, &|| {}).map_err(|e| Failure::runtime(e.into()))?;
+        let adaptation = adaptation(args.seeds, &settings.data_dir, &|| {})
+            .map_err(|e| Failure::runtime(e.into()))?;
         return super::report(&Adaptation { adaptation }, args.json, |r, out| {
             super::say!(out, "{}", r.adaptation)
         });
