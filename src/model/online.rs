@@ -11,9 +11,9 @@
 //! changes is the thrust per command: the acceleration a command gives is what is
 //! identifiable.
 //!
-//! Change detection is a two-sided CUSUM on each monitored parameter's relative
-//! departure from its reference: the estimate once it has warmed up, and again once it
-//! has settled after each change it reports.
+//! Change detection is a two-sided CUSUM on each watched parameter's departure from its
+//! reference (the thrust's relative, the rate offsets' in rad/s): the estimate once it
+//! has warmed up, and again once it has settled after each change it reports.
 
 mod refit;
 mod rls;
@@ -80,21 +80,50 @@ pub struct Estimate {
 #[serde(rename_all = "snake_case")]
 pub enum Watched {
     Thrust,
-    RateGain(usize),
+    /// The rate a loop settles at beside its setpoint: a motor that lost thrust turns
+    /// the body, and the loop holds the rate only that far off its setpoint.
+    RateOffset(usize),
 }
 
-impl std::fmt::Display for Watched {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl Watched {
+    /// How far `value` has left `reference`, as the CUSUM weighs it (one unit is a
+    /// departure the detector must see): relative for the thrust, in
+    /// [`RATE_OFFSET_UNIT_RAD_S`] for an offset (which is near zero on a vehicle that
+    /// tracks).
+    fn departure(self, value: f64, reference: f64) -> f64 {
         match self {
-            Watched::Thrust => f.write_str("thrust per command"),
-            Watched::RateGain(axis) => write!(f, "{} rate gain", ["roll", "pitch", "yaw"][*axis]),
+            Watched::Thrust => value / reference - 1.0,
+            Watched::RateOffset(_) => (value - reference) / RATE_OFFSET_UNIT_RAD_S,
         }
     }
 }
 
-/// Thrust, roll and pitch: yaw's response is seen only where the heading is asked to
-/// change, which most flight does not do, and its estimate wanders where it is not.
-const WATCHED: [Watched; 3] = [Watched::Thrust, Watched::RateGain(0), Watched::RateGain(1)];
+impl std::fmt::Display for Watched {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let axis = |axis: usize| ["roll", "pitch", "yaw"][axis];
+        match self {
+            Watched::Thrust => f.write_str("thrust per command"),
+            Watched::RateOffset(i) => write!(f, "{} rate offset", axis(*i)),
+        }
+    }
+}
+
+/// Thrust, and roll's and pitch's offsets. Yaw's response is seen only where the heading
+/// is asked to change, which most flight does not do, and its estimate wanders where it
+/// is not. The rate gains are estimated but not watched: a first-order loop fitted to one
+/// that is not reads a gain that moves with the spectrum of the commands, so flight that
+/// excites the rates otherwise than before (the policy's steps after chirps) reads as a
+/// change (roll rate gain -11 %); a weak motor shows in the offsets.
+const WATCHED: [Watched; 3] = [
+    Watched::Thrust,
+    Watched::RateOffset(0),
+    Watched::RateOffset(1),
+];
+
+/// A rate offset's departure that counts as much as a relative departure of 1 does
+/// \[rad/s]: turbulence moves the offsets by about 0.01 rad/s, one motor down to 70 %
+/// by 0.4.
+const RATE_OFFSET_UNIT_RAD_S: f64 = 0.5;
 
 /// A change of the vehicle the detector found.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -102,19 +131,26 @@ pub struct Change {
     /// Vehicle time of the row that raised the alarm \[s].
     pub at_s: f64,
     pub parameter: Watched,
-    /// Its relative departure from the reference when the alarm was raised (-0.23 is
-    /// 23 % less).
+    /// Its departure from the reference when the alarm was raised: relative for the
+    /// thrust (-0.23 is 23 % less), in rad/s for a rate offset.
     pub relative: f64,
 }
 
 impl std::fmt::Display for Change {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "vehicle changed: {} {:+.0} %",
-            self.parameter,
-            100.0 * self.relative
-        )
+        match self.parameter {
+            Watched::RateOffset(_) => write!(
+                f,
+                "vehicle changed: {} {:+.2} rad/s",
+                self.parameter, self.relative
+            ),
+            _ => write!(
+                f,
+                "vehicle changed: {} {:+.0} %",
+                self.parameter,
+                100.0 * self.relative
+            ),
+        }
     }
 }
 
@@ -342,7 +378,7 @@ impl OnlineIdentifier {
         let estimate = self.estimate();
         WATCHED.map(|watched| match watched {
             Watched::Thrust => estimate.thrust_n,
-            Watched::RateGain(axis) => estimate.rate_gain[axis],
+            Watched::RateOffset(axis) => estimate.rate_offset_rad_s[axis],
         })
     }
 
@@ -364,12 +400,15 @@ impl OnlineIdentifier {
             Phase::Watching { reference, sums } => {
                 let mut alarm = None;
                 for i in 0..WATCHED.len() {
-                    let relative = values[i] / reference[i] - 1.0;
-                    if sums[i].step(relative) && alarm.is_none() {
+                    let departure = WATCHED[i].departure(values[i], reference[i]);
+                    if sums[i].step(departure) && alarm.is_none() {
                         alarm = Some(Change {
                             at_s: now_s,
                             parameter: WATCHED[i],
-                            relative,
+                            relative: match WATCHED[i] {
+                                Watched::RateOffset(_) => values[i] - reference[i],
+                                _ => departure,
+                            },
                         });
                     }
                 }

@@ -95,3 +95,42 @@ fn ten_minutes_of_nominal_flight_in_turbulence_and_gusts_raise_no_alarm() {
     let truth = 4.0 * sim.vehicle().max_rotor_thrust_n;
     assert!((thrust[599] / truth - 1.0).abs() < 0.1, "{}", thrust[599]);
 }
+
+#[test]
+fn one_motor_losing_thrust_is_seen_in_the_rate_offsets_within_a_second_of_a_step_and_before_a_ramp_ends()
+ {
+    use crate::sim::changes::MotorWear;
+    // A slow loss hides in the rate loops' integrators until they reach their limit:
+    // only then does the rate leave its setpoint.
+    for (ramp_s, within_s) in [(0.05, 1.0), (60.0, 60.0)] {
+        let (sim, flown) = square(
+            SimConfig {
+                seed: 13,
+                changes: Changes {
+                    motor_wear: Some(MotorWear {
+                        start_s: 40.0,
+                        ramp_s,
+                        motor: 1,
+                        thrust_fraction: 0.7,
+                    }),
+                    ..Changes::default()
+                },
+                ..SimConfig::default()
+            },
+            50.0 + ramp_s,
+        )
+        .unwrap();
+        let (changes, _) = identified(&sim, &flown);
+        let Some(first) = changes.first() else {
+            panic!("no change told of a {ramp_s} s loss");
+        };
+        assert!(
+            (40.0..40.0 + within_s).contains(&first.at_s),
+            "a {ramp_s} s loss: {changes:?}"
+        );
+        if ramp_s < 1.0 {
+            assert!(first.to_string().contains("rate offset"), "{first}");
+            assert!(first.to_string().ends_with("rad/s"), "{first}");
+        }
+    }
+}
