@@ -100,26 +100,7 @@ fn rise_time_s(
 /// judges it on that log: its nominal model is physical in every group (or says the prior
 /// flies, and why) and every table is numbers.
 fn trained_from_a_log_stays_physical_and_finite(dir: &Path, log: &str) {
-    let trained = json(&falcon(
-        dir,
-        &[
-            "train",
-            "--model",
-            "physics",
-            "--updates",
-            "10",
-            "--ensemble",
-            "2",
-            "--from",
-            log,
-            "--json",
-        ],
-    ));
-    let meta: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(Path::new(trained["checkpoint"].as_str().unwrap()).join("checkpoint.json"))
-            .unwrap(),
-    )
-    .unwrap();
+    let meta = train_from(dir, &[], log, "10", "2");
     let nominal = &meta["model"]["nominal"];
     let hover = nominal["hover_thrust"].as_f64().unwrap();
     assert!((0.1..=0.9).contains(&hover), "{nominal}");
@@ -247,28 +228,7 @@ fn a_rotorpy_flight_is_identified_with_the_rate_loop_its_aerodynamics_make() {
     .unwrap();
     let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/rotorpy-hummingbird.tlog");
     let (config, log) = (config.to_str().unwrap(), log.to_str().unwrap());
-    let trained = json(&falcon(
-        &dir,
-        &[
-            "--config",
-            config,
-            "train",
-            "--model",
-            "physics",
-            "--updates",
-            "1",
-            "--ensemble",
-            "1",
-            "--from",
-            log,
-            "--json",
-        ],
-    ));
-    let meta: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(Path::new(trained["checkpoint"].as_str().unwrap()).join("checkpoint.json"))
-            .unwrap(),
-    )
-    .unwrap();
+    let meta = train_from(&dir, &["--config", config], log, "1", "1");
     let nominal = &meta["model"]["nominal"];
     let number = |key: &str, axis: usize| nominal[key][axis].as_f64().unwrap();
     // RotorPy's hummingbird_params: k_eta 5.57e-6 N/(rad/s)^2, k_d 1.19e-4 and k_z
@@ -311,4 +271,34 @@ fn a_rotorpy_flight_is_identified_with_the_rate_loop_its_aerodynamics_make() {
     assert_table(alone);
     let position = alone["position"]["overall"].as_f64().unwrap();
     assert!(position < 0.4, "the nominal model alone: {alone}");
+}
+
+/// `train --model physics --from log` for `updates` with an ensemble of `members` (after
+/// the global flags `before`): its checkpoint's metadata.
+fn train_from(
+    dir: &Path,
+    before: &[&str],
+    log: &str,
+    updates: &str,
+    members: &str,
+) -> serde_json::Value {
+    let mut args = before.to_vec();
+    args.extend([
+        "train",
+        "--model",
+        "physics",
+        "--updates",
+        updates,
+        "--ensemble",
+        members,
+        "--from",
+        log,
+        "--json",
+    ]);
+    let trained = json(&falcon(dir, &args));
+    serde_json::from_slice(
+        &std::fs::read(Path::new(trained["checkpoint"].as_str().unwrap()).join("checkpoint.json"))
+            .unwrap(),
+    )
+    .unwrap()
 }

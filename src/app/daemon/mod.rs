@@ -340,7 +340,7 @@ pub(super) fn run_daemon(
                 liveness.watch("adaptation", &turns);
                 let data_dir = data_dir.clone();
                 let report = tokio::task::spawn_blocking(move || {
-                    crate::app::evaluate::adaptation(seeds, &data_dir, &|| {
+                    crate::app::evaluate::adapt::adaptation(seeds, &data_dir, &|| {
                         turns.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     })
                 });

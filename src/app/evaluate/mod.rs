@@ -8,6 +8,7 @@ use anyhow::Context;
 use super::Failure;
 use crate::eval::{self, Calibration, ID_STEPS, OOD_STEPS, RmseTable, ood};
 
+pub mod adapt;
 pub mod policy;
 mod report;
 use crate::model::ModelKind;
@@ -65,33 +66,6 @@ pub struct EvalArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
-}
-
-/// [`eval::adapt::report`] on `seeds`, its plots in `data_dir`'s `plots/` (none where
-/// that folder cannot be made: the figures matter more).
-///
-/// # Errors
-/// [`eval::adapt::AdaptError`].
-pub(super) fn adaptation(
-    seeds: u64,
-    data_dir: &std::path::Path,
-    turn: &dyn Fn(),
-) -> Result<eval::adapt::AdaptReport, eval::adapt::AdaptError> {
-    let plots = data_dir.join("plots");
-    let plots = match std::fs::create_dir_all(&plots) {
-        Ok(()) => Some(plots),
-        Err(error) => {
-            tracing::warn!(%error, "cannot create {}: no plots", plots.display());
-            None
-        }
-    };
-    eval::adapt::report(seeds, plots.as_deref(), turn)
-}
-
-/// `eval --adapt --json`'s object.
-#[derive(Debug, serde::Serialize)]
-struct Adaptation {
-    adaptation: eval::adapt::AdaptReport,
 }
 
 /// What `eval` reports.
@@ -425,16 +399,7 @@ pub(super) fn run_eval(
         return policy::run(address, settings, args);
     }
     if args.adapt {
-        if args.seeds == 0 {
-            return Err(Failure::usage(anyhow::anyhow!(
-                "--seeds must be at least 1"
-            )));
-        }
-        let adaptation = adaptation(args.seeds, &settings.data_dir, &|| {})
-            .map_err(|e| Failure::runtime(e.into()))?;
-        return super::report(&Adaptation { adaptation }, args.json, |r, out| {
-            super::say!(out, "{}", r.adaptation)
-        });
+        return adapt::run(settings, args);
     }
     let data_dir = &settings.data_dir;
     if args.rollouts == 0 {
