@@ -140,6 +140,7 @@ pub(super) fn run_serve(
         let gauges = std::sync::Arc::new(ground::Gauges::new());
         let shown = gauges.shown();
         let notices = gauges.notice.subscribe();
+        let vehicle = gauges.vehicle.clone();
         let sorties = crate::flight::SortiePlan {
             policy: gauges.policy.subscribe(),
             flown: std::sync::Arc::new(count.sorties.len().try_into().unwrap_or(u32::MAX).into()),
@@ -160,6 +161,7 @@ pub(super) fn run_serve(
             flown_s,
             notices: Some(notices),
             sorties: Some(sorties),
+            vehicle: Some(vehicle),
             ..FlightOptions::default()
         };
         let mut failures = 0u32;

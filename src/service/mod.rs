@@ -175,6 +175,9 @@ pub struct Generation {
     /// `None` where nothing measured a group), and the flying model's on the same windows.
     pub held_out: [Option<f64>; 4],
     pub incumbent: Option<[Option<f64>; 4]>,
+    /// The change of the vehicle it adopted (its vehicle time \[s]), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adopted_since_s: Option<f64>,
     #[serde(flatten)]
     pub verdict: Verdict,
 }

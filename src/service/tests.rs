@@ -118,6 +118,7 @@ fn the_ledger_flies_the_newest_promoted_generation_of_each_kind() {
         trained_through: None,
         held_out: [Some(0.1); 4],
         incumbent: None,
+        adopted_since_s: None,
         verdict,
     };
     let promoted = || Verdict::Promoted { why: String::new() };

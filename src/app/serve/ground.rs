@@ -16,6 +16,7 @@ use tokio_util::sync::CancellationToken;
 use crate::config::Config;
 use crate::eval::{evaluate, id_windows};
 use crate::model::checkpoint;
+use crate::model::online::NewVehicle;
 use crate::model::train::{TrainConfig, Trainer};
 use crate::model::worker::train_loop;
 use crate::model::{ModelConfig, ModelKind, Scaling, WorldModel};
@@ -23,6 +24,7 @@ use crate::replay::store;
 use crate::service::gather::{Gathered, gather};
 use crate::service::{Generation, Ledger, groups, judge};
 use books::{Books, from_replay};
+pub(in crate::app) use gauges::Gauges;
 use live::predict_newest;
 
 /// The service's books, in the data directory.
@@ -107,44 +109,6 @@ struct Watch<'a> {
     gauges: &'a Gauges,
 }
 
-/// What the ground trainer shows the ground station (NAMED_VALUE_FLOAT, once a second
-/// while the flight loop runs): the generation flying, and how well it predicts the
-/// newest flight 15 steps ahead (position RMSE \[m]).
-#[derive(Debug)]
-pub(in crate::app) struct Gauges {
-    pub generation: tokio::sync::watch::Sender<f64>,
-    pub err15: tokio::sync::watch::Sender<f64>,
-    /// Each generation's verdict, in a line (STATUSTEXT).
-    pub notice: tokio::sync::watch::Sender<String>,
-    /// The policy the sorties may fly.
-    pub policy: tokio::sync::watch::Sender<Option<crate::flight::OfferedPolicy>>,
-}
-
-impl Gauges {
-    pub fn new() -> Self {
-        Self {
-            generation: tokio::sync::watch::channel(f64::NAN).0,
-            err15: tokio::sync::watch::channel(f64::NAN).0,
-            notice: tokio::sync::watch::channel(String::new()).0,
-            policy: tokio::sync::watch::channel(None).0,
-        }
-    }
-
-    /// The flight's view of them.
-    pub fn shown(&self) -> Vec<crate::flight::Gauge> {
-        vec![
-            crate::flight::Gauge {
-                name: "gen",
-                value: self.generation.subscribe(),
-            },
-            crate::flight::Gauge {
-                name: "err15",
-                value: self.err15.subscribe(),
-            },
-        ]
-    }
-}
-
 impl Watch<'_> {
     fn turn(&self) {
         self.turns.fetch_add(1, Ordering::Relaxed);
@@ -176,6 +140,8 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
     // new ones as a success would before trying again.
     let mut failed_at: std::collections::BTreeMap<ModelKind, f64> = Default::default();
     let mut policy_failed_at = None;
+    // The change each kind's flying generation has adopted (its vehicle time).
+    let mut adopted: std::collections::BTreeMap<ModelKind, f64> = Default::default();
     let mut flying = None;
     // The books changed but could not be written: they are written again next time.
     let mut unsaved = false;
@@ -201,11 +167,27 @@ fn run(data_dir: &Path, settings: &Config, watch: &Watch) -> anyhow::Result<()> 
             if flown_s - since < settings.serve.generation_every_s || watch.stopped() {
                 continue;
             }
+            let vehicle = watch
+                .gauges
+                .vehicle
+                .borrow()
+                .clone()
+                .filter(|new| adopted.get(&kind) != Some(&new.since_s));
             let trained = gather(|each| from_replay(&replay, each)).and_then(|flight| {
-                generation(data_dir, settings, ledger, kind, flight, flown_s, watch)
+                let plan = Plan {
+                    kind,
+                    flown_s,
+                    vehicle: vehicle.as_ref(),
+                };
+                generation(data_dir, settings, ledger, plan, flight, watch)
             });
             match trained {
                 Ok(Some(generation)) => {
+                    if let Some(since_s) = generation.adopted_since_s
+                        && generation.verdict.promoted()
+                    {
+                        adopted.insert(kind, since_s);
+                    }
                     announce(&generation, watch.gauges);
                     ledger.record(generation);
                     changed = true;
@@ -308,15 +290,28 @@ pub(super) fn write_promoted(data_dir: &Path, ledger: &Ledger) -> anyhow::Result
 
 /// Trains and judges the next generation of `kind` on `flight` (`None` when the service
 /// stopped meanwhile: a half-trained model is not judged).
+/// What a generation is to be: of which model, at how many seconds of sorties, and the
+/// changed vehicle it adopts, if any.
+#[derive(Debug, Clone, Copy)]
+struct Plan<'a> {
+    kind: ModelKind,
+    flown_s: f64,
+    vehicle: Option<&'a NewVehicle>,
+}
+
 fn generation(
     data_dir: &Path,
     settings: &Config,
     ledger: &Ledger,
-    kind: ModelKind,
+    plan: Plan<'_>,
     flight: Gathered,
-    flown_s: f64,
     watch: &Watch,
 ) -> anyhow::Result<Option<Generation>> {
+    let Plan {
+        kind,
+        flown_s,
+        vehicle,
+    } = plan;
     let Gathered {
         seen: mut buffer,
         held_out: judged,
@@ -358,6 +353,10 @@ fn generation(
         }
     };
     trainer.generation = Some(number);
+    if let Some(vehicle) = vehicle {
+        tracing::info!(generation = number, model = %kind, since_s = vehicle.since_s, "the vehicle changed: this generation adopts it");
+        trainer.adopt(vehicle);
+    }
     let from_update = trainer.updates();
     tracing::info!(
         generation = number,
@@ -410,11 +409,13 @@ fn generation(
         trained_through,
         held_out: groups(&candidate),
         incumbent: flying.as_ref().map(groups),
+        adopted_since_s: vehicle.map(|v| v.since_s),
         verdict,
     }))
 }
 
 mod books;
+mod gauges;
 mod live;
 mod policy;
 #[cfg(test)]

@@ -27,17 +27,14 @@ fn physics(
     watch: &Watch,
 ) -> Generation {
     let kind = ModelKind::Physics;
-    generation(
-        data_dir,
-        settings,
-        ledger,
+    let plan = Plan {
         kind,
-        gathered(flight),
         flown_s,
-        watch,
-    )
-    .unwrap()
-    .unwrap()
+        vehicle: None,
+    };
+    generation(data_dir, settings, ledger, plan, gathered(flight), watch)
+        .unwrap()
+        .unwrap()
 }
 
 /// What a ground trainer under test is watched with: never stopped.
@@ -255,4 +252,44 @@ fn a_sortie_is_predicted_live_only_on_flight_the_flying_model_never_trained_on()
     books.newest = trained[1400..].iter().copied().collect();
     predict_newest(&mut books, &mut flying, &watch).unwrap();
     assert!(books.ledger.sorties[0].prediction.is_some());
+}
+
+#[test]
+fn a_generation_after_a_change_adopts_the_new_vehicle_and_says_so() {
+    let scratch = crate::scratch::Scratch::new("falcon-ground-adopt-");
+    let settings = settings(scratch.path());
+    let watched = Watched::default();
+    let watch = watched.watch();
+    let flight = flight();
+    let ledger = Ledger::default();
+    let first = physics(scratch.path(), &settings, &ledger, &flight, 150.0, &watch);
+    let before = checkpoint::read_meta(&first.checkpoint)
+        .unwrap()
+        .model
+        .nominal
+        .unwrap();
+    let mut nominal = before.clone();
+    nominal.thrust_n *= 0.8;
+    let vehicle = NewVehicle {
+        since_s: flight[2500].time_s,
+        nominal: nominal.clone(),
+    };
+    let plan = Plan {
+        kind: ModelKind::Physics,
+        flown_s: 150.0,
+        vehicle: Some(&vehicle),
+    };
+    let adopted = generation(
+        scratch.path(),
+        &settings,
+        &ledger,
+        plan,
+        gathered(&flight),
+        &watch,
+    )
+    .unwrap()
+    .unwrap();
+    assert_eq!(adopted.adopted_since_s, Some(vehicle.since_s));
+    let meta = checkpoint::read_meta(&adopted.checkpoint).unwrap();
+    assert_eq!(meta.model.nominal, Some(nominal), "the checkpoint flies it");
 }
