@@ -1,7 +1,7 @@
 //! Importing ArduPilot DataFlash logs: public ones against pymavlink's DFReader, and a
 //! synthetic ArduCopter 4.x flight whose every number is known.
 
-mod common;
+use super::common;
 
 use std::path::{Path, PathBuf};
 

@@ -1,7 +1,7 @@
 //! Ten hours of flight recorded under a replay budget that holds a fraction of them: the
 //! budget holds, and what is kept is what the compaction rules promise.
 
-mod common;
+use super::common;
 
 use falcon_companion::dynamics::EulerState;
 use falcon_companion::replay::compaction::held_out;

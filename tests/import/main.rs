@@ -1,7 +1,9 @@
 //! Importing other people's logs: the sample PX4 ULogs (one SITL flight, one bench log
 //! that never arms), broken files, and a tlog this daemon recorded.
 
+#[path = "../common/mod.rs"]
 mod common;
+mod dataflash;
 
 use std::path::{Path, PathBuf};
 

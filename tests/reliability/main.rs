@@ -1,7 +1,9 @@
 //! What survives careless use: a closed stdout, a damaged replay, a second start against
 //! the same data directory, a data directory that cannot be written.
 
+#[path = "../common/mod.rs"]
 mod common;
+mod storage;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
