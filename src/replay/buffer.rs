@@ -208,12 +208,13 @@ impl ReplayBuffer {
         if pool.is_empty() {
             return Vec::new();
         }
-        (0..batch)
-            .map(|_| {
-                let start = pool[rng.random_range(0..pool.len())];
-                self.ring.range(start..start + length).copied().collect()
-            })
-            .collect()
+        (0..batch).map(|_| self.draw(pool, length, rng)).collect()
+    }
+
+    /// A window of `length` from a start drawn uniformly from `pool` (not empty).
+    fn draw(&self, pool: &[usize], length: usize, rng: &mut ChaCha8Rng) -> Sequence {
+        let start = pool[rng.random_range(0..pool.len())];
+        self.ring.range(start..start + length).copied().collect()
     }
 
     /// As [`ReplayBuffer::sample`], uniform over all the data (what an evaluation wants).
@@ -248,8 +249,7 @@ impl ReplayBuffer {
                 } else {
                     &starts[..]
                 };
-                let start = pool[rng.random_range(0..pool.len())];
-                self.ring.range(start..start + length).copied().collect()
+                self.draw(pool, length, rng)
             })
             .collect()
     }
