@@ -161,10 +161,4 @@ pub const HOLD_S: usize = 10;
 
 mod report;
 
-pub use report::{
-    AdaptError, AdaptReport, CHANGE_AT_S, ChangeReport, FLIGHT_S, FalseAlarm, Scripted, Spread,
-    report, scripted,
-};
-
-#[cfg(test)]
-mod tests;
+pub use report::{AdaptReport, CHANGE_AT_S, ChangeReport, FalseAlarm, Spread};

@@ -1,84 +1,12 @@
-//! The report over seeds: each scripted change flown on the SITL, traced, and summed up
-//! against the goals; and the false alarms of flights with no change.
+//! The report over seeds: each change's traces summed up against the goals,
+//! and the false alarms of flights with no change.
 
-use super::{Trace, trace};
+use super::Trace;
 use crate::model::online::Change;
 
-/// A change the report scripts, at [`CHANGE_AT_S`] of a square flown on the SITL.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Scripted {
-    pub name: &'static str,
-    /// Its plot's file name, less `.png`.
-    pub file: &'static str,
-    pub changes: crate::sim::changes::Changes,
-    /// What a detection may take at most \[s]; `None` where telling it is not asked
-    /// (a change of the wind is a disturbance to fly through, not a vehicle changed).
-    pub detect_within_s: Option<f64>,
-}
-
-/// Vehicle time of each scripted change \[s]; what comes before identifies the model
-/// of before (the 35 s up to 5 s before it).
+/// Vehicle time of each change the report judges \[s]: the level before is the 20 s
+/// up to a second before it, the error after the 10 to 40 s after it.
 pub const CHANGE_AT_S: f64 = 40.0;
-/// Each flight's length \[s].
-pub const FLIGHT_S: f64 = 130.0;
-
-/// The changes [`report`] flies: the adaptive-control benchmarks' payload and motor
-/// loss, and a change of the steady wind.
-pub fn scripted() -> Vec<Scripted> {
-    use crate::sim::changes::{Changes, MotorWear, Payload, WindChange};
-    let wear = |ramp_s| MotorWear {
-        start_s: CHANGE_AT_S,
-        ramp_s,
-        motor: 1,
-        thrust_fraction: 0.7,
-    };
-    vec![
-        Scripted {
-            name: "payload +30 %",
-            file: "adapt-payload",
-            changes: Changes {
-                payload: Some(Payload {
-                    at_s: CHANGE_AT_S,
-                    mass_fraction: 0.3,
-                    offset_m: [0.0; 3],
-                }),
-                ..Changes::default()
-            },
-            detect_within_s: Some(1.0),
-        },
-        Scripted {
-            name: "motor 1 to 70 %, a step",
-            file: "adapt-motor-step",
-            changes: Changes {
-                motor_wear: Some(wear(0.05)),
-                ..Changes::default()
-            },
-            detect_within_s: Some(1.0),
-        },
-        Scripted {
-            name: "motor 1 to 70 % over 60 s",
-            file: "adapt-motor-ramp",
-            changes: Changes {
-                motor_wear: Some(wear(60.0)),
-                ..Changes::default()
-            },
-            detect_within_s: Some(10.0),
-        },
-        Scripted {
-            name: "steady wind +5 m/s",
-            file: "adapt-wind",
-            changes: Changes {
-                wind_change: Some(WindChange {
-                    at_s: CHANGE_AT_S,
-                    steady_ned_m_s: [5.0, 0.0, 0.0],
-                    ramp_s: 0.0,
-                }),
-                ..Changes::default()
-            },
-            detect_within_s: None,
-        },
-    ]
-}
 
 /// The median and the worst of some seconds (`None` where a seed never got there).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -142,69 +70,19 @@ pub struct FalseAlarm {
     pub change: Change,
 }
 
-/// The gust the flights with no change fly through: 3 m/s across the square for 4 s.
-const GUST: crate::sim::environment::Gust = crate::sim::environment::Gust {
-    start_s: 70.0,
-    ramp_s: 1.0,
-    hold_s: 2.0,
-    peak_ned_m_s: [0.0, 3.0, 0.0],
-};
-
 fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
     values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-/// Flies every scripted change and a flight with none on the SITL for each of `seeds`
-/// (in turbulence), identifies the model of before on each, and traces it (the first
-/// seed's plotted into `plots`, when given); `turn` is called after each flight (the
-/// watchdog's sign of progress). A plot that cannot be written is only logged.
-///
-/// # Errors
-/// [`AdaptError`] where a flight cannot be flown or identified.
-pub fn report(
-    seeds: u64,
-    plots: Option<&std::path::Path>,
-    turn: &dyn Fn(),
-) -> Result<AdaptReport, AdaptError> {
-    use crate::sim::environment::WindConfig;
-    let config = |seed, changes, gust| crate::sim::SimConfig {
-        seed,
-        changes,
-        wind: WindConfig {
-            turbulence_std_m_s: 0.5,
-            turbulence_time_constant_s: 2.0,
-            gust,
-            ..WindConfig::default()
-        },
-        ..crate::sim::SimConfig::default()
-    };
-    let history = crate::model::ModelConfig::new(crate::model::ModelKind::Physics).history;
-    let fly = |seed, changes, gust| -> Result<Trace, AdaptError> {
-        let (sim, flight) = crate::sim::recorded::square(config(seed, changes, gust), FLIGHT_S)?;
-        let body = sim.vehicle().body;
-        let before_end = ((CHANGE_AT_S - 5.0) / crate::sim::recorded::PERIOD_S) as usize;
-        let before = crate::model::identify::identify(&flight[..before_end], &body)?;
-        let trace = trace(&flight, &body, &before, history);
-        turn();
-        Ok(trace)
-    };
-    let mut changes = Vec::new();
-    for scripted in scripted() {
-        let mut detected = Vec::new();
-        let (mut before, mut fixed, mut online) = (Vec::new(), Vec::new(), Vec::new());
+impl ChangeReport {
+    /// What the change `name` did over `traces` (one a seed, each changed at
+    /// [`CHANGE_AT_S`]), against `detect_within_s` (where telling it is asked).
+    pub fn of(name: &'static str, detect_within_s: Option<f64>, traces: &[Trace]) -> Self {
+        let (mut detected, mut before, mut fixed, mut online) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let (mut within_1_2, mut within_1_0) = (Vec::new(), Vec::new());
-        let mut plot = None;
-        for seed in 0..seeds {
-            let trace = fly(seed, scripted.changes, None)?;
-            if let Some(dir) = plots.filter(|_| seed == 0) {
-                let path = dir.join(format!("{}.png", scripted.file));
-                let title = format!("{} AT {CHANGE_AT_S} S (SEED 0)", scripted.name);
-                match trace.plot(&path, &title) {
-                    Ok(()) => plot = Some(path),
-                    Err(error) => tracing::warn!(%error, "could not write {}", path.display()),
-                }
-            }
+        for trace in traces {
             detected.push(
                 trace
                     .changes
@@ -229,42 +107,17 @@ pub fn report(
             within_1_2.push(trace.back_within(CHANGE_AT_S, level, 1.2));
             within_1_0.push(trace.back_within(CHANGE_AT_S, level, 1.0));
         }
-        changes.push(ChangeReport {
-            name: scripted.name,
-            detected_s: Spread::of(&detected, scripted.detect_within_s),
+        Self {
+            name,
+            detected_s: Spread::of(&detected, detect_within_s),
             error_before_m: median(before),
             error_after_fixed_m: median(fixed),
             error_after_online_m: median(online),
             back_within_1_2_s: Spread::of(&within_1_2, Some(3.0)),
             back_within_1_0_s: Spread::of(&within_1_0, Some(60.0)),
-            plot,
-        });
+            plot: None,
+        }
     }
-    let mut false_alarms = Vec::new();
-    for seed in 0..seeds {
-        let trace = fly(seed, crate::sim::changes::Changes::default(), Some(GUST))?;
-        false_alarms.extend(
-            trace
-                .changes
-                .into_iter()
-                .map(|change| FalseAlarm { seed, change }),
-        );
-    }
-    Ok(AdaptReport {
-        seeds,
-        changes,
-        nominal_hours: seeds as f64 * FLIGHT_S / 3600.0,
-        false_alarms,
-    })
-}
-
-/// Why the adaptation report could not be made.
-#[derive(Debug, thiserror::Error)]
-pub enum AdaptError {
-    #[error(transparent)]
-    Sim(#[from] crate::sim::SimError),
-    #[error(transparent)]
-    Identify(#[from] crate::model::identify::IdentifyError),
 }
 
 impl std::fmt::Display for AdaptReport {
