@@ -156,6 +156,49 @@ async fn a_payload_picked_up_while_collecting_is_told_to_the_log_and_the_ground_
     );
 }
 
+/// The rate loops' integrators hide a motor wearing out from the rates; the motor
+/// outputs the SITL streams (SERVO_OUTPUT_RAW, as the daemon asks for) show it. The
+/// chirps move the outputs as much as the wear does, so only the flight between them
+/// counts: the wear is told later than in steady flight, and nothing before it.
+#[tokio::test]
+async fn a_motor_wearing_out_while_collecting_is_told_from_its_output_between_the_chirps() {
+    let dir = temp_dir("wear");
+    let faults: Faults = toml::from_str(
+        "[motor_wear]\nstart_s = 30\nramp_s = 60\nmotor = 1\nthrust_fraction = 0.7\n",
+    )
+    .unwrap();
+    let options = FlightOptions {
+        duration_s: 52.0,
+        ..Default::default()
+    };
+    let sitl = SitlConfig {
+        faults,
+        ..Default::default()
+    };
+    let summary = common::fly_in_process(&dir, sitl, &options, false).await;
+    let Some(first) = summary.vehicle_changes.first() else {
+        panic!("nothing told of the wear");
+    };
+    assert!(
+        (30.0..50.0).contains(&first.at_s),
+        "{:?}",
+        summary.vehicle_changes
+    );
+    let text = first.to_string();
+    assert!(
+        text.starts_with("vehicle changed: motor 1 output +"),
+        "{text}"
+    );
+    let told = tlog_frames(&dir.join("link.tlog"))
+        .into_iter()
+        .any(|(c, m)| {
+            c == 191
+                && matches!(&m, MavMessage::STATUSTEXT(t)
+                if t.text.to_str().unwrap_or("").ends_with(&text))
+        });
+    assert!(told, "no STATUSTEXT said {text}");
+}
+
 #[tokio::test]
 async fn a_tipping_gust_hands_the_vehicle_back_and_collection_resumes() {
     let dir = temp_dir("gust");

@@ -9,7 +9,7 @@ use serde::Serialize;
 use crate::model::identify::{IdentifyError, identify};
 use crate::model::online::{OnlineIdentifier, refit};
 use crate::sim::environment::WindConfig;
-use crate::sim::recorded::{PERIOD_S, square};
+use crate::sim::recorded::{PERIOD_S, square_flown};
 use crate::sim::{SimConfig, SimError};
 
 #[derive(Debug, Clone, Serialize)]
@@ -19,7 +19,8 @@ pub struct AdaptBench {
     pub steps: usize,
     pub runs: usize,
     pub optimized_build: bool,
-    /// Median per grid step: recursive least squares on every group and the CUSUM \[us].
+    /// Median per grid step: recursive least squares on every group, the motor shares
+    /// and the CUSUM \[us].
     pub online_us_per_step: f64,
     /// Median per grid step: the rows of the longest window built again and every group
     /// solved by least squares \[us].
@@ -63,7 +64,8 @@ pub fn adapt(seconds: f64, runs: usize) -> Result<AdaptBench, AdaptBenchError> {
             2.0 * window as f64 * PERIOD_S,
         ));
     }
-    let (sim, flight) = square(config, seconds)?;
+    let (sim, flown) = square_flown(config, seconds)?;
+    let flight = flown.transitions;
     let mass = sim.vehicle().body.mass_kg();
     // What a checkpoint would hold: the batch identification of the flight.
     let nominal = identify(&flight, &sim.vehicle().body)?;
@@ -81,7 +83,8 @@ pub fn adapt(seconds: f64, runs: usize) -> Result<AdaptBench, AdaptBenchError> {
             .map(|_| {
                 let mut online = OnlineIdentifier::new(&nominal, mass, PERIOD_S);
                 let start = Instant::now();
-                for t in &flight {
+                for (t, outputs) in flight.iter().zip(&flown.motors) {
+                    online.motors(*outputs);
                     std::hint::black_box(online.step(t));
                 }
                 online_thrust = online.estimate().thrust_n;
@@ -125,15 +128,16 @@ impl fmt::Display for AdaptBench {
             "bench adapt: {} grid steps of SITL flight in turbulence, median of {} runs, one core",
             self.steps, self.runs
         )?;
-        writeln!(f, "{:<58} {:>10}", "", "us/step")?;
+        writeln!(f, "{:<70} {:>10}", "", "us/step")?;
         writeln!(
             f,
-            "{:<58} {:>10.2}",
-            "online: recursive least squares on every group + CUSUM", self.online_us_per_step
+            "{:<70} {:>10.2}",
+            "online: recursive least squares on every group, motor shares + CUSUM",
+            self.online_us_per_step
         )?;
         writeln!(
             f,
-            "{:<58} {:>10.2}",
+            "{:<70} {:>10.2}",
             "baseline: least squares refitted on the same windows", self.refit_us_per_step
         )?;
         write!(

@@ -24,20 +24,33 @@ pub struct Trace {
     pub thrust_n: Vec<f64>,
     pub force_offset_n: Vec<[f64; 2]>,
     pub rate_offset_rad_s: Vec<[f64; 2]>,
+    /// Each motor's share of the mean output at the end of each bin (NaN without
+    /// motor outputs).
+    pub motor_share: Vec<[f64; 4]>,
     pub changes: Vec<Change>,
 }
 
-/// The trace of `flight` (one segment, on the grid) for a vehicle of `body` whose nominal
+/// The trace of `flight` (one segment, on the grid; `motors` its motor outputs, one per
+/// transition, or none) for a vehicle of `body` whose nominal
 /// model identified before is `before`; each rollout's start estimated from the
 /// `history` transitions before it, as the evaluation's are.
-pub fn trace(flight: &[Transition], body: &RigidBody, before: &Nominal, history: usize) -> Trace {
+pub fn trace(
+    flight: &[Transition],
+    motors: &[[f64; 4]],
+    body: &RigidBody,
+    before: &Nominal,
+    history: usize,
+) -> Trace {
     let period_s = flight.first().map_or(0.05, |t| t.dt_s);
     let mut online = OnlineIdentifier::new(before, body.mass_kg(), period_s);
     // What the online identification knew at each transition (from its state and what
     // came before).
     let mut known = Vec::with_capacity(flight.len());
     let mut changes = Vec::new();
-    for t in flight {
+    for (k, t) in flight.iter().enumerate() {
+        if let Some(outputs) = motors.get(k) {
+            online.motors(*outputs);
+        }
         changes.extend(online.step(t));
         known.push((online.nominal(before), online.estimate()));
     }
@@ -55,6 +68,7 @@ pub fn trace(flight: &[Transition], body: &RigidBody, before: &Nominal, history:
         thrust_n: Vec::new(),
         force_offset_n: Vec::new(),
         rate_offset_rad_s: Vec::new(),
+        motor_share: Vec::new(),
         changes,
     };
     let starts: Vec<usize> = (history..flight.len().saturating_sub(STEPS + 1)).collect();
@@ -78,6 +92,7 @@ pub fn trace(flight: &[Transition], body: &RigidBody, before: &Nominal, history:
         trace.force_offset_n.push(estimate.force_offset_n);
         let [p, q, _] = estimate.rate_offset_rad_s;
         trace.rate_offset_rad_s.push([p, q]);
+        trace.motor_share.push(estimate.motor_share);
     }
     trace
 }
@@ -90,6 +105,7 @@ impl Trace {
     pub fn plot(&self, path: &std::path::Path, title: &str) -> std::io::Result<()> {
         use super::plot::{Panel, lines};
         let pair = |values: &[[f64; 2]], i: usize| values.iter().map(|v| v[i]).collect();
+        let motor = |i: usize| self.motor_share.iter().map(|v| v[i] - 1.0).collect();
         let panels = [
             Panel {
                 name: "15-STEP POSITION ERROR [M]",
@@ -114,6 +130,15 @@ impl Trace {
                 lines: vec![
                     ("ROLL", pair(&self.rate_offset_rad_s, 0)),
                     ("PITCH", pair(&self.rate_offset_rad_s, 1)),
+                ],
+            },
+            Panel {
+                name: "MOTOR OUTPUT / MEAN - 1",
+                lines: vec![
+                    ("MOTOR 1", motor(0)),
+                    ("MOTOR 2", motor(1)),
+                    ("MOTOR 3", motor(2)),
+                    ("MOTOR 4", motor(3)),
                 ],
             },
         ];

@@ -22,7 +22,7 @@ const SCALE: usize = 2;
 type Rgb = [u8; 3];
 const BLACK: Rgb = [0, 0, 0];
 const GREY: Rgb = [200, 200, 200];
-const COLOURS: [Rgb; 3] = [[214, 39, 40], [31, 119, 180], [44, 160, 44]];
+const COLOURS: [Rgb; 4] = [[214, 39, 40], [31, 119, 180], [44, 160, 44], [255, 127, 14]];
 
 struct Canvas {
     width: usize,

@@ -16,10 +16,12 @@
 //! has warmed up, and again once it has settled after each change it reports.
 
 mod detect;
+mod motors;
 mod refit;
 mod rls;
 
 pub use detect::{Change, SETTLE_S, Watched};
+pub use motors::MOTOR_MEMORY_S;
 pub use refit::refit;
 
 use super::identify::prior::{HOVER_THRUST, Prior, RATE_GAIN, RATE_TIME_CONSTANT_S};
@@ -66,6 +68,8 @@ pub struct Estimate {
     pub rate_time_constant_s: [f64; 3],
     pub rate_gain: [f64; 3],
     pub rate_lag_share: [f64; 3],
+    /// Each motor's output over the four's mean (NaN where the vehicle sends none).
+    pub motor_share: [f64; 4],
 }
 
 /// The vehicle after a change, as estimated once the estimate has settled
@@ -94,6 +98,9 @@ pub struct OnlineIdentifier {
     offset: [Rls<1>; 2],
     /// Per axis `w' - w = a sp + b sp_before - s w + c`.
     rates: [Rls<4>; 3],
+    motors: motors::MotorShares,
+    /// The motor outputs of the next transition's period, until it comes.
+    outputs: Option<[f64; 4]>,
     /// The newest three transitions, oldest first: a row needs a neighbour each side.
     recent: Vec<Transition>,
     phase: Option<Phase>,
@@ -154,6 +161,8 @@ impl OnlineIdentifier {
             drag,
             offset: [Rls::new([0.0], [OFFSET_WIDTH_PER_KG * mass_kg], force_noise); 2],
             rates,
+            motors: motors::MotorShares::default(),
+            outputs: None,
             recent: Vec::with_capacity(3),
             phase: None,
             rows: 0,
@@ -194,8 +203,21 @@ impl OnlineIdentifier {
         )
     }
 
-    /// Takes the newest transition in; returns the change it revealed, if any.
+    /// Takes the motor outputs of the grid period of the next [`Self::step`] (each 0..1;
+    /// SERVO_OUTPUT_RAW's on a live link).
+    pub fn motors(&mut self, outputs: [f64; 4]) {
+        self.outputs = Some(outputs);
+    }
+
+    /// Takes the newest transition in (with the motor outputs given since the last);
+    /// returns the change it revealed, if any.
     pub fn step(&mut self, transition: &Transition) -> Option<Change> {
+        if let Some(outputs) = self.outputs.take() {
+            let [_, _, _, u, v, ..] = transition.state;
+            let steady = transition.source != crate::replay::Source::Chirp;
+            self.motors
+                .step(outputs, transition.dt_s, steady.then(|| u.hypot(v)));
+        }
         if self.recent.len() == 3 {
             self.recent.remove(0);
         }
@@ -269,6 +291,7 @@ impl OnlineIdentifier {
             rate_time_constant_s: [0.0; 3],
             rate_gain: [0.0; 3],
             rate_lag_share: [0.0; 3],
+            motor_share: self.motors.shares(),
         };
         for (axis, rls) in self.rates.iter().enumerate() {
             let [a, b, s, c] = rls.theta();

@@ -11,12 +11,29 @@ use crate::telemetry::Measured;
 /// The grid the daemon records on \[s].
 pub const PERIOD_S: f64 = 0.05;
 
+/// A flight recorded on the grid.
+#[derive(Debug, Clone, Default)]
+pub struct Flown {
+    pub transitions: Vec<Transition>,
+    /// The motor outputs at the end of each transition's period (0..1, as
+    /// SERVO_OUTPUT_RAW reports them).
+    pub motors: Vec<[f64; 4]>,
+}
+
 /// `seconds` of the vehicle of `config` holding a square of 2 m sides at 5 m (a corner
 /// every 3 s), from a hover: the vehicle as it ended, and the flight.
 ///
 /// # Errors
 /// [`SimError`] where the configuration is refused or the flight diverges.
 pub fn square(config: SimConfig, seconds: f64) -> Result<(Sim, Vec<Transition>), SimError> {
+    square_flown(config, seconds).map(|(sim, flown)| (sim, flown.transitions))
+}
+
+/// [`square`], with the motor outputs.
+///
+/// # Errors
+/// As [`square`].
+pub fn square_flown(config: SimConfig, seconds: f64) -> Result<(Sim, Flown), SimError> {
     let mut sim = Sim::new(SimConfig {
         start: Start::Hovering { altitude_m: 5.0 },
         ..config
@@ -24,7 +41,7 @@ pub fn square(config: SimConfig, seconds: f64) -> Result<(Sim, Vec<Transition>),
     let steps = (PERIOD_S / sim.dt_s()).round() as usize;
     let mut unwrap = YawUnwrapper::default();
     let corners = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]];
-    let mut out = Vec::new();
+    let mut out = Flown::default();
     for k in 0..(seconds / PERIOD_S) as usize {
         let t = k as f64 * PERIOD_S;
         let [n, e] = corners[(t / 3.0) as usize % 4];
@@ -40,12 +57,13 @@ pub fn square(config: SimConfig, seconds: f64) -> Result<(Sim, Vec<Transition>),
                 *a += v / steps as f64;
             }
         }
-        out.push(Transition {
+        out.motors.push(sim.motor_commands());
+        out.transitions.push(Transition {
             time_s: t,
             state: state.to_array(),
             action,
             dt_s: PERIOD_S,
-            source: Source::Chirp,
+            source: Source::Autopilot,
             segment: 0,
             measured: Measured::ALL,
             saturated: false,

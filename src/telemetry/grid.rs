@@ -181,6 +181,7 @@ impl Resampler {
                 rank,
                 &mut out,
             ),
+            Observation::Motors { .. } => {}
             Observation::Clock { time_s } => {
                 self.check_clock(time_s, self.clock_stamp_s, &mut out);
                 self.clock_stamp_s = Some(time_s);

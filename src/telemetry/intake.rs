@@ -23,9 +23,15 @@ pub struct Intake {
     newest: Newest,
     /// Every sample since [`Intake::keep_samples`], until taken.
     kept: Option<Vec<Sample>>,
+    /// The newest motor outputs, and the vehicle time they came at \[ms] (the message's
+    /// own stamp wraps in 71 minutes).
+    motors: Option<(u32, [f64; 4])>,
     vehicle_time_ms: u32,
     reboots: u64,
 }
+
+/// Motor outputs older than this are no longer the vehicle's \[ms] (their stream stopped).
+const MOTORS_FRESH_MS: u32 = 1000;
 
 impl Default for Intake {
     fn default() -> Self {
@@ -41,6 +47,7 @@ impl Intake {
             latest: None,
             newest: Newest::default(),
             kept: None,
+            motors: None,
             vehicle_time_ms: 0,
             reboots: 0,
         }
@@ -62,6 +69,9 @@ impl Intake {
     /// Takes one observation (from a message, or a row of a log); returns the grid points
     /// it completed.
     pub fn observation(&mut self, observation: Observation) -> Vec<GridPoint> {
+        if let Observation::Motors { outputs, .. } = observation {
+            self.motors = Some((self.vehicle_time_ms, outputs));
+        }
         self.newest.take(observation);
         let points = self.resampler.push(observation);
         for point in &points {
@@ -98,6 +108,14 @@ impl Intake {
     /// the telemetry after it).
     pub fn freshest(&self) -> Option<&Sample> {
         self.newest.sample.as_ref()
+    }
+
+    /// The newest motor outputs, while their stream goes on (none where the autopilot
+    /// does not send them).
+    pub fn motor_outputs(&self) -> Option<[f64; 4]> {
+        self.motors
+            .filter(|(at_ms, _)| self.vehicle_time_ms.saturating_sub(*at_ms) <= MOTORS_FRESH_MS)
+            .map(|(_, outputs)| outputs)
     }
 
     /// Keep every grid sample from now on (for recording and tests), or stop.
@@ -157,7 +175,7 @@ impl Newest {
                 ..
             } => self.position = Some((position_ned_m, velocity_ned_m_s)),
             Observation::Applied { action, .. } => self.action = Some(action),
-            Observation::Clock { .. } => {}
+            Observation::Clock { .. } | Observation::Motors { .. } => {}
         }
         if let (Some((time_s, q)), Some(rates), Some((position, velocity)), Some(action)) =
             (self.attitude, self.rates, self.position, self.action)

@@ -61,6 +61,10 @@ pub enum Observation {
     /// The autopilot's own report of its clock (SYSTEM_TIME): nothing for the grid, but it
     /// goes back when the autopilot reboots.
     Clock { time_s: f64 },
+    /// The first four actuator outputs (SERVO_OUTPUT_RAW: a quadrotor's motors), each as
+    /// its share of the 1000-2000 us PWM range: nothing for the grid; the online
+    /// identification tells a motor that works harder than the others from them.
+    Motors { time_s: f64, outputs: [f64; 4] },
 }
 
 impl Observation {
@@ -71,6 +75,7 @@ impl Observation {
             | Self::Rates { time_s, .. }
             | Self::Position { time_s, .. }
             | Self::Applied { time_s, .. }
+            | Self::Motors { time_s, .. }
             | Self::Clock { time_s } => *time_s,
         }
     }
@@ -156,6 +161,21 @@ pub fn observe(message: &MavMessage) -> impl Iterator<Item = Observation> {
             }),
             None,
         ],
+        // Port 0 carries outputs 1-8; an unused output reads 0 (or 65535 on ArduPilot).
+        MavMessage::SERVO_OUTPUT_RAW(o) if o.port == 0 => {
+            let pwm = [o.servo1_raw, o.servo2_raw, o.servo3_raw, o.servo4_raw];
+            let outputs = pwm.map(|us| (f64::from(us) - 1000.0) / 1000.0);
+            [
+                outputs
+                    .iter()
+                    .all(|share| (0.0..=1.0).contains(share))
+                    .then_some(Observation::Motors {
+                        time_s: o.time_usec as f64 * 1e-6,
+                        outputs,
+                    }),
+                None,
+            ]
+        }
         _ => [None, None],
     };
     observations.into_iter().flatten()

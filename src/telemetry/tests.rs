@@ -409,3 +409,44 @@ fn attitude_and_rates_logged_apart_are_each_interpolated_at_the_grid_point() {
         assert!((s.state.rates_body_rad_s.x - 1.0).abs() < 1e-12);
     }
 }
+
+#[test]
+fn motor_outputs_are_the_newest_pwm_as_a_share_of_its_range_while_they_keep_coming() {
+    let servo = |us: [u16; 4], port| {
+        MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
+            time_usec: 0,
+            servo1_raw: us[0],
+            servo2_raw: us[1],
+            servo3_raw: us[2],
+            servo4_raw: us[3],
+            port,
+            ..Default::default()
+        })
+    };
+    let mut intake = Intake::new();
+    intake.message(&attitude(1000, 0.0, 0.0));
+    assert_eq!(intake.motor_outputs(), None);
+    // Nothing for the grid.
+    assert!(
+        intake
+            .message(&servo([1500, 1600, 1400, 1500], 0))
+            .is_empty()
+    );
+    let [a, b, c, d] = intake.motor_outputs().expect("outputs");
+    assert!(
+        (a - 0.5).abs() < 1e-12 && (b - 0.6).abs() < 1e-12,
+        "{a} {b}"
+    );
+    assert!(
+        (c - 0.4).abs() < 1e-12 && (d - 0.5).abs() < 1e-12,
+        "{c} {d}"
+    );
+    // Another port, or outputs not driven (0, or ArduPilot's 65535), are not the motors.
+    intake.message(&servo([1900, 1900, 1900, 1900], 1));
+    intake.message(&servo([0, 0, 0, 0], 0));
+    intake.message(&servo([65535, 1500, 1500, 1500], 0));
+    assert_eq!(intake.motor_outputs().map(|m| m[0]), Some(a));
+    // A stream that stopped a second ago is no longer the vehicle's.
+    intake.message(&attitude(2100, 0.0, 0.0));
+    assert_eq!(intake.motor_outputs(), None);
+}

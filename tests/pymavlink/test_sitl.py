@@ -127,6 +127,22 @@ def test_px4_streams_decode_cleanly_with_crc_extra_checked(px4):
     assert link.mav.mav.total_receive_errors == 0
 
 
+def test_motor_outputs_stream_on_request_as_pwm_that_lifts_the_vehicle(px4):
+    link, _ = connect(px4)
+    assert link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 50_000) == M.MAV_RESULT_ACCEPTED
+    wait_armable(link)
+    home = link.recv("HOME_POSITION", timeout=10)
+    assert home is not None, "PX4 streams HOME_POSITION"
+    assert link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, home.altitude / 1000.0 + 3.0) == M.MAV_RESULT_ACCEPTED
+    climb_to(link, 3.0)
+    out = link.recv("SERVO_OUTPUT_RAW", timeout=5)
+    assert out is not None, "no SERVO_OUTPUT_RAW after SET_MESSAGE_INTERVAL"
+    motors = [out.servo1_raw, out.servo2_raw, out.servo3_raw, out.servo4_raw]
+    # Hovering: every motor well inside the 1000-2000 us range, and nothing on the rest.
+    assert all(1100 < pwm < 1900 for pwm in motors), motors
+    assert out.servo5_raw == 0 and out.port == 0, out
+
+
 def test_px4_int_params_are_bytewise(px4):
     link, _ = connect(px4)
     link.mav.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)

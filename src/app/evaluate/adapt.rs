@@ -112,11 +112,13 @@ pub fn report(
     };
     let history = crate::model::ModelConfig::new(crate::model::ModelKind::Physics).history;
     let fly = |seed, changes, gust| -> Result<Trace, AdaptError> {
-        let (sim, flight) = crate::sim::recorded::square(config(seed, changes, gust), FLIGHT_S)?;
+        let (sim, flown) =
+            crate::sim::recorded::square_flown(config(seed, changes, gust), FLIGHT_S)?;
         let body = sim.vehicle().body;
         let before_end = ((CHANGE_AT_S - 5.0) / crate::sim::recorded::PERIOD_S) as usize;
+        let flight = &flown.transitions;
         let before = crate::model::identify::identify(&flight[..before_end], &body)?;
-        let trace = trace(&flight, &body, &before, history);
+        let trace = trace(flight, &flown.motors, &body, &before, history);
         turn();
         Ok(trace)
     };

@@ -249,6 +249,11 @@ impl Session {
         self.intake.freshest()
     }
 
+    /// The newest motor outputs (SERVO_OUTPUT_RAW), while the autopilot sends them.
+    pub fn motor_outputs(&self) -> Option<[f64; 4]> {
+        self.intake.motor_outputs()
+    }
+
     /// Keep every grid sample from now on (for recording and tests).
     pub fn keep_samples(&mut self, keep: bool) {
         self.intake.keep_samples(keep);

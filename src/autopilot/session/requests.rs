@@ -17,6 +17,8 @@ use crate::autopilot::command::Outcome;
 
 /// Rate at which the pilot's sticks are asked for \[Hz].
 const RC_HZ: f64 = 10.0;
+/// Rate at which the motor outputs are asked for \[Hz]: one per grid step.
+const MOTORS_HZ: f64 = crate::telemetry::GRID_HZ;
 /// Tries of a parameter read or write before giving up.
 const PARAM_ATTEMPTS: usize = 5;
 /// How long [`Session::identify`] waits for the configured system before it takes another
@@ -140,6 +142,12 @@ impl Session {
         let rc = <crate::protocol::dialect::RC_CHANNELS_DATA as mavlink::MessageData>::ID;
         if let Err(error) = self.set_message_interval(rc, RC_HZ).await {
             tracing::info!(%error, "RC_CHANNELS not streamed: stick override is off");
+        }
+        // The motor outputs, for telling a motor that works harder than the others (the
+        // online identification): best effort too.
+        let motors = <crate::protocol::dialect::SERVO_OUTPUT_RAW_DATA as mavlink::MessageData>::ID;
+        if let Err(error) = self.set_message_interval(motors, MOTORS_HZ).await {
+            tracing::info!(%error, "SERVO_OUTPUT_RAW not streamed: a weak motor is told from the rates alone");
         }
         Ok(())
     }

@@ -38,9 +38,9 @@ pub(super) fn adapted(
 const ADAPT_EVERY_ROWS: u64 = 20;
 
 impl Flying {
-    /// Takes a recorded transition into the online identification (started on the first,
-    /// from the world model's nominal model where there is one, else the prior of
-    /// `[vehicle]`), tells the log and the ground station of a change it finds, and
+    /// Takes a recorded transition and the newest motor outputs into the online
+    /// identification (started on the first, from the world model's nominal model where
+    /// there is one, else the prior of `[vehicle]`), tells the log and the ground station of a change it finds, and
     /// publishes the vehicle to the trainers once the estimate has settled after it.
     pub(super) fn learn_online(
         &mut self,
@@ -61,6 +61,9 @@ impl Flying {
                 None => OnlineIdentifier::from_prior(mass_kg, transition.action[3], period_s),
             }
         });
+        if let Some(outputs) = session.motor_outputs() {
+            online.motors(outputs);
+        }
         if let Some(change) = online.step(transition) {
             tracing::warn!(at_s = change.at_s, "{change}");
             session.announce(MavSeverity::MAV_SEVERITY_WARNING, &change.to_string())?;

@@ -46,6 +46,8 @@ pub fn refit(transitions: &[Transition], mass_kg: f64, drag_d: [f64; 2]) -> Esti
         rate_time_constant_s: [0.0; 3],
         rate_gain: [0.0; 3],
         rate_lag_share: [0.0; 3],
+        // The refit is of the transitions alone (the bench's baseline).
+        motor_share: [f64::NAN; 4],
     };
     for axis in 0..3 {
         let step = &rows.rate_next[axis] - &rows.rate[axis];

@@ -2,12 +2,13 @@ use super::*;
 use crate::model::synthetic::synthetic_nominal;
 use crate::sim::changes::{Changes, Payload};
 use crate::sim::environment::{Gust, WindConfig};
-use crate::sim::recorded::{PERIOD_S, square};
+use crate::sim::recorded::{Flown, PERIOD_S, square, square_flown};
 use crate::sim::{Sim, SimConfig};
 
-/// The identifier that starts from a nominal model 20 % off in thrust, fed `flight`:
-/// the changes it reports, and its estimate of the thrust per command at each second.
-fn identified(sim: &Sim, flight: &[Transition]) -> (Vec<Change>, Vec<f64>) {
+/// The identifier that starts from a nominal model 20 % off in thrust, fed `flight` (and
+/// the motor outputs in `motors`, one per transition, where given): the changes it
+/// reports, and its estimate of the thrust per command at each second.
+fn identified(sim: &Sim, flight: &[Transition], motors: &[[f64; 4]]) -> (Vec<Change>, Vec<f64>) {
     let mass = sim.vehicle().body.mass_kg();
     let mut nominal = synthetic_nominal();
     nominal.thrust_n = 0.8 * 4.0 * sim.vehicle().max_rotor_thrust_n;
@@ -16,6 +17,9 @@ fn identified(sim: &Sim, flight: &[Transition]) -> (Vec<Change>, Vec<f64>) {
     let mut changes = Vec::new();
     let mut thrust = Vec::new();
     for (k, t) in flight.iter().enumerate() {
+        if let Some(outputs) = motors.get(k) {
+            online.motors(*outputs);
+        }
         changes.extend(online.step(t));
         if k % 20 == 19 {
             thrust.push(online.estimate().thrust_n);
@@ -43,7 +47,7 @@ fn the_thrust_per_command_converges_to_the_sitl_s_and_a_payload_is_seen_within_a
         70.0,
     )
     .unwrap();
-    let (changes, thrust) = identified(&sim, &flown);
+    let (changes, thrust) = identified(&sim, &flown, &[]);
     // At the configured mass: the rotors' whole thrust, then that over 1.3 (the same
     // command lifts the heavier vehicle 1/1.3 as fast).
     let truth = 4.0 * sim.vehicle().max_rotor_thrust_n;
@@ -76,7 +80,7 @@ fn ten_minutes_of_nominal_flight_in_turbulence_and_gusts_raise_no_alarm() {
         hold_s: 1.0,
         peak_ned_m_s: peak,
     };
-    let (sim, flown) = square(
+    let (sim, flown) = square_flown(
         SimConfig {
             seed: 12,
             wind: WindConfig {
@@ -90,47 +94,66 @@ fn ten_minutes_of_nominal_flight_in_turbulence_and_gusts_raise_no_alarm() {
         600.0,
     )
     .unwrap();
-    let (changes, thrust) = identified(&sim, &flown);
+    let (changes, thrust) = identified(&sim, &flown.transitions, &flown.motors);
     assert_eq!(changes, [], "false alarms");
     let truth = 4.0 * sim.vehicle().max_rotor_thrust_n;
     assert!((thrust[599] / truth - 1.0).abs() < 0.1, "{}", thrust[599]);
 }
 
-#[test]
-fn one_motor_losing_thrust_is_seen_in_the_rate_offsets_within_a_second_of_a_step_and_before_a_ramp_ends()
- {
+/// `seconds` of the square with motor 1 losing 30 % of its thrust over `ramp_s` from
+/// 40 s.
+fn weakening(ramp_s: f64, seconds: f64) -> (Sim, Flown) {
     use crate::sim::changes::MotorWear;
-    // A slow loss hides in the rate loops' integrators until they reach their limit:
-    // only then does the rate leave its setpoint.
-    for (ramp_s, within_s) in [(0.05, 1.0), (60.0, 60.0)] {
-        let (sim, flown) = square(
-            SimConfig {
-                seed: 13,
-                changes: Changes {
-                    motor_wear: Some(MotorWear {
-                        start_s: 40.0,
-                        ramp_s,
-                        motor: 1,
-                        thrust_fraction: 0.7,
-                    }),
-                    ..Changes::default()
-                },
-                ..SimConfig::default()
+    square_flown(
+        SimConfig {
+            seed: 13,
+            changes: Changes {
+                motor_wear: Some(MotorWear {
+                    start_s: 40.0,
+                    ramp_s,
+                    motor: 1,
+                    thrust_fraction: 0.7,
+                }),
+                ..Changes::default()
             },
-            50.0 + ramp_s,
-        )
-        .unwrap();
-        let (changes, _) = identified(&sim, &flown);
-        let Some(first) = changes.first() else {
-            panic!("no change told of a {ramp_s} s loss");
-        };
-        assert!(
-            (40.0..40.0 + within_s).contains(&first.at_s),
-            "a {ramp_s} s loss: {changes:?}"
-        );
-        if ramp_s < 1.0 {
-            assert!(first.to_string().contains("rate offset"), "{first}");
-            assert!(first.to_string().ends_with("rad/s"), "{first}");
-        }
-    }
+            ..SimConfig::default()
+        },
+        seconds,
+    )
+    .unwrap()
+}
+
+#[test]
+fn one_motor_losing_thrust_is_seen_in_the_rate_offsets_within_a_second_of_a_step() {
+    let (sim, flown) = weakening(0.05, 50.0);
+    let (changes, _) = identified(&sim, &flown.transitions, &[]);
+    let Some(first) = changes.first() else {
+        panic!("no change told of a step loss");
+    };
+    assert!((40.0..41.0).contains(&first.at_s), "{changes:?}");
+    assert!(first.to_string().contains("rate offset"), "{first}");
+    assert!(first.to_string().ends_with("rad/s"), "{first}");
+}
+
+/// A slow loss hides in the rate loops' integrators until they reach their limit; the
+/// motor the loops drive harder tells it long before.
+#[test]
+fn a_motor_wearing_out_is_seen_in_its_share_of_the_output_within_10_s_of_the_wear_s_start() {
+    let (sim, flown) = weakening(60.0, 70.0);
+    let (changes, _) = identified(&sim, &flown.transitions, &flown.motors);
+    let Some(first) = changes.first() else {
+        panic!("no change told of a 60 s loss");
+    };
+    assert!((40.0..50.0).contains(&first.at_s), "{changes:?}");
+    assert_eq!(first.parameter, Watched::MotorShare(0), "{first}");
+    assert!(first.relative > 0.0, "{first}");
+    assert!(
+        first
+            .to_string()
+            .starts_with("vehicle changed: motor 1 output +"),
+        "{first}"
+    );
+    // Without the outputs, only the rates can tell, and they do not in time.
+    let (blind, _) = identified(&sim, &flown.transitions, &[]);
+    assert!(blind.first().is_none_or(|c| c.at_s >= 50.0), "{blind:?}");
 }

@@ -28,9 +28,10 @@ pub mod id {
     pub const GPS_RAW_INT: u32 = GPS_RAW_INT_DATA::ID;
     pub const GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
     pub const HOME_POSITION: u32 = HOME_POSITION_DATA::ID;
+    pub const SERVO_OUTPUT_RAW: u32 = SERVO_OUTPUT_RAW_DATA::ID;
 }
 
-pub(super) const STREAMABLE: [u32; 14] = [
+pub(super) const STREAMABLE: [u32; 15] = [
     id::HEARTBEAT,
     id::SYS_STATUS,
     id::SYSTEM_TIME,
@@ -45,6 +46,7 @@ pub(super) const STREAMABLE: [u32; 14] = [
     id::GPS_RAW_INT,
     id::GLOBAL_POSITION_INT,
     id::HOME_POSITION,
+    id::SERVO_OUTPUT_RAW,
 ];
 
 /// Default rates [Hz]: PX4's onboard-link set, and ArduCopter's modest SRn_ defaults
@@ -63,6 +65,8 @@ fn default_rate_hz(personality: Flavour, message_id: u32) -> f64 {
         (Flavour::Px4, id::GPS_RAW_INT) => 5.0,
         (Flavour::Px4, id::GLOBAL_POSITION_INT) => 10.0,
         (Flavour::Px4, id::HOME_POSITION) => 0.5,
+        // SERVO_OUTPUT_RAW goes out on request: PX4's onboard set and SR0_RC_CHAN leave it
+        // slow or off.
         // SR0_POSITION and SR0_EXT_STAT; HOME_POSITION goes out when home is set and on
         // request.
         (Flavour::Ardupilot, id::GLOBAL_POSITION_INT) => 4.0,
@@ -291,6 +295,21 @@ impl Sitl {
                     body_yaw_rate: r,
                     thrust: thrust as f32,
                     type_mask: AttitudeTargetTypemask::empty(),
+                })
+            }
+            id::SERVO_OUTPUT_RAW => {
+                // The mixer's motor commands as PWM on the 1000-2000 us range.
+                let [m1, m2, m3, m4] = self
+                    .sim
+                    .motor_commands()
+                    .map(|command| (1000.0 + 1000.0 * command.clamp(0.0, 1.0)).round() as u16);
+                MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
+                    time_usec: self.sim.time_us() as u32,
+                    servo1_raw: m1,
+                    servo2_raw: m2,
+                    servo3_raw: m3,
+                    servo4_raw: m4,
+                    ..Default::default()
                 })
             }
             id::HIGHRES_IMU => {

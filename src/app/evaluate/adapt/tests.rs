@@ -17,7 +17,7 @@ fn after_a_payload_the_online_estimate_brings_the_15_step_error_back_within_seco
         .unwrap();
     let body = sim.vehicle().body;
     let before = identify(&flight[..700], &body).unwrap();
-    let trace = trace(&flight, &body, &before, 10);
+    let trace = trace(&flight, &[], &body, &before, 10);
     let level = trace.level(20.0, 39.0);
     let fixed_after = trace
         .fixed_m
@@ -60,7 +60,7 @@ fn after_a_weak_motor_or_a_wind_change_the_online_offsets_hold_the_error_down() 
             .unwrap();
         let body = sim.vehicle().body;
         let before = identify(&flight[..700], &body).unwrap();
-        let trace = trace(&flight, &body, &before, 10);
+        let trace = trace(&flight, &[], &body, &before, 10);
         let after = |errors: &[f64]| {
             let inside: Vec<f64> = errors
                 .iter()
