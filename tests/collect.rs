@@ -168,7 +168,7 @@ async fn a_motor_wearing_out_while_collecting_is_told_from_its_output_between_th
     )
     .unwrap();
     let options = FlightOptions {
-        duration_s: 52.0,
+        duration_s: 62.0,
         ..Default::default()
     };
     let sitl = SitlConfig {
@@ -180,7 +180,7 @@ async fn a_motor_wearing_out_while_collecting_is_told_from_its_output_between_th
         panic!("nothing told of the wear");
     };
     assert!(
-        (30.0..50.0).contains(&first.at_s),
+        (30.0..60.0).contains(&first.at_s),
         "{:?}",
         summary.vehicle_changes
     );

@@ -214,7 +214,11 @@ impl OnlineIdentifier {
     pub fn step(&mut self, transition: &Transition) -> Option<Change> {
         if let Some(outputs) = self.outputs.take() {
             let [_, _, _, u, v, ..] = transition.state;
-            let steady = transition.source != crate::replay::Source::Chirp;
+            use crate::replay::Source;
+            let steady = matches!(transition.source, Source::Autopilot | Source::Pilot)
+                && transition.action[..3]
+                    .iter()
+                    .all(|rate| rate.abs() < motors::STEADY_RATE_RAD_S);
             self.motors
                 .step(outputs, transition.dt_s, steady.then(|| u.hypot(v)));
         }
