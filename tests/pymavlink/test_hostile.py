@@ -95,11 +95,15 @@ def test_sitl_denies_nan_parameters_and_keeps_its_heartbeat_rate(px4):
     link, _ = connect(px4)
     for params in [(math.nan, 1000.0), (0.0, math.nan), (0.5, 1000.0), (0.0, math.inf)]:
         assert link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, *params) == M.MAV_RESULT_DENIED, params
-    # The heartbeat still comes at its own rate, not 1 MHz.
-    link.vehicle_time_s()
+    # The heartbeat still comes at its own rate, not 1 MHz: counted over 2 s of vehicle
+    # time read from the same stream of messages, so a machine too busy to read them all
+    # as they come cannot make the count run ahead of the clock.
     start = link.vehicle_time_s()
     beats = 0
-    while link.vehicle_time_s() - start < 2.0:
-        if link.recv("HEARTBEAT", timeout=1.0) is not None:
-            beats += 1
+    while link.time_boot_ms / 1000.0 - start < 2.0:
+        msg = link.mav.recv_match(blocking=True, timeout=1.0)
+        assert msg is not None, "the SITL went quiet"
+        if hasattr(msg, "time_boot_ms"):
+            link.time_boot_ms = max(link.time_boot_ms, msg.time_boot_ms)
+        beats += msg.get_type() == "HEARTBEAT"
     assert beats <= 4, f"{beats} heartbeats in 2 s"
